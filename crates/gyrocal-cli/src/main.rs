@@ -1,0 +1,40 @@
+//! `gyrocal`: calibrate cameras and gyros against an optical attitude reference.
+
+mod calibrate_camera;
+mod demo;
+mod report;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Calibrate cameras and gyroscopes against an optical attitude reference (two laser beams
+/// fixed to the model, four spots on two screens, four cameras).
+#[derive(Debug, Parser)]
+#[command(name = "gyrocal", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Calibrate one camera (Tsai's method) from a point file of `xw yw zw u v` lines.
+    CalibrateCamera(calibrate_camera::Args),
+    /// Simulate a camera viewing a surveyed target, calibrate it, and compare with the truth.
+    Demo(demo::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::CalibrateCamera(args) => calibrate_camera::run(&args),
+        Command::Demo(args) => demo::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,169 @@
+//! Floating-point functions that work without `std` (through `libm`), and small helpers.
+//!
+//! `f64::sqrt` and friends live in `std`; the core is `no_std`, so it calls these instead.
+
+/// Square root.
+#[inline]
+pub fn sqrt(x: f64) -> f64 {
+    libm::sqrt(x)
+}
+/// Cube root (real, odd: `cbrt(-8) = -2`).
+#[inline]
+pub fn cbrt(x: f64) -> f64 {
+    libm::cbrt(x)
+}
+/// Sine.
+#[inline]
+pub fn sin(x: f64) -> f64 {
+    libm::sin(x)
+}
+/// Cosine.
+#[inline]
+pub fn cos(x: f64) -> f64 {
+    libm::cos(x)
+}
+/// Arc sine.
+#[inline]
+pub fn asin(x: f64) -> f64 {
+    libm::asin(x)
+}
+/// Arc cosine.
+#[inline]
+pub fn acos(x: f64) -> f64 {
+    libm::acos(x)
+}
+/// Four-quadrant arc tangent of `y / x`.
+#[inline]
+pub fn atan2(y: f64, x: f64) -> f64 {
+    libm::atan2(y, x)
+}
+/// Absolute value.
+#[inline]
+pub fn abs(x: f64) -> f64 {
+    libm::fabs(x)
+}
+/// `x` squared.
+#[inline]
+pub fn sq(x: f64) -> f64 {
+    x * x
+}
+/// Euclidean norm of `(x, y)` without undue overflow.
+#[inline]
+pub fn hypot(x: f64, y: f64) -> f64 {
+    libm::hypot(x, y)
+}
+
+/// Solves the symmetric positive-definite system `a x = b` by Cholesky after symmetric Jacobi
+/// scaling (`D a D`, `D = diag(a)^-1/2`), which makes the factorisation insensitive to the very
+/// different units of the unknowns (a focal length in mm beside a distortion in 1/mm^2).
+/// Returns `None` when `a` is not positive definite to working precision.
+pub fn solve_spd<const N: usize>(a: &[[f64; N]; N], b: &[f64; N]) -> Option<[f64; N]> {
+    let (l, d) = cholesky_scaled(a)?;
+    let mut y = [0.0; N];
+    for i in 0..N {
+        y[i] = b[i] * d[i];
+    }
+    forward_backward(&l, &mut y);
+    for i in 0..N {
+        y[i] *= d[i];
+    }
+    Some(y)
+}
+
+/// Inverse of a symmetric positive-definite matrix (Jacobi-scaled Cholesky, as [`solve_spd`]).
+pub fn invert_spd<const N: usize>(a: &[[f64; N]; N]) -> Option<[[f64; N]; N]> {
+    let (l, d) = cholesky_scaled(a)?;
+    let mut inv = [[0.0; N]; N];
+    for j in 0..N {
+        let mut e = [0.0; N];
+        e[j] = 1.0;
+        forward_backward(&l, &mut e);
+        for i in 0..N {
+            inv[i][j] = e[i] * d[i] * d[j];
+        }
+    }
+    Some(inv)
+}
+
+/// Lower Cholesky factor of `D a D` and the scaling `D`.
+fn cholesky_scaled<const N: usize>(a: &[[f64; N]; N]) -> Option<([[f64; N]; N], [f64; N])> {
+    let mut d = [0.0; N];
+    for i in 0..N {
+        if !(a[i][i] > 0.0) || !a[i][i].is_finite() {
+            return None;
+        }
+        d[i] = 1.0 / sqrt(a[i][i]);
+    }
+    let mut l = [[0.0; N]; N];
+    for j in 0..N {
+        let mut s = a[j][j] * d[j] * d[j];
+        for k in 0..j {
+            s -= l[j][k] * l[j][k];
+        }
+        // Relative pivot threshold: the scaled diagonal is 1, so this bounds the condition
+        // number of the scaled matrix near 1e14.
+        if !(s > 1e-14) {
+            return None;
+        }
+        let ljj = sqrt(s);
+        l[j][j] = ljj;
+        for i in (j + 1)..N {
+            let mut s = a[i][j] * d[i] * d[j];
+            for k in 0..j {
+                s -= l[i][k] * l[j][k];
+            }
+            l[i][j] = s / ljj;
+        }
+    }
+    Some((l, d))
+}
+
+fn forward_backward<const N: usize>(l: &[[f64; N]; N], y: &mut [f64; N]) {
+    for i in 0..N {
+        let mut s = y[i];
+        for k in 0..i {
+            s -= l[i][k] * y[k];
+        }
+        y[i] = s / l[i][i];
+    }
+    for i in (0..N).rev() {
+        let mut s = y[i];
+        for k in (i + 1)..N {
+            s -= l[k][i] * y[k];
+        }
+        y[i] = s / l[i][i];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spd_solve_and_inverse() {
+        // Badly scaled but well-conditioned after scaling.
+        let a = [[4e6, 2e3, 0.0], [2e3, 3.0, 1e-3], [0.0, 1e-3, 2e-6]];
+        let x = [1.0, -2.0, 3e3];
+        let mut b = [0.0; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                b[i] += a[i][j] * x[j];
+            }
+        }
+        let got = solve_spd(&a, &b).unwrap();
+        for i in 0..3 {
+            assert!((got[i] - x[i]).abs() < 1e-9 * x[i].abs());
+        }
+        let inv = invert_spd(&a).unwrap();
+        for i in 0..3 {
+            for j in 0..3 {
+                let mut s = 0.0;
+                for k in 0..3 {
+                    s += a[i][k] * inv[k][j];
+                }
+                assert!((s - if i == j { 1.0 } else { 0.0 }).abs() < 1e-10);
+            }
+        }
+        assert!(solve_spd(&[[1.0, 1.0], [1.0, 1.0]], &[1.0, 1.0]).is_none());
+    }
+}

@@ -1,0 +1,167 @@
+//! Rotations: the exponential map used as the minimal parameterisation in the solvers, and the
+//! Euler-angle convention of Tsai and Willson (`R = Rz(rz) Ry(ry) Rx(rx)`).
+
+use crate::math::{atan2, cos, sin, sq, sqrt};
+use nalgebra::{Matrix3, Vector3};
+
+/// Skew-symmetric matrix `[v x]`, so that `skew(v) * w = v x w`.
+#[inline]
+pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Rotation matrix `exp([w x])` of the rotation vector `w` (Rodrigues' formula), accurate for
+/// small angles as well (series for `|w| < 1e-4`).
+pub fn exp_so3(w: &Vector3<f64>) -> Matrix3<f64> {
+    let t2 = w.norm_squared();
+    let (a, b) = if t2 < 1e-8 {
+        // sin(t)/t and (1 - cos t)/t^2 by their Taylor series: exact to rounding here.
+        (1.0 - t2 / 6.0 + t2 * t2 / 120.0, 0.5 - t2 / 24.0 + t2 * t2 / 720.0)
+    } else {
+        let t = sqrt(t2);
+        (sin(t) / t, (1.0 - cos(t)) / t2)
+    };
+    let k = skew(w);
+    Matrix3::identity() + k * a + k * k * b
+}
+
+/// Rotation vector `w` with `exp([w x]) = r` (the principal logarithm, `|w| <= pi`).
+/// `r` must be a rotation matrix.
+pub fn log_so3(r: &Matrix3<f64>) -> Vector3<f64> {
+    let c = ((r.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
+    let v = Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]);
+    let s = 0.5 * v.norm(); // sin(theta)
+    let theta = atan2(s, c);
+    if theta < 1e-6 {
+        // theta / sin(theta) -> 1
+        return v * (0.5 * (1.0 + sq(theta) / 6.0));
+    }
+    if c > -0.99 {
+        return v * (0.5 * theta / s);
+    }
+    // Near pi: read the axis from the symmetric part, r + r^T = 2 cos(t) I + 2 (1 - cos t) a a^T.
+    let m = (r + r.transpose()) * 0.5 - Matrix3::identity() * c;
+    let (mut best, mut col) = (0, m[(0, 0)]);
+    for i in 1..3 {
+        if m[(i, i)] > col {
+            best = i;
+            col = m[(i, i)];
+        }
+    }
+    let mut axis: Vector3<f64> = m.column(best).into();
+    axis /= axis.norm();
+    if axis.dot(&v) < 0.0 {
+        axis = -axis;
+    }
+    axis * theta
+}
+
+/// `R = Rz(rz) Ry(ry) Rx(rx)`, Willson's world-to-camera rotation from his `(Rx, Ry, Rz)`.
+pub fn rotation_from_tsai_euler(rx: f64, ry: f64, rz: f64) -> Matrix3<f64> {
+    let (sa, ca) = (sin(rx), cos(rx));
+    let (sb, cb) = (sin(ry), cos(ry));
+    let (sg, cg) = (sin(rz), cos(rz));
+    Matrix3::new(
+        cb * cg,
+        cg * sa * sb - ca * sg,
+        sa * sg + ca * cg * sb,
+        cb * sg,
+        sa * sb * sg + ca * cg,
+        ca * sb * sg - cg * sa,
+        -sb,
+        cb * sa,
+        ca * cb,
+    )
+}
+
+/// Inverse of [`rotation_from_tsai_euler`]: `(rx, ry, rz)` with `ry` in `[-pi/2, pi/2]`.
+/// At `ry = +-pi/2` only `rz -+ rx` is defined; `rx = 0` is returned then.
+pub fn tsai_euler_from_rotation(r: &Matrix3<f64>) -> (f64, f64, f64) {
+    let cb = sqrt(sq(r[(2, 1)]) + sq(r[(2, 2)]));
+    let ry = atan2(-r[(2, 0)], cb);
+    if cb < 1e-12 {
+        // Gimbal lock: R = Rz(rz) Ry(+-pi/2) Rx(rx) depends on rz -+ rx only.
+        let rz = atan2(-r[(0, 1)], r[(1, 1)]);
+        return (0.0, ry, rz);
+    }
+    let rx = atan2(r[(2, 1)], r[(2, 2)]);
+    let rz = atan2(r[(1, 0)], r[(0, 0)]);
+    (rx, ry, rz)
+}
+
+/// Derivative of Willson's Euler angles `(rx, ry, rz)` with respect to a small rotation `w`
+/// applied on the left (`R -> exp([w x]) R`), at `R`. Used to map the covariance of the
+/// solvers' rotation vector to the angles users read. Singular at `ry = +-pi/2`.
+pub fn tsai_euler_jacobian(r: &Matrix3<f64>) -> Matrix3<f64> {
+    let (_, ry, rz) = tsai_euler_from_rotation(r);
+    // Angular velocity (left, world-to-camera sense) of R = Rz Ry Rx in terms of Euler rates:
+    // w = rz' e_z + ry' Rz e_y + rx' Rz Ry e_x.
+    let (sb, cb) = (sin(ry), cos(ry));
+    let (sg, cg) = (sin(rz), cos(rz));
+    let ex = Vector3::new(cb * cg, cb * sg, -sb); // Rz Ry e_x
+    let ey = Vector3::new(-sg, cg, 0.0); // Rz e_y
+    let ez = Vector3::new(0.0, 0.0, 1.0);
+    let m = Matrix3::from_columns(&[ex, ey, ez]);
+    m.try_inverse().unwrap_or_else(|| Matrix3::from_element(f64::NAN))
+}
+
+/// The rotation matrix closest to `m` in the Frobenius norm (polar decomposition by SVD), with
+/// determinant +1.
+pub fn nearest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = m.svd(true, true);
+    let (u, vt) = (svd.u.unwrap_or_default(), svd.v_t.unwrap_or_default());
+    let mut d = Matrix3::identity();
+    if (u * vt).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    u * d * vt
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_log_round_trip() {
+        for w in [
+            Vector3::new(0.1, -0.2, 0.3),
+            Vector3::new(1e-9, 2e-9, -1e-9),
+            Vector3::new(0.0, 0.0, 3.1),
+            Vector3::new(2.0, -1.0, 1.5),
+        ] {
+            let r = exp_so3(&w);
+            assert!((r * r.transpose() - Matrix3::identity()).norm() < 1e-14);
+            let w2 = log_so3(&r);
+            assert!((w - w2).norm() < 1e-12, "{w} vs {w2}");
+        }
+    }
+
+    #[test]
+    fn tsai_euler_matches_willson_printout() {
+        // nccal.log prints R for (Rx, Ry, Rz) = (30, 1, 2) degrees.
+        let d = core::f64::consts::PI / 180.0;
+        let r = rotation_from_tsai_euler(30.0 * d, 1.0 * d, 2.0 * d);
+        let printed = Matrix3::new(
+            0.999239, -0.021503, 0.032555, 0.034894, 0.865802, -0.499168, -0.017452, 0.499924,
+            0.865894,
+        );
+        assert!((r - printed).amax() < 1e-6);
+        let (rx, ry, rz) = tsai_euler_from_rotation(&r);
+        assert!((rx - 30.0 * d).abs() < 1e-14 && (ry - d).abs() < 1e-14 && (rz - 2.0 * d).abs() < 1e-14);
+    }
+
+    #[test]
+    fn euler_jacobian_matches_finite_differences() {
+        let r = rotation_from_tsai_euler(0.4, -0.3, 1.2);
+        let j = tsai_euler_jacobian(&r);
+        let h = 1e-7;
+        for k in 0..3 {
+            let mut w = Vector3::zeros();
+            w[k] = h;
+            let (a1, b1, c1) = tsai_euler_from_rotation(&(exp_so3(&w) * r));
+            let (a0, b0, c0) = tsai_euler_from_rotation(&(exp_so3(&-w) * r));
+            let fd = Vector3::new(a1 - a0, b1 - b0, c1 - c0) / (2.0 * h);
+            assert!((fd - j.column(k)).norm() < 1e-7, "column {k}: {fd} vs {}", j.column(k));
+        }
+    }
+}
