@@ -71,6 +71,6 @@ fn calibration_makes_no_heap_allocation() {
     assert_eq!(cal_robust.n_rejected, 1);
     assert!(cal_planar.stats.rms_px < 1e-6, "{:?}", cal_planar.stats);
     // The counter works: a Vec allocates.
-    let v = vec![1u8; 3];
-    assert!(allocations() > after && v.len() == 3);
+    let v: Vec<u8> = Vec::with_capacity(std::hint::black_box(3));
+    assert!(allocations() > after && v.capacity() >= 3);
 }

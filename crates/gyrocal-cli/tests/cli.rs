@@ -1,0 +1,93 @@
+//! The command line, run as a user would.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn gyrocal() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_gyrocal"))
+}
+
+fn data(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/data").join(name)
+}
+
+#[test]
+fn calibrate_camera_on_willson_data_json() {
+    let out = gyrocal()
+        .arg("calibrate-camera")
+        .arg(data("willson-tsai/ncc_cd.dat"))
+        .arg("--sensor")
+        .arg(data("star-i.toml"))
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let f = v["camera"]["f_mm"].as_f64().unwrap();
+    let sd = v["calibration"]["std"]["f"].as_f64().unwrap();
+    assert!((f - 69.974574).abs() <= sd, "f {f} sd {sd}");
+    assert!(v["calibration"]["stats"]["rms_px"].as_f64().unwrap() <= 0.08946);
+    assert_eq!(v["calibration"]["residuals_px"].as_array().unwrap().len(), 300);
+    assert_eq!(v["calibration"]["variant"], "non-coplanar");
+}
+
+#[test]
+fn sensor_flags_table_output_and_no_clobber() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_path = dir.path().join("cam.json");
+    let run = |force: bool| {
+        let mut c = gyrocal();
+        c.arg("calibrate-camera").arg(data("willson-tsai/cc_cd.dat"));
+        c.args(["--ncx", "576", "--nfx", "576", "--dx", "0.023", "--dy", "0.023", "--width", "576", "--height", "384"]);
+        c.args(["--cx", "258", "--cy", "204", "-o"]).arg(&out_path);
+        if force {
+            c.arg("--force");
+        }
+        c.output().unwrap()
+    };
+    let first = run(false);
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let table = String::from_utf8_lossy(&first.stdout);
+    assert!(table.contains("coplanar variant") && table.contains("Tz/f") && table.contains("fixed"), "{table}");
+    let written = std::fs::read_to_string(&out_path).unwrap();
+    assert!(written.contains("gyrocal-camera/1"));
+    let second = run(false);
+    assert!(!second.status.success());
+    assert!(String::from_utf8_lossy(&second.stderr).contains("--force"));
+    assert_eq!(std::fs::read_to_string(&out_path).unwrap(), written);
+    assert!(run(true).status.success());
+}
+
+#[test]
+fn bad_inputs_give_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.dat");
+    std::fs::write(&bad, "1 2 3 4 5\n1 2 3 4\n").unwrap();
+    let cases: Vec<(Vec<std::ffi::OsString>, &str)> = vec![
+        (vec![bad.clone().into(), "--sensor".into(), data("star-i.toml").into()], "bad.dat:2: expected 5 columns"),
+        (vec![data("willson-tsai/ncc_cd.dat").into()], "give the sensor constants"),
+        (vec![data("willson-tsai/ncc_cd.dat").into(), "--sensor".into(), data("star-i.toml").into(), "--fix".into(), "focal".into()], "unknown parameter `focal`"),
+        (vec![data("willson-tsai/cc_cd.dat").into(), "--sensor".into(), data("star-i.toml").into(), "--variant".into(), "non-coplanar".into()], "use the coplanar variant"),
+        (vec![data("willson-tsai/ncc_cd.dat").into(), "--sensor".into(), data("star-i.toml").into(), "--robust".into(), "l1:3".into()], "unknown loss"),
+        (vec![data("willson-tsai/ncc_cd.dat").into(), "--sensor".into(), "/nonexistent/s.toml".into()], "/nonexistent/s.toml"),
+    ];
+    for (args, expect) in cases {
+        let out = gyrocal().arg("calibrate-camera").args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(err.contains(expect), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn demo_recovers_the_simulated_camera() {
+    let out = gyrocal().args(["demo", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let truth = v["truth"]["f_mm"].as_f64().unwrap();
+    let est = v["estimate"]["camera"]["f_mm"].as_f64().unwrap();
+    let sd = v["estimate"]["calibration"]["std"]["f"].as_f64().unwrap();
+    assert!((est - truth).abs() < 4.0 * sd, "f {est} vs {truth}, sd {sd}");
+    let table = gyrocal().arg("demo").output().unwrap();
+    assert!(String::from_utf8_lossy(&table.stdout).contains("err/std"));
+}

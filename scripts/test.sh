@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Runs every test: the Rust workspace (core, io, CLI, viewer's headless UI tests, bindings),
+# the core's no_std builds, then the Python package built as a wheel into a local venv and
+# tested with pytest. Needs cargo and python3 (3.9 or later) with venv; fetches crates and
+# Python packages from their registries.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+step() { printf '\n==> %s\n' "$*"; }
+
+step "Rust tests (all crates)"
+cargo test --workspace --locked
+
+step "gyrocal-core without std (no allocator, then alloc only)"
+cargo build -p gyrocal-core --no-default-features --locked
+cargo build -p gyrocal-core --no-default-features --features alloc --locked
+
+step "Python wheel in a fresh virtual environment"
+venv=target/venv-test
+python3 -m venv "$venv"
+"$venv/bin/python" -m pip install --quiet --upgrade pip
+"$venv/bin/python" -m pip install --quiet -r tests/python/requirements.txt
+rm -rf target/wheels
+"$venv/bin/maturin" build --release --locked -m crates/gyrocal-py/Cargo.toml -o target/wheels
+"$venv/bin/python" -m pip install --quiet --force-reinstall --no-deps target/wheels/gyrocal-*.whl
+
+step "Python tests"
+"$venv/bin/python" -m pytest tests/python -q
