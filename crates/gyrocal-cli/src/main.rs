@@ -3,6 +3,7 @@
 mod calibrate_camera;
 mod demo;
 mod report;
+mod uncertainty;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -24,6 +25,9 @@ enum Command {
     CalibrateCamera(calibrate_camera::Args),
     /// Simulate a camera viewing a surveyed target, calibrate it, and compare with the truth.
     Demo(demo::Args),
+    /// The attitude error analysis: the paper's, a full propagation, the Cramer-Rao bound and
+    /// Monte Carlo, side by side over a range of attitudes.
+    Uncertainty(uncertainty::Args),
 }
 
 fn main() -> ExitCode {
@@ -31,6 +35,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::CalibrateCamera(args) => calibrate_camera::run(&args),
         Command::Demo(args) => demo::run(&args),
+        Command::Uncertainty(args) => uncertainty::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -91,3 +91,26 @@ fn demo_recovers_the_simulated_camera() {
     let table = gyrocal().arg("demo").output().unwrap();
     assert!(String::from_utf8_lossy(&table.stdout).contains("err/std"));
 }
+
+#[test]
+fn uncertainty_prints_the_paper_numbers_and_writes_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("map.csv");
+    let out = gyrocal().args(["uncertainty", "--trials", "200", "--grid", "3", "--csv"]).arg(&csv).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let paper = text.lines().find(|l| l.starts_with("(a) paper")).unwrap();
+    let nums: Vec<f64> = paper.split_whitespace().rev().take(3).map(|t| t.parse().unwrap()).collect();
+    // yaw, pitch, roll read back to front: the paper's 55", 39" and (printed as 5") 4.5".
+    assert_eq!(format!("{:.0} {:.0} {:.1}", nums[2], nums[1], nums[0]), "55 39 4.5", "{paper}");
+    let map = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(map.lines().count(), 1 + 27);
+    assert!(map.starts_with("yaw_deg,pitch_deg,roll_deg,paper_partial_yaw_arcsec"));
+    let json = gyrocal().args(["uncertainty", "--trials", "0", "--grid", "2", "--json"]).output().unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+    let crb = v["max"]["crb_screens_unknown_arcsec"][1].as_f64().unwrap();
+    // Grid 2: the corners only, where the pitch bound is 19.9".
+    assert!((crb - 19.9).abs() < 0.1, "{crb}");
+    let bad = gyrocal().args(["uncertainty", "--sigma-mm=-1"]).output().unwrap();
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--sigma-mm"));
+}

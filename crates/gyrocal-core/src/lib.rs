@@ -23,10 +23,13 @@ extern crate alloc;
 #[cfg(any(feature = "std", test))]
 extern crate std;
 
+pub mod attitude;
 pub mod calibration;
 pub mod camera;
 pub mod math;
 pub mod rotation;
+pub mod triangulation;
+pub mod uncertainty;
 
 pub use calibration::{
     CalibrationError, CalibrationOptions, InitialValues, Param, ParamSet, RobustLoss,

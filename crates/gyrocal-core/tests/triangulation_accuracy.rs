@@ -2,7 +2,7 @@
 //! equations against the paper's eq. (31)-(33), the optimal method against the linear one under
 //! noise, and the batch API.
 
-#[path = "triangulation_rig.rs"]
+#[path = "rig/mod.rs"]
 mod rig;
 
 use gyrocal_core::Camera;

@@ -3,7 +3,7 @@
 //!
 //! One test in this file, so no other test's allocations can interleave.
 
-#[path = "triangulation_rig.rs"]
+#[path = "rig/mod.rs"]
 mod rig;
 
 use std::alloc::{GlobalAlloc, Layout, System};

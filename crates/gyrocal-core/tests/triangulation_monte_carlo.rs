@@ -4,7 +4,7 @@
 //! noise. The bound is computed here independently of the solver, from finite-difference
 //! Jacobians of `Camera::project`.
 
-#[path = "triangulation_rig.rs"]
+#[path = "rig/mod.rs"]
 mod rig;
 
 use gyrocal_core::Camera;
