@@ -2,6 +2,7 @@
 
 mod calibrate_camera;
 mod demo;
+mod inspect;
 mod report;
 mod uncertainty;
 
@@ -25,6 +26,9 @@ enum Command {
     CalibrateCamera(calibrate_camera::Args),
     /// Simulate a camera viewing a surveyed target, calibrate it, and compare with the truth.
     Demo(demo::Args),
+    /// Show what an MCAP recording holds: topics, schemas, encodings, counts, rates, gaps,
+    /// compression (any MCAP file).
+    Inspect(inspect::Args),
     /// The attitude error analysis: the paper's, a full propagation, the Cramer-Rao bound and
     /// Monte Carlo, side by side over a range of attitudes.
     Uncertainty(uncertainty::Args),
@@ -35,6 +39,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::CalibrateCamera(args) => calibrate_camera::run(&args),
         Command::Demo(args) => demo::run(&args),
+        Command::Inspect(args) => inspect::run(&args),
         Command::Uncertainty(args) => uncertainty::run(&args),
     };
     match result {

@@ -114,3 +114,28 @@ fn uncertainty_prints_the_paper_numbers_and_writes_csv() {
     let bad = gyrocal().args(["uncertainty", "--sigma-mm=-1"]).output().unwrap();
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--sigma-mm"));
 }
+
+#[test]
+fn inspect_reads_recordings_written_by_other_tools() {
+    for name in ["rosbags_test_bag.mcap", "rosbag2_talker_zstd.mcap", "rosbag2_cdr_test.mcap"] {
+        let out = gyrocal().arg("inspect").arg(data(&format!("ros2-mcap/{name}"))).output().unwrap();
+        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        let json = gyrocal().arg("inspect").arg(data(&format!("ros2-mcap/{name}"))).arg("--json").output().unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+        assert!(v.is_object(), "{name}");
+    }
+    let out = gyrocal()
+        .arg("inspect")
+        .arg(data("ros2-mcap/rosbags_test_bag.mcap"))
+        .args(["--decode", "1"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("/test/sensor_msgs/imu") && text.contains("0.01"), "{text}");
+    // The image whose data is shorter than its header says is reported, and the run goes on.
+    let all = format!("{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(all.contains("/test/sensor_msgs/image"), "{all}");
+    let missing = gyrocal().args(["inspect", "/nonexistent/x.mcap"]).output().unwrap();
+    assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/x.mcap"));
+}

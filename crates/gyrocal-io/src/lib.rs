@@ -6,6 +6,7 @@
 
 pub mod camera_file;
 pub mod points;
+pub mod recording;
 pub mod sensor_file;
 pub mod sim;
 pub mod write;

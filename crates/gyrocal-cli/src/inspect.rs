@@ -1,0 +1,351 @@
+//! `gyrocal inspect`: what a recording holds.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, anyhow};
+use gyrocal_io::recording::{
+    Access, DecodeLimits, Decoded, MessageFilter, RawMessage, Recording, RecordingSummary,
+    TopicSummary, decode,
+};
+use serde_json::{Value, json};
+
+/// Options of `inspect`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The MCAP recording.
+    pub file: PathBuf,
+    /// Print the summary as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Also decode the first N messages of each decodable topic (images: size and encoding;
+    /// IMU: angular velocity), reporting decode errors per message.
+    #[arg(long, value_name = "N")]
+    pub decode: Option<usize>,
+}
+
+/// Runs `inspect`.
+pub fn run(args: &Args) -> Result<()> {
+    // The recording errors already include their causes and name the file: report them as
+    // they are (`{:#}` of a chained error would repeat the cause).
+    let rec = Recording::open(&args.file).map_err(|e| anyhow!("{e}"))?;
+    let summary = rec.summary().map_err(|e| anyhow!("{e}"))?;
+    let decoded = match args.decode {
+        Some(n) if n > 0 => Some(decode_first(&rec, &summary, n)),
+        _ => None,
+    };
+    if args.json {
+        let mut v = serde_json::to_value(&summary)?;
+        if let Some(d) = &decoded {
+            v["decoded"] = Value::Array(d.iter().map(TopicDecode::to_json).collect());
+        }
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print_text(&summary);
+        if let Some(d) = &decoded {
+            print_decoded(d, args.decode.unwrap_or(0));
+        }
+    }
+    Ok(())
+}
+
+fn seconds(ns: u64) -> String {
+    format!("{}.{:09}", ns / 1_000_000_000, ns % 1_000_000_000)
+}
+
+fn millis(ns: u64) -> String {
+    format!("{:.3} ms", ns as f64 * 1e-6)
+}
+
+fn bytes(n: u64) -> String {
+    if n >= 10 << 20 {
+        format!("{:.1} MiB", n as f64 / f64::from(1 << 20))
+    } else if n >= 10 << 10 {
+        format!("{:.1} KiB", n as f64 / 1024.0)
+    } else {
+        format!("{n} B")
+    }
+}
+
+fn decodes_as(t: &TopicSummary) -> String {
+    match &t.decodable {
+        Some(d) => format!("{} ({:?})", d.message_type.name(), d.wire),
+        None => "-".into(),
+    }
+}
+
+fn print_text(s: &RecordingSummary) {
+    println!("file:      {}", s.path.display());
+    println!(
+        "profile:   {}",
+        if s.profile.is_empty() {
+            "(none)"
+        } else {
+            &s.profile
+        }
+    );
+    println!(
+        "library:   {}",
+        if s.library.is_empty() {
+            "(none)"
+        } else {
+            &s.library
+        }
+    );
+    match &s.access {
+        Access::Indexed => println!("access:    indexed (summary, chunk and message indexes)"),
+        Access::Linear { reason } => println!("access:    linear scan: {reason}"),
+    }
+    if !s.has_statistics {
+        println!("           (no Statistics record)");
+    }
+    let span = match (s.start_time, s.end_time) {
+        (Some(a), Some(b)) => {
+            format!(
+                "{} .. {} s log time ({:.3} s)",
+                seconds(a),
+                seconds(b),
+                (b - a) as f64 * 1e-9
+            )
+        }
+        _ => "no messages".into(),
+    };
+    println!(
+        "messages:  {} on {} channels, {span}",
+        s.message_count,
+        s.topics.len()
+    );
+    if s.compression.is_empty() {
+        println!("chunks:    none");
+    }
+    for (i, (name, c)) in s.compression.iter().enumerate() {
+        let label = if i == 0 { "chunks:   " } else { "          " };
+        let name = if name.is_empty() {
+            "uncompressed"
+        } else {
+            name.as_str()
+        };
+        println!(
+            "{label} {name}: {} chunk{}, {} stored for {} of records",
+            c.chunks,
+            if c.chunks == 1 { "" } else { "s" },
+            bytes(c.compressed_bytes),
+            bytes(c.uncompressed_bytes)
+        );
+    }
+    if s.attachments > 0 || s.metadata > 0 {
+        println!(
+            "other:     {} attachments, {} metadata records",
+            s.attachments, s.metadata
+        );
+    }
+    for n in &s.notes {
+        println!("note:      {n}");
+    }
+    println!();
+    let header = [
+        "topic",
+        "schema",
+        "schema enc",
+        "msg enc",
+        "count",
+        "rate Hz",
+        "median period",
+        "largest gap",
+        ">2x median",
+        "decodes as",
+    ];
+    let rows: Vec<[String; 10]> = s
+        .topics
+        .iter()
+        .map(|t| {
+            [
+                t.topic.clone(),
+                if t.schema_name.is_empty() {
+                    "(none)".into()
+                } else {
+                    t.schema_name.clone()
+                },
+                t.schema_encoding.clone(),
+                t.message_encoding.clone(),
+                t.message_count.to_string(),
+                t.mean_rate_hz.map_or("-".into(), |r| format!("{r:.3}")),
+                t.median_period_ns.map_or("-".into(), millis),
+                t.largest_gap_ns.map_or("-".into(), millis),
+                if t.message_count < 3 {
+                    "-".into()
+                } else {
+                    t.gaps_over_twice_median.to_string()
+                },
+                decodes_as(t),
+            ]
+        })
+        .collect();
+    let mut widths = header.map(str::len);
+    for r in &rows {
+        for (w, c) in widths.iter_mut().zip(r) {
+            *w = (*w).max(c.chars().count());
+        }
+    }
+    let line = |cells: Vec<&str>| {
+        let mut out = String::new();
+        for (i, (c, w)) in cells.iter().zip(widths).enumerate() {
+            // Numbers right-aligned.
+            if (4..9).contains(&i) {
+                out.push_str(&format!("{c:>w$}  "));
+            } else {
+                out.push_str(&format!("{c:<w$}  "));
+            }
+        }
+        out.trim_end().to_owned()
+    };
+    println!("{}", line(header.to_vec()));
+    for r in &rows {
+        println!("{}", line(r.iter().map(String::as_str).collect()));
+    }
+    let disorder: u64 = s.topics.iter().map(|t| t.out_of_order).sum();
+    if disorder > 0 {
+        println!("\n{disorder} messages have a log time earlier than one before them");
+    }
+}
+
+/// Results of decoding the first messages of one topic.
+struct TopicDecode {
+    topic: String,
+    /// `(index, log time, description or error)`.
+    messages: Vec<(u64, u64, Result<String, String>)>,
+    /// An error that stopped reading the topic.
+    read_error: Option<String>,
+}
+
+impl TopicDecode {
+    fn to_json(&self) -> Value {
+        json!({
+            "topic": self.topic,
+            "messages": self.messages.iter().map(|(i, t, r)| match r {
+                Ok(d) => json!({ "index": i, "log_time": t, "decoded": d }),
+                Err(e) => json!({ "index": i, "log_time": t, "error": e }),
+            }).collect::<Vec<_>>(),
+            "read_error": self.read_error,
+        })
+    }
+}
+
+fn describe(msg: &RawMessage) -> Result<String, String> {
+    let limits = DecodeLimits::default();
+    let d = decode(msg).map_err(|e| e.to_string())?;
+    Ok(match d {
+        Decoded::Image(img) => {
+            let grey = match img.to_grey() {
+                Ok(g) => format!("grey {}-bit", g.bit_depth()),
+                Err(e) => format!("not usable: {e}"),
+            };
+            format!(
+                "Image {}x{} {} step {}, {} bytes ({grey})",
+                img.width,
+                img.height,
+                img.encoding,
+                img.step,
+                img.data.len()
+            )
+        }
+        Decoded::CompressedImage(c) => {
+            let head = format!("CompressedImage {} {} bytes", c.format, c.data.len());
+            match c.to_grey(&limits) {
+                Ok(g) => format!(
+                    "{head}: {}x{} grey {}-bit",
+                    g.width(),
+                    g.height(),
+                    g.bit_depth()
+                ),
+                // A payload that does not decode is an error of this message.
+                Err(e) => {
+                    return Err(format!(
+                        "{}: topic {}, message {} (log time {} ns): {head}: {e}",
+                        msg.file.display(),
+                        msg.topic(),
+                        msg.index,
+                        msg.log_time
+                    ));
+                }
+            }
+        }
+        Decoded::Imu(imu) => {
+            let w = imu.angular_velocity;
+            let a = imu.linear_acceleration;
+            format!(
+                "Imu angular velocity ({}, {}, {}) rad/s, linear acceleration ({}, {}, {}) m/s^2, \
+                 stamp {}.{:09}",
+                w.x, w.y, w.z, a.x, a.y, a.z, imu.header.stamp.sec, imu.header.stamp.nanosec
+            )
+        }
+        Decoded::CameraInfo(ci) => format!(
+            "CameraInfo {}x{} {}, fx {} fy {} cx {} cy {}",
+            ci.width, ci.height, ci.distortion_model, ci.k[0], ci.k[4], ci.k[2], ci.k[5]
+        ),
+    })
+}
+
+fn decode_first(rec: &Recording, s: &RecordingSummary, n: usize) -> Vec<TopicDecode> {
+    let mut out = Vec::new();
+    for t in s
+        .topics
+        .iter()
+        .filter(|t| t.decodable.is_some() && t.message_count > 0)
+    {
+        let mut td = TopicDecode {
+            topic: t.topic.clone(),
+            messages: Vec::new(),
+            read_error: None,
+        };
+        match rec.messages(&MessageFilter::all().topic(t.topic.as_str())) {
+            Err(e) => td.read_error = Some(e.to_string()),
+            Ok(it) => {
+                // Several channels may share a topic: keep to this one.
+                for m in it {
+                    match m {
+                        Ok(m) if m.channel.id == t.channel_id => {
+                            td.messages.push((m.index, m.log_time, describe(&m)));
+                            if td.messages.len() >= n {
+                                break;
+                            }
+                        }
+                        Ok(_) => {}
+                        Err(e) => {
+                            td.read_error = Some(e.to_string());
+                            break;
+                        }
+                    }
+                }
+            }
+        }
+        out.push(td);
+    }
+    out
+}
+
+fn print_decoded(d: &[TopicDecode], n: usize) {
+    println!("\nfirst {n} messages of each decodable topic:");
+    if d.is_empty() {
+        println!("  (no topic with messages decodes)");
+    }
+    let mut errors = 0;
+    for td in d {
+        println!("  {}", td.topic);
+        for (i, t, r) in &td.messages {
+            match r {
+                Ok(s) => println!("    #{i} at {} s: {s}", seconds(*t)),
+                Err(e) => {
+                    errors += 1;
+                    println!("    #{i} at {} s: error: {e}", seconds(*t));
+                }
+            }
+        }
+        if let Some(e) = &td.read_error {
+            errors += 1;
+            println!("    reading stopped: {e}");
+        }
+    }
+    if errors > 0 {
+        println!("{errors} messages could not be decoded");
+    }
+}

@@ -1,0 +1,42 @@
+//! Recordings: MCAP files of camera images, IMU samples and results.
+//!
+//! - [`Recording`] opens a file, [`Recording::summary`] lists its topics with counts, time
+//!   spans, rates and gaps, and [`Recording::messages`] iterates over the messages of chosen
+//!   topics and a log-time range as [`RawMessage`]s, with memory bounded by the largest chunk
+//!   (indexed reading through the summary when the file has one, a streaming linear scan
+//!   otherwise).
+//! - [`decode`] turns a message into a [`Decoded`] value (ROS 2 `sensor_msgs` Image,
+//!   CompressedImage, Imu and CameraInfo in CDR; Foxglove RawImage and CompressedImage in
+//!   protobuf or JSON), [`decode_grey`] an image message into a [`GreyImage`].
+//! - [`RecordingWriter`] writes ROS 2 messages and Foxglove JSON results into a compressed,
+//!   indexed MCAP file, atomically.
+//!
+//! The format, clocks and units are described in `docs/recording-format.md`.
+
+mod cdr;
+mod decode;
+mod error;
+mod pixels;
+mod protobuf;
+mod reader;
+pub mod schemas;
+mod stats;
+mod types;
+mod writer;
+
+pub use decode::{
+    Decodable, MessageType, WireFormat, classify, compressed_image_to_foxglove_json, decode,
+    decode_bytes, decode_grey, raw_image_to_foxglove_json,
+};
+pub use error::{DecodeError, ImageError, RecordingError, SchemaError};
+pub use pixels::{DecodeLimits, GreyImage, bytes_per_pixel};
+pub use reader::{
+    Access, ChannelInfo, ChunkInfo, MessageFilter, Messages, RawMessage, ReadOptions, Recording,
+    SchemaInfo,
+};
+pub use stats::{CompressionSummary, MEDIAN_WINDOW, RecordingSummary, TopicSummary};
+pub use types::{
+    CameraInfo, CompressedImage, Decoded, Header, Image, Imu, Quaternion, RegionOfInterest,
+    Ros2Message, Time, Vector3,
+};
+pub use writer::{ChunkCompression, RecordingWriter, Validate, WriterOptions};
