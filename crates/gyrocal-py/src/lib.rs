@@ -1,1 +1,55 @@
+//! Python bindings of gyrocal (the extension module `gyrocal._gyrocal`, re-exported by the
+//! pure-Python package `gyrocal`). NumPy in, NumPy out; every computation is in
+//! `gyrocal-core`, this crate only converts and validates arguments.
 
+use pyo3::prelude::*;
+
+mod calibrate;
+mod camera;
+mod convert;
+mod sensor;
+
+pub use camera::PyCamera;
+pub use sensor::PySensor;
+
+/// Willson's world-to-camera rotation R = Rz(rz) Ry(ry) Rx(rx) from his Euler angles
+/// (radians), a new (3, 3) float64 array. Inverse of Camera.euler_angles().
+#[pyfunction]
+fn rotation_from_euler<'py>(py: Python<'py>, rx: f64, ry: f64, rz: f64) -> Bound<'py, PyAny> {
+    let r = gyrocal_core::rotation::rotation_from_tsai_euler(rx, ry, rz);
+    let rows: [[f64; 3]; 3] = core::array::from_fn(|i| core::array::from_fn(|j| r[(i, j)]));
+    convert::matrix_to_array(py, &rows)
+}
+
+/// Test hook: panics inside Rust (with the GIL released when `detached`), to check that a
+/// panic surfaces as a Python exception (pyo3's PanicException) instead of aborting.
+#[pyfunction]
+#[pyo3(signature = (detached = false))]
+fn _panic_for_test(py: Python<'_>, detached: bool) {
+    if detached {
+        py.detach(|| panic!("gyrocal test panic (detached)"));
+    } else {
+        panic!("gyrocal test panic");
+    }
+}
+
+/// Calibrating cameras in Tsai's model against known target points (the native part of the
+/// `gyrocal` package; import `gyrocal` instead).
+///
+/// Conventions: lengths in millimetres, angles in radians, pixels with the origin at the
+/// top-left pixel's centre (u right, v down); camera frame z along the optical axis, x right,
+/// y down; `Camera.rotation` and `Camera.translation` map world to camera.
+#[pymodule]
+fn _gyrocal(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PySensor>()?;
+    m.add_class::<PyCamera>()?;
+    m.add_function(wrap_pyfunction!(calibrate::calibrate_tsai, m)?)?;
+    m.add_function(wrap_pyfunction!(rotation_from_euler, m)?)?;
+    m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
+    m.add(
+        "COVARIANCE_PARAMETERS",
+        pyo3::types::PyTuple::new(m.py(), camera::COVARIANCE_PARAMETERS)?,
+    )?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

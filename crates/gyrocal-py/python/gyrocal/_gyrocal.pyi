@@ -1,0 +1,336 @@
+# Type stubs of the native module gyrocal._gyrocal (built from crates/gyrocal-py/src).
+# The docstrings mirror the Rust doc comments exactly; tests/python/test_stubs.py checks it.
+from typing import Any, Final, Iterable, Mapping, Optional, Tuple, Union, final
+
+import numpy as np
+import numpy.typing as npt
+
+_Float64Array = npt.NDArray[np.float64]
+
+__all__ = [
+    "Sensor",
+    "Camera",
+    "calibrate_tsai",
+    "rotation_from_euler",
+    "_panic_for_test",
+    "COVARIANCE_PARAMETERS",
+    "__version__",
+]
+__version__: Final[str]
+COVARIANCE_PARAMETERS: Final[Tuple[str, str, str, str, str, str, str, str, str, str, str]]
+"""Names of the rows and columns of Camera.covariance: the rotation vector wx, wy, wz (rad,
+applied on the left of Camera.rotation), tx, ty, tz (mm), f (mm), kappa1 (1/mm^2), cx, cy
+(px), sx."""
+
+@final
+class Sensor:
+    """Data-sheet constants of a camera and its frame grabber, in Tsai's notation.
+
+    Sensor(ncx, nfx, dx, dy, width, height)
+
+    - ncx: number of sensor elements along a line (x direction).
+    - nfx: number of pixels along a line as sampled by the frame grabber.
+    - dx, dy: centre-to-centre distance of adjacent sensor elements along x and y (mm).
+    - width, height: image size (pixels).
+
+    The effective pixel pitch along x is dx * ncx / nfx (mm). Every constant must be finite
+    and positive (ValueError otherwise). Sensors are immutable, compare by value, hash and
+    pickle.
+    """
+
+    def __new__(
+        cls, ncx: float, nfx: float, dx: float, dy: float, width: int, height: int
+    ) -> Sensor: ...
+    @property
+    def ncx(self) -> float:
+        """Number of sensor elements along a line (x direction)."""
+    @property
+    def nfx(self) -> float:
+        """Number of pixels along a line as sampled by the frame grabber."""
+    @property
+    def dx(self) -> float:
+        """Centre-to-centre distance of adjacent sensor elements along x (mm)."""
+    @property
+    def dy(self) -> float:
+        """Centre-to-centre distance of adjacent sensor elements along y (mm)."""
+    @property
+    def width(self) -> int:
+        """Image width (pixels)."""
+    @property
+    def height(self) -> int:
+        """Image height (pixels)."""
+    @property
+    def dpx(self) -> float:
+        """Effective pixel pitch along x, dx * ncx / nfx (mm)."""
+    @property
+    def dpy(self) -> float:
+        """Pixel pitch along y, dy (mm)."""
+    def nominal_centre(self) -> Tuple[float, float]:
+        """The geometric image centre ((width - 1) / 2, (height - 1) / 2) in pixels (origin at
+        the top-left pixel's centre): the default starting value of the calibrated centre.
+        """
+    def to_dict(self) -> dict[str, Any]:
+        """The sensor as a dict {ncx, nfx, dx, dy, width, height} (the `sensor` object of the
+        camera JSON).
+        """
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Sensor:
+        """The sensor from a dict as returned by `to_dict` (exactly those six keys)."""
+    def __eq__(self, other: object, /) -> bool: ...
+    def __hash__(self) -> int: ...
+    def __reduce__(self) -> Tuple[type[Sensor], Tuple[float, float, float, float, int, int]]: ...
+
+@final
+class Camera:
+    """A camera in Tsai's model (Willson's conventions).
+
+    Camera(sensor, f, kappa1, cx, cy, sx, rotation, translation)
+
+    A world point Pw (mm) maps to the camera frame by Pc = rotation @ Pw + translation (camera
+    z along the optical axis, x right, y down), to the ideal sensor point by the pinhole
+    Xu = f Xc / Zc, Yu = f Yc / Zc (mm), to the observed (distorted) sensor point through
+    first-order radial distortion defined from distorted to ideal, Xu = Xd (1 + kappa1 rd^2)
+    with rd^2 = Xd^2 + Yd^2, and to pixels by u = sx Xd / dpx + cx, v = Yd / dpy + cy
+    (pixel origin at the top-left pixel's centre, u right, v down).
+
+    - sensor: the `Sensor`.
+    - f: effective focal length (mm, > 0).
+    - kappa1: radial distortion (1/mm^2).
+    - cx, cy: image centre (pixels).
+    - sx: horizontal scale factor (> 0; 1 when the pixel clock matches).
+    - rotation: 3x3 rotation matrix, world to camera.
+    - translation: (3,) translation, world to camera (mm).
+
+    Raises ValueError if a parameter is not finite, f or sx is not positive, or rotation is
+    not a rotation matrix (R R^T = I to 1e-9, det R = +1).
+
+    Cameras are immutable. Cameras returned by `calibrate_tsai` also carry the calibration's
+    results (`rms_px`, `std`, `residuals`, `covariance`, `stats`, `variant`, `rejected`, ...);
+    for cameras constructed directly those attributes are None. Cameras compare equal when
+    their parameters and calibration results are equal, and pickle losslessly.
+    """
+
+    def __new__(
+        cls,
+        sensor: Sensor,
+        f: float,
+        kappa1: float,
+        cx: float,
+        cy: float,
+        sx: float,
+        rotation: npt.ArrayLike,
+        translation: npt.ArrayLike,
+    ) -> Camera: ...
+    @property
+    def sensor(self) -> Sensor:
+        """The sensor constants."""
+    @property
+    def f(self) -> float:
+        """Effective focal length (mm)."""
+    @property
+    def kappa1(self) -> float:
+        """First-order radial distortion, distorted to ideal (1/mm^2)."""
+    @property
+    def cx(self) -> float:
+        """Image centre, x (pixels)."""
+    @property
+    def cy(self) -> float:
+        """Image centre, y (pixels)."""
+    @property
+    def sx(self) -> float:
+        """Horizontal scale factor (dimensionless)."""
+    @property
+    def rotation(self) -> _Float64Array:
+        """Rotation world to camera, a new (3, 3) float64 array."""
+    @property
+    def translation(self) -> _Float64Array:
+        """Translation world to camera (mm), a new (3,) float64 array: Pc = R Pw + T."""
+    @property
+    def centre_in_world(self) -> _Float64Array:
+        """The optical centre in the world frame (mm), -R^T T, a new (3,) float64 array."""
+    @property
+    def is_calibrated(self) -> bool:
+        """Whether the camera carries calibration results."""
+    @property
+    def rms_px(self) -> Optional[float]:
+        """RMS reprojection distance over the points used (px), or None."""
+    @property
+    def sigma_px(self) -> Optional[float]:
+        """Estimated pixel noise per coordinate, sqrt(sse / (2 n - free)) (px), or None."""
+    @property
+    def std(self) -> Optional[dict[str, float]]:
+        """Standard deviations by parameter name, or None: f (mm), kappa1 (1/mm^2), cx, cy (px),
+        sx, tx, ty, tz (mm), rx, ry, rz (Willson's Euler angles, rad) and tz_over_f. Fixed
+        parameters have 0.
+        """
+    @property
+    def residuals(self) -> Optional[_Float64Array]:
+        """Reprojection residuals of the calibration's points, projected minus observed, a new
+        (N, 2) float64 array in pixels (every point given, rejected ones included; NaN for a
+        point that cannot be projected), or None.
+        """
+    @property
+    def covariance(self) -> Optional[_Float64Array]:
+        """Covariance of the 11 solver parameters, a new (11, 11) float64 array, or None. Order
+        (see COVARIANCE_PARAMETERS): rotation vector wx, wy, wz (rad, a small rotation applied
+        on the left of `rotation`), tx, ty, tz (mm), f (mm), kappa1 (1/mm^2), cx, cy (px), sx.
+        Scaled by the residual variance; rows and columns of fixed parameters are zero.
+        """
+    @property
+    def stats(self) -> Optional[dict[str, Any]]:
+        """Residual statistics over the points used, or None: dict with n, mean_px, std_px
+        (divisor n - 1), max_px, sse_px2 (px^2) and rms_px.
+        """
+    @property
+    def variant(self) -> Optional[str]:
+        """The calibration variant, "coplanar" or "non-coplanar", or None."""
+    @property
+    def rejected(self) -> Optional[npt.NDArray[np.int64]]:
+        """Indices of the points rejected as outliers by the robust stage, a new int64 array
+        (empty without a robust loss), or None.
+        """
+    @property
+    def free(self) -> Optional[Tuple[str, ...]]:
+        """Names of the parameters that were estimated (tuple of str), or None."""
+    @property
+    def iterations(self) -> Optional[int]:
+        """Levenberg-Marquardt iterations of the final refinement, or None."""
+    @property
+    def n_points(self) -> Optional[int]:
+        """Number of points given to the calibration, or None."""
+    @property
+    def n_rejected(self) -> Optional[int]:
+        """Number of points rejected by the robust stage, or None."""
+    @property
+    def initial_camera(self) -> Optional[Camera]:
+        """The linear stage's camera (the refinement's starting point), uncalibrated, or None."""
+    def project(self, world_points: npt.ArrayLike) -> _Float64Array:
+        """Projects world points (mm) to pixels.
+
+        world_points: (N, 3) array-like (or a single (3,) point). Returns an (N, 2) float64
+        array (or (2,)) of observed, i.e. distorted, pixel coordinates. Raises ValueError,
+        naming the index, for a point on or behind the camera or outside the distortion's
+        valid field. Releases the GIL while projecting.
+        """
+    def undistort(self, pixels: npt.ArrayLike) -> _Float64Array:
+        """Observed pixels to ideal (undistorted) sensor coordinates (mm).
+
+        pixels: (N, 2) array-like (or (2,)). Returns (N, 2) float64 (or (2,)): the distortion
+        removed, in mm on the sensor relative to the image centre, x right, y down
+        (Xu = Xd (1 + kappa1 rd^2)).
+        """
+    def back_project(self, pixels: npt.ArrayLike) -> Tuple[_Float64Array, _Float64Array]:
+        """Rays in the world frame through observed pixels.
+
+        pixels: (N, 2) array-like (or (2,)). Returns (origins, directions), each (N, 3) float64
+        (or (3,)): every ray starts at the optical centre (mm) and has a unit direction; the
+        world point imaged at the pixel is origin + t direction for some t > 0.
+        """
+    def euler_angles(self) -> Tuple[float, float, float]:
+        """Willson's Euler angles (rx, ry, rz) of `rotation` in radians, R = Rz(rz) Ry(ry) Rx(rx),
+        with ry in [-pi/2, pi/2].
+        """
+    def to_opencv(self) -> dict[str, Any]:
+        """The equivalent OpenCV pinhole camera.
+
+        Returns a dict: camera_matrix ((3, 3) [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], pixels),
+        dist_coeffs ((5,) [k1, k2, p1, p2, k3], Brown-Conrady, ideal to distorted normalised
+        coordinates), width, height (pixels) and max_error_px, the largest pixel disagreement
+        between the two models over the image. The camera matrix is exact; k1, k2, k3 are
+        fitted, since no finite polynomial inverts Tsai's distortion exactly. The pose is
+        unchanged: rotation/translation are OpenCV's rvec (as a matrix) and tvec.
+        """
+    @classmethod
+    def from_opencv(
+        cls,
+        sensor: Sensor,
+        camera_matrix: npt.ArrayLike,
+        dist_coeffs: npt.ArrayLike,
+        rotation: Optional[npt.ArrayLike] = None,
+        translation: Optional[npt.ArrayLike] = None,
+    ) -> Tuple[Camera, float]:
+        """A camera from OpenCV intrinsics and a pose.
+
+        camera_matrix: (3, 3) without skew; dist_coeffs: [k1, k2, p1, p2, k3, ...] with zero
+        tangential and higher terms (4 or more entries); rotation (3, 3) and translation (3,)
+        world to camera (mm), defaulting to the identity and zero. kappa1 is fitted to OpenCV's
+        radial model over the image. Returns (camera, max_error_px).
+        """
+    def to_camera_info(self) -> dict[str, Any]:
+        """The ROS sensor_msgs/CameraInfo intrinsics as a dict: width, height,
+        distortion_model ("plumb_bob"), d (5 floats), k (9, row-major), r (9, identity),
+        p (12, row-major) and max_error_px (the plumb_bob model's largest disagreement with
+        this camera, px; see `to_opencv`).
+        """
+    def to_dict(self) -> dict[str, Any]:
+        """The camera as a dict of built-ins (json.dumps works on it).
+
+        Keys: model ("tsai"), sensor, f_mm, kappa1_per_mm2, cx_px, cy_px, sx,
+        rotation_world_to_camera (3 rows), translation_world_to_camera_mm — the camera JSON of
+        the gyrocal command line — and, for calibrated cameras only, calibration (the results:
+        variant, free, covariance, sigma_px, stats, std, iterations, n_points, n_rejected,
+        initial_camera, rejection, residuals, rejected). Floats are exact:
+        Camera.from_dict(c.to_dict()) == c.
+        """
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Camera:
+        """The camera from a dict as returned by `to_dict` (the calibration entry is optional).
+        Raises ValueError naming the offending key for a missing, unknown or invalid entry.
+        """
+    def __eq__(self, other: object, /) -> bool: ...
+    __hash__: None  # type: ignore[assignment]
+    def __reduce__(self) -> Tuple[Any, Tuple[dict[str, Any]]]: ...
+
+def calibrate_tsai(
+    world_points: npt.ArrayLike,
+    image_points: npt.ArrayLike,
+    sensor: Sensor,
+    *,
+    coplanar: Optional[bool] = None,
+    fix: Union[str, Iterable[str], Mapping[str, Union[float, npt.ArrayLike, None]], None] = None,
+    centre: Optional[npt.ArrayLike] = None,
+    robust: Optional[Tuple[str, float]] = None,
+    reject_px: Optional[float] = None,
+    max_iterations: int = 200,
+    recentre_origin: bool = True,
+) -> Camera:
+    """Calibrates a camera from corresponding world points and observed pixels (Tsai's method).
+
+    world_points: (N, 3) array-like of target points (mm, a right-handed world frame).
+    image_points: (N, 2) array-like of the observed pixels (origin at the top-left pixel's
+    centre, u right, v down), one per world point.
+    sensor: the `Sensor`.
+
+    Keyword-only:
+    - coplanar: None chooses the variant from the points (coplanar when the target's thickness
+      is below 1e-3 of its extent); True/False forces Tsai's coplanar/non-coplanar method (the
+      coplanar method holds sx fixed, at 1 unless fix gives it).
+    - fix: None; a list of parameter names ("rotation", "tx", "ty", "tz", "f", "kappa1", "cx",
+      "cy", "sx") held at their initial values (the linear stage's estimate, kappa1 = 0, the
+      centre = `centre` or the sensor's nominal centre, sx = the linear stage's); or a dict
+      {name: value} holding those parameters at the given values (rotation: a 3x3 world-to-
+      camera matrix; tx, ty, tz, f in mm; kappa1 in 1/mm^2; cx, cy in px, also the centre the
+      linear stage assumes). A value of None in the dict holds the initial value.
+    - centre: (cx, cy) starting image centre in pixels (not fixed); default the sensor's
+      nominal centre.
+    - robust: None or ("huber" | "cauchy", scale_px): a robust loss on each point's
+      reprojection distance; afterwards points farther than reject_px (default 3 scale_px)
+      are dropped and the rest refitted by least squares.
+    - reject_px: rejection distance (px) after a robust fit; needs `robust`.
+    - max_iterations: Levenberg-Marquardt iteration limit (default 200).
+    - recentre_origin: move the linear stage's working origin when the world origin lies
+      almost in the camera's horizontal plane (default True); with False such data is an
+      error.
+
+    Returns the calibrated `Camera`, carrying rms_px, std, residuals, covariance, stats,
+    variant and rejected. Raises ValueError for invalid input (naming the argument) and for
+    every failure of the calibration (with the core's explanation). Releases the GIL while
+    calibrating.
+    """
+
+def rotation_from_euler(rx: float, ry: float, rz: float) -> _Float64Array:
+    """Willson's world-to-camera rotation R = Rz(rz) Ry(ry) Rx(rx) from his Euler angles
+    (radians), a new (3, 3) float64 array. Inverse of Camera.euler_angles().
+    """
+
+def _panic_for_test(detached: bool = False) -> None: ...

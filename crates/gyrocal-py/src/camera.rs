@@ -1,0 +1,771 @@
+//! `gyrocal.Camera`: Tsai's camera model, optionally with the results of the calibration that
+//! produced it.
+
+use crate::convert::{
+    Finite, any_vector, matrix, matrix_to_array, points, points_to_array, py_to_value, value_error,
+    value_to_py, vector, vector_to_array,
+};
+use crate::sensor::PySensor;
+use gyrocal_core::calibration::{N_PARAMS, ResidualStats};
+use gyrocal_core::{Camera, Param, ParamSet, TsaiCalibration, Variant};
+use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyTuple, PyType};
+
+/// Names of the 11 solver parameters, the order of the rows and columns of `covariance`.
+pub(crate) const COVARIANCE_PARAMETERS: [&str; N_PARAMS] = [
+    "wx", "wy", "wz", "tx", "ty", "tz", "f", "kappa1", "cx", "cy", "sx",
+];
+
+/// What a calibration found besides the camera: the core's result and the per-point
+/// quantities it defines on the calibration's own data.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct CalibrationInfo {
+    /// The core's result (its `camera` is the camera's own parameters).
+    pub(crate) result: TsaiCalibration,
+    /// Projected minus observed (px), every point given (rejected ones included).
+    pub(crate) residuals: Vec<[f64; 2]>,
+    /// Indices of the points the robust stage rejected.
+    pub(crate) rejected: Vec<usize>,
+}
+
+/// A camera in Tsai's model (Willson's conventions).
+///
+/// Camera(sensor, f, kappa1, cx, cy, sx, rotation, translation)
+///
+/// A world point Pw (mm) maps to the camera frame by Pc = rotation @ Pw + translation (camera
+/// z along the optical axis, x right, y down), to the ideal sensor point by the pinhole
+/// Xu = f Xc / Zc, Yu = f Yc / Zc (mm), to the observed (distorted) sensor point through
+/// first-order radial distortion defined from distorted to ideal, Xu = Xd (1 + kappa1 rd^2)
+/// with rd^2 = Xd^2 + Yd^2, and to pixels by u = sx Xd / dpx + cx, v = Yd / dpy + cy
+/// (pixel origin at the top-left pixel's centre, u right, v down).
+///
+/// - sensor: the `Sensor`.
+/// - f: effective focal length (mm, > 0).
+/// - kappa1: radial distortion (1/mm^2).
+/// - cx, cy: image centre (pixels).
+/// - sx: horizontal scale factor (> 0; 1 when the pixel clock matches).
+/// - rotation: 3x3 rotation matrix, world to camera.
+/// - translation: (3,) translation, world to camera (mm).
+///
+/// Raises ValueError if a parameter is not finite, f or sx is not positive, or rotation is
+/// not a rotation matrix (R R^T = I to 1e-9, det R = +1).
+///
+/// Cameras are immutable. Cameras returned by `calibrate_tsai` also carry the calibration's
+/// results (`rms_px`, `std`, `residuals`, `covariance`, `stats`, `variant`, `rejected`, ...);
+/// for cameras constructed directly those attributes are None. Cameras compare equal when
+/// their parameters and calibration results are equal, and pickle losslessly.
+#[pyclass(module = "gyrocal", name = "Camera", frozen, eq)]
+#[derive(Debug, Clone, PartialEq)]
+pub struct PyCamera {
+    pub(crate) camera: Camera,
+    pub(crate) calibration: Option<Box<CalibrationInfo>>,
+}
+
+fn rows3(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
+    core::array::from_fn(|i| core::array::from_fn(|j| m[(i, j)]))
+}
+
+fn matrix3(r: &[[f64; 3]; 3]) -> Matrix3<f64> {
+    Matrix3::from_fn(|i, j| r[i][j])
+}
+
+/// The camera JSON (docs/camera-json.md) as Python built-ins.
+pub(crate) fn camera_to_py<'py>(py: Python<'py>, c: &Camera) -> PyResult<Bound<'py, PyDict>> {
+    let v = serde_json::to_value(c).map_err(|e| value_error(e.to_string()))?;
+    Ok(value_to_py(py, &v)?.cast_into::<PyDict>()?)
+}
+
+/// A camera from the camera JSON as Python built-ins; `what` names it in errors.
+pub(crate) fn camera_from_py(d: &Bound<'_, PyAny>, what: &str) -> PyResult<Camera> {
+    let value = py_to_value(d, what)?;
+    serde_json::from_value::<Camera>(value).map_err(|e| value_error(format!("invalid {what}: {e}")))
+}
+
+fn variant_from_name(name: &str) -> PyResult<Variant> {
+    [Variant::NonCoplanar, Variant::Coplanar]
+        .into_iter()
+        .find(|v| v.name() == name)
+        .ok_or_else(|| {
+            value_error(format!(
+                "calibration variant must be \"coplanar\" or \"non-coplanar\"; got {name:?}"
+            ))
+        })
+}
+
+fn param_names(set: ParamSet) -> Vec<&'static str> {
+    Param::ALL
+        .into_iter()
+        .filter(|p| set.contains(*p))
+        .map(Param::name)
+        .collect()
+}
+
+/// `d[key]`, with an error naming the key when missing.
+fn item<'py>(d: &Bound<'py, PyDict>, key: &str, what: &str) -> PyResult<Bound<'py, PyAny>> {
+    d.get_item(key)?
+        .ok_or_else(|| value_error(format!("{what} has no key '{key}'")))
+}
+
+fn float_item(d: &Bound<'_, PyDict>, key: &str, what: &str) -> PyResult<f64> {
+    item(d, key, what)?
+        .extract::<f64>()
+        .map_err(|_| value_error(format!("{what}['{key}'] must be a number")))
+}
+
+fn count_item<'py, T: FromPyObjectOwned<'py>>(
+    d: &Bound<'py, PyDict>,
+    key: &str,
+    what: &str,
+) -> PyResult<T> {
+    item(d, key, what)?
+        .extract::<T>()
+        .map_err(|_| value_error(format!("{what}['{key}'] must be a non-negative integer")))
+}
+
+fn stats_to_py<'py>(py: Python<'py>, s: &ResidualStats) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("n", s.n)?;
+    d.set_item("mean_px", s.mean_px)?;
+    d.set_item("std_px", s.std_px)?;
+    d.set_item("max_px", s.max_px)?;
+    d.set_item("sse_px2", s.sse_px2)?;
+    d.set_item("rms_px", s.rms_px)?;
+    Ok(d)
+}
+
+fn std_to_py<'py>(py: Python<'py>, r: &TsaiCalibration) -> PyResult<Bound<'py, PyDict>> {
+    let s = r.std();
+    let d = PyDict::new(py);
+    for (k, v) in [
+        ("f", s.f),
+        ("kappa1", s.kappa1),
+        ("cx", s.cx),
+        ("cy", s.cy),
+        ("sx", s.sx),
+        ("tx", s.tx),
+        ("ty", s.ty),
+        ("tz", s.tz),
+        ("rx", s.rx),
+        ("ry", s.ry),
+        ("rz", s.rz),
+        ("tz_over_f", s.tz_over_f),
+    ] {
+        d.set_item(k, v)?;
+    }
+    Ok(d)
+}
+
+fn covariance_rows(c: &SMatrix<f64, N_PARAMS, N_PARAMS>) -> [[f64; N_PARAMS]; N_PARAMS] {
+    core::array::from_fn(|i| core::array::from_fn(|j| c[(i, j)]))
+}
+
+impl CalibrationInfo {
+    /// The `calibration` entry of `Camera.to_dict()`: only built-ins (lists, floats, ints,
+    /// strings), so that `json.dumps` works on it.
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let r = &self.result;
+        let d = PyDict::new(py);
+        d.set_item("variant", r.variant.name())?;
+        d.set_item("free", PyList::new(py, param_names(r.free))?)?;
+        d.set_item(
+            "covariance",
+            PyList::new(py, covariance_rows(&r.covariance))?,
+        )?;
+        d.set_item(
+            "covariance_parameters",
+            PyList::new(py, COVARIANCE_PARAMETERS)?,
+        )?;
+        d.set_item("sigma_px", r.sigma_px)?;
+        d.set_item("stats", stats_to_py(py, &r.stats)?)?;
+        d.set_item("std", std_to_py(py, r)?)?;
+        d.set_item("iterations", r.iterations)?;
+        d.set_item("n_points", r.n_points)?;
+        d.set_item("n_rejected", r.n_rejected)?;
+        d.set_item("initial_camera", camera_to_py(py, &r.initial_camera)?)?;
+        match &r.rejection {
+            None => d.set_item("rejection", py.None())?,
+            Some((cam, limit)) => {
+                let rej = PyDict::new(py);
+                rej.set_item("camera", camera_to_py(py, cam)?)?;
+                rej.set_item("limit_px", *limit)?;
+                d.set_item("rejection", rej)?;
+            }
+        }
+        d.set_item(
+            "residuals",
+            PyList::new(py, self.residuals.iter().map(|r| r.to_vec()))?,
+        )?;
+        d.set_item("rejected", PyList::new(py, &self.rejected)?)?;
+        Ok(d)
+    }
+
+    /// Inverse of `to_py`. `std` and `covariance_parameters` are derived and ignored.
+    fn from_py(obj: &Bound<'_, PyAny>, camera: Camera) -> PyResult<Self> {
+        let what = "camera dict['calibration']";
+        let d = obj
+            .cast::<PyDict>()
+            .map_err(|_| value_error(format!("{what} must be a dict or None")))?;
+        let known = [
+            "variant",
+            "free",
+            "covariance",
+            "covariance_parameters",
+            "sigma_px",
+            "stats",
+            "std",
+            "iterations",
+            "n_points",
+            "n_rejected",
+            "initial_camera",
+            "rejection",
+            "residuals",
+            "rejected",
+        ];
+        for (k, _) in d.iter() {
+            let k: String = k.extract()?;
+            if !known.contains(&k.as_str()) {
+                return Err(value_error(format!("{what} has an unknown key '{k}'")));
+            }
+        }
+        let variant_name: String = item(d, "variant", what)?
+            .extract()
+            .map_err(|_| value_error(format!("{what}['variant'] must be a string")))?;
+        let variant = variant_from_name(&variant_name)?;
+        let mut free = ParamSet::EMPTY;
+        for name in item(d, "free", what)?.try_iter()? {
+            let name: String = name?
+                .extract()
+                .map_err(|_| value_error(format!("{what}['free'] must be a list of names")))?;
+            let p = Param::from_name(&name).ok_or_else(|| {
+                value_error(format!("{what}['free']: unknown parameter '{name}'"))
+            })?;
+            free = free.with(p);
+        }
+        let cov: [[f64; N_PARAMS]; N_PARAMS] = matrix(
+            &item(d, "covariance", what)?,
+            "camera dict['calibration']['covariance']",
+            Finite::Optional,
+        )?;
+        let stats_obj = item(d, "stats", what)?;
+        let stats_what = "camera dict['calibration']['stats']";
+        let sd = stats_obj
+            .cast::<PyDict>()
+            .map_err(|_| value_error(format!("{stats_what} must be a dict")))?;
+        let stats = ResidualStats {
+            n: count_item(sd, "n", stats_what)?,
+            mean_px: float_item(sd, "mean_px", stats_what)?,
+            std_px: float_item(sd, "std_px", stats_what)?,
+            max_px: float_item(sd, "max_px", stats_what)?,
+            sse_px2: float_item(sd, "sse_px2", stats_what)?,
+            rms_px: float_item(sd, "rms_px", stats_what)?,
+        };
+        let initial_camera = camera_from_py(
+            &item(d, "initial_camera", what)?,
+            "camera dict['calibration']['initial_camera']",
+        )?;
+        let rej_obj = item(d, "rejection", what)?;
+        let rejection = if rej_obj.is_none() {
+            None
+        } else {
+            let rw = "camera dict['calibration']['rejection']";
+            let rd = rej_obj
+                .cast::<PyDict>()
+                .map_err(|_| value_error(format!("{rw} must be a dict or None")))?;
+            let cam = camera_from_py(
+                &item(rd, "camera", rw)?,
+                "camera dict['calibration']['rejection']['camera']",
+            )?;
+            Some((cam, float_item(rd, "limit_px", rw)?))
+        };
+        let (residuals, _) = points::<2>(
+            &item(d, "residuals", what)?,
+            "camera dict['calibration']['residuals']",
+            false,
+            Finite::Optional,
+        )
+        .or_else(|e| {
+            // An empty list reads as shape (0,).
+            if item(d, "residuals", what)?.len()? == 0 {
+                Ok((Vec::new(), false))
+            } else {
+                Err(e)
+            }
+        })?;
+        let mut rejected = Vec::new();
+        for i in item(d, "rejected", what)?.try_iter()? {
+            rejected.push(i?.extract::<usize>().map_err(|_| {
+                value_error(format!(
+                    "{what}['rejected'] must be a list of point indices"
+                ))
+            })?);
+        }
+        let result = TsaiCalibration {
+            camera,
+            initial_camera,
+            variant,
+            free,
+            covariance: SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| cov[i][j]),
+            sigma_px: float_item(d, "sigma_px", what)?,
+            stats,
+            iterations: count_item(d, "iterations", what)?,
+            n_points: count_item(d, "n_points", what)?,
+            n_rejected: count_item(d, "n_rejected", what)?,
+            rejection,
+        };
+        Ok(CalibrationInfo {
+            result,
+            residuals,
+            rejected,
+        })
+    }
+}
+
+impl PyCamera {
+    fn calib(&self) -> Option<&CalibrationInfo> {
+        self.calibration.as_deref()
+    }
+}
+
+#[pymethods]
+impl PyCamera {
+    // Creates an uncalibrated camera (documented on the class).
+    #[new]
+    #[pyo3(signature = (sensor, f, kappa1, cx, cy, sx, rotation, translation))]
+    fn new(
+        sensor: PyRef<'_, PySensor>,
+        f: f64,
+        kappa1: f64,
+        cx: f64,
+        cy: f64,
+        sx: f64,
+        rotation: &Bound<'_, PyAny>,
+        translation: &Bound<'_, PyAny>,
+    ) -> PyResult<Self> {
+        let r: [[f64; 3]; 3] = matrix(rotation, "rotation", Finite::Required)?;
+        let t: [f64; 3] = vector(translation, "translation", Finite::Required)?;
+        let camera = Camera {
+            sensor: sensor.inner,
+            f,
+            kappa1,
+            cx,
+            cy,
+            sx,
+            rotation: matrix3(&r),
+            translation: Vector3::from(t),
+        };
+        camera.validate().map_err(|e| value_error(e.to_string()))?;
+        Ok(PyCamera {
+            camera,
+            calibration: None,
+        })
+    }
+
+    /// The sensor constants.
+    #[getter]
+    fn sensor(&self) -> PySensor {
+        PySensor::from_core(self.camera.sensor)
+    }
+
+    /// Effective focal length (mm).
+    #[getter]
+    fn f(&self) -> f64 {
+        self.camera.f
+    }
+
+    /// First-order radial distortion, distorted to ideal (1/mm^2).
+    #[getter]
+    fn kappa1(&self) -> f64 {
+        self.camera.kappa1
+    }
+
+    /// Image centre, x (pixels).
+    #[getter]
+    fn cx(&self) -> f64 {
+        self.camera.cx
+    }
+
+    /// Image centre, y (pixels).
+    #[getter]
+    fn cy(&self) -> f64 {
+        self.camera.cy
+    }
+
+    /// Horizontal scale factor (dimensionless).
+    #[getter]
+    fn sx(&self) -> f64 {
+        self.camera.sx
+    }
+
+    /// Rotation world to camera, a new (3, 3) float64 array.
+    #[getter]
+    fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        matrix_to_array(py, &rows3(&self.camera.rotation))
+    }
+
+    /// Translation world to camera (mm), a new (3,) float64 array: Pc = R Pw + T.
+    #[getter]
+    fn translation<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_to_array(py, self.camera.translation.as_slice())
+    }
+
+    /// The optical centre in the world frame (mm), -R^T T, a new (3,) float64 array.
+    #[getter]
+    fn centre_in_world<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_to_array(py, self.camera.centre_in_world().as_slice())
+    }
+
+    /// Whether the camera carries calibration results.
+    #[getter]
+    fn is_calibrated(&self) -> bool {
+        self.calibration.is_some()
+    }
+
+    /// RMS reprojection distance over the points used (px), or None.
+    #[getter]
+    fn rms_px(&self) -> Option<f64> {
+        self.calib().map(|c| c.result.stats.rms_px)
+    }
+
+    /// Estimated pixel noise per coordinate, sqrt(sse / (2 n - free)) (px), or None.
+    #[getter]
+    fn sigma_px(&self) -> Option<f64> {
+        self.calib().map(|c| c.result.sigma_px)
+    }
+
+    /// Standard deviations by parameter name, or None: f (mm), kappa1 (1/mm^2), cx, cy (px),
+    /// sx, tx, ty, tz (mm), rx, ry, rz (Willson's Euler angles, rad) and tz_over_f. Fixed
+    /// parameters have 0.
+    #[getter]
+    fn std<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.calib().map(|c| std_to_py(py, &c.result)).transpose()
+    }
+
+    /// Reprojection residuals of the calibration's points, projected minus observed, a new
+    /// (N, 2) float64 array in pixels (every point given, rejected ones included; NaN for a
+    /// point that cannot be projected), or None.
+    #[getter]
+    fn residuals<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        self.calib()
+            .map(|c| points_to_array(py, &c.residuals, false))
+            .transpose()
+    }
+
+    /// Covariance of the 11 solver parameters, a new (11, 11) float64 array, or None. Order
+    /// (see COVARIANCE_PARAMETERS): rotation vector wx, wy, wz (rad, a small rotation applied
+    /// on the left of `rotation`), tx, ty, tz (mm), f (mm), kappa1 (1/mm^2), cx, cy (px), sx.
+    /// Scaled by the residual variance; rows and columns of fixed parameters are zero.
+    #[getter]
+    fn covariance<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyAny>> {
+        self.calib()
+            .map(|c| matrix_to_array(py, &covariance_rows(&c.result.covariance)))
+    }
+
+    /// Residual statistics over the points used, or None: dict with n, mean_px, std_px
+    /// (divisor n - 1), max_px, sse_px2 (px^2) and rms_px.
+    #[getter]
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.calib()
+            .map(|c| stats_to_py(py, &c.result.stats))
+            .transpose()
+    }
+
+    /// The calibration variant, "coplanar" or "non-coplanar", or None.
+    #[getter]
+    fn variant(&self) -> Option<&'static str> {
+        self.calib().map(|c| c.result.variant.name())
+    }
+
+    /// Indices of the points rejected as outliers by the robust stage, a new int64 array
+    /// (empty without a robust loss), or None.
+    #[getter]
+    fn rejected<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyAny>> {
+        self.calib().map(|c| {
+            let v: Vec<i64> = c.rejected.iter().map(|&i| i as i64).collect();
+            numpy::PyArray1::from_vec(py, v).into_any()
+        })
+    }
+
+    /// Names of the parameters that were estimated (tuple of str), or None.
+    #[getter]
+    fn free<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyTuple>>> {
+        self.calib()
+            .map(|c| PyTuple::new(py, param_names(c.result.free)))
+            .transpose()
+    }
+
+    /// Levenberg-Marquardt iterations of the final refinement, or None.
+    #[getter]
+    fn iterations(&self) -> Option<u32> {
+        self.calib().map(|c| c.result.iterations)
+    }
+
+    /// Number of points given to the calibration, or None.
+    #[getter]
+    fn n_points(&self) -> Option<usize> {
+        self.calib().map(|c| c.result.n_points)
+    }
+
+    /// Number of points rejected by the robust stage, or None.
+    #[getter]
+    fn n_rejected(&self) -> Option<usize> {
+        self.calib().map(|c| c.result.n_rejected)
+    }
+
+    /// The linear stage's camera (the refinement's starting point), uncalibrated, or None.
+    #[getter]
+    fn initial_camera(&self) -> Option<PyCamera> {
+        self.calib().map(|c| PyCamera {
+            camera: c.result.initial_camera,
+            calibration: None,
+        })
+    }
+
+    /// Projects world points (mm) to pixels.
+    ///
+    /// world_points: (N, 3) array-like (or a single (3,) point). Returns an (N, 2) float64
+    /// array (or (2,)) of observed, i.e. distorted, pixel coordinates. Raises ValueError,
+    /// naming the index, for a point on or behind the camera or outside the distortion's
+    /// valid field. Releases the GIL while projecting.
+    fn project<'py>(
+        &self,
+        py: Python<'py>,
+        world_points: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (world, single) = points::<3>(world_points, "world_points", true, Finite::Required)?;
+        let cam = self.camera;
+        let out = py.detach(move || {
+            world
+                .iter()
+                .enumerate()
+                .map(|(i, w)| {
+                    cam.project(&Vector3::from(*w))
+                        .map(|p| [p.x, p.y])
+                        .map_err(|e| (i, e))
+                })
+                .collect::<Result<Vec<[f64; 2]>, _>>()
+        });
+        match out {
+            Ok(px) => points_to_array(py, &px, single),
+            Err((i, e)) => {
+                let at = if single {
+                    String::new()
+                } else {
+                    format!("[{i}]")
+                };
+                Err(value_error(format!(
+                    "world_points{at} cannot be projected: {e}"
+                )))
+            }
+        }
+    }
+
+    /// Observed pixels to ideal (undistorted) sensor coordinates (mm).
+    ///
+    /// pixels: (N, 2) array-like (or (2,)). Returns (N, 2) float64 (or (2,)): the distortion
+    /// removed, in mm on the sensor relative to the image centre, x right, y down
+    /// (Xu = Xd (1 + kappa1 rd^2)).
+    fn undistort<'py>(
+        &self,
+        py: Python<'py>,
+        pixels: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (px, single) = points::<2>(pixels, "pixels", true, Finite::Required)?;
+        let cam = self.camera;
+        let out: Vec<[f64; 2]> = py.detach(move || {
+            px.iter()
+                .map(|p| {
+                    let u = cam.undistort_pixel(&Vector2::from(*p));
+                    [u.x, u.y]
+                })
+                .collect()
+        });
+        points_to_array(py, &out, single)
+    }
+
+    /// Rays in the world frame through observed pixels.
+    ///
+    /// pixels: (N, 2) array-like (or (2,)). Returns (origins, directions), each (N, 3) float64
+    /// (or (3,)): every ray starts at the optical centre (mm) and has a unit direction; the
+    /// world point imaged at the pixel is origin + t direction for some t > 0.
+    fn back_project<'py>(
+        &self,
+        py: Python<'py>,
+        pixels: &Bound<'py, PyAny>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let (px, single) = points::<2>(pixels, "pixels", true, Finite::Required)?;
+        let cam = self.camera;
+        let (origins, dirs): (Vec<[f64; 3]>, Vec<[f64; 3]>) = py.detach(move || {
+            px.iter()
+                .map(|p| {
+                    let ray = cam.back_project(&Vector2::from(*p));
+                    let (o, d) = (ray.origin, ray.direction);
+                    ([o.x, o.y, o.z], [d.x, d.y, d.z])
+                })
+                .unzip()
+        });
+        Ok((
+            points_to_array(py, &origins, single)?,
+            points_to_array(py, &dirs, single)?,
+        ))
+    }
+
+    /// Willson's Euler angles (rx, ry, rz) of `rotation` in radians, R = Rz(rz) Ry(ry) Rx(rx),
+    /// with ry in [-pi/2, pi/2].
+    fn euler_angles(&self) -> (f64, f64, f64) {
+        self.camera.euler_angles()
+    }
+
+    /// The equivalent OpenCV pinhole camera.
+    ///
+    /// Returns a dict: camera_matrix ((3, 3) [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], pixels),
+    /// dist_coeffs ((5,) [k1, k2, p1, p2, k3], Brown-Conrady, ideal to distorted normalised
+    /// coordinates), width, height (pixels) and max_error_px, the largest pixel disagreement
+    /// between the two models over the image. The camera matrix is exact; k1, k2, k3 are
+    /// fitted, since no finite polynomial inverts Tsai's distortion exactly. The pose is
+    /// unchanged: rotation/translation are OpenCV's rvec (as a matrix) and tvec.
+    fn to_opencv<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let cv = self.camera.to_opencv();
+        let d = PyDict::new(py);
+        d.set_item("camera_matrix", matrix_to_array(py, &cv.camera_matrix))?;
+        d.set_item("dist_coeffs", vector_to_array(py, &cv.dist_coeffs))?;
+        d.set_item("width", cv.width)?;
+        d.set_item("height", cv.height)?;
+        d.set_item("max_error_px", cv.max_error_px)?;
+        Ok(d)
+    }
+
+    /// A camera from OpenCV intrinsics and a pose.
+    ///
+    /// camera_matrix: (3, 3) without skew; dist_coeffs: [k1, k2, p1, p2, k3, ...] with zero
+    /// tangential and higher terms (4 or more entries); rotation (3, 3) and translation (3,)
+    /// world to camera (mm), defaulting to the identity and zero. kappa1 is fitted to OpenCV's
+    /// radial model over the image. Returns (camera, max_error_px).
+    #[classmethod]
+    #[pyo3(signature = (sensor, camera_matrix, dist_coeffs, rotation=None, translation=None))]
+    fn from_opencv(
+        _cls: &Bound<'_, PyType>,
+        sensor: PyRef<'_, PySensor>,
+        camera_matrix: &Bound<'_, PyAny>,
+        dist_coeffs: &Bound<'_, PyAny>,
+        rotation: Option<&Bound<'_, PyAny>>,
+        translation: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<(PyCamera, f64)> {
+        let k: [[f64; 3]; 3] = matrix(camera_matrix, "camera_matrix", Finite::Required)?;
+        let dist = any_vector(dist_coeffs, "dist_coeffs")?;
+        let r = match rotation {
+            Some(r) => matrix3(&matrix::<3, 3>(r, "rotation", Finite::Required)?),
+            None => Matrix3::identity(),
+        };
+        let t = match translation {
+            Some(t) => Vector3::from(vector::<3>(t, "translation", Finite::Required)?),
+            None => Vector3::zeros(),
+        };
+        let (camera, err) = Camera::from_opencv(sensor.inner, &k, &dist, r, t)
+            .map_err(|e| value_error(e.to_string()))?;
+        Ok((
+            PyCamera {
+                camera,
+                calibration: None,
+            },
+            err,
+        ))
+    }
+
+    /// The ROS sensor_msgs/CameraInfo intrinsics as a dict: width, height,
+    /// distortion_model ("plumb_bob"), d (5 floats), k (9, row-major), r (9, identity),
+    /// p (12, row-major) and max_error_px (the plumb_bob model's largest disagreement with
+    /// this camera, px; see `to_opencv`).
+    fn to_camera_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let v = serde_json::to_value(self.camera.to_camera_info())
+            .map_err(|e| value_error(e.to_string()))?;
+        value_to_py(py, &v)
+    }
+
+    /// The camera as a dict of built-ins (json.dumps works on it).
+    ///
+    /// Keys: model ("tsai"), sensor, f_mm, kappa1_per_mm2, cx_px, cy_px, sx,
+    /// rotation_world_to_camera (3 rows), translation_world_to_camera_mm — the camera JSON of
+    /// the gyrocal command line — and, for calibrated cameras only, calibration (the results:
+    /// variant, free, covariance, sigma_px, stats, std, iterations, n_points, n_rejected,
+    /// initial_camera, rejection, residuals, rejected). Floats are exact:
+    /// Camera.from_dict(c.to_dict()) == c.
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = camera_to_py(py, &self.camera)?;
+        if let Some(c) = self.calib() {
+            d.set_item("calibration", c.to_py(py)?)?;
+        }
+        Ok(d)
+    }
+
+    /// The camera from a dict as returned by `to_dict` (the calibration entry is optional).
+    /// Raises ValueError naming the offending key for a missing, unknown or invalid entry.
+    #[classmethod]
+    fn from_dict(_cls: &Bound<'_, PyType>, d: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let d = d
+            .cast::<PyDict>()
+            .map_err(|_| value_error("Camera.from_dict needs a dict"))?;
+        let rest = d.copy()?;
+        let calib = rest.get_item("calibration")?;
+        if calib.is_some() {
+            rest.del_item("calibration")?;
+        }
+        let camera = camera_from_py(rest.as_any(), "camera dict")?;
+        let calibration = match calib {
+            Some(c) if !c.is_none() => Some(Box::new(CalibrationInfo::from_py(&c, camera)?)),
+            _ => None,
+        };
+        Ok(PyCamera {
+            camera,
+            calibration,
+        })
+    }
+
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let from_dict = slf.get_type().getattr("from_dict")?;
+        Ok((from_dict, (slf.get().to_dict(slf.py())?,)))
+    }
+
+    fn __repr__(&self) -> String {
+        let c = &self.camera;
+        let s = &c.sensor;
+        let (rx, ry, rz) = c.euler_angles();
+        let deg = 180.0 / core::f64::consts::PI;
+        let mut out = format!(
+            "Camera(f={:?}, kappa1={:?}, cx={:?}, cy={:?}, sx={:?}, translation=[{:?}, {:?}, {:?}], \
+             euler_deg=[{:.6}, {:.6}, {:.6}], sensor=Sensor(ncx={:?}, nfx={:?}, dx={:?}, dy={:?}, \
+             width={}, height={})",
+            c.f,
+            c.kappa1,
+            c.cx,
+            c.cy,
+            c.sx,
+            c.translation.x,
+            c.translation.y,
+            c.translation.z,
+            rx * deg,
+            ry * deg,
+            rz * deg,
+            s.ncx,
+            s.nfx,
+            s.dx,
+            s.dy,
+            s.width,
+            s.height
+        );
+        if let Some(k) = self.calib() {
+            let r = &k.result;
+            out.push_str(&format!(
+                ", calibrated: {} on {} points ({} rejected), rms_px={:.6}",
+                r.variant.name(),
+                r.n_points,
+                r.n_rejected,
+                r.stats.rms_px
+            ));
+        }
+        out.push(')');
+        out
+    }
+}

@@ -1,0 +1,291 @@
+//! Conversions between Python objects and the plain Rust values the core works on: numeric
+//! array-likes to fixed-width point lists (with errors naming the argument), point lists to
+//! NumPy arrays, and `serde_json::Value` to and from Python's built-in containers.
+
+use numpy::ndarray::{Array1, Array2};
+use numpy::prelude::*;
+use numpy::{PyArray, PyArrayDyn, PyUntypedArray};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use serde_json::{Map, Number, Value};
+
+/// A `ValueError` with the given message.
+pub(crate) fn value_error(msg: impl Into<String>) -> PyErr {
+    PyValueError::new_err(msg.into())
+}
+
+/// Whether non-finite values (NaN, infinity) are accepted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Finite {
+    /// Refuse NaN and infinities, naming the first offending row.
+    Required,
+    /// Accept them (stored results such as residuals of unprojectable points).
+    Optional,
+}
+
+/// `obj` as a C-ordered array of `float64` of any shape, with errors naming `name`.
+///
+/// Accepts anything `numpy.asarray` accepts whose dtype is a real number (float, signed or
+/// unsigned integer); booleans, complex numbers, strings and objects are refused.
+fn as_float_array<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<(Vec<usize>, Vec<f64>)> {
+    let py = obj.py();
+    let np = py.import("numpy")?;
+    let arr = np
+        .call_method1("asarray", (obj,))
+        .map_err(|e| value_error(format!("{name} cannot be read as an array of numbers: {e}")))?;
+    let arr = arr
+        .cast_into::<PyUntypedArray>()
+        .map_err(|_| value_error(format!("{name} cannot be read as an array of numbers")))?;
+    let dtype = arr.dtype();
+    if !matches!(dtype.kind(), b'f' | b'i' | b'u') {
+        return Err(value_error(format!(
+            "{name} must hold real numbers (float64); got an array of dtype {}",
+            dtype.str()?
+        )));
+    }
+    let arr = np
+        .call_method1("asarray", (arr, np.getattr("float64")?))?
+        .cast_into::<PyArrayDyn<f64>>()
+        .map_err(|_| value_error(format!("{name} could not be converted to float64")))?;
+    let ro = arr
+        .try_readonly()
+        .map_err(|e| value_error(format!("{name}: {e}")))?;
+    let view = ro.as_array();
+    let shape = view.shape().to_vec();
+    // `iter` walks the logical (C) order whatever the strides.
+    let data: Vec<f64> = view.iter().copied().collect();
+    Ok((shape, data))
+}
+
+fn shape_text(shape: &[usize]) -> String {
+    match shape {
+        [n] => format!("({n},)"),
+        _ => {
+            let parts: Vec<String> = shape.iter().map(ToString::to_string).collect();
+            format!("({})", parts.join(", "))
+        }
+    }
+}
+
+/// Points of `K` coordinates from an `(N, K)` array-like, or from a single `(K,)` point when
+/// `allow_single` (the returned flag says which was given).
+pub(crate) fn points<const K: usize>(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    allow_single: bool,
+    finite: Finite,
+) -> PyResult<(Vec<[f64; K]>, bool)> {
+    let (shape, data) = as_float_array(obj, name)?;
+    let single = match shape.as_slice() {
+        [_, k] if *k == K => false,
+        [k] if allow_single && *k == K => true,
+        _ => {
+            let want = if allow_single {
+                format!("(N, {K}) or ({K},)")
+            } else {
+                format!("(N, {K})")
+            };
+            return Err(value_error(format!(
+                "{name} must have shape {want}; got shape {}",
+                shape_text(&shape)
+            )));
+        }
+    };
+    let pts: Vec<[f64; K]> = data
+        .chunks_exact(K)
+        .map(|c| core::array::from_fn(|j| c[j]))
+        .collect();
+    if finite == Finite::Required {
+        if let Some(i) = pts.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+            let at = if single {
+                String::new()
+            } else {
+                format!("[{i}]")
+            };
+            return Err(value_error(format!(
+                "{name}{at} has a non-finite coordinate (NaN or infinity); remove or fix it"
+            )));
+        }
+    }
+    Ok((pts, single))
+}
+
+/// A fixed-shape `R x C` matrix (row-major) from an array-like.
+pub(crate) fn matrix<const R: usize, const C: usize>(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    finite: Finite,
+) -> PyResult<[[f64; C]; R]> {
+    let (shape, data) = as_float_array(obj, name)?;
+    if shape.as_slice() != [R, C] {
+        return Err(value_error(format!(
+            "{name} must have shape ({R}, {C}); got shape {}",
+            shape_text(&shape)
+        )));
+    }
+    if finite == Finite::Required && !data.iter().all(|v| v.is_finite()) {
+        return Err(value_error(format!(
+            "{name} has a non-finite entry (NaN or infinity)"
+        )));
+    }
+    Ok(core::array::from_fn(|i| {
+        core::array::from_fn(|j| data[i * C + j])
+    }))
+}
+
+/// A fixed-length vector from an array-like.
+pub(crate) fn vector<const N: usize>(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    finite: Finite,
+) -> PyResult<[f64; N]> {
+    let (shape, data) = as_float_array(obj, name)?;
+    if shape.as_slice() != [N] {
+        return Err(value_error(format!(
+            "{name} must have shape ({N},); got shape {}",
+            shape_text(&shape)
+        )));
+    }
+    if finite == Finite::Required && !data.iter().all(|v| v.is_finite()) {
+        return Err(value_error(format!(
+            "{name} has a non-finite entry (NaN or infinity)"
+        )));
+    }
+    Ok(core::array::from_fn(|i| data[i]))
+}
+
+/// A vector of any length (for `dist_coeffs`).
+pub(crate) fn any_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    let (shape, data) = as_float_array(obj, name)?;
+    if shape.len() != 1 {
+        return Err(value_error(format!(
+            "{name} must be one-dimensional; got shape {}",
+            shape_text(&shape)
+        )));
+    }
+    if !data.iter().all(|v| v.is_finite()) {
+        return Err(value_error(format!(
+            "{name} has a non-finite entry (NaN or infinity)"
+        )));
+    }
+    Ok(data)
+}
+
+/// `(N, K)` float64 array from points, or `(K,)` when `single`.
+pub(crate) fn points_to_array<'py, const K: usize>(
+    py: Python<'py>,
+    pts: &[[f64; K]],
+    single: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    let flat: Vec<f64> = pts.iter().flatten().copied().collect();
+    if single && pts.len() == 1 {
+        return Ok(PyArray::from_owned_array(py, Array1::from(flat)).into_any());
+    }
+    let arr = Array2::from_shape_vec((pts.len(), K), flat)
+        .map_err(|e| value_error(format!("internal shape error: {e}")))?;
+    Ok(PyArray::from_owned_array(py, arr).into_any())
+}
+
+/// `R x C` float64 array from a row-major matrix.
+pub(crate) fn matrix_to_array<'py, const R: usize, const C: usize>(
+    py: Python<'py>,
+    m: &[[f64; C]; R],
+) -> Bound<'py, PyAny> {
+    let arr = Array2::from_shape_fn((R, C), |(i, j)| m[i][j]);
+    PyArray::from_owned_array(py, arr).into_any()
+}
+
+/// 1-D float64 array.
+pub(crate) fn vector_to_array<'py>(py: Python<'py>, v: &[f64]) -> Bound<'py, PyAny> {
+    PyArray::from_owned_array(py, Array1::from(v.to_vec())).into_any()
+}
+
+/// Python object (dict, list, str, int, float, bool, None; NumPy arrays and scalars via
+/// `tolist()`) to a JSON value. `path` names the position for error messages.
+pub(crate) fn py_to_value(obj: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
+    if obj.is_none() {
+        return Ok(Value::Null);
+    }
+    if let Ok(b) = obj.cast::<PyBool>() {
+        return Ok(Value::Bool(b.is_true()));
+    }
+    if obj.cast::<PyInt>().is_ok() {
+        if let Ok(u) = obj.extract::<u64>() {
+            return Ok(Value::Number(u.into()));
+        }
+        if let Ok(i) = obj.extract::<i64>() {
+            return Ok(Value::Number(i.into()));
+        }
+        return Err(value_error(format!(
+            "{path}: integer {obj} is out of range"
+        )));
+    }
+    if let Ok(f) = obj.cast::<PyFloat>() {
+        let v = f.value();
+        return Number::from_f64(v)
+            .map(Value::Number)
+            .ok_or_else(|| value_error(format!("{path} is {v}; it must be finite")));
+    }
+    if let Ok(s) = obj.cast::<PyString>() {
+        return Ok(Value::String(s.to_cow()?.into_owned()));
+    }
+    if let Ok(d) = obj.cast::<PyDict>() {
+        let mut map = Map::new();
+        for (k, v) in d.iter() {
+            let key: String = k
+                .extract()
+                .map_err(|_| value_error(format!("{path}: dictionary keys must be strings")))?;
+            let value = py_to_value(&v, &format!("{path}['{key}']"))?;
+            map.insert(key, value);
+        }
+        return Ok(Value::Object(map));
+    }
+    if obj.cast::<PyList>().is_ok() || obj.cast::<PyTuple>().is_ok() {
+        let mut items = Vec::new();
+        for (i, item) in obj.try_iter()?.enumerate() {
+            items.push(py_to_value(&item?, &format!("{path}[{i}]"))?);
+        }
+        return Ok(Value::Array(items));
+    }
+    let np = obj.py().import("numpy")?;
+    if obj.is_instance(&np.getattr("ndarray")?)? || obj.is_instance(&np.getattr("generic")?)? {
+        return py_to_value(&obj.call_method0("tolist")?, path);
+    }
+    Err(value_error(format!(
+        "{path}: cannot read a value of type {}",
+        obj.get_type().name()?
+    )))
+}
+
+/// JSON value to Python built-ins (integers stay `int`, other numbers become `float`).
+pub(crate) fn value_to_py<'py>(py: Python<'py>, v: &Value) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match v {
+        Value::Null => py.None().into_bound(py),
+        Value::Bool(b) => PyBool::new(py, *b).to_owned().into_any(),
+        Value::Number(n) => {
+            if let Some(u) = n.as_u64() {
+                u.into_pyobject(py)?.into_any()
+            } else if let Some(i) = n.as_i64() {
+                i.into_pyobject(py)?.into_any()
+            } else {
+                PyFloat::new(py, n.as_f64().unwrap_or(f64::NAN)).into_any()
+            }
+        }
+        Value::String(s) => PyString::new(py, s).into_any(),
+        Value::Array(items) => {
+            let list = PyList::empty(py);
+            for item in items {
+                list.append(value_to_py(py, item)?)?;
+            }
+            list.into_any()
+        }
+        Value::Object(map) => {
+            let d = PyDict::new(py);
+            for (k, item) in map {
+                d.set_item(k, value_to_py(py, item)?)?;
+            }
+            d.into_any()
+        }
+    })
+}
