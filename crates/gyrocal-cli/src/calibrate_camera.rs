@@ -1,8 +1,10 @@
 //! `gyrocal calibrate-camera`.
 
 use anyhow::{Context, Result, bail};
-use gyrocal_core::calibration::{CalibrationOptions, InitialValues, Param, ParamSet, RobustLoss, Variant, calibrate_tsai};
 use gyrocal_core::Sensor;
+use gyrocal_core::calibration::{
+    CalibrationOptions, InitialValues, Param, ParamSet, RobustLoss, Variant, calibrate_tsai,
+};
 use gyrocal_io::{CameraFile, read_point_file, read_sensor_file, write_atomic};
 use std::path::PathBuf;
 
@@ -102,7 +104,9 @@ pub fn run(args: &Args) -> Result<()> {
             s.validate()?;
             (s, (None, None))
         }
-        (None, None) => bail!("give the sensor constants: --sensor FILE, or --ncx --nfx --dx --dy --width --height"),
+        (None, None) => bail!(
+            "give the sensor constants: --sensor FILE, or --ncx --nfx --dx --dy --width --height"
+        ),
     };
     let mut fixed = ParamSet::EMPTY;
     for name in &args.fix {
@@ -119,7 +123,11 @@ pub fn run(args: &Args) -> Result<()> {
             VariantArg::Coplanar => Some(Variant::Coplanar),
         },
         fixed,
-        initial: InitialValues { cx: args.cx.or(file_centre.0), cy: args.cy.or(file_centre.1), ..Default::default() },
+        initial: InitialValues {
+            cx: args.cx.or(file_centre.0),
+            cy: args.cy.or(file_centre.1),
+            ..Default::default()
+        },
         robust,
         reject_px: args.reject_px,
         max_iterations: args.max_iterations,
@@ -135,8 +143,18 @@ pub fn run(args: &Args) -> Result<()> {
         println!("{}", file.to_json());
     } else {
         print!("{}", crate::report::calibration_table(&file, None));
-        for &i in file.calibration.as_ref().map(|c| c.rejected.as_slice()).unwrap_or(&[]) {
-            println!("rejected: point {} (line {} of {})", i, points.lines[i], args.points.display());
+        for &i in file
+            .calibration
+            .as_ref()
+            .map(|c| c.rejected.as_slice())
+            .unwrap_or(&[])
+        {
+            println!(
+                "rejected: point {} (line {} of {})",
+                i,
+                points.lines[i],
+                args.points.display()
+            );
         }
         if let Some(out) = &args.output {
             println!("camera written to {}", out.display());
@@ -146,8 +164,12 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 fn parse_robust(s: &str) -> Result<RobustLoss> {
-    let (kind, scale) = s.split_once(':').with_context(|| format!("--robust `{s}`: expected huber:SCALE_PX or cauchy:SCALE_PX"))?;
-    let scale_px: f64 = scale.parse().with_context(|| format!("--robust `{s}`: scale `{scale}` is not a number"))?;
+    let (kind, scale) = s
+        .split_once(':')
+        .with_context(|| format!("--robust `{s}`: expected huber:SCALE_PX or cauchy:SCALE_PX"))?;
+    let scale_px: f64 = scale
+        .parse()
+        .with_context(|| format!("--robust `{s}`: scale `{scale}` is not a number"))?;
     match kind.to_ascii_lowercase().as_str() {
         "huber" => Ok(RobustLoss::Huber { scale_px }),
         "cauchy" => Ok(RobustLoss::Cauchy { scale_px }),

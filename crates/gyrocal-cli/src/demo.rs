@@ -24,8 +24,13 @@ pub fn run(args: &Args) -> Result<()> {
         anyhow::bail!("--noise-px must be a finite, non-negative number of pixels");
     }
     let sim = simulate_camera_calibration(args.seed, args.noise_px);
-    let cal = calibrate_tsai(&sim.world, &sim.image, &sim.truth.sensor, &CalibrationOptions::default())
-        .context("calibrating the simulated camera")?;
+    let cal = calibrate_tsai(
+        &sim.world,
+        &sim.image,
+        &sim.truth.sensor,
+        &CalibrationOptions::default(),
+    )
+    .context("calibrating the simulated camera")?;
     let file = CameraFile::calibrated(&cal, &sim.world, &sim.image);
     if args.json {
         let out = serde_json::json!({ "truth": sim.truth, "estimate": file });
@@ -40,6 +45,9 @@ pub fn run(args: &Args) -> Result<()> {
         sim.noise_px,
         args.seed
     );
-    print!("{}", crate::report::calibration_table(&file, Some(&sim.truth)));
+    print!(
+        "{}",
+        crate::report::calibration_table(&file, Some(&sim.truth))
+    );
     Ok(())
 }

@@ -4,6 +4,7 @@ mod calibrate_camera;
 mod demo;
 mod inspect;
 mod report;
+mod simulate;
 mod uncertainty;
 
 use clap::{Parser, Subcommand};
@@ -29,6 +30,8 @@ enum Command {
     /// Show what an MCAP recording holds: topics, schemas, encodings, counts, rates, gaps,
     /// compression (any MCAP file).
     Inspect(inspect::Args),
+    /// Simulate a recording of a rig (default: the paper's) with its ground truth beside it.
+    Simulate(simulate::Args),
     /// The attitude error analysis: the paper's, a full propagation, the Cramer-Rao bound and
     /// Monte Carlo, side by side over a range of attitudes.
     Uncertainty(uncertainty::Args),
@@ -40,6 +43,7 @@ fn main() -> ExitCode {
         Command::CalibrateCamera(args) => calibrate_camera::run(&args),
         Command::Demo(args) => demo::run(&args),
         Command::Inspect(args) => inspect::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
         Command::Uncertainty(args) => uncertainty::run(&args),
     };
     match result {

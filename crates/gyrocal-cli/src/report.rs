@@ -11,16 +11,51 @@ pub fn calibration_table(file: &CameraFile, truth: Option<&Camera>) -> String {
     let mut s = String::new();
     let rec = file.calibration.as_ref();
     if let Some(r) = rec {
-        let _ = writeln!(s, "Tsai calibration ({} variant), {} points, {} rejected, {} iterations", r.variant, r.n_points, r.rejected.len(), r.iterations);
+        let _ = writeln!(
+            s,
+            "Tsai calibration ({} variant), {} points, {} rejected, {} iterations",
+            r.variant,
+            r.n_points,
+            r.rejected.len(),
+            r.iterations
+        );
     }
     let deg = 180.0 / std::f64::consts::PI;
     let (rx, ry, rz) = c.euler_angles();
     let std = rec.map(|r| r.std);
     let t = truth.map(|t| {
         let (a, b, g) = t.euler_angles();
-        [t.f, t.kappa1, t.cx, t.cy, t.sx, t.translation.x, t.translation.y, t.translation.z, a * deg, b * deg, g * deg, t.translation.z / t.f]
+        [
+            t.f,
+            t.kappa1,
+            t.cx,
+            t.cy,
+            t.sx,
+            t.translation.x,
+            t.translation.y,
+            t.translation.z,
+            a * deg,
+            b * deg,
+            g * deg,
+            t.translation.z / t.f,
+        ]
     });
-    let sd = std.map(|s| [s.f, s.kappa1, s.cx, s.cy, s.sx, s.tx, s.ty, s.tz, s.rx * deg, s.ry * deg, s.rz * deg, s.tz_over_f]);
+    let sd = std.map(|s| {
+        [
+            s.f,
+            s.kappa1,
+            s.cx,
+            s.cy,
+            s.sx,
+            s.tx,
+            s.ty,
+            s.tz,
+            s.rx * deg,
+            s.ry * deg,
+            s.rz * deg,
+            s.tz_over_f,
+        ]
+    });
     let rows: [(&str, &str, f64); 12] = [
         ("f", "mm", c.f),
         ("kappa1", "1/mm^2", c.kappa1),
@@ -42,9 +77,23 @@ pub fn calibration_table(file: &CameraFile, truth: Option<&Camera>) -> String {
     let _ = writeln!(s, "  unit");
     for (k, (name, unit, v)) in rows.iter().enumerate() {
         let sdv = sd.map(|a| a[k]).unwrap_or(f64::NAN);
-        let _ = write!(s, "{:<8} {:>16} {:>13}", name, fmt(*v), if sdv > 0.0 { fmt(sdv) } else { "fixed".to_owned() });
+        let _ = write!(
+            s,
+            "{:<8} {:>16} {:>13}",
+            name,
+            fmt(*v),
+            if sdv > 0.0 {
+                fmt(sdv)
+            } else {
+                "fixed".to_owned()
+            }
+        );
         if let Some(tv) = t {
-            let z = if sdv > 0.0 { format!("{:+.2}", (v - tv[k]) / sdv) } else { "-".to_owned() };
+            let z = if sdv > 0.0 {
+                format!("{:+.2}", (v - tv[k]) / sdv)
+            } else {
+                "-".to_owned()
+            };
             let _ = write!(s, " {:>16} {:>9}", fmt(tv[k]), z);
         }
         let _ = writeln!(s, "  {unit}");
@@ -62,5 +111,9 @@ pub fn calibration_table(file: &CameraFile, truth: Option<&Camera>) -> String {
 
 fn fmt(v: f64) -> String {
     let a = v.abs();
-    if a != 0.0 && !(1e-3..1e5).contains(&a) { format!("{v:.6e}") } else { format!("{v:.6}") }
+    if a != 0.0 && !(1e-3..1e5).contains(&a) {
+        format!("{v:.6e}")
+    } else {
+        format!("{v:.6}")
+    }
 }

@@ -72,7 +72,14 @@ const ROWS: [&str; 6] = [
     "(d) Monte Carlo, paper's estimator (RMS)",
     "(d) Monte Carlo, optimal estimator (RMS)",
 ];
-const KEYS: [&str; 6] = ["paper_partial", "paper_first_order", "crb_screens_unknown", "crb_screens_known", "mc_paper", "mc_optimal"];
+const KEYS: [&str; 6] = [
+    "paper_partial",
+    "paper_first_order",
+    "crb_screens_unknown",
+    "crb_screens_known",
+    "mc_paper",
+    "mc_optimal",
+];
 
 fn columns(a: &PoseAnalysis) -> [Option<AngleStd>; 6] {
     [
@@ -86,12 +93,19 @@ fn columns(a: &PoseAnalysis) -> [Option<AngleStd>; 6] {
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    for (name, v) in [("--sigma-mm", args.sigma_mm), ("--screen-distance-mm", args.screen_distance_mm)] {
+    for (name, v) in [
+        ("--sigma-mm", args.sigma_mm),
+        ("--screen-distance-mm", args.screen_distance_mm),
+    ] {
         if !(v.is_finite() && v > 0.0) {
             bail!("{name} must be a positive number");
         }
     }
-    for (name, v) in [("--yaw-deg", args.yaw_deg), ("--pitch-deg", args.pitch_deg), ("--roll-deg", args.roll_deg)] {
+    for (name, v) in [
+        ("--yaw-deg", args.yaw_deg),
+        ("--pitch-deg", args.pitch_deg),
+        ("--roll-deg", args.roll_deg),
+    ] {
         if !(v.is_finite() && (0.0..90.0).contains(&v)) {
             bail!("{name} must be in [0, 90): the paper's estimator is defined only there");
         }
@@ -99,7 +113,8 @@ pub fn run(args: &Args) -> Result<()> {
     if args.grid < 2 && (args.yaw_deg > 0.0 || args.pitch_deg > 0.0 || args.roll_deg > 0.0) {
         bail!("--grid must be at least 2 to include the ends of the range");
     }
-    let geometry = BeamGeometry::new(args.alpha_deg * DEG, args.beta_deg * DEG).context("beam angles")?;
+    let geometry =
+        BeamGeometry::new(args.alpha_deg * DEG, args.beta_deg * DEG).context("beam angles")?;
     let config = StudyConfig {
         geometry,
         half_distance_mm: args.screen_distance_mm / 2.0,
@@ -112,17 +127,31 @@ pub fn run(args: &Args) -> Result<()> {
         if n == 1 {
             return vec![0.0];
         }
-        (0..n).map(|i| (-r + 2.0 * r * i as f64 / (n - 1) as f64) * DEG).collect()
+        (0..n)
+            .map(|i| (-r + 2.0 * r * i as f64 / (n - 1) as f64) * DEG)
+            .collect()
     };
-    let (ys, ps, rs) = (axis(args.yaw_deg), axis(args.pitch_deg), axis(args.roll_deg));
+    let (ys, ps, rs) = (
+        axis(args.yaw_deg),
+        axis(args.pitch_deg),
+        axis(args.roll_deg),
+    );
     let mut rng = StdRng::seed_from_u64(args.seed);
     let mut normal = move || -> f64 { StandardNormal.sample(&mut rng) };
     let mut grid = Vec::new();
     for &y in &ys {
         for &p in &ps {
             for &r in &rs {
-                let a = analyse_pose(y, p, r, &config, args.trials, &mut normal)
-                    .with_context(|| format!("at yaw {:.3}, pitch {:.3}, roll {:.3} deg", y / DEG, p / DEG, r / DEG))?;
+                let a = analyse_pose(y, p, r, &config, args.trials, &mut normal).with_context(
+                    || {
+                        format!(
+                            "at yaw {:.3}, pitch {:.3}, roll {:.3} deg",
+                            y / DEG,
+                            p / DEG,
+                            r / DEG
+                        )
+                    },
+                )?;
                 grid.push(a);
             }
         }
@@ -144,7 +173,9 @@ pub fn run(args: &Args) -> Result<()> {
         .iter()
         .filter(|a| {
             let at_end = |v: f64, r: f64| (v.abs() - r * DEG).abs() < 1e-9;
-            let corner = at_end(a.pose[0], args.yaw_deg) && at_end(a.pose[1], args.pitch_deg) && at_end(a.pose[2], args.roll_deg);
+            let corner = at_end(a.pose[0], args.yaw_deg)
+                && at_end(a.pose[1], args.pitch_deg)
+                && at_end(a.pose[2], args.roll_deg);
             let centre = a.pose.iter().all(|v| v.abs() < 1e-12);
             corner || centre
         })
@@ -155,15 +186,24 @@ pub fn run(args: &Args) -> Result<()> {
     if args.json {
         let pose_json = |a: &PoseAnalysis| {
             let mut m = serde_json::Map::new();
-            m.insert("pose_deg".into(), serde_json::json!(a.pose.map(|v| v / DEG)));
+            m.insert(
+                "pose_deg".into(),
+                serde_json::json!(a.pose.map(|v| v / DEG)),
+            );
             for (k, c) in columns(a).iter().enumerate() {
-                m.insert(format!("{}_arcsec", KEYS[k]), serde_json::json!(c.map(|v| v.map(|x| x / ARCSEC))));
+                m.insert(
+                    format!("{}_arcsec", KEYS[k]),
+                    serde_json::json!(c.map(|v| v.map(|x| x / ARCSEC))),
+                );
             }
             serde_json::Value::Object(m)
         };
         let mut maxima = serde_json::Map::new();
         for k in 0..6 {
-            maxima.insert(format!("{}_arcsec", KEYS[k]), serde_json::json!(max[k].map(|x| if x.is_nan() { None } else { Some(x / ARCSEC) })));
+            maxima.insert(
+                format!("{}_arcsec", KEYS[k]),
+                serde_json::json!(max[k].map(|x| if x.is_nan() { None } else { Some(x / ARCSEC) })),
+            );
         }
         let out = serde_json::json!({
             "sigma_mm": args.sigma_mm, "alpha_deg": args.alpha_deg, "beta_deg": args.beta_deg,
@@ -183,25 +223,69 @@ pub fn run(args: &Args) -> Result<()> {
     let _ = writeln!(
         s,
         "Range: yaw +-{}, pitch +-{}, roll +-{} deg; {} poses; Monte Carlo {} trials per pose (seed {})\n",
-        args.yaw_deg, args.pitch_deg, args.roll_deg, grid.len(), args.trials, args.seed
+        args.yaw_deg,
+        args.pitch_deg,
+        args.roll_deg,
+        grid.len(),
+        args.trials,
+        args.seed
     );
-    let _ = writeln!(s, "{:<44} {:>8} {:>8} {:>8}", "largest standard deviation (arcsec)", "yaw", "pitch", "roll");
+    let _ = writeln!(
+        s,
+        "{:<44} {:>8} {:>8} {:>8}",
+        "largest standard deviation (arcsec)", "yaw", "pitch", "roll"
+    );
     for k in 0..6 {
         if max[k][0].is_nan() {
             continue;
         }
-        let _ = writeln!(s, "{:<44} {:>8.2} {:>8.2} {:>8.2}", ROWS[k], max[k][0] / ARCSEC, max[k][1] / ARCSEC, max[k][2] / ARCSEC);
+        let _ = writeln!(
+            s,
+            "{:<44} {:>8.2} {:>8.2} {:>8.2}",
+            ROWS[k],
+            max[k][0] / ARCSEC,
+            max[k][1] / ARCSEC,
+            max[k][2] / ARCSEC
+        );
     }
-    let _ = writeln!(s, "\nAt the centre and the corners of the range (arcsec, yaw / pitch / roll):");
+    let _ = writeln!(
+        s,
+        "\nAt the centre and the corners of the range (arcsec, yaw / pitch / roll):"
+    );
     let _ = write!(s, "{:<20}", "pose (deg)");
-    for h in ["(a) paper", "(b) first order", "(c) CRB", "(c) CRB screens", "(d) MC paper", "(d) MC optimal"] {
+    for h in [
+        "(a) paper",
+        "(b) first order",
+        "(c) CRB",
+        "(c) CRB screens",
+        "(d) MC paper",
+        "(d) MC optimal",
+    ] {
         let _ = write!(s, " {h:>20}");
     }
     let _ = writeln!(s);
     for a in centre_and_corners {
-        let _ = write!(s, "{:<20}", format!("{:+.0} {:+.0} {:+.0}", a.pose[0] / DEG, a.pose[1] / DEG, a.pose[2] / DEG));
+        let _ = write!(
+            s,
+            "{:<20}",
+            format!(
+                "{:+.0} {:+.0} {:+.0}",
+                a.pose[0] / DEG,
+                a.pose[1] / DEG,
+                a.pose[2] / DEG
+            )
+        );
         for c in columns(a) {
-            let cell = c.map(|v| format!("{:.1}/{:.1}/{:.1}", v[0] / ARCSEC, v[1] / ARCSEC, v[2] / ARCSEC)).unwrap_or_else(|| "-".into());
+            let cell = c
+                .map(|v| {
+                    format!(
+                        "{:.1}/{:.1}/{:.1}",
+                        v[0] / ARCSEC,
+                        v[1] / ARCSEC,
+                        v[2] / ARCSEC
+                    )
+                })
+                .unwrap_or_else(|| "-".into());
             let _ = write!(s, " {cell:>20}");
         }
         let _ = writeln!(s);
@@ -229,7 +313,13 @@ fn csv(grid: &[PoseAnalysis]) -> String {
     }
     s.push('\n');
     for a in grid {
-        let _ = write!(s, "{},{},{}", a.pose[0] / DEG, a.pose[1] / DEG, a.pose[2] / DEG);
+        let _ = write!(
+            s,
+            "{},{},{}",
+            a.pose[0] / DEG,
+            a.pose[1] / DEG,
+            a.pose[2] / DEG
+        );
         for c in columns(a) {
             for i in 0..3 {
                 match c {

@@ -8,7 +8,9 @@ fn gyrocal() -> Command {
 }
 
 fn data(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/data").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/data")
+        .join(name)
 }
 
 #[test]
@@ -21,13 +23,20 @@ fn calibrate_camera_on_willson_data_json() {
         .arg("--json")
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let f = v["camera"]["f_mm"].as_f64().unwrap();
     let sd = v["calibration"]["std"]["f"].as_f64().unwrap();
     assert!((f - 69.974574).abs() <= sd, "f {f} sd {sd}");
     assert!(v["calibration"]["stats"]["rms_px"].as_f64().unwrap() <= 0.08946);
-    assert_eq!(v["calibration"]["residuals_px"].as_array().unwrap().len(), 300);
+    assert_eq!(
+        v["calibration"]["residuals_px"].as_array().unwrap().len(),
+        300
+    );
     assert_eq!(v["calibration"]["variant"], "non-coplanar");
 }
 
@@ -37,8 +46,12 @@ fn sensor_flags_table_output_and_no_clobber() {
     let out_path = dir.path().join("cam.json");
     let run = |force: bool| {
         let mut c = gyrocal();
-        c.arg("calibrate-camera").arg(data("willson-tsai/cc_cd.dat"));
-        c.args(["--ncx", "576", "--nfx", "576", "--dx", "0.023", "--dy", "0.023", "--width", "576", "--height", "384"]);
+        c.arg("calibrate-camera")
+            .arg(data("willson-tsai/cc_cd.dat"));
+        c.args([
+            "--ncx", "576", "--nfx", "576", "--dx", "0.023", "--dy", "0.023", "--width", "576",
+            "--height", "384",
+        ]);
         c.args(["--cx", "258", "--cy", "204", "-o"]).arg(&out_path);
         if force {
             c.arg("--force");
@@ -46,9 +59,16 @@ fn sensor_flags_table_output_and_no_clobber() {
         c.output().unwrap()
     };
     let first = run(false);
-    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
     let table = String::from_utf8_lossy(&first.stdout);
-    assert!(table.contains("coplanar variant") && table.contains("Tz/f") && table.contains("fixed"), "{table}");
+    assert!(
+        table.contains("coplanar variant") && table.contains("Tz/f") && table.contains("fixed"),
+        "{table}"
+    );
     let written = std::fs::read_to_string(&out_path).unwrap();
     assert!(written.contains("gyrocal-camera/1"));
     let second = run(false);
@@ -64,15 +84,63 @@ fn bad_inputs_give_clear_errors() {
     let bad = dir.path().join("bad.dat");
     std::fs::write(&bad, "1 2 3 4 5\n1 2 3 4\n").unwrap();
     let cases: Vec<(Vec<std::ffi::OsString>, &str)> = vec![
-        (vec![bad.clone().into(), "--sensor".into(), data("star-i.toml").into()], "bad.dat:2: expected 5 columns"),
-        (vec![data("willson-tsai/ncc_cd.dat").into()], "give the sensor constants"),
-        (vec![data("willson-tsai/ncc_cd.dat").into(), "--sensor".into(), data("star-i.toml").into(), "--fix".into(), "focal".into()], "unknown parameter `focal`"),
-        (vec![data("willson-tsai/cc_cd.dat").into(), "--sensor".into(), data("star-i.toml").into(), "--variant".into(), "non-coplanar".into()], "use the coplanar variant"),
-        (vec![data("willson-tsai/ncc_cd.dat").into(), "--sensor".into(), data("star-i.toml").into(), "--robust".into(), "l1:3".into()], "unknown loss"),
-        (vec![data("willson-tsai/ncc_cd.dat").into(), "--sensor".into(), "/nonexistent/s.toml".into()], "/nonexistent/s.toml"),
+        (
+            vec![
+                bad.clone().into(),
+                "--sensor".into(),
+                data("star-i.toml").into(),
+            ],
+            "bad.dat:2: expected 5 columns",
+        ),
+        (
+            vec![data("willson-tsai/ncc_cd.dat").into()],
+            "give the sensor constants",
+        ),
+        (
+            vec![
+                data("willson-tsai/ncc_cd.dat").into(),
+                "--sensor".into(),
+                data("star-i.toml").into(),
+                "--fix".into(),
+                "focal".into(),
+            ],
+            "unknown parameter `focal`",
+        ),
+        (
+            vec![
+                data("willson-tsai/cc_cd.dat").into(),
+                "--sensor".into(),
+                data("star-i.toml").into(),
+                "--variant".into(),
+                "non-coplanar".into(),
+            ],
+            "use the coplanar variant",
+        ),
+        (
+            vec![
+                data("willson-tsai/ncc_cd.dat").into(),
+                "--sensor".into(),
+                data("star-i.toml").into(),
+                "--robust".into(),
+                "l1:3".into(),
+            ],
+            "unknown loss",
+        ),
+        (
+            vec![
+                data("willson-tsai/ncc_cd.dat").into(),
+                "--sensor".into(),
+                "/nonexistent/s.toml".into(),
+            ],
+            "/nonexistent/s.toml",
+        ),
     ];
     for (args, expect) in cases {
-        let out = gyrocal().arg("calibrate-camera").args(&args).output().unwrap();
+        let out = gyrocal()
+            .arg("calibrate-camera")
+            .args(&args)
+            .output()
+            .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{args:?} should fail");
         assert!(err.contains(expect), "{args:?}: {err}");
@@ -82,12 +150,19 @@ fn bad_inputs_give_clear_errors() {
 #[test]
 fn demo_recovers_the_simulated_camera() {
     let out = gyrocal().args(["demo", "--json"]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let truth = v["truth"]["f_mm"].as_f64().unwrap();
     let est = v["estimate"]["camera"]["f_mm"].as_f64().unwrap();
     let sd = v["estimate"]["calibration"]["std"]["f"].as_f64().unwrap();
-    assert!((est - truth).abs() < 4.0 * sd, "f {est} vs {truth}, sd {sd}");
+    assert!(
+        (est - truth).abs() < 4.0 * sd,
+        "f {est} vs {truth}, sd {sd}"
+    );
     let table = gyrocal().arg("demo").output().unwrap();
     assert!(String::from_utf8_lossy(&table.stdout).contains("err/std"));
 }
@@ -96,31 +171,71 @@ fn demo_recovers_the_simulated_camera() {
 fn uncertainty_prints_the_paper_numbers_and_writes_csv() {
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("map.csv");
-    let out = gyrocal().args(["uncertainty", "--trials", "200", "--grid", "3", "--csv"]).arg(&csv).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = gyrocal()
+        .args(["uncertainty", "--trials", "200", "--grid", "3", "--csv"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     let paper = text.lines().find(|l| l.starts_with("(a) paper")).unwrap();
-    let nums: Vec<f64> = paper.split_whitespace().rev().take(3).map(|t| t.parse().unwrap()).collect();
+    let nums: Vec<f64> = paper
+        .split_whitespace()
+        .rev()
+        .take(3)
+        .map(|t| t.parse().unwrap())
+        .collect();
     // yaw, pitch, roll read back to front: the paper's 55", 39" and (printed as 5") 4.5".
-    assert_eq!(format!("{:.0} {:.0} {:.1}", nums[2], nums[1], nums[0]), "55 39 4.5", "{paper}");
+    assert_eq!(
+        format!("{:.0} {:.0} {:.1}", nums[2], nums[1], nums[0]),
+        "55 39 4.5",
+        "{paper}"
+    );
     let map = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(map.lines().count(), 1 + 27);
     assert!(map.starts_with("yaw_deg,pitch_deg,roll_deg,paper_partial_yaw_arcsec"));
-    let json = gyrocal().args(["uncertainty", "--trials", "0", "--grid", "2", "--json"]).output().unwrap();
+    let json = gyrocal()
+        .args(["uncertainty", "--trials", "0", "--grid", "2", "--json"])
+        .output()
+        .unwrap();
     let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
     let crb = v["max"]["crb_screens_unknown_arcsec"][1].as_f64().unwrap();
     // Grid 2: the corners only, where the pitch bound is 19.9".
     assert!((crb - 19.9).abs() < 0.1, "{crb}");
-    let bad = gyrocal().args(["uncertainty", "--sigma-mm=-1"]).output().unwrap();
+    let bad = gyrocal()
+        .args(["uncertainty", "--sigma-mm=-1"])
+        .output()
+        .unwrap();
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("--sigma-mm"));
 }
 
 #[test]
 fn inspect_reads_recordings_written_by_other_tools() {
-    for name in ["rosbags_test_bag.mcap", "rosbag2_talker_zstd.mcap", "rosbag2_cdr_test.mcap"] {
-        let out = gyrocal().arg("inspect").arg(data(&format!("ros2-mcap/{name}"))).output().unwrap();
-        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
-        let json = gyrocal().arg("inspect").arg(data(&format!("ros2-mcap/{name}"))).arg("--json").output().unwrap();
+    for name in [
+        "rosbags_test_bag.mcap",
+        "rosbag2_talker_zstd.mcap",
+        "rosbag2_cdr_test.mcap",
+    ] {
+        let out = gyrocal()
+            .arg("inspect")
+            .arg(data(&format!("ros2-mcap/{name}")))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let json = gyrocal()
+            .arg("inspect")
+            .arg(data(&format!("ros2-mcap/{name}")))
+            .arg("--json")
+            .output()
+            .unwrap();
         let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
         assert!(v.is_object(), "{name}");
     }
@@ -132,10 +247,61 @@ fn inspect_reads_recordings_written_by_other_tools() {
         .unwrap();
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("/test/sensor_msgs/imu") && text.contains("0.01"), "{text}");
+    assert!(
+        text.contains("/test/sensor_msgs/imu") && text.contains("0.01"),
+        "{text}"
+    );
     // The image whose data is shorter than its header says is reported, and the run goes on.
     let all = format!("{text}{}", String::from_utf8_lossy(&out.stderr));
     assert!(all.contains("/test/sensor_msgs/image"), "{all}");
-    let missing = gyrocal().args(["inspect", "/nonexistent/x.mcap"]).output().unwrap();
-    assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/x.mcap"));
+    let missing = gyrocal()
+        .args(["inspect", "/nonexistent/x.mcap"])
+        .output()
+        .unwrap();
+    assert!(
+        !missing.status.success()
+            && String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/x.mcap")
+    );
+}
+
+#[test]
+fn simulate_writes_a_recording_that_inspect_reads_and_never_clobbers() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sim.mcap");
+    let run = || {
+        gyrocal()
+            .arg("simulate")
+            .arg("-o")
+            .arg(&out)
+            .args(["--duration-s", "0.05", "--bin", "8"])
+            .output()
+            .unwrap()
+    };
+    let first = run();
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    for f in ["sim.mcap", "sim.truth.json", "sim.rig.toml"] {
+        assert!(dir.path().join(f).is_file(), "{f} missing");
+    }
+    let inspect = gyrocal()
+        .arg("inspect")
+        .arg(&out)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(inspect.status.success());
+    let text = String::from_utf8_lossy(&inspect.stdout);
+    assert!(
+        text.contains("/cam1/image") && text.contains("/calibration/marker"),
+        "{text}"
+    );
+    let before = std::fs::read(&out).unwrap();
+    let second = run();
+    assert!(
+        !second.status.success() && String::from_utf8_lossy(&second.stderr).contains("--force")
+    );
+    assert_eq!(std::fs::read(&out).unwrap(), before);
 }

@@ -107,7 +107,9 @@ impl Param {
 
     /// Parses a name as printed by [`Param::name`] (case-insensitive).
     pub fn from_name(name: &str) -> Option<Param> {
-        Param::ALL.into_iter().find(|p| p.name().eq_ignore_ascii_case(name))
+        Param::ALL
+            .into_iter()
+            .find(|p| p.name().eq_ignore_ascii_case(name))
     }
 
     /// Solver indices of the parameter.
@@ -513,7 +515,11 @@ impl TsaiCalibration {
 
     /// Indices of the rejected points.
     #[cfg(feature = "alloc")]
-    pub fn rejected_indices(&self, world: &[[f64; 3]], image: &[[f64; 2]]) -> alloc::vec::Vec<usize> {
+    pub fn rejected_indices(
+        &self,
+        world: &[[f64; 3]],
+        image: &[[f64; 2]],
+    ) -> alloc::vec::Vec<usize> {
         (0..world.len().min(image.len()))
             .filter(|&i| self.is_rejected(&world[i], &image[i]))
             .collect()
@@ -568,7 +574,11 @@ fn stats_filtered(
     }
     let nf = n as f64;
     let mean = sum / nf;
-    let var = if n > 1 { (sse - nf * mean * mean) / (nf - 1.0) } else { 0.0 };
+    let var = if n > 1 {
+        (sse - nf * mean * mean) / (nf - 1.0)
+    } else {
+        0.0
+    };
     ResidualStats {
         n,
         mean_px: mean,
@@ -642,16 +652,25 @@ pub fn calibrate_tsai(
     sensor.validate()?;
     validate_options(options)?;
     if world.len() != image.len() {
-        return Err(CalibrationError::LengthMismatch { world: world.len(), image: image.len() });
+        return Err(CalibrationError::LengthMismatch {
+            world: world.len(),
+            image: image.len(),
+        });
     }
     for (index, w) in world.iter().enumerate() {
         if !w.iter().all(|v| v.is_finite()) {
-            return Err(CalibrationError::NonFinite { what: "world", index });
+            return Err(CalibrationError::NonFinite {
+                what: "world",
+                index,
+            });
         }
     }
     for (index, p) in image.iter().enumerate() {
         if !p.iter().all(|v| v.is_finite()) {
-            return Err(CalibrationError::NonFinite { what: "image", index });
+            return Err(CalibrationError::NonFinite {
+                what: "image",
+                index,
+            });
         }
     }
     if world.len() < 3 {
@@ -670,10 +689,14 @@ pub fn calibrate_tsai(
     }
     let variant = match options.variant {
         Some(Variant::NonCoplanar) if thickness < COPLANAR_THICKNESS => {
-            return Err(CalibrationError::CoplanarPoints { thickness_ratio: thickness });
+            return Err(CalibrationError::CoplanarPoints {
+                thickness_ratio: thickness,
+            });
         }
         Some(Variant::Coplanar) if thickness >= COPLANAR_THICKNESS => {
-            return Err(CalibrationError::NotCoplanar { thickness_ratio: thickness });
+            return Err(CalibrationError::NotCoplanar {
+                thickness_ratio: thickness,
+            });
         }
         Some(v) => v,
         None if thickness < COPLANAR_THICKNESS => Variant::Coplanar,
@@ -699,19 +722,37 @@ pub fn calibrate_tsai(
     for (index, w) in world.iter().enumerate() {
         let depth = initial.world_to_camera(&Vector3::from(*w)).z;
         if !(depth > 0.0) {
-            return Err(CalibrationError::PointBehindCamera { index, depth_mm: depth });
+            return Err(CalibrationError::PointBehindCamera {
+                index,
+                depth_mm: depth,
+            });
         }
     }
 
     let all = |_: &[f64; 3], _: &[f64; 2]| true;
     let (camera, iterations, rejection) = match options.robust {
         None => {
-            let (cam, it) = refine(initial, world, image, free, None, options.max_iterations, &all)?;
+            let (cam, it) = refine(
+                initial,
+                world,
+                image,
+                free,
+                None,
+                options.max_iterations,
+                &all,
+            )?;
             (cam, it, None)
         }
         Some(loss) => {
-            let (robust_cam, _) =
-                refine(initial, world, image, free, Some(loss), options.max_iterations, &all)?;
+            let (robust_cam, _) = refine(
+                initial,
+                world,
+                image,
+                free,
+                Some(loss),
+                options.max_iterations,
+                &all,
+            )?;
             let limit = options.reject_px.unwrap_or(3.0 * loss.scale());
             let keep = |w: &[f64; 3], i: &[f64; 2]| is_inlier(&robust_cam, w, i, limit);
             let kept = world.iter().zip(image).filter(|(w, i)| keep(w, i)).count();
@@ -723,15 +764,25 @@ pub fn calibrate_tsai(
                     free: free.count(),
                 });
             }
-            let (cam, it) =
-                refine(robust_cam, world, image, free, None, options.max_iterations, &keep)?;
+            let (cam, it) = refine(
+                robust_cam,
+                world,
+                image,
+                free,
+                None,
+                options.max_iterations,
+                &keep,
+            )?;
             (cam, it, Some((robust_cam, limit)))
         }
     };
     for (index, w) in world.iter().enumerate() {
         let depth = camera.world_to_camera(&Vector3::from(*w)).z;
         if !(depth > 0.0) {
-            return Err(CalibrationError::PointBehindCamera { index, depth_mm: depth });
+            return Err(CalibrationError::PointBehindCamera {
+                index,
+                depth_mm: depth,
+            });
         }
     }
     if camera.f <= 0.0 {
@@ -741,10 +792,15 @@ pub fn calibrate_tsai(
         None => true,
         Some((c, l)) => is_inlier(c, w, i, *l),
     };
-    let normal = accumulate(&camera, world, image, None, &keep).ok_or(CalibrationError::Unobservable)?;
+    let normal =
+        accumulate(&camera, world, image, None, &keep).ok_or(CalibrationError::Unobservable)?;
     let stats = stats_filtered(&camera, world, image, keep);
     let dof = 2 * stats.n - free.count();
-    let sigma2 = if dof > 0 { normal.cost / dof as f64 } else { f64::NAN };
+    let sigma2 = if dof > 0 {
+        normal.cost / dof as f64
+    } else {
+        f64::NAN
+    };
     let h = restrict(&normal.h, free);
     let inv = invert_spd(&h).ok_or(CalibrationError::Unobservable)?;
     let mut covariance = SMatrix::<f64, N_PARAMS, N_PARAMS>::zeros();
@@ -773,10 +829,14 @@ pub fn calibrate_tsai(
 
 fn validate_options(o: &CalibrationOptions) -> Result<(), CalibrationError> {
     let check = |name: &'static str, v: Option<f64>, positive: bool| match v {
-        Some(x) if !x.is_finite() => Err(CalibrationError::InvalidOption { name, reason: "not finite" }),
-        Some(x) if positive && x <= 0.0 => {
-            Err(CalibrationError::InvalidOption { name, reason: "must be positive" })
-        }
+        Some(x) if !x.is_finite() => Err(CalibrationError::InvalidOption {
+            name,
+            reason: "not finite",
+        }),
+        Some(x) if positive && x <= 0.0 => Err(CalibrationError::InvalidOption {
+            name,
+            reason: "must be positive",
+        }),
         _ => Ok(()),
     };
     let iv = &o.initial;
@@ -841,13 +901,17 @@ fn linear_stage(
     // The coplanar method needs the points in a frame where they have z = 0: use the world
     // frame itself when they already do, else the target's principal frame.
     let (plane_rot, plane_origin) = if variant == Variant::Coplanar
-        && world.iter().any(|w| abs(w[2]) > 1e-9 * geom.extent[0].max(1.0))
+        && world
+            .iter()
+            .any(|w| abs(w[2]) > 1e-9 * geom.extent[0].max(1.0))
     {
         (geom.axes, geom.centroid)
     } else {
         (Matrix3::identity(), Vector3::zeros())
     };
-    let to_work = |w: &[f64; 3], o: &Vector3<f64>| plane_rot.transpose() * (Vector3::from(*w) - plane_origin) - o;
+    let to_work = |w: &[f64; 3], o: &Vector3<f64>| {
+        plane_rot.transpose() * (Vector3::from(*w) - plane_origin) - o
+    };
 
     // The radial alignment equations are divided by Ty (eq. 21). Measure first, by a
     // formulation that does not divide, how far the world origin is from the camera's
@@ -857,7 +921,17 @@ fn linear_stage(
         Variant::Coplanar => iv.sx.unwrap_or(1.0),
     };
     let mut origin = Vector3::zeros();
-    let ratio = origin_ratio(world, image, sensor, cx, cy, sx0, variant, geom.extent[0], &|w| to_work(w, &origin));
+    let ratio = origin_ratio(
+        world,
+        image,
+        sensor,
+        cx,
+        cy,
+        sx0,
+        variant,
+        geom.extent[0],
+        &|w| to_work(w, &origin),
+    );
     if ratio < WEAK_ORIGIN {
         if !options.recentre_origin {
             if ratio < DEGENERATE_ORIGIN {
@@ -873,8 +947,12 @@ fn linear_stage(
         }
     }
     let rows = match variant {
-        Variant::NonCoplanar => radial_alignment_noncoplanar(world, image, sensor, cx, cy, &|w| to_work(w, &origin)),
-        Variant::Coplanar => radial_alignment_coplanar(world, image, sensor, cx, cy, sx0, &|w| to_work(w, &origin)),
+        Variant::NonCoplanar => {
+            radial_alignment_noncoplanar(world, image, sensor, cx, cy, &|w| to_work(w, &origin))
+        }
+        Variant::Coplanar => {
+            radial_alignment_coplanar(world, image, sensor, cx, cy, sx0, &|w| to_work(w, &origin))
+        }
     }?;
     let LinearRows { r1, r2, tx, ty, sx } = rows;
     let mut rot = nearest_rotation(&Matrix3::from_rows(&[
@@ -882,16 +960,50 @@ fn linear_stage(
         r2.transpose(),
         r1.cross(&r2).transpose(),
     ]));
-    let fixed_f = if options.fixed.contains(Param::F) { iv.f } else { None };
-    let fixed_tz = if options.fixed.contains(Param::Tz) { iv.translation[2] } else { None };
-    let (mut f, mut tz) = focal_and_depth(world, image, sensor, cx, cy, sx, &rot, tx, ty, fixed_f, fixed_tz, &|w| to_work(w, &origin))?;
+    let fixed_f = if options.fixed.contains(Param::F) {
+        iv.f
+    } else {
+        None
+    };
+    let fixed_tz = if options.fixed.contains(Param::Tz) {
+        iv.translation[2]
+    } else {
+        None
+    };
+    let (mut f, mut tz) = focal_and_depth(
+        world,
+        image,
+        sensor,
+        cx,
+        cy,
+        sx,
+        &rot,
+        tx,
+        ty,
+        fixed_f,
+        fixed_tz,
+        &|w| to_work(w, &origin),
+    )?;
     if f < 0.0 {
         if variant == Variant::Coplanar {
             // Tsai's coplanar sign ambiguity: the other solution has r13, r23, r31, r32 negated.
             for (i, j) in [(0, 2), (1, 2), (2, 0), (2, 1)] {
                 rot[(i, j)] = -rot[(i, j)];
             }
-            (f, tz) = focal_and_depth(world, image, sensor, cx, cy, sx, &rot, tx, ty, fixed_f, fixed_tz, &|w| to_work(w, &origin))?;
+            (f, tz) = focal_and_depth(
+                world,
+                image,
+                sensor,
+                cx,
+                cy,
+                sx,
+                &rot,
+                tx,
+                ty,
+                fixed_f,
+                fixed_tz,
+                &|w| to_work(w, &origin),
+            )?;
         }
         if f < 0.0 {
             return Err(CalibrationError::NegativeFocalLength { f_mm: f });
@@ -939,7 +1051,15 @@ fn radial_alignment_noncoplanar(
         let p = work(w);
         let xd = sensor.dpx() * (i[0] - cx);
         let yd = sensor.dpy() * (i[1] - cy);
-        let row = [yd * p.x, yd * p.y, yd * p.z, yd, -xd * p.x, -xd * p.y, -xd * p.z];
+        let row = [
+            yd * p.x,
+            yd * p.y,
+            yd * p.z,
+            yd,
+            -xd * p.x,
+            -xd * p.y,
+            -xd * p.z,
+        ];
         for a in 0..7 {
             for b in 0..7 {
                 ata[a][b] += row[a] * row[b];
@@ -947,7 +1067,9 @@ fn radial_alignment_noncoplanar(
             atb[a] += row[a] * xd;
         }
     }
-    let b = solve_spd(&ata, &atb).ok_or(CalibrationError::Singular { stage: "radial alignment (eq. 23)" })?;
+    let b = solve_spd(&ata, &atb).ok_or(CalibrationError::Singular {
+        stage: "radial alignment (eq. 23)",
+    })?;
     // Eq. (26): |Ty| = 1 / |(b5, b6, b7)|; eq. (27): sx = |Ty| |(b1, b2, b3)|.
     let b567 = Vector3::new(b[4], b[5], b[6]);
     let ty_abs = 1.0 / b567.norm();
@@ -959,7 +1081,9 @@ fn radial_alignment_noncoplanar(
         ty,
         sx,
     };
-    Ok(choose_ty_sign(world, image, sensor, cx, cy, sx, work, ty_abs, solve_with))
+    Ok(choose_ty_sign(
+        world, image, sensor, cx, cy, sx, work, ty_abs, solve_with,
+    ))
 }
 
 /// Coplanar radial alignment (Tsai 1987, the z = 0 case):
@@ -987,7 +1111,9 @@ fn radial_alignment_coplanar(
             atb[a] += row[a] * xd;
         }
     }
-    let a = solve_spd(&ata, &atb).ok_or(CalibrationError::Singular { stage: "coplanar radial alignment" })?;
+    let a = solve_spd(&ata, &atb).ok_or(CalibrationError::Singular {
+        stage: "coplanar radial alignment",
+    })?;
     let (a1, a2, a3, a4, a5) = (a[0], a[1], a[2], a[3], a[4]);
     let sr = a1 * a1 + a2 * a2 + a4 * a4 + a5 * a5;
     let det = a1 * a5 - a4 * a2;
@@ -995,16 +1121,25 @@ fn radial_alignment_coplanar(
         (sr - sqrt((sr * sr - 4.0 * det * det).max(0.0))) / (2.0 * det * det)
     } else {
         // A row or column of the 2x2 is zero: Ty^2 = 1 / (sum of squares of the other).
-        let best = [a1 * a1 + a2 * a2, a4 * a4 + a5 * a5, a1 * a1 + a4 * a4, a2 * a2 + a5 * a5]
-            .into_iter()
-            .fold(0.0f64, f64::max);
+        let best = [
+            a1 * a1 + a2 * a2,
+            a4 * a4 + a5 * a5,
+            a1 * a1 + a4 * a4,
+            a2 * a2 + a5 * a5,
+        ]
+        .into_iter()
+        .fold(0.0f64, f64::max);
         1.0 / best
     };
     let ty_abs = sqrt(ty2);
     let solve_with = |ty: f64| {
         let (r11, r12, r21, r22) = (a1 * ty, a2 * ty, a4 * ty, a5 * ty);
         let r13 = sqrt((1.0 - r11 * r11 - r12 * r12).max(0.0));
-        let s = if r11 * r21 + r12 * r22 > 0.0 { -1.0 } else { 1.0 };
+        let s = if r11 * r21 + r12 * r22 > 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
         let r23 = s * sqrt((1.0 - r21 * r21 - r22 * r22).max(0.0));
         LinearRows {
             r1: Vector3::new(r11, r12, r13),
@@ -1012,9 +1147,11 @@ fn radial_alignment_coplanar(
             tx: a3 * ty,
             ty,
             sx,
-            }
+        }
     };
-    Ok(choose_ty_sign(world, image, sensor, cx, cy, sx, work, ty_abs, solve_with))
+    Ok(choose_ty_sign(
+        world, image, sensor, cx, cy, sx, work, ty_abs, solve_with,
+    ))
 }
 
 /// `|Ty| / rms(yc)`: how far the world origin is from the camera's horizontal plane relative to
@@ -1045,7 +1182,16 @@ fn origin_ratio(
         Variant::NonCoplanar => {
             let mut m = SMatrix::<f64, 8, 8>::zeros();
             for (p, xd, yd) in rows {
-                let row = SVector::<f64, 8>::from_column_slice(&[yd * p.x, yd * p.y, yd * p.z, yd, -xd * p.x, -xd * p.y, -xd * p.z, -xd]);
+                let row = SVector::<f64, 8>::from_column_slice(&[
+                    yd * p.x,
+                    yd * p.y,
+                    yd * p.z,
+                    yd,
+                    -xd * p.x,
+                    -xd * p.y,
+                    -xd * p.z,
+                    -xd,
+                ]);
                 m += row * row.transpose();
             }
             let v = smallest_eigenvector(SymmetricEigen::new(m));
@@ -1054,7 +1200,14 @@ fn origin_ratio(
         Variant::Coplanar => {
             let mut m = SMatrix::<f64, 6, 6>::zeros();
             for (p, xd, yd) in rows {
-                let row = SVector::<f64, 6>::from_column_slice(&[yd * p.x, yd * p.y, yd, -xd * p.x, -xd * p.y, -xd]);
+                let row = SVector::<f64, 6>::from_column_slice(&[
+                    yd * p.x,
+                    yd * p.y,
+                    yd,
+                    -xd * p.x,
+                    -xd * p.y,
+                    -xd,
+                ]);
                 m += row * row.transpose();
             }
             let v = smallest_eigenvector(SymmetricEigen::new(m));
@@ -1069,7 +1222,9 @@ fn origin_ratio(
     if rms > 0.0 { abs(ty) / rms } else { 0.0 }
 }
 
-fn smallest_eigenvector<const N: usize>(e: SymmetricEigen<f64, nalgebra::Const<N>>) -> SVector<f64, N> {
+fn smallest_eigenvector<const N: usize>(
+    e: SymmetricEigen<f64, nalgebra::Const<N>>,
+) -> SVector<f64, N> {
     let mut k = 0;
     for i in 1..N {
         if e.eigenvalues[i] < e.eigenvalues[k] {
@@ -1092,16 +1247,25 @@ fn choose_ty_sign(
     ty_abs: f64,
     solve_with: impl Fn(f64) -> LinearRows,
 ) -> LinearRows {
-    let sensor_pt = |i: &[f64; 2]| Vector2::new(sensor.dpx() * (i[0] - cx) / sx, sensor.dpy() * (i[1] - cy));
+    let sensor_pt =
+        |i: &[f64; 2]| Vector2::new(sensor.dpx() * (i[0] - cx) / sx, sensor.dpy() * (i[1] - cy));
     let far = (0..world.len())
-        .max_by(|&a, &b| sensor_pt(&image[a]).norm_squared().total_cmp(&sensor_pt(&image[b]).norm_squared()))
+        .max_by(|&a, &b| {
+            sensor_pt(&image[a])
+                .norm_squared()
+                .total_cmp(&sensor_pt(&image[b]).norm_squared())
+        })
         .unwrap_or(0);
     let rows = solve_with(ty_abs);
     let p = work(&world[far]);
     let xc = rows.r1.dot(&p) + rows.tx;
     let yc = rows.r2.dot(&p) + rows.ty;
     let d = sensor_pt(&image[far]);
-    if xc * d.x + yc * d.y >= 0.0 { rows } else { solve_with(-ty_abs) }
+    if xc * d.x + yc * d.y >= 0.0 {
+        rows
+    } else {
+        solve_with(-ty_abs)
+    }
 }
 
 /// Eq. (30), using both image coordinates: with `kappa1 = 0`,
@@ -1138,7 +1302,9 @@ fn focal_and_depth(
             }
         }
     }
-    let singular = CalibrationError::Singular { stage: "focal length and depth (eq. 30)" };
+    let singular = CalibrationError::Singular {
+        stage: "focal length and depth (eq. 30)",
+    };
     match (fixed_f, fixed_tz) {
         (Some(f), Some(tz)) => Ok((f, tz)),
         (Some(f), None) => {
@@ -1176,7 +1342,11 @@ fn accumulate(
     robust: Option<RobustLoss>,
     keep: &dyn Fn(&[f64; 3], &[f64; 2]) -> bool,
 ) -> Option<Normal> {
-    let mut n = Normal { h: [[0.0; N_PARAMS]; N_PARAMS], g: [0.0; N_PARAMS], cost: 0.0 };
+    let mut n = Normal {
+        h: [[0.0; N_PARAMS]; N_PARAMS],
+        g: [0.0; N_PARAMS],
+        cost: 0.0,
+    };
     for (w, i) in world.iter().zip(image) {
         if !keep(w, i) {
             continue;
@@ -1273,16 +1443,26 @@ fn refine(
     let mut cam = start;
     let mut lambda = 1e-4;
     let mut small_steps = 0;
-    let n_used = world.iter().zip(image).filter(|(w, i)| keep(w, i)).count().max(1);
+    let n_used = world
+        .iter()
+        .zip(image)
+        .filter(|(w, i)| keep(w, i))
+        .count()
+        .max(1);
     let rms = |cost: f64| sqrt(cost / n_used as f64);
-    let mut normal = accumulate(&cam, world, image, robust, keep).ok_or(CalibrationError::Singular {
-        stage: "refinement (points cannot be projected at the initial values)",
-    })?;
+    let mut normal =
+        accumulate(&cam, world, image, robust, keep).ok_or(CalibrationError::Singular {
+            stage: "refinement (points cannot be projected at the initial values)",
+        })?;
     for it in 1..=max_iterations {
         let h = restrict(&normal.h, free);
         let mut g = [0.0; N_PARAMS];
         for i in 0..N_PARAMS {
-            g[i] = if free.contains_index(i) { -normal.g[i] } else { 0.0 };
+            g[i] = if free.contains_index(i) {
+                -normal.g[i]
+            } else {
+                0.0
+            };
         }
         let mut accepted = None;
         for _ in 0..30 {
@@ -1320,9 +1500,10 @@ fn refine(
             }
         }
         cam = cand;
-        normal = accumulate(&cam, world, image, robust, keep).ok_or(CalibrationError::Singular {
-            stage: "refinement (a point left the lens model's valid field)",
-        })?;
+        normal =
+            accumulate(&cam, world, image, robust, keep).ok_or(CalibrationError::Singular {
+                stage: "refinement (a point left the lens model's valid field)",
+            })?;
         // Converged when the cost stops falling (a relative decrease of 1e-10 moves the
         // parameters by ~1e-4 of their standard deviations) or the step is negligible.
         let tiny = decrease <= 1e-10 * new_cost || step_norm <= 1e-16 * new_cost;
@@ -1336,7 +1517,10 @@ fn refine(
             small_steps = 0;
         }
     }
-    Err(CalibrationError::NotConverged { iterations: max_iterations, rms_px: rms(normal.cost) })
+    Err(CalibrationError::NotConverged {
+        iterations: max_iterations,
+        rms_px: rms(normal.cost),
+    })
 }
 
 #[cfg(test)]
@@ -1364,7 +1548,14 @@ mod gradient_tests {
 
     #[test]
     fn gradient_matches_finite_differences() {
-        let sensor = Sensor { ncx: 576.0, nfx: 576.0, dx: 0.023, dy: 0.023, width: 576, height: 384 };
+        let sensor = Sensor {
+            ncx: 576.0,
+            nfx: 576.0,
+            dx: 0.023,
+            dy: 0.023,
+            width: 576,
+            height: 384,
+        };
         let cam = Camera {
             sensor,
             f: 16.0,
@@ -1381,11 +1572,16 @@ mod gradient_tests {
             let (x, y) = ((k % 5) as f64 * 40.0, (k / 5) as f64 * 40.0);
             world[k] = [x, y, (k % 3) as f64 * 10.0];
             let p = cam.project(&Vector3::from(world[k])).unwrap();
-            image[k] = [p.x + 0.3 * ((k * 7 % 5) as f64 - 2.0), p.y - 0.2 * ((k * 3 % 4) as f64 - 1.5)];
+            image[k] = [
+                p.x + 0.3 * ((k * 7 % 5) as f64 - 2.0),
+                p.y - 0.2 * ((k * 3 % 4) as f64 - 1.5),
+            ];
         }
         let all = |_: &[f64; 3], _: &[f64; 2]| true;
         let n = accumulate(&cam, &world, &image, None, &all).unwrap();
-        let steps = [1e-7, 1e-7, 1e-7, 1e-5, 1e-5, 1e-4, 1e-6, 1e-10, 1e-5, 1e-5, 1e-8];
+        let steps = [
+            1e-7, 1e-7, 1e-7, 1e-5, 1e-5, 1e-4, 1e-6, 1e-10, 1e-5, 1e-5, 1e-8,
+        ];
         for i in 0..N_PARAMS {
             let mut d = [0.0; N_PARAMS];
             d[i] = steps[i];
@@ -1393,7 +1589,11 @@ mod gradient_tests {
             d[i] = -steps[i];
             let cm = cost_only(&apply_step(&cam, &d), &world, &image, None, &all).unwrap();
             let fd = (cp - cm) / (2.0 * steps[i]) * 0.5;
-            assert!((fd - n.g[i]).abs() <= 1e-5 * n.g[i].abs().max(1e-3), "param {i}: fd {fd} vs {}", n.g[i]);
+            assert!(
+                (fd - n.g[i]).abs() <= 1e-5 * n.g[i].abs().max(1e-3),
+                "param {i}: fd {fd} vs {}",
+                n.g[i]
+            );
         }
     }
 }

@@ -319,7 +319,12 @@ impl Camera {
         }
         let ddt = d * d.transpose();
         let ainv: Matrix2<f64> = (Matrix2::identity() - ddt * (b / denom)) / a;
-        let s = Matrix2::new(self.sx / self.sensor.dpx(), 0.0, 0.0, 1.0 / self.sensor.dpy());
+        let s = Matrix2::new(
+            self.sx / self.sensor.dpx(),
+            0.0,
+            0.0,
+            1.0 / self.sensor.dpy(),
+        );
         let sa = s * ainv;
         let dideal_dpc = nalgebra::Matrix2x3::new(
             self.f * iz,
@@ -368,14 +373,23 @@ impl Camera {
         ];
         for (field, v) in scalars {
             if !v.is_finite() {
-                return Err(CameraError::InvalidParameter { field, reason: "not finite" });
+                return Err(CameraError::InvalidParameter {
+                    field,
+                    reason: "not finite",
+                });
             }
         }
         if self.f <= 0.0 {
-            return Err(CameraError::InvalidParameter { field: "f", reason: "must be positive" });
+            return Err(CameraError::InvalidParameter {
+                field: "f",
+                reason: "must be positive",
+            });
         }
         if self.sx <= 0.0 {
-            return Err(CameraError::InvalidParameter { field: "sx", reason: "must be positive" });
+            return Err(CameraError::InvalidParameter {
+                field: "sx",
+                reason: "must be positive",
+            });
         }
         if !self.translation.iter().all(|v| v.is_finite()) {
             return Err(CameraError::InvalidParameter {
@@ -384,7 +398,10 @@ impl Camera {
             });
         }
         if !self.rotation.iter().all(|v| v.is_finite()) {
-            return Err(CameraError::InvalidParameter { field: "rotation", reason: "not finite" });
+            return Err(CameraError::InvalidParameter {
+                field: "rotation",
+                reason: "not finite",
+            });
         }
         let ortho = (self.rotation * self.rotation.transpose() - Matrix3::identity()).amax();
         if ortho > 1e-9 || self.rotation.determinant() < 0.0 {
@@ -441,7 +458,10 @@ impl Camera {
 
     /// Largest distorted radius (mm) of any pixel of the image, measured from the image centre.
     fn max_distorted_radius_mm(&self) -> f64 {
-        let (w, h) = (f64::from(self.sensor.width) - 1.0, f64::from(self.sensor.height) - 1.0);
+        let (w, h) = (
+            f64::from(self.sensor.width) - 1.0,
+            f64::from(self.sensor.height) - 1.0,
+        );
         let mut m: f64 = 0.0;
         for (u, v) in [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)] {
             m = m.max(self.pixel_to_sensor(&Vector2::new(u, v)).norm());
@@ -463,9 +483,17 @@ impl Camera {
                 let ideal = self.undistort_pixel(&p);
                 let q = cv.project_normalised(&Vector2::new(ideal.x / self.f, ideal.y / self.f));
                 worst = worst.max((q - p).norm());
-                u = if u + step >= w && u != w - 1 { w - 1 } else { u + step };
+                u = if u + step >= w && u != w - 1 {
+                    w - 1
+                } else {
+                    u + step
+                };
             }
-            v = if v + step >= h && v != h - 1 { h - 1 } else { v + step };
+            v = if v + step >= h && v != h - 1 {
+                h - 1
+            } else {
+                v + step
+            };
         }
         worst
     }
@@ -694,7 +722,14 @@ mod tests {
     use std::string::ToString;
 
     pub(crate) fn star_i() -> Sensor {
-        Sensor { ncx: 576.0, nfx: 576.0, dx: 0.023, dy: 0.023, width: 576, height: 384 }
+        Sensor {
+            ncx: 576.0,
+            nfx: 576.0,
+            dx: 0.023,
+            dy: 0.023,
+            width: 576,
+            height: 384,
+        }
     }
 
     fn willson_truth() -> Camera {
@@ -718,7 +753,10 @@ mod tests {
                 match distorted_radius(ru, kappa1) {
                     Ok(rd) => {
                         let back = rd * (1.0 + kappa1 * rd * rd);
-                        assert!((back - ru).abs() <= 4e-16 * ru.max(1.0), "k={kappa1} ru={ru}");
+                        assert!(
+                            (back - ru).abs() <= 4e-16 * ru.max(1.0),
+                            "k={kappa1} ru={ru}"
+                        );
                         // On the undistorted branch: the derivative stays positive.
                         assert!(1.0 + 3.0 * kappa1 * rd * rd > 0.0);
                     }
@@ -757,7 +795,11 @@ mod tests {
             cx: 2.6241093943e+02,
             cy: 2.1245332863e+02,
             sx: 1.0001750178e+00,
-            rotation: rotation_from_tsai_euler(5.2348854202e-01, 1.7487199438e-02, 3.5000242904e-02),
+            rotation: rotation_from_tsai_euler(
+                5.2348854202e-01,
+                1.7487199438e-02,
+                3.5000242904e-02,
+            ),
             translation: Vector3::new(-1.0026888844e+02, -8.5323234810e+01, 1.9997618730e+03),
         };
         let (mut sse, mut n, mut max) = (0.0, 0, 0.0f64);
@@ -795,7 +837,8 @@ mod tests {
             let (mut a, mut b) = (cam, cam);
             f(&mut a, h);
             f(&mut b, -h);
-            (a.project_camera_point(&pc).unwrap() - b.project_camera_point(&pc).unwrap()) / (2.0 * h)
+            (a.project_camera_point(&pc).unwrap() - b.project_camera_point(&pc).unwrap())
+                / (2.0 * h)
         };
         assert!((bump(&|c, h| c.f += h, 1e-5) - j.d_f).norm() < 1e-6);
         assert!((bump(&|c, h| c.kappa1 += h, 1e-9) - j.d_kappa1).norm() < 1e-3 * j.d_kappa1.norm());
@@ -816,7 +859,12 @@ mod tests {
         let err = serde_json::from_value::<Camera>(v).unwrap_err().to_string();
         assert!(err.contains("rotation"), "{err}");
         let unknown = json.replacen("{", "{\"focal\":1.0,", 1);
-        assert!(serde_json::from_str::<Camera>(&unknown).unwrap_err().to_string().contains("focal"));
+        assert!(
+            serde_json::from_str::<Camera>(&unknown)
+                .unwrap_err()
+                .to_string()
+                .contains("focal")
+        );
     }
 
     #[test]
@@ -825,12 +873,22 @@ mod tests {
         let cv = cam.to_opencv();
         assert!(cv.max_error_px < 0.01, "max error {} px", cv.max_error_px);
         assert!((cv.camera_matrix[0][0] - 70.0 / 0.023).abs() < 1e-9);
-        let (back, err) =
-            Camera::from_opencv(cam.sensor, &cv.camera_matrix, &cv.dist_coeffs, cam.rotation, cam.translation)
-                .unwrap();
+        let (back, err) = Camera::from_opencv(
+            cam.sensor,
+            &cv.camera_matrix,
+            &cv.dist_coeffs,
+            cam.rotation,
+            cam.translation,
+        )
+        .unwrap();
         assert!(err < 0.01);
         assert!((back.f - cam.f).abs() < 1e-12 && (back.sx - cam.sx).abs() < 1e-12);
-        assert!((back.kappa1 - cam.kappa1).abs() < 1e-3 * cam.kappa1.abs(), "{} vs {}", back.kappa1, cam.kappa1);
+        assert!(
+            (back.kappa1 - cam.kappa1).abs() < 1e-3 * cam.kappa1.abs(),
+            "{} vs {}",
+            back.kappa1,
+            cam.kappa1
+        );
         let info = cam.to_camera_info();
         assert_eq!(info.k[0], cv.camera_matrix[0][0]);
         assert_eq!(info.p[10], 1.0);

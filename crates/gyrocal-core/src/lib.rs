@@ -28,6 +28,7 @@ pub mod calibration;
 pub mod camera;
 pub mod math;
 pub mod rotation;
+pub mod spot;
 pub mod triangulation;
 pub mod uncertainty;
 

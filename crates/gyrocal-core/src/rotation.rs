@@ -16,7 +16,10 @@ pub fn exp_so3(w: &Vector3<f64>) -> Matrix3<f64> {
     let t2 = w.norm_squared();
     let (a, b) = if t2 < 1e-8 {
         // sin(t)/t and (1 - cos t)/t^2 by their Taylor series: exact to rounding here.
-        (1.0 - t2 / 6.0 + t2 * t2 / 120.0, 0.5 - t2 / 24.0 + t2 * t2 / 720.0)
+        (
+            1.0 - t2 / 6.0 + t2 * t2 / 120.0,
+            0.5 - t2 / 24.0 + t2 * t2 / 720.0,
+        )
     } else {
         let t = sqrt(t2);
         (sin(t) / t, (1.0 - cos(t)) / t2)
@@ -29,7 +32,11 @@ pub fn exp_so3(w: &Vector3<f64>) -> Matrix3<f64> {
 /// `r` must be a rotation matrix.
 pub fn log_so3(r: &Matrix3<f64>) -> Vector3<f64> {
     let c = ((r.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
-    let v = Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]);
+    let v = Vector3::new(
+        r[(2, 1)] - r[(1, 2)],
+        r[(0, 2)] - r[(2, 0)],
+        r[(1, 0)] - r[(0, 1)],
+    );
     let s = 0.5 * v.norm(); // sin(theta)
     let theta = atan2(s, c);
     if theta < 1e-6 {
@@ -102,7 +109,8 @@ pub fn tsai_euler_jacobian(r: &Matrix3<f64>) -> Matrix3<f64> {
     let ey = Vector3::new(-sg, cg, 0.0); // Rz e_y
     let ez = Vector3::new(0.0, 0.0, 1.0);
     let m = Matrix3::from_columns(&[ex, ey, ez]);
-    m.try_inverse().unwrap_or_else(|| Matrix3::from_element(f64::NAN))
+    m.try_inverse()
+        .unwrap_or_else(|| Matrix3::from_element(f64::NAN))
 }
 
 /// The rotation matrix closest to `m` in the Frobenius norm (polar decomposition by SVD), with
@@ -147,7 +155,9 @@ mod tests {
         );
         assert!((r - printed).amax() < 1e-6);
         let (rx, ry, rz) = tsai_euler_from_rotation(&r);
-        assert!((rx - 30.0 * d).abs() < 1e-14 && (ry - d).abs() < 1e-14 && (rz - 2.0 * d).abs() < 1e-14);
+        assert!(
+            (rx - 30.0 * d).abs() < 1e-14 && (ry - d).abs() < 1e-14 && (rz - 2.0 * d).abs() < 1e-14
+        );
     }
 
     #[test]
@@ -161,7 +171,11 @@ mod tests {
             let (a1, b1, c1) = tsai_euler_from_rotation(&(exp_so3(&w) * r));
             let (a0, b0, c0) = tsai_euler_from_rotation(&(exp_so3(&-w) * r));
             let fd = Vector3::new(a1 - a0, b1 - b0, c1 - c0) / (2.0 * h);
-            assert!((fd - j.column(k)).norm() < 1e-7, "column {k}: {fd} vs {}", j.column(k));
+            assert!(
+                (fd - j.column(k)).norm() < 1e-7,
+                "column {k}: {fd} vs {}",
+                j.column(k)
+            );
         }
     }
 }

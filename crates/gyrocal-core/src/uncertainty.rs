@@ -14,8 +14,8 @@
 //! core needs no random number generator.
 
 use crate::attitude::{
-    AttitudeError, AttitudeOptions, BeamGeometry, Method, SpotFrame, estimate_attitude, euler_jacobian,
-    euler_to_matrix, matrix_to_euler, paper_closed_form, screen_spots,
+    AttitudeError, AttitudeOptions, BeamGeometry, Method, SpotFrame, estimate_attitude,
+    euler_jacobian, euler_to_matrix, matrix_to_euler, paper_closed_form, screen_spots,
 };
 use crate::math::{abs, cos, invert_spd, sqrt};
 use crate::rotation::exp_so3;
@@ -64,7 +64,12 @@ pub type AngleStd = [f64; 3];
 /// treatment for yaw and roll, differentiating eq. (34) with respect to the coordinates in its
 /// numerators only (x for yaw, z for pitch and roll) and holding `|L|`, and the angles in the
 /// denominators, fixed.
-pub fn paper_partial_derivatives(yaw: f64, pitch: f64, roll: f64, config: &StudyConfig) -> AngleStd {
+pub fn paper_partial_derivatives(
+    yaw: f64,
+    pitch: f64,
+    roll: f64,
+    config: &StudyConfig,
+) -> AngleStd {
     let (a, b) = (config.geometry.alpha, config.geometry.beta);
     let s = abs(crate::math::sin(a - b));
     let (u, l) = (config.sigma_mm, config.paper_length_mm);
@@ -83,17 +88,38 @@ pub fn paper_partial_derivatives(yaw: f64, pitch: f64, roll: f64, config: &Study
 }
 
 /// The noise-free spots of a pose with the model at the origin.
-pub fn pose_spots(yaw: f64, pitch: f64, roll: f64, config: &StudyConfig) -> Result<[Vector3<f64>; 4], AttitudeError> {
+pub fn pose_spots(
+    yaw: f64,
+    pitch: f64,
+    roll: f64,
+    config: &StudyConfig,
+) -> Result<[Vector3<f64>; 4], AttitudeError> {
     let b = euler_to_matrix(yaw, pitch, roll);
-    screen_spots(&b, &Vector3::zeros(), config.separation_mm, &config.geometry, config.half_distance_mm)
+    screen_spots(
+        &b,
+        &Vector3::zeros(),
+        config.separation_mm,
+        &config.geometry,
+        config.half_distance_mm,
+    )
 }
 
 /// (b) Full first-order propagation of the paper's estimator (eqs. 9, 11, 6 with the beam
 /// normalisation) through all twelve coordinates at the pose's geometry.
-pub fn paper_first_order(yaw: f64, pitch: f64, roll: f64, config: &StudyConfig) -> Result<AngleStd, AttitudeError> {
+pub fn paper_first_order(
+    yaw: f64,
+    pitch: f64,
+    roll: f64,
+    config: &StudyConfig,
+) -> Result<AngleStd, AttitudeError> {
     let spots = pose_spots(yaw, pitch, roll, config)?;
-    let est = paper_closed_form(&SpotFrame::isotropic(spots, config.sigma_mm), &config.geometry)?;
-    est.std().ok_or(AttitudeError::SingularInformation { what: "Euler angles at gimbal lock" })
+    let est = paper_closed_form(
+        &SpotFrame::isotropic(spots, config.sigma_mm),
+        &config.geometry,
+    )?;
+    est.std().ok_or(AttitudeError::SingularInformation {
+        what: "Euler angles at gimbal lock",
+    })
 }
 
 /// What is known about where the spots lie along their beams.
@@ -115,7 +141,13 @@ pub enum Screens {
 /// rotation vector on the left of `B^T`. The Fisher information `J^T J / sigma^2` of the twelve
 /// coordinates is built from central differences and inverted; the rotation block is mapped to
 /// Euler angles through the exact Jacobian of [`matrix_to_euler`].
-pub fn cramer_rao(yaw: f64, pitch: f64, roll: f64, config: &StudyConfig, screens: Screens) -> Result<Matrix3<f64>, AttitudeError> {
+pub fn cramer_rao(
+    yaw: f64,
+    pitch: f64,
+    roll: f64,
+    config: &StudyConfig,
+    screens: Screens,
+) -> Result<Matrix3<f64>, AttitudeError> {
     let b0 = euler_to_matrix(yaw, pitch, roll);
     let spots = pose_spots(yaw, pitch, roll, config)?;
     let [d1, d2] = config.geometry.body_directions();
@@ -123,13 +155,21 @@ pub fn cramer_rao(yaw: f64, pitch: f64, roll: f64, config: &StudyConfig, screens
     let [la, lb] = dirs(&b0);
     for (beam, l) in [(0usize, la), (1, lb)] {
         if abs(l.x) < 1e-6 {
-            return Err(AttitudeError::BeamParallelToScreens { beam: ["A", "B"][beam], x_component: l.x });
+            return Err(AttitudeError::BeamParallelToScreens {
+                beam: ["A", "B"][beam],
+                x_component: l.x,
+            });
         }
     }
     // Where each beam crosses x = 0, and each spot's parameter along its beam.
     let cross = |p: &Vector3<f64>, l: &Vector3<f64>| p - l * (p.x / l.x);
     let (pa, pb) = (cross(&spots[0], &la), cross(&spots[2], &lb));
-    let t0 = [(spots[0] - pa).dot(&la), (spots[1] - pa).dot(&la), (spots[2] - pb).dot(&lb), (spots[3] - pb).dot(&lb)];
+    let t0 = [
+        (spots[0] - pa).dot(&la),
+        (spots[1] - pa).dot(&la),
+        (spots[2] - pb).dot(&lb),
+        (spots[3] - pb).dot(&lb),
+    ];
     let h = config.half_distance_mm;
     // x = [w (3), ya, za, yb, zb, t1..t4] (the t's only when the screens are unknown)
     let model = |x: &[f64; 11]| -> [f64; 12] {
@@ -164,7 +204,9 @@ pub fn cramer_rao(yaw: f64, pitch: f64, roll: f64, config: &StudyConfig, screens
         Screens::Unknown => 11,
         Screens::Known => 7,
     };
-    let steps = [1e-6, 1e-6, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3];
+    let steps = [
+        1e-6, 1e-6, 1e-6, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3,
+    ];
     let mut jac = [[0.0; 11]; 12];
     for j in 0..n {
         let (mut xp, mut xm) = (x0, x0);
@@ -180,17 +222,23 @@ pub fn cramer_rao(yaw: f64, pitch: f64, roll: f64, config: &StudyConfig, screens
         Screens::Unknown => {
             let mut f = [[0.0; 11]; 11];
             fisher(&jac, w, &mut f);
-            let inv = invert_spd(&f).ok_or(AttitudeError::SingularInformation { what: "Fisher information (screens unknown)" })?;
+            let inv = invert_spd(&f).ok_or(AttitudeError::SingularInformation {
+                what: "Fisher information (screens unknown)",
+            })?;
             top_left(&inv)
         }
         Screens::Known => {
             let mut f = [[0.0; 7]; 7];
             fisher(&jac, w, &mut f);
-            let inv = invert_spd(&f).ok_or(AttitudeError::SingularInformation { what: "Fisher information (screens known)" })?;
+            let inv = invert_spd(&f).ok_or(AttitudeError::SingularInformation {
+                what: "Fisher information (screens known)",
+            })?;
             top_left(&inv)
         }
     };
-    let e = euler_jacobian(&b0).ok_or(AttitudeError::SingularInformation { what: "Euler angles at gimbal lock" })?;
+    let e = euler_jacobian(&b0).ok_or(AttitudeError::SingularInformation {
+        what: "Euler angles at gimbal lock",
+    })?;
     Ok(e * cov_w * e.transpose())
 }
 
@@ -212,7 +260,11 @@ fn top_left<const N: usize>(m: &[[f64; N]; N]) -> Matrix3<f64> {
 
 /// Standard deviations on the diagonal of an angle covariance.
 pub fn diagonal_std(c: &Matrix3<f64>) -> AngleStd {
-    [sqrt(c[(0, 0)].max(0.0)), sqrt(c[(1, 1)].max(0.0)), sqrt(c[(2, 2)].max(0.0))]
+    [
+        sqrt(c[(0, 0)].max(0.0)),
+        sqrt(c[(1, 1)].max(0.0)),
+        sqrt(c[(2, 2)].max(0.0)),
+    ]
 }
 
 /// RMS errors of both estimators in a Monte Carlo run.
@@ -241,7 +293,11 @@ pub fn monte_carlo(
 ) -> Result<MonteCarlo, AttitudeError> {
     let spots = pose_spots(yaw, pitch, roll, config)?;
     let truth = [yaw, pitch, roll];
-    let options = AttitudeOptions { geometry: config.geometry, method: Method::Optimal, ..AttitudeOptions::default() };
+    let options = AttitudeOptions {
+        geometry: config.geometry,
+        method: Method::Optimal,
+        ..AttitudeOptions::default()
+    };
     let (mut sp, mut so) = ([0.0; 3], [0.0; 3]);
     let (mut np, mut no, mut fp, mut fo) = (0usize, 0usize, 0usize, 0usize);
     for _ in 0..trials {
@@ -271,7 +327,12 @@ pub fn monte_carlo(
         let n = n.max(1) as f64;
         [sqrt(s[0] / n), sqrt(s[1] / n), sqrt(s[2] / n)]
     };
-    Ok(MonteCarlo { paper: rms(sp, np), optimal: rms(so, no), paper_failures: fp, optimal_failures: fo })
+    Ok(MonteCarlo {
+        paper: rms(sp, np),
+        optimal: rms(so, no),
+        paper_failures: fp,
+        optimal_failures: fo,
+    })
 }
 
 fn accumulate_errors(acc: &mut [f64; 3], est: &[f64; 3], truth: &[f64; 3]) {
@@ -324,7 +385,18 @@ pub fn analyse_pose(
         paper_first_order: paper_first_order(yaw, pitch, roll, config)?,
         crb_screens_unknown: diagonal_std(&cramer_rao(yaw, pitch, roll, config, Screens::Unknown)?),
         crb_screens_known: diagonal_std(&cramer_rao(yaw, pitch, roll, config, Screens::Known)?),
-        monte_carlo: if trials > 0 { Some(monte_carlo(yaw, pitch, roll, config, trials, standard_normal)?) } else { None },
+        monte_carlo: if trials > 0 {
+            Some(monte_carlo(
+                yaw,
+                pitch,
+                roll,
+                config,
+                trials,
+                standard_normal,
+            )?)
+        } else {
+            None
+        },
     })
 }
 
@@ -346,24 +418,51 @@ mod tests {
         let c = StudyConfig::paper();
         let at = paper_partial_derivatives(45.0 * DEG, 30.0 * DEG, 40.0 * DEG, &c);
         // The paper prints 55", 39" and 5": computed 55.21", 39.04" and 4.46".
-        assert!((at[0] / ARCSEC - 55.21).abs() < 0.01, "yaw {}", at[0] / ARCSEC);
-        assert!((at[1] / ARCSEC - 39.04).abs() < 0.01, "pitch {}", at[1] / ARCSEC);
-        assert!((at[2] / ARCSEC - 4.46).abs() < 0.02, "roll {}", at[2] / ARCSEC);
+        assert!(
+            (at[0] / ARCSEC - 55.21).abs() < 0.01,
+            "yaw {}",
+            at[0] / ARCSEC
+        );
+        assert!(
+            (at[1] / ARCSEC - 39.04).abs() < 0.01,
+            "pitch {}",
+            at[1] / ARCSEC
+        );
+        assert!(
+            (at[2] / ARCSEC - 4.46).abs() < 0.02,
+            "roll {}",
+            at[2] / ARCSEC
+        );
     }
 
     #[test]
     fn crb_unknown_screens_equals_optimal_covariance_and_known_screens_is_tighter() {
         let c = StudyConfig::paper();
-        for pose in [[0.0, 0.0, 0.0], [45.0, 30.0, 40.0], [-45.0, 30.0, -40.0], [20.0, -10.0, 5.0]] {
+        for pose in [
+            [0.0, 0.0, 0.0],
+            [45.0, 30.0, 40.0],
+            [-45.0, 30.0, -40.0],
+            [20.0, -10.0, 5.0],
+        ] {
             let [y, p, r] = pose.map(|d| d * DEG);
             let crb = cramer_rao(y, p, r, &c, Screens::Unknown).unwrap();
             let known = cramer_rao(y, p, r, &c, Screens::Known).unwrap();
             let spots = pose_spots(y, p, r, &c).unwrap();
-            let est = estimate_attitude(&SpotFrame::isotropic(spots, c.sigma_mm), &AttitudeOptions::default()).unwrap();
+            let est = estimate_attitude(
+                &SpotFrame::isotropic(spots, c.sigma_mm),
+                &AttitudeOptions::default(),
+            )
+            .unwrap();
             let reported = est.euler_covariance.unwrap();
             for i in 0..3 {
-                assert!((reported[(i, i)] / crb[(i, i)] - 1.0).abs() < 1e-5, "{pose:?} angle {i}");
-                assert!(known[(i, i)] <= crb[(i, i)] * (1.0 + 1e-9), "{pose:?} angle {i}");
+                assert!(
+                    (reported[(i, i)] / crb[(i, i)] - 1.0).abs() < 1e-5,
+                    "{pose:?} angle {i}"
+                );
+                assert!(
+                    known[(i, i)] <= crb[(i, i)] * (1.0 + 1e-9),
+                    "{pose:?} angle {i}"
+                );
             }
         }
     }

@@ -23,7 +23,10 @@ fn camera_at(eye: Vector3<f64>, target: Vector3<f64>) -> Camera {
 
 fn good_data() -> (Vec<[f64; 3]>, Vec<[f64; 2]>, Camera) {
     let world = grid_target(&[0.0, 20.0, 40.0], &Vector3::new(50.0, 30.0, 0.0));
-    let cam = camera_at(Vector3::new(300.0, 250.0, 1200.0), Vector3::new(50.0, 70.0, 20.0));
+    let cam = camera_at(
+        Vector3::new(300.0, 250.0, 1200.0),
+        Vector3::new(50.0, 70.0, 20.0),
+    );
     let image = project_all(&cam, &world);
     (world, image, cam)
 }
@@ -42,28 +45,67 @@ fn good_data_calibrates() {
 #[test]
 fn too_few_points() {
     let (w, i, _) = good_data();
-    let err = calibrate_tsai(&w[..6], &i[..6], &star_i(), &CalibrationOptions { variant: Some(Variant::NonCoplanar), ..opts() });
+    let err = calibrate_tsai(
+        &w[..6],
+        &i[..6],
+        &star_i(),
+        &CalibrationOptions {
+            variant: Some(Variant::NonCoplanar),
+            ..opts()
+        },
+    );
     // Six points of this target happen to be collinear (one grid row); take a spread subset.
     let idx = [0usize, 11, 22, 105, 150, 219];
     let ws: Vec<_> = idx.iter().map(|&k| w[k]).collect();
     let is: Vec<_> = idx.iter().map(|&k| i[k]).collect();
     let err2 = calibrate_tsai(&ws, &is, &star_i(), &opts()).unwrap_err();
-    assert!(matches!(err2, CalibrationError::TooFewPoints { got: 6, need: 7, .. }), "{err2}");
+    assert!(
+        matches!(
+            err2,
+            CalibrationError::TooFewPoints {
+                got: 6,
+                need: 7,
+                ..
+            }
+        ),
+        "{err2}"
+    );
     assert!(err2.to_string().contains("at least 7"));
     assert!(err.is_err());
     let err3 = calibrate_tsai(&w[..2], &i[..2], &star_i(), &opts()).unwrap_err();
-    assert!(matches!(err3, CalibrationError::TooFewPoints { .. }), "{err3}");
+    assert!(
+        matches!(err3, CalibrationError::TooFewPoints { .. }),
+        "{err3}"
+    );
     let err4 = calibrate_tsai(&[], &[], &star_i(), &opts()).unwrap_err();
-    assert!(matches!(err4, CalibrationError::TooFewPoints { got: 0, .. }), "{err4}");
+    assert!(
+        matches!(err4, CalibrationError::TooFewPoints { got: 0, .. }),
+        "{err4}"
+    );
 }
 
 #[test]
 fn coplanar_data_to_noncoplanar_solver() {
     let world = grid_target(&[0.0], &Vector3::zeros());
-    let cam = camera_at(Vector3::new(400.0, 300.0, 1000.0), Vector3::new(100.0, 100.0, 0.0));
+    let cam = camera_at(
+        Vector3::new(400.0, 300.0, 1000.0),
+        Vector3::new(100.0, 100.0, 0.0),
+    );
     let image = project_all(&cam, &world);
-    let err = calibrate_tsai(&world, &image, &star_i(), &CalibrationOptions { variant: Some(Variant::NonCoplanar), ..opts() }).unwrap_err();
-    assert!(matches!(err, CalibrationError::CoplanarPoints { .. }), "{err}");
+    let err = calibrate_tsai(
+        &world,
+        &image,
+        &star_i(),
+        &CalibrationOptions {
+            variant: Some(Variant::NonCoplanar),
+            ..opts()
+        },
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, CalibrationError::CoplanarPoints { .. }),
+        "{err}"
+    );
     // ...which the default choice handles.
     let cal = calibrate_tsai(&world, &image, &star_i(), &opts()).unwrap();
     assert_eq!(cal.variant, Variant::Coplanar);
@@ -71,11 +113,19 @@ fn coplanar_data_to_noncoplanar_solver() {
 
 #[test]
 fn collinear_points() {
-    let world: Vec<[f64; 3]> = (0..30).map(|k| [f64::from(k) * 10.0, f64::from(k) * 5.0, f64::from(k) * 2.0]).collect();
-    let cam = camera_at(Vector3::new(400.0, 300.0, 1000.0), Vector3::new(150.0, 75.0, 30.0));
+    let world: Vec<[f64; 3]> = (0..30)
+        .map(|k| [f64::from(k) * 10.0, f64::from(k) * 5.0, f64::from(k) * 2.0])
+        .collect();
+    let cam = camera_at(
+        Vector3::new(400.0, 300.0, 1000.0),
+        Vector3::new(150.0, 75.0, 30.0),
+    );
     let image = project_all(&cam, &world);
     let err = calibrate_tsai(&world, &image, &star_i(), &opts()).unwrap_err();
-    assert!(matches!(err, CalibrationError::CollinearPoints { .. }), "{err}");
+    assert!(
+        matches!(err, CalibrationError::CollinearPoints { .. }),
+        "{err}"
+    );
     assert!(err.to_string().contains("collinear"));
 }
 
@@ -87,8 +137,20 @@ fn degenerate_world_origin() {
     cam.translation.y = 0.0;
     (cam.cx, cam.cy) = star_i().nominal_centre();
     let image = project_all(&cam, &w);
-    let err = calibrate_tsai(&w, &image, &star_i(), &CalibrationOptions { recentre_origin: false, ..opts() }).unwrap_err();
-    assert!(matches!(err, CalibrationError::DegenerateOrigin { .. }), "{err}");
+    let err = calibrate_tsai(
+        &w,
+        &image,
+        &star_i(),
+        &CalibrationOptions {
+            recentre_origin: false,
+            ..opts()
+        },
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, CalibrationError::DegenerateOrigin { .. }),
+        "{err}"
+    );
     assert!(err.to_string().contains("move the world origin"));
     // With recentring (the default) the same data calibrate exactly.
     let cal = calibrate_tsai(&w, &image, &star_i(), &opts()).unwrap();
@@ -102,7 +164,11 @@ fn left_handed_world_frame() {
     let mirrored: Vec<[f64; 3]> = w.iter().map(|p| [p[0], p[1], -p[2]]).collect();
     let err = calibrate_tsai(&mirrored, &i, &star_i(), &opts()).unwrap_err();
     assert!(
-        matches!(err, CalibrationError::NegativeFocalLength { .. } | CalibrationError::PointBehindCamera { .. }),
+        matches!(
+            err,
+            CalibrationError::NegativeFocalLength { .. }
+                | CalibrationError::PointBehindCamera { .. }
+        ),
         "{err}"
     );
     assert!(err.to_string().contains("left-handed"), "{err}");
@@ -115,7 +181,11 @@ fn points_behind_the_camera() {
     let behind: Vec<[f64; 3]> = w.iter().map(|p| [-p[0], -p[1], -p[2] - 2400.0]).collect();
     let err = calibrate_tsai(&behind, &i, &star_i(), &opts()).unwrap_err();
     assert!(
-        matches!(err, CalibrationError::NegativeFocalLength { .. } | CalibrationError::PointBehindCamera { .. }),
+        matches!(
+            err,
+            CalibrationError::NegativeFocalLength { .. }
+                | CalibrationError::PointBehindCamera { .. }
+        ),
         "{err}"
     );
 }
@@ -127,32 +197,89 @@ fn non_finite_values() {
         let mut w2 = w.clone();
         w2[17][1] = bad;
         let err = calibrate_tsai(&w2, &i, &star_i(), &opts()).unwrap_err();
-        assert_eq!(err, CalibrationError::NonFinite { what: "world", index: 17 });
+        assert_eq!(
+            err,
+            CalibrationError::NonFinite {
+                what: "world",
+                index: 17
+            }
+        );
         let mut i2 = i.clone();
         i2[42][0] = bad;
         let err = calibrate_tsai(&w, &i2, &star_i(), &opts()).unwrap_err();
-        assert_eq!(err, CalibrationError::NonFinite { what: "image", index: 42 });
+        assert_eq!(
+            err,
+            CalibrationError::NonFinite {
+                what: "image",
+                index: 42
+            }
+        );
         assert!(err.to_string().contains("image point 42"));
     }
-    let sensor = Sensor { dx: f64::NAN, ..star_i() };
+    let sensor = Sensor {
+        dx: f64::NAN,
+        ..star_i()
+    };
     let err = calibrate_tsai(&w, &i, &sensor, &opts()).unwrap_err();
-    assert!(matches!(err, CalibrationError::Camera(CameraError::InvalidSensor { field: "dx", .. })), "{err}");
+    assert!(
+        matches!(
+            err,
+            CalibrationError::Camera(CameraError::InvalidSensor { field: "dx", .. })
+        ),
+        "{err}"
+    );
 }
 
 #[test]
 fn non_convergence() {
     let (w, i, _) = good_data();
-    let err = calibrate_tsai(&w, &i, &star_i(), &CalibrationOptions { max_iterations: 1, ..opts() }).unwrap_err();
-    assert!(matches!(err, CalibrationError::NotConverged { iterations: 1, .. }), "{err}");
-    let err = calibrate_tsai(&w, &i, &star_i(), &CalibrationOptions { max_iterations: 0, ..opts() }).unwrap_err();
-    assert!(matches!(err, CalibrationError::InvalidOption { name: "max_iterations", .. }), "{err}");
+    let err = calibrate_tsai(
+        &w,
+        &i,
+        &star_i(),
+        &CalibrationOptions {
+            max_iterations: 1,
+            ..opts()
+        },
+    )
+    .unwrap_err();
+    assert!(
+        matches!(err, CalibrationError::NotConverged { iterations: 1, .. }),
+        "{err}"
+    );
+    let err = calibrate_tsai(
+        &w,
+        &i,
+        &star_i(),
+        &CalibrationOptions {
+            max_iterations: 0,
+            ..opts()
+        },
+    )
+    .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            CalibrationError::InvalidOption {
+                name: "max_iterations",
+                ..
+            }
+        ),
+        "{err}"
+    );
 }
 
 #[test]
 fn mismatched_lengths() {
     let (w, i, _) = good_data();
     let err = calibrate_tsai(&w, &i[..10], &star_i(), &opts()).unwrap_err();
-    assert_eq!(err, CalibrationError::LengthMismatch { world: 300, image: 10 });
+    assert_eq!(
+        err,
+        CalibrationError::LengthMismatch {
+            world: 300,
+            image: 10
+        }
+    );
 }
 
 #[test]
@@ -170,12 +297,30 @@ fn robust_loss_rejects_outliers_and_reports_them() {
         i[k][1] -= 12.0;
     }
     let plain = calibrate_tsai(&w, &i, &star_i(), &opts()).unwrap();
-    let robust = calibrate_tsai(&w, &i, &star_i(), &CalibrationOptions { robust: Some(RobustLoss::Cauchy { scale_px: 0.3 }), ..opts() }).unwrap();
+    let robust = calibrate_tsai(
+        &w,
+        &i,
+        &star_i(),
+        &CalibrationOptions {
+            robust: Some(RobustLoss::Cauchy { scale_px: 0.3 }),
+            ..opts()
+        },
+    )
+    .unwrap();
     assert_eq!(robust.rejected_indices(&w, &i), outliers.to_vec());
     assert_eq!(robust.n_rejected, 4);
     assert_eq!(robust.stats.n, 296);
     assert!((robust.camera.f - cam.f).abs() < (plain.camera.f - cam.f).abs());
     assert!(robust.stats.rms_px < 0.1);
-    let huber = calibrate_tsai(&w, &i, &star_i(), &CalibrationOptions { robust: Some(RobustLoss::Huber { scale_px: 0.2 }), ..opts() }).unwrap();
+    let huber = calibrate_tsai(
+        &w,
+        &i,
+        &star_i(),
+        &CalibrationOptions {
+            robust: Some(RobustLoss::Huber { scale_px: 0.2 }),
+            ..opts()
+        },
+    )
+    .unwrap();
     assert_eq!(huber.rejected_indices(&w, &i), outliers.to_vec());
 }

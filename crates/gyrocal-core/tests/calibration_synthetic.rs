@@ -16,15 +16,26 @@ fn error_vector(est: &Camera, truth: &Camera) -> SVector<f64, N_PARAMS> {
     let w = log_so3(&(est.rotation * truth.rotation.transpose()));
     let t = est.translation - truth.translation;
     SVector::from_column_slice(&[
-        w.x, w.y, w.z, t.x, t.y, t.z,
-        est.f - truth.f, est.kappa1 - truth.kappa1, est.cx - truth.cx, est.cy - truth.cy, est.sx - truth.sx,
+        w.x,
+        w.y,
+        w.z,
+        t.x,
+        t.y,
+        t.z,
+        est.f - truth.f,
+        est.kappa1 - truth.kappa1,
+        est.cx - truth.cx,
+        est.cy - truth.cy,
+        est.sx - truth.sx,
     ])
 }
 
 /// Normalised squared error over the free parameters.
 fn nse(cal: &TsaiCalibration, truth: &Camera) -> f64 {
     let e = error_vector(&cal.camera, truth);
-    let idx: Vec<usize> = (0..N_PARAMS).filter(|&i| cal.free.contains_index(i)).collect();
+    let idx: Vec<usize> = (0..N_PARAMS)
+        .filter(|&i| cal.free.contains_index(i))
+        .collect();
     let n = idx.len();
     let mut c = nalgebra::DMatrix::zeros(n, n);
     let mut v = nalgebra::DVector::zeros(n);
@@ -46,17 +57,35 @@ fn noise_free_data_recovers_the_truth() {
             let origin = Vector3::new(rnd(&mut rng, 0.0, 200.0), rnd(&mut rng, 0.0, 200.0), 0.0);
             let layers: &[f64] = if coplanar { &[0.0] } else { &[0.0, 20.0, 40.0] };
             let world = grid_target(layers, &origin);
-            let truth = random_camera(&mut rng, &(Vector3::new(100.0, 100.0, 20.0) - origin), coplanar);
+            let truth = random_camera(
+                &mut rng,
+                &(Vector3::new(100.0, 100.0, 20.0) - origin),
+                coplanar,
+            );
             let image = project_all(&truth, &world);
-            let cal = calibrate_tsai(&world, &image, &truth.sensor, &CalibrationOptions::default())
-                .unwrap_or_else(|e| panic!("trial {trial} coplanar={coplanar}: {e}"));
+            let cal = calibrate_tsai(
+                &world,
+                &image,
+                &truth.sensor,
+                &CalibrationOptions::default(),
+            )
+            .unwrap_or_else(|e| panic!("trial {trial} coplanar={coplanar}: {e}"));
             let c = &cal.camera;
             let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-300);
             let angle = log_so3(&(c.rotation * truth.rotation.transpose())).norm();
             assert!(angle < 1e-9, "trial {trial}: rotation off by {angle} rad");
             assert!((c.translation - truth.translation).norm() / truth.translation.norm() < 1e-9);
-            for (name, a, b) in [("f", c.f, truth.f), ("kappa1", c.kappa1, truth.kappa1), ("cx", c.cx, truth.cx), ("cy", c.cy, truth.cy), ("sx", c.sx, truth.sx)] {
-                assert!(rel(a, b) < 1e-9, "trial {trial} coplanar={coplanar}: {name} {a} vs {b}");
+            for (name, a, b) in [
+                ("f", c.f, truth.f),
+                ("kappa1", c.kappa1, truth.kappa1),
+                ("cx", c.cx, truth.cx),
+                ("cy", c.cy, truth.cy),
+                ("sx", c.sx, truth.sx),
+            ] {
+                assert!(
+                    rel(a, b) < 1e-9,
+                    "trial {trial} coplanar={coplanar}: {name} {a} vs {b}"
+                );
             }
             assert!(cal.stats.rms_px < 1e-9);
         }
@@ -77,32 +106,64 @@ fn monte_carlo(coplanar: bool, sigma_px: f64, trials: usize, seed: u64) -> (f64,
         let origin = Vector3::new(rnd(&mut rng, 0.0, 200.0), rnd(&mut rng, 0.0, 200.0), 0.0);
         let layers: &[f64] = if coplanar { &[0.0] } else { &[0.0, 20.0, 40.0] };
         let world = grid_target(layers, &origin);
-        let truth = random_camera(&mut rng, &(Vector3::new(100.0, 100.0, 20.0) - origin), coplanar);
+        let truth = random_camera(
+            &mut rng,
+            &(Vector3::new(100.0, 100.0, 20.0) - origin),
+            coplanar,
+        );
         let image: Vec<[f64; 2]> = project_all(&truth, &world)
             .into_iter()
             .map(|p| [p[0] + noise.sample(&mut rng), p[1] + noise.sample(&mut rng)])
             .collect();
-        let cal = match calibrate_tsai(&world, &image, &truth.sensor, &CalibrationOptions::default()) {
+        let cal = match calibrate_tsai(
+            &world,
+            &image,
+            &truth.sensor,
+            &CalibrationOptions::default(),
+        ) {
             Ok(c) => c,
             Err(e) => {
                 let clean = project_all(&truth, &world);
-                let ok = calibrate_tsai(&world, &clean, &truth.sensor, &CalibrationOptions::default());
-                panic!("{e}: truth {truth:?}\nclean: {:?}", ok.map(|c| c.initial_camera));
+                let ok = calibrate_tsai(
+                    &world,
+                    &clean,
+                    &truth.sensor,
+                    &CalibrationOptions::default(),
+                );
+                panic!(
+                    "{e}: truth {truth:?}\nclean: {:?}",
+                    ok.map(|c| c.initial_camera)
+                );
             }
         };
         let e = nse(&cal, &truth);
         total += e;
         free = cal.free.count();
-        assert!((cal.sigma_px / sigma_px - 1.0).abs() < 0.2, "sigma {} vs {sigma_px}", cal.sigma_px);
+        assert!(
+            (cal.sigma_px / sigma_px - 1.0).abs() < 0.2,
+            "sigma {} vs {sigma_px}",
+            cal.sigma_px
+        );
     }
     (total / trials as f64, free)
 }
 
 #[test]
 fn errors_agree_with_reported_covariance() {
-    for (coplanar, sigma, seed) in [(false, 0.02, 1), (false, 0.1, 2), (false, 0.3, 3), (true, 0.02, 4), (true, 0.1, 5)] {
+    for (coplanar, sigma, seed) in [
+        (false, 0.02, 1),
+        (false, 0.1, 2),
+        (false, 0.3, 3),
+        (true, 0.02, 4),
+        (true, 0.1, 5),
+    ] {
         let (mean_nse, free) = monte_carlo(coplanar, sigma, 300, seed);
-        eprintln!("coplanar={coplanar} sigma={sigma}: mean NSE {mean_nse:.3} for {free} free parameters");
-        assert!((mean_nse / free as f64 - 1.0).abs() < 0.2, "coplanar={coplanar} sigma={sigma}: mean NSE {mean_nse} vs {free}");
+        eprintln!(
+            "coplanar={coplanar} sigma={sigma}: mean NSE {mean_nse:.3} for {free} free parameters"
+        );
+        assert!(
+            (mean_nse / free as f64 - 1.0).abs() < 0.2,
+            "coplanar={coplanar} sigma={sigma}: mean NSE {mean_nse} vs {free}"
+        );
     }
 }

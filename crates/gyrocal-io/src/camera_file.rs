@@ -1,7 +1,9 @@
 //! Camera calibration files (JSON): the camera, and, when it was calibrated here, how well and
 //! how certainly. See `docs/camera-json.md`.
 
-use gyrocal_core::calibration::{N_PARAMS, ParameterStd, ResidualStats, TsaiCalibration, Variant, residuals};
+use gyrocal_core::calibration::{
+    N_PARAMS, ParameterStd, ResidualStats, TsaiCalibration, Variant, residuals,
+};
 use gyrocal_core::camera::Camera;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -11,7 +13,9 @@ pub const CAMERA_FORMAT: &str = "gyrocal-camera/1";
 
 /// The solver's parameter order, used for the covariance matrix: a rotation vector (rad, applied
 /// on the left of the rotation), the translation (mm), f (mm), kappa1 (1/mm^2), cx, cy (px), sx.
-pub const PARAMETER_ORDER: [&str; N_PARAMS] = ["wx", "wy", "wz", "tx", "ty", "tz", "f", "kappa1", "cx", "cy", "sx"];
+pub const PARAMETER_ORDER: [&str; N_PARAMS] = [
+    "wx", "wy", "wz", "tx", "ty", "tz", "f", "kappa1", "cx", "cy", "sx",
+];
 
 /// A camera file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -92,10 +96,20 @@ impl CalibrationRecord {
             sigma_px: cal.sigma_px,
             stats: cal.stats,
             std,
-            euler_deg: EulerDeg { rx: rx * deg, ry: ry * deg, rz: rz * deg },
-            euler_std_deg: EulerDeg { rx: std.rx * deg, ry: std.ry * deg, rz: std.rz * deg },
+            euler_deg: EulerDeg {
+                rx: rx * deg,
+                ry: ry * deg,
+                rz: rz * deg,
+            },
+            euler_std_deg: EulerDeg {
+                rx: std.rx * deg,
+                ry: std.ry * deg,
+                rz: std.rz * deg,
+            },
             parameter_order: PARAMETER_ORDER.iter().map(|s| (*s).to_owned()).collect(),
-            covariance: (0..N_PARAMS).map(|i| (0..N_PARAMS).map(|j| cal.covariance[(i, j)]).collect()).collect(),
+            covariance: (0..N_PARAMS)
+                .map(|i| (0..N_PARAMS).map(|j| cal.covariance[(i, j)]).collect())
+                .collect(),
             residuals_px: res,
         }
     }
@@ -104,7 +118,11 @@ impl CalibrationRecord {
 impl CameraFile {
     /// A file for a calibrated camera.
     pub fn calibrated(cal: &TsaiCalibration, world: &[[f64; 3]], image: &[[f64; 2]]) -> Self {
-        CameraFile { format: CAMERA_FORMAT.to_owned(), camera: cal.camera, calibration: Some(CalibrationRecord::new(cal, world, image)) }
+        CameraFile {
+            format: CAMERA_FORMAT.to_owned(),
+            camera: cal.camera,
+            calibration: Some(CalibrationRecord::new(cal, world, image)),
+        }
     }
 
     /// Pretty JSON.
@@ -115,25 +133,44 @@ impl CameraFile {
     /// Parses a camera file, or a bare camera object.
     pub fn from_json(text: &str, path: &Path) -> Result<Self, CameraFileError> {
         let value: serde_json::Value =
-            serde_json::from_str(text).map_err(|e| CameraFileError::Parse { path: path.to_owned(), message: e.to_string() })?;
+            serde_json::from_str(text).map_err(|e| CameraFileError::Parse {
+                path: path.to_owned(),
+                message: e.to_string(),
+            })?;
         let parse = |v: serde_json::Value| serde_json::from_value::<CameraFile>(v);
         let file = if value.get("format").is_some() {
-            let file = parse(value).map_err(|e| CameraFileError::Parse { path: path.to_owned(), message: e.to_string() })?;
+            let file = parse(value).map_err(|e| CameraFileError::Parse {
+                path: path.to_owned(),
+                message: e.to_string(),
+            })?;
             if file.format != CAMERA_FORMAT {
-                return Err(CameraFileError::Format { path: path.to_owned(), found: file.format });
+                return Err(CameraFileError::Format {
+                    path: path.to_owned(),
+                    found: file.format,
+                });
             }
             file
         } else {
-            let camera: Camera = serde_json::from_value(value)
-                .map_err(|e| CameraFileError::Parse { path: path.to_owned(), message: e.to_string() })?;
-            CameraFile { format: CAMERA_FORMAT.to_owned(), camera, calibration: None }
+            let camera: Camera =
+                serde_json::from_value(value).map_err(|e| CameraFileError::Parse {
+                    path: path.to_owned(),
+                    message: e.to_string(),
+                })?;
+            CameraFile {
+                format: CAMERA_FORMAT.to_owned(),
+                camera,
+                calibration: None,
+            }
         };
         Ok(file)
     }
 
     /// Reads a camera file.
     pub fn read(path: &Path) -> Result<Self, CameraFileError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CameraFileError::Io { path: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| CameraFileError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
         Self::from_json(&text, path)
     }
 }
@@ -174,17 +211,40 @@ mod tests {
 
     #[test]
     fn round_trip_is_lossless() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/willson-tsai/ncc_cd.dat");
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/willson-tsai/ncc_cd.dat");
         let pts = crate::read_point_file(&path).unwrap();
-        let sensor = gyrocal_core::Sensor { ncx: 576.0, nfx: 576.0, dx: 0.023, dy: 0.023, width: 576, height: 384 };
-        let cal = calibrate_tsai(&pts.world, &pts.image, &sensor, &CalibrationOptions::default()).unwrap();
+        let sensor = gyrocal_core::Sensor {
+            ncx: 576.0,
+            nfx: 576.0,
+            dx: 0.023,
+            dy: 0.023,
+            width: 576,
+            height: 384,
+        };
+        let cal = calibrate_tsai(
+            &pts.world,
+            &pts.image,
+            &sensor,
+            &CalibrationOptions::default(),
+        )
+        .unwrap();
         let file = CameraFile::calibrated(&cal, &pts.world, &pts.image);
         let back = CameraFile::from_json(&file.to_json(), Path::new("x.json")).unwrap();
         assert_eq!(back, file);
         // A bare camera is accepted too.
         let bare = serde_json::to_string(&cal.camera).unwrap();
-        assert_eq!(CameraFile::from_json(&bare, Path::new("b.json")).unwrap().camera, cal.camera);
-        let e = CameraFile::from_json("{\"format\": \"other/2\", \"camera\": {}}", Path::new("c.json")).unwrap_err();
+        assert_eq!(
+            CameraFile::from_json(&bare, Path::new("b.json"))
+                .unwrap()
+                .camera,
+            cal.camera
+        );
+        let e = CameraFile::from_json(
+            "{\"format\": \"other/2\", \"camera\": {}}",
+            Path::new("c.json"),
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("c.json"), "{e}");
     }
 }

@@ -7,8 +7,10 @@
 pub mod camera_file;
 pub mod points;
 pub mod recording;
+pub mod rig;
 pub mod sensor_file;
 pub mod sim;
+pub mod simulate;
 pub mod write;
 
 pub use camera_file::{CalibrationRecord, CameraFile};

@@ -74,8 +74,10 @@ pub struct Points {
 
 /// Reads a point file.
 pub fn read_point_file(path: &Path) -> Result<Points, PointFileError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| PointFileError::Io { path: path.to_owned(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| PointFileError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
     parse_points(&text, path)
 }
 
@@ -90,7 +92,11 @@ pub fn parse_points(text: &str, path: &Path) -> Result<Points, PointFileError> {
         }
         let fields: Vec<&str> = body.split_whitespace().collect();
         if fields.len() != 5 {
-            return Err(PointFileError::Columns { path: path.to_owned(), line, found: fields.len() });
+            return Err(PointFileError::Columns {
+                path: path.to_owned(),
+                line,
+                found: fields.len(),
+            });
         }
         let mut v = [0.0; 5];
         for (c, f) in fields.iter().enumerate() {
@@ -102,7 +108,12 @@ pub fn parse_points(text: &str, path: &Path) -> Result<Points, PointFileError> {
                 text: (*f).to_owned(),
             })?;
             if !x.is_finite() {
-                return Err(PointFileError::NonFinite { path: path.to_owned(), line, column: c + 1, name: NAMES[c] });
+                return Err(PointFileError::NonFinite {
+                    path: path.to_owned(),
+                    line,
+                    column: c + 1,
+                    name: NAMES[c],
+                });
             }
             v[c] = x;
         }
@@ -111,7 +122,9 @@ pub fn parse_points(text: &str, path: &Path) -> Result<Points, PointFileError> {
         out.lines.push(line);
     }
     if out.world.is_empty() {
-        return Err(PointFileError::Empty { path: path.to_owned() });
+        return Err(PointFileError::Empty {
+            path: path.to_owned(),
+        });
     }
     Ok(out)
 }
@@ -128,19 +141,27 @@ mod tests {
         assert_eq!(pts.lines, vec![2, 4]);
         let e = parse_points("1 2 3 4\n", p).unwrap_err().to_string();
         assert_eq!(e, "t.dat:1: expected 5 columns `xw yw zw u v`, found 4");
-        let e = parse_points("1 2 3 4 5\n1 2 x 4 5\n", p).unwrap_err().to_string();
+        let e = parse_points("1 2 3 4 5\n1 2 x 4 5\n", p)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("t.dat:2: column 3 (`zw`)"), "{e}");
         let e = parse_points("1 2 3 nan 5\n", p).unwrap_err().to_string();
         assert!(e.contains("column 4 (`u`) is not finite"), "{e}");
-        assert!(matches!(parse_points("# nothing\n", p), Err(PointFileError::Empty { .. })));
+        assert!(matches!(
+            parse_points("# nothing\n", p),
+            Err(PointFileError::Empty { .. })
+        ));
     }
 
     #[test]
     fn reads_willson_data() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/willson-tsai/ncc_cd.dat");
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/willson-tsai/ncc_cd.dat");
         let pts = read_point_file(&path).unwrap();
         assert_eq!(pts.world.len(), 300);
-        let e = read_point_file(Path::new("/nonexistent/x.dat")).unwrap_err().to_string();
+        let e = read_point_file(Path::new("/nonexistent/x.dat"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("/nonexistent/x.dat"));
     }
 }

@@ -41,7 +41,14 @@ pub struct SensorFile {
 impl SensorFile {
     /// The sensor constants.
     pub fn sensor(&self) -> Sensor {
-        Sensor { ncx: self.ncx, nfx: self.nfx, dx: self.dx, dy: self.dy, width: self.width, height: self.height }
+        Sensor {
+            ncx: self.ncx,
+            nfx: self.nfx,
+            dx: self.dx,
+            dy: self.dy,
+            width: self.width,
+            height: self.height,
+        }
     }
 }
 
@@ -76,16 +83,25 @@ pub enum SensorFileError {
 
 /// Reads and validates a sensor file.
 pub fn read_sensor_file(path: &Path) -> Result<SensorFile, SensorFileError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| SensorFileError::Io { path: path.to_owned(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| SensorFileError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
     parse_sensor(&text, path)
 }
 
 /// Parses sensor TOML; `path` is used in messages only.
 pub fn parse_sensor(text: &str, path: &Path) -> Result<SensorFile, SensorFileError> {
-    let file: SensorFile = toml::from_str(text)
-        .map_err(|e| SensorFileError::Parse { path: path.to_owned(), message: e.to_string() })?;
-    file.sensor().validate().map_err(|source| SensorFileError::Invalid { path: path.to_owned(), source })?;
+    let file: SensorFile = toml::from_str(text).map_err(|e| SensorFileError::Parse {
+        path: path.to_owned(),
+        message: e.to_string(),
+    })?;
+    file.sensor()
+        .validate()
+        .map_err(|source| SensorFileError::Invalid {
+            path: path.to_owned(),
+            source,
+        })?;
     Ok(file)
 }
 
@@ -96,14 +112,33 @@ mod tests {
     #[test]
     fn parses_and_rejects() {
         let p = Path::new("s.toml");
-        let ok = parse_sensor("ncx = 576\nnfx = 576\ndx = 0.023\ndy = 0.023\nwidth = 576\nheight = 384\ncx = 258\n", p).unwrap();
+        let ok = parse_sensor(
+            "ncx = 576\nnfx = 576\ndx = 0.023\ndy = 0.023\nwidth = 576\nheight = 384\ncx = 258\n",
+            p,
+        )
+        .unwrap();
         assert_eq!(ok.sensor().dpx(), 0.023);
         assert_eq!(ok.cx, Some(258.0));
-        let e = parse_sensor("ncx = 576\nnfx = 576\ndx = 0.023\ndy = 0.023\nwidth = 576\n", p).unwrap_err().to_string();
+        let e = parse_sensor(
+            "ncx = 576\nnfx = 576\ndx = 0.023\ndy = 0.023\nwidth = 576\n",
+            p,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("height"), "{e}");
-        let e = parse_sensor("ncx = 576\nnfx = 576\ndx = 0.023\ndy = 0.023\nwidth = 576\nheight = 384\npitch = 3\n", p).unwrap_err().to_string();
+        let e = parse_sensor(
+            "ncx = 576\nnfx = 576\ndx = 0.023\ndy = 0.023\nwidth = 576\nheight = 384\npitch = 3\n",
+            p,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("pitch"), "{e}");
-        let e = parse_sensor("ncx = 576\nnfx = 576\ndx = -0.023\ndy = 0.023\nwidth = 576\nheight = 384\n", p).unwrap_err().to_string();
+        let e = parse_sensor(
+            "ncx = 576\nnfx = 576\ndx = -0.023\ndy = 0.023\nwidth = 576\nheight = 384\n",
+            p,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("`dx`"), "{e}");
     }
 }

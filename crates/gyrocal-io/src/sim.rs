@@ -30,7 +30,14 @@ pub struct SimulatedCalibration {
 
 /// A high-speed camera of the kind the rig uses: 1280 x 1024 pixels of 12 um.
 pub fn high_speed_sensor() -> Sensor {
-    Sensor { ncx: 1280.0, nfx: 1280.0, dx: 0.012, dy: 0.012, width: 1280, height: 1024 }
+    Sensor {
+        ncx: 1280.0,
+        nfx: 1280.0,
+        dx: 0.012,
+        dy: 0.012,
+        width: 1280,
+        height: 1024,
+    }
 }
 
 /// Simulates one camera viewing a three-level target (a 12 x 12 grid of markers, 150 mm pitch,
@@ -41,8 +48,16 @@ pub fn simulate_camera_calibration(seed: u64, noise_px: f64) -> SimulatedCalibra
     let sensor = high_speed_sensor();
     let centre = Vector3::new(800.0, 800.0, 300.0);
     let eye = centre
-        + Vector3::new(rng.random_range(-900.0..900.0), rng.random_range(-900.0..900.0), 4300.0 + rng.random_range(-300.0..300.0));
-    let rotation = look_at(&eye, &centre, &Vector3::new(rng.random_range(-0.2..0.2), 1.0, 0.0));
+        + Vector3::new(
+            rng.random_range(-900.0..900.0),
+            rng.random_range(-900.0..900.0),
+            4300.0 + rng.random_range(-300.0..300.0),
+        );
+    let rotation = look_at(
+        &eye,
+        &centre,
+        &Vector3::new(rng.random_range(-0.2..0.2), 1.0, 0.0),
+    );
     let truth = Camera {
         sensor,
         f: 16.0 * rng.random_range(0.97..1.03),
@@ -68,7 +83,12 @@ pub fn simulate_camera_calibration(seed: u64, noise_px: f64) -> SimulatedCalibra
             }
         }
     }
-    SimulatedCalibration { truth, world, image, noise_px }
+    SimulatedCalibration {
+        truth,
+        world,
+        image,
+        noise_px,
+    }
 }
 
 #[cfg(test)]

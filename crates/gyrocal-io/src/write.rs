@@ -24,18 +24,50 @@ pub enum WriteError {
     },
 }
 
+/// Permissions of the files we write: readable by everyone, writable by the owner, as for any
+/// file a tool creates (a temporary file would otherwise keep its private 0600).
+pub fn output_permissions() -> Option<std::fs::Permissions> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        Some(std::fs::Permissions::from_mode(0o644))
+    }
+    #[cfg(not(unix))]
+    {
+        // Elsewhere a temporary file already has an ordinary file's permissions.
+        None
+    }
+}
+
+/// A temporary-file builder for outputs: hidden name, ordinary permissions.
+pub fn output_tempfile_builder<'a>(suffix: &'a str) -> tempfile::Builder<'a, 'a> {
+    let mut b = tempfile::Builder::new();
+    b.prefix(".gyrocal-").suffix(suffix);
+    if let Some(p) = output_permissions() {
+        b.permissions(p);
+    }
+    b
+}
+
 /// Writes `bytes` to `path` atomically (temporary file in the same directory, flushed to disk,
 /// then renamed). Refuses to replace an existing file unless `force`.
 pub fn write_atomic(path: &Path, bytes: &[u8], force: bool) -> Result<(), WriteError> {
     if !force && path.exists() {
-        return Err(WriteError::Exists { path: path.to_owned() });
+        return Err(WriteError::Exists {
+            path: path.to_owned(),
+        });
     }
-    let io = |source| WriteError::Io { path: path.to_owned(), source };
+    let io = |source| WriteError::Io {
+        path: path.to_owned(),
+        source,
+    };
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_owned(),
         _ => PathBuf::from("."),
     };
-    let mut tmp = tempfile::Builder::new().prefix(".gyrocal-").suffix(".tmp").tempfile_in(&dir).map_err(io)?;
+    let mut tmp = output_tempfile_builder(".tmp")
+        .tempfile_in(&dir)
+        .map_err(io)?;
     tmp.write_all(bytes).map_err(io)?;
     tmp.as_file().sync_all().map_err(io)?;
     if force {
@@ -44,7 +76,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8], force: bool) -> Result<(), WriteE
         // persist_noclobber closes the race between the check above and the rename.
         tmp.persist_noclobber(path).map_err(|e| {
             if e.error.kind() == std::io::ErrorKind::AlreadyExists {
-                WriteError::Exists { path: path.to_owned() }
+                WriteError::Exists {
+                    path: path.to_owned(),
+                }
             } else {
                 io(e.error)
             }
@@ -68,6 +102,14 @@ mod tests {
         assert_eq!(std::fs::read(&p).unwrap(), b"one");
         write_atomic(&p, b"three", true).unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"three");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            assert_eq!(
+                std::fs::metadata(&p).unwrap().permissions().mode() & 0o777,
+                0o644
+            );
+        }
         // No temporary files are left behind.
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
         let e = write_atomic(&dir.path().join("missing/dir/x"), b"", false).unwrap_err();

@@ -2,7 +2,7 @@
 //! array-likes to fixed-width point lists (with errors naming the argument), point lists to
 //! NumPy arrays, and `serde_json::Value` to and from Python's built-in containers.
 
-use numpy::ndarray::{Array1, Array2};
+use numpy::ndarray::{Array1, Array2, ArrayD, IxDyn};
 use numpy::prelude::*;
 use numpy::{PyArray, PyArrayDyn, PyUntypedArray};
 use pyo3::exceptions::PyValueError;
@@ -58,7 +58,13 @@ fn as_float_array<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<(Vec<usi
     Ok((shape, data))
 }
 
-fn shape_text(shape: &[usize]) -> String {
+/// `obj` as a float64 array of any shape: `(shape, data in C order)`, errors naming `name`.
+pub(crate) fn float_array(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(Vec<usize>, Vec<f64>)> {
+    as_float_array(obj, name)
+}
+
+/// A shape as NumPy prints it: `(3,)`, `(2, 4, 3)`.
+pub(crate) fn shape_text(shape: &[usize]) -> String {
     match shape {
         [n] => format!("({n},)"),
         _ => {
@@ -194,6 +200,17 @@ pub(crate) fn matrix_to_array<'py, const R: usize, const C: usize>(
 ) -> Bound<'py, PyAny> {
     let arr = Array2::from_shape_fn((R, C), |(i, j)| m[i][j]);
     PyArray::from_owned_array(py, arr).into_any()
+}
+
+/// float64 array of the given shape from C-ordered data.
+pub(crate) fn nd_array<'py>(
+    py: Python<'py>,
+    shape: &[usize],
+    data: Vec<f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let arr = ArrayD::from_shape_vec(IxDyn(shape), data)
+        .map_err(|e| value_error(format!("internal shape error: {e}")))?;
+    Ok(PyArray::from_owned_array(py, arr).into_any())
 }
 
 /// 1-D float64 array.

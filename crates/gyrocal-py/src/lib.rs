@@ -4,10 +4,12 @@
 
 use pyo3::prelude::*;
 
+mod attitude;
 mod calibrate;
 mod camera;
 mod convert;
 mod sensor;
+mod triangulate;
 
 pub use camera::PyCamera;
 pub use sensor::PySensor;
@@ -45,6 +47,12 @@ fn _gyrocal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCamera>()?;
     m.add_function(wrap_pyfunction!(calibrate::calibrate_tsai, m)?)?;
     m.add_function(wrap_pyfunction!(rotation_from_euler, m)?)?;
+    m.add_function(wrap_pyfunction!(triangulate::triangulate, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude::attitude, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude::euler_to_matrix, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude::matrix_to_euler, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude::euler_to_quaternion, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude::quaternion_to_euler, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
     m.add(
         "COVARIANCE_PARAMETERS",

@@ -45,7 +45,12 @@ def main():
 
     def visit(node, dotted):
         body = node.body
-        if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        if (
+            body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
             first = body[0]
             indent = " " * first.col_offset
             edits.append((first.lineno - 1, first.end_lineno - 1, render(runtime_doc(dotted), indent)))

@@ -6,7 +6,14 @@ use nalgebra::{Matrix3, Vector3};
 use rand::Rng;
 
 pub fn star_i() -> Sensor {
-    Sensor { ncx: 576.0, nfx: 576.0, dx: 0.023, dy: 0.023, width: 576, height: 384 }
+    Sensor {
+        ncx: 576.0,
+        nfx: 576.0,
+        dx: 0.023,
+        dy: 0.023,
+        width: 576,
+        height: 384,
+    }
 }
 
 /// Rotation world to camera looking from `eye` at `target`, camera y pointing down in the
@@ -25,7 +32,8 @@ pub fn grid_target(layers: &[f64], origin: &Vector3<f64>) -> Vec<[f64; 3]> {
     for &z in layers {
         for i in 0..10 {
             for j in 0..10 {
-                let p = Vector3::new(10.0 + 20.0 * f64::from(i), 10.0 + 20.0 * f64::from(j), z) - origin;
+                let p = Vector3::new(10.0 + 20.0 * f64::from(i), 10.0 + 20.0 * f64::from(j), z)
+                    - origin;
                 pts.push([p.x, p.y, p.z]);
             }
         }
@@ -42,7 +50,8 @@ pub fn random_camera(rng: &mut impl Rng, centre: &Vector3<f64>, coplanar: bool) 
     // Oblique views: a coplanar target seen face-on cannot separate f from Tz.
     let tilt: f64 = rng.random_range(if coplanar { 0.35..0.7 } else { 0.1..0.6 });
     let az: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-    let eye = centre + Vector3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos()) * dist;
+    let eye =
+        centre + Vector3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos()) * dist;
     let up = Vector3::new(rng.random_range(-1.0..1.0), 1.0, 0.0).normalize();
     let rotation = look_at(&eye, centre, &up);
     // f such that 200 mm span ~ 220 px (the target, turned any way, stays in the image).
@@ -52,10 +61,18 @@ pub fn random_camera(rng: &mut impl Rng, centre: &Vector3<f64>, coplanar: bool) 
         f,
         // A coplanar target fixes the image centre only through the distortion (a plane gives a
         // homography, 8 numbers, for 9 intrinsic and pose parameters): give it a lens with some.
-        kappa1: if coplanar { rng.random_range(-8e-4..-3e-4) } else { rng.random_range(-8e-4..2e-4) },
+        kappa1: if coplanar {
+            rng.random_range(-8e-4..-3e-4)
+        } else {
+            rng.random_range(-8e-4..2e-4)
+        },
         cx: 288.0 + rng.random_range(-15.0..15.0),
         cy: 192.0 + rng.random_range(-15.0..15.0),
-        sx: if coplanar { 1.0 } else { rng.random_range(0.99..1.01) },
+        sx: if coplanar {
+            1.0
+        } else {
+            rng.random_range(0.99..1.01)
+        },
         rotation,
         translation: -(rotation * eye),
     }
@@ -67,7 +84,10 @@ pub fn project_all(cam: &Camera, world: &[[f64; 3]]) -> Vec<[f64; 2]> {
         .iter()
         .map(|w| {
             let p = cam.project(&Vector3::from(*w)).expect("projectable");
-            assert!(p.x > 0.0 && p.y > 0.0 && p.x < 575.0 && p.y < 383.0, "outside image: {p}");
+            assert!(
+                p.x > 0.0 && p.y > 0.0 && p.x < 575.0 && p.y < 383.0,
+                "outside image: {p}"
+            );
             [p.x, p.y]
         })
         .collect()

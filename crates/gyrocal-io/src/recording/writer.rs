@@ -98,9 +98,7 @@ impl RecordingWriter {
             Some(d) if !d.as_os_str().is_empty() => d.to_owned(),
             _ => PathBuf::from("."),
         };
-        let tmp = tempfile::Builder::new()
-            .prefix(".gyrocal-")
-            .suffix(".mcap.tmp")
+        let tmp = crate::write::output_tempfile_builder(".mcap.tmp")
             .tempfile_in(&dir)
             .map_err(io)?;
         let (file, temp) = tmp.into_parts();

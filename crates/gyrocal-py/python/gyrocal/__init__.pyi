@@ -4,14 +4,26 @@ from ._gyrocal import COVARIANCE_PARAMETERS as COVARIANCE_PARAMETERS
 from ._gyrocal import Camera as Camera
 from ._gyrocal import Sensor as Sensor
 from ._gyrocal import __version__ as __version__
+from ._gyrocal import attitude as attitude
 from ._gyrocal import calibrate_tsai as calibrate_tsai
+from ._gyrocal import euler_to_matrix as euler_to_matrix
+from ._gyrocal import euler_to_quaternion as euler_to_quaternion
+from ._gyrocal import matrix_to_euler as matrix_to_euler
+from ._gyrocal import quaternion_to_euler as quaternion_to_euler
 from ._gyrocal import rotation_from_euler as rotation_from_euler
+from ._gyrocal import triangulate as triangulate
 
 __all__ = [
     "COVARIANCE_PARAMETERS",
     "Camera",
     "Sensor",
     "__version__",
+    "attitude",
     "calibrate_tsai",
+    "euler_to_matrix",
+    "euler_to_quaternion",
+    "matrix_to_euler",
+    "quaternion_to_euler",
     "rotation_from_euler",
+    "triangulate",
 ]

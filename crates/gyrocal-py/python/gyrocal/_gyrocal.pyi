@@ -12,6 +12,12 @@ __all__ = [
     "Camera",
     "calibrate_tsai",
     "rotation_from_euler",
+    "triangulate",
+    "attitude",
+    "euler_to_matrix",
+    "matrix_to_euler",
+    "euler_to_quaternion",
+    "quaternion_to_euler",
     "_panic_for_test",
     "COVARIANCE_PARAMETERS",
     "__version__",
@@ -331,6 +337,116 @@ def calibrate_tsai(
 def rotation_from_euler(rx: float, ry: float, rz: float) -> _Float64Array:
     """Willson's world-to-camera rotation R = Rz(rz) Ry(ry) Rx(rx) from his Euler angles
     (radians), a new (3, 3) float64 array. Inverse of Camera.euler_angles().
+    """
+
+_ArrayLike = Union[npt.ArrayLike, float]
+
+def triangulate(
+    cameras: Iterable[Camera],
+    image_points: npt.ArrayLike,
+    *,
+    method: str = "optimal",
+    return_cov: bool = False,
+    sigma_px: float = 0.1,
+    plane: Optional[Tuple[npt.ArrayLike, npt.ArrayLike]] = None,
+) -> Union[_Float64Array, Tuple[_Float64Array, _Float64Array]]:
+    """Triangulates laser spots seen by several calibrated cameras (paper section 3.3).
+
+    cameras: a sequence of C `Camera` (calibrated, one world frame).
+    image_points: (N, C, 2) array-like of observed (distorted) pixels, spot-major:
+    image_points[n, c] is spot n seen by camera c (origin at the top-left pixel's centre, u
+    right, v down). Every camera must see every spot: NaN or infinity is an error.
+
+    Keyword-only:
+    - method: "optimal" (default; maximum likelihood: minimises the reprojection error in
+      pixels, by Gauss-Newton from the linear solution) or "linear" (the paper's eq. 33, each
+      equation scaled to unit coefficients so that its residual is a distance in mm).
+    - return_cov: also return each point's covariance (method "optimal" only).
+    - sigma_px: standard deviation of each pixel coordinate (px, default 0.1); the covariance
+      scales with its square.
+    - plane: None or (point (3,), normal (3,)) in mm, world frame: constrains the points to
+      this plane (a screen); then one camera suffices and the covariance has rank 2.
+
+    Returns a new (N, 3) float64 array of points (mm, world frame), or with return_cov a tuple
+    (points, cov), cov (N, 3, 3) in mm^2 (first-order propagation of sigma_px, not rescaled by
+    the residual). Raises ValueError for invalid input (naming the argument) and for a spot
+    that cannot be triangulated (naming the spot index, with the core's explanation: nearly
+    parallel rays, a point behind a camera, ...). Releases the GIL.
+    """
+
+def attitude(
+    spots: npt.ArrayLike,
+    alpha: float,
+    beta: float,
+    *,
+    method: str = "optimal",
+    sigma: Optional[float] = None,
+    spot_cov: Optional[npt.ArrayLike] = None,
+) -> Tuple[_Float64Array, _Float64Array]:
+    """The model's attitude from the four laser spots of each frame (paper section 2).
+
+    spots: (N, 4, 3) array-like, per frame the spots [A1, A2, B1, B2] in the world frame
+    (mm; z up, x from screen 1 towards screen 2, y forward), with A2 - A1 and B2 - B1
+    pointing along beams A and B (for a level model A1 and B1 are on screen 1, x < 0).
+    alpha, beta: the angles of beams A and B from x_d in the body's x_d-y_d plane (radians):
+    D l1 = [cos alpha, sin alpha, 0], D l2 = [cos beta, sin beta, 0].
+
+    Keyword-only (exactly one of sigma and spot_cov is required, the covariance needs it):
+    - method: "optimal" (default; maximum likelihood, every attitude) or "paper" (the
+      closed form of eqs. 9, 11, 6; |yaw|, |roll| < 90 deg only).
+    - sigma: standard deviation of every spot coordinate (mm, isotropic, independent).
+    - spot_cov: (N, 4, 3, 3) covariance of each spot (mm^2, symmetric positive definite).
+
+    Returns (angles, cov): angles a new (N, 3) float64 array of [yaw, pitch, roll] (radians,
+    eq. 2; see euler_to_matrix), cov (N, 3, 3) their covariance (rad^2), NaN for a frame at
+    gimbal lock (pitch = +-90 deg), where the Euler angles are not differentiable. Raises
+    ValueError for invalid input (naming the argument), for parallel beams, and for a frame
+    that fails, naming the frame index with the core's explanation. Releases the GIL.
+    """
+
+def euler_to_matrix(yaw: _ArrayLike, pitch: _ArrayLike, roll: _ArrayLike) -> _Float64Array:
+    """The world-to-body matrix B = D_B_W(yaw, pitch, roll) of the paper's eq. (2), D v = B W v.
+
+    yaw (psi), pitch (theta), roll (gamma) in radians: floats, or array-likes of one shape
+    (...,). Returns a new (3, 3) float64 array, or (..., 3, 3). B^T = Rz(yaw) Rx(pitch)
+    Ry(-roll): yaw about z_w (up), pitch about x_d, roll about y_d (forward; positive roll
+    raises x_d towards z_w). World frame: z up, x from screen 1 towards screen 2, y forward.
+
+    For a scipy Rotation of the body-to-world orientation (scipy is not a dependency):
+    Rotation.from_matrix(euler_to_matrix(yaw, pitch, roll).T). Raises ValueError for
+    non-finite angles or unequal shapes.
+    """
+
+def matrix_to_euler(m: npt.ArrayLike) -> Union[Tuple[float, float, float], _Float64Array]:
+    """(yaw, pitch, roll) in radians of a world-to-body matrix in the convention of eq. (2).
+
+    m: a (3, 3) rotation matrix (orthonormal to 1e-6, det +1), or (..., 3, 3). Returns a
+    tuple of three floats for one matrix, a new (..., 3) float64 array [yaw, pitch, roll]
+    otherwise. Pitch in [-pi/2, pi/2], yaw and roll in (-pi, pi]. At gimbal lock
+    (|cos pitch| < 1e-12) roll is 0 and yaw carries the angle that is defined. Inverse of
+    euler_to_matrix. Raises ValueError, naming the index, for a matrix that is not a rotation.
+    """
+
+def euler_to_quaternion(yaw: _ArrayLike, pitch: _ArrayLike, roll: _ArrayLike) -> _Float64Array:
+    """The unit quaternion [w, x, y, z] (Hamilton, scalar first, w >= 0) of the world-to-body
+    matrix B = D_B_W(yaw, pitch, roll) of eq. (2): it rotates world into body coordinates,
+    D v = q (W v) q*; its conjugate is the body-to-world orientation.
+
+    yaw, pitch, roll in radians: floats, or array-likes of one shape (...,). Returns a new
+    (4,) float64 array, or (..., 4).
+
+    scipy uses scalar-last [x, y, z, w]: the body-to-world Rotation is
+    Rotation.from_quat([-x, -y, -z, w]) (the conjugate), or Rotation.from_quat([x, y, z, w])
+    for B itself.
+    """
+
+def quaternion_to_euler(q: npt.ArrayLike) -> Union[Tuple[float, float, float], _Float64Array]:
+    """(yaw, pitch, roll) in radians of eq. (2) from a world-to-body quaternion [w, x, y, z]
+    (Hamilton, scalar first; normalised first).
+
+    q: (4,) or (..., 4). Returns a tuple of three floats for one quaternion, a new (..., 3)
+    float64 array otherwise; gimbal lock as in matrix_to_euler. Raises ValueError, naming the
+    index, for a zero or non-finite quaternion.
     """
 
 def _panic_for_test(detached: bool = False) -> None: ...

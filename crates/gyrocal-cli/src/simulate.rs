@@ -1,0 +1,154 @@
+//! `gyrocal simulate`: a simulated recording of the rig (calibration markers, then laser spots)
+//! with its truth file and the rig it used. See `docs/simulator.md`.
+
+use anyhow::{Context, Result, bail};
+use gyrocal_io::camera_file::{CAMERA_FORMAT, CameraFile};
+use gyrocal_io::rig::Rig;
+use gyrocal_io::simulate::{Compression, SimOptions, simulate};
+use gyrocal_io::write_atomic;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `gyrocal simulate`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Rig file (TOML, docs/rig.md); each camera needs a `calibration` file (its true model).
+    /// Default: the paper's rig with its true cameras.
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// Output recording (MCAP).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Truth file (JSON). Default: OUTPUT with the extension `.truth.json`.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// Length of the spot sequence (s), after the calibration sequence.
+    #[arg(long, default_value_t = 10.0)]
+    pub duration_s: f64,
+    /// Camera frame rate (Hz).
+    #[arg(long, default_value_t = 200.0)]
+    pub rate_hz: f64,
+    /// Seed of the motion and the noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Bits per pixel: 8 (mono8) or 16 (mono16).
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u8).range(8..=16))]
+    pub bit_depth: u8,
+    /// Frames each calibration marker stays lit (0: no calibration sequence).
+    #[arg(long, default_value_t = 1)]
+    pub frames_per_marker: u32,
+    /// Bin the paper rig's pixels N x N (smaller images, same field of view); default rig only.
+    #[arg(long, default_value_t = 1)]
+    pub bin: u32,
+    /// Render without shot and read noise.
+    #[arg(long)]
+    pub no_noise: bool,
+    /// Chunk compression: zstd, lz4 or none.
+    #[arg(long, default_value = "zstd", value_parser = ["zstd", "lz4", "none"])]
+    pub compression: String,
+    /// Replace existing outputs.
+    #[arg(long)]
+    pub force: bool,
+}
+
+fn sibling(output: &Path, suffix: &str) -> PathBuf {
+    let stem = output
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "simulation".into());
+    output.with_file_name(format!("{stem}{suffix}"))
+}
+
+/// Runs `gyrocal simulate`.
+pub fn run(args: &Args) -> Result<()> {
+    let rig = match &args.rig {
+        Some(p) => {
+            if args.bin != 1 {
+                bail!("--bin applies to the default (paper) rig only");
+            }
+            Rig::read(p)?
+        }
+        None => Rig::paper_binned(args.bin),
+    };
+    let truth = args
+        .truth
+        .clone()
+        .unwrap_or_else(|| sibling(&args.output, ".truth.json"));
+    let rig_out = sibling(&args.output, ".rig.toml");
+    let options = SimOptions {
+        seed: args.seed,
+        duration_s: args.duration_s,
+        rate_hz: args.rate_hz,
+        bit_depth: args.bit_depth,
+        frames_per_marker: args.frames_per_marker,
+        noise: !args.no_noise,
+        compression: match args.compression.as_str() {
+            "lz4" => Compression::Lz4,
+            "none" => Compression::None,
+            _ => Compression::Zstd,
+        },
+        ..SimOptions::default()
+    };
+    // Refuse before simulating, not after.
+    let cam_files: Vec<PathBuf> = rig
+        .cameras
+        .iter()
+        .map(|c| sibling(&args.output, &format!(".{}.json", c.id)))
+        .collect();
+    if !args.force {
+        for p in [&args.output, &truth, &rig_out]
+            .into_iter()
+            .chain(&cam_files)
+        {
+            if p.exists() {
+                bail!("{} already exists; pass --force to replace it", p.display());
+            }
+        }
+    }
+    let started = Instant::now();
+    let mut next_report = 1.0;
+    let mut stderr = std::io::stderr();
+    let result = simulate(&rig, &options, &args.output, &truth, args.force, &mut |p| {
+        let calibrating = p.frames_done as f64 / options.rate_hz;
+        if calibrating >= next_report || p.frames_done == p.frames_total {
+            let _ = writeln!(
+                stderr,
+                "simulate: frame {}/{} ({:.1} s of camera time, {:.1} s elapsed)",
+                p.frames_done,
+                p.frames_total,
+                p.sim_time_s,
+                started.elapsed().as_secs_f64()
+            );
+            next_report = calibrating.floor() + 1.0;
+        }
+    })
+    .with_context(|| format!("simulating into {}", args.output.display()))?;
+    // The rig it used, with its true cameras beside it, so the run can be repeated.
+    let mut used = rig.clone();
+    for (c, file) in used.cameras.iter_mut().zip(&cam_files) {
+        let cf = CameraFile {
+            format: CAMERA_FORMAT.into(),
+            camera: c.model.expect("simulated cameras have models"),
+            calibration: None,
+        };
+        write_atomic(file, cf.to_json().as_bytes(), args.force)?;
+        c.calibration = Some(PathBuf::from(file.file_name().expect("a file name")));
+    }
+    used.markers = used.all_markers();
+    used.file_markers.clear();
+    used.markers_file = None;
+    used.name = format!("{} (simulated, seed {})", rig.name, args.seed);
+    write_atomic(&rig_out, used.to_toml().as_bytes(), args.force)?;
+    eprintln!(
+        "simulate: wrote {} ({} calibration + {} spot frames x {} cameras), {}, {} in {:.1} s",
+        args.output.display(),
+        result.calibration_frames.len(),
+        result.frames.len(),
+        rig.cameras.len(),
+        truth.display(),
+        rig_out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

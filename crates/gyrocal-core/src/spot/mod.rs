@@ -1,0 +1,1334 @@
+//! Laser-spot detection: background, threshold, connected components, sub-pixel centroids.
+//!
+//! [`detect_spots`] finds the spots of one camera image given as a borrowed [`ImageView`]
+//! (8-bit, 16-bit, or 16-bit as raw little- or big-endian bytes, any row stride), and writes
+//! each accepted spot into the caller's `&mut [Spot]` and each rejected candidate, with its
+//! reason, into `&mut [RejectedCandidate]`. Nothing is allocated: the working storage is the
+//! caller's `&mut [Run]` and fixed-size arrays on the stack (about 40 KiB at the deepest); the
+//! `spot_no_alloc` test proves it with a counting allocator. Nothing panics on any input (the
+//! `spot_image` test throws random images, strides and options at it).
+//!
+//! # Steps
+//!
+//! 1. **Background.** With [`Background::Estimate`] (the default) the image is split into tiles
+//!    (default 128 px, at most 32 x 32 tiles, widths multiples of 64 px); each tile's level is
+//!    a clipped mean of a sparse sample of 4 x 16 of its pixels (8 x 32 in images of fewer than
+//!    9 tiles), started from the sample's median and MAD, and its noise the clipped standard
+//!    deviation pooled over the tile and its neighbours. Only the sampled rows are read (4 of
+//!    128). [`Background::Fixed`] gives level and noise instead, with no sampling pass.
+//! 2. **Threshold.** Per tile, `level + k noise` ([`Threshold::Sigma`], default `k = 5`) or an
+//!    absolute value ([`Threshold::Absolute`]); a pixel is a candidate pixel when its value is
+//!    strictly above it.
+//! 3. **Labelling.** One pass over the pixels: each row is scanned in blocks of 64 pixels; a
+//!    block with no pixel above the threshold costs a few vectorised saturating subtractions and
+//!    ORs and one branch. Runs of candidate pixels are stored in the caller's [`Run`] slice and
+//!    joined to the touching runs of the row above by union-find (8-connectivity). More runs
+//!    than the slice holds is [`SpotError::TooManyRuns`]. Components come out in raster order
+//!    of their first pixel.
+//! 4. **Measurement** of each component: area, bounding box, peak, saturated pixels and the
+//!    background-subtracted intensity moments of its pixels (one read of only those pixels).
+//! 5. **Gates**, in this order, each with its [`Rejection`]: [`Rejection::TooLarge`] (before any
+//!    pixel is read), [`Rejection::TooSmall`], [`Rejection::Fragment`] (a smaller component
+//!    within the equivalent radius of a larger one: at low SNR, noise splits pieces off a
+//!    spot's edge; their pixels stay in the larger spot's fit), [`Rejection::TouchesBorder`],
+//!    [`Rejection::NoSignal`], [`Rejection::Saturated`], [`Rejection::LowSnr`], then, after the
+//!    centroid, [`Rejection::Elongated`].
+//! 6. **Centroid** by [`CentroidMethod::GaussianFit`] (the default) or
+//!    [`CentroidMethod::Moments`]. The moments centroid is always reported as well.
+//!
+//! Speed (measured while developing on a shared, loaded machine, so only indicative; not a
+//! benchmark: 2048 x 2048 px, 4 spots, one core, release build): labelling and moments run
+//! at the speed of a plain vectorised OR over the image (18 to 27 GB/s from cache, u8 and u16
+//! alike); the background estimate adds about 0.15 ms per 4 Mpx, the Gaussian fit about 50 µs
+//! per spot with the gain given and about twice that without (the shot-noise estimate and
+//! refit). [`Background::Fixed`] and [`CentroidMethod::Moments`] are the fastest path.
+//!
+//! # Centroids and their covariance
+//!
+//! **Moments** of the component's pixels (those above the threshold), with `s_i = d_i - b` the
+//! background-subtracted value (`b` the tile's level): `u = sum s_i x_i / S`, `S = sum s_i`.
+//! Its covariance is the first-order propagation of independent pixel noise,
+//! `C = sum v_i (x_i - u)(x_i - u)^T / S^2`, `v_i = sigma_bg^2 + max(s_i, 0) / g` (DN^2; the
+//! background noise measured by the estimator plus the spot's shot noise, `g` the gain in e-/DN,
+//! given or estimated by the fit). It ignores the randomness of which pixels pass the threshold
+//! and the light below it, and so understates the true scatter: by a factor 2 to 6 in variance
+//! in the measurements below.
+//!
+//! **Gaussian fit** of `B + A exp(-((x - x0)^T M (x - x0)) / 2)` (seven parameters: centre,
+//! amplitude, background and the inverse covariance `M`, so elliptical and rotated spots fit)
+//! over a window of about `±(3.5 sigma + 1)` px around the spot (at most [`MAX_FIT_WINDOW`]
+//! px square), by Levenberg–Marquardt with weights `1 / v_i` from the model at each iteration
+//! (iteratively reweighted least squares, whose fixed point is the maximum-likelihood estimate
+//! under the Poisson + read noise model). Saturated pixels, pixels outside the image and the
+//! pixels of other components (other than this one's fragments) get no weight, so a saturated
+//! spot is fitted on its wings without bias. The window is recentred and enlarged (at most
+//! twice) when the fit shows it too small. The fit's covariance is the `(x0, y0)` block of the
+//! inverse of the information `J^T W J` at the solution (the Cramér–Rao bound of the model
+//! evaluated at the estimate, with the shape estimated too); `fit.chi2_per_dof` near 1
+//! confirms the noise model. When the gain is not given, the first fit weighs all pixels by the
+//! background noise alone; the spot's shot noise per DN of signal, `1/g`, is then estimated
+//! from that fit's residuals (regression of `r_i^2 / (1 - h_i) - sigma_bg^2` on the model's
+//! signal, `h_i` the pixel's leverage, since a 7-parameter fit of a small spot absorbs much of
+//! its central pixels' noise), and the fit is repeated with those weights; `fit.gain_e_per_dn`
+//! reports the estimate. A fit that fails to converge falls back to the moments
+//! ([`Spot::method`] says which was used; it never happened in the measurements below).
+//!
+//! **Measured precision** (`tests/spot_precision.rs`, 400 simulated spots per case at random
+//! sub-pixel positions; 16-bit: gain 2 e-/DN, read noise 5 e-, background 100 e-; 8-bit: gain
+//! 8 e-/DN, read noise 4 e-, background 60 e-; RMS error per coordinate over the Cramér–Rao
+//! bound of [`centroid_cramer_rao`]; "cov" is the mean reported variance over the actual
+//! error variance of the fit; with the gain given, and with the default options, which estimate
+//! it; the moments' RMS does not depend on the gain):
+//!
+//! ```text
+//!                                            gain given        default options
+//! sigma px  peak SNR  bits  CRB px  moments  fit/CRB  cov      fit/CRB  cov
+//!  1           20      16   0.0556   1.56     0.99    1.03      1.00    0.94
+//!  1          200      16   0.0108   1.40     1.01    0.99      1.01    0.87
+//!  2           20      16   0.0529   1.44     0.98    1.04      0.98    1.04
+//!  2          200      16   0.0104   1.24     0.99    1.03      0.99    0.98
+//!  4           20      16   0.0522   1.49     0.99    1.05      0.99    1.03
+//!  4          200      16   0.0103   1.29     1.01    0.99      1.01    1.00
+//!  1           20       8   0.0579   1.55     1.00    1.00      1.01    0.90
+//!  1.5        100       8   0.0176   1.36     1.01    0.98      1.01    0.95
+//!  3           50       8   0.0276   1.33     0.98    1.08      0.98    1.04
+//!  3 x 1.5     50      16   0.0292   1.41     0.97    1.06      0.97    1.04  (rotated 0.5 rad)
+//! ```
+//!
+//! The fit reaches the bound (ratios 0.97 to 1.01, within the ±2.5 % statistical scatter of
+//! 800 samples) and reports its covariance within 13 %; the thresholded moments are 24 % to
+//! 56 % above the bound, hence the default. On saturated spots (12-bit, peak 2 to 8 times the
+//! full scale, 10 to 80 saturated pixels) the fit's RMS error is 0.003 to 0.004 px (1.1 to 1.8
+//! times the bound of the same spot unsaturated), the moments' 0.003 to 0.007 px.
+//!
+//! # Per-spot outputs
+//!
+//! See [`Spot`]: centroid and covariance, total background-subtracted intensity, peak, area,
+//! saturated pixels, shape (`sigma_major`, `sigma_minor`, orientation), bounding box, local
+//! background and noise, peak SNR `(peak - background) / noise`.
+//!
+//! # Simulation
+//!
+//! [`render_spots`] renders pixel-integrated elliptical Gaussian spots with shot, read and
+//! quantisation noise and saturation into a caller's buffer, and [`centroid_cramer_rao`] gives
+//! the theoretical limit of the centroid (its formula is in its documentation).
+
+mod background;
+mod fit;
+mod image;
+mod label;
+mod sim;
+
+pub use background::MAX_TILES_PER_AXIS;
+pub use image::{ImageView, MAX_DIMENSION, PixelFormat};
+pub use label::Run;
+pub use sim::{
+    NoiseDraw, SensorModel, SimPixel, SimSpot, centroid_cramer_rao, noiseless, pixel_fraction,
+    render_spots,
+};
+
+use background::{QUANTISATION_DN, Tiling};
+use fit::{MAX_HALF, Window, axes, from_axes, gauss_fit, inverse_sym, shot_noise_estimate};
+use image::{Data, P8, P16, P16Be, P16Le, Pixels};
+use label::{Chain, NONE, first_run_at_row, gap, geometry, label};
+
+use crate::camera::Camera;
+use crate::math::sqrt;
+use crate::triangulation::Observation;
+use nalgebra::{Matrix2, Vector2};
+
+/// Largest side of the Gaussian fit's window (px).
+pub const MAX_FIT_WINDOW: usize = 2 * MAX_HALF + 1;
+
+/// How the background is obtained.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Background {
+    /// Estimated per tile of about `tile_size` px (at least 8; tiles grow so that there are at
+    /// most [`MAX_TILES_PER_AXIS`] per axis). Make tiles several times larger than a spot.
+    Estimate {
+        /// Tile side (px).
+        tile_size: usize,
+    },
+    /// Known level and noise (DN), the same over the image; skips the sampling.
+    Fixed {
+        /// Background level (DN, >= 0).
+        level_dn: f64,
+        /// Background noise, standard deviation (DN, > 0).
+        noise_dn: f64,
+    },
+}
+
+impl Default for Background {
+    fn default() -> Self {
+        Background::Estimate { tile_size: 128 }
+    }
+}
+
+/// The candidate-pixel threshold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Threshold {
+    /// `level + k noise` with the tile's background level and noise; `k > 0`.
+    Sigma(f64),
+    /// An absolute level (DN, >= 0).
+    Absolute(f64),
+}
+
+impl Default for Threshold {
+    fn default() -> Self {
+        Threshold::Sigma(5.0)
+    }
+}
+
+/// Which centroid [`Spot::centroid`] reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CentroidMethod {
+    /// Background-subtracted intensity moments of the above-threshold pixels.
+    Moments,
+    /// Weighted (maximum-likelihood) fit of an elliptical Gaussian; the default, being the more
+    /// precise (see the module documentation).
+    #[default]
+    GaussianFit,
+}
+
+/// Options of [`detect_spots`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectOptions {
+    /// Background estimate. Default: tiles of 128 px.
+    pub background: Background,
+    /// Threshold. Default `Sigma(5.0)`.
+    pub threshold: Threshold,
+    /// Centroid method. Default [`CentroidMethod::GaussianFit`].
+    pub centroid: CentroidMethod,
+    /// Camera gain (electrons per DN), for the spot's shot noise in the fit's weights and in
+    /// the covariances. `None` (the default): the fit estimates the shot noise of each spot
+    /// from its own residuals and refits with it (see the module documentation); giving the
+    /// gain makes the per-spot covariance less noisy and saves that refit.
+    pub gain_e_per_dn: Option<f64>,
+    /// Pixels at or above this value are saturated. Default (`None`): the format's full scale
+    /// (255 or 65535); set it for 10- or 12-bit data in 16-bit words.
+    pub saturation_dn: Option<u16>,
+    /// Smallest area (above-threshold pixels) of a spot. Default 3.
+    pub min_area_px: u32,
+    /// Largest area of a spot. Default 4096.
+    pub max_area_px: u32,
+    /// Largest fraction of saturated pixels in a spot, in `[0, 1]`. Default 0.5 (the fit
+    /// ignores saturated pixels and stays unbiased while enough of the wings are left).
+    pub max_saturated_fraction: f64,
+    /// Largest ratio `sigma_major / sigma_minor`, >= 1 (may be infinite). Spots seen obliquely
+    /// on a screen are perspective-stretched: allow at least `1 / cos(viewing angle)`. Default 3.
+    pub max_axis_ratio: f64,
+    /// Smallest peak SNR `(peak - background) / noise`, >= 0. Default 0 (no gate beyond the
+    /// threshold).
+    pub min_peak_snr: f64,
+    /// A candidate whose bounding box is fewer than this many pixels from the image's edge is
+    /// rejected; 1 (the default) rejects those touching the edge, 0 disables the gate.
+    pub border_margin_px: u32,
+    /// Iteration limit of the Gaussian fit. Default 30.
+    pub max_fit_iterations: u32,
+}
+
+impl Default for DetectOptions {
+    fn default() -> Self {
+        DetectOptions {
+            background: Background::default(),
+            threshold: Threshold::default(),
+            centroid: CentroidMethod::default(),
+            gain_e_per_dn: None,
+            saturation_dn: None,
+            min_area_px: 3,
+            max_area_px: 4096,
+            max_saturated_fraction: 0.5,
+            max_axis_ratio: 3.0,
+            min_peak_snr: 0.0,
+            border_margin_px: 1,
+            max_fit_iterations: 30,
+        }
+    }
+}
+
+impl DetectOptions {
+    /// Checks every option; [`detect_spots`] calls it first.
+    pub fn validate(&self) -> Result<(), SpotError> {
+        let bad = |name, reason| Err(SpotError::InvalidOption { name, reason });
+        match self.background {
+            Background::Estimate { tile_size } => {
+                if !(8..=MAX_DIMENSION).contains(&tile_size) {
+                    return bad("background.tile_size", "must be in [8, 65536] px");
+                }
+            }
+            Background::Fixed { level_dn, noise_dn } => {
+                if !(level_dn.is_finite() && level_dn >= 0.0) {
+                    return bad("background.level_dn", "must be finite and >= 0 (DN)");
+                }
+                if !(noise_dn.is_finite() && noise_dn > 0.0) {
+                    return bad("background.noise_dn", "must be finite and > 0 (DN)");
+                }
+            }
+        }
+        match self.threshold {
+            Threshold::Sigma(k) if !(k.is_finite() && k > 0.0) => {
+                return bad(
+                    "threshold",
+                    "Sigma(k) needs a finite k > 0 (typically 4 to 6)",
+                );
+            }
+            Threshold::Absolute(t) if !(t.is_finite() && t >= 0.0) => {
+                return bad("threshold", "Absolute(dn) needs a finite level >= 0 DN");
+            }
+            _ => {}
+        }
+        if let Some(g) = self.gain_e_per_dn {
+            if !(g.is_finite() && g > 0.0) {
+                return bad(
+                    "gain_e_per_dn",
+                    "must be finite and > 0 (electrons per DN), or None",
+                );
+            }
+        }
+        if self.saturation_dn == Some(0) {
+            return bad(
+                "saturation_dn",
+                "must be >= 1 DN, or None for the format's full scale",
+            );
+        }
+        if self.min_area_px == 0 || self.min_area_px > self.max_area_px {
+            return bad("min_area_px", "must be >= 1 and <= max_area_px");
+        }
+        if !(0.0..=1.0).contains(&self.max_saturated_fraction) {
+            return bad("max_saturated_fraction", "must be in [0, 1]");
+        }
+        if !(self.max_axis_ratio >= 1.0) {
+            return bad(
+                "max_axis_ratio",
+                "must be >= 1 (infinity disables the gate)",
+            );
+        }
+        if !(self.min_peak_snr.is_finite() && self.min_peak_snr >= 0.0) {
+            return bad("min_peak_snr", "must be finite and >= 0");
+        }
+        if self.max_fit_iterations == 0 {
+            return bad("max_fit_iterations", "must be at least 1");
+        }
+        Ok(())
+    }
+}
+
+/// Inclusive pixel bounding box.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BoundingBox {
+    /// First column.
+    pub x_min: u32,
+    /// First row.
+    pub y_min: u32,
+    /// Last column (inclusive).
+    pub x_max: u32,
+    /// Last row (inclusive).
+    pub y_max: u32,
+}
+
+impl BoundingBox {
+    /// Width in pixels.
+    pub fn width(&self) -> u32 {
+        self.x_max - self.x_min + 1
+    }
+    /// Height in pixels.
+    pub fn height(&self) -> u32 {
+        self.y_max - self.y_min + 1
+    }
+}
+
+/// Shape of a spot: the axes of its intensity distribution.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Shape {
+    /// Standard deviation along the major axis (px).
+    pub sigma_major: f64,
+    /// Standard deviation along the minor axis (px).
+    pub sigma_minor: f64,
+    /// Angle of the major axis from +u towards +v, radians in (-pi/2, pi/2].
+    pub orientation: f64,
+}
+
+impl Shape {
+    /// `sigma_major / sigma_minor` (infinite for a line).
+    pub fn axis_ratio(&self) -> f64 {
+        if self.sigma_minor > 0.0 {
+            self.sigma_major / self.sigma_minor
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
+/// Diagnostics of a converged Gaussian fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitInfo {
+    /// Levenberg–Marquardt iterations.
+    pub iterations: u32,
+    /// Weighted residual sum of squares over its degrees of freedom (pixels - 7); near 1 when
+    /// the noise model (background noise, gain) is right.
+    pub chi2_per_dof: f64,
+    /// Fitted peak amplitude above the background (DN).
+    pub amplitude: f64,
+    /// The gain (electrons per DN) of the fit's shot-noise weights: the options' gain, or, when
+    /// it is not given, the one estimated from this spot's residuals (infinite when they show
+    /// no shot noise). A rough estimate (tens of per cent from one spot).
+    pub gain_e_per_dn: f64,
+    /// Pixels the fit used.
+    pub pixels: u32,
+}
+
+/// One detected spot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spot {
+    /// Centroid `(u, v)` (px, origin at the top-left pixel's centre) by [`Spot::method`].
+    pub centroid: Vector2<f64>,
+    /// Covariance of the centroid (px^2); see the module documentation for how.
+    pub covariance: Matrix2<f64>,
+    /// The method that produced `centroid` (the options' method, or `Moments` when the fit
+    /// failed).
+    pub method: CentroidMethod,
+    /// Moments centroid, always computed.
+    pub moments: Vector2<f64>,
+    /// Covariance of the moments centroid (px^2).
+    pub moments_covariance: Matrix2<f64>,
+    /// Total background-subtracted intensity (DN): the fitted Gaussian's volume
+    /// `2 pi A / sqrt(det M)` for the fit, the sum over the component for the moments.
+    pub intensity: f64,
+    /// Background level under the spot (DN): the fitted one, or the tile's.
+    pub background: f64,
+    /// Background noise, standard deviation (DN), of the spot's tile.
+    pub noise: f64,
+    /// Brightest pixel (DN).
+    pub peak: u16,
+    /// `(peak - tile background) / noise`.
+    pub peak_snr: f64,
+    /// Number of above-threshold pixels.
+    pub area: u32,
+    /// Number of saturated pixels.
+    pub saturated: u32,
+    /// Shape. From the fit: the fitted covariance less the pixel's `1/12 px^2` (the spot's own
+    /// size, comparable with [`SimSpot`]'s sigmas). From the moments: the component's
+    /// second moments' axis ratio and orientation, scaled to the Gaussian whose threshold
+    /// contour has the component's area.
+    pub shape: Shape,
+    /// Bounding box of the above-threshold pixels.
+    pub bbox: BoundingBox,
+    /// The fit's diagnostics when it produced the centroid.
+    pub fit: Option<FitInfo>,
+}
+
+impl Spot {
+    /// A placeholder to fill output slices with.
+    pub const EMPTY: Spot = Spot {
+        centroid: Vector2::new(0.0, 0.0),
+        covariance: Matrix2::new(0.0, 0.0, 0.0, 0.0),
+        method: CentroidMethod::Moments,
+        moments: Vector2::new(0.0, 0.0),
+        moments_covariance: Matrix2::new(0.0, 0.0, 0.0, 0.0),
+        intensity: 0.0,
+        background: 0.0,
+        noise: 0.0,
+        peak: 0,
+        peak_snr: 0.0,
+        area: 0,
+        saturated: 0,
+        shape: Shape {
+            sigma_major: 0.0,
+            sigma_minor: 0.0,
+            orientation: 0.0,
+        },
+        bbox: BoundingBox {
+            x_min: 0,
+            y_min: 0,
+            x_max: 0,
+            y_max: 0,
+        },
+        fit: None,
+    };
+
+    /// The spot as a triangulation observation by `camera`, with its covariance.
+    pub fn observation<'a>(&self, camera: &'a Camera) -> Observation<'a> {
+        Observation::new(camera, self.centroid).with_covariance(self.covariance)
+    }
+}
+
+impl Default for Spot {
+    fn default() -> Self {
+        Spot::EMPTY
+    }
+}
+
+/// Why a candidate was not accepted as a spot; each message says what to do.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum Rejection {
+    /// Fewer pixels than `min_area_px`.
+    #[error(
+        "only {area} pixel(s) above the threshold, fewer than min_area_px = {min}: noise or a \
+         hot pixel; lower min_area_px if real spots are this small"
+    )]
+    TooSmall {
+        /// Above-threshold pixels.
+        area: u32,
+        /// The limit.
+        min: u32,
+    },
+    /// More pixels than `max_area_px`.
+    #[error(
+        "{area} pixels above the threshold, more than max_area_px = {max}: a reflection, a lit \
+         region or a threshold at the background; raise the threshold, or max_area_px for \
+         large spots"
+    )]
+    TooLarge {
+        /// Above-threshold pixels.
+        area: u32,
+        /// The limit.
+        max: u32,
+    },
+    /// Too close to the image's edge: part of the spot may be cut off, biasing its centroid.
+    #[error(
+        "the candidate is {distance} px from the image's edge, closer than border_margin_px = \
+         {margin}: part of the spot may be outside the image; keep spots inside the field of \
+         view, or lower border_margin_px"
+    )]
+    TouchesBorder {
+        /// Distance of the bounding box from the nearest edge (px).
+        distance: u32,
+        /// The limit.
+        margin: u32,
+    },
+    /// A piece of a larger candidate nearby: noise split the edge of a faint spot. Its pixels
+    /// take part in the larger candidate's fit.
+    #[error(
+        "a fragment of a larger candidate ({host_area} px) within {reach} px: noise split the \
+         edge of a faint spot, and these pixels belong to it (they join its fit); nothing to \
+         do, unless two real spots are this close (then separate them on the screen)"
+    )]
+    Fragment {
+        /// Area of the larger candidate.
+        host_area: u32,
+        /// Distance within which smaller candidates count as its fragments (px).
+        reach: u32,
+    },
+    /// Background-subtracted intensity not positive (threshold below the background).
+    #[error(
+        "the background-subtracted intensity is {intensity:.3} DN, not positive: the threshold \
+         is at or below the background; raise it"
+    )]
+    NoSignal {
+        /// Sum over the component (DN).
+        intensity: f64,
+    },
+    /// Too many saturated pixels.
+    #[error(
+        "{saturated} of {area} pixels are saturated, more than max_saturated_fraction = {max}: \
+         shorten the exposure or dim the laser, or raise the limit"
+    )]
+    Saturated {
+        /// Saturated pixels.
+        saturated: u32,
+        /// Above-threshold pixels.
+        area: u32,
+        /// The limit (fraction).
+        max: f64,
+    },
+    /// Peak SNR below `min_peak_snr`.
+    #[error(
+        "peak SNR {snr:.2} is below min_peak_snr = {min}: too faint to centroid well; brighten \
+         the spot or lower the limit"
+    )]
+    LowSnr {
+        /// `(peak - background) / noise`.
+        snr: f64,
+        /// The limit.
+        min: f64,
+    },
+    /// Axis ratio above `max_axis_ratio`.
+    #[error(
+        "axis ratio {ratio:.2} exceeds max_axis_ratio = {max}: merged spots, a streak or a \
+         reflection; raise max_axis_ratio for strongly oblique views"
+    )]
+    Elongated {
+        /// `sigma_major / sigma_minor`.
+        ratio: f64,
+        /// The limit.
+        max: f64,
+    },
+}
+
+/// A candidate that failed a gate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RejectedCandidate {
+    /// Why.
+    pub reason: Rejection,
+    /// Bounding box of its above-threshold pixels.
+    pub bbox: BoundingBox,
+    /// Above-threshold pixels.
+    pub area: u32,
+    /// Brightest pixel (DN); 0 when rejected as too large before its pixels were read.
+    pub peak: u16,
+    /// Moments centroid (px); the bounding box's centre when not computed.
+    pub centroid: Vector2<f64>,
+}
+
+impl RejectedCandidate {
+    /// A placeholder to fill output slices with.
+    pub const EMPTY: RejectedCandidate = RejectedCandidate {
+        reason: Rejection::TooSmall { area: 0, min: 0 },
+        bbox: BoundingBox {
+            x_min: 0,
+            y_min: 0,
+            x_max: 0,
+            y_max: 0,
+        },
+        area: 0,
+        peak: 0,
+        centroid: Vector2::new(0.0, 0.0),
+    };
+}
+
+impl Default for RejectedCandidate {
+    fn default() -> Self {
+        RejectedCandidate::EMPTY
+    }
+}
+
+/// Summary of one detection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    /// Spots accepted; more than `spots_written` when the output slice was too short.
+    pub spots_found: usize,
+    /// Spots written to the output slice (`min(spots_found, spots.len())`).
+    pub spots_written: usize,
+    /// Candidates rejected.
+    pub rejected_found: usize,
+    /// Rejected candidates written (`min(rejected_found, rejected.len())`).
+    pub rejected_written: usize,
+    /// Connected components of above-threshold pixels (`spots_found + rejected_found`).
+    pub components: usize,
+    /// Runs used of the run storage.
+    pub runs_used: usize,
+    /// Median over the tiles of the background level (DN).
+    pub background_dn: f64,
+    /// Median over the tiles of the background noise (DN).
+    pub noise_dn: f64,
+    /// Tiles of the background estimate, `(columns, rows)`.
+    pub tiles: (usize, usize),
+}
+
+/// Why detection could not run; each message says what to do.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum SpotError {
+    /// Zero width or height.
+    #[error("the image is {width} x {height} pixels: give a non-empty image")]
+    EmptyImage {
+        /// Width given.
+        width: usize,
+        /// Height given.
+        height: usize,
+    },
+    /// Width or height beyond [`MAX_DIMENSION`].
+    #[error(
+        "the image is {width} x {height} pixels, beyond the limit of {max} per side: the \
+         dimensions are probably corrupt (swapped or misread header); check them"
+    )]
+    ImageTooLarge {
+        /// Width given.
+        width: usize,
+        /// Height given.
+        height: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// Row stride below the width.
+    #[error(
+        "the row stride {stride} is less than the width {width}: give the stride in pixels \
+         (elements, not bytes for 16-bit data), at least the width"
+    )]
+    StrideTooSmall {
+        /// Stride given.
+        stride: usize,
+        /// Width given.
+        width: usize,
+    },
+    /// `stride * (height - 1) + width` overflows.
+    #[error(
+        "a row stride of {stride} over {height} rows overflows the address space: the stride \
+         is absurd; check it"
+    )]
+    SizeOverflow {
+        /// Stride given.
+        stride: usize,
+        /// Height given.
+        height: usize,
+    },
+    /// Buffer shorter than the dimensions need.
+    #[error(
+        "the buffer holds {len} {unit} but the dimensions and stride need {needed} (stride x \
+         (height - 1) + width pixels): check the dimensions, the stride and the pixel format"
+    )]
+    BufferTooShort {
+        /// Buffer length.
+        len: usize,
+        /// Length needed.
+        needed: usize,
+        /// Unit of the lengths.
+        unit: &'static str,
+    },
+    /// The run storage is full.
+    #[error(
+        "more runs of above-threshold pixels than the run storage holds ({capacity}; full at \
+         row {row}): the threshold is probably at the background or the image is very noisy; \
+         raise the threshold, or give more run storage"
+    )]
+    TooManyRuns {
+        /// Length of the run storage.
+        capacity: usize,
+        /// Row being scanned when it filled.
+        row: usize,
+    },
+    /// An option is out of range.
+    #[error("invalid option `{name}`: {reason}")]
+    InvalidOption {
+        /// Which option.
+        name: &'static str,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// A simulation parameter is out of range.
+    #[error("invalid simulation parameter of {}: {reason}; fix it", sim_subject(.spot))]
+    InvalidSimulation {
+        /// Index of the spot, `None` for the sensor.
+        spot: Option<usize>,
+        /// What is wrong.
+        reason: &'static str,
+    },
+}
+
+fn sim_subject(spot: &Option<usize>) -> SimSubject {
+    SimSubject(*spot)
+}
+
+struct SimSubject(Option<usize>);
+
+impl core::fmt::Display for SimSubject {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.0 {
+            Some(i) => write!(f, "spot {i}"),
+            None => write!(f, "the sensor"),
+        }
+    }
+}
+
+/// Detects the spots of `image` (see the module documentation).
+///
+/// `runs` is the working storage of the labelling (its length bounds the number of runs; see
+/// [`Run`]); accepted spots go to `spots` and rejected candidates to `rejected` (either may be
+/// empty), in raster order of their first pixel; the returned [`Detection`] counts how many
+/// were found and how many written.
+pub fn detect_spots(
+    image: &ImageView<'_>,
+    options: &DetectOptions,
+    runs: &mut [Run],
+    spots: &mut [Spot],
+    rejected: &mut [RejectedCandidate],
+) -> Result<Detection, SpotError> {
+    options.validate()?;
+    let full = image.format().full_scale();
+    let sat = options.saturation_dn.unwrap_or(full).min(full);
+    let geo = Geometry {
+        width: image.width(),
+        height: image.height(),
+        stride: image.stride(),
+        saturation: sat,
+    };
+    match image.data {
+        Data::U8(d) => detect_impl(P8(d), geo, options, runs, spots, rejected),
+        Data::U16(d) => detect_impl(P16(d), geo, options, runs, spots, rejected),
+        Data::U16Le(d) => detect_impl(P16Le(d), geo, options, runs, spots, rejected),
+        Data::U16Be(d) => detect_impl(P16Be(d), geo, options, runs, spots, rejected),
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Geometry {
+    width: usize,
+    height: usize,
+    stride: usize,
+    saturation: u16,
+}
+
+fn detect_impl<P: Pixels>(
+    px: P,
+    geo: Geometry,
+    options: &DetectOptions,
+    runs: &mut [Run],
+    spots: &mut [Spot],
+    rejected: &mut [RejectedCandidate],
+) -> Result<Detection, SpotError> {
+    let (w, h, stride) = (geo.width, geo.height, geo.stride);
+    let mut tiles = match options.background {
+        Background::Estimate { tile_size } => Tiling::estimate(px, w, h, stride, tile_size),
+        Background::Fixed { level_dn, noise_dn } => Tiling::uniform(w, h, level_dn, noise_dn),
+    };
+    tiles.set_thresholds(options.threshold);
+    let n = label(px, w, h, stride, &tiles, runs)?;
+    let runs = &runs[..n];
+    let (background_dn, noise_dn) = tiles.medians();
+    let mut det = Detection {
+        spots_found: 0,
+        spots_written: 0,
+        rejected_found: 0,
+        rejected_written: 0,
+        components: 0,
+        runs_used: n,
+        background_dn,
+        noise_dn,
+        tiles: (tiles.tx, tiles.ty),
+    };
+    let mut win = Window::new();
+    for root in 0..n {
+        if runs[root].parent as usize != root {
+            continue;
+        }
+        det.components += 1;
+        match measure(px, geo, &tiles, runs, root, options, &mut win) {
+            Ok(spot) => {
+                if let Some(slot) = spots.get_mut(det.spots_found) {
+                    *slot = spot;
+                    det.spots_written += 1;
+                }
+                det.spots_found += 1;
+            }
+            Err(candidate) => {
+                if let Some(slot) = rejected.get_mut(det.rejected_found) {
+                    *slot = candidate;
+                    det.rejected_written += 1;
+                }
+                det.rejected_found += 1;
+            }
+        }
+    }
+    Ok(det)
+}
+
+/// Moment sums of a component, coordinates relative to its bounding box's corner.
+#[derive(Debug, Default, Clone, Copy)]
+struct Sums {
+    s: f64,
+    sx: f64,
+    sy: f64,
+    sxx: f64,
+    sxy: f64,
+    syy: f64,
+    /// Sums of 1, x, y, x^2, xy, y^2 (the background noise's share of the variance).
+    n: [f64; 6],
+    /// The same weighted by `max(s, 0)` (the shot noise's share, per 1/gain).
+    q: [f64; 6],
+}
+
+impl Sums {
+    /// Covariance of the moments centroid `(mx, my)` (relative to the box's corner) for pixel
+    /// variances `noise2 + max(s, 0) inv_gain`: `sum v (x - m)(x - m)^T / S^2`.
+    fn covariance(&self, mx: f64, my: f64, noise2: f64, inv_gain: f64) -> Matrix2<f64> {
+        let v: [f64; 6] = core::array::from_fn(|k| noise2 * self.n[k] + inv_gain * self.q[k]);
+        let s2 = self.s * self.s;
+        let cxx = (v[3] - 2.0 * mx * v[1] + mx * mx * v[0]) / s2;
+        let cyy = (v[5] - 2.0 * my * v[2] + my * my * v[0]) / s2;
+        let cxy = (v[4] - mx * v[2] - my * v[1] + mx * my * v[0]) / s2;
+        Matrix2::new(cxx, cxy, cxy, cyy)
+    }
+}
+
+fn measure<P: Pixels>(
+    px: P,
+    geo: Geometry,
+    tiles: &Tiling,
+    runs: &[Run],
+    root: usize,
+    o: &DetectOptions,
+    win: &mut Window,
+) -> Result<Spot, RejectedCandidate> {
+    let chain = || Chain {
+        runs,
+        cur: root as u32,
+    };
+    // Geometry from the runs alone.
+    let mut area = 0u32;
+    let mut bbox = BoundingBox {
+        x_min: u32::MAX,
+        y_min: u32::MAX,
+        x_max: 0,
+        y_max: 0,
+    };
+    for r in chain() {
+        area = area.saturating_add(r.x1 - r.x0);
+        bbox.x_min = bbox.x_min.min(r.x0);
+        bbox.x_max = bbox.x_max.max(r.x1 - 1);
+        bbox.y_min = bbox.y_min.min(r.y);
+        bbox.y_max = bbox.y_max.max(r.y);
+    }
+    let centre = Vector2::new(
+        0.5 * (bbox.x_min as f64 + bbox.x_max as f64),
+        0.5 * (bbox.y_min as f64 + bbox.y_max as f64),
+    );
+    let reject = |reason, peak, centroid| RejectedCandidate {
+        reason,
+        bbox,
+        area,
+        peak,
+        centroid,
+    };
+    if area > o.max_area_px {
+        return Err(reject(
+            Rejection::TooLarge {
+                area,
+                max: o.max_area_px,
+            },
+            0,
+            centre,
+        ));
+    }
+
+    // One read of the component's pixels.
+    let tile = tiles.tile_of(centre.x as usize, centre.y as usize);
+    let bg = tiles.level[tile] as f64;
+    let noise = (tiles.noise[tile] as f64).max(QUANTISATION_DN);
+    let noise2 = noise * noise;
+    let inv_gain = o.gain_e_per_dn.map_or(0.0, |g| 1.0 / g);
+    let mut peak = 0u16;
+    let mut saturated = 0u32;
+    let mut m = Sums::default();
+    for r in chain() {
+        let base = r.y as usize * geo.stride;
+        let dy = (r.y - bbox.y_min) as f64;
+        for x in r.x0..r.x1 {
+            let p = px.at(base + x as usize);
+            peak = peak.max(p);
+            saturated += (p >= geo.saturation) as u32;
+            let s = p as f64 - bg;
+            let dx = (x - bbox.x_min) as f64;
+            m.s += s;
+            m.sx += s * dx;
+            m.sy += s * dy;
+            m.sxx += s * dx * dx;
+            m.sxy += s * dx * dy;
+            m.syy += s * dy * dy;
+            let t = [1.0, dx, dy, dx * dx, dx * dy, dy * dy];
+            let sp = s.max(0.0);
+            for k in 0..6 {
+                m.n[k] += t[k];
+                m.q[k] += sp * t[k];
+            }
+        }
+    }
+    let (mx, my) = if m.s > 0.0 {
+        (m.sx / m.s, m.sy / m.s)
+    } else {
+        (centre.x - bbox.x_min as f64, centre.y - bbox.y_min as f64)
+    };
+    let moments = Vector2::new(bbox.x_min as f64 + mx, bbox.y_min as f64 + my);
+
+    if area < o.min_area_px {
+        return Err(reject(
+            Rejection::TooSmall {
+                area,
+                min: o.min_area_px,
+            },
+            peak,
+            moments,
+        ));
+    }
+    let bb = [bbox.x_min, bbox.y_min, bbox.x_max, bbox.y_max];
+    if let Some((host_area, reach)) = host_of(runs, root, area, &bb) {
+        return Err(reject(
+            Rejection::Fragment { host_area, reach },
+            peak,
+            moments,
+        ));
+    }
+    let distance = bbox
+        .x_min
+        .min(bbox.y_min)
+        .min(geo.width as u32 - 1 - bbox.x_max)
+        .min(geo.height as u32 - 1 - bbox.y_max);
+    if distance < o.border_margin_px {
+        return Err(reject(
+            Rejection::TouchesBorder {
+                distance,
+                margin: o.border_margin_px,
+            },
+            peak,
+            moments,
+        ));
+    }
+    if !(m.s > 0.0) {
+        return Err(reject(
+            Rejection::NoSignal { intensity: m.s },
+            peak,
+            moments,
+        ));
+    }
+    if saturated as f64 > o.max_saturated_fraction * area as f64 {
+        return Err(reject(
+            Rejection::Saturated {
+                saturated,
+                area,
+                max: o.max_saturated_fraction,
+            },
+            peak,
+            moments,
+        ));
+    }
+    let peak_snr = (peak as f64 - bg) / noise;
+    if peak_snr < o.min_peak_snr {
+        return Err(reject(
+            Rejection::LowSnr {
+                snr: peak_snr,
+                min: o.min_peak_snr,
+            },
+            peak,
+            moments,
+        ));
+    }
+
+    // Moments: centroid covariance and shape.
+    let moments_covariance = m.covariance(mx, my, noise2, inv_gain);
+    let mxx = (m.sxx / m.s - mx * mx).max(0.0) + 1.0 / 12.0;
+    let myy = (m.syy / m.s - my * my).max(0.0) + 1.0 / 12.0;
+    let mxy = m.sxy / m.s - mx * my;
+    let (maj, min, angle) = axes(mxx, mxy, myy);
+    let ratio = if min > 0.0 {
+        (maj / min).clamp(1.0, 20.0)
+    } else {
+        20.0
+    };
+    // The Gaussian whose contour at the threshold level encloses `area` pixels:
+    // area = 2 pi sigma_a sigma_b ln(A / t).
+    let amp0 = (peak as f64 - bg).max(noise);
+    let t_level = match o.threshold {
+        Threshold::Sigma(k) => k * noise,
+        Threshold::Absolute(t) => t - bg,
+    };
+    let geo_var = if t_level > 0.0 {
+        let l = libm::log(amp0 / t_level).max(0.5);
+        area as f64 / (2.0 * core::f64::consts::PI * l)
+    } else {
+        maj * min
+    }
+    .max(0.25);
+    let moment_shape = Shape {
+        sigma_major: sqrt(geo_var * ratio),
+        sigma_minor: sqrt(geo_var / ratio),
+        orientation: angle,
+    };
+
+    let mut spot = Spot {
+        centroid: moments,
+        covariance: moments_covariance,
+        method: CentroidMethod::Moments,
+        moments,
+        moments_covariance,
+        intensity: m.s,
+        background: bg,
+        noise,
+        peak,
+        peak_snr,
+        area,
+        saturated,
+        shape: moment_shape,
+        bbox,
+        fit: None,
+    };
+
+    if o.centroid == CentroidMethod::GaussianFit {
+        let init = from_axes(
+            moment_shape.sigma_major,
+            moment_shape.sigma_minor,
+            moment_shape.orientation,
+        );
+        let job = FitJob {
+            px,
+            geo,
+            runs,
+            root,
+            area,
+            noise2,
+            inv_gain,
+            max_iterations: o.max_fit_iterations,
+        };
+        if let Some(f) = job.run(win, moments, bbox, amp0, bg, init) {
+            spot.centroid = f.centroid;
+            spot.covariance = f.covariance;
+            spot.method = CentroidMethod::GaussianFit;
+            spot.intensity = f.intensity;
+            spot.background = f.background;
+            spot.shape = f.shape;
+            // Without a given gain, the moments' covariance takes the fit's estimate.
+            if inv_gain == 0.0 && f.info.gain_e_per_dn.is_finite() {
+                spot.moments_covariance = m.covariance(mx, my, noise2, 1.0 / f.info.gain_e_per_dn);
+            }
+            spot.fit = Some(f.info);
+        }
+    }
+
+    let ratio = spot.shape.axis_ratio();
+    if ratio > o.max_axis_ratio {
+        return Err(reject(
+            Rejection::Elongated {
+                ratio,
+                max: o.max_axis_ratio,
+            },
+            peak,
+            spot.centroid,
+        ));
+    }
+    Ok(spot)
+}
+
+/// Largest distance (px) at which a smaller component can be a fragment of a larger one.
+const MAX_REACH: u32 = 2 * MAX_HALF as u32;
+
+/// Distance (px) within which smaller components are fragments of a component of `area`
+/// pixels: its equivalent radius `sqrt(area / pi)`, at least 2, at most [`MAX_REACH`].
+fn reach(area: u32) -> u32 {
+    (libm::ceil(sqrt(area as f64 / core::f64::consts::PI)).clamp(2.0, MAX_REACH as f64)) as u32
+}
+
+/// Component `a` outranks `b`: larger, or as large and earlier.
+fn outranks(a_area: u32, a_root: usize, b_area: u32, b_root: usize) -> bool {
+    a_area > b_area || (a_area == b_area && a_root < b_root)
+}
+
+/// Some run of component `n` (of `n_area` pixels) lies within its reach of the box `b`.
+fn within_reach(runs: &[Run], n: usize, n_area: u32, b: &[u32; 4]) -> bool {
+    let limit = reach(n_area);
+    Chain {
+        runs,
+        cur: n as u32,
+    }
+    .any(|r| gap(&r, b) <= limit)
+}
+
+/// The component that `root` (of `area` pixels in the box `b`) is a fragment of: one that
+/// outranks it and has a run within its reach of `b`. Returns its area and reach.
+fn host_of(runs: &[Run], root: usize, area: u32, b: &[u32; 4]) -> Option<(u32, u32)> {
+    let y_hi = b[3].saturating_add(MAX_REACH);
+    let mut cache = [(NONE, 0u32); 8];
+    let mut slot = 0;
+    let mut k = first_run_at_row(runs, b[1].saturating_sub(MAX_REACH));
+    while k < runs.len() && runs[k].y <= y_hi {
+        let r = runs[k];
+        k += 1;
+        let n = r.parent;
+        if n as usize == root {
+            continue;
+        }
+        let g = gap(&r, b);
+        if g > MAX_REACH {
+            continue;
+        }
+        let n_area = match cache.iter().find(|c| c.0 == n) {
+            Some(c) => c.1,
+            None => {
+                let a = geometry(runs, n as usize).0;
+                cache[slot] = (n, a);
+                slot = (slot + 1) % cache.len();
+                a
+            }
+        };
+        if outranks(n_area, n as usize, area, root) && g <= reach(n_area) {
+            return Some((n_area, reach(n_area)));
+        }
+    }
+    None
+}
+
+struct FitJob<'a, P> {
+    px: P,
+    geo: Geometry,
+    runs: &'a [Run],
+    root: usize,
+    area: u32,
+    noise2: f64,
+    inv_gain: f64,
+    max_iterations: u32,
+}
+
+struct FitOutput {
+    centroid: Vector2<f64>,
+    covariance: Matrix2<f64>,
+    intensity: f64,
+    background: f64,
+    shape: Shape,
+    info: FitInfo,
+}
+
+/// Half-width of the window for a spot of standard deviation `sigma` along an axis.
+fn half_width(sigma: f64) -> usize {
+    (libm::ceil(3.5 * sigma + 1.0).clamp(2.0, MAX_HALF as f64)) as usize
+}
+
+impl<P: Pixels> FitJob<'_, P> {
+    /// Copies the window `(rx ± hx, ry ± hy)`, clipped to the image, into `win`, excluding
+    /// saturated pixels and the pixels of other components (except this one's fragments).
+    fn fill(&self, win: &mut Window, rx: i64, ry: i64, hx: usize, hy: usize) -> bool {
+        let (w, h) = (self.geo.width as i64, self.geo.height as i64);
+        let xa = (rx - hx as i64).max(0);
+        let xb = (rx + hx as i64).min(w - 1);
+        let ya = (ry - hy as i64).max(0);
+        let yb = (ry + hy as i64).min(h - 1);
+        if xa > xb || ya > yb {
+            return false;
+        }
+        win.nx = (xb - xa + 1) as usize;
+        win.ny = (yb - ya + 1) as usize;
+        win.x0 = (xa - rx) as f64;
+        win.y0 = (ya - ry) as f64;
+        let (xa, xb, ya, yb) = (xa as usize, xb as usize, ya as usize, yb as usize);
+        let runs = self.runs;
+        // Decisions per foreign component: (root, excluded), a small round-robin cache.
+        let mut cache = [(NONE, false); 8];
+        let mut slot = 0;
+        let mut k = first_run_at_row(runs, ya as u32);
+        for (j, y) in (ya..=yb).enumerate() {
+            let mut excluded = 0u64;
+            while k < runs.len() && runs[k].y as usize == y {
+                let r = runs[k];
+                k += 1;
+                let f = r.parent;
+                if f as usize == self.root || r.x1 as usize <= xa || r.x0 as usize > xb {
+                    continue;
+                }
+                let exclude = match cache.iter().find(|c| c.0 == f) {
+                    Some(c) => c.1,
+                    None => {
+                        let (fa, fb) = geometry(runs, f as usize);
+                        let fragment = outranks(self.area, self.root, fa, f as usize)
+                            && within_reach(runs, self.root, self.area, &fb);
+                        cache[slot] = (f, !fragment);
+                        slot = (slot + 1) % cache.len();
+                        !fragment
+                    }
+                };
+                if exclude {
+                    let lo = (r.x0 as usize).max(xa);
+                    let hi = (r.x1 as usize).min(xb + 1);
+                    for x in lo..hi {
+                        excluded |= 1u64 << (x - xa);
+                    }
+                }
+            }
+            let base = y * self.geo.stride;
+            for (i, x) in (xa..=xb).enumerate() {
+                let p = self.px.at(base + x);
+                win.vals[j * win.nx + i] =
+                    if p >= self.geo.saturation || excluded & (1u64 << i) != 0 {
+                        f32::NAN
+                    } else {
+                        p as f32
+                    };
+            }
+        }
+        true
+    }
+
+    fn run(
+        &self,
+        win: &mut Window,
+        moments: Vector2<f64>,
+        bbox: BoundingBox,
+        amp0: f64,
+        bg: f64,
+        init: (f64, f64, f64),
+    ) -> Option<FitOutput> {
+        let (mut sxx, mut sxy, mut syy) = (init.0 + 1.0 / 12.0, init.1, init.2 + 1.0 / 12.0);
+        let mut rx = libm::round(moments.x) as i64;
+        let mut ry = libm::round(moments.y) as i64;
+        let (mut u, mut v) = (moments.x, moments.y);
+        let (mut amp, mut b) = (amp0, bg);
+        let mut last = None;
+        for _attempt in 0..3 {
+            // The window covers the component and 3.5 sigma.
+            let cover_x = (rx - bbox.x_min as i64).max(bbox.x_max as i64 - rx).max(0) as usize + 1;
+            let cover_y = (ry - bbox.y_min as i64).max(bbox.y_max as i64 - ry).max(0) as usize + 1;
+            let hx = half_width(sqrt(sxx)).max(cover_x).min(MAX_HALF);
+            let hy = half_width(sqrt(syy)).max(cover_y).min(MAX_HALF);
+            if !self.fill(win, rx, ry, hx, hy) {
+                return None;
+            }
+            let (a, bb, c) = inverse_sym(sxx, sxy, syy)?;
+            let p0 = [u - rx as f64, v - ry as f64, amp, b, a, bb, c];
+            let f = gauss_fit(win, p0, self.noise2, self.inv_gain, self.max_iterations)?;
+            let (fsxx, fsxy, fsyy) = inverse_sym(f.p[4], f.p[5], f.p[6])?;
+            u = rx as f64 + f.p[0];
+            v = ry as f64 + f.p[1];
+            amp = f.p[2];
+            b = f.p[3];
+            (sxx, sxy, syy) = (fsxx, fsxy, fsyy);
+            last = Some(f);
+            let (nrx, nry) = (libm::round(u) as i64, libm::round(v) as i64);
+            let need_x = half_width(sqrt(fsxx));
+            let need_y = half_width(sqrt(fsyy));
+            let recentre = (nrx - rx).abs() > 1 || (nry - ry).abs() > 1;
+            let grow = (need_x > hx + 1 && hx < MAX_HALF) || (need_y > hy + 1 && hy < MAX_HALF);
+            if !recentre && !grow {
+                break;
+            }
+            rx = nrx;
+            ry = nry;
+        }
+        let mut f = last?;
+        // Without the gain, estimate the spot's shot noise from the residuals and refit once
+        // with the weights it gives (from the converged solution: one or two iterations).
+        let mut inv_gain = self.inv_gain;
+        if inv_gain == 0.0 {
+            inv_gain = shot_noise_estimate(win, &f.p, self.noise2);
+            if inv_gain > 0.0 {
+                if let Some(g) = gauss_fit(win, f.p, self.noise2, inv_gain, self.max_iterations) {
+                    f = g;
+                    u = rx as f64 + f.p[0];
+                    v = ry as f64 + f.p[1];
+                    amp = f.p[2];
+                    b = f.p[3];
+                    (sxx, sxy, syy) = inverse_sym(f.p[4], f.p[5], f.p[6])?;
+                }
+            }
+        }
+        // The fitted centre must lie within the image.
+        if !(u >= -0.5
+            && v >= -0.5
+            && u <= self.geo.width as f64 - 0.5
+            && v <= self.geo.height as f64 - 0.5)
+        {
+            return None;
+        }
+        let det = f.p[4] * f.p[6] - f.p[5] * f.p[5];
+        let intensity = 2.0 * core::f64::consts::PI * amp / sqrt(det);
+        // The spot's own covariance: the fitted one less the pixel's 1/12 px^2, when that
+        // stays positive definite.
+        let (qxx, qyy) = (sxx - 1.0 / 12.0, syy - 1.0 / 12.0);
+        let (ax_maj, ax_min, angle) = if qxx > 0.0 && qyy > 0.0 && qxx * qyy > sxy * sxy {
+            axes(qxx, sxy, qyy)
+        } else {
+            axes(sxx, sxy, syy)
+        };
+        Some(FitOutput {
+            centroid: Vector2::new(u, v),
+            covariance: Matrix2::new(f.cov[0][0], f.cov[0][1], f.cov[1][0], f.cov[1][1]),
+            intensity,
+            background: b,
+            shape: Shape {
+                sigma_major: ax_maj,
+                sigma_minor: ax_min,
+                orientation: angle,
+            },
+            info: FitInfo {
+                iterations: f.iterations,
+                chi2_per_dof: f.chi2 / f.dof.max(1) as f64,
+                amplitude: amp,
+                gain_e_per_dn: 1.0 / inv_gain,
+                pixels: (f.dof + 7) as u32,
+            },
+        })
+    }
+}
