@@ -12,28 +12,10 @@ use gyrocal_core::attitude::{
 };
 use gyrocal_core::triangulation::{Observation, TriangulationOptions, triangulate_optimal};
 use nalgebra::{Matrix3, Vector3};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 
-struct Counting;
+mod counting_alloc;
 
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use counting_alloc::{Counting, allocations};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -63,7 +45,7 @@ fn pixels_to_pose_makes_no_heap_allocation() {
         })
         .collect();
 
-    let before = ALLOCATIONS.with(Cell::get);
+    let before = allocations();
     let mut spots = [Vector3::zeros(); 4];
     let mut covs = [Matrix3::zeros(); 4];
     for k in 0..4 {
@@ -76,7 +58,7 @@ fn pixels_to_pose_makes_no_heap_allocation() {
         covs[k] = t.covariance;
     }
     let pose = estimate_pose(&SpotFrame::new(spots, covs), &options).unwrap();
-    let after = ALLOCATIONS.with(Cell::get);
+    let after = allocations();
 
     assert_eq!(
         after - before,
