@@ -711,13 +711,13 @@ impl AttitudeOptions {
                 reason: "must be positive (use f64::INFINITY to disable the check)",
             });
         }
-        if let Some(h) = self.separation_mm {
-            if !h.is_finite() {
-                return Err(AttitudeError::InvalidOption {
-                    field: "separation_mm",
-                    reason: "must be finite (mm), or None to estimate it",
-                });
-            }
+        if let Some(h) = self.separation_mm
+            && !h.is_finite()
+        {
+            return Err(AttitudeError::InvalidOption {
+                field: "separation_mm",
+                reason: "must be finite (mm), or None to estimate it",
+            });
         }
         Ok(())
     }
@@ -1463,13 +1463,13 @@ pub fn estimate_position(
     separation_mm: Option<f64>,
 ) -> Result<PositionEstimate, AttitudeError> {
     geometry.validate()?;
-    if let Some(h) = separation_mm {
-        if !h.is_finite() {
-            return Err(AttitudeError::InvalidOption {
-                field: "separation_mm",
-                reason: "must be finite (mm), or None to estimate it",
-            });
-        }
+    if let Some(h) = separation_mm
+        && !h.is_finite()
+    {
+        return Err(AttitudeError::InvalidOption {
+            field: "separation_mm",
+            reason: "must be finite (mm), or None to estimate it",
+        });
     }
     let p = prepare(frame)?;
     position_prepared(&p, attitude, geometry, separation_mm)

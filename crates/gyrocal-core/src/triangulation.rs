@@ -745,13 +745,13 @@ fn optimal_solve<'c>(
         let mut accepted = false;
         for _ in 0..12 {
             let trial = p + delta * t;
-            if let Ok(e) = evaluate(n, obs, sigma, &trial) {
-                if e.cost <= ev.cost + slack {
-                    p = trial;
-                    ev = e;
-                    accepted = true;
-                    break;
-                }
+            if let Ok(e) = evaluate(n, obs, sigma, &trial)
+                && e.cost <= ev.cost + slack
+            {
+                p = trial;
+                ev = e;
+                accepted = true;
+                break;
             }
             t *= 0.5;
         }
@@ -959,18 +959,18 @@ pub fn triangulate_batch(
     if pixels.len() != expected {
         return Err(mismatch("pixels", pixels.len(), expected));
     }
-    if let Some(pc) = pixel_covariances {
-        if pc.len() != expected {
-            return Err(mismatch("pixel_covariances", pc.len(), expected));
-        }
+    if let Some(pc) = pixel_covariances
+        && pc.len() != expected
+    {
+        return Err(mismatch("pixel_covariances", pc.len(), expected));
     }
     if covariances.len() != spots {
         return Err(mismatch("covariances", covariances.len(), spots));
     }
-    if let Some(st) = status.as_deref() {
-        if st.len() != spots {
-            return Err(mismatch("status", st.len(), spots));
-        }
+    if let Some(st) = status.as_deref()
+        && st.len() != spots
+    {
+        return Err(mismatch("status", st.len(), spots));
     }
     for (i, cam) in cameras.iter().enumerate() {
         cam.validate()

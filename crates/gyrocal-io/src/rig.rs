@@ -369,10 +369,10 @@ impl Rig {
                 problem,
             })
         };
-        if let Some(f) = &self.format {
-            if f != RIG_FORMAT {
-                return err("format", format!("`{f}` is not `{RIG_FORMAT}`"));
-            }
+        if let Some(f) = &self.format
+            && f != RIG_FORMAT
+        {
+            return err("format", format!("`{f}` is not `{RIG_FORMAT}`"));
         }
         let b = &self.beams;
         for (name, v) in [
@@ -389,10 +389,10 @@ impl Rig {
         if let Err(e) = b.geometry().validate() {
             return err("beams", e.to_string());
         }
-        if let Some(s) = b.separation_mm {
-            if !s.is_finite() {
-                return err("beams.separation_mm", format!("{s} is not finite"));
-            }
+        if let Some(s) = b.separation_mm
+            && !s.is_finite()
+        {
+            return err("beams.separation_mm", format!("{s} is not finite"));
         }
         for (name, s) in [("screen1", &self.screen1), ("screen2", &self.screen2)] {
             if !s.centre_mm.iter().all(|v| v.is_finite()) {

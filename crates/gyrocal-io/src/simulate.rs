@@ -243,10 +243,10 @@ impl SimOptions {
         if !self.motion.centre_mm.iter().all(|v| v.is_finite()) {
             return bad("motion.centre_mm", "not finite".into());
         }
-        if let Some(s) = self.separation_mm {
-            if !s.is_finite() {
-                return bad("separation_mm", "not finite".into());
-            }
+        if let Some(s) = self.separation_mm
+            && !s.is_finite()
+        {
+            return bad("separation_mm", "not finite".into());
         }
         if self.duration_s * self.rate_hz > 1e8 {
             return bad("duration_s", "more than 1e8 frames".into());

@@ -226,12 +226,12 @@ pub(crate) fn calibrate_tsai(
             "reject_px needs a robust loss: pass robust=(\"huber\" | \"cauchy\", scale_px)",
         ));
     }
-    if let Some(r) = reject_px {
-        if !(r.is_finite() && r > 0.0) {
-            return Err(value_error(format!(
-                "reject_px is {r}; it must be finite and positive (pixels)"
-            )));
-        }
+    if let Some(r) = reject_px
+        && !(r.is_finite() && r > 0.0)
+    {
+        return Err(value_error(format!(
+            "reject_px is {r}; it must be finite and positive (pixels)"
+        )));
     }
     let max_iterations = u32::try_from(max_iterations)
         .ok()

@@ -102,17 +102,17 @@ pub(crate) fn points<const K: usize>(
         .chunks_exact(K)
         .map(|c| core::array::from_fn(|j| c[j]))
         .collect();
-    if finite == Finite::Required {
-        if let Some(i) = pts.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
-            let at = if single {
-                String::new()
-            } else {
-                format!("[{i}]")
-            };
-            return Err(value_error(format!(
-                "{name}{at} has a non-finite coordinate (NaN or infinity); remove or fix it"
-            )));
-        }
+    if finite == Finite::Required
+        && let Some(i) = pts.iter().position(|p| !p.iter().all(|v| v.is_finite()))
+    {
+        let at = if single {
+            String::new()
+        } else {
+            format!("[{i}]")
+        };
+        return Err(value_error(format!(
+            "{name}{at} has a non-finite coordinate (NaN or infinity); remove or fix it"
+        )));
     }
     Ok((pts, single))
 }

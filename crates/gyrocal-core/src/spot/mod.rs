@@ -277,13 +277,13 @@ impl DetectOptions {
             }
             _ => {}
         }
-        if let Some(g) = self.gain_e_per_dn {
-            if !(g.is_finite() && g > 0.0) {
-                return bad(
-                    "gain_e_per_dn",
-                    "must be finite and > 0 (electrons per DN), or None",
-                );
-            }
+        if let Some(g) = self.gain_e_per_dn
+            && !(g.is_finite() && g > 0.0)
+        {
+            return bad(
+                "gain_e_per_dn",
+                "must be finite and > 0 (electrons per DN), or None",
+            );
         }
         if self.saturation_dn == Some(0) {
             return bad(
@@ -1283,15 +1283,15 @@ impl<P: Pixels> FitJob<'_, P> {
         let mut inv_gain = self.inv_gain;
         if inv_gain == 0.0 {
             inv_gain = shot_noise_estimate(win, &f.p, self.noise2);
-            if inv_gain > 0.0 {
-                if let Some(g) = gauss_fit(win, f.p, self.noise2, inv_gain, self.max_iterations) {
-                    f = g;
-                    u = rx as f64 + f.p[0];
-                    v = ry as f64 + f.p[1];
-                    amp = f.p[2];
-                    b = f.p[3];
-                    (sxx, sxy, syy) = inverse_sym(f.p[4], f.p[5], f.p[6])?;
-                }
+            if inv_gain > 0.0
+                && let Some(g) = gauss_fit(win, f.p, self.noise2, inv_gain, self.max_iterations)
+            {
+                f = g;
+                u = rx as f64 + f.p[0];
+                v = ry as f64 + f.p[1];
+                amp = f.p[2];
+                b = f.p[3];
+                (sxx, sxy, syy) = inverse_sym(f.p[4], f.p[5], f.p[6])?;
             }
         }
         // The fitted centre must lie within the image.

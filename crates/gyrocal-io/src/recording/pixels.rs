@@ -120,15 +120,15 @@ impl Image {
     /// Checks that `step` holds a row of pixels (for the known encodings) and that `data`
     /// holds `step * height` bytes.
     pub fn validate(&self) -> Result<(), ImageError> {
-        if let Some(bpp) = bytes_per_pixel(&self.encoding) {
-            if u64::from(self.step) < u64::from(self.width) * u64::from(bpp) {
-                return Err(ImageError::StepTooSmall {
-                    step: self.step,
-                    width: self.width,
-                    bytes_per_pixel: bpp,
-                    encoding: self.encoding.clone(),
-                });
-            }
+        if let Some(bpp) = bytes_per_pixel(&self.encoding)
+            && u64::from(self.step) < u64::from(self.width) * u64::from(bpp)
+        {
+            return Err(ImageError::StepTooSmall {
+                step: self.step,
+                width: self.width,
+                bytes_per_pixel: bpp,
+                encoding: self.encoding.clone(),
+            });
         }
         let needed = u64::from(self.step) * u64::from(self.height);
         if (self.data.len() as u64) < needed {

@@ -342,13 +342,13 @@ pub(crate) fn check_descriptor(schema_name: &str, schema_data: &[u8]) -> Result<
     }
     // A field of another name on one of our numbers would be misread.
     for f in &fields {
-        if let Some(&(fname, ..)) = expected.iter().find(|e| u64::from(e.1) == f.number) {
-            if fname != f.name {
-                return Err(mismatch(
-                    schema_name,
-                    format!("field number {} is {}, expected {fname}", f.number, f.name),
-                ));
-            }
+        if let Some(&(fname, ..)) = expected.iter().find(|e| u64::from(e.1) == f.number)
+            && fname != f.name
+        {
+            return Err(mismatch(
+                schema_name,
+                format!("field number {} is {}, expected {fname}", f.number, f.name),
+            ));
         }
     }
     Ok(())

@@ -408,14 +408,14 @@ impl Recording {
     /// the indexes, in file order for a linear scan. Fails at once for a topic the summary does
     /// not list (a linear scan reports such a topic after the last message).
     pub fn messages(&self, filter: &MessageFilter) -> Result<Messages, RecordingError> {
-        if let (Some(start), Some(end)) = (filter.start, filter.end) {
-            if end < start {
-                return Err(RecordingError::BadTimeRange {
-                    path: self.path.to_path_buf(),
-                    start,
-                    end,
-                });
-            }
+        if let (Some(start), Some(end)) = (filter.start, filter.end)
+            && end < start
+        {
+            return Err(RecordingError::BadTimeRange {
+                path: self.path.to_path_buf(),
+                start,
+                end,
+            });
         }
         let inner = match &self.index {
             Some(ix) => {
