@@ -418,7 +418,7 @@ pub struct Spot {
 }
 
 impl Spot {
-    /// A placeholder to fill output slices with.
+    /// An empty value to fill output slices with.
     pub const EMPTY: Spot = Spot {
         centroid: Vector2::new(0.0, 0.0),
         covariance: Matrix2::new(0.0, 0.0, 0.0, 0.0),
@@ -571,7 +571,7 @@ pub struct RejectedCandidate {
 }
 
 impl RejectedCandidate {
-    /// A placeholder to fill output slices with.
+    /// An empty value to fill output slices with.
     pub const EMPTY: RejectedCandidate = RejectedCandidate {
         reason: Rejection::TooSmall { area: 0, min: 0 },
         bbox: BoundingBox {
