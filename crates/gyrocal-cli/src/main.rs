@@ -1,6 +1,7 @@
 //! `gyrocal`: calibrate cameras and gyros against an optical attitude reference.
 
 mod calibrate_camera;
+mod calibrate_cameras;
 mod demo;
 mod inspect;
 mod report;
@@ -25,6 +26,8 @@ struct Cli {
 enum Command {
     /// Calibrate one camera (Tsai's method) from a point file of `xw yw zw u v` lines.
     CalibrateCamera(calibrate_camera::Args),
+    /// Calibrate every camera of a rig from the marker sequence of a recording.
+    CalibrateCameras(calibrate_cameras::Args),
     /// Simulate a camera viewing a surveyed target, calibrate it, and compare with the truth.
     Demo(demo::Args),
     /// Show what an MCAP recording holds: topics, schemas, encodings, counts, rates, gaps,
@@ -41,6 +44,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::CalibrateCamera(args) => calibrate_camera::run(&args),
+        Command::CalibrateCameras(args) => calibrate_cameras::run(&args),
         Command::Demo(args) => demo::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Simulate(args) => simulate::run(&args),

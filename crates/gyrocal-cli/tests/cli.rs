@@ -305,3 +305,81 @@ fn simulate_writes_a_recording_that_inspect_reads_and_never_clobbers() {
     );
     assert_eq!(std::fs::read(&out).unwrap(), before);
 }
+
+#[test]
+fn calibrate_cameras_recovers_the_simulated_cameras_from_rendered_images() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("sim.mcap");
+    let sim = gyrocal()
+        .arg("simulate")
+        .arg("-o")
+        .arg(&rec)
+        .args(["--duration-s", "0.02", "--bin", "4"])
+        .output()
+        .unwrap();
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let out_dir = dir.path().join("cams");
+    std::fs::create_dir(&out_dir).unwrap();
+    let out = gyrocal()
+        .arg("calibrate-cameras")
+        .arg(dir.path().join("sim.rig.toml"))
+        .arg(&rec)
+        .arg("-o")
+        .arg(&out_dir)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let cams = v["cameras"].as_array().unwrap();
+    assert_eq!(cams.len(), 4);
+    for c in cams {
+        let id = c["camera_id"].as_str().unwrap();
+        let truth: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join(format!("sim.{id}.json"))).unwrap(),
+        )
+        .unwrap();
+        let f_true = truth["camera"]["f_mm"].as_f64().unwrap();
+        let est = &c["camera"];
+        let f = est["camera"]["f_mm"].as_f64().unwrap();
+        let sd = est["calibration"]["std"]["f"].as_f64().unwrap();
+        assert!(
+            (f - f_true).abs() < 4.0 * sd,
+            "{id}: f {f} vs {f_true}, sd {sd}"
+        );
+        assert!(
+            est["calibration"]["n_points"].as_u64().unwrap() >= 30,
+            "{id}"
+        );
+        assert!(out_dir.join(format!("{id}.json")).is_file());
+    }
+}
+
+#[test]
+fn calibrate_cameras_says_when_the_recording_has_no_marker_sequence() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = gyrocal()
+        .arg("calibrate-cameras")
+        .arg(data("rigs/paper-with-cameras.toml"))
+        .arg(data("ros2-mcap/rosbags_test_bag.mcap"))
+        .arg("-o")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("/calibration/marker"), "{err}");
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        0,
+        "nothing is written on failure"
+    );
+}

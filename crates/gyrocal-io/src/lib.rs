@@ -5,6 +5,7 @@
 //! calibration files, and simulated data. Writes are atomic and never overwrite silently.
 
 pub mod camera_file;
+pub mod markers;
 pub mod points;
 pub mod recording;
 pub mod rig;

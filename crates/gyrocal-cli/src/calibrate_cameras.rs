@@ -1,0 +1,101 @@
+//! `gyrocal calibrate-cameras`: every camera of a rig from the marker sequence of a recording.
+
+use anyhow::{Context, Result, bail};
+use gyrocal_core::calibration::{CalibrationOptions, calibrate_tsai};
+use gyrocal_io::markers::marker_observations;
+use gyrocal_io::rig::Rig;
+use gyrocal_io::{CameraFile, write_atomic};
+use std::path::PathBuf;
+
+/// Options of `calibrate-cameras`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Rig file (TOML, docs/rig.md): cameras, markers and topics.
+    pub rig: PathBuf,
+    /// Recording (MCAP) with the camera calibration sequence (one marker lit per frame).
+    pub recording: PathBuf,
+    /// Directory for the camera files (`<camera id>.json`); default beside the recording.
+    #[arg(short, long)]
+    pub output_dir: Option<PathBuf>,
+    /// Replace existing camera files.
+    #[arg(long)]
+    pub force: bool,
+    /// Print machine-readable JSON (one camera file per camera) instead of tables.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    let rig = Rig::read(&args.rig)?;
+    let observations = marker_observations(&rig, &args.recording).with_context(|| {
+        format!(
+            "reading the marker sequence of {}",
+            args.recording.display()
+        )
+    })?;
+    let dir = match &args.output_dir {
+        Some(d) => d.clone(),
+        None => args
+            .recording
+            .parent()
+            .map(PathBuf::from)
+            .unwrap_or_else(|| PathBuf::from(".")),
+    };
+    let mut files = Vec::new();
+    let mut failures = Vec::new();
+    for (cam, obs) in rig.cameras.iter().zip(&observations) {
+        let result = calibrate_tsai(
+            &obs.world,
+            &obs.image,
+            &cam.sensor,
+            &CalibrationOptions::default(),
+        );
+        match result {
+            Ok(cal) => {
+                let file = CameraFile::calibrated(&cal, &obs.world, &obs.image);
+                let path = dir.join(format!("{}.json", cam.id));
+                write_atomic(&path, file.to_json().as_bytes(), args.force)?;
+                if !args.json {
+                    println!(
+                        "camera {} ({}): {} markers seen, {} not in view, {} ambiguous frames left out; written to {}",
+                        cam.id,
+                        cam.topic,
+                        obs.ids.len(),
+                        obs.unseen,
+                        obs.ambiguous,
+                        path.display()
+                    );
+                    print!(
+                        "{}",
+                        crate::report::calibration_table(&file, cam.model.as_ref())
+                    );
+                    println!();
+                }
+                files
+                    .push(serde_json::json!({ "camera_id": cam.id, "file": path, "camera": file }));
+            }
+            Err(e) => failures.push(format!(
+                "camera {} ({} markers seen): {e}",
+                cam.id,
+                obs.ids.len()
+            )),
+        }
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "cameras": files, "failures": failures })
+            )?
+        );
+    }
+    if !failures.is_empty() {
+        bail!(
+            "{} of {} cameras could not be calibrated:\n  {}",
+            failures.len(),
+            rig.cameras.len(),
+            failures.join("\n  ")
+        );
+    }
+    Ok(())
+}
