@@ -970,40 +970,30 @@ fn linear_stage(
     } else {
         None
     };
-    let (mut f, mut tz) = focal_and_depth(
-        world,
-        image,
-        sensor,
-        cx,
-        cy,
-        sx,
-        &rot,
-        tx,
-        ty,
-        fixed_f,
-        fixed_tz,
-        &|w| to_work(w, &origin),
-    )?;
+    let f_and_tz = |rot: &Matrix3<f64>| {
+        focal_and_depth(
+            world,
+            image,
+            sensor,
+            cx,
+            cy,
+            sx,
+            rot,
+            tx,
+            ty,
+            fixed_f,
+            fixed_tz,
+            &|w| to_work(w, &origin),
+        )
+    };
+    let (mut f, mut tz) = f_and_tz(&rot)?;
     if f < 0.0 {
         if variant == Variant::Coplanar {
             // Tsai's coplanar sign ambiguity: the other solution has r13, r23, r31, r32 negated.
             for (i, j) in [(0, 2), (1, 2), (2, 0), (2, 1)] {
                 rot[(i, j)] = -rot[(i, j)];
             }
-            (f, tz) = focal_and_depth(
-                world,
-                image,
-                sensor,
-                cx,
-                cy,
-                sx,
-                &rot,
-                tx,
-                ty,
-                fixed_f,
-                fixed_tz,
-                &|w| to_work(w, &origin),
-            )?;
+            (f, tz) = f_and_tz(&rot)?;
         }
         if f < 0.0 {
             return Err(CalibrationError::NegativeFocalLength { f_mm: f });
