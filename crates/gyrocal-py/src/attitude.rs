@@ -142,12 +142,7 @@ pub(crate) fn matrix_to_euler<'py>(
         let (y, p, r) = core_att::matrix_to_euler(&b);
         out.extend([y, p, r]);
     }
-    if lead.is_empty() {
-        return Ok((out[0], out[1], out[2]).into_pyobject(py)?.into_any());
-    }
-    let mut shape = lead;
-    shape.push(3);
-    nd_array(py, &shape, out)
+    angles_out(py, lead, out)
 }
 
 /// The unit quaternion [w, x, y, z] (Hamilton, scalar first, w >= 0) of the world-to-body
@@ -201,6 +196,16 @@ pub(crate) fn quaternion_to_euler<'py>(
         })?;
         out.extend([y, p, r]);
     }
+    angles_out(py, lead, out)
+}
+
+/// Angles `(yaw, pitch, roll)` as a tuple of floats for one input (`lead` empty), else as a
+/// new (..., 3) array.
+fn angles_out<'py>(
+    py: Python<'py>,
+    lead: Vec<usize>,
+    out: Vec<f64>,
+) -> PyResult<Bound<'py, PyAny>> {
     if lead.is_empty() {
         return Ok((out[0], out[1], out[2]).into_pyobject(py)?.into_any());
     }
