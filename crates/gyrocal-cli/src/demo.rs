@@ -1,53 +1,300 @@
-//! `gyrocal demo`: the whole job on simulated data with known truth.
+//! `gyrocal demo`: the whole job on a simulated recording of the paper's rig, against the truth.
+//!
+//! Simulates the rig (marker calibration sequence, then the moving model's spots rendered into
+//! ROS 2 images), calibrates the four cameras from the recording's marker sequence, computes the
+//! attitude trajectory from the images with the calibrated cameras, and compares every
+//! estimate with the truth by its normalised squared error.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use gyrocal_core::calibration::{CalibrationOptions, calibrate_tsai};
-use gyrocal_io::CameraFile;
-use gyrocal_io::sim::simulate_camera_calibration;
+use gyrocal_io::attitude_output::AttitudeWriter;
+use gyrocal_io::evaluate::{AttitudeCheck, CameraCheck, all_visible, check_camera};
+use gyrocal_io::markers::marker_observations;
+use gyrocal_io::pipeline::{PipelineOptions, PipelineSummary, process_recording};
+use gyrocal_io::rig::Rig;
+use gyrocal_io::simulate::{SimOptions, simulate};
+use gyrocal_io::{CameraFile, write_atomic};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Options of `demo`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Seed of the simulation.
+    /// Seed of the simulation (motion and noise).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Image noise per coordinate (pixels).
-    #[arg(long, default_value_t = 0.1)]
-    pub noise_px: f64,
+    /// Length of the spot sequence (s).
+    #[arg(long, default_value_t = 4.0)]
+    pub duration_s: f64,
+    /// Camera frame rate (Hz).
+    #[arg(long, default_value_t = 100.0)]
+    pub rate_hz: f64,
+    /// Bin the cameras' pixels N x N (1: the paper's 1280 x 1024 cameras; slower).
+    #[arg(long, default_value_t = 2)]
+    pub bin: u32,
+    /// Keep the files (recording, truth, rig, cameras, attitude) in this directory; default a
+    /// temporary directory removed at the end.
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+    /// Replace existing files in the --keep directory.
+    #[arg(long)]
+    pub force: bool,
     /// Print machine-readable JSON.
     #[arg(long)]
     pub json: bool,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn bar(quiet: bool, len: u64, what: &str) -> ProgressBar {
+    let b = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len)
+    };
+    b.set_style(
+        ProgressStyle::with_template(&format!(
+            "{what:<10} {{bar:40}} {{percent:>3}}% ({{elapsed_precise}}, eta {{eta}})"
+        ))
+        .expect("a valid template"),
+    );
+    b
+}
+
+/// One camera's result.
+#[derive(Debug, serde::Serialize)]
+struct CameraResult {
+    id: String,
+    markers: usize,
+    rms_px: f64,
+    check: Option<CameraCheck>,
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    if !(args.noise_px.is_finite() && args.noise_px >= 0.0) {
-        anyhow::bail!("--noise-px must be a finite, non-negative number of pixels");
+    if !(1..=8).contains(&args.bin) {
+        bail!("--bin must be 1 to 8");
     }
-    let sim = simulate_camera_calibration(args.seed, args.noise_px);
-    let cal = calibrate_tsai(
-        &sim.world,
-        &sim.image,
-        &sim.truth.sensor,
-        &CalibrationOptions::default(),
+    let temp;
+    let dir: &Path = match &args.keep {
+        Some(d) => {
+            std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+            d
+        }
+        None => {
+            temp = tempfile::tempdir().context("creating a temporary directory")?;
+            temp.path()
+        }
+    };
+    let started = Instant::now();
+    let options = SimOptions {
+        seed: args.seed,
+        duration_s: args.duration_s,
+        rate_hz: args.rate_hz,
+        ..SimOptions::default()
+    };
+    let mut rig = Rig::paper_binned(args.bin);
+    for c in &mut rig.cameras {
+        c.gain_e_per_dn = Some(options.sensor_model().gain_e_per_dn);
+    }
+    let recording = dir.join("demo.mcap");
+    let truth_path = dir.join("demo.truth.json");
+    // 1. Simulate.
+    let sim_bar = bar(args.quiet || args.json, 1, "simulate");
+    let truth = simulate(
+        &rig,
+        &options,
+        &recording,
+        &truth_path,
+        args.force,
+        &mut |p| {
+            sim_bar.set_length(p.frames_total);
+            sim_bar.set_position(p.frames_done);
+        },
     )
-    .context("calibrating the simulated camera")?;
-    let file = CameraFile::calibrated(&cal, &sim.world, &sim.image);
+    .with_context(|| format!("simulating into {}", recording.display()))?;
+    sim_bar.finish_and_clear();
+    // The rig as a file, without its true cameras, so the steps can be rerun by hand.
+    let mut rig_file = rig.clone();
+    for c in &mut rig_file.cameras {
+        c.model = None;
+    }
+    write_atomic(
+        &dir.join("demo.rig.toml"),
+        rig_file.to_toml().as_bytes(),
+        args.force,
+    )?;
+    let sim_seconds = started.elapsed().as_secs_f64();
+    // 2. Calibrate the cameras from the marker sequence.
+    let observations = marker_observations(&rig, &recording)
+        .with_context(|| format!("reading the marker sequence of {}", recording.display()))?;
+    let mut cameras = Vec::new();
+    let mut camera_results = Vec::new();
+    for (rc, obs) in rig.cameras.iter().zip(&observations) {
+        let cal = calibrate_tsai(
+            &obs.world,
+            &obs.image,
+            &rc.sensor,
+            &CalibrationOptions::default(),
+        )
+        .with_context(|| format!("calibrating camera {}", rc.id))?;
+        let file = CameraFile::calibrated(&cal, &obs.world, &obs.image);
+        write_atomic(
+            &dir.join(format!("{}.json", rc.id)),
+            file.to_json().as_bytes(),
+            args.force,
+        )?;
+        let truth_model = rc.model.expect("the paper rig has true cameras");
+        camera_results.push(CameraResult {
+            id: rc.id.clone(),
+            markers: obs.ids.len(),
+            rms_px: file
+                .calibration
+                .as_ref()
+                .map_or(f64::NAN, |c| c.stats.rms_px),
+            check: check_camera(&truth_model, &file),
+        });
+        cameras.push(file.camera);
+    }
+    let cal_seconds = started.elapsed().as_secs_f64() - sim_seconds;
+    // 3. The attitude trajectory with the calibrated cameras.
+    let pipeline = PipelineOptions::for_rig(&rig);
+    let by_stamp: BTreeMap<i128, usize> = truth
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(i, f)| (i128::from(f.stamp_ns), i))
+        .collect();
+    let watches: BTreeMap<String, [usize; 2]> = rig
+        .cameras
+        .iter()
+        .map(|c| (c.id.clone(), c.watches.spot_indices()))
+        .collect();
+    let ids = rig.cameras.iter().map(|c| c.id.clone()).collect();
+    let out = dir.join("demo.attitude.mcap");
+    let csv = dir.join("demo.attitude.csv");
+    let mut writer = AttitudeWriter::create(&out, &csv, ids, args.force)?;
+    let mut check = AttitudeCheck::default();
+    let mut unmatched = 0usize;
+    let att_bar = bar(args.quiet || args.json, 1000, "attitude");
+    let summary: PipelineSummary = process_recording(
+        &rig,
+        &cameras,
+        &recording,
+        &pipeline,
+        &mut |r| {
+            match by_stamp.get(&r.stamp_ns) {
+                Some(&i) => {
+                    let t = &truth.frames[i];
+                    check.add(r, t, all_visible(t, &watches));
+                }
+                None => unmatched += 1,
+            }
+            writer.write(r).map_err(|e| e.to_string())
+        },
+        &mut |p| att_bar.set_position((p.fraction * 1000.0) as u64),
+    )
+    .with_context(|| format!("computing the attitude from {}", recording.display()))?;
+    att_bar.finish_and_clear();
+    writer.finish()?;
+    let att_seconds = started.elapsed().as_secs_f64() - sim_seconds - cal_seconds;
+    if unmatched > 0 {
+        bail!("{unmatched} frames of the attitude output have no frame of the truth");
+    }
+    if check.frames == 0 {
+        bail!("no frame gave a pose: {summary:?}");
+    }
+    let arcsec = |v: f64| v.to_degrees() * 3600.0;
     if args.json {
-        let out = serde_json::json!({ "truth": sim.truth, "estimate": file });
+        let out = serde_json::json!({
+            "seed": args.seed,
+            "bin": args.bin,
+            "directory": args.keep,
+            "cameras": camera_results,
+            "pipeline": summary,
+            "attitude": {
+                "frames": check.frames,
+                "missed": check.missed,
+                "not_visible": check.not_visible,
+                "invented": check.invented,
+                "swapped": check.swapped,
+                "rotation_nse": check.rotation_nse(),
+                "position_nse": check.position_nse(),
+                "rms_arcsec": check.euler_rms().map(arcsec),
+                "reported_std_arcsec": check.euler_reported().map(arcsec),
+            },
+            "seconds": { "simulate": sim_seconds, "calibrate": cal_seconds, "attitude": att_seconds },
+        });
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
     }
     println!(
-        "Simulated camera: {} x {} px, {} markers on a three-level target, image noise {} px (seed {}).",
-        sim.truth.sensor.width,
-        sim.truth.sensor.height,
-        sim.world.len(),
-        sim.noise_px,
-        args.seed
+        "Simulated the paper's rig ({} x {} px cameras, seed {}): {} calibration frames, then {} \
+         frames ({} s at {} Hz) of the model moving over yaw +-45, pitch +-30, roll +-40 deg; \
+         {:.1} s.",
+        rig.cameras[0].sensor.width,
+        rig.cameras[0].sensor.height,
+        args.seed,
+        truth.calibration_frames.len(),
+        truth.frames.len(),
+        args.duration_s,
+        args.rate_hz,
+        sim_seconds
     );
-    print!(
-        "{}",
-        crate::report::calibration_table(&file, Some(&sim.truth))
+    println!();
+    println!(
+        "Cameras, calibrated from the recording's marker sequence ({cal_seconds:.1} s). NSE: the \
+         11 parameters' error against the truth, normalised by their reported covariance (mean 11 \
+         when the covariance is right):"
     );
+    println!(
+        "  {:<6} {:>8} {:>10} {:>8} {:>14}",
+        "camera", "markers", "rms px", "NSE", "max |err|/std"
+    );
+    for c in &camera_results {
+        match &c.check {
+            Some(k) => println!(
+                "  {:<6} {:>8} {:>10.5} {:>8.2} {:>14.2}",
+                c.id, c.markers, c.rms_px, k.nse, k.max_normalised_error
+            ),
+            None => println!(
+                "  {:<6} {:>8} {:>10.5} {:>8} {:>14}",
+                c.id, c.markers, c.rms_px, "-", "-"
+            ),
+        }
+    }
+    println!();
+    println!("Attitude from the images with the calibrated cameras ({att_seconds:.1} s):");
+    crate::attitude::print_summary(&summary);
+    println!(
+        "  against the truth: {} frames compared, {} visible frames missed, {} frames with a spot \
+         off screen correctly skipped, {} poses where a spot was not visible, {} with beams swapped",
+        check.frames, check.missed, check.not_visible, check.invented, check.swapped
+    );
+    let rms = check.euler_rms().map(arcsec);
+    let rep = check.euler_reported().map(arcsec);
+    println!(
+        "  {:<8} {:>14} {:>18}",
+        "angle", "RMS error \"", "reported std \""
+    );
+    for (i, name) in ["yaw", "pitch", "roll"].iter().enumerate() {
+        println!("  {:<8} {:>14.3} {:>18.3}", name, rms[i], rep[i]);
+    }
+    println!(
+        "  mean NSE of the rotation {:.3}, of the position {:.3} (3 when the reported \
+         covariance is right)",
+        check.rotation_nse(),
+        check.position_nse()
+    );
+    match &args.keep {
+        Some(d) => println!(
+            "\nFiles in {}: demo.mcap (recording), demo.truth.json, demo.rig.toml, <camera>.json, \
+             demo.attitude.mcap and .csv.",
+            d.display()
+        ),
+        None => println!("\n(--keep DIR keeps the recording, the truth and the results.)"),
+    }
     Ok(())
 }

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, anyhow};
+use anyhow::{Result, anyhow, bail};
 use gyrocal_io::recording::{
     Access, DecodeLimits, Decoded, MessageFilter, RawMessage, Recording, RecordingSummary,
     TopicSummary, decode,
@@ -21,6 +21,10 @@ pub struct Args {
     /// IMU: angular velocity), reporting decode errors per message.
     #[arg(long, value_name = "N")]
     pub decode: Option<usize>,
+    /// A message that does not decode: `report` it and go on, or `stop` with its error (exit
+    /// status 1).
+    #[arg(long, default_value = "report", value_parser = ["report", "stop"])]
+    pub on_error: String,
 }
 
 /// Runs `inspect`.
@@ -33,6 +37,19 @@ pub fn run(args: &Args) -> Result<()> {
         Some(n) if n > 0 => Some(decode_first(&rec, &summary, n)),
         _ => None,
     };
+    if args.on_error == "stop"
+        && let Some(d) = &decoded
+    {
+        for td in d {
+            // The decoder's errors name the file, the topic and the message.
+            if let Some((_, _, Err(e))) = td.messages.iter().find(|m| m.2.is_err()) {
+                bail!("{e}");
+            }
+            if let Some(e) = &td.read_error {
+                bail!("{}: {}: {e}", args.file.display(), td.topic);
+            }
+        }
+    }
     if args.json {
         let mut v = serde_json::to_value(&summary)?;
         if let Some(d) = &decoded {

@@ -1,5 +1,6 @@
 //! `gyrocal`: calibrate cameras and gyros against an optical attitude reference.
 
+mod attitude;
 mod calibrate_camera;
 mod calibrate_cameras;
 mod demo;
@@ -24,6 +25,9 @@ struct Cli {
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The model's attitude trajectory from a recording: spots, their 3D positions, the pose
+    /// and its covariance, written as MCAP and CSV.
+    Attitude(attitude::Args),
     /// Calibrate one camera (Tsai's method) from a point file of `xw yw zw u v` lines.
     CalibrateCamera(calibrate_camera::Args),
     /// Calibrate every camera of a rig from the marker sequence of a recording.
@@ -43,6 +47,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Attitude(args) => attitude::run(&args),
         Command::CalibrateCamera(args) => calibrate_camera::run(&args),
         Command::CalibrateCameras(args) => calibrate_cameras::run(&args),
         Command::Demo(args) => demo::run(&args),

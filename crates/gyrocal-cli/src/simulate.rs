@@ -6,7 +6,7 @@ use gyrocal_io::camera_file::{CAMERA_FORMAT, CameraFile};
 use gyrocal_io::rig::Rig;
 use gyrocal_io::simulate::{Compression, SimOptions, simulate};
 use gyrocal_io::write_atomic;
-use std::io::Write;
+use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -41,6 +41,12 @@ pub struct Args {
     /// Bin the paper rig's pixels N x N (smaller images, same field of view); default rig only.
     #[arg(long, default_value_t = 1)]
     pub bin: u32,
+    /// Standard deviation of a laser spot on its screen (mm); default the simulator's.
+    #[arg(long)]
+    pub spot_sigma_mm: Option<f64>,
+    /// Total signal of a laser spot in an image (electrons); default the simulator's.
+    #[arg(long)]
+    pub spot_electrons: Option<f64>,
     /// Render without shot and read noise.
     #[arg(long)]
     pub no_noise: bool,
@@ -50,6 +56,9 @@ pub struct Args {
     /// Replace existing outputs.
     #[arg(long)]
     pub force: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 fn sibling(output: &Path, suffix: &str) -> PathBuf {
@@ -90,6 +99,11 @@ pub fn run(args: &Args) -> Result<()> {
         },
         ..SimOptions::default()
     };
+    let options = SimOptions {
+        spot_sigma_mm: args.spot_sigma_mm.unwrap_or(options.spot_sigma_mm),
+        spot_electrons: args.spot_electrons.unwrap_or(options.spot_electrons),
+        ..options
+    };
     // Refuse before simulating, not after.
     let cam_files: Vec<PathBuf> = rig
         .cameras
@@ -107,23 +121,24 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     let started = Instant::now();
-    let mut next_report = 1.0;
-    let mut stderr = std::io::stderr();
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(1)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "simulate {bar:40} {pos}/{len} frames, {msg} ({elapsed_precise}, eta {eta})",
+        )
+        .expect("a valid template"),
+    );
     let result = simulate(&rig, &options, &args.output, &truth, args.force, &mut |p| {
-        let calibrating = p.frames_done as f64 / options.rate_hz;
-        if calibrating >= next_report || p.frames_done == p.frames_total {
-            let _ = writeln!(
-                stderr,
-                "simulate: frame {}/{} ({:.1} s of camera time, {:.1} s elapsed)",
-                p.frames_done,
-                p.frames_total,
-                p.sim_time_s,
-                started.elapsed().as_secs_f64()
-            );
-            next_report = calibrating.floor() + 1.0;
-        }
+        bar.set_length(p.frames_total);
+        bar.set_position(p.frames_done);
+        bar.set_message(format!("{:.2} s of camera time", p.sim_time_s));
     })
     .with_context(|| format!("simulating into {}", args.output.display()))?;
+    bar.finish_and_clear();
     // The rig it used, with its true cameras beside it, so the run can be repeated.
     let mut used = rig.clone();
     for (c, file) in used.cameras.iter_mut().zip(&cam_files) {
@@ -134,6 +149,7 @@ pub fn run(args: &Args) -> Result<()> {
         };
         write_atomic(file, cf.to_json().as_bytes(), args.force)?;
         c.calibration = Some(PathBuf::from(file.file_name().expect("a file name")));
+        c.gain_e_per_dn = Some(options.sensor_model().gain_e_per_dn);
     }
     used.markers = used.all_markers();
     used.file_markers.clear();

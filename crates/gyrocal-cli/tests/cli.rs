@@ -148,23 +148,165 @@ fn bad_inputs_give_clear_errors() {
 }
 
 #[test]
-fn demo_recovers_the_simulated_camera() {
-    let out = gyrocal().args(["demo", "--json"]).output().unwrap();
+fn demo_runs_the_whole_pipeline_and_agrees_with_the_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = gyrocal()
+        .args(["demo", "--json", "--duration-s", "1.5", "--keep"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let truth = v["truth"]["f_mm"].as_f64().unwrap();
-    let est = v["estimate"]["camera"]["f_mm"].as_f64().unwrap();
-    let sd = v["estimate"]["calibration"]["std"]["f"].as_f64().unwrap();
+    // Cameras: the 11 parameters' NSE summed over the four cameras is chi-square with 44
+    // degrees of freedom when the covariances are right (99.9 % interval 20.2 to 80.1).
+    let cams = v["cameras"].as_array().unwrap();
+    assert_eq!(cams.len(), 4);
+    let nse: f64 = cams
+        .iter()
+        .map(|c| c["check"]["nse"].as_f64().unwrap())
+        .sum();
+    assert!((20.2..80.1).contains(&nse), "camera NSE sum {nse}: {v}");
+    // Attitude: every frame with all spots visible has a pose, none is invented or swapped,
+    // and the mean NSE of the rotation is within 20 % of 3.
+    let a = &v["attitude"];
+    assert!(a["frames"].as_u64().unwrap() >= 100, "{a}");
+    for k in ["missed", "invented", "swapped"] {
+        assert_eq!(a[k].as_u64(), Some(0), "{k}: {a}");
+    }
+    for k in ["rotation_nse", "position_nse"] {
+        let x = a[k].as_f64().unwrap();
+        assert!((2.4..3.6).contains(&x), "{k} {x}");
+    }
+    for f in [
+        "demo.mcap",
+        "demo.truth.json",
+        "demo.rig.toml",
+        "cam1.json",
+        "demo.attitude.mcap",
+        "demo.attitude.csv",
+    ] {
+        assert!(dir.path().join(f).exists(), "{f}");
+    }
+    // The kept directory is not overwritten without --force.
+    let again = gyrocal()
+        .args(["demo", "--duration-s", "0.1", "--keep"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already exists"));
+    // The rig and cameras it kept run through the commands a user would type.
+    let att = gyrocal()
+        .arg("attitude")
+        .arg(dir.path().join("demo.rig.toml"))
+        .arg(dir.path().join("demo.mcap"))
+        .arg("--cameras")
+        .arg(dir.path())
+        .arg("-o")
+        .arg(dir.path().join("again.mcap"))
+        .args(["--json", "--threads", "1"])
+        .output()
+        .unwrap();
     assert!(
-        (est - truth).abs() < 4.0 * sd,
-        "f {est} vs {truth}, sd {sd}"
+        att.status.success(),
+        "{}",
+        String::from_utf8_lossy(&att.stderr)
     );
-    let table = gyrocal().arg("demo").output().unwrap();
-    assert!(String::from_utf8_lossy(&table.stdout).contains("err/std"));
+    let s: serde_json::Value = serde_json::from_slice(&att.stdout).unwrap();
+    assert_eq!(s["summary"]["posed"], v["pipeline"]["posed"]);
+    // One thread or all: the same CSV, byte for byte.
+    let csv1 = std::fs::read(dir.path().join("again.csv")).unwrap();
+    let csv0 = std::fs::read(dir.path().join("demo.attitude.csv")).unwrap();
+    assert_eq!(csv0, csv1);
+}
+
+#[test]
+fn attitude_names_missing_cameras_and_refuses_to_clobber() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = dir.path().join("s.mcap");
+    let ok = gyrocal()
+        .args([
+            "simulate",
+            "--bin",
+            "2",
+            "--duration-s",
+            "0.1",
+            "--rate-hz",
+            "50",
+        ])
+        .args(["--frames-per-marker", "0", "-o"])
+        .arg(&sim)
+        .output()
+        .unwrap();
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let rig = dir.path().join("s.rig.toml");
+    let out = dir.path().join("a.mcap");
+    let no_cams = gyrocal()
+        .arg("attitude")
+        .arg(&rig)
+        .arg(&sim)
+        .arg("--cameras")
+        .arg(dir.path().join("nowhere"))
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!no_cams.status.success());
+    let err = String::from_utf8_lossy(&no_cams.stderr);
+    assert!(err.contains("cam1") && err.contains("nowhere"), "{err}");
+    assert!(!out.exists());
+    let run = |extra: &[&str]| {
+        gyrocal()
+            .arg("attitude")
+            .arg(&rig)
+            .arg(&sim)
+            .arg("-o")
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let first = run(&[]);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let text = String::from_utf8_lossy(&first.stdout);
+    assert!(text.contains("5 frames: 5 with a pose"), "{text}");
+    let csv = std::fs::read_to_string(dir.path().join("a.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 6, "{csv}");
+    assert!(csv.starts_with("frame,stamp_ns,status,yaw_deg"));
+    let before = std::fs::read(&out).unwrap();
+    let second = run(&[]);
+    assert!(!second.status.success());
+    assert!(String::from_utf8_lossy(&second.stderr).contains("already exists"));
+    assert_eq!(std::fs::read(&out).unwrap(), before);
+    // A time range with no frame gives no pose, says so and fails.
+    let none = run(&["--force", "--end-ns", "1"]);
+    assert!(!none.status.success());
+    assert!(String::from_utf8_lossy(&none.stderr).contains("no frame"));
+    // A recording without the rig's camera topics names the topic, and writes nothing.
+    let b = dir.path().join("b.mcap");
+    let empty = gyrocal()
+        .arg("attitude")
+        .arg(&rig)
+        .arg(data("ros2-mcap/rosbags_test_bag.mcap"))
+        .arg("-o")
+        .arg(&b)
+        .output()
+        .unwrap();
+    assert!(!empty.status.success());
+    assert!(String::from_utf8_lossy(&empty.stderr).contains("no topic \"/cam1/image\""));
+    assert!(!b.exists() && !dir.path().join("b.csv").exists());
 }
 
 #[test]
@@ -254,6 +396,19 @@ fn inspect_reads_recordings_written_by_other_tools() {
     // The image whose data is shorter than its header says is reported, and the run goes on.
     let all = format!("{text}{}", String::from_utf8_lossy(&out.stderr));
     assert!(all.contains("/test/sensor_msgs/image"), "{all}");
+    // ... or stops at the first message that does not decode, naming it, if the user asks.
+    let stop = gyrocal()
+        .arg("inspect")
+        .arg(data("ros2-mcap/rosbags_test_bag.mcap"))
+        .args(["--decode", "1", "--on-error", "stop"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&stop.stderr);
+    assert!(!stop.status.success(), "{err}");
+    assert!(
+        err.contains("topic /test/sensor_msgs/") && err.contains("message 0"),
+        "{err}"
+    );
     let missing = gyrocal()
         .args(["inspect", "/nonexistent/x.mcap"])
         .output()

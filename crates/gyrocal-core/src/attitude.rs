@@ -785,6 +785,10 @@ pub struct PositionEstimate {
     pub origin: Vector3<f64>,
     /// Covariance of `origin` (mm^2), including the attitude's uncertainty.
     pub origin_covariance: Matrix3<f64>,
+    /// Cross-covariance `E[d_origin delta^T]` of the origin with the attitude's world-frame
+    /// rotation vector (mm rad; see [`AttitudeEstimate::rotation_covariance`]): both come from
+    /// the same spots, so they are correlated. With it the 6x6 pose covariance is complete.
+    pub origin_rotation_covariance: Matrix3<f64>,
     /// Beam separation `h` along z_d (mm), given or estimated.
     pub separation: f64,
     /// Variance of `separation` (mm^2) when it was estimated; `None` when it was given.
@@ -1312,6 +1316,10 @@ pub fn paper_closed_form(
     paper_prepared(&p, geometry)
 }
 
+/// The position stage's estimate, its covariance, chi-square and the origin's cross-covariance
+/// with the rotation.
+type PositionStage<const N: usize> = (SVector<f64, N>, SMatrix<f64, N, N>, f64, Matrix3<f64>);
+
 /// Weighted linear least squares `x = A q` (12 observations), with the first-order covariance of
 /// `q` for the two-stage estimator: `dq = N^-1 A^T W (dx - M dDelta)`, `dDelta = K dx`.
 fn position_stage<const N: usize>(
@@ -1320,7 +1328,7 @@ fn position_stage<const N: usize>(
     p: &Prepared,
     md: &SMatrix<f64, 12, 3>,
     k: &SMatrix<f64, 3, 12>,
-) -> Result<(SVector<f64, N>, SMatrix<f64, N, N>, f64), AttitudeError> {
+) -> Result<PositionStage<N>, AttitudeError> {
     let singular = AttitudeError::SingularInformation { what: "position" };
     // A^T W, W block diagonal (spots independent).
     let mut atw = SMatrix::<f64, N, 12>::zeros();
@@ -1346,11 +1354,15 @@ fn position_stage<const N: usize>(
     // error, correlated with the spots it came from.
     let gain = ninv * atw * (SMatrix::<f64, 12, 12>::identity() - md * k);
     let mut cov = SMatrix::<f64, N, N>::zeros();
+    // The origin (first three unknowns) against the rotation `delta = K dx`.
+    let mut cross = Matrix3::zeros();
     for s in 0..4 {
         let gs = gain.fixed_view::<N, 3>(0, 3 * s);
         cov += gs * p.sigma[s] * gs.transpose();
+        let ks = k.fixed_view::<3, 3>(0, 3 * s);
+        cross += gs.fixed_view::<3, 3>(0, 0) * p.sigma[s] * ks.transpose();
     }
-    Ok((q, symmetrise(&cov), chi2))
+    Ok((q, symmetrise(&cov), chi2, cross))
 }
 
 fn position_prepared(
@@ -1398,12 +1410,13 @@ fn position_prepared(
             // First pass with no rotation term to get the spot parameters the rotation term
             // is evaluated at; the estimate itself does not depend on it.
             let zero_k = SMatrix::<f64, 3, 12>::zeros();
-            let (q0, _, _) = position_stage::<8>(&a, &x, p, &SMatrix::zeros(), &zero_k)?;
+            let (q0, _, _, _) = position_stage::<8>(&a, &x, p, &SMatrix::zeros(), &zero_k)?;
             let t = [q0[5], q0[6], q0[3], q0[4]];
-            let (q, cov, chi2) = position_stage::<8>(&a, &x, p, &md_of(&t, q0[7]), k)?;
+            let (q, cov, chi2, cross) = position_stage::<8>(&a, &x, p, &md_of(&t, q0[7]), k)?;
             Ok(PositionEstimate {
                 origin: Vector3::new(q[0], q[1], q[2]),
                 origin_covariance: cov.fixed_view::<3, 3>(0, 0).into(),
+                origin_rotation_covariance: cross,
                 separation: q[7],
                 separation_variance: Some(cov[(7, 7)]),
                 spot_parameters: [q[5], q[6], q[3], q[4]],
@@ -1418,12 +1431,13 @@ fn position_prepared(
                 xh.fixed_view_mut::<3, 1>(3 * s, 0).copy_from(&v);
             }
             let zero_k = SMatrix::<f64, 3, 12>::zeros();
-            let (q0, _, _) = position_stage::<7>(&a7, &xh, p, &SMatrix::zeros(), &zero_k)?;
+            let (q0, _, _, _) = position_stage::<7>(&a7, &xh, p, &SMatrix::zeros(), &zero_k)?;
             let t = [q0[5], q0[6], q0[3], q0[4]];
-            let (q, cov, chi2) = position_stage::<7>(&a7, &xh, p, &md_of(&t, h), k)?;
+            let (q, cov, chi2, cross) = position_stage::<7>(&a7, &xh, p, &md_of(&t, h), k)?;
             Ok(PositionEstimate {
                 origin: Vector3::new(q[0], q[1], q[2]),
                 origin_covariance: cov.fixed_view::<3, 3>(0, 0).into(),
+                origin_rotation_covariance: cross,
                 separation: h,
                 separation_variance: None,
                 spot_parameters: [q[5], q[6], q[3], q[4]],
@@ -1435,6 +1449,7 @@ fn position_prepared(
         .origin
         .iter()
         .chain(est.origin_covariance.iter())
+        .chain(est.origin_rotation_covariance.iter())
         .all(|v| v.is_finite())
         && est.separation.is_finite()
         && est.chi2.is_finite()
@@ -1853,23 +1868,35 @@ mod tests {
             assert!((pose.position.separation - 80.0).abs() < 1e-9);
             let h = 1e-4;
             let mut cov = Matrix3::zeros();
+            let mut cross = Matrix3::zeros();
             let mut var_h = 0.0;
+            let b0 = pose.attitude.matrix;
             for c in 0..12 {
                 let mut fp = f;
                 let mut fm = f;
                 fp.spots[c / 3][c % 3] += h;
                 fm.spots[c / 3][c % 3] -= h;
-                let pp = estimate_pose(&fp, &opts).unwrap().position;
-                let pm = estimate_pose(&fm, &opts).unwrap().position;
-                let g = (pp.origin - pm.origin) / (2.0 * h);
+                let pp = estimate_pose(&fp, &opts).unwrap();
+                let pm = estimate_pose(&fm, &opts).unwrap();
+                let g = (pp.position.origin - pm.position.origin) / (2.0 * h);
+                // The world-frame rotation vector: B^T = exp([delta x]) B0^T.
+                let dp = log_so3(&(pp.attitude.matrix.transpose() * b0));
+                let dm = log_so3(&(pm.attitude.matrix.transpose() * b0));
+                let k = (dp - dm) / (2.0 * h);
                 // Isotropic noise: cov = sum_c g g^T sigma^2.
                 cov += g * g.transpose() * 0.01;
-                var_h += sq((pp.separation - pm.separation) / (2.0 * h)) * 0.01;
+                cross += g * k.transpose() * 0.01;
+                var_h += sq((pp.position.separation - pm.position.separation) / (2.0 * h)) * 0.01;
             }
             let got = pose.position.origin_covariance;
             assert!(
                 (got - cov).amax() < 1e-6 * cov.amax(),
                 "{sep:?}: {got} vs {cov}"
+            );
+            let got = pose.position.origin_rotation_covariance;
+            assert!(
+                cross.amax() > 0.0 && (got - cross).amax() < 1e-5 * cross.amax(),
+                "{sep:?}: {got} vs {cross}"
             );
             if sep.is_none() {
                 let v = pose.position.separation_variance.unwrap();

@@ -23,6 +23,7 @@ extern crate alloc;
 #[cfg(any(feature = "std", test))]
 extern crate std;
 
+pub mod association;
 pub mod attitude;
 pub mod calibration;
 pub mod camera;

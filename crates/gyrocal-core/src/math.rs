@@ -53,6 +53,20 @@ pub fn hypot(x: f64, y: f64) -> f64 {
     libm::hypot(x, y)
 }
 
+/// `Phi(hi) - Phi(lo)`, the probability of `[lo, hi]` under the standard normal distribution
+/// (either end may be infinite), with its relative precision kept in the tails: there the
+/// difference is taken between complementary error functions, which do not cancel.
+pub fn normal_interval(lo: f64, hi: f64) -> f64 {
+    const SQRT_HALF: f64 = core::f64::consts::FRAC_1_SQRT_2;
+    if lo > 0.0 {
+        0.5 * (libm::erfc(lo * SQRT_HALF) - libm::erfc(hi * SQRT_HALF))
+    } else if hi < 0.0 {
+        0.5 * (libm::erfc(-hi * SQRT_HALF) - libm::erfc(-lo * SQRT_HALF))
+    } else {
+        0.5 * (libm::erf(hi * SQRT_HALF) - libm::erf(lo * SQRT_HALF))
+    }
+}
+
 /// Solves the symmetric positive-definite system `a x = b` by Cholesky after symmetric Jacobi
 /// scaling (`D a D`, `D = diag(a)^-1/2`), which makes the factorisation insensitive to the very
 /// different units of the unknowns (a focal length in mm beside a distortion in 1/mm^2).

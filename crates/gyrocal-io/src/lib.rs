@@ -4,8 +4,11 @@
 //! so that all three read and write the same formats: point files, sensor descriptions, camera
 //! calibration files, and simulated data. Writes are atomic and never overwrite silently.
 
+pub mod attitude_output;
 pub mod camera_file;
+pub mod evaluate;
 pub mod markers;
+pub mod pipeline;
 pub mod points;
 pub mod recording;
 pub mod rig;

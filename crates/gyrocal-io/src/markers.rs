@@ -2,12 +2,10 @@
 //! one marker is lit (announced on the rig's marker topic); every camera that sees it records
 //! one blob, whose centroid is that marker's image.
 
-use crate::recording::{
-    DecodeLimits, GreyImage, MessageFilter, Recording, RecordingError, decode_grey,
-};
+use crate::recording::{DecodeLimits, MessageFilter, Recording, RecordingError, decode_grey};
 use crate::rig::Rig;
 use crate::simulate::LitMarker;
-use gyrocal_core::spot::{DetectOptions, ImageView, RejectedCandidate, Run, Spot, detect_spots};
+use gyrocal_core::spot::{DetectOptions, RejectedCandidate, Run, Spot, detect_spots};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -108,12 +106,15 @@ pub fn marker_observations(rig: &Rig, recording: &Path) -> Result<Vec<CameraMark
         return Err(MarkerError::NoSequence { topic });
     };
     let limits = DecodeLimits::default();
-    let options = DetectOptions::default();
     let mut runs = vec![Run::EMPTY; 1 << 16];
     let mut spots = [Spot::EMPTY; 4];
     let mut rejected = [RejectedCandidate::EMPTY; 16];
     let mut out = Vec::with_capacity(rig.cameras.len());
     for cam in &rig.cameras {
+        let options = DetectOptions {
+            gain_e_per_dn: cam.gain_e_per_dn,
+            ..DetectOptions::default()
+        };
         let mut obs = CameraMarkers::default();
         let filter = MessageFilter::all()
             .topic(cam.topic.clone())
@@ -125,20 +126,7 @@ pub fn marker_observations(rig: &Rig, recording: &Path) -> Result<Vec<CameraMark
                 continue;
             };
             let grey = decode_grey(&msg, &limits).map_err(Box::new)?;
-            let view = match &grey {
-                GreyImage::Mono8 {
-                    width,
-                    height,
-                    pixels,
-                } => ImageView::new_u8(pixels, *width as usize, *height as usize, *width as usize),
-                GreyImage::Mono16 {
-                    width,
-                    height,
-                    pixels,
-                    ..
-                } => ImageView::new_u16(pixels, *width as usize, *height as usize, *width as usize),
-            }
-            .map_err(|e| MarkerError::Detection {
+            let view = grey.view().map_err(|e| MarkerError::Detection {
                 topic: cam.topic.clone(),
                 log_time: msg.log_time,
                 message: e.to_string(),

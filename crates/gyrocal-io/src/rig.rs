@@ -169,6 +169,11 @@ pub struct RigCamera {
     /// simulation its true model.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<PathBuf>,
+    /// The camera's gain (electrons per DN), from its data sheet or a photon-transfer
+    /// measurement: spot detection then weighs the spots' shot noise exactly instead of
+    /// estimating it from each spot (which is good to tens of per cent only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain_e_per_dn: Option<f64>,
     /// The camera model: loaded from `calibration` by [`Rig::read`], or set by [`Rig::paper`].
     #[serde(skip)]
     pub model: Option<Camera>,
@@ -481,6 +486,14 @@ impl Rig {
             if c.topic.is_empty() {
                 return err(&format!("cameras[{i}].topic"), "must not be empty".into());
             }
+            if let Some(g) = c.gain_e_per_dn
+                && !(g.is_finite() && g > 0.0)
+            {
+                return err(
+                    &format!("cameras[{i}].gain_e_per_dn"),
+                    format!("{g} must be finite and positive (electrons per DN)"),
+                );
+            }
             if !topics.insert(c.topic.as_str()) {
                 return err(
                     &format!("cameras[{i}].topic"),
@@ -662,6 +675,7 @@ impl Rig {
                     topic: format!("/{id}/image"),
                     sensor,
                     calibration: None,
+                    gain_e_per_dn: None,
                     model: Some(model),
                 }
             })

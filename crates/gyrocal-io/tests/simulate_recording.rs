@@ -1,13 +1,14 @@
 //! The simulator: motion, geometry, rendering, the recording and the truth file.
 
 use gyrocal_core::attitude::{euler_to_matrix, screen_spots};
+use gyrocal_core::spot::{SimSpot, noiseless, render_spots};
 use gyrocal_io::recording::{DecodeLimits, MessageFilter, Recording, decode_grey};
 use gyrocal_io::rig::Rig;
 use gyrocal_io::simulate::{
-    Blob, LitMarker, Motion, MotionOptions, Pixels, SimOptions, beam_spots, read_truth,
+    Blob, LitMarker, Motion, MotionOptions, Pixels, SimOptions, beam_spots, image_spot, read_truth,
     render_camera_image, screen_blob, simulate,
 };
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use std::path::Path;
@@ -336,5 +337,205 @@ fn rendering_8_and_16_bit_with_saturation() {
         if bits == 16 {
             assert!((sd / expect - 1.0).abs() < 0.05, "{sd} vs {expect}");
         }
+    }
+}
+
+/// Standard normal distribution function (Abramowitz & Stegun 7.1.26, error < 1e-7): an
+/// evaluation independent of the renderer's.
+fn normal_cdf(z: f64) -> f64 {
+    let x = z.abs() / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly = t
+        * (0.254_829_592
+            + t * (-0.284_496_736
+                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    let erfc = poly * (-x * x).exp();
+    if z >= 0.0 {
+        1.0 - 0.5 * erfc
+    } else {
+        0.5 * erfc
+    }
+}
+
+/// The model's probability of every DN `0..=full` for a pixel of background charge only:
+/// Poisson shot noise (exact below a mean of 30 electrons, else Gaussian) plus Gaussian read
+/// noise, `round(black + charge / gain)` clamped to `[0, full]`.
+fn background_pmf(opts: &SimOptions) -> Vec<f64> {
+    let m = opts.sensor_model();
+    let (bg, gain, read) = (m.background_e, m.gain_e_per_dn, m.read_noise_e);
+    let full = usize::from(m.full_scale_dn);
+    // (weight, mean DN, standard deviation DN) of the value before rounding.
+    let components: Vec<(f64, f64, f64)> = if bg < 30.0 {
+        let mut p = (-bg).exp();
+        (0..200)
+            .map(|n| {
+                let c = (p, m.black_level_dn + f64::from(n) / gain, read / gain);
+                p *= bg / f64::from(n + 1);
+                c
+            })
+            .collect()
+    } else {
+        vec![(1.0, m.background_dn(), (bg + read * read).sqrt() / gain)]
+    };
+    let mut pmf = vec![0.0; full + 1];
+    for (w, c, s) in components {
+        let lo = (c - 15.0 * s - 1.0).floor().clamp(0.0, full as f64) as usize;
+        let hi = (c + 15.0 * s + 1.0).ceil().clamp(0.0, full as f64) as usize;
+        for k in lo..=hi {
+            let below = |edge: f64| normal_cdf((edge - c) / s);
+            let a = if k == 0 { 0.0 } else { below(k as f64 - 0.5) };
+            let b = if k == full {
+                1.0
+            } else {
+                below(k as f64 + 0.5)
+            };
+            pmf[k] += w * (b - a);
+        }
+    }
+    pmf
+}
+
+/// Checks the background of a spotless full-resolution image (1.3 Mpixel, fixed seed) against
+/// the model's distribution: mean and variance within 5 standard errors, and a chi-square test
+/// on the histogram (bins merged to >= 10^4 expected counts, well above the inverse-CDF
+/// table's rounding of the probabilities to 2^-16, 20 counts).
+fn check_background(opts: &SimOptions, seed: u64) {
+    let cam = Rig::paper().cameras[0].model.unwrap();
+    let values: Vec<usize> =
+        match render_camera_image(&cam, &[], opts, &mut StdRng::seed_from_u64(seed)) {
+            Pixels::U8(p) => p.into_iter().map(usize::from).collect(),
+            Pixels::U16(p) => p.into_iter().map(usize::from).collect(),
+        };
+    let pmf = background_pmf(opts);
+    let n = values.len() as f64;
+    let mut hist = vec![0u64; pmf.len()];
+    for &v in &values {
+        hist[v] += 1;
+    }
+    let moment = |f: &dyn Fn(f64) -> f64| -> f64 {
+        pmf.iter().enumerate().map(|(k, p)| p * f(k as f64)).sum()
+    };
+    let mean = moment(&|k| k);
+    let var = moment(&|k| (k - mean).powi(2));
+    let m4 = moment(&|k| (k - mean).powi(4));
+    let sample_mean = values.iter().sum::<usize>() as f64 / n;
+    let sample_var = values
+        .iter()
+        .map(|&v| (v as f64 - sample_mean).powi(2))
+        .sum::<f64>()
+        / (n - 1.0);
+    let label = format!(
+        "{} bit, background {} e, read {} e, black {} e",
+        opts.bit_depth, opts.background_e, opts.read_noise_e, opts.black_level_e
+    );
+    assert!(
+        (sample_mean - mean).abs() < 5.0 * (var / n).sqrt(),
+        "{label}: mean {sample_mean} vs {mean}"
+    );
+    assert!(
+        (sample_var - var).abs() < 5.0 * ((m4 - var * var) / n).sqrt(),
+        "{label}: variance {sample_var} vs {var}"
+    );
+    let (mut chi2, mut groups) = (0.0, 0);
+    let (mut expected, mut observed) = (0.0, 0.0);
+    let mut rest = n;
+    for (k, (&p, &h)) in pmf.iter().zip(&hist).enumerate() {
+        expected += p * n;
+        observed += h as f64;
+        rest -= p * n;
+        // Close a group at 10^4 expected counts unless the rest would be short of that.
+        if (expected >= 1e4 && rest >= 1e4) || k + 1 == pmf.len() {
+            chi2 += (observed - expected).powi(2) / expected;
+            groups += 1;
+            (expected, observed) = (0.0, 0.0);
+        }
+    }
+    // Critical value at p = 1e-5 (Wilson-Hilferty), for the fixed seed.
+    let dof = f64::from(groups - 1);
+    let h = 2.0 / (9.0 * dof);
+    let critical = dof * (1.0 - h + 4.265 * h.sqrt()).powi(3);
+    assert!(
+        groups >= 3 && chi2 < critical,
+        "{label}: chi-square {chi2} over {groups} groups (critical {critical})"
+    );
+}
+
+#[test]
+fn background_follows_the_noise_model() {
+    let noisy = |bits: u8, background_e: f64, read_noise_e: f64, black_level_e: f64| SimOptions {
+        bit_depth: bits,
+        background_e,
+        read_noise_e,
+        black_level_e,
+        ..SimOptions::default()
+    };
+    // The defaults: 0.45 DN of noise at 8 bits, 115 DN at 16.
+    check_background(&noisy(8, 1000.0, 15.0, 400.0), 1);
+    check_background(&noisy(16, 1000.0, 15.0, 400.0), 2);
+    // Near full scale: a fifth of the pixels saturate at 255.
+    check_background(&noisy(8, 19_850.0, 15.0, 0.0), 3);
+}
+
+#[test]
+fn small_background_follows_the_exact_poisson() {
+    let noisy = |background_e: f64, read_noise_e: f64, black_level_e: f64| SimOptions {
+        bit_depth: 16,
+        background_e,
+        read_noise_e,
+        black_level_e,
+        ..SimOptions::default()
+    };
+    // 3.3 DN per electron and 1.3 DN of read noise: a comb, one tooth per electron count,
+    // which a Gaussian approximation would smear out.
+    check_background(&noisy(8.0, 0.4, 400.0), 4);
+    // No black level: a quarter of the pixels clamp at 0.
+    check_background(&noisy(20.0, 30.0, 0.0), 5);
+}
+
+#[test]
+fn noiseless_image_equals_the_whole_image_render() {
+    let rig = Rig::paper_binned(4);
+    let cam = rig.cameras[0].model.unwrap();
+    let (w, h) = (cam.sensor.width as usize, cam.sensor.height as usize);
+    // Lit markers imaged at chosen pixels: an overlapping pair, on two corners, and off the
+    // right edge with light reaching in.
+    let at = |u: f64, v: f64, sigma_mm: f64| {
+        let ray = cam.back_project(&Vector2::new(u, v));
+        Blob {
+            centre_mm: ray.origin + ray.direction * 3000.0,
+            covariance_mm2: Matrix3::identity() * (sigma_mm * sigma_mm),
+            electrons: 2e5,
+        }
+    };
+    let blobs = [
+        at(100.3, 80.7, 15.0),
+        at(103.1, 82.2, 25.0),
+        at(-1.5, 0.4, 15.0),
+        at(319.8, 255.9, 15.0),
+        at(w as f64 + 2.5, 128.0, 30.0),
+    ];
+    let spots: Vec<SimSpot> = blobs.iter().filter_map(|b| image_spot(&cam, b)).collect();
+    assert_eq!(spots.len(), blobs.len());
+    for bits in [8, 16] {
+        let opts = SimOptions {
+            bit_depth: bits,
+            noise: false,
+            ..SimOptions::default()
+        };
+        let model = opts.sensor_model();
+        let fast = render_camera_image(&cam, &blobs, &opts, &mut StdRng::seed_from_u64(1));
+        let same = match fast {
+            Pixels::U8(p) => {
+                let mut full = vec![0u8; w * h];
+                render_spots(&mut full, w, h, w, &spots, &model, &mut noiseless).unwrap();
+                p == full
+            }
+            Pixels::U16(p) => {
+                let mut full = vec![0u16; w * h];
+                render_spots(&mut full, w, h, w, &spots, &model, &mut noiseless).unwrap();
+                p == full
+            }
+        };
+        assert!(same, "{bits} bit");
     }
 }

@@ -4,10 +4,8 @@
 use super::SpotError;
 use super::fit::from_axes;
 use super::image::required_elements;
-use crate::math::{abs, sqrt};
+use crate::math::{abs, normal_interval, sqrt};
 use nalgebra::Matrix2;
-
-const SQRT_HALF: f64 = core::f64::consts::FRAC_1_SQRT_2;
 
 /// A simulated spot.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -174,18 +172,6 @@ impl SimPixel for u16 {
     }
 }
 
-/// `Phi(hi) - Phi(lo)` for the standard normal, accurate in the tails.
-#[inline]
-fn phi_diff(lo: f64, hi: f64) -> f64 {
-    if lo > 0.0 {
-        0.5 * (libm::erfc(lo * SQRT_HALF) - libm::erfc(hi * SQRT_HALF))
-    } else if hi < 0.0 {
-        0.5 * (libm::erfc(-hi * SQRT_HALF) - libm::erfc(-lo * SQRT_HALF))
-    } else {
-        0.5 * (libm::erf(hi * SQRT_HALF) - libm::erf(lo * SQRT_HALF))
-    }
-}
-
 // 8-point Gauss-Legendre nodes and weights on [-1, 1].
 const GL_X: [f64; 4] = [
     0.183_434_642_495_649_8,
@@ -207,8 +193,8 @@ fn fraction(u: f64, v: f64, cov: (f64, f64, f64), x: f64, y: f64) -> f64 {
     let (dx, dy) = (x - u, y - v);
     if abs(sxy) <= 1e-12 * sqrt(sxx * syy) {
         let (sx, sy) = (sqrt(sxx), sqrt(syy));
-        return phi_diff((dx - 0.5) / sx, (dx + 0.5) / sx)
-            * phi_diff((dy - 0.5) / sy, (dy + 0.5) / sy);
+        return normal_interval((dx - 0.5) / sx, (dx + 0.5) / sx)
+            * normal_interval((dy - 0.5) / sy, (dy + 0.5) / sy);
     }
     // s given t: mean u + sxy / syy (t - v), variance sxx - sxy^2 / syy.
     let k = sxy / syy;
@@ -225,7 +211,7 @@ fn fraction(u: f64, v: f64, cov: (f64, f64, f64), x: f64, y: f64) -> f64 {
         let t = dy + 0.5 * xi; // t - v
         let density = norm * libm::exp(-0.5 * t * t / syy);
         let m = k * t;
-        sum += 0.5 * wi * density * phi_diff((dx - 0.5 - m) / sc, (dx + 0.5 - m) / sc);
+        sum += 0.5 * wi * density * normal_interval((dx - 0.5 - m) / sc, (dx + 0.5 - m) / sc);
     }
     sum
 }

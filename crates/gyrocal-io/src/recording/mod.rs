@@ -36,7 +36,7 @@ pub use reader::{
 };
 pub use stats::{CompressionSummary, MEDIAN_WINDOW, RecordingSummary, TopicSummary};
 pub use types::{
-    CameraInfo, CompressedImage, Decoded, Header, Image, Imu, Quaternion, RegionOfInterest,
-    Ros2Message, Time, Vector3,
+    CameraInfo, CompressedImage, Decoded, Header, Image, Imu, PoseWithCovarianceStamped,
+    Quaternion, RegionOfInterest, Ros2Message, Time, Vector3,
 };
 pub use writer::{ChunkCompression, RecordingWriter, Validate, WriterOptions};

@@ -83,6 +83,16 @@ impl GreyImage {
         }
     }
 
+    /// The image as the core's borrowed view, for spot detection.
+    pub fn view(&self) -> Result<gyrocal_core::spot::ImageView<'_>, gyrocal_core::spot::SpotError> {
+        use gyrocal_core::spot::ImageView;
+        let (w, h) = (self.width() as usize, self.height() as usize);
+        match self {
+            GreyImage::Mono8 { pixels, .. } => ImageView::new_u8(pixels, w, h, w),
+            GreyImage::Mono16 { pixels, .. } => ImageView::new_u16(pixels, w, h, w),
+        }
+    }
+
     /// The pixel at column `x`, row `y`, or `None` outside the image.
     pub fn get(&self, x: u32, y: u32) -> Option<u16> {
         if x >= self.width() || y >= self.height() {

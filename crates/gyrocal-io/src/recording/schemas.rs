@@ -39,6 +39,17 @@ pub const CAMERA_INFO_MSG: &str = ros_def!(
     "sensor_msgs/RegionOfInterest" => "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n",
 );
 
+/// `geometry_msgs/msg/PoseWithCovarianceStamped`.
+pub const POSE_WITH_COVARIANCE_STAMPED_MSG: &str = ros_def!(
+    "std_msgs/Header header\ngeometry_msgs/PoseWithCovariance pose\n",
+    "std_msgs/Header" => "builtin_interfaces/Time stamp\nstring frame_id\n",
+    "builtin_interfaces/Time" => "int32 sec\nuint32 nanosec\n",
+    "geometry_msgs/PoseWithCovariance" => "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
+    "geometry_msgs/Pose" => "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+    "geometry_msgs/Point" => "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/Quaternion" => "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
+);
+
 /// Schema name of [`FRAME_TRANSFORM_JSON_SCHEMA`].
 pub const FRAME_TRANSFORM: &str = "foxglove.FrameTransform";
 /// JSON Schema of `foxglove.FrameTransform` (from the Foxglove SDK's `schemas/jsonschema`).

@@ -86,6 +86,21 @@ impl Default for Quaternion {
     }
 }
 
+/// `geometry_msgs/msg/PoseWithCovarianceStamped`: a pose (position in m, orientation of the
+/// child frame in the header's frame) with its 6x6 covariance, row-major over
+/// `(x, y, z, rotation about x, about y, about z)` in m^2, m rad and rad^2.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseWithCovarianceStamped {
+    /// Stamp and the frame the pose is given in.
+    pub header: Header,
+    /// Position (m).
+    pub position: Vector3,
+    /// Orientation.
+    pub orientation: Quaternion,
+    /// Covariance, row-major 6x6.
+    pub covariance: [f64; 36],
+}
+
 /// A raw image: `sensor_msgs/msg/Image`, or `foxglove.RawImage` (which has no `is_bigendian`
 /// and is little-endian).
 #[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize)]
@@ -301,6 +316,45 @@ impl Ros2Message for CompressedImage {
         write_header(&mut w, &self.header)?;
         w.string(&self.format, "format")?;
         w.bytes(&self.data, "data")?;
+        Ok(w.finish())
+    }
+}
+
+impl Ros2Message for PoseWithCovarianceStamped {
+    const TYPE_NAME: &'static str = "geometry_msgs/msg/PoseWithCovarianceStamped";
+    const DEFINITION: &'static str = super::schemas::POSE_WITH_COVARIANCE_STAMPED_MSG;
+
+    fn from_cdr(bytes: &[u8]) -> Result<Self, DecodeError> {
+        let mut r = CdrReader::new(bytes)?;
+        let header = read_header(&mut r)?;
+        let position = read_vector3(
+            &mut r,
+            "pose.pose.position.x",
+            "pose.pose.position.y",
+            "pose.pose.position.z",
+        )?;
+        let orientation = Quaternion {
+            x: r.f64("pose.pose.orientation.x")?,
+            y: r.f64("pose.pose.orientation.y")?,
+            z: r.f64("pose.pose.orientation.z")?,
+            w: r.f64("pose.pose.orientation.w")?,
+        };
+        let covariance = r.f64_array::<36>("pose.covariance")?;
+        Ok(PoseWithCovarianceStamped {
+            header,
+            position,
+            orientation,
+            covariance,
+        })
+    }
+
+    fn to_cdr(&self) -> Result<Vec<u8>, DecodeError> {
+        let mut w = CdrWriter::with_capacity(400);
+        write_header(&mut w, &self.header)?;
+        write_vector3(&mut w, &self.position);
+        let q = &self.orientation;
+        w.f64_array(&[q.x, q.y, q.z, q.w]);
+        w.f64_array(&self.covariance);
         Ok(w.finish())
     }
 }

@@ -384,3 +384,4 @@ impl Validate for Image {
 impl Validate for CompressedImage {}
 impl Validate for super::types::Imu {}
 impl Validate for super::types::CameraInfo {}
+impl Validate for super::types::PoseWithCovarianceStamped {}

@@ -1,0 +1,212 @@
+//! `gyrocal attitude`: the model's attitude trajectory from a recording of the rig's cameras.
+
+use anyhow::{Context, Result, bail};
+use gyrocal_core::camera::Camera;
+use gyrocal_io::CameraFile;
+use gyrocal_io::attitude_output::AttitudeWriter;
+use gyrocal_io::pipeline::{OnError, PipelineOptions, PipelineSummary, process_recording};
+use gyrocal_io::rig::Rig;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Options of `attitude`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Rig file (TOML, docs/rig.md).
+    pub rig: PathBuf,
+    /// Recording (MCAP) of the rig's cameras.
+    pub recording: PathBuf,
+    /// Output MCAP (poses, Euler angles, spots; docs/recording-format.md).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Output CSV, one row per frame. Default: OUTPUT with the extension `.csv`.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// Directory of camera files `<camera id>.json` (from `calibrate-cameras`); default: the
+    /// rig's `calibration` files.
+    #[arg(long)]
+    pub cameras: Option<PathBuf>,
+    /// On an undecodable image: `skip` the frame (reported) or `stop`.
+    #[arg(long, default_value = "skip", value_parser = ["skip", "stop"])]
+    pub on_error: String,
+    /// Earliest log time to read (ns).
+    #[arg(long)]
+    pub start_ns: Option<u64>,
+    /// Latest log time to read (ns).
+    #[arg(long)]
+    pub end_ns: Option<u64>,
+    /// Images whose header stamps differ by at most this much form one frame (ns).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub sync_tolerance_ns: u64,
+    /// Worker threads (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Replace existing outputs.
+    #[arg(long)]
+    pub force: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The calibrated cameras, in the rig's order.
+pub fn load_cameras(rig: &Rig, dir: Option<&Path>) -> Result<Vec<Camera>> {
+    rig.cameras
+        .iter()
+        .map(|c| match dir {
+            Some(d) => {
+                let p = d.join(format!("{}.json", c.id));
+                let file = CameraFile::read(&p)
+                    .with_context(|| format!("camera {}: reading {}", c.id, p.display()))?;
+                if file.camera.sensor != c.sensor {
+                    bail!(
+                        "camera {}: {} is for a different sensor than the rig's",
+                        c.id,
+                        p.display()
+                    );
+                }
+                Ok(file.camera)
+            }
+            None => c.model.ok_or_else(|| {
+                anyhow::anyhow!(
+                    "camera {} has no calibration: give it a `calibration` file in the rig, or \
+                     --cameras DIR with {}.json (from `gyrocal calibrate-cameras`)",
+                    c.id,
+                    c.id
+                )
+            }),
+        })
+        .collect()
+}
+
+/// Runs the pipeline into the two outputs; returns the summary.
+pub fn run_attitude(
+    rig: &Rig,
+    cameras: &[Camera],
+    recording: &Path,
+    output: &Path,
+    csv: &Path,
+    options: &PipelineOptions,
+    force: bool,
+    quiet: bool,
+) -> Result<PipelineSummary> {
+    let ids = rig.cameras.iter().map(|c| c.id.clone()).collect();
+    let mut writer = AttitudeWriter::create(output, csv, ids, force)?;
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(1000)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "attitude {bar:40} {percent:>3}% {msg} ({elapsed_precise}, eta {eta})",
+        )
+        .expect("a valid template"),
+    );
+    let summary = process_recording(
+        rig,
+        cameras,
+        recording,
+        options,
+        &mut |r| writer.write(r).map_err(|e| e.to_string()),
+        &mut |p| {
+            bar.set_position((p.fraction * 1000.0) as u64);
+            bar.set_message(format!("{} frames, {} posed", p.frames, p.posed));
+        },
+    )
+    .with_context(|| format!("processing {}", recording.display()))?;
+    bar.finish_and_clear();
+    writer.finish()?;
+    Ok(summary)
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    let rig = Rig::read(&args.rig)?;
+    let cameras = load_cameras(&rig, args.cameras.as_deref())?;
+    let csv = args
+        .csv
+        .clone()
+        .unwrap_or_else(|| args.output.with_extension("csv"));
+    if csv == args.output {
+        bail!("the CSV and the MCAP output must differ");
+    }
+    let options = PipelineOptions {
+        on_error: if args.on_error == "stop" {
+            OnError::Stop
+        } else {
+            OnError::Skip
+        },
+        start_ns: args.start_ns,
+        end_ns: args.end_ns,
+        sync_tolerance_ns: args.sync_tolerance_ns,
+        threads: args.threads,
+        ..PipelineOptions::for_rig(&rig)
+    };
+    let started = Instant::now();
+    let summary = run_attitude(
+        &rig,
+        &cameras,
+        &args.recording,
+        &args.output,
+        &csv,
+        &options,
+        args.force,
+        args.quiet || args.json,
+    )?;
+    let seconds = started.elapsed().as_secs_f64();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "summary": summary,
+                "mcap": args.output,
+                "csv": csv,
+                "seconds": seconds,
+                "peak_rss_bytes": peak_rss_bytes(),
+            }))?
+        );
+    } else {
+        print_summary(&summary);
+        println!(
+            "wrote {} and {} in {seconds:.1} s",
+            args.output.display(),
+            csv.display()
+        );
+    }
+    if summary.posed == 0 {
+        bail!(
+            "no frame of {} gave a pose ({} frames read; see the reasons on /gyrocal/skipped)",
+            args.recording.display(),
+            summary.frames
+        );
+    }
+    Ok(())
+}
+
+/// The process's peak resident memory (Linux: `VmHWM` of `/proc/self/status`), for the memory
+/// benchmark; `None` where the system does not say.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// The summary as text.
+pub fn print_summary(s: &PipelineSummary) {
+    println!(
+        "{} frames: {} with a pose; skipped: {} incomplete, {} undecodable, {} not associated, \
+         {} pose failures; {} calibration-sequence images left out",
+        s.frames,
+        s.posed,
+        s.incomplete,
+        s.decode_errors,
+        s.unassociated,
+        s.pose_errors,
+        s.calibration_images
+    );
+}
