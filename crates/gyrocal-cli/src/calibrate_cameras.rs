@@ -1,10 +1,9 @@
 //! `gyrocal calibrate-cameras`: every camera of a rig from the marker sequence of a recording.
 
 use anyhow::{Context, Result, bail};
-use gyrocal_core::calibration::{CalibrationOptions, calibrate_tsai};
-use gyrocal_io::markers::marker_observations;
+use gyrocal_io::markers::calibrate_cameras;
 use gyrocal_io::rig::Rig;
-use gyrocal_io::{CameraFile, write_atomic};
+use gyrocal_io::write_atomic;
 use std::path::PathBuf;
 
 /// Options of `calibrate-cameras`.
@@ -27,7 +26,7 @@ pub struct Args {
 
 pub fn run(args: &Args) -> Result<()> {
     let rig = Rig::read(&args.rig)?;
-    let observations = marker_observations(&rig, &args.recording).with_context(|| {
+    let calibrated = calibrate_cameras(&rig, &args.recording).with_context(|| {
         format!(
             "reading the marker sequence of {}",
             args.recording.display()
@@ -43,16 +42,10 @@ pub fn run(args: &Args) -> Result<()> {
     };
     let mut files = Vec::new();
     let mut failures = Vec::new();
-    for (cam, obs) in rig.cameras.iter().zip(&observations) {
-        let result = calibrate_tsai(
-            &obs.world,
-            &obs.image,
-            &cam.sensor,
-            &CalibrationOptions::default(),
-        );
-        match result {
-            Ok(cal) => {
-                let file = CameraFile::calibrated(&cal, &obs.world, &obs.image);
+    for (cam, c) in rig.cameras.iter().zip(calibrated) {
+        let obs = &c.observations;
+        match c.result {
+            Ok(file) => {
                 let path = dir.join(format!("{}.json", cam.id));
                 write_atomic(&path, file.to_json().as_bytes(), args.force)?;
                 if !args.json {

@@ -6,15 +6,17 @@
 //! estimate with the truth by its normalised squared error.
 
 use anyhow::{Context, Result, bail};
-use gyrocal_core::calibration::{CalibrationOptions, calibrate_tsai};
+use gyrocal_core::gyro::{GyroFitOptions, GyroModel};
 use gyrocal_io::attitude_output::AttitudeWriter;
 use gyrocal_io::evaluate::{AttitudeCheck, CameraCheck, all_visible, check_camera};
-use gyrocal_io::markers::marker_observations;
+use gyrocal_io::gyro::{attitude_sample, check_gyro, read_gyro};
+use gyrocal_io::markers::calibrate_cameras;
 use gyrocal_io::pipeline::{PipelineOptions, PipelineSummary, process_recording};
 use gyrocal_io::rig::Rig;
-use gyrocal_io::simulate::{SimOptions, simulate};
-use gyrocal_io::{CameraFile, write_atomic};
+use gyrocal_io::simulate::{GyroGrade, GyroOptions, SimOptions, simulate};
+use gyrocal_io::write_atomic;
 use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::{Matrix3, Vector3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -26,7 +28,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Length of the spot sequence (s).
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 8.0)]
     pub duration_s: f64,
     /// Camera frame rate (Hz).
     #[arg(long, default_value_t = 100.0)]
@@ -93,6 +95,7 @@ pub fn run(args: &Args) -> Result<()> {
         seed: args.seed,
         duration_s: args.duration_s,
         rate_hz: args.rate_hz,
+        gyro: Some(GyroOptions::preset(GyroGrade::Tactical)),
         ..SimOptions::default()
     };
     let mut rig = Rig::paper_binned(args.bin);
@@ -128,19 +131,14 @@ pub fn run(args: &Args) -> Result<()> {
     )?;
     let sim_seconds = started.elapsed().as_secs_f64();
     // 2. Calibrate the cameras from the marker sequence.
-    let observations = marker_observations(&rig, &recording)
+    let calibrated = calibrate_cameras(&rig, &recording)
         .with_context(|| format!("reading the marker sequence of {}", recording.display()))?;
     let mut cameras = Vec::new();
     let mut camera_results = Vec::new();
-    for (rc, obs) in rig.cameras.iter().zip(&observations) {
-        let cal = calibrate_tsai(
-            &obs.world,
-            &obs.image,
-            &rc.sensor,
-            &CalibrationOptions::default(),
-        )
-        .with_context(|| format!("calibrating camera {}", rc.id))?;
-        let file = CameraFile::calibrated(&cal, &obs.world, &obs.image);
+    for (rc, c) in rig.cameras.iter().zip(calibrated) {
+        let file = c
+            .result
+            .with_context(|| format!("calibrating camera {}", rc.id))?;
         write_atomic(
             &dir.join(format!("{}.json", rc.id)),
             file.to_json().as_bytes(),
@@ -149,7 +147,7 @@ pub fn run(args: &Args) -> Result<()> {
         let truth_model = rc.model.expect("the paper rig has true cameras");
         camera_results.push(CameraResult {
             id: rc.id.clone(),
-            markers: obs.ids.len(),
+            markers: c.observations.ids.len(),
             rms_px: file
                 .calibration
                 .as_ref()
@@ -177,6 +175,8 @@ pub fn run(args: &Args) -> Result<()> {
     let csv = dir.join("demo.attitude.csv");
     let mut writer = AttitudeWriter::create(&out, &csv, ids, args.force)?;
     let mut check = AttitudeCheck::default();
+    let mut att_samples = Vec::new();
+    let mut t0 = None;
     let mut unmatched = 0usize;
     let att_bar = bar(args.quiet || args.json, 1000, "attitude");
     let summary: PipelineSummary = process_recording(
@@ -185,6 +185,10 @@ pub fn run(args: &Args) -> Result<()> {
         &recording,
         &pipeline,
         &mut |r| {
+            if r.result.is_ok() {
+                let t = *t0.get_or_insert(r.stamp_ns);
+                att_samples.extend(attitude_sample(r, t));
+            }
             match by_stamp.get(&r.stamp_ns) {
                 Some(&i) => {
                     let t = &truth.frames[i];
@@ -200,6 +204,34 @@ pub fn run(args: &Args) -> Result<()> {
     att_bar.finish_and_clear();
     writer.finish()?;
     let att_seconds = started.elapsed().as_secs_f64() - sim_seconds - cal_seconds;
+    // 4. The gyro against the attitude.
+    let g = truth
+        .gyro
+        .as_ref()
+        .context("the simulation has no gyro")?
+        .options;
+    let gyro_truth = GyroModel {
+        k: Matrix3::from_fn(|i, j| g.k[i][j]),
+        bias: Vector3::from(g.bias),
+        g_sensitivity: Matrix3::from_fn(|i, j| g.g_sensitivity[i][j]),
+        time_offset_s: g.clock_offset_s,
+    };
+    let t0 = t0.context("no frame gave a pose")?;
+    let (gyro_samples, gyro_stats) = read_gyro(&recording, &rig.topics.gyro, t0, Some(g.range))?;
+    let gyro = crate::calibrate_gyro::fit_gyro(
+        &att_samples,
+        &gyro_samples,
+        gyro_stats,
+        &GyroFitOptions::default(),
+    )?;
+    let (gyro_nse, gyro_params) = check_gyro(&gyro.fit, &gyro_truth).unwrap_or((f64::NAN, 0));
+    let e = gyro.fit.model.to_vector() - gyro_truth.to_vector();
+    let sd = gyro.fit.std().to_vector();
+    let worst_gyro = (0..e.len())
+        .filter(|&p| sd[p] > 0.0)
+        .map(|p| (e[p] / sd[p]).abs())
+        .fold(0.0, f64::max);
+    let gyro_seconds = started.elapsed().as_secs_f64() - sim_seconds - cal_seconds - att_seconds;
     if unmatched > 0 {
         bail!("{unmatched} frames of the attitude output have no frame of the truth");
     }
@@ -225,7 +257,19 @@ pub fn run(args: &Args) -> Result<()> {
                 "rms_arcsec": check.euler_rms().map(arcsec),
                 "reported_std_arcsec": check.euler_reported().map(arcsec),
             },
-            "seconds": { "simulate": sim_seconds, "calibrate": cal_seconds, "attitude": att_seconds },
+            "gyro": {
+                "nse": gyro_nse,
+                "parameters": gyro_params,
+                "max_normalised_error": worst_gyro,
+                "time_offset_error_us": e[21] * 1e6,
+                "report": crate::calibrate_gyro::result_json(&gyro),
+            },
+            "seconds": {
+                "simulate": sim_seconds,
+                "calibrate": cal_seconds,
+                "attitude": att_seconds,
+                "gyro": gyro_seconds,
+            },
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
@@ -287,6 +331,28 @@ pub fn run(args: &Args) -> Result<()> {
          covariance is right)",
         check.rotation_nse(),
         check.position_nse()
+    );
+    println!();
+    println!(
+        "Gyro (tactical grade, {} Hz, clock offset {} us) against that attitude ({gyro_seconds:.1} s):",
+        g.rate_hz,
+        g.clock_offset_s * 1e6
+    );
+    crate::calibrate_gyro::print_result(&gyro);
+    let deg_h = std::f64::consts::PI / 180.0 / 3600.0;
+    println!(
+        "  truth: scale-factor errors (ppm) {:+.1} {:+.1} {:+.1}; bias (deg/h) {:+.4} {:+.4} {:+.4}; clock offset {:.2} us",
+        (g.k[0][0] - 1.0) * 1e6,
+        (g.k[1][1] - 1.0) * 1e6,
+        (g.k[2][2] - 1.0) * 1e6,
+        g.bias[0] / deg_h,
+        g.bias[1] / deg_h,
+        g.bias[2] / deg_h,
+        g.clock_offset_s * 1e6
+    );
+    println!(
+        "  against the truth: NSE {gyro_nse:.2} over {gyro_params} parameters ({gyro_params} when the covariance is right), largest |error|/std {worst_gyro:.2}, clock offset error {:.2} us",
+        e[21] * 1e6
     );
     match &args.keep {
         Some(d) => println!(

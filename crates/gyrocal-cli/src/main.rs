@@ -3,9 +3,11 @@
 mod attitude;
 mod calibrate_camera;
 mod calibrate_cameras;
+mod calibrate_gyro;
 mod demo;
 mod inspect;
 mod report;
+mod run;
 mod simulate;
 mod uncertainty;
 
@@ -32,11 +34,17 @@ enum Command {
     CalibrateCamera(calibrate_camera::Args),
     /// Calibrate every camera of a rig from the marker sequence of a recording.
     CalibrateCameras(calibrate_cameras::Args),
-    /// Simulate a camera viewing a surveyed target, calibrate it, and compare with the truth.
+    /// Calibrate the gyro (scale factors, misalignment, bias, g-sensitivity, clock offset,
+    /// noise) against the attitude measured from the recording's images.
+    CalibrateGyro(calibrate_gyro::Args),
+    /// The whole job on a simulated recording of the paper's rig: cameras, attitude, gyro,
+    /// each compared with the truth.
     Demo(demo::Args),
     /// Show what an MCAP recording holds: topics, schemas, encodings, counts, rates, gaps,
     /// compression (any MCAP file).
     Inspect(inspect::Args),
+    /// The whole chain on a recording: cameras, attitude, gyro model, report.
+    Run(run::Args),
     /// Simulate a recording of a rig (default: the paper's) with its ground truth beside it.
     Simulate(simulate::Args),
     /// The attitude error analysis: the paper's, a full propagation, the Cramer-Rao bound and
@@ -50,8 +58,10 @@ fn main() -> ExitCode {
         Command::Attitude(args) => attitude::run(&args),
         Command::CalibrateCamera(args) => calibrate_camera::run(&args),
         Command::CalibrateCameras(args) => calibrate_cameras::run(&args),
+        Command::CalibrateGyro(args) => calibrate_gyro::run(&args),
         Command::Demo(args) => demo::run(&args),
         Command::Inspect(args) => inspect::run(&args),
+        Command::Run(args) => run::run(&args),
         Command::Simulate(args) => simulate::run(&args),
         Command::Uncertainty(args) => uncertainty::run(&args),
     };

@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, bail};
 use gyrocal_io::camera_file::{CAMERA_FORMAT, CameraFile};
 use gyrocal_io::rig::Rig;
-use gyrocal_io::simulate::{Compression, SimOptions, simulate};
+use gyrocal_io::simulate::{Compression, GyroGrade, GyroOptions, SimOptions, simulate};
 use gyrocal_io::write_atomic;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -53,6 +53,15 @@ pub struct Args {
     /// Chunk compression: zstd, lz4 or none.
     #[arg(long, default_value = "zstd", value_parser = ["zstd", "lz4", "none"])]
     pub compression: String,
+    /// Gyro in the model: a preset grade (errors drawn for the seed) or none.
+    #[arg(long, default_value = "none", value_parser = ["consumer", "tactical", "navigation", "none"])]
+    pub gyro: String,
+    /// Gyro sample rate (Hz); default the preset's (400).
+    #[arg(long)]
+    pub gyro_rate_hz: Option<f64>,
+    /// Gyro clock offset dt (s), added to gyro stamps to give camera time; default 0.0123.
+    #[arg(long, allow_negative_numbers = true)]
+    pub gyro_clock_offset_s: Option<f64>,
     /// Replace existing outputs.
     #[arg(long)]
     pub force: bool,
@@ -99,9 +108,27 @@ pub fn run(args: &Args) -> Result<()> {
         },
         ..SimOptions::default()
     };
+    let grade = match args.gyro.as_str() {
+        "consumer" => Some(GyroGrade::Consumer),
+        "tactical" => Some(GyroGrade::Tactical),
+        "navigation" => Some(GyroGrade::Navigation),
+        _ => None,
+    };
+    if grade.is_none() && (args.gyro_rate_hz.is_some() || args.gyro_clock_offset_s.is_some()) {
+        bail!("--gyro-rate-hz and --gyro-clock-offset-s need --gyro consumer|tactical|navigation");
+    }
+    let gyro = grade.map(|g| {
+        let preset = GyroOptions::preset_drawn(g, args.seed);
+        GyroOptions {
+            rate_hz: args.gyro_rate_hz.unwrap_or(preset.rate_hz),
+            clock_offset_s: args.gyro_clock_offset_s.unwrap_or(preset.clock_offset_s),
+            ..preset
+        }
+    });
     let options = SimOptions {
         spot_sigma_mm: args.spot_sigma_mm.unwrap_or(options.spot_sigma_mm),
         spot_electrons: args.spot_electrons.unwrap_or(options.spot_electrons),
+        gyro,
         ..options
     };
     // Refuse before simulating, not after.

@@ -151,7 +151,7 @@ fn bad_inputs_give_clear_errors() {
 fn demo_runs_the_whole_pipeline_and_agrees_with_the_truth() {
     let dir = tempfile::tempdir().unwrap();
     let out = gyrocal()
-        .args(["demo", "--json", "--duration-s", "1.5", "--keep"])
+        .args(["demo", "--json", "--duration-s", "3", "--keep"])
         .arg(dir.path())
         .output()
         .unwrap();
@@ -181,6 +181,20 @@ fn demo_runs_the_whole_pipeline_and_agrees_with_the_truth() {
         let x = a[k].as_f64().unwrap();
         assert!((2.4..3.6).contains(&x), "{k} {x}");
     }
+    // Gyro: the NSE of its 22 parameters within chi-square(22)'s 99.9 % range, the clock offset
+    // to better than a tenth of the 10 ms frame period.
+    let g = &v["gyro"];
+    let nse = g["nse"].as_f64().unwrap();
+    assert_eq!(g["parameters"], 22);
+    assert!((6.9..48.3).contains(&nse), "gyro NSE {nse}");
+    let dt = g["time_offset_error_us"].as_f64().unwrap();
+    assert!(dt.abs() < 1000.0, "clock offset error {dt} us");
+    assert!(
+        g["report"]["report"]["scale_factor_error_ppm"][0]["std"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
     for f in [
         "demo.mcap",
         "demo.truth.json",
@@ -218,6 +232,27 @@ fn demo_runs_the_whole_pipeline_and_agrees_with_the_truth() {
     );
     let s: serde_json::Value = serde_json::from_slice(&att.stdout).unwrap();
     assert_eq!(s["summary"]["posed"], v["pipeline"]["posed"]);
+    // The whole chain by `run`, from the kept recording: cameras, attitude, gyro report.
+    let run = gyrocal()
+        .arg("run")
+        .arg(dir.path().join("demo.rig.toml"))
+        .arg(dir.path().join("demo.mcap"))
+        .arg("-o")
+        .arg(dir.path().join("run"))
+        .args(["--json", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("run/gyro.json")).unwrap()).unwrap();
+    let us = report["report"]["time_offset_us"]["value"]
+        .as_f64()
+        .unwrap();
+    assert!((us - 12300.0).abs() < 1000.0, "{us}");
     // One thread or all: the same CSV, byte for byte.
     let csv1 = std::fs::read(dir.path().join("again.csv")).unwrap();
     let csv0 = std::fs::read(dir.path().join("demo.attitude.csv")).unwrap();

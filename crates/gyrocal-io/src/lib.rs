@@ -7,6 +7,7 @@
 pub mod attitude_output;
 pub mod camera_file;
 pub mod evaluate;
+pub mod gyro;
 pub mod markers;
 pub mod pipeline;
 pub mod points;

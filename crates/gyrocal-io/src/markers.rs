@@ -152,3 +152,39 @@ pub fn marker_observations(rig: &Rig, recording: &Path) -> Result<Vec<CameraMark
     }
     Ok(out)
 }
+
+/// One camera calibrated from the marker sequence.
+#[derive(Debug, Clone)]
+pub struct CalibratedCamera {
+    /// Its observations.
+    pub observations: CameraMarkers,
+    /// The calibration as a camera file, or why it failed.
+    pub result: Result<crate::CameraFile, gyrocal_core::calibration::CalibrationError>,
+}
+
+/// Calibrates every camera of the rig (Tsai, default options) from the recording's marker
+/// sequence, in the rig's order.
+pub fn calibrate_cameras(
+    rig: &Rig,
+    recording: &Path,
+) -> Result<Vec<CalibratedCamera>, MarkerError> {
+    let observations = marker_observations(rig, recording)?;
+    Ok(rig
+        .cameras
+        .iter()
+        .zip(observations)
+        .map(|(cam, obs)| {
+            let result = gyrocal_core::calibration::calibrate_tsai(
+                &obs.world,
+                &obs.image,
+                &cam.sensor,
+                &gyrocal_core::calibration::CalibrationOptions::default(),
+            )
+            .map(|cal| crate::CameraFile::calibrated(&cal, &obs.world, &obs.image));
+            CalibratedCamera {
+                observations: obs,
+                result,
+            }
+        })
+        .collect())
+}

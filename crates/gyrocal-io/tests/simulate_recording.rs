@@ -539,3 +539,22 @@ fn noiseless_image_equals_the_whole_image_render() {
         assert!(same, "{bits} bit");
     }
 }
+
+#[test]
+fn options_without_a_gyro_keep_their_json_form() {
+    // No gyro: no `gyro` key, so truth files from before the gyro read and write unchanged.
+    let plain = serde_json::to_value(SimOptions::default()).unwrap();
+    assert!(plain.get("gyro").is_none(), "{plain}");
+    let back: SimOptions = serde_json::from_value(plain).unwrap();
+    assert_eq!(back, SimOptions::default());
+    // With one, it round-trips (preset errors drawn for the seed).
+    let with = SimOptions {
+        gyro: Some(gyrocal_io::simulate::GyroOptions::preset_drawn(
+            gyrocal_io::simulate::GyroGrade::Tactical,
+            4,
+        )),
+        ..SimOptions::default()
+    };
+    let text = serde_json::to_string(&with).unwrap();
+    assert_eq!(serde_json::from_str::<SimOptions>(&text).unwrap(), with);
+}

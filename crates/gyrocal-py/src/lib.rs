@@ -8,10 +8,12 @@ mod attitude;
 mod calibrate;
 mod camera;
 mod convert;
+mod gyro;
 mod sensor;
 mod triangulate;
 
 pub use camera::PyCamera;
+pub use gyro::PyGyroCalibration;
 pub use sensor::PySensor;
 
 /// Willson's world-to-camera rotation R = Rz(rz) Ry(ry) Rx(rx) from his Euler angles
@@ -35,8 +37,8 @@ fn _panic_for_test(py: Python<'_>, detached: bool) {
     }
 }
 
-/// Calibrating cameras in Tsai's model against known target points (the native part of the
-/// `gyrocal` package; import `gyrocal` instead).
+/// Calibrating cameras in Tsai's model against known target points, and gyros against the
+/// optical attitude (the native part of the `gyrocal` package; import `gyrocal` instead).
 ///
 /// Conventions: lengths in millimetres, angles in radians, pixels with the origin at the
 /// top-left pixel's centre (u right, v down); camera frame z along the optical axis, x right,
@@ -45,6 +47,7 @@ fn _panic_for_test(py: Python<'_>, detached: bool) {
 fn _gyrocal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySensor>()?;
     m.add_class::<PyCamera>()?;
+    m.add_class::<PyGyroCalibration>()?;
     m.add_function(wrap_pyfunction!(calibrate::calibrate_tsai, m)?)?;
     m.add_function(wrap_pyfunction!(rotation_from_euler, m)?)?;
     m.add_function(wrap_pyfunction!(triangulate::triangulate, m)?)?;
@@ -53,6 +56,7 @@ fn _gyrocal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(attitude::matrix_to_euler, m)?)?;
     m.add_function(wrap_pyfunction!(attitude::euler_to_quaternion, m)?)?;
     m.add_function(wrap_pyfunction!(attitude::quaternion_to_euler, m)?)?;
+    m.add_function(wrap_pyfunction!(gyro::calibrate_gyro, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
     m.add(
         "COVARIANCE_PARAMETERS",

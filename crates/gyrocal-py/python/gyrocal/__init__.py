@@ -1,9 +1,10 @@
 """gyrocal: calibrating gyros against an optical attitude reference.
 
 This package exposes Tsai's camera model and its calibration, the triangulation of laser spots
-(``triangulate``) and the model's attitude from the four spots (``attitude``, with the Euler
-angles and quaternions of the paper's eq. (2)), implemented in Rust (``gyrocal-core``) and bound
-with NumPy in, NumPy out. See docs/python.md for a walk-through.
+(``triangulate``), the model's attitude from the four spots (``attitude``, with the Euler
+angles and quaternions of the paper's eq. (2)) and the gyro's calibration against that attitude
+(``calibrate_gyro``, returning a ``GyroCalibration``), implemented in Rust (``gyrocal-core``)
+and bound with NumPy in, NumPy out. See docs/python.md for a walk-through.
 
 Conventions: lengths in millimetres, angles in radians, pixels with the origin at the
 top-left pixel's centre (u right, v down); the camera frame has z along the optical axis,
@@ -26,9 +27,11 @@ Quick start::
 from ._gyrocal import (
     COVARIANCE_PARAMETERS,
     Camera,
+    GyroCalibration,
     Sensor,
     __version__,
     attitude,
+    calibrate_gyro,
     calibrate_tsai,
     euler_to_matrix,
     euler_to_quaternion,
@@ -41,9 +44,11 @@ from ._gyrocal import (
 __all__ = [
     "COVARIANCE_PARAMETERS",
     "Camera",
+    "GyroCalibration",
     "Sensor",
     "__version__",
     "attitude",
+    "calibrate_gyro",
     "calibrate_tsai",
     "euler_to_matrix",
     "euler_to_quaternion",

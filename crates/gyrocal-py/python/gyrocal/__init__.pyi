@@ -2,9 +2,11 @@
 # gyrocal._gyrocal, whose stubs (_gyrocal.pyi) carry the signatures and docstrings.
 from ._gyrocal import COVARIANCE_PARAMETERS as COVARIANCE_PARAMETERS
 from ._gyrocal import Camera as Camera
+from ._gyrocal import GyroCalibration as GyroCalibration
 from ._gyrocal import Sensor as Sensor
 from ._gyrocal import __version__ as __version__
 from ._gyrocal import attitude as attitude
+from ._gyrocal import calibrate_gyro as calibrate_gyro
 from ._gyrocal import calibrate_tsai as calibrate_tsai
 from ._gyrocal import euler_to_matrix as euler_to_matrix
 from ._gyrocal import euler_to_quaternion as euler_to_quaternion
@@ -16,9 +18,11 @@ from ._gyrocal import triangulate as triangulate
 __all__ = [
     "COVARIANCE_PARAMETERS",
     "Camera",
+    "GyroCalibration",
     "Sensor",
     "__version__",
     "attitude",
+    "calibrate_gyro",
     "calibrate_tsai",
     "euler_to_matrix",
     "euler_to_quaternion",

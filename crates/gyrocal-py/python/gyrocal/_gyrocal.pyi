@@ -18,6 +18,8 @@ __all__ = [
     "matrix_to_euler",
     "euler_to_quaternion",
     "quaternion_to_euler",
+    "GyroCalibration",
+    "calibrate_gyro",
     "_panic_for_test",
     "COVARIANCE_PARAMETERS",
     "__version__",
@@ -447,6 +449,142 @@ def quaternion_to_euler(q: npt.ArrayLike) -> Union[Tuple[float, float, float], _
     q: (4,) or (..., 4). Returns a tuple of three floats for one quaternion, a new (..., 3)
     float64 array otherwise; gimbal lock as in matrix_to_euler. Raises ValueError, naming the
     index, for a zero or non-finite quaternion.
+    """
+
+@final
+class GyroCalibration:
+    """The result of `calibrate_gyro`: the gyro's error model
+    gyro(t) = K w(t + time_offset) + bias + G f(t + time_offset) + noise, its uncertainty and
+    the fit's statistics.
+
+    t is the gyro's clock and t + time_offset the camera's (the attitude's); w the body rate
+    (rad/s, body axes); f = B [0, 0, gravity] the specific force in body axes (m/s^2). K, bias
+    and G are in the gyro's raw units (per rad/s, -, per m/s^2). Terms that were not estimated
+    hold their fixed values (K = identity, bias = 0, G = 0, time_offset = 0) with standard
+    deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it).
+    """
+
+    @property
+    def K(self) -> _Float64Array:
+        """Scale factors and misalignment K, a new (3, 3) float64 array (raw units per rad/s):
+        row i is gyro axis i's response to the body rate's x, y, z components.
+        """
+    @property
+    def bias(self) -> _Float64Array:
+        """Bias, a new (3,) float64 array (raw units)."""
+    @property
+    def G(self) -> _Float64Array:
+        """g-sensitivity G, a new (3, 3) float64 array (raw units per m/s^2 of the specific force
+        in body axes).
+        """
+    @property
+    def time_offset(self) -> float:
+        """Offset added to the gyro's timestamps to put them on the camera clock (s)."""
+    @property
+    def std(self) -> dict[str, Union[_Float64Array, float]]:
+        """Standard deviations, a dict with the keys and shapes of the estimate: K (3, 3), bias
+        (3,), G (3, 3) as new float64 arrays and time_offset (float); 0 for the terms not
+        estimated.
+        """
+    @property
+    def covariance(self) -> _Float64Array:
+        """Covariance of the 22 parameters, a new (22, 22) float64 array in the order of
+        parameter_names: K row-major (K11, K12, ..., K33), bias (b1, b2, b3), G row-major
+        (G11, ..., G33), time_offset (dt). Rows and columns of the terms not estimated are zero.
+        """
+    @property
+    def parameter_names(self) -> Tuple[str, ...]:
+        """Names of the rows and columns of covariance (tuple of 22 str): "K11" ... "K33", "b1",
+        "b2", "b3", "G11" ... "G33", "dt".
+        """
+    @property
+    def terms(self) -> Tuple[str, ...]:
+        """Names of the terms that were estimated (tuple of str, among "K", "bias", "G",
+        "time_offset").
+        """
+    @property
+    def residual_rms(self) -> float:
+        """RMS of the residual rotation per axis over the intervals used (rad): the measured
+        relative rotation between consecutive attitudes against the corrected gyro's.
+        """
+    @property
+    def allan(self) -> Tuple[_Float64Array, _Float64Array]:
+        """The overlapping Allan deviation of the corrected gyro's error, (taus, adev): taus a new
+        (n,) float64 array of averaging times (s, octaves of the attitude interval), adev a new
+        (n, 3) float64 array, one column per body axis (rad/s). From the residual rotations of
+        consecutive attitude intervals (the longest run without a gap) summed into an angle per
+        axis; it holds the attitude's white noise (slope -1) as well as the gyro's noise (angle
+        random walk: slope -1/2).
+        """
+    @property
+    def rate_noise_psd(self) -> float:
+        """Power spectral density of the gyro's rate noise used in the fit (rad^2/s, the angle
+        random walk squared), estimated from the residuals (the whitened chi-square equals its
+        degrees of freedom). It is only loosely determined, to a factor of about 2, when the
+        attitude's noise dominates each interval; the standard deviations scale with its square
+        root.
+        """
+    @property
+    def chi2(self) -> float:
+        """Whitened chi-square of the residuals at the solution."""
+    @property
+    def dof(self) -> int:
+        """Degrees of freedom: 3 per interval less the estimated parameters."""
+    @property
+    def intervals(self) -> int:
+        """Number of attitude intervals used."""
+    @property
+    def intervals_skipped(self) -> int:
+        """Number of attitude intervals left out: gaps in the attitude (over 0.1 s) or in the gyro
+        (over 0.05 s), or not covered by gyro samples.
+        """
+    @property
+    def attitude_variance(self) -> Optional[float]:
+        """The isotropic attitude error variance per axis (rad^2) estimated from the residuals when
+        euler_cov was None; None when euler_cov was given, or when it could not be estimated
+        (then the nominal (1e-5 rad)^2 was used).
+        """
+    def to_dict(self) -> dict[str, Any]:
+        """The result as a dict of built-ins (lists, floats, ints, str, None; json.dumps works on
+        it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (22
+        rows), parameter_names, terms, residual_rms, rate_noise_psd, chi2, dof, intervals,
+        intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3).
+        """
+
+def calibrate_gyro(
+    t_att: npt.ArrayLike,
+    euler: npt.ArrayLike,
+    t_gyro: npt.ArrayLike,
+    gyro: npt.ArrayLike,
+    *,
+    euler_cov: Optional[npt.ArrayLike] = None,
+    gravity: float = 9.80665,
+    terms: Union[str, Iterable[str], None] = None,
+) -> GyroCalibration:
+    """Calibrates a gyro against the optical attitude: estimates K, bias, G and time_offset of
+    gyro(t) = K w(t + time_offset) + bias + G f(t + time_offset) + noise (see GyroCalibration).
+
+    t_att: (M,) attitude times (s, camera clock), strictly increasing.
+    euler: (M, 3) attitudes [yaw, pitch, roll] (radians, eq. 2; see euler_to_matrix).
+    t_gyro: (N,) gyro times (s, gyro clock), strictly increasing.
+    gyro: (N, 3) raw gyro output, any unit (K converts rad/s to it: with rad/s, K is near the
+    identity).
+
+    Keyword-only:
+    - euler_cov: (M, 3, 3) covariance of each row of euler (rad^2; as returned by attitude),
+      or None: the attitude's noise is then unknown, and is taken as isotropic and the same
+      for every sample: a first fit with a nominal (1e-5 rad)^2 per axis, the variance
+      estimated from the correlation of consecutive residuals (see attitude_variance), and the
+      final fit with it.
+    - gravity: magnitude of gravity (m/s^2, default 9.80665); f = B [0, 0, gravity].
+    - terms: None (all four) or a list of the terms to estimate among "K", "bias", "G",
+      "time_offset"; the others hold K = identity, bias = 0, G = 0, time_offset = 0.
+
+    The clock offset is searched within +-0.5 s first. Attitude intervals longer than 0.1 s and
+    gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for
+    invalid input (naming the argument: wrong shapes, NaN, times that do not increase, unknown
+    term names) and for a failed calibration (with the core's explanation: the streams do not
+    overlap, a term is not excited by the motion, ...). Releases the GIL.
     """
 
 def _panic_for_test(detached: bool = False) -> None: ...

@@ -1,0 +1,132 @@
+//! `gyrocal run`: the whole chain on a recording: cameras from its marker sequence, the
+//! attitude from its images, the gyro against the attitude; every result into one directory.
+
+use anyhow::{Context, Result, bail};
+use gyrocal_core::gyro::{GyroFitOptions, Terms};
+use gyrocal_io::gyro::{read_attitude, read_gyro};
+use gyrocal_io::markers::calibrate_cameras;
+use gyrocal_io::pipeline::PipelineOptions;
+use gyrocal_io::rig::Rig;
+use gyrocal_io::write_atomic;
+use std::path::PathBuf;
+
+/// Options of `run`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Rig file (TOML, docs/rig.md).
+    pub rig: PathBuf,
+    /// Recording (MCAP): the marker sequence, the spot images and the gyro.
+    pub recording: PathBuf,
+    /// Output directory: `<camera>.json`, `attitude.mcap`, `attitude.csv`, `gyro.json`.
+    #[arg(short, long)]
+    pub output_dir: PathBuf,
+    /// Terms of the gyro model to estimate, among K, bias, G, time_offset (default all).
+    #[arg(long, value_delimiter = ',')]
+    pub terms: Option<Vec<String>>,
+    /// Gyro samples with a component of this magnitude or more are saturated (raw units).
+    #[arg(long)]
+    pub gyro_range: Option<f64>,
+    /// Replace existing outputs.
+    #[arg(long)]
+    pub force: bool,
+    /// Print the gyro report as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    let rig = Rig::read(&args.rig)?;
+    let dir = &args.output_dir;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let gyro_json = dir.join("gyro.json");
+    if !args.force && gyro_json.exists() {
+        bail!(
+            "{} already exists; pass --force to replace it",
+            gyro_json.display()
+        );
+    }
+    let terms = match &args.terms {
+        Some(t) => crate::calibrate_gyro::parse_terms(t)?,
+        None => Terms::ALL,
+    };
+    // 1. Cameras.
+    let calibrated = calibrate_cameras(&rig, &args.recording).with_context(|| {
+        format!(
+            "reading the marker sequence of {}",
+            args.recording.display()
+        )
+    })?;
+    let mut cameras = Vec::new();
+    for (rc, c) in rig.cameras.iter().zip(calibrated) {
+        let file = c
+            .result
+            .with_context(|| format!("calibrating camera {}", rc.id))?;
+        let path = dir.join(format!("{}.json", rc.id));
+        write_atomic(&path, file.to_json().as_bytes(), args.force)?;
+        if !args.json {
+            println!(
+                "camera {}: {} markers, rms {:.4} px -> {}",
+                rc.id,
+                c.observations.ids.len(),
+                file.calibration
+                    .as_ref()
+                    .map_or(f64::NAN, |k| k.stats.rms_px),
+                path.display()
+            );
+        }
+        cameras.push(file.camera);
+    }
+    // 2. Attitude.
+    let att_mcap = dir.join("attitude.mcap");
+    let att_csv = dir.join("attitude.csv");
+    let summary = crate::attitude::run_attitude(
+        &rig,
+        &cameras,
+        &args.recording,
+        &att_mcap,
+        &att_csv,
+        &PipelineOptions::for_rig(&rig),
+        args.force,
+        args.quiet || args.json,
+    )?;
+    if !args.json {
+        crate::attitude::print_summary(&summary);
+    }
+    if summary.posed == 0 {
+        bail!("no frame of {} gave a pose", args.recording.display());
+    }
+    // 3. Gyro, from the attitude as written.
+    let (att, t0) = read_attitude(&att_mcap)?;
+    let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.gyro_range)
+        .with_context(|| format!("reading the gyro of {}", args.recording.display()))?;
+    let result = crate::calibrate_gyro::fit_gyro(
+        &att,
+        &gyro,
+        stats,
+        &GyroFitOptions {
+            terms,
+            ..GyroFitOptions::default()
+        },
+    )?;
+    let json = crate::calibrate_gyro::result_json(&result);
+    write_atomic(
+        &gyro_json,
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+        args.force,
+    )?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&json)?);
+    } else {
+        crate::calibrate_gyro::print_result(&result);
+        println!(
+            "wrote the cameras, {}, {} and {}",
+            att_mcap.display(),
+            att_csv.display(),
+            gyro_json.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,643 @@
+//! `gyrocal.calibrate_gyro` and `gyrocal.GyroCalibration`: argument parsing and validation
+//! around `gyrocal_core::gyro::calibrate_gyro`, and the Allan deviation of the fit's residual
+//! (`gyrocal_core::gyro::allan`).
+
+use crate::convert::{float_array, matrix_to_array, shape_text, value_error, vector_to_array};
+use gyrocal_core::attitude::{euler_to_matrix, rotation_vector_jacobian};
+use gyrocal_core::gyro::allan::{MAX_OCTAVE_FACTORS, octave_factors, overlapping_adev_from_angle};
+use gyrocal_core::gyro::{
+    self as core_gyro, AttitudeSample, GyroError, GyroFit, GyroFitOptions, GyroModel, GyroSample,
+    N_PARAMS, PARAMETER_NAMES, Terms,
+};
+use nalgebra::{Matrix3, SMatrix, Vector3};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyString, PyTuple};
+
+/// The Python names of the four terms, in the parameter vector's order.
+pub(crate) const TERM_NAMES: [&str; 4] = ["K", "bias", "G", "time_offset"];
+
+/// Standard deviation of the nominal isotropic attitude error of the first pass when no
+/// `euler_cov` is given (rad).
+const NOMINAL_ATTITUDE_STD: f64 = 1e-5;
+
+/// `d eps / d(yaw, pitch, roll)`: the body-frame rotation error `eps` (`B <- exp(-[eps x]) B`,
+/// the sense of `AttitudeSample::covariance`) produced by small changes of the Euler angles of
+/// eq. (2). The world-frame rotation vector is `delta = J d(angles)` with `J` the core's
+/// `rotation_vector_jacobian` (`B^T <- exp([delta x]) B^T`), and `eps = B delta`.
+fn body_error_jacobian(yaw: f64, pitch: f64, roll: f64) -> Matrix3<f64> {
+    euler_to_matrix(yaw, pitch, roll) * rotation_vector_jacobian(yaw, pitch)
+}
+
+/// Reads a 1-D series of times (s): finite and strictly increasing, errors naming `name`.
+fn times(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    let (shape, data) = float_array(obj, name)?;
+    if shape.len() != 1 {
+        return Err(value_error(format!(
+            "{name} must have shape (N,) (times in s); got shape {}",
+            shape_text(&shape)
+        )));
+    }
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(value_error(format!(
+            "{name}[{i}] is not finite (NaN or infinity); remove the sample"
+        )));
+    }
+    if let Some(i) = (1..data.len()).find(|&i| !(data[i] > data[i - 1])) {
+        return Err(value_error(format!(
+            "{name}[{i}] = {} is not greater than {name}[{}] = {}: times must increase strictly",
+            data[i],
+            i - 1,
+            data[i - 1]
+        )));
+    }
+    Ok(data)
+}
+
+/// Reads an `(n, 3)` array of finite rows, errors naming `name`; `n_from` names the argument
+/// fixing `n`.
+fn rows(obj: &Bound<'_, PyAny>, name: &str, n: usize, n_from: &str) -> PyResult<Vec<[f64; 3]>> {
+    let (shape, data) = float_array(obj, name)?;
+    if shape.as_slice() != [n, 3] {
+        return Err(value_error(format!(
+            "{name} must have shape ({n}, 3), one row per entry of {n_from}; got shape {}",
+            shape_text(&shape)
+        )));
+    }
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(value_error(format!(
+            "{name}[{}] is not finite (NaN or infinity); remove the sample",
+            i / 3
+        )));
+    }
+    Ok(data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+}
+
+/// Reads `euler_cov`, `(n, 3, 3)` symmetric positive-definite matrices (rad^2).
+fn euler_covariances(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<Matrix3<f64>>> {
+    let (shape, data) = float_array(obj, "euler_cov")?;
+    if shape.as_slice() != [n, 3, 3] {
+        return Err(value_error(format!(
+            "euler_cov must have shape ({n}, 3, 3) (the covariance of each row of euler, \
+             rad^2); got shape {}",
+            shape_text(&shape)
+        )));
+    }
+    let mut out = Vec::with_capacity(n);
+    for (i, c) in data.chunks_exact(9).enumerate() {
+        let m = Matrix3::from_fn(|r, k| c[3 * r + k]);
+        if !m.iter().all(|v| v.is_finite()) {
+            return Err(value_error(format!(
+                "euler_cov[{i}] has a non-finite entry (NaN or infinity)"
+            )));
+        }
+        if (m - m.transpose()).amax() > 1e-9 * m.amax() || m.cholesky().is_none() {
+            return Err(value_error(format!(
+                "euler_cov[{i}] is not symmetric positive definite; give the covariance of \
+                 (yaw, pitch, roll) in rad^2"
+            )));
+        }
+        out.push(m);
+    }
+    Ok(out)
+}
+
+/// The estimated terms from `terms` (None: all; a name; or an iterable of names).
+fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
+    let Some(obj) = terms.filter(|t| !t.is_none()) else {
+        return Ok(Terms::ALL);
+    };
+    let known = || {
+        TERM_NAMES
+            .iter()
+            .map(|n| format!("\"{n}\""))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let names: Vec<String> = if let Ok(s) = obj.cast::<PyString>() {
+        vec![s.to_cow()?.into_owned()]
+    } else {
+        let iter = obj.try_iter().map_err(|_| {
+            value_error(format!(
+                "terms must be None or a list of term names among {}",
+                known()
+            ))
+        })?;
+        let mut v = Vec::new();
+        for item in iter {
+            let item = item?;
+            v.push(item.extract::<String>().map_err(|_| {
+                value_error(format!("terms: term names must be strings; got {item}"))
+            })?);
+        }
+        v
+    };
+    let mut t = Terms {
+        k: false,
+        bias: false,
+        g_sensitivity: false,
+        time_offset: false,
+    };
+    for name in &names {
+        match name.as_str() {
+            "K" => t.k = true,
+            "bias" => t.bias = true,
+            "G" => t.g_sensitivity = true,
+            "time_offset" => t.time_offset = true,
+            _ => {
+                return Err(value_error(format!(
+                    "unknown term {name:?} in terms; the terms are {}",
+                    known()
+                )));
+            }
+        }
+    }
+    if t.count() == 0 {
+        return Err(value_error(format!(
+            "terms is empty; estimate at least one of {}",
+            known()
+        )));
+    }
+    Ok(t)
+}
+
+/// Names of the estimated terms.
+fn term_names(t: &Terms) -> Vec<&'static str> {
+    [t.k, t.bias, t.g_sensitivity, t.time_offset]
+        .into_iter()
+        .zip(TERM_NAMES)
+        .filter_map(|(on, name)| on.then_some(name))
+        .collect()
+}
+
+/// The core's error as a message naming the Python arguments where it concerns a sample.
+fn gyro_error_message(e: &GyroError) -> String {
+    match e {
+        GyroError::BadSample {
+            stream: "attitude",
+            index,
+            ..
+        } => format!("t_att[{index}] / euler[{index}] / euler_cov[{index}]: {e}"),
+        GyroError::BadSample {
+            stream: "gyro",
+            index,
+            ..
+        } => format!("t_gyro[{index}] / gyro[{index}]: {e}"),
+        _ => e.to_string(),
+    }
+}
+
+/// The overlapping Allan deviation per body axis of the residual angle of `model`: the
+/// residual rotations of consecutive intervals (the longest run without a gap) summed into an
+/// angle series at the attitude rate. Returns `(taus, adev)`, both empty when the run is
+/// shorter than two intervals.
+fn residual_allan(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    model: &GyroModel,
+    options: &GyroFitOptions,
+) -> Result<(Vec<f64>, Vec<[f64; 3]>), String> {
+    let mut visited: Vec<(f64, Vector3<f64>, f64)> = Vec::new();
+    core_gyro::residuals(att, gyro, model, options, &mut |t, r, h| {
+        visited.push((t, *r, h))
+    })
+    .map_err(|e| gyro_error_message(&e))?;
+    // Longest run of intervals that follow each other without a gap (as
+    // `estimate_attitude_noise` tells consecutive intervals).
+    let follows = |a: &(f64, Vector3<f64>, f64), b: &(f64, Vector3<f64>, f64)| {
+        (b.0 - a.0 - 0.5 * (a.2 + b.2)).abs() < 1e-6 * (a.2 + b.2)
+    };
+    let (mut best, mut start) = ((0, 0), 0);
+    for i in 0..visited.len() {
+        if i > 0 && !follows(&visited[i - 1], &visited[i]) {
+            start = i;
+        }
+        if i + 1 - start > best.1 - best.0 {
+            best = (start, i + 1);
+        }
+    }
+    let run = &visited[best.0..best.1];
+    if run.len() < 2 {
+        return Ok((Vec::new(), Vec::new()));
+    }
+    let tau0 = run.iter().map(|v| v.2).sum::<f64>() / run.len() as f64;
+    let n = run.len() + 1;
+    let mut factors = [0usize; MAX_OCTAVE_FACTORS];
+    let k = octave_factors(n, &mut factors);
+    let mut taus = vec![0.0; k];
+    let mut adev = vec![[0.0; 3]; k];
+    let mut written = 0;
+    let mut angle = vec![0.0; n];
+    for axis in 0..3 {
+        for (i, v) in run.iter().enumerate() {
+            angle[i + 1] = angle[i] + v.1[axis];
+        }
+        let mut dev = vec![0.0; k];
+        let mut counts = vec![0usize; k];
+        written = overlapping_adev_from_angle(
+            &angle,
+            tau0,
+            &factors[..k],
+            &mut taus,
+            &mut dev,
+            &mut counts,
+        )
+        .map_err(|e| format!("Allan deviation of the residual: {e}"))?;
+        for (row, d) in adev.iter_mut().zip(&dev) {
+            row[axis] = *d;
+        }
+    }
+    taus.truncate(written);
+    adev.truncate(written);
+    Ok((taus, adev))
+}
+
+/// What the detached computation returns.
+struct Outcome {
+    fit: GyroFit,
+    attitude_variance: Option<f64>,
+    allan_taus: Vec<f64>,
+    allan_adev: Vec<[f64; 3]>,
+}
+
+/// The result of `calibrate_gyro`: the gyro's error model
+/// gyro(t) = K w(t + time_offset) + bias + G f(t + time_offset) + noise, its uncertainty and
+/// the fit's statistics.
+///
+/// t is the gyro's clock and t + time_offset the camera's (the attitude's); w the body rate
+/// (rad/s, body axes); f = B [0, 0, gravity] the specific force in body axes (m/s^2). K, bias
+/// and G are in the gyro's raw units (per rad/s, -, per m/s^2). Terms that were not estimated
+/// hold their fixed values (K = identity, bias = 0, G = 0, time_offset = 0) with standard
+/// deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it).
+#[pyclass(module = "gyrocal", name = "GyroCalibration", frozen)]
+#[derive(Debug, Clone, PartialEq)]
+pub struct PyGyroCalibration {
+    fit: GyroFit,
+    attitude_variance: Option<f64>,
+    allan_taus: Vec<f64>,
+    allan_adev: Vec<[f64; 3]>,
+}
+
+fn rows3(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
+    core::array::from_fn(|i| core::array::from_fn(|j| m[(i, j)]))
+}
+
+fn covariance_rows(c: &SMatrix<f64, N_PARAMS, N_PARAMS>) -> Vec<Vec<f64>> {
+    (0..N_PARAMS)
+        .map(|i| (0..N_PARAMS).map(|j| c[(i, j)]).collect())
+        .collect()
+}
+
+impl PyGyroCalibration {
+    fn std_dict<'py>(&self, py: Python<'py>, lists: bool) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.fit.std();
+        let d = PyDict::new(py);
+        if lists {
+            d.set_item("K", rows3(&s.k))?;
+            d.set_item("bias", [s.bias.x, s.bias.y, s.bias.z])?;
+            d.set_item("G", rows3(&s.g_sensitivity))?;
+        } else {
+            d.set_item("K", matrix_to_array(py, &rows3(&s.k)))?;
+            d.set_item("bias", vector_to_array(py, s.bias.as_slice()))?;
+            d.set_item("G", matrix_to_array(py, &rows3(&s.g_sensitivity)))?;
+        }
+        d.set_item("time_offset", s.time_offset_s)?;
+        Ok(d)
+    }
+}
+
+#[pymethods]
+impl PyGyroCalibration {
+    /// Scale factors and misalignment K, a new (3, 3) float64 array (raw units per rad/s):
+    /// row i is gyro axis i's response to the body rate's x, y, z components.
+    #[getter(K)]
+    fn k<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        matrix_to_array(py, &rows3(&self.fit.model.k))
+    }
+
+    /// Bias, a new (3,) float64 array (raw units).
+    #[getter]
+    fn bias<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_to_array(py, self.fit.model.bias.as_slice())
+    }
+
+    /// g-sensitivity G, a new (3, 3) float64 array (raw units per m/s^2 of the specific force
+    /// in body axes).
+    #[getter(G)]
+    fn g<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        matrix_to_array(py, &rows3(&self.fit.model.g_sensitivity))
+    }
+
+    /// Offset added to the gyro's timestamps to put them on the camera clock (s).
+    #[getter]
+    fn time_offset(&self) -> f64 {
+        self.fit.model.time_offset_s
+    }
+
+    /// Standard deviations, a dict with the keys and shapes of the estimate: K (3, 3), bias
+    /// (3,), G (3, 3) as new float64 arrays and time_offset (float); 0 for the terms not
+    /// estimated.
+    #[getter]
+    fn std<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        self.std_dict(py, false)
+    }
+
+    /// Covariance of the 22 parameters, a new (22, 22) float64 array in the order of
+    /// parameter_names: K row-major (K11, K12, ..., K33), bias (b1, b2, b3), G row-major
+    /// (G11, ..., G33), time_offset (dt). Rows and columns of the terms not estimated are zero.
+    #[getter]
+    fn covariance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let flat: Vec<f64> = covariance_rows(&self.fit.covariance).concat();
+        crate::convert::nd_array(py, &[N_PARAMS, N_PARAMS], flat)
+    }
+
+    /// Names of the rows and columns of covariance (tuple of 22 str): "K11" ... "K33", "b1",
+    /// "b2", "b3", "G11" ... "G33", "dt".
+    #[getter]
+    fn parameter_names<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        PyTuple::new(py, PARAMETER_NAMES)
+    }
+
+    /// Names of the terms that were estimated (tuple of str, among "K", "bias", "G",
+    /// "time_offset").
+    #[getter]
+    fn terms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        PyTuple::new(py, term_names(&self.fit.terms))
+    }
+
+    /// RMS of the residual rotation per axis over the intervals used (rad): the measured
+    /// relative rotation between consecutive attitudes against the corrected gyro's.
+    #[getter]
+    fn residual_rms(&self) -> f64 {
+        self.fit.residual_rms_rad
+    }
+
+    /// The overlapping Allan deviation of the corrected gyro's error, (taus, adev): taus a new
+    /// (n,) float64 array of averaging times (s, octaves of the attitude interval), adev a new
+    /// (n, 3) float64 array, one column per body axis (rad/s). From the residual rotations of
+    /// consecutive attitude intervals (the longest run without a gap) summed into an angle per
+    /// axis; it holds the attitude's white noise (slope -1) as well as the gyro's noise (angle
+    /// random walk: slope -1/2).
+    #[getter]
+    fn allan<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let n = self.allan_taus.len();
+        let flat: Vec<f64> = self.allan_adev.iter().flatten().copied().collect();
+        Ok((
+            vector_to_array(py, &self.allan_taus),
+            crate::convert::nd_array(py, &[n, 3], flat)?,
+        ))
+    }
+
+    /// Power spectral density of the gyro's rate noise used in the fit (rad^2/s, the angle
+    /// random walk squared), estimated from the residuals (the whitened chi-square equals its
+    /// degrees of freedom). It is only loosely determined, to a factor of about 2, when the
+    /// attitude's noise dominates each interval; the standard deviations scale with its square
+    /// root.
+    #[getter]
+    fn rate_noise_psd(&self) -> f64 {
+        self.fit.rate_noise_psd
+    }
+
+    /// Whitened chi-square of the residuals at the solution.
+    #[getter]
+    fn chi2(&self) -> f64 {
+        self.fit.chi2
+    }
+
+    /// Degrees of freedom: 3 per interval less the estimated parameters.
+    #[getter]
+    fn dof(&self) -> usize {
+        self.fit.dof
+    }
+
+    /// Number of attitude intervals used.
+    #[getter]
+    fn intervals(&self) -> usize {
+        self.fit.intervals
+    }
+
+    /// Number of attitude intervals left out: gaps in the attitude (over 0.1 s) or in the gyro
+    /// (over 0.05 s), or not covered by gyro samples.
+    #[getter]
+    fn intervals_skipped(&self) -> usize {
+        self.fit.intervals_skipped
+    }
+
+    /// The isotropic attitude error variance per axis (rad^2) estimated from the residuals when
+    /// euler_cov was None; None when euler_cov was given, or when it could not be estimated
+    /// (then the nominal (1e-5 rad)^2 was used).
+    #[getter]
+    fn attitude_variance(&self) -> Option<f64> {
+        self.attitude_variance
+    }
+
+    /// The result as a dict of built-ins (lists, floats, ints, str, None; json.dumps works on
+    /// it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (22
+    /// rows), parameter_names, terms, residual_rms, rate_noise_psd, chi2, dof, intervals,
+    /// intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3).
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let f = &self.fit;
+        let m = &f.model;
+        let d = PyDict::new(py);
+        d.set_item("K", rows3(&m.k))?;
+        d.set_item("bias", [m.bias.x, m.bias.y, m.bias.z])?;
+        d.set_item("G", rows3(&m.g_sensitivity))?;
+        d.set_item("time_offset", m.time_offset_s)?;
+        d.set_item("std", self.std_dict(py, true)?)?;
+        d.set_item("covariance", covariance_rows(&f.covariance))?;
+        d.set_item("parameter_names", PyList::new(py, PARAMETER_NAMES)?)?;
+        d.set_item("terms", PyList::new(py, term_names(&f.terms))?)?;
+        d.set_item("residual_rms", f.residual_rms_rad)?;
+        d.set_item("rate_noise_psd", f.rate_noise_psd)?;
+        d.set_item("chi2", f.chi2)?;
+        d.set_item("dof", f.dof)?;
+        d.set_item("intervals", f.intervals)?;
+        d.set_item("intervals_skipped", f.intervals_skipped)?;
+        d.set_item("attitude_variance", self.attitude_variance)?;
+        let allan = PyDict::new(py);
+        allan.set_item("taus", self.allan_taus.clone())?;
+        allan.set_item("adev", self.allan_adev.clone())?;
+        d.set_item("allan", allan)?;
+        Ok(d)
+    }
+
+    fn __repr__(&self) -> String {
+        let f = &self.fit;
+        format!(
+            "GyroCalibration(terms={:?}, time_offset={:?}, residual_rms={:.3e}, intervals={}, \
+             chi2/dof={:.3})",
+            term_names(&f.terms),
+            f.model.time_offset_s,
+            f.residual_rms_rad,
+            f.intervals,
+            f.chi2 / f.dof.max(1) as f64
+        )
+    }
+}
+
+/// Calibrates a gyro against the optical attitude: estimates K, bias, G and time_offset of
+/// gyro(t) = K w(t + time_offset) + bias + G f(t + time_offset) + noise (see GyroCalibration).
+///
+/// t_att: (M,) attitude times (s, camera clock), strictly increasing.
+/// euler: (M, 3) attitudes [yaw, pitch, roll] (radians, eq. 2; see euler_to_matrix).
+/// t_gyro: (N,) gyro times (s, gyro clock), strictly increasing.
+/// gyro: (N, 3) raw gyro output, any unit (K converts rad/s to it: with rad/s, K is near the
+/// identity).
+///
+/// Keyword-only:
+/// - euler_cov: (M, 3, 3) covariance of each row of euler (rad^2; as returned by attitude),
+///   or None: the attitude's noise is then unknown, and is taken as isotropic and the same
+///   for every sample: a first fit with a nominal (1e-5 rad)^2 per axis, the variance
+///   estimated from the correlation of consecutive residuals (see attitude_variance), and the
+///   final fit with it.
+/// - gravity: magnitude of gravity (m/s^2, default 9.80665); f = B [0, 0, gravity].
+/// - terms: None (all four) or a list of the terms to estimate among "K", "bias", "G",
+///   "time_offset"; the others hold K = identity, bias = 0, G = 0, time_offset = 0.
+///
+/// The clock offset is searched within +-0.5 s first. Attitude intervals longer than 0.1 s and
+/// gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for
+/// invalid input (naming the argument: wrong shapes, NaN, times that do not increase, unknown
+/// term names) and for a failed calibration (with the core's explanation: the streams do not
+/// overlap, a term is not excited by the motion, ...). Releases the GIL.
+#[pyfunction]
+#[pyo3(signature = (
+    t_att,
+    euler,
+    t_gyro,
+    gyro,
+    *,
+    euler_cov = None,
+    gravity = 9.80665,
+    terms = None
+))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn calibrate_gyro(
+    py: Python<'_>,
+    t_att: &Bound<'_, PyAny>,
+    euler: &Bound<'_, PyAny>,
+    t_gyro: &Bound<'_, PyAny>,
+    gyro: &Bound<'_, PyAny>,
+    euler_cov: Option<&Bound<'_, PyAny>>,
+    gravity: f64,
+    terms: Option<&Bound<'_, PyAny>>,
+) -> PyResult<PyGyroCalibration> {
+    let t_att = times(t_att, "t_att")?;
+    let angles = rows(euler, "euler", t_att.len(), "t_att")?;
+    let t_gyro = times(t_gyro, "t_gyro")?;
+    let raw = rows(gyro, "gyro", t_gyro.len(), "t_gyro")?;
+    let covs = euler_cov
+        .filter(|c| !c.is_none())
+        .map(|c| euler_covariances(c, t_att.len()))
+        .transpose()?;
+    if !(gravity.is_finite() && gravity >= 0.0) {
+        return Err(value_error(format!(
+            "gravity is {gravity}; it must be finite and >= 0 (m/s^2)"
+        )));
+    }
+    let terms = parse_terms(terms)?;
+    let nominal = Matrix3::identity() * (NOMINAL_ATTITUDE_STD * NOMINAL_ATTITUDE_STD);
+    let mut att: Vec<AttitudeSample> = t_att
+        .iter()
+        .zip(&angles)
+        .enumerate()
+        .map(|(i, (&t_s, &[yaw, pitch, roll]))| {
+            let covariance = match &covs {
+                Some(c) => {
+                    let j = body_error_jacobian(yaw, pitch, roll);
+                    let body = j * c[i] * j.transpose();
+                    (body + body.transpose()) * 0.5
+                }
+                None => nominal,
+            };
+            AttitudeSample {
+                t_s,
+                matrix: euler_to_matrix(yaw, pitch, roll),
+                covariance,
+            }
+        })
+        .collect();
+    let samples: Vec<GyroSample> = t_gyro
+        .iter()
+        .zip(&raw)
+        .map(|(&t_s, r)| GyroSample {
+            t_s,
+            raw: Vector3::from(*r),
+            invalid: false,
+        })
+        .collect();
+    let given = covs.is_some();
+    let outcome = py.detach(move || -> Result<Outcome, String> {
+        let err = |e: GyroError| gyro_error_message(&e);
+        let mut options = GyroFitOptions {
+            terms,
+            gravity,
+            ..GyroFitOptions::default()
+        };
+        let mut fit = core_gyro::calibrate_gyro(&att, &samples, &options).map_err(err)?;
+        let mut attitude_variance = None;
+        if !given {
+            attitude_variance =
+                core_gyro::estimate_attitude_noise(&att, &samples, &fit.model, &options)
+                    .map_err(err)?;
+            if let Some(v) = attitude_variance {
+                for a in &mut att {
+                    a.covariance = Matrix3::identity() * v;
+                }
+                // Start from the first fit: no second search of the clock offset.
+                options.initial = fit.model;
+                options.max_time_offset_s = 0.0;
+                fit = core_gyro::calibrate_gyro(&att, &samples, &options).map_err(err)?;
+            }
+        }
+        let (allan_taus, allan_adev) = residual_allan(&att, &samples, &fit.model, &options)?;
+        Ok(Outcome {
+            fit,
+            attitude_variance,
+            allan_taus,
+            allan_adev,
+        })
+    });
+    let o = outcome.map_err(value_error)?;
+    Ok(PyGyroCalibration {
+        fit: o.fit,
+        attitude_variance: o.attitude_variance,
+        allan_taus: o.allan_taus,
+        allan_adev: o.allan_adev,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gyrocal_core::rotation::{exp_so3, log_so3};
+
+    /// The body-frame error of a small change of the Euler angles is `eps = B J d`, with
+    /// `B_new = exp(-[eps x]) B` (the sense of `AttitudeSample::covariance`).
+    #[test]
+    fn body_error_jacobian_matches_finite_differences() {
+        let h = 1e-6;
+        for &(yaw, pitch, roll) in &[
+            (0.3, -0.2, 0.4),
+            (-2.5, 1.1, -0.7),
+            (1.9, -1.3, 2.8),
+            (0.0, 0.0, 0.0),
+        ] {
+            let b = euler_to_matrix(yaw, pitch, roll);
+            let j = body_error_jacobian(yaw, pitch, roll);
+            for k in 0..3 {
+                let mut d = [0.0; 3];
+                d[k] = h;
+                let plus = euler_to_matrix(yaw + d[0], pitch + d[1], roll + d[2]);
+                let minus = euler_to_matrix(yaw - d[0], pitch - d[1], roll - d[2]);
+                // exp(-[eps x]) = B_new B^T.
+                let e_plus = -log_so3(&(plus * b.transpose()));
+                let e_minus = -log_so3(&(minus * b.transpose()));
+                let fd = (e_plus - e_minus) / (2.0 * h);
+                let col: Vector3<f64> = j.column(k).into();
+                assert!((fd - col).norm() < 1e-8, "{fd} vs {col}");
+                // And the sense: the perturbed matrix is exp(-[eps x]) B.
+                let eps = col * h;
+                assert!((exp_so3(&-eps) * b - plus).amax() < 1e-11);
+            }
+        }
+    }
+}
