@@ -159,6 +159,21 @@ fn recovers_a_tactical_gyro_within_its_uncertainty() {
 }
 
 #[test]
+fn noise_free_data_give_the_model_exactly() {
+    // Tiny noise (the covariances must stay positive definite): what is left is the
+    // integration's own error, which must be far below the tactical gyro's uncertainties.
+    let truth = tactical();
+    let s = scenario(&truth, 30.0, 1e-9, 1e-10, 5, 100.0, 400.0);
+    let fit = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
+    let e = fit.model.to_vector() - truth.to_vector();
+    for i in 0..3 {
+        assert!(e[4 * i].abs() < 2e-8, "scale factor {i}: {:e}", e[4 * i]);
+    }
+    assert!(e.fixed_rows::<9>(0).amax() < 5e-8, "K: {e}");
+    assert!(e[N_PARAMS - 1].abs() < 1e-8, "dt {:e}", e[N_PARAMS - 1]);
+}
+
+#[test]
 fn fixed_terms_keep_their_values_and_have_no_uncertainty() {
     let truth = tactical();
     let s = scenario(

@@ -20,8 +20,9 @@
 //! regressor and the attitude the measurement: for each pair of consecutive attitude samples
 //! `B_a` (time `t_a`) and `B_b` the corrected gyro rate `w = K^-1 (gyro - b - G f)`, placed on
 //! the camera clock by `dt` and interpolated linearly between samples, is integrated from `t_a`
-//! to `t_b` into the predicted relative rotation `P = prod exp(-[w_s h_s x])` (midpoint rate on
-//! each segment between gyro samples), and the residual is
+//! to `t_b` into the predicted relative rotation `P = prod exp(-[phi_s x])` over the segments
+//! between gyro samples (`phi_s = h w_mid + h^2/12 w_0 x w_1`, the midpoint rate with the
+//! two-sample coning correction), and the residual is
 //!
 //! ```text
 //! r = log(B_b B_a^T P^T)     (body axes at t_b)
@@ -542,7 +543,36 @@ fn interval(e: &Eval<'_>, a: usize, cursor: &mut usize) -> Option<Interval> {
         if h > 0.0 {
             let (t0k, t1k) = (g[k].t_s + dt, g[k + 1].t_s + dt);
             let mid = interp(&rates[0], &rates[1], t0k, t1k, 0.5 * (t + t1));
-            let ek = exp_so3(&(-mid.w * h));
+            let w0 = interp(&rates[0], &rates[1], t0k, t1k, t).w;
+            let w1 = interp(&rates[0], &rates[1], t0k, t1k, t1).w;
+            // The samples are of the rate at instants: the straight line between two of them
+            // misses the rate's curvature, `w = line + w'' (u (u - H)) / 2` (`u` from the
+            // first sample, `H` apart), whose mean over a sinusoid's period scales the rate by
+            // `1 - (omega H)^2 / 12`: a scale-factor error of ppm. `w''` from the second
+            // differences of the neighbouring samples corrects it (its derivative with
+            // respect to the parameters is of that relative size and left out).
+            let curvature = if k >= 1 && k + 2 < g.len() {
+                let wm = e.rate(k - 1, a).w;
+                let wp = e.rate(k + 2, a).w;
+                let hh = t1k - t0k;
+                (wp - rates[1].w - rates[0].w + wm) / (2.0 * hh * hh)
+            } else {
+                Vector3::zeros()
+            };
+            let (ua, ub) = (t - t0k, t1 - t0k);
+            let hh = t1k - t0k;
+            let mean_q =
+                ((ub * ub * ub - ua * ua * ua) / 3.0 - hh * (ub * ub - ua * ua) / 2.0) / (ub - ua);
+            let mid = Rate {
+                w: mid.w + curvature * (0.5 * mean_q),
+                d: mid.d,
+            };
+            // The segment's rotation vector with the two-sample coning correction (Bortz):
+            // for a rate linear over the segment it is h w_mid + h^2 / 12 w0 x w1; without it
+            // the midpoint rule's error, systematic along w x dw/dt, biases the scale factors
+            // by ppm. Its derivative is of second order and left out of the Jacobian.
+            let phi = mid.w * h + w0.cross(&w1) * (h * h / 12.0);
+            let ek = exp_so3(&(-phi));
             p = ek * p;
             seg_e[n] = ek;
             seg_d[n] = mid.d * h;
