@@ -2,12 +2,8 @@
 //! computed from its images (or read from an attitude result).
 
 use anyhow::{Context, Result, bail};
-use gyrocal_core::gyro::{
-    AttitudeSample, GyroFit, GyroFitOptions, GyroSample, Terms, calibrate_gyro, residuals,
-};
-use gyrocal_io::gyro::{
-    AllanReport, GyroReadStats, GyroReport, allan_report, attitude_sample, read_attitude, read_gyro,
-};
+use gyrocal_core::gyro::{AttitudeSample, GyroFitOptions, Terms};
+use gyrocal_io::gyro::{GyroResult, attitude_sample, fit_gyro, read_attitude, read_gyro};
 use gyrocal_io::pipeline::{PipelineOptions, process_recording};
 use gyrocal_io::rig::Rig;
 use gyrocal_io::write_atomic;
@@ -112,71 +108,6 @@ pub fn attitude_from_recording(
     Ok((samples, t0))
 }
 
-/// The fit, the report and a hold-out check: the model fitted on the first 70 % of the
-/// attitude predicts the rest (its residual RMS there against the fit's own).
-pub struct GyroResult {
-    /// The fit on all samples.
-    pub fit: GyroFit,
-    /// The report.
-    pub report: GyroReport,
-    /// Gyro reading statistics.
-    pub stats: GyroReadStats,
-    /// Residual RMS (arcsec) of the 70 % fit over its own intervals and over the held-out 30 %.
-    pub holdout_arcsec: Option<(f64, f64)>,
-    /// The Allan deviation of the residuals and the noise read from it.
-    pub allan: Option<AllanReport>,
-}
-
-/// Calibrates the gyro from attitude and gyro samples.
-pub fn fit_gyro(
-    att: &[AttitudeSample],
-    gyro: &[GyroSample],
-    stats: GyroReadStats,
-    options: &GyroFitOptions,
-) -> Result<GyroResult> {
-    let fit = calibrate_gyro(att, gyro, options).context("calibrating the gyro")?;
-    let report = GyroReport::new(&fit);
-    let cut = att.len() * 7 / 10;
-    let arcsec = std::f64::consts::PI / 180.0 / 3600.0;
-    let rms = |part: &[AttitudeSample], model: &gyrocal_core::gyro::GyroModel| {
-        let (mut s, mut n) = (0.0, 0usize);
-        residuals(part, gyro, model, options, &mut |_, r, _| {
-            s += r.norm_squared();
-            n += 1;
-        })
-        .ok()
-        .filter(|_| n > 0)
-        .map(|_| (s / (3 * n) as f64).sqrt() / arcsec)
-    };
-    let holdout = calibrate_gyro(&att[..cut], gyro, options)
-        .ok()
-        .and_then(|f| Some((rms(&att[..cut], &f.model)?, rms(&att[cut..], &f.model)?)));
-    let allan = allan_report(att, gyro, &fit.model, options);
-    Ok(GyroResult {
-        fit,
-        report,
-        stats,
-        holdout_arcsec: holdout,
-        allan,
-    })
-}
-
-/// The result as JSON.
-pub fn result_json(r: &GyroResult) -> serde_json::Value {
-    serde_json::json!({
-        "report": r.report,
-        "gyro": r.stats,
-        "rate_noise_psd_rad2_s": r.fit.rate_noise_psd,
-        "coarse_time_offset_s": r.fit.coarse_time_offset_s,
-        "allan": r.allan,
-        "holdout": r.holdout_arcsec.map(|(a, b)| serde_json::json!({
-            "fit_fraction": 0.7,
-            "residual_rms_fit_arcsec": a,
-            "residual_rms_holdout_arcsec": b,
-        })),
-    })
-}
-
 /// Prints the result as text.
 pub fn print_result(r: &GyroResult) {
     print!("{}", r.report.text());
@@ -244,8 +175,8 @@ pub fn run(args: &Args) -> Result<()> {
         max_time_offset_s: args.max_time_offset_s,
         ..GyroFitOptions::default()
     };
-    let result = fit_gyro(&att, &gyro, stats, &options)?;
-    let json = result_json(&result);
+    let result = fit_gyro(&att, &gyro, stats, &options).context("calibrating the gyro")?;
+    let json = result.to_json();
     if let Some(o) = &args.output {
         write_atomic(
             o,

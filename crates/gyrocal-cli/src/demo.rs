@@ -218,7 +218,7 @@ pub fn run(args: &Args) -> Result<()> {
     };
     let t0 = t0.context("no frame gave a pose")?;
     let (gyro_samples, gyro_stats) = read_gyro(&recording, &rig.topics.gyro, t0, Some(g.range))?;
-    let gyro = crate::calibrate_gyro::fit_gyro(
+    let gyro = gyrocal_io::gyro::fit_gyro(
         &att_samples,
         &gyro_samples,
         gyro_stats,
@@ -262,7 +262,7 @@ pub fn run(args: &Args) -> Result<()> {
                 "parameters": gyro_params,
                 "max_normalised_error": worst_gyro,
                 "time_offset_error_us": e[21] * 1e6,
-                "report": crate::calibrate_gyro::result_json(&gyro),
+                "report": gyro.to_json(),
             },
             "seconds": {
                 "simulate": sim_seconds,

@@ -102,7 +102,7 @@ pub fn run(args: &Args) -> Result<()> {
     let (att, t0) = read_attitude(&att_mcap)?;
     let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.gyro_range)
         .with_context(|| format!("reading the gyro of {}", args.recording.display()))?;
-    let result = crate::calibrate_gyro::fit_gyro(
+    let result = gyrocal_io::gyro::fit_gyro(
         &att,
         &gyro,
         stats,
@@ -111,7 +111,7 @@ pub fn run(args: &Args) -> Result<()> {
             ..GyroFitOptions::default()
         },
     )?;
-    let json = crate::calibrate_gyro::result_json(&result);
+    let json = result.to_json();
     write_atomic(
         &gyro_json,
         serde_json::to_string_pretty(&json)?.as_bytes(),

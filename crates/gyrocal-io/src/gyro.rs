@@ -14,7 +14,8 @@ use crate::recording::{
 };
 use gyrocal_core::attitude::quaternion_to_matrix;
 use gyrocal_core::gyro::{
-    AttitudeSample, GyroFit, GyroModel, GyroSample, N_PARAMS, PARAMETER_NAMES, STANDARD_GRAVITY,
+    AttitudeSample, GyroFit, GyroFitOptions, GyroModel, GyroSample, N_PARAMS, PARAMETER_NAMES,
+    STANDARD_GRAVITY, calibrate_gyro, residuals,
 };
 use nalgebra::{Matrix3, Vector3};
 use std::path::Path;
@@ -420,12 +421,12 @@ pub fn allan_report(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     model: &GyroModel,
-    options: &gyrocal_core::gyro::GyroFitOptions,
+    options: &GyroFitOptions,
 ) -> Option<AllanReport> {
     use gyrocal_core::gyro::allan::{fit_noise, octave_factors, overlapping_adev_from_angle};
     let mut angle = vec![[0.0f64; 3]];
     let mut spans = Vec::new();
-    gyrocal_core::gyro::residuals(att, gyro, model, options, &mut |_, r, h| {
+    residuals(att, gyro, model, options, &mut |_, r, h| {
         let last = *angle.last().expect("starts with zero");
         angle.push([last[0] + r.x, last[1] + r.y, last[2] + r.z]);
         spans.push(h);
@@ -501,4 +502,74 @@ pub fn allan_report(
             get(a).and_then(|f| scaled(f.white_angle, deg * 3600.0))
         }),
     })
+}
+
+/// The fit, the report and a hold-out check: the model fitted on the first 70 % of the
+/// attitude predicts the rest (its residual RMS there against the fit's own).
+#[derive(Debug, Clone)]
+pub struct GyroResult {
+    /// The fit on all samples.
+    pub fit: GyroFit,
+    /// The report.
+    pub report: GyroReport,
+    /// Gyro reading statistics.
+    pub stats: GyroReadStats,
+    /// Residual RMS (arcsec) of the 70 % fit over its own intervals and over the held-out 30 %.
+    pub holdout_arcsec: Option<(f64, f64)>,
+    /// The Allan deviation of the residuals and the noise read from it.
+    pub allan: Option<AllanReport>,
+}
+
+/// Calibrates the gyro from attitude and gyro samples, with the report, the hold-out check and
+/// the Allan deviation of the residuals.
+pub fn fit_gyro(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    stats: GyroReadStats,
+    options: &GyroFitOptions,
+) -> Result<GyroResult, gyrocal_core::gyro::GyroError> {
+    let fit = calibrate_gyro(att, gyro, options)?;
+    let report = GyroReport::new(&fit);
+    let cut = att.len() * 7 / 10;
+    let arcsec = std::f64::consts::PI / 180.0 / 3600.0;
+    let rms = |part: &[AttitudeSample], model: &GyroModel| {
+        let (mut s, mut n) = (0.0, 0usize);
+        residuals(part, gyro, model, options, &mut |_, r, _| {
+            s += r.norm_squared();
+            n += 1;
+        })
+        .ok()
+        .filter(|_| n > 0)
+        .map(|_| (s / (3 * n) as f64).sqrt() / arcsec)
+    };
+    let holdout = calibrate_gyro(&att[..cut], gyro, options)
+        .ok()
+        .and_then(|f| Some((rms(&att[..cut], &f.model)?, rms(&att[cut..], &f.model)?)));
+    let allan = allan_report(att, gyro, &fit.model, options);
+    Ok(GyroResult {
+        fit,
+        report,
+        stats,
+        holdout_arcsec: holdout,
+        allan,
+    })
+}
+
+impl GyroResult {
+    /// The result as JSON.
+    pub fn to_json(&self) -> serde_json::Value {
+        let r = self;
+        serde_json::json!({
+            "report": r.report,
+            "gyro": r.stats,
+            "rate_noise_psd_rad2_s": r.fit.rate_noise_psd,
+            "coarse_time_offset_s": r.fit.coarse_time_offset_s,
+            "allan": r.allan,
+            "holdout": r.holdout_arcsec.map(|(a, b)| serde_json::json!({
+                "fit_fraction": 0.7,
+                "residual_rms_fit_arcsec": a,
+                "residual_rms_holdout_arcsec": b,
+            })),
+        })
+    }
 }

@@ -42,8 +42,8 @@
 //! - `dr/d dt = -Jr^-1(r) (w(t_b) - P w(t_a))` (shifting the gyro by `dt` moves the integration
 //!   window; the interior cancels because `[w x] w = 0`).
 //!
-//! `q` is estimated from the residuals (their excess variance over the attitude's, per second)
-//! unless given, and the fit repeated with it. The covariance of the estimate is the inverse of
+//! `q` is the value at which the whitened chi-square equals its degrees of freedom, unless
+//! given, and the fit is repeated with it. The covariance of the estimate is the inverse of
 //! the whitened normal matrix. Intervals longer than `max_interval_s` (gaps in the attitude) or
 //! not covered by gyro samples within `max_gyro_gap_s` (gaps in the gyro, or samples flagged
 //! saturated) are left out, and the chain of correlations restarts after them.
@@ -454,11 +454,16 @@ impl Eval<'_> {
         z / z.norm() * self.gravity
     }
 
-    fn rate(&self, k: usize, hint: usize) -> Rate {
+    /// The corrected rate at sample `k` and the specific force it used.
+    fn rate_and_force(&self, k: usize, hint: usize) -> (Vector3<f64>, Vector3<f64>) {
         let g = &self.gyro[k];
         let f = self.force(g.t_s + self.model.time_offset_s, hint);
         let u = g.raw - self.model.bias - self.model.g_sensitivity * f;
-        let w = self.kinv * u;
+        (self.kinv * u, f)
+    }
+
+    fn rate(&self, k: usize, hint: usize) -> Rate {
+        let (w, f) = self.rate_and_force(k, hint);
         let mut d = SMatrix::<f64, 3, N_PARAMS>::zeros();
         for m in 0..3 {
             let col: Vector3<f64> = self.kinv.column(m).into();
@@ -552,8 +557,8 @@ fn interval(e: &Eval<'_>, a: usize, cursor: &mut usize) -> Option<Interval> {
             // differences of the neighbouring samples corrects it (its derivative with
             // respect to the parameters is of that relative size and left out).
             let curvature = if k >= 1 && k + 2 < g.len() {
-                let wm = e.rate(k - 1, a).w;
-                let wp = e.rate(k + 2, a).w;
+                let wm = e.rate_and_force(k - 1, a).0;
+                let wp = e.rate_and_force(k + 2, a).0;
                 let hh = t1k - t0k;
                 (wp - rates[1].w - rates[0].w + wm) / (2.0 * hh * hh)
             } else {
@@ -617,9 +622,7 @@ struct Pass {
     chi2: f64,
     intervals: usize,
     skipped: usize,
-    /// Sums for the rate-noise estimate: `|r|^2 - tr(attitude part)` and `3 h`.
-    excess: f64,
-    time: f64,
+    /// Sum of the squared raw residuals (rad^2).
     sum_r2: f64,
 }
 
@@ -637,8 +640,6 @@ fn pass(
         chi2: 0.0,
         intervals: 0,
         skipped: 0,
-        excess: 0.0,
-        time: 0.0,
         sum_r2: 0.0,
     };
     let mut cursor = 0;
@@ -689,8 +690,6 @@ fn pass(
         out.g += zj.transpose() * z;
         out.chi2 += z.norm_squared();
         out.intervals += 1;
-        out.excess += iv.r.norm_squared() - att_part.trace();
-        out.time += 3.0 * iv.h;
         out.sum_r2 += iv.r.norm_squared();
         visit(0.5 * (e.att[a].t_s + e.att[a + 1].t_s), &iv.r, iv.h);
         prev = Some((l, z, zj));
@@ -781,22 +780,13 @@ fn solve(
             });
         }
         // Fixed parameters: identity rows, zero gradient.
-        let mut h = cur.h;
+        let h = mask_fixed(&cur.h, &o.terms);
         let mut g = cur.g;
-        for p in 0..N_PARAMS {
-            if !o.terms.free(p) {
-                for q in 0..N_PARAMS {
-                    h[(p, q)] = 0.0;
-                    h[(q, p)] = 0.0;
-                }
-                h[(p, p)] = 1.0;
-                g[p] = 0.0;
-            }
+        for p in (0..N_PARAMS).filter(|&p| !o.terms.free(p)) {
+            g[p] = 0.0;
         }
         check_observable(&h, &o.terms)?;
-        // Jacobi scaling, then damping.
-        let s = SVector::<f64, N_PARAMS>::from_fn(|i, _| 1.0 / sqrt(h[(i, i)]));
-        let hs = SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| h[(i, j)] * s[i] * s[j]);
+        let (s, hs) = jacobi_scaled(&h);
         let gs = SVector::<f64, N_PARAMS>::from_fn(|i, _| g[i] * s[i]);
         let mut accepted = false;
         for _ in 0..10 {
@@ -838,11 +828,37 @@ fn solve(
     })
 }
 
+/// The normal matrix with the fixed parameters' rows and columns replaced by the identity's, so
+/// that it can be factored and their steps are zero.
+fn mask_fixed(
+    h: &SMatrix<f64, N_PARAMS, N_PARAMS>,
+    terms: &Terms,
+) -> SMatrix<f64, N_PARAMS, N_PARAMS> {
+    let mut h = *h;
+    for p in (0..N_PARAMS).filter(|&p| !terms.free(p)) {
+        for q in 0..N_PARAMS {
+            h[(p, q)] = 0.0;
+            h[(q, p)] = 0.0;
+        }
+        h[(p, p)] = 1.0;
+    }
+    h
+}
+
+/// Jacobi scaling `s_i = 1 / sqrt(h_ii)` and the scaled matrix `S H S` (parameters of very
+/// different units: ppm, microseconds, deg/h).
+fn jacobi_scaled(
+    h: &SMatrix<f64, N_PARAMS, N_PARAMS>,
+) -> (SVector<f64, N_PARAMS>, SMatrix<f64, N_PARAMS, N_PARAMS>) {
+    let s = SVector::<f64, N_PARAMS>::from_fn(|i, _| 1.0 / sqrt(h[(i, i)].max(1e-300)));
+    let hs = SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| h[(i, j)] * s[i] * s[j]);
+    (s, hs)
+}
+
 /// Refuses a normal matrix in which a free parameter has (almost) no information beyond the
 /// others: the motion does not excite it.
 fn check_observable(h: &SMatrix<f64, N_PARAMS, N_PARAMS>, terms: &Terms) -> Result<(), GyroError> {
-    let s = SVector::<f64, N_PARAMS>::from_fn(|i, _| 1.0 / sqrt(h[(i, i)].max(1e-300)));
-    let hs = SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| h[(i, j)] * s[i] * s[j]);
+    let (_, hs) = jacobi_scaled(h);
     let Some(inv) = hs.cholesky().map(|c| c.inverse()) else {
         let p = (0..N_PARAMS)
             .filter(|&p| terms.free(p))
@@ -940,18 +956,8 @@ pub fn calibrate_gyro(
             iterations += it;
         }
     }
-    let mut h = last.h;
-    for p in 0..N_PARAMS {
-        if !options.terms.free(p) {
-            for k in 0..N_PARAMS {
-                h[(p, k)] = 0.0;
-                h[(k, p)] = 0.0;
-            }
-            h[(p, p)] = 1.0;
-        }
-    }
-    let s = SVector::<f64, N_PARAMS>::from_fn(|i, _| 1.0 / sqrt(h[(i, i)]));
-    let hs = SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| h[(i, j)] * s[i] * s[j]);
+    let h = mask_fixed(&last.h, &options.terms);
+    let (s, hs) = jacobi_scaled(&h);
     let inv = hs
         .cholesky()
         .map(|c| c.inverse())
