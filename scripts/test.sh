@@ -19,8 +19,10 @@ cargo build -p gyrocal-core --no-default-features --features alloc --locked
 step "Python wheel in a fresh virtual environment"
 venv=target/venv-test
 python3 -m venv "$venv"
-"$venv/bin/python" -m pip install --quiet --upgrade pip
-"$venv/bin/python" -m pip install --quiet -r tests/python/requirements.txt
+# The venv's bundled pip is enough for these packages; not upgrading it keeps one download (and
+# one way for a mirror to fail) out of the run. A failed install is retried once, afresh.
+pip_install() { "$venv/bin/python" -m pip install --quiet --disable-pip-version-check "$@"; }
+pip_install -r tests/python/requirements.txt || pip_install --no-cache-dir -r tests/python/requirements.txt
 rm -rf target/wheels
 "$venv/bin/maturin" build --release --locked -m crates/gyrocal-py/Cargo.toml -o target/wheels
 "$venv/bin/python" -m pip install --quiet --force-reinstall --no-deps target/wheels/gyrocal-*.whl
