@@ -1,31 +1,68 @@
 #!/usr/bin/env bash
-# Monte Carlo of the gyro calibration (tactical grade, 5" attitude noise at 100 Hz, 400 Hz gyro):
-# RUNS runs of SECONDS each (defaults 100 and 600), optimised build; prints the statistics and
-# writes them into docs/gyro-monte-carlo.md.
+# Monte Carlo of the gyro calibration, optimised build; prints the statistics and writes them
+# into docs/gyro-monte-carlo.md. Two studies:
 #
-# Usage: scripts/gyro_monte_carlo.sh [RUNS] [SECONDS]
+# 1. the analytic scenario (crates/gyrocal-core/tests/gyro_calibration.rs): a fixed tactical
+#    gyro at 400 Hz, attitude at 100 Hz with 5" isotropic noise; RUNS runs of SECONDS;
+# 2. the image pipeline's noise (crates/gyrocal-io/tests/spot_level.rs): the paper rig's
+#    cameras, spots carrying the centroid noise the pipeline achieves, the pipeline's own
+#    association and attitude with its covariances, and the simulator's gyro of each grade
+#    (errors drawn per run, with bias instability, rate random walk, quantisation);
+#    PIPELINE_RUNS runs of SECONDS per grade in GRADES.
+#
+# Usage: scripts/gyro_monte_carlo.sh [RUNS] [SECONDS] [PIPELINE_RUNS] [GRADES]
+# Defaults: 100 600 10 "tactical navigation consumer" (about 40 minutes on two cores: a
+# ten-minute run at the spot level takes about 90 s of one core, most of it the centroid bounds).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 runs=${1:-100}
 seconds=${2:-600}
-# The test asserts what the runs must show; its statistics are kept whether it passes or not.
+pipeline_runs=${3:-10}
+grades=${4:-tactical navigation consumer}
+
+# Each test asserts what its runs must show; the statistics are kept whether it passes or not.
 status=0
-log=$(GYROCAL_MC_RUNS=$runs GYROCAL_MC_SECONDS=$seconds \
-    cargo test --release --locked -p gyrocal-core --test gyro_calibration \
-    monte_carlo_of_the_tactical_scenario -- --nocapture 2>&1) || status=$?
-out=$(printf '%s\n' "$log" | sed -n '/^runs /,/^typical/p')
-verdict=$(printf '%s\n' "$log" | grep -E "panicked|test result" | head -3)
-echo "$out"
-echo "$verdict"
+section() { # title, log
+    local out verdict
+    out=$(printf '%s\n' "$2" | sed -n '/^\(runs\|grade\) /,/^typical/p')
+    verdict=$(printf '%s\n' "$2" | grep -E "panicked|^test result" | head -3)
+    printf '%s\n%s\n' "$out" "$verdict" >&2
+    {
+        echo "## $1"
+        echo
+        echo '```text'
+        echo "$out"
+        echo "$verdict"
+        echo '```'
+        echo
+    } >>"$doc.tmp"
+}
+
+doc=docs/gyro-monte-carlo.md
 {
     echo "# Gyro calibration: Monte Carlo"
     echo
-    echo "Written by \`scripts/gyro_monte_carlo.sh $runs $seconds\` on $(date -u +%Y-%m-%d)"
-    echo "(the scenario: \`crates/gyrocal-core/tests/gyro_calibration.rs\`, \`monte_carlo_of_the_tactical_scenario\`)."
+    echo "Written by \`scripts/gyro_monte_carlo.sh $runs $seconds $pipeline_runs \"$grades\"\` on $(date -u +%Y-%m-%d)."
+    echo "Each estimate's error is compared with its reported standard deviation; the NSE is"
+    echo "the normalised squared error of the estimated parameters (22 expected)."
     echo
-    echo '```text'
-    echo "$out"
-    echo "$verdict"
-    echo '```'
-} > docs/gyro-monte-carlo.md
+} >"$doc.tmp"
+
+log=$(GYROCAL_MC_RUNS=$runs GYROCAL_MC_SECONDS=$seconds \
+    cargo test --release --locked -p gyrocal-core --test gyro_calibration \
+    monte_carlo_of_the_tactical_scenario -- --nocapture 2>&1) || status=$?
+section "Analytic scenario: tactical gyro, 5\" attitude noise (\`gyrocal-core\` test \`monte_carlo_of_the_tactical_scenario\`)" "$log"
+
+for grade in $grades; do
+    # A navigation gyro's rate noise is below what 10" of attitude noise resolves: the
+    # calibration is given its datasheet value (the simulated one), as a user would.
+    rate_noise=estimated
+    [ "$grade" = navigation ] && rate_noise=known
+    log=$(GYROCAL_MC_RUNS=$pipeline_runs GYROCAL_MC_SECONDS=$seconds GYROCAL_MC_GRADE=$grade \
+        GYROCAL_MC_RATE_NOISE=$rate_noise \
+        cargo test --release --locked -p gyrocal-io --test spot_level \
+        monte_carlo_with_the_pipelines_noise -- --nocapture 2>&1) || status=$?
+    section "The image pipeline's noise: $grade grade (\`gyrocal-io\` test \`monte_carlo_with_the_pipelines_noise\`)" "$log"
+done
+mv "$doc.tmp" "$doc"
 exit "$status"

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Runs every test: the Rust workspace (core, io, CLI, viewer's headless UI tests, bindings),
-# the core's no_std builds, then the Python package built as a wheel into a local venv and
-# tested with pytest, along with the CLI's outputs (debug build, passed as GYROCAL_BIN). Needs
-# cargo and python3 (3.9 or later) with venv; fetches crates and Python packages from their
-# registries.
+# the core's no_std builds, a headless screenshot of the viewer under Xvfb (installing xvfb and
+# Mesa's software Vulkan driver with apt-get when missing and run as root), then the Python
+# package built as a wheel into a local venv and tested with pytest, along with the CLI's
+# outputs (debug build, passed as GYROCAL_BIN), and the wheel alone in a fresh venv running the
+# docs/python.md walk-through. Needs cargo and python3 (3.9 or later) with venv; fetches crates
+# and Python packages from their registries.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,6 +17,54 @@ cargo test --workspace --locked
 step "gyrocal-core without std (no allocator, then alloc only)"
 cargo build -p gyrocal-core --no-default-features --locked
 cargo build -p gyrocal-core --no-default-features --features alloc --locked
+
+step "Viewer: a headless --screenshot of a generated run under Xvfb"
+# The window renders through wgpu; without a GPU, Mesa's software Vulkan driver does it inside a
+# virtual X server. Installed here when missing (CI runs this as root on Debian).
+viewer_pkgs=()
+command -v xvfb-run >/dev/null || viewer_pkgs+=(xvfb)
+[ -e /usr/share/vulkan/icd.d/lvp_icd.x86_64.json ] || [ -e /usr/share/vulkan/icd.d/lvp_icd.json ] \
+    || viewer_pkgs+=(mesa-vulkan-drivers)
+ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1' || viewer_pkgs+=(libvulkan1)
+if [ "${#viewer_pkgs[@]}" -gt 0 ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get install -y --no-install-recommends "${viewer_pkgs[@]}" >/dev/null \
+            || { apt-get update >/dev/null && apt-get install -y --no-install-recommends "${viewer_pkgs[@]}" >/dev/null; }
+    else
+        echo "the viewer's screenshot test needs ${viewer_pkgs[*]}: install them (apt-get install ${viewer_pkgs[*]})" >&2
+        exit 1
+    fi
+fi
+cargo build --locked -p gyrocal-viewer --bin gyrocal-viewer --example long_run
+viewer_bin="${CARGO_TARGET_DIR:-target}/debug"
+viewer_dir="$(mktemp -d)"
+"$viewer_bin/examples/long_run" "$viewer_dir" --duration-s 20 --rate-hz 100 --gyro-hz 400
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer_bin/gyrocal-viewer" \
+    --screenshot "$viewer_dir/shot.png" --time 10 --tab gyro --size 1200x760 --timeout-s 300 \
+    "$viewer_dir/long.attitude.mcap"
+# Non-trivial: a PNG of the window's size whose pixels are not one flat colour.
+python3 - "$viewer_dir/shot.png" <<'PY'
+import struct, sys, zlib
+data = open(sys.argv[1], "rb").read()
+assert data[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
+pos, idat, size = 8, b"", None
+while pos < len(data):
+    n, kind = struct.unpack(">I4s", data[pos:pos + 8])
+    body = data[pos + 8:pos + 8 + n]
+    if kind == b"IHDR":
+        size = struct.unpack(">II", body[:8])
+    elif kind == b"IDAT":
+        idat += body
+    pos += 12 + n
+w, h = size
+assert w >= 1000 and h >= 600, f"screenshot is {w}x{h}"
+pixels = zlib.decompress(idat)
+colours = {pixels[i:i + 3] for i in range(1, min(len(pixels), 3 * w * h), 7)}
+assert len(colours) > 50, f"only {len(colours)} colours: an empty window?"
+print(f"screenshot {w}x{h}, {len(data)} bytes, {len(colours)}+ colours")
+PY
+rm -rf "$viewer_dir"
 
 step "Python wheel in a fresh virtual environment"
 venv=target/venv-test
@@ -35,3 +85,14 @@ export GYROCAL_BIN
 
 step "Python tests"
 "$venv/bin/python" -m pytest tests/python -q
+
+step "The wheel alone in a fresh venv outside the repository: the docs/python.md walk-through"
+# Only the wheel and what it depends on (NumPy) are installed, the working directory is outside
+# the repository and -I keeps the repository off sys.path: the package must stand on its own.
+repo="$(pwd)"
+fresh="$(mktemp -d)"
+python3 -m venv "$fresh/venv"
+fresh_install() { "$fresh/venv/bin/python" -m pip install --quiet --disable-pip-version-check "$@"; }
+fresh_install target/wheels/gyrocal-*.whl || fresh_install --no-cache-dir target/wheels/gyrocal-*.whl
+(cd "$fresh" && "$fresh/venv/bin/python" -I "$repo/tests/python/walkthrough.py" "$repo/docs/python.md")
+rm -rf "$fresh"

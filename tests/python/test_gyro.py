@@ -98,8 +98,20 @@ def estimate_vector(res):
     return np.concatenate([res.K.ravel(), res.bias, res.G.ravel(), [res.time_offset]])
 
 
+# The parameters estimated by default, in the order of estimate_vector: K row-major, the
+# bias, G row-major and the clock offset (the first 22 rows of covariance; the bias drift's
+# terms follow and are not estimated unless asked for).
+STATIC = 22
+
+
+def static_std(res):
+    """Standard deviations of the default parameters, in the order of estimate_vector."""
+    assert res.parameter_names[STATIC - 1] == "dt"
+    return np.sqrt(np.diag(res.covariance))[:STATIC]
+
+
 def test_estimates_within_their_uncertainty(fit):
-    est, std = estimate_vector(fit), np.sqrt(np.diag(fit.covariance))
+    est, std = estimate_vector(fit), static_std(fit)
     z = (est - truth_vector()) / std
     print("normalised errors:", dict(zip(fit.parameter_names, np.round(z, 2))))
     assert np.all(std > 0)
@@ -126,10 +138,12 @@ def test_std_covariance_and_names(fit):
     assert std["bias"].shape == (3,) and isinstance(std["time_offset"], float)
     assert fit.K.shape == (3, 3) and fit.G.shape == (3, 3) and fit.bias.shape == (3,)
     cov = fit.covariance
-    assert cov.shape == (22, 22) and np.allclose(cov, cov.T)
     names = fit.parameter_names
-    assert len(names) == 22 and names[:3] == ("K11", "K12", "K13")
-    assert names[9:12] == ("b1", "b2", "b3") and names[12] == "G11" and names[-1] == "dt"
+    assert cov.shape == (len(names), len(names)) and np.allclose(cov, cov.T)
+    assert len(names) >= STATIC and names[:3] == ("K11", "K12", "K13")
+    assert names[9:12] == ("b1", "b2", "b3") and names[12] == "G11" and names[STATIC - 1] == "dt"
+    # Rows and columns of the parameters not estimated are zero.
+    assert np.all(cov[STATIC:] == 0) and np.all(cov[:, STATIC:] == 0)
     diag = np.sqrt(np.diag(cov))
     assert np.allclose(diag[:9], std["K"].ravel())
     assert np.allclose(diag[9:12], std["bias"])
@@ -168,12 +182,12 @@ def test_unknown_attitude_noise_is_estimated(data, fit):
     res = gyrocal.calibrate_gyro(t_att, euler, t_gyro, gyro)
     # The isotropic estimate is the mean of the body-frame variances, tr(C) / 3 = ATT_SIGMA^2.
     assert 0.8 < res.attitude_variance / ATT_SIGMA**2 < 1.25
-    std = np.sqrt(np.diag(res.covariance))
+    std = static_std(res)
     z = (estimate_vector(res) - truth_vector()) / std
     assert np.all(np.abs(z) < 4.5), dict(zip(res.parameter_names, z))
     # Nearly the same estimate as with the covariances given. The standard deviations scale
     # with the square root of the rate noise's PSD, which the fits determine only loosely.
-    given = np.sqrt(np.diag(fit.covariance))
+    given = static_std(fit)
     assert np.all(np.abs(estimate_vector(res) - estimate_vector(fit)) < 3 * given)
     ratio = std / given
     assert np.all((ratio > 1 / 3) & (ratio < 3)), ratio
@@ -195,6 +209,45 @@ def test_to_dict_is_json(fit):
     taus, adev = fit.allan
     assert np.allclose(d["allan"]["taus"], taus) and np.allclose(d["allan"]["adev"], adev)
     assert "GyroCalibration(" in repr(fit)
+
+
+def test_from_dict_and_pickle_are_exact(fit, data):
+    import pickle
+
+    d = fit.to_dict()
+    back = gyrocal.GyroCalibration.from_dict(json.loads(json.dumps(d)))
+    assert back == fit and back.to_dict() == d
+    np.testing.assert_array_equal(back.covariance, fit.covariance)
+    np.testing.assert_array_equal(back.allan[1], fit.allan[1])
+    assert pickle.loads(pickle.dumps(fit)) == fit
+    assert d["iterations"] > 0 and isinstance(d["coarse_time_offset"], float)
+    # A different result differs.
+    t_att, euler, euler_cov, t_gyro, gyro = data
+    other = gyrocal.calibrate_gyro(t_att, euler, t_gyro, gyro, euler_cov=euler_cov, terms=["K", "time_offset"])
+    assert other != fit
+    assert gyrocal.GyroCalibration.from_dict(other.to_dict()) == other
+    assert pickle.loads(pickle.dumps(other)).attitude_variance == other.attitude_variance
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda d: d.pop("K"), "gyro calibration dict has no key 'K'"),
+        (lambda d: d.update(extra=1), "gyro calibration dict has an unknown key 'extra'"),
+        (lambda d: d.update(K=[[1, 0], [0, 1]]), r"gyro calibration dict\['K'\] must have shape \(3, 3\)"),
+        (lambda d: d.update(terms=["K", "drift"]), "unknown term \"drift\""),
+        (lambda d: d.update(dof=-3), r"\['dof'\] must be a non-negative integer"),
+        (lambda d: d["allan"].update(taus=[1.0]), r"1 taus but \d+ rows of adev"),
+        (lambda d: d.update(time_offset="0"), r"\['time_offset'\] must be a number"),
+    ],
+)
+def test_from_dict_errors_name_the_key(fit, edit, message):
+    d = fit.to_dict()
+    edit(d)
+    with pytest.raises(ValueError, match=message):
+        gyrocal.GyroCalibration.from_dict(d)
+    with pytest.raises(ValueError, match="needs a dict"):
+        gyrocal.GyroCalibration.from_dict([1, 2])
 
 
 def test_allan_deviation_of_the_residual(fit):

@@ -24,9 +24,15 @@ pub struct Args {
     /// Directory of camera files `<camera id>.json`; default the rig's calibration files.
     #[arg(long)]
     pub cameras: Option<PathBuf>,
-    /// Terms to estimate, among K, bias, G, time_offset (default all).
+    /// Terms to estimate, among K, bias, G, time_offset, bias_rate, bias_quadratic (default
+    /// the first four: the drift terms are for recordings long enough to show a drift).
     #[arg(long, value_delimiter = ',')]
     pub terms: Option<Vec<String>>,
+    /// The gyro's angle random walk (deg/sqrt(h)) from its datasheet, instead of estimating
+    /// the rate noise from the residuals: needed when the attitude's noise hides it (a
+    /// navigation-grade gyro), or the reported uncertainties come out too small.
+    #[arg(long, value_name = "DEG_PER_SQRT_H")]
+    pub arw: Option<f64>,
     /// Gyro samples with a component of this magnitude or more are saturated (raw units).
     #[arg(long)]
     pub gyro_range: Option<f64>,
@@ -36,7 +42,11 @@ pub struct Args {
     /// Write the report (JSON) here.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
-    /// Replace an existing report.
+    /// Write the plots `allan.png` (Allan deviation of the residuals) and `residuals.png`
+    /// (residuals over time) into this directory (created if missing).
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
+    /// Replace an existing report (and plots).
     #[arg(long)]
     pub force: bool,
     /// Print the report as JSON.
@@ -47,21 +57,28 @@ pub struct Args {
     pub quiet: bool,
 }
 
+/// The rate-noise PSD (rad^2/s) of an angle random walk given in deg/sqrt(h).
+pub fn rate_noise_psd(arw_deg_sqrt_h: Option<f64>) -> Result<Option<f64>> {
+    match arw_deg_sqrt_h {
+        None => Ok(None),
+        Some(a) if a.is_finite() && a >= 0.0 => {
+            let n = a.to_radians() / 60.0;
+            Ok(Some(n * n))
+        }
+        Some(a) => bail!("--arw {a}: the angle random walk must be finite and >= 0 (deg/sqrt(h))"),
+    }
+}
+
 /// Parses term names.
 pub fn parse_terms(names: &[String]) -> Result<Terms> {
-    let mut t = Terms {
-        k: false,
-        bias: false,
-        g_sensitivity: false,
-        time_offset: false,
-    };
+    let mut t = Terms::NONE;
     for n in names {
-        match n.trim() {
-            "K" => t.k = true,
-            "bias" => t.bias = true,
-            "G" => t.g_sensitivity = true,
-            "time_offset" => t.time_offset = true,
-            other => bail!("unknown term `{other}`: give K, bias, G or time_offset"),
+        if !t.set(n.trim()) {
+            bail!(
+                "unknown term `{}`: the terms are {}",
+                n.trim(),
+                Terms::NAMES.join(", ")
+            );
         }
     }
     Ok(t)
@@ -157,9 +174,12 @@ pub fn run(args: &Args) -> Result<()> {
     {
         bail!("{} already exists; pass --force to replace it", o.display());
     }
+    if let Some(dir) = &args.plots {
+        gyrocal_io::plot::check_plot_paths(dir, args.force)?;
+    }
     let terms = match &args.terms {
         Some(t) => parse_terms(t)?,
-        None => Terms::ALL,
+        None => Terms::STATIC,
     };
     let (att, t0) = match &args.attitude {
         Some(p) => read_attitude(p).with_context(|| format!("reading {}", p.display()))?,
@@ -170,8 +190,10 @@ pub fn run(args: &Args) -> Result<()> {
     };
     let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.gyro_range)
         .with_context(|| format!("reading the gyro of {}", args.recording.display()))?;
+    let rate_noise_psd = rate_noise_psd(args.arw)?;
     let options = GyroFitOptions {
         terms,
+        rate_noise_psd,
         max_time_offset_s: args.max_time_offset_s,
         ..GyroFitOptions::default()
     };
@@ -184,10 +206,67 @@ pub fn run(args: &Args) -> Result<()> {
             args.force,
         )?;
     }
+    let plots = match &args.plots {
+        Some(dir) => Some(gyrocal_io::plot::write_gyro_plots(
+            dir, &att, &gyro, &options, &result, args.force,
+        )?),
+        None => None,
+    };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         print_result(&result);
+        if let Some(p) = &plots {
+            print_plots(p);
+        }
     }
     Ok(())
+}
+
+/// Names the plot files written (and says why the Allan plot is missing, if it is).
+pub fn print_plots(p: &gyrocal_io::plot::WrittenPlots) {
+    match &p.allan {
+        Some(a) => println!(
+            "  plots: {} (Allan deviation), {} (residuals over time)",
+            a.display(),
+            p.residuals.display()
+        ),
+        None => println!(
+            "  plots: {} (residuals over time); no Allan deviation plot: the record is too short for one",
+            p.residuals.display()
+        ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn term_names_parse_and_an_unknown_one_lists_the_terms() {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let t = parse_terms(&names(&["K", " bias", "bias_rate"])).unwrap();
+        assert!(t.k && t.bias && t.bias_rate && !t.bias_quadratic && !t.g_sensitivity);
+        let all = parse_terms(&names(&Terms::NAMES)).unwrap();
+        assert_eq!(all, Terms::ALL);
+        let e = parse_terms(&names(&["K", "drift"]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`drift`") && e.contains("bias_quadratic"), "{e}");
+    }
+
+    #[test]
+    fn an_angle_random_walk_becomes_the_rate_noise_psd() {
+        // 0.05 deg/sqrt(h) = 1.454e-5 rad/sqrt(s).
+        let q = rate_noise_psd(Some(0.05)).unwrap().unwrap();
+        assert!((q.sqrt() / 1.454_441e-5 - 1.0).abs() < 1e-6, "{q:e}");
+        assert_eq!(rate_noise_psd(None).unwrap(), None);
+        assert!(rate_noise_psd(Some(f64::NAN)).is_err());
+        assert!(
+            rate_noise_psd(Some(-1.0))
+                .unwrap_err()
+                .to_string()
+                .contains("--arw")
+        );
+    }
 }

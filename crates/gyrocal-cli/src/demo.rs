@@ -215,6 +215,7 @@ pub fn run(args: &Args) -> Result<()> {
         bias: Vector3::from(g.bias),
         g_sensitivity: Matrix3::from_fn(|i, j| g.g_sensitivity[i][j]),
         time_offset_s: g.clock_offset_s,
+        ..GyroModel::IDEAL
     };
     let t0 = t0.context("no frame gave a pose")?;
     let (gyro_samples, gyro_stats) = read_gyro(&recording, &rig.topics.gyro, t0, Some(g.range))?;

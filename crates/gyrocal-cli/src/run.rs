@@ -17,12 +17,19 @@ pub struct Args {
     pub rig: PathBuf,
     /// Recording (MCAP): the marker sequence, the spot images and the gyro.
     pub recording: PathBuf,
-    /// Output directory: `<camera>.json`, `attitude.mcap`, `attitude.csv`, `gyro.json`.
+    /// Output directory: `<camera>.json`, `attitude.mcap`, `attitude.csv`, `gyro.json`,
+    /// `allan.png`, `residuals.png`.
     #[arg(short, long)]
     pub output_dir: PathBuf,
-    /// Terms of the gyro model to estimate, among K, bias, G, time_offset (default all).
+    /// Terms of the gyro model to estimate, among K, bias, G, time_offset, bias_rate,
+    /// bias_quadratic (default the first four).
     #[arg(long, value_delimiter = ',')]
     pub terms: Option<Vec<String>>,
+    /// The gyro's angle random walk (deg/sqrt(h)) from its datasheet, instead of estimating
+    /// the rate noise from the residuals: needed when the attitude's noise hides it (a
+    /// navigation-grade gyro), or the reported uncertainties come out too small.
+    #[arg(long, value_name = "DEG_PER_SQRT_H")]
+    pub arw: Option<f64>,
     /// Gyro samples with a component of this magnitude or more are saturated (raw units).
     #[arg(long)]
     pub gyro_range: Option<f64>,
@@ -48,9 +55,10 @@ pub fn run(args: &Args) -> Result<()> {
             gyro_json.display()
         );
     }
+    gyrocal_io::plot::check_plot_paths(dir, args.force)?;
     let terms = match &args.terms {
         Some(t) => crate::calibrate_gyro::parse_terms(t)?,
-        None => Terms::ALL,
+        None => Terms::STATIC,
     };
     // 1. Cameras.
     let calibrated = calibrate_cameras(&rig, &args.recording).with_context(|| {
@@ -102,25 +110,26 @@ pub fn run(args: &Args) -> Result<()> {
     let (att, t0) = read_attitude(&att_mcap)?;
     let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.gyro_range)
         .with_context(|| format!("reading the gyro of {}", args.recording.display()))?;
-    let result = gyrocal_io::gyro::fit_gyro(
-        &att,
-        &gyro,
-        stats,
-        &GyroFitOptions {
-            terms,
-            ..GyroFitOptions::default()
-        },
-    )?;
+    let rate_noise_psd = crate::calibrate_gyro::rate_noise_psd(args.arw)?;
+    let options = GyroFitOptions {
+        terms,
+        rate_noise_psd,
+        ..GyroFitOptions::default()
+    };
+    let result = gyrocal_io::gyro::fit_gyro(&att, &gyro, stats, &options)?;
     let json = result.to_json();
     write_atomic(
         &gyro_json,
         serde_json::to_string_pretty(&json)?.as_bytes(),
         args.force,
     )?;
+    let plots =
+        gyrocal_io::plot::write_gyro_plots(dir, &att, &gyro, &options, &result, args.force)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         crate::calibrate_gyro::print_result(&result);
+        crate::calibrate_gyro::print_plots(&plots);
         println!(
             "wrote the cameras, {}, {} and {}",
             att_mcap.display(),

@@ -253,6 +253,48 @@ fn demo_runs_the_whole_pipeline_and_agrees_with_the_truth() {
         .as_f64()
         .unwrap();
     assert!((us - 12300.0).abs() < 1000.0, "{us}");
+    // Its plots next to the report decode at their sizes.
+    let decoded = |p: PathBuf| {
+        let img = image::open(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        (img.width(), img.height())
+    };
+    assert_eq!(decoded(dir.path().join("run/allan.png")), (1000, 700));
+    assert_eq!(decoded(dir.path().join("run/residuals.png")), (1200, 900));
+    // calibrate-gyro writes them with --plots, from the kept attitude, and refuses to replace
+    // them without --force (before the fit).
+    let plots = dir.path().join("plots");
+    let calibrate = || {
+        gyrocal()
+            .arg("calibrate-gyro")
+            .arg(dir.path().join("demo.rig.toml"))
+            .arg(dir.path().join("demo.mcap"))
+            .arg("--attitude")
+            .arg(dir.path().join("demo.attitude.mcap"))
+            .arg("--plots")
+            .arg(&plots)
+            .output()
+            .unwrap()
+    };
+    let first = calibrate();
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let text = String::from_utf8_lossy(&first.stdout);
+    assert!(
+        text.contains("allan.png") && text.contains("residuals.png"),
+        "{text}"
+    );
+    assert_eq!(decoded(plots.join("allan.png")), (1000, 700));
+    assert_eq!(decoded(plots.join("residuals.png")), (1200, 900));
+    let second = calibrate();
+    assert!(!second.status.success());
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        err.contains("allan.png") && err.contains("--force"),
+        "{err}"
+    );
     // One thread or all: the same CSV, byte for byte.
     let csv1 = std::fs::read(dir.path().join("again.csv")).unwrap();
     let csv0 = std::fs::read(dir.path().join("demo.attitude.csv")).unwrap();

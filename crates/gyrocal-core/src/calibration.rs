@@ -1349,29 +1349,45 @@ fn accumulate(
             None => (r.norm_squared(), 1.0),
             Some(l) => l.rho_weight(r.norm_squared()),
         };
-        let mut j = SMatrix::<f64, 2, N_PARAMS>::zeros();
-        // d Pc / d w = -[R Pw x] for the left perturbation exp([w x]) R.
+        // The two rows of the Jacobian, in the order of the parameters. d Pc / d w = -[R Pw x]
+        // for the left perturbation exp([w x]) R.
         let drot = pj.d_camera_point * (-skew(&rp));
-        j.fixed_view_mut::<2, 3>(0, 0).copy_from(&drot);
-        j.fixed_view_mut::<2, 3>(0, 3).copy_from(&pj.d_camera_point);
-        j.set_column(6, &pj.d_f);
-        j.set_column(7, &pj.d_kappa1);
-        j.set_column(8, &Vector2::new(1.0, 0.0));
-        j.set_column(9, &Vector2::new(0.0, 1.0));
-        j.set_column(10, &pj.d_sx);
-        let jtj = j.transpose() * j * weight;
-        let jtr = j.transpose() * r * weight;
+        let dpc = &pj.d_camera_point;
+        let row = |k: usize, unit_cx: f64, unit_cy: f64| -> [f64; N_PARAMS] {
+            [
+                drot[(k, 0)],
+                drot[(k, 1)],
+                drot[(k, 2)],
+                dpc[(k, 0)],
+                dpc[(k, 1)],
+                dpc[(k, 2)],
+                pj.d_f[k],
+                pj.d_kappa1[k],
+                unit_cx,
+                unit_cy,
+                pj.d_sx[k],
+            ]
+        };
+        let (j0, j1) = (row(0, 1.0, 0.0), row(1, 0.0, 1.0));
+        // The upper triangle only (this loop is most of a calibration's time); mirrored below.
         for a in 0..N_PARAMS {
-            for b in 0..N_PARAMS {
-                n.h[a][b] += jtj[(a, b)];
+            for b in a..N_PARAMS {
+                n.h[a][b] += (j0[a] * j0[b] + j1[a] * j1[b]) * weight;
             }
-            n.g[a] += jtr[a];
+            n.g[a] += (j0[a] * r.x + j1[a] * r.y) * weight;
         }
         n.cost += rho;
+    }
+    for a in 0..N_PARAMS {
+        for b in 0..a {
+            n.h[a][b] = n.h[b][a];
+        }
     }
     if n.cost.is_finite() { Some(n) } else { None }
 }
 
+/// The cost alone (the derivative test's finite differences).
+#[cfg(test)]
 fn cost_only(
     cam: &Camera,
     world: &[[f64; 3]],
@@ -1467,20 +1483,23 @@ fn refine(
                 continue;
             };
             let cand = apply_step(&cam, &step);
-            match cost_only(&cand, world, image, robust, keep) {
-                Some(c) if c <= normal.cost => {
-                    accepted = Some((cand, c, step));
+            // The trial's normal equations along with its cost: one pass over the points, and
+            // an accepted step (most of them) needs no second one.
+            match accumulate(&cand, world, image, robust, keep) {
+                Some(next) if next.cost <= normal.cost => {
+                    accepted = Some((cand, next, step));
                     break;
                 }
                 _ => lambda *= 10.0,
             }
         }
-        let Some((cand, new_cost, step)) = accepted else {
+        let Some((cand, next, step)) = accepted else {
             // No step decreases the cost even when tiny: we are at the minimum to within
             // rounding.
             return Ok((cam, it));
         };
         lambda = (lambda * 0.2).max(1e-12);
+        let new_cost = next.cost;
         let decrease = normal.cost - new_cost;
         // Relative step in each parameter's natural scale (diagonal of the information).
         let mut step_norm = 0.0;
@@ -1490,10 +1509,7 @@ fn refine(
             }
         }
         cam = cand;
-        normal =
-            accumulate(&cam, world, image, robust, keep).ok_or(CalibrationError::Singular {
-                stage: "refinement (a point left the lens model's valid field)",
-            })?;
+        normal = next;
         // Converged when the cost stops falling (a relative decrease of 1e-10 moves the
         // parameters by ~1e-4 of their standard deviations) or the step is negligible.
         let tiny = decrease <= 1e-10 * new_cost || step_norm <= 1e-16 * new_cost;

@@ -155,11 +155,19 @@ pub struct Ray {
 /// `|kappa1| ru^2` is tiny.
 const SMALL_DISTORTION: f64 = 1e-4;
 
+/// Below this `|kappa1| ru^2` (every lens of the rigs and of Willson's data: the fold of a
+/// barrel lens is at 4/27) the distorted radius starts from the series of the root to
+/// seven terms, relative error below `7752 e^7` = 6.1e-6, which the two Newton steps bring to
+/// the last bit; the closed form costs a cube root or an `acos` and a `cos`, several times
+/// more.
+const SERIES_DISTORTION: f64 = 0.05;
+
 /// Solves `kappa1 rd^3 + rd = ru` for the distorted radius `rd >= 0` that continues the
 /// undistorted branch (`rd -> ru` as `kappa1 -> 0`).
 ///
-/// Closed form (Cardano for one real root, the trigonometric form for three), then one Newton
-/// step to bring the result to the last bit.
+/// A series for small and moderate distortion, else the closed form (Cardano for one real
+/// root, the trigonometric form for three); then Newton steps bring the result to the last
+/// bit.
 pub fn distorted_radius(ru: f64, kappa1: f64) -> Result<f64, CameraError> {
     if ru == 0.0 || kappa1 == 0.0 {
         return Ok(ru);
@@ -168,6 +176,10 @@ pub fn distorted_radius(ru: f64, kappa1: f64) -> Result<f64, CameraError> {
     let mut rd = if abs(e) < SMALL_DISTORTION {
         // rd = ru (1 - e + 3 e^2 - 12 e^3 + ...): the series is already accurate to ~1e-16 here.
         ru * (1.0 - e + 3.0 * e * e - 12.0 * e * e * e)
+    } else if abs(e) < SERIES_DISTORTION {
+        // rd / ru = sum_n (-e)^n C(3n, n) / (2n + 1), by Lagrange inversion.
+        let s = 1.0 + e * (-1.0 + e * (3.0 + e * (-12.0 + e * (55.0 + e * (-273.0 + e * 1428.0)))));
+        ru * s
     } else if kappa1 > 0.0 {
         // rd^3 + p rd - q = 0, p = 1/kappa1 > 0: one real root.
         let p = 1.0 / kappa1;
@@ -749,7 +761,9 @@ mod tests {
     #[test]
     fn distortion_inverse_is_exact() {
         for kappa1 in [-6e-4, -1e-2, -1e-9, 0.0, 1e-9, 6e-4, 5e-2] {
-            for ru in [0.0, 1e-6, 0.5, 3.0, 6.0, 8.0] {
+            // 0.99 / 1.01 (kappa1 = 5e-2) and 2.2 / 2.3 (kappa1 = -1e-2) put |kappa1| ru^2 just
+            // below / above the series' limit, 0.05.
+            for ru in [0.0, 1e-6, 0.5, 0.99, 1.01, 2.2, 2.3, 3.0, 6.0, 8.0] {
                 match distorted_radius(ru, kappa1) {
                     Ok(rd) => {
                         let back = rd * (1.0 + kappa1 * rd * rd);

@@ -14,11 +14,14 @@ pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
 /// small angles as well (series for `|w| < 1e-4`).
 pub fn exp_so3(w: &Vector3<f64>) -> Matrix3<f64> {
     let t2 = w.norm_squared();
-    let (a, b) = if t2 < 1e-8 {
-        // sin(t)/t and (1 - cos t)/t^2 by their Taylor series: exact to rounding here.
+    let (a, b) = if t2 < 1e-4 {
+        // sin(t)/t and (1 - cos t)/t^2 by their Taylor series to t^8: the first term left out
+        // is below 1e-27 for t < 0.01, so this is exact to rounding, and it spares the sine
+        // and cosine on the hot paths (gyro integration steps are milliradians).
+        let t4 = t2 * t2;
         (
-            1.0 - t2 / 6.0 + t2 * t2 / 120.0,
-            0.5 - t2 / 24.0 + t2 * t2 / 720.0,
+            1.0 - t2 / 6.0 + t4 / 120.0 - t4 * t2 / 5040.0 + t4 * t4 / 362_880.0,
+            0.5 - t2 / 24.0 + t4 / 720.0 - t4 * t2 / 40_320.0 + t4 * t4 / 3_628_800.0,
         )
     } else {
         let t = sqrt(t2);
@@ -37,7 +40,14 @@ pub fn log_so3(r: &Matrix3<f64>) -> Vector3<f64> {
         r[(0, 2)] - r[(2, 0)],
         r[(1, 0)] - r[(0, 1)],
     );
-    let s = 0.5 * v.norm(); // sin(theta)
+    let s2 = 0.25 * v.norm_squared(); // sin^2(theta)
+    if c > 0.0 && s2 < 1e-6 {
+        // theta / sin(theta) = asin(s) / s by its series to s^6: the first term left out is
+        // below 1e-25 for s < 1e-3, exact to rounding without the arctangent (residual and
+        // interval rotations are small).
+        return v * (0.5 * (1.0 + s2 / 6.0 + 3.0 * s2 * s2 / 40.0 + 5.0 * s2 * s2 * s2 / 112.0));
+    }
+    let s = sqrt(s2);
     let theta = atan2(s, c);
     if theta < 1e-6 {
         // theta / sin(theta) -> 1

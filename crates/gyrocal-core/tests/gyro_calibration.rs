@@ -4,7 +4,7 @@
 use gyrocal_core::attitude::euler_to_matrix;
 use gyrocal_core::gyro::{
     AttitudeSample, GyroError, GyroFitOptions, GyroModel, GyroSample, N_PARAMS, PARAMETER_NAMES,
-    Terms, calibrate_gyro,
+    TIME_OFFSET_INDEX, Terms, calibrate_gyro,
 };
 use gyrocal_core::rotation::exp_so3;
 use nalgebra::{Matrix3, Vector3};
@@ -53,6 +53,7 @@ fn tactical() -> GyroModel {
         bias: Vector3::new(1.0, -2.0, 0.5) * DEG_H,
         g_sensitivity: Matrix3::new(1.0, 0.5, -0.3, -0.4, 1.2, 0.2, 0.3, -0.6, 0.8) * (DEG_H / G0),
         time_offset_s: 0.0123,
+        ..GyroModel::IDEAL
     }
 }
 
@@ -94,7 +95,7 @@ fn scenario(
             let n = Vector3::from_fn(|_, _| sd * n01.sample(&mut rng));
             GyroSample {
                 t_s: tg,
-                raw: truth.output(&rate(tc), &f) + n,
+                raw: truth.output_at(tg, &rate(tc), &f) + n,
                 invalid: false,
             }
         })
@@ -103,7 +104,7 @@ fn scenario(
 }
 
 fn nse(fit: &gyrocal_core::gyro::GyroFit, truth: &GyroModel) -> f64 {
-    let e = fit.model.to_vector() - truth.to_vector();
+    let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
     let free: Vec<usize> = (0..N_PARAMS).filter(|&p| fit.terms.free(p)).collect();
     let n = free.len();
     let c = nalgebra::DMatrix::from_fn(n, n, |i, j| fit.covariance[(free[i], free[j])]);
@@ -121,7 +122,7 @@ fn recovers_a_tactical_gyro_within_its_uncertainty() {
     let fit = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
     let std = fit.std();
     let mut worst = (0.0, "");
-    let e = fit.model.to_vector() - truth.to_vector();
+    let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
     let sd = std.to_vector();
     for p in 0..N_PARAMS {
         let z = (e[p] / sd[p]).abs();
@@ -151,7 +152,7 @@ fn recovers_a_tactical_gyro_within_its_uncertainty() {
         "{:?}",
         std.k
     );
-    assert_eq!(fit.terms, Terms::ALL);
+    assert_eq!(fit.terms, Terms::STATIC);
     assert!(
         fit.intervals > 11_000 && fit.intervals_skipped < 5,
         "{fit:?}"
@@ -165,12 +166,65 @@ fn noise_free_data_give_the_model_exactly() {
     let truth = tactical();
     let s = scenario(&truth, 30.0, 1e-9, 1e-10, 5, 100.0, 400.0);
     let fit = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
-    let e = fit.model.to_vector() - truth.to_vector();
+    let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
     for i in 0..3 {
         assert!(e[4 * i].abs() < 2e-8, "scale factor {i}: {:e}", e[4 * i]);
     }
     assert!(e.fixed_rows::<9>(0).amax() < 5e-8, "K: {e}");
-    assert!(e[N_PARAMS - 1].abs() < 1e-8, "dt {:e}", e[N_PARAMS - 1]);
+    let dt = e[TIME_OFFSET_INDEX];
+    assert!(dt.abs() < 1e-8, "dt {dt:e}");
+}
+
+#[test]
+fn a_drifting_bias_is_recovered_with_the_drift_terms_and_shows_without_them() {
+    // The tactical gyro with its bias drifting by 30 deg/h over the 4 minutes, linearly and
+    // quadratically.
+    let minutes = 4.0;
+    let seconds = minutes * 60.0;
+    let truth = GyroModel {
+        bias_rate: Vector3::new(30.0, -20.0, 10.0) * (DEG_H / seconds),
+        bias_quadratic: Vector3::new(-10.0, 15.0, 20.0) * (DEG_H / (seconds * seconds)),
+        ..tactical()
+    };
+    let arw = 0.05 * DEG / 60.0;
+    let s = scenario(&truth, seconds, 5.0 / 3600.0 * DEG, arw, 11, 100.0, 400.0);
+    let with = |terms| GyroFitOptions {
+        terms,
+        rate_noise_psd: Some(arw * arw),
+        ..GyroFitOptions::default()
+    };
+    let fit = calibrate_gyro(&s.att, &s.gyro, &with(Terms::ALL)).unwrap();
+    assert_eq!(fit.terms.count(), N_PARAMS);
+    // The epoch is mid-recording (the camera clock less the initial clock offset, 0 here).
+    let mid = 0.5 * (seconds - 0.01);
+    assert!(
+        (fit.model.bias_epoch_s - mid).abs() < 1e-9,
+        "{}",
+        fit.model.bias_epoch_s
+    );
+    let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
+    let sd = fit.std().to_vector();
+    for p in 0..N_PARAMS {
+        let z = e[p] / sd[p];
+        assert!(z.abs() < 4.5, "{} at {z:.2} sigma", PARAMETER_NAMES[p]);
+    }
+    let n = nse(&fit, &truth);
+    // chi-square with 28 degrees of freedom: 99.9 % below 56.9.
+    assert!(n < 56.9, "NSE {n}");
+    let per_dof = fit.chi2 / fit.dof as f64;
+    assert!((0.97..1.03).contains(&per_dof), "chi2/dof {per_dof}");
+    // The static model cannot follow the drift: the chi-square at the true rate noise is above
+    // its degrees of freedom by far more than its scatter (sqrt(2 / dof) = 0.005 here), and its
+    // estimate of the rate noise absorbs the drift.
+    let fixed = calibrate_gyro(&s.att, &s.gyro, &with(Terms::STATIC)).unwrap();
+    let per_dof = fixed.chi2 / fixed.dof as f64;
+    assert!(per_dof > 1.02, "static chi2/dof {per_dof}");
+    let free = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
+    assert!(
+        free.rate_noise_psd > 1.5 * arw * arw,
+        "{}",
+        free.rate_noise_psd / (arw * arw)
+    );
 }
 
 #[test]
@@ -189,7 +243,7 @@ fn fixed_terms_keep_their_values_and_have_no_uncertainty() {
         terms: Terms {
             g_sensitivity: false,
             time_offset: false,
-            ..Terms::ALL
+            ..Terms::STATIC
         },
         initial: GyroModel {
             time_offset_s: truth.time_offset_s,
@@ -324,9 +378,9 @@ fn monte_carlo_of_the_tactical_scenario() {
             400.0,
         );
         let fit = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
-        let e = fit.model.to_vector() - truth.to_vector();
+        let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
         let sd = fit.std().to_vector();
-        for p in 0..N_PARAMS {
+        for p in (0..N_PARAMS).filter(|&p| fit.terms.free(p)) {
             let z = e[p] / sd[p];
             within3 += usize::from(z.abs() < 3.0);
             total += 1;
@@ -336,7 +390,7 @@ fn monte_carlo_of_the_tactical_scenario() {
             sf_z[i] += e[i * 4] / sd[i * 4];
         }
         nse_sum += nse(&fit, &truth);
-        dt_worst = dt_worst.max(e[N_PARAMS - 1].abs());
+        dt_worst = dt_worst.max(e[TIME_OFFSET_INDEX].abs());
         arw_worst = arw_worst.max((fit.rate_noise_psd.sqrt() / arw - 1.0).abs());
         sd_sum.add(&sd);
     }

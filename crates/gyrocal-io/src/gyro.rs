@@ -219,6 +219,22 @@ pub struct GyroReport {
     pub chi2_per_dof: f64,
     /// RMS residual rotation per interval (arcsec).
     pub residual_rms_arcsec: f64,
+    /// The bias drift, when estimated.
+    pub bias_drift: Option<BiasDrift>,
+}
+
+/// The bias drift over the recording, as a rate: `b(t) = b + r (t - t0) + q (t - t0)^2` with
+/// `t` in hours from the epoch.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct BiasDrift {
+    /// The epoch `t0` (s on the gyro clock, from the first posed frame like the samples).
+    pub epoch_s: f64,
+    /// Drift rate `r` (deg/h per hour).
+    pub rate_deg_h_per_h: [Value; 3],
+    /// Quadratic coefficient `q` (deg/h per hour^2).
+    pub quadratic_deg_h_per_h2: [Value; 3],
+    /// The model as a formula with its coefficients, per axis.
+    pub formula: [String; 3],
 }
 
 const DEG_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
@@ -264,6 +280,41 @@ impl GyroReport {
                 v(g[(i, j)] * per_g, cj[(i, i)].max(0.0).sqrt() * per_g)
             })
         });
+        let bias_drift = (fit.terms.bias_rate || fit.terms.bias_quadratic).then(|| {
+            let hour = 3600.0;
+            let rate = kinv * m.bias_rate;
+            let cr = kinv * block(22, 1) * kinv.transpose();
+            let quad = kinv * m.bias_quadratic;
+            let cq = kinv * block(25, 1) * kinv.transpose();
+            let rate_deg_h_per_h: [Value; 3] = std::array::from_fn(|i| {
+                v(
+                    rate[i] * hour / DEG_H,
+                    cr[(i, i)].max(0.0).sqrt() * hour / DEG_H,
+                )
+            });
+            let quadratic_deg_h_per_h2: [Value; 3] = std::array::from_fn(|i| {
+                v(
+                    quad[i] * hour * hour / DEG_H,
+                    cq[(i, i)].max(0.0).sqrt() * hour * hour / DEG_H,
+                )
+            });
+            let formula = std::array::from_fn(|i| {
+                format!(
+                    "b_{axis}(t) = {:+.4} {:+.4} u {:+.4} u^2 deg/h, u = (t - {:.3} s) / 1 h",
+                    rate_bias[i] / DEG_H,
+                    rate_deg_h_per_h[i].value,
+                    quadratic_deg_h_per_h2[i].value,
+                    m.bias_epoch_s,
+                    axis = ["x", "y", "z"][i]
+                )
+            });
+            BiasDrift {
+                epoch_s: m.bias_epoch_s,
+                rate_deg_h_per_h,
+                quadratic_deg_h_per_h2,
+                formula,
+            }
+        });
         let mut correlations = Vec::new();
         for a in 0..N_PARAMS {
             for b in a + 1..N_PARAMS {
@@ -290,6 +341,7 @@ impl GyroReport {
             intervals_skipped: fit.intervals_skipped,
             chi2_per_dof: fit.chi2 / fit.dof.max(1) as f64,
             residual_rms_arcsec: fit.residual_rms_rad / ARCSEC,
+            bias_drift,
         }
     }
 
@@ -326,6 +378,25 @@ impl GyroReport {
             pm(&self.bias_deg_h[1], 4),
             pm(&self.bias_deg_h[2], 4)
         );
+        if let Some(d) = &self.bias_drift {
+            let _ = writeln!(
+                s,
+                "  bias drift rate (deg/h/h)  x {}   y {}   z {}",
+                pm(&d.rate_deg_h_per_h[0], 4),
+                pm(&d.rate_deg_h_per_h[1], 4),
+                pm(&d.rate_deg_h_per_h[2], 4)
+            );
+            let _ = writeln!(
+                s,
+                "  bias drift quadratic (deg/h/h^2)  x {}   y {}   z {}",
+                pm(&d.quadratic_deg_h_per_h2[0], 4),
+                pm(&d.quadratic_deg_h_per_h2[1], 4),
+                pm(&d.quadratic_deg_h_per_h2[2], 4)
+            );
+            for f in &d.formula {
+                let _ = writeln!(s, "    {f}");
+            }
+        }
         let _ = writeln!(
             s,
             "  g-sensitivity (deg/h/g), rows x y z, columns f_x f_y f_z:"
@@ -372,7 +443,8 @@ impl GyroReport {
 pub fn check_gyro(fit: &GyroFit, truth: &GyroModel) -> Option<(f64, usize)> {
     let free: Vec<usize> = (0..N_PARAMS).filter(|&p| fit.terms.free(p)).collect();
     let n = free.len();
-    let e = fit.model.to_vector() - truth.to_vector();
+    // The truth's drift polynomial about the fit's epoch, so that the biases compare.
+    let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
     let c = nalgebra::DMatrix::from_fn(n, n, |i, j| fit.covariance[(free[i], free[j])]);
     let v = nalgebra::DVector::from_fn(n, |i, _| e[free[i]]);
     let inv = c.cholesky()?.inverse();

@@ -4,18 +4,23 @@
 //! so that all three read and write the same formats: point files, sensor descriptions, camera
 //! calibration files, and simulated data. Writes are atomic and never overwrite silently.
 
+pub mod arrays;
 pub mod attitude_output;
 pub mod camera_file;
 pub mod evaluate;
 pub mod gyro;
+pub mod gyro_rates;
 pub mod markers;
 pub mod pipeline;
+pub mod plot;
 pub mod points;
 pub mod recording;
 pub mod rig;
 pub mod sensor_file;
 pub mod sim;
 pub mod simulate;
+pub mod simulation_files;
+pub mod spot_level;
 pub mod write;
 
 pub use camera_file::{CalibrationRecord, CameraFile};

@@ -1447,6 +1447,15 @@ impl GyroNoise {
     }
 }
 
+impl GyroNoise {
+    /// The slowly varying part of the next sample's noise: the Gauss-Markov bias plus the
+    /// random-walk bias (raw units). Over a recording its mean adds to the constant bias: it
+    /// is the bias an estimate of a constant bias recovers.
+    pub fn drift(&self) -> [f64; 3] {
+        [0, 1, 2].map(|i| self.gm[i] + self.walk[i])
+    }
+}
+
 impl Iterator for GyroNoise {
     type Item = [f64; 3];
 
@@ -1792,6 +1801,25 @@ fn arr(v: &Vector3<f64>) -> [f64; 3] {
     [v.x, v.y, v.z]
 }
 
+/// Checks the options and the rig and returns the rig's true cameras (each camera must name a
+/// calibration file: the simulation's truth).
+pub fn checked_true_cameras(rig: &Rig, options: &SimOptions) -> Result<Vec<Camera>, SimError> {
+    options.validate()?;
+    rig.validate(Path::new("<rig>"))
+        .map_err(|e| SimError::Rig(e.to_string()))?;
+    rig.cameras
+        .iter()
+        .map(|c| {
+            c.model.ok_or_else(|| {
+                SimError::Rig(format!(
+                    "camera `{}` has no true model (give it a calibration file)",
+                    c.id
+                ))
+            })
+        })
+        .collect()
+}
+
 /// Simulates `rig` (each camera needs its true model, [`crate::rig::RigCamera::model`]) and
 /// writes the recording to `recording` and the truth JSON to `truth`, atomically; an existing
 /// file is replaced only with `force`. `progress` is called after every frame. Returns the
@@ -1804,21 +1832,7 @@ pub fn simulate(
     force: bool,
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<Truth, SimError> {
-    options.validate()?;
-    rig.validate(Path::new("<rig>"))
-        .map_err(|e| SimError::Rig(e.to_string()))?;
-    let cameras: Vec<Camera> = rig
-        .cameras
-        .iter()
-        .map(|c| {
-            c.model.ok_or_else(|| {
-                SimError::Rig(format!(
-                    "camera `{}` has no true model (give it a calibration file)",
-                    c.id
-                ))
-            })
-        })
-        .collect::<Result<_, _>>()?;
+    let cameras = checked_true_cameras(rig, options)?;
     for p in [recording, truth] {
         if !force && p.exists() {
             return Err(WriteError::Exists { path: p.to_owned() }.into());

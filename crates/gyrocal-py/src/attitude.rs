@@ -355,3 +355,87 @@ pub(crate) fn attitude<'py>(
         nd_array(py, &[n, 3, 3], cov)?,
     ))
 }
+
+/// The body-to-world quaternion in scipy's order, [x, y, z, w] (scalar last), of the attitude
+/// (yaw, pitch, roll) of eq. (2): what scipy.spatial.transform.Rotation.from_quat takes for the
+/// model's orientation in the world (Rotation.apply maps body coordinates to world ones). It
+/// is the conjugate of euler_to_quaternion's [w, x, y, z] (which represents the world-to-body
+/// matrix B), reordered: [-x, -y, -z, w], w >= 0. Needs no scipy.
+///
+/// yaw, pitch, roll in radians: floats, or array-likes of one shape (...,). Returns a new (4,)
+/// float64 array, or (..., 4). Raises ValueError for non-finite angles or unequal shapes.
+#[pyfunction]
+pub(crate) fn euler_to_scipy_quat<'py>(
+    py: Python<'py>,
+    yaw: &Bound<'py, PyAny>,
+    pitch: &Bound<'py, PyAny>,
+    roll: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (mut shape, [y, p, r]) = angle_arrays(yaw, pitch, roll)?;
+    let mut out = Vec::with_capacity(4 * y.len());
+    for i in 0..y.len() {
+        let [w, x, qy, z] = core_att::euler_to_quaternion(y[i], p[i], r[i]);
+        out.extend([-x, -qy, -z, w]);
+    }
+    shape.push(4);
+    nd_array(py, &shape, out)
+}
+
+/// scipy.spatial.transform.Rotation, imported when first needed (scipy is optional).
+fn scipy_rotation_class<'py>(py: Python<'py>, caller: &str) -> PyResult<Bound<'py, PyAny>> {
+    let module = py.import("scipy.spatial.transform").map_err(|e| {
+        pyo3::exceptions::PyImportError::new_err(format!(
+            "{caller} needs scipy, which gyrocal does not depend on (pip install scipy): {e}; \
+             euler_to_scipy_quat gives the [x, y, z, w] quaternion without it"
+        ))
+    })?;
+    module.getattr("Rotation")
+}
+
+/// The attitude (yaw, pitch, roll) of eq. (2) as a scipy.spatial.transform.Rotation of the
+/// model's orientation in the world, body to world: rotation.as_matrix() is B^T (the
+/// transpose of euler_to_matrix) and rotation.apply(v_body) gives world coordinates.
+/// scipy is imported when called (it is not a dependency of gyrocal).
+///
+/// yaw, pitch, roll in radians: floats, or 1-D array-likes of one length N (a Rotation of N
+/// rotations). Equal to Rotation.from_quat(euler_to_scipy_quat(yaw, pitch, roll)). Raises
+/// ImportError without scipy, ValueError for non-finite angles or unequal shapes.
+#[pyfunction]
+pub(crate) fn euler_to_scipy<'py>(
+    py: Python<'py>,
+    yaw: &Bound<'py, PyAny>,
+    pitch: &Bound<'py, PyAny>,
+    roll: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let rotation = scipy_rotation_class(py, "euler_to_scipy")?;
+    let q = euler_to_scipy_quat(py, yaw, pitch, roll)?;
+    rotation.call_method1("from_quat", (q,))
+}
+
+/// (yaw, pitch, roll) in radians of eq. (2) from a scipy.spatial.transform.Rotation of the
+/// model's orientation, body to world (as euler_to_scipy returns it): the inverse of
+/// euler_to_scipy.
+///
+/// rotation: a scipy Rotation (one, or N). Returns a tuple of three floats for one rotation, a
+/// new (N, 3) float64 array [yaw, pitch, roll] otherwise; pitch in [-pi/2, pi/2], gimbal lock
+/// as in matrix_to_euler. Raises ValueError for an object without as_matrix().
+#[pyfunction]
+pub(crate) fn scipy_to_euler<'py>(
+    py: Python<'py>,
+    rotation: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let m = rotation.call_method0("as_matrix").map_err(|_| {
+        value_error(format!(
+            "rotation must be a scipy.spatial.transform.Rotation; got {}",
+            rotation
+                .get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_default()
+        ))
+    })?;
+    // The Rotation is B^T; matrix_to_euler takes B.
+    let np = py.import("numpy")?;
+    let b = np.call_method1("swapaxes", (m, -1, -2))?;
+    matrix_to_euler(py, &b)
+}

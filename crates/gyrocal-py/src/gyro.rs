@@ -2,7 +2,10 @@
 //! around `gyrocal_core::gyro::calibrate_gyro`, and the Allan deviation of the fit's residual
 //! (`gyrocal_core::gyro::allan`).
 
-use crate::convert::{float_array, matrix_to_array, shape_text, value_error, vector_to_array};
+use crate::convert::{
+    Finite, float_array, matrix, matrix_to_array, points, shape_text, value_error, vector,
+    vector_to_array,
+};
 use gyrocal_core::attitude::{euler_to_matrix, rotation_vector_jacobian};
 use gyrocal_core::gyro::allan::{MAX_OCTAVE_FACTORS, octave_factors, overlapping_adev_from_angle};
 use gyrocal_core::gyro::{
@@ -11,10 +14,10 @@ use gyrocal_core::gyro::{
 };
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList, PyString, PyTuple};
+use pyo3::types::{PyDict, PyList, PyString, PyTuple, PyType};
 
-/// The Python names of the four terms, in the parameter vector's order.
-pub(crate) const TERM_NAMES: [&str; 4] = ["K", "bias", "G", "time_offset"];
+/// The Python names of the terms, in the parameter vector's order.
+pub(crate) const TERM_NAMES: [&str; 6] = Terms::NAMES;
 
 /// Standard deviation of the nominal isotropic attitude error of the first pass when no
 /// `euler_cov` is given (rad).
@@ -104,7 +107,7 @@ fn euler_covariances(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<Matrix3<f
 /// The estimated terms from `terms` (None: all; a name; or an iterable of names).
 fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
     let Some(obj) = terms.filter(|t| !t.is_none()) else {
-        return Ok(Terms::ALL);
+        return Ok(Terms::STATIC);
     };
     let known = || {
         TERM_NAMES
@@ -131,24 +134,13 @@ fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
         }
         v
     };
-    let mut t = Terms {
-        k: false,
-        bias: false,
-        g_sensitivity: false,
-        time_offset: false,
-    };
+    let mut t = Terms::NONE;
     for name in &names {
-        match name.as_str() {
-            "K" => t.k = true,
-            "bias" => t.bias = true,
-            "G" => t.g_sensitivity = true,
-            "time_offset" => t.time_offset = true,
-            _ => {
-                return Err(value_error(format!(
-                    "unknown term {name:?} in terms; the terms are {}",
-                    known()
-                )));
-            }
+        if !t.set(name) {
+            return Err(value_error(format!(
+                "unknown term {name:?} in terms; the terms are {}",
+                known()
+            )));
         }
     }
     if t.count() == 0 {
@@ -162,11 +154,18 @@ fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
 
 /// Names of the estimated terms.
 fn term_names(t: &Terms) -> Vec<&'static str> {
-    [t.k, t.bias, t.g_sensitivity, t.time_offset]
-        .into_iter()
-        .zip(TERM_NAMES)
-        .filter_map(|(on, name)| on.then_some(name))
-        .collect()
+    [
+        t.k,
+        t.bias,
+        t.g_sensitivity,
+        t.time_offset,
+        t.bias_rate,
+        t.bias_quadratic,
+    ]
+    .into_iter()
+    .zip(TERM_NAMES)
+    .filter_map(|(on, name)| on.then_some(name))
+    .collect()
 }
 
 /// The core's error as a message naming the Python arguments where it concerns a sample.
@@ -267,8 +266,10 @@ struct Outcome {
 /// (rad/s, body axes); f = B [0, 0, gravity] the specific force in body axes (m/s^2). K, bias
 /// and G are in the gyro's raw units (per rad/s, -, per m/s^2). Terms that were not estimated
 /// hold their fixed values (K = identity, bias = 0, G = 0, time_offset = 0) with standard
-/// deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it).
-#[pyclass(module = "gyrocal", name = "GyroCalibration", frozen)]
+/// deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it),
+/// GyroCalibration.from_dict() restores it exactly; results compare equal when every number
+/// is equal, and pickle losslessly.
+#[pyclass(module = "gyrocal", name = "GyroCalibration", frozen, eq)]
 #[derive(Debug, Clone, PartialEq)]
 pub struct PyGyroCalibration {
     fit: GyroFit,
@@ -341,24 +342,26 @@ impl PyGyroCalibration {
         self.std_dict(py, false)
     }
 
-    /// Covariance of the 22 parameters, a new (22, 22) float64 array in the order of
+    /// Covariance of the 28 parameters, a new (28, 28) float64 array in the order of
     /// parameter_names: K row-major (K11, K12, ..., K33), bias (b1, b2, b3), G row-major
-    /// (G11, ..., G33), time_offset (dt). Rows and columns of the terms not estimated are zero.
+    /// (G11, ..., G33), time_offset (dt), the bias drift's rate (br1, br2, br3; raw units per
+    /// s) and quadratic coefficient (bq1, bq2, bq3; raw units per s^2). Rows and columns of the
+    /// terms not estimated are zero.
     #[getter]
     fn covariance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let flat: Vec<f64> = covariance_rows(&self.fit.covariance).concat();
         crate::convert::nd_array(py, &[N_PARAMS, N_PARAMS], flat)
     }
 
-    /// Names of the rows and columns of covariance (tuple of 22 str): "K11" ... "K33", "b1",
-    /// "b2", "b3", "G11" ... "G33", "dt".
+    /// Names of the rows and columns of covariance (tuple of 28 str): "K11" ... "K33", "b1",
+    /// "b2", "b3", "G11" ... "G33", "dt", "br1", "br2", "br3", "bq1", "bq2", "bq3".
     #[getter]
     fn parameter_names<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
         PyTuple::new(py, PARAMETER_NAMES)
     }
 
     /// Names of the terms that were estimated (tuple of str, among "K", "bias", "G",
-    /// "time_offset").
+    /// "time_offset", "bias_rate", "bias_quadratic").
     #[getter]
     fn terms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
         PyTuple::new(py, term_names(&self.fit.terms))
@@ -431,9 +434,12 @@ impl PyGyroCalibration {
     }
 
     /// The result as a dict of built-ins (lists, floats, ints, str, None; json.dumps works on
-    /// it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (22
-    /// rows), parameter_names, terms, residual_rms, rate_noise_psd, chi2, dof, intervals,
-    /// intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3).
+    /// it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (one row
+    /// per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, chi2, dof,
+    /// intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
+    /// coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
+    /// bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
+    /// bias_epoch (s, gyro clock). Floats are exact: GyroCalibration.from_dict(c.to_dict()) == c.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let f = &self.fit;
         let m = &f.model;
@@ -457,7 +463,35 @@ impl PyGyroCalibration {
         allan.set_item("taus", self.allan_taus.clone())?;
         allan.set_item("adev", self.allan_adev.clone())?;
         d.set_item("allan", allan)?;
+        d.set_item("coarse_time_offset", f.coarse_time_offset_s)?;
+        d.set_item("iterations", f.iterations)?;
+        // The bias drift (zero unless its terms were estimated) and its epoch: with them the
+        // dict holds the whole model, so that from_dict is exact.
+        d.set_item("bias_rate", [m.bias_rate.x, m.bias_rate.y, m.bias_rate.z])?;
+        d.set_item(
+            "bias_quadratic",
+            [m.bias_quadratic.x, m.bias_quadratic.y, m.bias_quadratic.z],
+        )?;
+        d.set_item("bias_epoch", m.bias_epoch_s)?;
         Ok(d)
+    }
+
+    /// The result from a dict as returned by to_dict (std and parameter_names are derived and
+    /// only checked for presence). Raises ValueError naming the offending key for a missing,
+    /// unknown or invalid entry.
+    #[classmethod]
+    fn from_dict(_cls: &Bound<'_, PyType>, d: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let d = d
+            .cast::<PyDict>()
+            .map_err(|_| value_error("GyroCalibration.from_dict needs a dict"))?;
+        from_dict(d)
+    }
+
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let from_dict = slf.get_type().getattr("from_dict")?;
+        Ok((from_dict, (slf.get().to_dict(slf.py())?,)))
     }
 
     fn __repr__(&self) -> String {
@@ -472,6 +506,173 @@ impl PyGyroCalibration {
             f.chi2 / f.dof.max(1) as f64
         )
     }
+}
+
+/// The keys of `GyroCalibration.to_dict()`.
+const DICT_KEYS: [&str; 21] = [
+    "K",
+    "bias",
+    "G",
+    "time_offset",
+    "std",
+    "covariance",
+    "parameter_names",
+    "terms",
+    "residual_rms",
+    "rate_noise_psd",
+    "chi2",
+    "dof",
+    "intervals",
+    "intervals_skipped",
+    "attitude_variance",
+    "allan",
+    "coarse_time_offset",
+    "iterations",
+    "bias_rate",
+    "bias_quadratic",
+    "bias_epoch",
+];
+
+/// `GyroCalibration.from_dict`.
+fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
+    let what = "gyro calibration dict";
+    for (k, _) in d.iter() {
+        let k: String = k
+            .extract()
+            .map_err(|_| value_error(format!("{what}: keys must be strings")))?;
+        if !DICT_KEYS.contains(&k.as_str()) {
+            return Err(value_error(format!("{what} has an unknown key '{k}'")));
+        }
+    }
+    let item = |key: &str| -> PyResult<Bound<'_, PyAny>> {
+        d.get_item(key)?
+            .ok_or_else(|| value_error(format!("{what} has no key '{key}'")))
+    };
+    let name = |key: &str| format!("{what}['{key}']");
+    let float = |key: &str| -> PyResult<f64> {
+        item(key)?
+            .extract::<f64>()
+            .map_err(|_| value_error(format!("{} must be a number", name(key))))
+    };
+    let count = |key: &str| -> PyResult<usize> {
+        item(key)?
+            .extract::<usize>()
+            .map_err(|_| value_error(format!("{} must be a non-negative integer", name(key))))
+    };
+    let optional_float = |key: &str| -> PyResult<Option<f64>> {
+        match d.get_item(key)? {
+            None => Ok(None),
+            Some(v) if v.is_none() => Ok(None),
+            Some(v) => v
+                .extract::<f64>()
+                .map(Some)
+                .map_err(|_| value_error(format!("{} must be a number or None", name(key)))),
+        }
+    };
+    // Absent from dicts written before the drift terms existed: no drift.
+    let optional_vector = |key: &str| -> PyResult<Vector3<f64>> {
+        match d.get_item(key)? {
+            None => Ok(Vector3::zeros()),
+            Some(v) => {
+                let v: [f64; 3] = vector(&v, &name(key), Finite::Required)?;
+                Ok(Vector3::from(v))
+            }
+        }
+    };
+    let m3 = |key: &str| -> PyResult<Matrix3<f64>> {
+        let m: [[f64; 3]; 3] = matrix(&item(key)?, &name(key), Finite::Required)?;
+        Ok(Matrix3::from_fn(|i, j| m[i][j]))
+    };
+    // Checked for presence: they are derived from the rest.
+    item("std")?;
+    item("parameter_names")?;
+    let model = GyroModel {
+        k: m3("K")?,
+        bias: Vector3::from(vector::<3>(
+            &item("bias")?,
+            &name("bias"),
+            Finite::Required,
+        )?),
+        g_sensitivity: m3("G")?,
+        time_offset_s: float("time_offset")?,
+        bias_rate: optional_vector("bias_rate")?,
+        bias_quadratic: optional_vector("bias_quadratic")?,
+        bias_epoch_s: optional_float("bias_epoch")?.unwrap_or(0.0),
+    };
+    let cov: [[f64; N_PARAMS]; N_PARAMS] =
+        matrix(&item("covariance")?, &name("covariance"), Finite::Optional)?;
+    let terms_obj = item("terms")?;
+    let terms = parse_terms(Some(&terms_obj))
+        .map_err(|e| value_error(format!("{}: {e}", name("terms"))))?;
+    let allan = item("allan")?;
+    let allan = allan.cast::<PyDict>().map_err(|_| {
+        value_error(format!(
+            "{} must be a dict with taus and adev",
+            name("allan")
+        ))
+    })?;
+    let allan_item = |key: &str| -> PyResult<Bound<'_, PyAny>> {
+        allan
+            .get_item(key)?
+            .ok_or_else(|| value_error(format!("{what}['allan'] has no key '{key}'")))
+    };
+    let (shape, allan_taus) = float_array(
+        &allan_item("taus")?,
+        "gyro calibration dict['allan']['taus']",
+    )?;
+    if shape.len() != 1 {
+        return Err(value_error(format!(
+            "{what}['allan']['taus'] must be a list of numbers; got shape {}",
+            shape_text(&shape)
+        )));
+    }
+    let adev_obj = allan_item("adev")?;
+    let allan_adev = if adev_obj.len()? == 0 {
+        Vec::new()
+    } else {
+        points::<3>(
+            &adev_obj,
+            "gyro calibration dict['allan']['adev']",
+            false,
+            Finite::Optional,
+        )?
+        .0
+    };
+    if allan_adev.len() != allan_taus.len() {
+        return Err(value_error(format!(
+            "{what}['allan']: {} taus but {} rows of adev",
+            allan_taus.len(),
+            allan_adev.len()
+        )));
+    }
+    let iterations = match d.get_item("iterations")? {
+        None => 0,
+        Some(v) => v.extract::<u32>().map_err(|_| {
+            value_error(format!(
+                "{} must be a non-negative integer",
+                name("iterations")
+            ))
+        })?,
+    };
+    let fit = GyroFit {
+        model,
+        covariance: SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| cov[i][j]),
+        terms,
+        rate_noise_psd: float("rate_noise_psd")?,
+        chi2: float("chi2")?,
+        dof: count("dof")?,
+        intervals: count("intervals")?,
+        intervals_skipped: count("intervals_skipped")?,
+        residual_rms_rad: float("residual_rms")?,
+        coarse_time_offset_s: optional_float("coarse_time_offset")?,
+        iterations,
+    };
+    Ok(PyGyroCalibration {
+        fit,
+        attitude_variance: optional_float("attitude_variance")?,
+        allan_taus,
+        allan_adev,
+    })
 }
 
 /// Calibrates a gyro against the optical attitude: estimates K, bias, G and time_offset of
@@ -490,8 +691,11 @@ impl PyGyroCalibration {
 ///   estimated from the correlation of consecutive residuals (see attitude_variance), and the
 ///   final fit with it.
 /// - gravity: magnitude of gravity (m/s^2, default 9.80665); f = B [0, 0, gravity].
-/// - terms: None (all four) or a list of the terms to estimate among "K", "bias", "G",
-///   "time_offset"; the others hold K = identity, bias = 0, G = 0, time_offset = 0.
+/// - terms: None (the static model: "K", "bias", "G", "time_offset") or a list of the terms
+///   to estimate among those and "bias_rate", "bias_quadratic" (the bias drifting over the
+///   recording, b(t) = bias + bias_rate (t - bias_epoch) + bias_quadratic (t - bias_epoch)^2,
+///   the epoch mid-recording on the gyro clock); the others hold K = identity, bias = 0,
+///   G = 0, time_offset = 0, no drift.
 ///
 /// The clock offset is searched within +-0.5 s first. Attitude intervals longer than 0.1 s and
 /// gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for

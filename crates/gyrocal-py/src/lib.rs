@@ -1,17 +1,22 @@
 //! Python bindings of gyrocal (the extension module `gyrocal._gyrocal`, re-exported by the
 //! pure-Python package `gyrocal`). NumPy in, NumPy out; every computation is in
-//! `gyrocal-core`, this crate only converts and validates arguments.
+//! `gyrocal-core` and every file is read or written by `gyrocal-io`; this crate only converts
+//! and validates arguments, and releases the GIL around long calls.
 
 use pyo3::prelude::*;
 
 mod attitude;
+mod attitude_series;
 mod calibrate;
 mod camera;
 mod convert;
 mod gyro;
+mod recording;
 mod sensor;
+mod simulate;
 mod triangulate;
 
+pub use attitude_series::PyAttitude;
 pub use camera::PyCamera;
 pub use gyro::PyGyroCalibration;
 pub use sensor::PySensor;
@@ -38,7 +43,8 @@ fn _panic_for_test(py: Python<'_>, detached: bool) {
 }
 
 /// Calibrating cameras in Tsai's model against known target points, and gyros against the
-/// optical attitude (the native part of the `gyrocal` package; import `gyrocal` instead).
+/// optical attitude; reading recordings and simulating them (the native part of the `gyrocal`
+/// package; import `gyrocal` instead).
 ///
 /// Conventions: lengths in millimetres, angles in radians, pixels with the origin at the
 /// top-left pixel's centre (u right, v down); camera frame z along the optical axis, x right,
@@ -48,6 +54,7 @@ fn _gyrocal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySensor>()?;
     m.add_class::<PyCamera>()?;
     m.add_class::<PyGyroCalibration>()?;
+    m.add_class::<PyAttitude>()?;
     m.add_function(wrap_pyfunction!(calibrate::calibrate_tsai, m)?)?;
     m.add_function(wrap_pyfunction!(rotation_from_euler, m)?)?;
     m.add_function(wrap_pyfunction!(triangulate::triangulate, m)?)?;
@@ -56,7 +63,12 @@ fn _gyrocal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(attitude::matrix_to_euler, m)?)?;
     m.add_function(wrap_pyfunction!(attitude::euler_to_quaternion, m)?)?;
     m.add_function(wrap_pyfunction!(attitude::quaternion_to_euler, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude::euler_to_scipy_quat, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude::euler_to_scipy, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude::scipy_to_euler, m)?)?;
     m.add_function(wrap_pyfunction!(gyro::calibrate_gyro, m)?)?;
+    m.add_function(wrap_pyfunction!(recording::read_recording, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate::simulate, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
     m.add(
         "COVARIANCE_PARAMETERS",

@@ -12,7 +12,7 @@ use nalgebra::{Vector2, Vector3};
 use pyo3::prelude::*;
 
 /// The cameras of `cameras`, each a `gyrocal.Camera`.
-fn read_cameras(cameras: &Bound<'_, PyAny>) -> PyResult<Vec<Camera>> {
+pub(crate) fn read_cameras(cameras: &Bound<'_, PyAny>) -> PyResult<Vec<Camera>> {
     let iter = cameras
         .try_iter()
         .map_err(|_| value_error("cameras must be a sequence of gyrocal.Camera"))?;
@@ -137,24 +137,55 @@ pub(crate) fn triangulate<'py>(
     let outcome: Outcome = py.detach(move || {
         let mut points = vec![[0.0; 3]; n];
         let mut covs = vec![[[0.0; 3]; 3]; n];
-        if linear {
-            let mut obs = Vec::with_capacity(nc);
-            for (s, point) in points.iter_mut().enumerate() {
-                obs.clear();
-                obs.extend(
-                    (0..nc).map(|c| Observation::new(&cams[c], Vector2::from(pixels[s * nc + c]))),
-                );
-                let p = triangulate_linear_with(&obs, &options).map_err(|e| (Some(s), e))?;
-                *point = [p.x, p.y, p.z];
-            }
-        } else {
-            let summary =
-                triangulate_batch(&cams, &pixels, None, &options, &mut points, &mut covs, None)
+        // Spots are independent: split them over the cores in contiguous blocks (each block
+        // writes its own part of the outputs), and report the failure of the lowest index.
+        let threads = worker_threads(n);
+        let block = n.div_ceil(threads).max(1);
+        let solve = |first: usize, points: &mut [[f64; 3]], covs: &mut [[[f64; 3]; 3]]| {
+            let m = points.len();
+            let px = &pixels[first * nc..(first + m) * nc];
+            if linear {
+                let mut obs = Vec::with_capacity(nc);
+                for (s, point) in points.iter_mut().enumerate() {
+                    obs.clear();
+                    obs.extend(
+                        (0..nc).map(|c| Observation::new(&cams[c], Vector2::from(px[s * nc + c]))),
+                    );
+                    let p = triangulate_linear_with(&obs, &options)
+                        .map_err(|e| (Some(first + s), e))?;
+                    *point = [p.x, p.y, p.z];
+                }
+                Ok(())
+            } else {
+                let summary = triangulate_batch(&cams, px, None, &options, points, covs, None)
                     .map_err(|e| (None, e))?;
-            if let Some((s, e)) = summary.first_failure {
-                return Err((Some(s), e));
+                match summary.first_failure {
+                    Some((s, e)) => Err((Some(first + s), e)),
+                    None => Ok(()),
+                }
             }
-        }
+        };
+        let results: Vec<Result<(), (Option<usize>, TriangulationError)>> = if threads == 1 {
+            vec![solve(0, &mut points, &mut covs)]
+        } else {
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = points
+                    .chunks_mut(block)
+                    .zip(covs.chunks_mut(block))
+                    .enumerate()
+                    .map(|(k, (p, c))| {
+                        let solve = &solve;
+                        scope.spawn(move || solve(k * block, p, c))
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+                    .collect()
+            })
+        };
+        // Blocks are in spot order, so the first error is the lowest spot's.
+        results.into_iter().collect::<Result<(), _>>()?;
         Ok((points, covs))
     });
     let (points, covs) = outcome.map_err(|(spot, e)| match spot {
@@ -173,4 +204,14 @@ pub(crate) fn triangulate<'py>(
         covs.into_iter().flatten().flatten().collect(),
     )?;
     Ok((points, covs).into_pyobject(py)?.into_any())
+}
+
+/// Spots per worker below which a thread costs more than it saves (a spot takes a few
+/// microseconds; spawning a thread some tens).
+const MIN_SPOTS_PER_THREAD: usize = 2048;
+
+/// Worker threads for `n` spots: one per core, fewer for small batches.
+fn worker_threads(n: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    cores.min(n / MIN_SPOTS_PER_THREAD).max(1)
 }

@@ -55,9 +55,6 @@ fn missing_path_shows_error_naming_the_path() {
     assert_header_shown(&harness);
     let expected = format!("Error: file not found: {}", path.display());
     harness.get_by_label(&expected);
-    // The path itself must appear in (exactly one) label.
-    let path_text = path.display().to_string();
-    harness.get_by_label_contains(&path_text);
     assert!(
         harness.query_by_label(NO_FILE_TEXT).is_none(),
         "the no-file hint must not be shown when a path was given"
@@ -65,14 +62,25 @@ fn missing_path_shows_error_naming_the_path() {
 }
 
 #[test]
-fn existing_file_is_named() {
+fn existing_file_is_named_and_a_non_mcap_file_is_an_error() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
-    let harness = harness_for(ViewerApp::new(Some(path.clone())));
+    let mut harness = Harness::new_ui_state(
+        |ui, app: &mut ViewerApp| app.show(ui),
+        ViewerApp::new(Some(path.clone())),
+    );
+    let start = std::time::Instant::now();
+    while harness.state().load_error().is_none() {
+        harness.step();
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        assert!(start.elapsed().as_secs() < 60, "no error reported");
+    }
+    harness.step();
 
     assert_header_shown(&harness);
     let expected = format!("File: {}", path.display());
     harness.get_by_label(&expected);
-    assert!(harness.query_by_label_contains("Error").is_none());
+    // The error names the file.
+    harness.get_by_label_contains(&format!("Error: {}", path.display()));
     assert!(harness.query_by_label(NO_FILE_TEXT).is_none());
 }
 

@@ -7,6 +7,9 @@
 //! gyro(t) = K w(t + dt) + b + G f(t + dt) + n(t)
 //! ```
 //!
+//! with optionally a bias drifting over the recording, `b(t) = b + b_r (t - t0) + b_q (t - t0)^2`
+//! (`t0` mid-recording on the gyro clock; the terms `bias_rate` and `bias_quadratic`).
+//!
 //! `t` is the gyro's timestamp and `t + dt` the same instant on the camera clock; `w` the body
 //! rate (rad/s, body axes; `dB/dt = -[w x] B` for the world-to-body matrix `B` of eq. 2);
 //! `f = B [0, 0, g]` gravity's specific force in body axes (m/s^2); `K` (3x3) scale factors and
@@ -50,6 +53,13 @@
 //!
 //! The clock offset starts from a coarse search: the correlation of the attitude's rate
 //! magnitude with the gyro's output magnitude over offsets within `+-max_time_offset_s`.
+//!
+//! # Speed
+//!
+//! A pass over the intervals needs the Jacobian only when it builds the normal equations: the
+//! damped trial steps and the rate-noise search evaluate the cost alone. The chain is cut
+//! every [`CHAIN_CHUNK`] intervals so that the chunks run on separate threads (with `std`),
+//! and on a long recording the first, roughly weighted fit runs on the first chunk only.
 
 pub mod allan;
 
@@ -59,8 +69,9 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// Standard gravity (m/s^2).
 pub const STANDARD_GRAVITY: f64 = 9.80665;
-/// Number of model parameters: `K` (9, row-major), `b` (3), `G` (9, row-major), `dt` (1).
-pub const N_PARAMS: usize = 22;
+/// Number of model parameters: `K` (9, row-major), `b` (3), `G` (9, row-major), `dt` (1), the
+/// bias drift's rate (3) and quadratic coefficient (3).
+pub const N_PARAMS: usize = 28;
 /// Most gyro samples within one attitude interval.
 pub const MAX_SEGMENTS: usize = 64;
 
@@ -78,6 +89,14 @@ pub const fn g_index(i: usize, j: usize) -> usize {
 }
 /// Index of `dt`.
 pub const TIME_OFFSET_INDEX: usize = 21;
+/// Index of the bias drift rate's component `i`.
+pub const fn bias_rate_index(i: usize) -> usize {
+    22 + i
+}
+/// Index of the bias drift's quadratic coefficient, component `i`.
+pub const fn bias_quadratic_index(i: usize) -> usize {
+    25 + i
+}
 
 /// The gyro's error model (see the module documentation).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,20 +109,56 @@ pub struct GyroModel {
     pub g_sensitivity: Matrix3<f64>,
     /// Offset to add to gyro timestamps to put them on the camera clock (s).
     pub time_offset_s: f64,
+    /// Bias drift: `b(t) = bias + bias_rate (t - t0) + bias_quadratic (t - t0)^2` with `t` the
+    /// gyro's timestamp and `t0` = [`GyroModel::bias_epoch_s`]; raw units per second.
+    pub bias_rate: Vector3<f64>,
+    /// Bias drift's quadratic coefficient (raw units per s^2).
+    pub bias_quadratic: Vector3<f64>,
+    /// The drift polynomial's epoch `t0` (s, gyro clock): `bias` is the bias at that instant.
+    /// Not a parameter; [`calibrate_gyro`] places it mid-recording, where the bias and its
+    /// drift rate are uncorrelated.
+    pub bias_epoch_s: f64,
 }
 
 impl GyroModel {
-    /// The ideal gyro: `K = I`, no bias, no g-sensitivity, no offset.
+    /// The ideal gyro: `K = I`, no bias, no g-sensitivity, no offset, no drift.
     pub const IDEAL: GyroModel = GyroModel {
         k: Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
         bias: Vector3::new(0.0, 0.0, 0.0),
         g_sensitivity: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         time_offset_s: 0.0,
+        bias_rate: Vector3::new(0.0, 0.0, 0.0),
+        bias_quadratic: Vector3::new(0.0, 0.0, 0.0),
+        bias_epoch_s: 0.0,
     };
 
-    /// The noise-free output for body rate `w` (rad/s) and specific force `f` (m/s^2).
+    /// The noise-free output for body rate `w` (rad/s) and specific force `f` (m/s^2) with the
+    /// bias at the epoch (no drift).
     pub fn output(&self, w: &Vector3<f64>, f: &Vector3<f64>) -> Vector3<f64> {
         self.k * w + self.bias + self.g_sensitivity * f
+    }
+
+    /// The noise-free output at gyro time `t` (s), the bias drift included.
+    pub fn output_at(&self, t: f64, w: &Vector3<f64>, f: &Vector3<f64>) -> Vector3<f64> {
+        self.k * w + self.bias_at(t) + self.g_sensitivity * f
+    }
+
+    /// The bias at gyro time `t` (s).
+    pub fn bias_at(&self, t: f64) -> Vector3<f64> {
+        let tau = t - self.bias_epoch_s;
+        self.bias + self.bias_rate * tau + self.bias_quadratic * (tau * tau)
+    }
+
+    /// The same model with the drift polynomial re-expanded about `epoch` (exactly: the bias
+    /// at every instant is unchanged).
+    pub fn with_bias_epoch(&self, epoch: f64) -> GyroModel {
+        let d = epoch - self.bias_epoch_s;
+        GyroModel {
+            bias: self.bias_at(epoch),
+            bias_rate: self.bias_rate + self.bias_quadratic * (2.0 * d),
+            bias_epoch_s: epoch,
+            ..*self
+        }
     }
 
     /// The parameters as a vector (see [`N_PARAMS`]).
@@ -115,20 +170,27 @@ impl GyroModel {
                 v[g_index(i, j)] = self.g_sensitivity[(i, j)];
             }
             v[bias_index(i)] = self.bias[i];
+            v[bias_rate_index(i)] = self.bias_rate[i];
+            v[bias_quadratic_index(i)] = self.bias_quadratic[i];
         }
         v[TIME_OFFSET_INDEX] = self.time_offset_s;
         v
     }
 
-    /// The model of a parameter vector.
-    pub fn from_vector(v: &SVector<f64, N_PARAMS>) -> Self {
-        let mut m = GyroModel::IDEAL;
+    /// The model of a parameter vector, its drift about `bias_epoch_s` (s, gyro clock).
+    pub fn from_vector(v: &SVector<f64, N_PARAMS>, bias_epoch_s: f64) -> Self {
+        let mut m = GyroModel {
+            bias_epoch_s,
+            ..GyroModel::IDEAL
+        };
         for i in 0..3 {
             for j in 0..3 {
                 m.k[(i, j)] = v[k_index(i, j)];
                 m.g_sensitivity[(i, j)] = v[g_index(i, j)];
             }
             m.bias[i] = v[bias_index(i)];
+            m.bias_rate[i] = v[bias_rate_index(i)];
+            m.bias_quadratic[i] = v[bias_quadratic_index(i)];
         }
         m.time_offset_s = v[TIME_OFFSET_INDEX];
         m
@@ -146,16 +208,68 @@ pub struct Terms {
     pub g_sensitivity: bool,
     /// Clock offset.
     pub time_offset: bool,
+    /// The bias's linear drift over the recording.
+    #[serde(default)]
+    pub bias_rate: bool,
+    /// The bias's quadratic drift over the recording.
+    #[serde(default)]
+    pub bias_quadratic: bool,
 }
 
 impl Terms {
-    /// Every term.
-    pub const ALL: Terms = Terms {
+    /// The static model: `K`, bias, g-sensitivity and clock offset, no drift (the default).
+    pub const STATIC: Terms = Terms {
         k: true,
         bias: true,
         g_sensitivity: true,
         time_offset: true,
+        bias_rate: false,
+        bias_quadratic: false,
     };
+    /// The static model with a bias drifting linearly over the recording.
+    pub const LINEAR_DRIFT: Terms = Terms {
+        bias_rate: true,
+        ..Terms::STATIC
+    };
+    /// Every term: the static model with a bias drifting quadratically.
+    pub const ALL: Terms = Terms {
+        bias_rate: true,
+        bias_quadratic: true,
+        ..Terms::STATIC
+    };
+    /// The names of the terms, as the command line and the Python package spell them.
+    pub const NAMES: [&'static str; 6] = [
+        "K",
+        "bias",
+        "G",
+        "time_offset",
+        "bias_rate",
+        "bias_quadratic",
+    ];
+
+    /// No term (the start of a list of names).
+    pub const NONE: Terms = Terms {
+        k: false,
+        bias: false,
+        g_sensitivity: false,
+        time_offset: false,
+        bias_rate: false,
+        bias_quadratic: false,
+    };
+
+    /// Turns on the term called `name` (one of [`Terms::NAMES`]); `false` if there is none.
+    pub fn set(&mut self, name: &str) -> bool {
+        match name {
+            "K" => self.k = true,
+            "bias" => self.bias = true,
+            "G" => self.g_sensitivity = true,
+            "time_offset" => self.time_offset = true,
+            "bias_rate" => self.bias_rate = true,
+            "bias_quadratic" => self.bias_quadratic = true,
+            _ => return false,
+        }
+        true
+    }
 
     /// Whether parameter `p` is estimated.
     pub fn free(&self, p: usize) -> bool {
@@ -163,7 +277,9 @@ impl Terms {
             0..=8 => self.k,
             9..=11 => self.bias,
             12..=20 => self.g_sensitivity,
-            _ => self.time_offset,
+            21 => self.time_offset,
+            22..=24 => self.bias_rate,
+            _ => self.bias_quadratic,
         }
     }
 
@@ -221,7 +337,7 @@ pub struct GyroFitOptions {
 impl Default for GyroFitOptions {
     fn default() -> Self {
         GyroFitOptions {
-            terms: Terms::ALL,
+            terms: Terms::STATIC,
             initial: GyroModel::IDEAL,
             gravity: STANDARD_GRAVITY,
             rate_noise_psd: None,
@@ -291,7 +407,8 @@ pub enum GyroError {
 /// Names of the parameters in the vector's order.
 pub const PARAMETER_NAMES: [&str; N_PARAMS] = [
     "K11", "K12", "K13", "K21", "K22", "K23", "K31", "K32", "K33", "b1", "b2", "b3", "G11", "G12",
-    "G13", "G21", "G22", "G23", "G31", "G32", "G33", "dt",
+    "G13", "G21", "G22", "G23", "G31", "G32", "G33", "dt", "br1", "br2", "br3", "bq1", "bq2",
+    "bq3",
 ];
 
 /// The result of [`calibrate_gyro`].
@@ -326,7 +443,7 @@ impl GyroFit {
     /// Standard deviations, shaped as a model.
     pub fn std(&self) -> GyroModel {
         let v = SVector::<f64, N_PARAMS>::from_fn(|i, _| sqrt(self.covariance[(i, i)].max(0.0)));
-        GyroModel::from_vector(&v)
+        GyroModel::from_vector(&v, self.model.bias_epoch_s)
     }
 
     /// Correlation of parameters `i` and `j` (0 if either is fixed).
@@ -366,7 +483,7 @@ fn validate(
     if o.terms.count() == 0 {
         return bad("terms", "estimate at least one term");
     }
-    if !o.initial.to_vector().iter().all(|v| v.is_finite()) {
+    if !o.initial.to_vector().iter().all(|v| v.is_finite()) || !o.initial.bias_epoch_s.is_finite() {
         return bad("initial", "not finite");
     }
     if o.initial.k.try_inverse().is_none() {
@@ -411,12 +528,28 @@ fn validate(
     Ok(())
 }
 
-/// The rate and its derivatives at one gyro sample, for the current parameters.
+/// The corrected rate at one gyro sample and the specific force it used: the rate's
+/// derivatives with respect to the parameters are linear in them (`dw/dK = -K^-1 [.] w`,
+/// `dw/db = -K^-1`, `dw/dG = -K^-1 [.] f`), so interpolating `(w, f)` interpolates them too.
+/// The drift terms' derivatives are `-K^-1 tau` and `-K^-1 tau^2` with `tau` the sample's time
+/// from the drift epoch, interpolated the same way.
 #[derive(Clone, Copy)]
 struct Rate {
     w: Vector3<f64>,
-    /// `dw / dtheta`.
-    d: SMatrix<f64, 3, N_PARAMS>,
+    f: Vector3<f64>,
+    tau: f64,
+    tau2: f64,
+}
+
+impl Rate {
+    fn lerp(&self, other: &Rate, u: f64) -> Rate {
+        Rate {
+            w: self.w * (1.0 - u) + other.w * u,
+            f: self.f * (1.0 - u) + other.f * u,
+            tau: self.tau * (1.0 - u) + other.tau * u,
+            tau2: self.tau2 * (1.0 - u) + other.tau2 * u,
+        }
+    }
 }
 
 /// Everything fixed during one evaluation.
@@ -454,26 +587,21 @@ impl Eval<'_> {
         z / z.norm() * self.gravity
     }
 
-    /// The corrected rate at sample `k` and the specific force it used.
-    fn rate_and_force(&self, k: usize, hint: usize) -> (Vector3<f64>, Vector3<f64>) {
+    /// The corrected rate at sample `k`, the specific force it used and its time from the
+    /// drift epoch.
+    fn rate(&self, k: usize, hint: usize) -> Rate {
         let g = &self.gyro[k];
         let f = self.force(g.t_s + self.model.time_offset_s, hint);
-        let u = g.raw - self.model.bias - self.model.g_sensitivity * f;
-        (self.kinv * u, f)
-    }
-
-    fn rate(&self, k: usize, hint: usize) -> Rate {
-        let (w, f) = self.rate_and_force(k, hint);
-        let mut d = SMatrix::<f64, 3, N_PARAMS>::zeros();
-        for m in 0..3 {
-            let col: Vector3<f64> = self.kinv.column(m).into();
-            for n in 0..3 {
-                d.set_column(k_index(m, n), &(-col * w[n]));
-                d.set_column(g_index(m, n), &(-col * f[n]));
-            }
-            d.set_column(bias_index(m), &(-col));
+        let m = &self.model;
+        let tau = g.t_s - m.bias_epoch_s;
+        let tau2 = tau * tau;
+        let u = g.raw - m.bias - m.bias_rate * tau - m.bias_quadratic * tau2 - m.g_sensitivity * f;
+        Rate {
+            w: self.kinv * u,
+            f,
+            tau,
+            tau2,
         }
-        Rate { w, d }
     }
 }
 
@@ -492,9 +620,49 @@ fn jr_inv(r: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() + k * 0.5 + k * k * (1.0 / 12.0)
 }
 
-/// The residual of interval `[att[a], att[a + 1]]`, or `None` if the gyro does not cover it.
-/// `cursor` is the index of the first gyro sample at or after the interval's start (advanced).
-fn interval(e: &Eval<'_>, a: usize, cursor: &mut usize) -> Option<Interval> {
+/// The rates of the most recent gyro samples: consecutive intervals share their end samples
+/// and the curvature's neighbours, so each sample's rate is computed once per pass.
+struct RateCache {
+    index: [usize; RATE_CACHE],
+    rate: [Rate; RATE_CACHE],
+}
+
+/// Slots of [`RateCache`]: more than the samples one interval touches.
+const RATE_CACHE: usize = 2 * MAX_SEGMENTS;
+
+impl RateCache {
+    fn new() -> Self {
+        RateCache {
+            index: [usize::MAX; RATE_CACHE],
+            rate: [Rate {
+                w: Vector3::zeros(),
+                f: Vector3::zeros(),
+                tau: 0.0,
+                tau2: 0.0,
+            }; RATE_CACHE],
+        }
+    }
+
+    fn rate(&mut self, e: &Eval<'_>, k: usize, hint: usize) -> Rate {
+        let slot = k % RATE_CACHE;
+        if self.index[slot] != k {
+            self.index[slot] = k;
+            self.rate[slot] = e.rate(k, hint);
+        }
+        self.rate[slot]
+    }
+}
+
+/// The residual of interval `[att[a], att[a + 1]]`, or `None` if the gyro does not cover it;
+/// with its Jacobian if `JAC` (the passes that only need the cost, the damped trial steps and
+/// the rate-noise search, skip it). `cursor` is the index of the first gyro sample at or after
+/// the interval's start (advanced).
+fn interval<const JAC: bool>(
+    e: &Eval<'_>,
+    a: usize,
+    cursor: &mut usize,
+    cache: &mut RateCache,
+) -> Option<Interval> {
     let (ta, tb) = (e.att[a].t_s, e.att[a + 1].t_s);
     let dt = e.model.time_offset_s;
     let g = e.gyro;
@@ -518,95 +686,98 @@ fn interval(e: &Eval<'_>, a: usize, cursor: &mut usize) -> Option<Interval> {
             return None;
         }
     }
-    // Rates at the samples first..=last, then segments between consecutive knots.
-    let mut rates = [Rate {
-        w: Vector3::zeros(),
-        d: SMatrix::zeros(),
-    }; 2];
-    let interp = |r0: &Rate, r1: &Rate, t0: f64, t1: f64, t: f64| -> Rate {
-        let u = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
-        Rate {
-            w: r0.w * (1.0 - u) + r1.w * u,
-            d: r0.d * (1.0 - u) + r1.d * u,
-        }
+    let at = |r0: &Rate, r1: &Rate, t0: f64, t1: f64, t: f64| -> Rate {
+        r0.lerp(r1, ((t - t0) / (t1 - t0)).clamp(0.0, 1.0))
     };
-    // Forward pass: segment rotations and rate derivatives; the Jacobian needs the rotation
-    // from each segment to the end, accumulated backwards from the stored segments.
-    let mut seg_e = [Matrix3::identity(); MAX_SEGMENTS + 1];
-    let mut seg_d = [SMatrix::<f64, 3, N_PARAMS>::zeros(); MAX_SEGMENTS + 1];
-    let mut n = 0;
-    let mut p = Matrix3::identity();
+    // Walk the segments between consecutive knots (the interval's ends and the gyro samples
+    // inside it), composing the predicted rotation `P = E_n-1 ... E_0`. The Jacobian needs
+    // `sum_s Q_s dphi_s` with `Q_s = E_n-1 ... E_s` the rotation from segment `s` to the end;
+    // as `Q_s = P P_s^T` (`P_s` the product before segment `s`) it accumulates forwards,
+    // `A = sum_s P_s^T dphi_s` and `J = P A`, without storing the segments.
+    let mut acc = SMatrix::<f64, 3, N_PARAMS>::zeros();
+    let mut p = Matrix3::<f64>::identity();
     let mut t = ta;
-    rates[0] = e.rate(first, a);
-    rates[1] = e.rate(first + 1, a);
+    let mut r0 = cache.rate(e, first, a);
+    let mut r1 = cache.rate(e, first + 1, a);
+    // The neighbours of the current pair, for the rate's curvature.
+    let mut rm = (first >= 1).then(|| cache.rate(e, first - 1, a));
     let mut k = first;
-    let w_start = interp(&rates[0], &rates[1], g[k].t_s + dt, g[k + 1].t_s + dt, ta).w;
+    let w_start = at(&r0, &r1, g[k].t_s + dt, g[k + 1].t_s + dt, ta).w;
     let mut w_end = w_start;
+    let mut segments = 0;
     while t < tb {
-        let t1 = (g[k + 1].t_s + dt).min(tb);
+        let (t0k, t1k) = (g[k].t_s + dt, g[k + 1].t_s + dt);
+        let t1 = t1k.min(tb);
         let h = t1 - t;
+        let rp = (k + 2 < g.len()).then(|| cache.rate(e, k + 2, a));
         if h > 0.0 {
-            let (t0k, t1k) = (g[k].t_s + dt, g[k + 1].t_s + dt);
-            let mid = interp(&rates[0], &rates[1], t0k, t1k, 0.5 * (t + t1));
-            let w0 = interp(&rates[0], &rates[1], t0k, t1k, t).w;
-            let w1 = interp(&rates[0], &rates[1], t0k, t1k, t1).w;
+            let mid = at(&r0, &r1, t0k, t1k, 0.5 * (t + t1));
+            let w0 = at(&r0, &r1, t0k, t1k, t).w;
+            let w1 = at(&r0, &r1, t0k, t1k, t1).w;
             // The samples are of the rate at instants: the straight line between two of them
             // misses the rate's curvature, `w = line + w'' (u (u - H)) / 2` (`u` from the
             // first sample, `H` apart), whose mean over a sinusoid's period scales the rate by
             // `1 - (omega H)^2 / 12`: a scale-factor error of ppm. `w''` from the second
             // differences of the neighbouring samples corrects it (its derivative with
             // respect to the parameters is of that relative size and left out).
-            let curvature = if k >= 1 && k + 2 < g.len() {
-                let wm = e.rate_and_force(k - 1, a).0;
-                let wp = e.rate_and_force(k + 2, a).0;
-                let hh = t1k - t0k;
-                (wp - rates[1].w - rates[0].w + wm) / (2.0 * hh * hh)
-            } else {
-                Vector3::zeros()
+            let hh = t1k - t0k;
+            let curvature = match (&rm, &rp) {
+                (Some(wm), Some(wp)) => (wp.w - r1.w - r0.w + wm.w) / (2.0 * hh * hh),
+                _ => Vector3::zeros(),
             };
             let (ua, ub) = (t - t0k, t1 - t0k);
-            let hh = t1k - t0k;
             let mean_q =
                 ((ub * ub * ub - ua * ua * ua) / 3.0 - hh * (ub * ub - ua * ua) / 2.0) / (ub - ua);
-            let mid = Rate {
-                w: mid.w + curvature * (0.5 * mean_q),
-                d: mid.d,
-            };
             // The segment's rotation vector with the two-sample coning correction (Bortz):
             // for a rate linear over the segment it is h w_mid + h^2 / 12 w0 x w1; without it
             // the midpoint rule's error, systematic along w x dw/dt, biases the scale factors
             // by ppm. Its derivative is of second order and left out of the Jacobian.
-            let phi = mid.w * h + w0.cross(&w1) * (h * h / 12.0);
-            let ek = exp_so3(&(-phi));
-            p = ek * p;
-            seg_e[n] = ek;
-            seg_d[n] = mid.d * h;
-            n += 1;
-            w_end = interp(&rates[0], &rates[1], t0k, t1k, t1).w;
+            let phi = (mid.w + curvature * (0.5 * mean_q)) * h + w0.cross(&w1) * (h * h / 12.0);
+            if JAC {
+                // dphi/dtheta = -h K^-1 [w (x) I, I, f (x) I, tau I, tau^2 I]: with
+                // `c = -h P_s^T K^-1`, the column of K_mn is `c_m w_n`, of b_m `c_m`, of G_mn
+                // `c_m f_n`, of the drift's `c_m tau` and `c_m tau^2`.
+                let c = p.transpose() * e.kinv * (-h);
+                for m in 0..3 {
+                    let cm: Vector3<f64> = c.column(m).into();
+                    for n in 0..3 {
+                        let mut col = acc.column_mut(k_index(m, n));
+                        col += cm * mid.w[n];
+                        let mut col = acc.column_mut(g_index(m, n));
+                        col += cm * mid.f[n];
+                    }
+                    let mut col = acc.column_mut(bias_index(m));
+                    col += cm;
+                    let mut col = acc.column_mut(bias_rate_index(m));
+                    col += cm * mid.tau;
+                    let mut col = acc.column_mut(bias_quadratic_index(m));
+                    col += cm * mid.tau2;
+                }
+            }
+            p = exp_so3(&(-phi)) * p;
+            segments += 1;
+            w_end = w1;
         }
         t = t1;
         if t < tb {
             k += 1;
-            rates[0] = rates[1];
-            rates[1] = e.rate(k + 1, a);
+            rm = Some(r0);
+            r0 = r1;
+            r1 = rp?;
         }
     }
-    if n == 0 {
+    if segments == 0 {
         return None;
     }
     let meas = e.att[a + 1].matrix * e.att[a].matrix.transpose();
     let r = log_so3(&(meas * p.transpose()));
-    let jri = jr_inv(&r);
     let mut j = SMatrix::<f64, 3, N_PARAMS>::zeros();
-    // Q_s = E_n ... E_s: the rotation from segment s (inclusive) to the end.
-    let mut q = Matrix3::identity();
-    for s in (0..n).rev() {
-        q *= seg_e[s];
-        j += q * seg_d[s];
+    if JAC {
+        let jri = jr_inv(&r);
+        j = jri * p * acc;
+        let djdt = -(jri * (w_end - p * w_start));
+        j.set_column(TIME_OFFSET_INDEX, &djdt);
     }
-    j = jri * j;
-    let djdt = -(jri * (w_end - p * w_start));
-    j.set_column(TIME_OFFSET_INDEX, &djdt);
     Some(Interval {
         r,
         j,
@@ -626,29 +797,121 @@ struct Pass {
     sum_r2: f64,
 }
 
-/// Streams the intervals: whitens each residual against the block-tridiagonal covariance and
-/// accumulates the normal equations; `visit` sees every interval's raw residual.
-fn pass(
+/// Intervals per chain segment. The block Cholesky runs along the chain of intervals, which is
+/// sequential; cutting the chain every `CHAIN_CHUNK` intervals (dropping one interval's
+/// correlation with its predecessor, a 1/16384 part of the information) lets the chunks run on
+/// separate threads. The cuts depend on the data alone, never on the number of threads, so the
+/// result is the same on any machine.
+pub const CHAIN_CHUNK: usize = 16384;
+
+impl Pass {
+    fn new() -> Self {
+        Pass {
+            h: SMatrix::zeros(),
+            g: SVector::zeros(),
+            chi2: 0.0,
+            intervals: 0,
+            skipped: 0,
+            sum_r2: 0.0,
+        }
+    }
+
+    fn add(&mut self, o: &Pass) {
+        self.h += o.h;
+        self.g += o.g;
+        self.chi2 += o.chi2;
+        self.intervals += o.intervals;
+        self.skipped += o.skipped;
+        self.sum_r2 += o.sum_r2;
+    }
+}
+
+/// One pass over every interval, chunk by chunk ([`CHAIN_CHUNK`]; on several threads with
+/// `std`), the chunks' totals added in order.
+fn pass<const JAC: bool>(e: &Eval<'_>, q_psd: f64, max_interval: f64) -> Pass {
+    #[cfg(feature = "std")]
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
+    #[cfg(not(feature = "std"))]
+    let threads = 1;
+    pass_threads::<JAC>(e, q_psd, max_interval, threads)
+}
+
+/// [`pass`] on at most `threads` threads (one without `std`).
+fn pass_threads<const JAC: bool>(
     e: &Eval<'_>,
     q_psd: f64,
     max_interval: f64,
+    threads: usize,
+) -> Pass {
+    let n = e.att.len().saturating_sub(1);
+    let chunks = n.div_ceil(CHAIN_CHUNK).max(1);
+    let chunk = |c: usize| {
+        let a0 = c * CHAIN_CHUNK;
+        pass_chunk::<JAC>(
+            e,
+            q_psd,
+            max_interval,
+            a0,
+            (a0 + CHAIN_CHUNK).min(n),
+            &mut |_, _, _| {},
+        )
+    };
+    let mut out = Pass::new();
+    #[cfg(feature = "std")]
+    {
+        let threads = threads.min(chunks);
+        if threads > 1 {
+            // Contiguous runs of chunks per thread, joined in order: the totals are added in
+            // chunk order whatever the thread count.
+            let per = chunks.div_ceil(threads);
+            let parts: std::vec::Vec<Pass> = std::thread::scope(|scope| {
+                let handles: std::vec::Vec<_> = (0..threads)
+                    .map(|t| {
+                        scope.spawn(move || {
+                            (t * per..((t + 1) * per).min(chunks))
+                                .map(chunk)
+                                .collect::<std::vec::Vec<_>>()
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                    .collect()
+            });
+            for p in &parts {
+                out.add(p);
+            }
+            return out;
+        }
+    }
+    for c in 0..chunks {
+        out.add(&chunk(c));
+    }
+    out
+}
+
+/// Streams the intervals `a0..a1` as one chain: whitens each residual against the
+/// block-tridiagonal covariance and accumulates the normal equations (if `JAC`; otherwise only
+/// the cost); `visit` sees every interval's raw residual.
+fn pass_chunk<const JAC: bool>(
+    e: &Eval<'_>,
+    q_psd: f64,
+    max_interval: f64,
+    a0: usize,
+    a1: usize,
     visit: &mut dyn FnMut(f64, &Vector3<f64>, f64),
 ) -> Pass {
-    let mut out = Pass {
-        h: SMatrix::zeros(),
-        g: SVector::zeros(),
-        chi2: 0.0,
-        intervals: 0,
-        skipped: 0,
-        sum_r2: 0.0,
-    };
-    let mut cursor = 0;
+    let mut out = Pass::new();
+    let mut cache = RateCache::new();
+    let (ta, dt) = (e.att[a0].t_s, e.model.time_offset_s);
+    let mut cursor = e.gyro.partition_point(|g| g.t_s + dt < ta);
     // The previous interval in the chain: its Cholesky block and whitened residual/Jacobian.
     let mut prev: Option<(Matrix3<f64>, Vector3<f64>, SMatrix<f64, 3, N_PARAMS>)> = None;
-    for a in 0..e.att.len().saturating_sub(1) {
+    for a in a0..a1 {
         let span = e.att[a + 1].t_s - e.att[a].t_s;
         let iv = if span <= max_interval {
-            interval(e, a, &mut cursor)
+            interval::<JAC>(e, a, &mut cursor, &mut cache)
         } else {
             None
         };
@@ -671,7 +934,9 @@ fn pass(
             let l = -(iv.p * ca) * lpinv.transpose();
             dd -= l * l.transpose();
             rz -= l * zp;
-            jz -= l * zj;
+            if JAC {
+                jz -= l * zj;
+            }
         }
         let Some(ch) = dd.cholesky() else {
             out.skipped += 1;
@@ -685,14 +950,29 @@ fn pass(
             continue;
         };
         let z = linv * rz;
-        let zj = linv * jz;
-        out.h += zj.transpose() * zj;
-        out.g += zj.transpose() * z;
+        let zj = if JAC { linv * jz } else { jz };
+        if JAC {
+            // The upper triangle only (mirrored at the end): half the work of `zj^T zj`.
+            for c in 0..N_PARAMS {
+                let zc = zj.column(c);
+                out.g[c] += zc.dot(&z);
+                for r in 0..=c {
+                    out.h[(r, c)] += zj.column(r).dot(&zc);
+                }
+            }
+        }
         out.chi2 += z.norm_squared();
         out.intervals += 1;
         out.sum_r2 += iv.r.norm_squared();
         visit(0.5 * (e.att[a].t_s + e.att[a + 1].t_s), &iv.r, iv.h);
         prev = Some((l, z, zj));
+    }
+    if JAC {
+        for c in 0..N_PARAMS {
+            for r in 0..c {
+                out.h[(c, r)] = out.h[(r, c)];
+            }
+        }
     }
     out
 }
@@ -700,22 +980,49 @@ fn pass(
 /// Coarse clock offset: the shift maximising the correlation of the attitude's rate magnitude
 /// with the gyro's output magnitude (bias removed by the mean).
 fn coarse_offset(att: &[AttitudeSample], gyro: &[GyroSample], model: &GyroModel, max: f64) -> f64 {
-    // Attitude rate magnitudes at interval midpoints.
+    // Attitude rate magnitudes at interval midpoints against the gyro's.
     let n = att.len() - 1;
-    let mid = |j: usize| 0.5 * (att[j].t_s + att[j + 1].t_s);
-    let mag = |j: usize| {
-        log_so3(&(att[j + 1].matrix * att[j].matrix.transpose())).norm()
-            / (att[j + 1].t_s - att[j].t_s)
-    };
     let kinv = model.k.try_inverse().unwrap_or_else(Matrix3::identity);
-    let gmag = |k: usize| (kinv * (gyro[k].raw - model.bias)).norm();
     let period = (gyro[gyro.len() - 1].t_s - gyro[0].t_s) / (gyro.len() - 1) as f64;
     let cam = (att[n].t_s - att[0].t_s) / n as f64;
-    let step = 0.5 * period.min(cam);
-    let steps = libm::ceil(max / step) as i64;
-    let (mut best, mut best_c) = (model.time_offset_s, f64::NEG_INFINITY);
+    let fine = 0.5 * period.min(cam);
+    // Coarse to fine: the correlation peak is as wide as the motion's time scale, far wider
+    // than eight fine steps, so a grid of eight-step spacing finds it and the fine grid around
+    // the best node places it.
+    let coarse = 8.0 * fine;
+    let steps = libm::ceil(max / coarse) as i64;
+    let best = best_correlation(att, gyro, &kinv, model, model.time_offset_s, coarse, steps);
+    best_correlation(att, gyro, &kinv, model, best, fine, 8)
+}
+
+/// The offset among `centre + s step` (`|s| <= steps`) with the largest correlation of the
+/// rate magnitudes.
+fn best_correlation(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    kinv: &Matrix3<f64>,
+    model: &GyroModel,
+    centre: f64,
+    step: f64,
+    steps: i64,
+) -> f64 {
+    let n = att.len() - 1;
+    let mid = |j: usize| 0.5 * (att[j].t_s + att[j + 1].t_s);
+    // The sine of the interval's rotation angle, half the norm of the skew part: the angle to
+    // a part in 1e4 at these rates, plenty to place a correlation peak, without an arctangent.
+    let mag = |j: usize| {
+        let r = att[j + 1].matrix * att[j].matrix.transpose();
+        let v = Vector3::new(
+            r[(2, 1)] - r[(1, 2)],
+            r[(0, 2)] - r[(2, 0)],
+            r[(1, 0)] - r[(0, 1)],
+        );
+        0.5 * v.norm() / (att[j + 1].t_s - att[j].t_s)
+    };
+    let gmag = |k: usize| (kinv * (gyro[k].raw - model.bias)).norm();
+    let (mut best, mut best_c) = (centre, f64::NEG_INFINITY);
     for s in -steps..=steps {
-        let off = model.time_offset_s + s as f64 * step;
+        let off = centre + s as f64 * step;
         // Pearson correlation over the overlap.
         let (mut sx, mut sy, mut sxx, mut syy, mut sxy, mut cnt) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
         let mut k = 0;
@@ -772,7 +1079,7 @@ fn solve(
     let mut lambda = 1e-6;
     let mut last_step = f64::INFINITY;
     for it in 1..=o.max_iterations {
-        let cur = pass(&eval(model), q_psd, o.max_interval_s, &mut |_, _, _| {});
+        let cur = pass::<true>(&eval(model), q_psd, o.max_interval_s);
         if cur.intervals < need {
             return Err(GyroError::TooFewIntervals {
                 intervals: cur.intervals,
@@ -788,7 +1095,7 @@ fn solve(
         check_observable(&h, &o.terms)?;
         let (s, hs) = jacobi_scaled(&h);
         let gs = SVector::<f64, N_PARAMS>::from_fn(|i, _| g[i] * s[i]);
-        let mut accepted = false;
+        let mut accepted = None;
         for _ in 0..10 {
             let damped = hs + SMatrix::<f64, N_PARAMS, N_PARAMS>::identity() * lambda;
             let Some(ch) = damped.cholesky() else {
@@ -797,12 +1104,12 @@ fn solve(
             };
             let dxs = -ch.solve(&gs);
             let dx = SVector::<f64, N_PARAMS>::from_fn(|i, _| dxs[i] * s[i]);
-            let trial = GyroModel::from_vector(&(model.to_vector() + dx));
+            let trial = GyroModel::from_vector(&(model.to_vector() + dx), model.bias_epoch_s);
             if trial.k.try_inverse().is_none() {
                 lambda *= 10.0;
                 continue;
             }
-            let tp = pass(&eval(trial), q_psd, o.max_interval_s, &mut |_, _, _| {});
+            let tp = pass::<false>(&eval(trial), q_psd, o.max_interval_s);
             if tp.intervals >= cur.intervals && tp.chi2 <= cur.chi2 * (1.0 + 1e-12) {
                 model = trial;
                 lambda = (lambda * 0.1).max(1e-12);
@@ -812,13 +1119,30 @@ fn solve(
                 if cur.chi2 - tp.chi2 < 1e-4 {
                     last_step = 0.0;
                 }
-                accepted = true;
+                accepted = Some(tp);
                 break;
             }
             lambda *= 10.0;
         }
-        if !accepted || last_step < 1e-6 {
-            let fin = pass(&eval(model), q_psd, o.max_interval_s, &mut |_, _, _| {});
+        let Some(tp) = accepted else {
+            return Ok((model, cur, it));
+        };
+        if last_step < 1e-6 {
+            // Converged: the last step moved the estimate by far less than its standard
+            // deviation, so the normal matrix just computed is the solution's to rounding (the
+            // covariance needs no further pass); the cost and counts are the new point's.
+            if tp.intervals == cur.intervals {
+                return Ok((
+                    model,
+                    Pass {
+                        h: cur.h,
+                        g: cur.g,
+                        ..tp
+                    },
+                    it,
+                ));
+            }
+            let fin = pass::<true>(&eval(model), q_psd, o.max_interval_s);
             return Ok((model, fin, it));
         }
     }
@@ -885,13 +1209,15 @@ fn check_observable(h: &SMatrix<f64, N_PARAMS, N_PARAMS>, terms: &Terms) -> Resu
 /// The rate-noise PSD `q` (rad^2/s) at which the whitened chi-square of `model` equals its
 /// degrees of freedom. Per interval the gyro's noise is far below the attitude's, but it
 /// accumulates like a random walk along the chain of intervals while the attitude's does not,
-/// so the chi-square of the whole chain fixes it. Bisection in `log q` (the chi-square falls
-/// as `q` grows).
+/// so the chi-square of the whole chain fixes it. The chi-square falls smoothly as `q` grows:
+/// regula falsi (Illinois) on `ln(chi2 / dof)` against `log10 q`, bracketed around `guess`
+/// when there is one, converges in a handful of passes, each of which needs only the cost.
 fn rate_noise(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     model: &GyroModel,
     o: &GyroFitOptions,
+    guess: Option<f64>,
 ) -> f64 {
     let e = Eval {
         att,
@@ -901,24 +1227,63 @@ fn rate_noise(
         gravity: o.gravity,
         max_gap: o.max_gyro_gap_s,
     };
-    let chi2_per_dof = |q: f64| {
-        let p = pass(&e, q, o.max_interval_s, &mut |_, _, _| {});
+    let f = |x: f64| {
+        let p = pass::<false>(&e, libm::pow(10.0, x), o.max_interval_s);
         let dof = (3 * p.intervals).saturating_sub(o.terms.count()).max(1);
-        p.chi2 / dof as f64
+        libm::log(p.chi2 / dof as f64)
     };
-    let (mut lo, mut hi) = (-24.0f64, 0.0f64);
-    if chi2_per_dof(libm::pow(10.0, lo)) <= 1.0 {
+    const LOWEST: f64 = -24.0;
+    const HIGHEST: f64 = 0.0;
+    // A bracket [lo, hi] with f(lo) > 0 > f(hi).
+    let (mut lo, mut hi) = match guess {
+        Some(q) if q > 0.0 => {
+            let x = libm::log10(q).clamp(LOWEST, HIGHEST);
+            ((x - 0.5).max(LOWEST), (x + 0.5).min(HIGHEST))
+        }
+        _ => (LOWEST, HIGHEST),
+    };
+    let mut flo = f(lo);
+    while flo <= 0.0 && lo > LOWEST {
+        hi = lo;
+        lo = (lo - 4.0).max(LOWEST);
+        flo = f(lo);
+    }
+    if flo <= 0.0 {
+        // Even the smallest rate noise leaves the chi-square at or below its dof.
         return 0.0;
     }
-    for _ in 0..40 {
-        if hi - lo < 2e-3 {
-            break;
+    let mut fhi = f(hi);
+    while fhi > 0.0 && hi < HIGHEST {
+        lo = hi;
+        flo = fhi;
+        hi = (hi + 4.0).min(HIGHEST);
+        fhi = f(hi);
+    }
+    if fhi > 0.0 {
+        return libm::pow(10.0, HIGHEST);
+    }
+    let mut side = 0;
+    for _ in 0..60 {
+        let x = (lo * fhi - hi * flo) / (fhi - flo);
+        let fx = f(x);
+        // 1e-5 in ln(chi2/dof) is far below the chi-square's own scatter.
+        if abs(fx) < 1e-5 || hi - lo < 1e-6 {
+            return libm::pow(10.0, x);
         }
-        let mid = 0.5 * (lo + hi);
-        if chi2_per_dof(libm::pow(10.0, mid)) > 1.0 {
-            lo = mid;
+        if fx > 0.0 {
+            lo = x;
+            flo = fx;
+            if side == 1 {
+                fhi *= 0.5;
+            }
+            side = 1;
         } else {
-            hi = mid;
+            hi = x;
+            fhi = fx;
+            if side == -1 {
+                flo *= 0.5;
+            }
+            side = -1;
         }
     }
     libm::pow(10.0, 0.5 * (lo + hi))
@@ -937,7 +1302,10 @@ pub fn calibrate_gyro(
             need: 2,
         });
     }
-    let mut model = options.initial;
+    // The drift polynomial about mid-recording (gyro clock), where the bias and the drift rate
+    // are uncorrelated.
+    let mid = 0.5 * (att[0].t_s + att[att.len() - 1].t_s) - options.initial.time_offset_s;
+    let mut model = options.initial.with_bias_epoch(mid);
     let mut coarse = None;
     if options.terms.time_offset && options.max_time_offset_s > 0.0 {
         model.time_offset_s = coarse_offset(att, gyro, &model, options.max_time_offset_s);
@@ -945,17 +1313,58 @@ pub fn calibrate_gyro(
     }
     // First pass with a small rate noise (or the given one); then the rate noise that makes
     // the whitened chi-square equal its degrees of freedom, and the fit again with it.
-    let mut q = options.rate_noise_psd.unwrap_or(1e-16);
-    let (mut m, mut last, mut iterations) = solve(att, gyro, model, q, options)?;
-    if options.rate_noise_psd.is_none() {
+    // With the rate noise given, one fit. Otherwise a first fit with a negligible rate noise,
+    // then the rate noise that makes the whitened chi-square equal its degrees of freedom, the
+    // fit again with it, and so on until the rate noise settles. On a long recording the first
+    // fit, whose weights are rough anyway, runs on the first chain chunk alone: it starts the
+    // full fit so close to the answer that two or three iterations finish it (if that chunk
+    // cannot determine the model, the first fit uses everything).
+    let Some(q_given) = options.rate_noise_psd else {
+        let head = &att[..att.len().min(CHAIN_CHUNK + 1)];
+        let first = if head.len() < att.len() {
+            solve(head, gyro, model, 1e-16, options).ok()
+        } else {
+            None
+        };
+        let (m, mut iterations) = match first {
+            Some((m, _, it)) => (m, it),
+            None => {
+                let (m, _, it) = solve(att, gyro, model, 1e-16, options)?;
+                (m, it)
+            }
+        };
+        let mut q = rate_noise(att, gyro, &m, options, None);
+        let (mut m, mut last, it) = solve(att, gyro, m, q, options)?;
+        iterations += it;
         for _ in 0..2 {
-            q = rate_noise(att, gyro, &m, options);
+            let q_new = rate_noise(att, gyro, &m, options, Some(q));
+            // Refitting no longer moves `q` (1 %, far inside its own uncertainty): the fit at
+            // the current `q` is the answer.
+            if abs(libm::log(q_new / q)) < 0.01 {
+                break;
+            }
+            q = q_new;
             let (m2, l2, it) = solve(att, gyro, m, q, options)?;
             m = m2;
             last = l2;
             iterations += it;
         }
-    }
+        return finish(m, &last, q, iterations, coarse, options);
+    };
+    let (m, last, iterations) = solve(att, gyro, model, q_given, options)?;
+    finish(m, &last, q_given, iterations, coarse, options)
+}
+
+/// The fit's result from the last pass at the solution: the covariance is the inverse of its
+/// normal matrix.
+fn finish(
+    m: GyroModel,
+    last: &Pass,
+    q: f64,
+    iterations: u32,
+    coarse: Option<f64>,
+    options: &GyroFitOptions,
+) -> Result<GyroFit, GyroError> {
     let h = mask_fixed(&last.h, &options.terms);
     let (s, hs) = jacobi_scaled(&h);
     let inv = hs
@@ -1013,7 +1422,8 @@ pub fn residuals(
         gravity: options.gravity,
         max_gap: options.max_gyro_gap_s,
     };
-    Ok(pass(&e, 0.0, options.max_interval_s, visit).intervals)
+    let n = att.len().saturating_sub(1);
+    Ok(pass_chunk::<false>(&e, 0.0, options.max_interval_s, 0, n, visit).intervals)
 }
 
 /// The attitude's noise variance per axis (rad^2), assumed isotropic and the same for every
@@ -1044,4 +1454,50 @@ pub fn estimate_attitude_noise(
     }
     let v = -sum / (3.0 * pairs as f64);
     Ok((v > 0.0).then_some(v))
+}
+
+#[cfg(all(test, feature = "std"))]
+mod tests {
+    use super::*;
+
+    /// The chunks' totals are added in chunk order whatever the number of threads: the same
+    /// bits on one thread and on three.
+    #[test]
+    fn passes_do_not_depend_on_the_thread_count() {
+        let w = Vector3::new(0.3, -0.2, 0.5);
+        let att: std::vec::Vec<_> = (0..(2 * CHAIN_CHUNK + 500))
+            .map(|j| {
+                let t = j as f64 * 0.01;
+                let wobble = Vector3::new(libm::sin(t), libm::cos(1.3 * t), 0.0) * 1e-5;
+                AttitudeSample {
+                    t_s: t,
+                    matrix: exp_so3(&(-(w * t + wobble))),
+                    covariance: Matrix3::identity() * 1e-10,
+                }
+            })
+            .collect();
+        let gyro: std::vec::Vec<_> = (0..(4 * att.len() + 8))
+            .map(|k| GyroSample {
+                t_s: k as f64 * 0.0025 - 0.01,
+                raw: w * 1.0001 + Vector3::new(1e-5, 0.0, -2e-5),
+                invalid: false,
+            })
+            .collect();
+        let e = Eval {
+            att: &att,
+            gyro: &gyro,
+            model: GyroModel::IDEAL,
+            kinv: Matrix3::identity(),
+            gravity: STANDARD_GRAVITY,
+            max_gap: 0.05,
+        };
+        let one = pass_threads::<true>(&e, 1e-12, 0.1, 1);
+        let three = pass_threads::<true>(&e, 1e-12, 0.1, 3);
+        assert_eq!(one.intervals, att.len() - 1);
+        assert_eq!(one.intervals, three.intervals);
+        assert_eq!(one.chi2.to_bits(), three.chi2.to_bits());
+        assert_eq!(one.h, three.h);
+        assert_eq!(one.g, three.g);
+        assert!(one.chi2 > 0.0);
+    }
 }

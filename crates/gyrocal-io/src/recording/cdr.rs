@@ -72,8 +72,11 @@ impl<'a> CdrReader<'a> {
     }
 
     fn align(&mut self, size: usize, field: &str) -> Result<(), DecodeError> {
+        // Element sizes and the largest alignment (4 or 8) are powers of two: a mask instead of
+        // two integer divisions, which were most of the decoding time of an Imu message.
         let a = size.min(self.max_align);
-        let pad = (a - self.pos % a) % a;
+        debug_assert!(a.is_power_of_two());
+        let pad = self.pos.wrapping_neg() & (a - 1);
         if pad > self.buf.len() - self.pos {
             return Err(self.truncated(field, pad as u64));
         }
@@ -144,8 +147,20 @@ impl<'a> CdrReader<'a> {
         field: &str,
     ) -> Result<[f64; N], DecodeError> {
         let mut a = [0.0; N];
-        for v in &mut a {
-            *v = self.f64(field)?;
+        if N == 0 {
+            return Ok(a);
+        }
+        // Aligned once: each element is 8 bytes, so the next stays aligned.
+        self.align(8, field)?;
+        let bytes = self.take(8 * N, field)?;
+        for (v, b) in a.iter_mut().zip(bytes.chunks_exact(8)) {
+            let mut e = [0u8; 8];
+            e.copy_from_slice(b);
+            *v = if self.little_endian {
+                f64::from_le_bytes(e)
+            } else {
+                f64::from_be_bytes(e)
+            };
         }
         Ok(a)
     }

@@ -1,31 +1,52 @@
 """gyrocal: calibrating gyros against an optical attitude reference.
 
-This package exposes Tsai's camera model and its calibration, the triangulation of laser spots
-(``triangulate``), the model's attitude from the four spots (``attitude``, with the Euler
-angles and quaternions of the paper's eq. (2)) and the gyro's calibration against that attitude
-(``calibrate_gyro``, returning a ``GyroCalibration``), implemented in Rust (``gyrocal-core``)
-and bound with NumPy in, NumPy out. See docs/python.md for a walk-through.
+Two high-speed camera pairs watch the four laser spots that two beams fixed to a model draw on
+two screens; from the images gyrocal calibrates the cameras (Tsai's method), triangulates the
+spots, computes the model's attitude and fits the gyro's error model against it. Everything is
+implemented in Rust (gyrocal-core, gyrocal-io) and bound with NumPy in, NumPy out.
 
-Conventions: lengths in millimetres, angles in radians, pixels with the origin at the
-top-left pixel's centre (u right, v down); the camera frame has z along the optical axis,
-x right and y down; ``Camera.rotation`` and ``Camera.translation`` map world to camera,
-``Pc = rotation @ Pw + translation``. ``euler_to_matrix`` gives the world-to-body matrix B of
-eq. (2); quaternions are [w, x, y, z] and represent B. The scipy Rotation of the body-to-world
-orientation is ``Rotation.from_matrix(gyrocal.euler_to_matrix(yaw, pitch, roll).T)``.
+From a recording to a gyro calibration::
 
-Quick start::
-
-    import numpy as np
     import gyrocal
 
-    data = np.loadtxt("ncc_cd.dat")
-    sensor = gyrocal.Sensor(576, 576, 0.023, 0.023, 576, 384)
-    cam = gyrocal.calibrate_tsai(data[:, :3], data[:, 3:], sensor, centre=(258, 204))
-    print(cam.f, cam.std["f"], cam.rms_px)
+    sim = gyrocal.simulate("run.mcap", duration=4.0, gyro="tactical", bin=4)  # or a real recording
+    rec = gyrocal.read_recording("run.mcap", rig=sim["rig"])       # NumPy arrays per frame and sample
+    cal = gyrocal.calibrate_gyro(rec["t"], rec["euler"], rec["gyro_t"], rec["gyro"],
+                                 euler_cov=rec["euler_cov"])
+    print(cal.K, cal.bias, cal.time_offset, cal.std["K"])
+
+The functions and classes:
+
+- Recordings: ``read_recording`` (a recording of the rig or an attitude result as arrays:
+  stamps, spots, attitude with covariance, gyro samples), ``simulate`` (the simulator: writes a
+  recording and its rig, returns the truth).
+- Cameras: ``Sensor``, ``Camera`` (Tsai's model; OpenCV and ROS conversions), ``calibrate_tsai``,
+  ``rotation_from_euler``, ``COVARIANCE_PARAMETERS``.
+- Spots and attitude: ``triangulate``, ``attitude``, ``Attitude`` (a series of attitudes),
+  ``euler_to_matrix``, ``matrix_to_euler``, ``euler_to_quaternion``, ``quaternion_to_euler``,
+  and for scipy ``euler_to_scipy``, ``euler_to_scipy_quat``, ``scipy_to_euler``.
+- Gyro: ``calibrate_gyro`` returning a ``GyroCalibration``.
+
+Results (``Camera``, ``Attitude``, ``GyroCalibration``) serialise with ``to_dict()`` /
+``from_dict()`` (built-ins, json.dumps works) and pickle. Invalid input raises ValueError naming
+the argument; long calls release the GIL; a panic in Rust raises an exception. See
+docs/python.md for a walk-through.
+
+Conventions: lengths in millimetres, angles in radians, times in seconds (stamps in
+nanoseconds), pixels with the origin at the top-left pixel's centre (u right, v down); the
+camera frame has z along the optical axis, x right and y down; ``Camera.rotation`` and
+``Camera.translation`` map world to camera, ``Pc = rotation @ Pw + translation``. World frame:
+z up, x from screen 1 towards screen 2, y forward. ``euler_to_matrix`` gives the world-to-body
+matrix B of the paper's eq. (2); gyrocal's quaternions are [w, x, y, z] (scalar first) and
+represent B. scipy's are [x, y, z, w] (scalar last) and gyrocal hands scipy the body-to-world
+orientation B^T: ``euler_to_scipy(yaw, pitch, roll)`` is
+``Rotation.from_quat(euler_to_scipy_quat(yaw, pitch, roll))``, whose ``as_matrix()`` is B^T.
+scipy is optional (imported when used).
 """
 
 from ._gyrocal import (
     COVARIANCE_PARAMETERS,
+    Attitude,
     Camera,
     GyroCalibration,
     Sensor,
@@ -35,14 +56,20 @@ from ._gyrocal import (
     calibrate_tsai,
     euler_to_matrix,
     euler_to_quaternion,
+    euler_to_scipy,
+    euler_to_scipy_quat,
     matrix_to_euler,
     quaternion_to_euler,
+    read_recording,
     rotation_from_euler,
+    scipy_to_euler,
+    simulate,
     triangulate,
 )
 
 __all__ = [
     "COVARIANCE_PARAMETERS",
+    "Attitude",
     "Camera",
     "GyroCalibration",
     "Sensor",
@@ -52,8 +79,13 @@ __all__ = [
     "calibrate_tsai",
     "euler_to_matrix",
     "euler_to_quaternion",
+    "euler_to_scipy",
+    "euler_to_scipy_quat",
     "matrix_to_euler",
     "quaternion_to_euler",
+    "read_recording",
     "rotation_from_euler",
+    "scipy_to_euler",
+    "simulate",
     "triangulate",
 ]

@@ -1,5 +1,6 @@
 # Type stubs of the native module gyrocal._gyrocal (built from crates/gyrocal-py/src).
 # The docstrings mirror the Rust doc comments exactly; tests/python/test_stubs.py checks it.
+import os
 from typing import Any, Final, Iterable, Mapping, Optional, Tuple, Union, final
 
 import numpy as np
@@ -20,6 +21,12 @@ __all__ = [
     "quaternion_to_euler",
     "GyroCalibration",
     "calibrate_gyro",
+    "euler_to_scipy_quat",
+    "euler_to_scipy",
+    "scipy_to_euler",
+    "Attitude",
+    "read_recording",
+    "simulate",
     "_panic_for_test",
     "COVARIANCE_PARAMETERS",
     "__version__",
@@ -461,7 +468,9 @@ class GyroCalibration:
     (rad/s, body axes); f = B [0, 0, gravity] the specific force in body axes (m/s^2). K, bias
     and G are in the gyro's raw units (per rad/s, -, per m/s^2). Terms that were not estimated
     hold their fixed values (K = identity, bias = 0, G = 0, time_offset = 0) with standard
-    deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it).
+    deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it),
+    GyroCalibration.from_dict() restores it exactly; results compare equal when every number
+    is equal, and pickle losslessly.
     """
 
     @property
@@ -488,19 +497,21 @@ class GyroCalibration:
         """
     @property
     def covariance(self) -> _Float64Array:
-        """Covariance of the 22 parameters, a new (22, 22) float64 array in the order of
+        """Covariance of the 28 parameters, a new (28, 28) float64 array in the order of
         parameter_names: K row-major (K11, K12, ..., K33), bias (b1, b2, b3), G row-major
-        (G11, ..., G33), time_offset (dt). Rows and columns of the terms not estimated are zero.
+        (G11, ..., G33), time_offset (dt), the bias drift's rate (br1, br2, br3; raw units per
+        s) and quadratic coefficient (bq1, bq2, bq3; raw units per s^2). Rows and columns of the
+        terms not estimated are zero.
         """
     @property
     def parameter_names(self) -> Tuple[str, ...]:
-        """Names of the rows and columns of covariance (tuple of 22 str): "K11" ... "K33", "b1",
-        "b2", "b3", "G11" ... "G33", "dt".
+        """Names of the rows and columns of covariance (tuple of 28 str): "K11" ... "K33", "b1",
+        "b2", "b3", "G11" ... "G33", "dt", "br1", "br2", "br3", "bq1", "bq2", "bq3".
         """
     @property
     def terms(self) -> Tuple[str, ...]:
         """Names of the terms that were estimated (tuple of str, among "K", "bias", "G",
-        "time_offset").
+        "time_offset", "bias_rate", "bias_quadratic").
         """
     @property
     def residual_rms(self) -> float:
@@ -546,10 +557,21 @@ class GyroCalibration:
         """
     def to_dict(self) -> dict[str, Any]:
         """The result as a dict of built-ins (lists, floats, ints, str, None; json.dumps works on
-        it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (22
-        rows), parameter_names, terms, residual_rms, rate_noise_psd, chi2, dof, intervals,
-        intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3).
+        it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (one row
+        per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, chi2, dof,
+        intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
+        coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
+        bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
+        bias_epoch (s, gyro clock). Floats are exact: GyroCalibration.from_dict(c.to_dict()) == c.
         """
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> GyroCalibration:
+        """The result from a dict as returned by to_dict (std and parameter_names are derived and
+        only checked for presence). Raises ValueError naming the offending key for a missing,
+        unknown or invalid entry.
+        """
+    def __eq__(self, other: object, /) -> bool: ...
+    def __reduce__(self) -> Tuple[Any, Tuple[dict[str, Any]]]: ...
 
 def calibrate_gyro(
     t_att: npt.ArrayLike,
@@ -577,14 +599,249 @@ def calibrate_gyro(
       estimated from the correlation of consecutive residuals (see attitude_variance), and the
       final fit with it.
     - gravity: magnitude of gravity (m/s^2, default 9.80665); f = B [0, 0, gravity].
-    - terms: None (all four) or a list of the terms to estimate among "K", "bias", "G",
-      "time_offset"; the others hold K = identity, bias = 0, G = 0, time_offset = 0.
+    - terms: None (the static model: "K", "bias", "G", "time_offset") or a list of the terms
+      to estimate among those and "bias_rate", "bias_quadratic" (the bias drifting over the
+      recording, b(t) = bias + bias_rate (t - bias_epoch) + bias_quadratic (t - bias_epoch)^2,
+      the epoch mid-recording on the gyro clock); the others hold K = identity, bias = 0,
+      G = 0, time_offset = 0, no drift.
 
     The clock offset is searched within +-0.5 s first. Attitude intervals longer than 0.1 s and
     gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for
     invalid input (naming the argument: wrong shapes, NaN, times that do not increase, unknown
     term names) and for a failed calibration (with the core's explanation: the streams do not
     overlap, a term is not excited by the motion, ...). Releases the GIL.
+    """
+
+def euler_to_scipy_quat(yaw: _ArrayLike, pitch: _ArrayLike, roll: _ArrayLike) -> _Float64Array:
+    """The body-to-world quaternion in scipy's order, [x, y, z, w] (scalar last), of the attitude
+    (yaw, pitch, roll) of eq. (2): what scipy.spatial.transform.Rotation.from_quat takes for the
+    model's orientation in the world (Rotation.apply maps body coordinates to world ones). It
+    is the conjugate of euler_to_quaternion's [w, x, y, z] (which represents the world-to-body
+    matrix B), reordered: [-x, -y, -z, w], w >= 0. Needs no scipy.
+
+    yaw, pitch, roll in radians: floats, or array-likes of one shape (...,). Returns a new (4,)
+    float64 array, or (..., 4). Raises ValueError for non-finite angles or unequal shapes.
+    """
+
+def euler_to_scipy(yaw: _ArrayLike, pitch: _ArrayLike, roll: _ArrayLike) -> Any:
+    """The attitude (yaw, pitch, roll) of eq. (2) as a scipy.spatial.transform.Rotation of the
+    model's orientation in the world, body to world: rotation.as_matrix() is B^T (the
+    transpose of euler_to_matrix) and rotation.apply(v_body) gives world coordinates.
+    scipy is imported when called (it is not a dependency of gyrocal).
+
+    yaw, pitch, roll in radians: floats, or 1-D array-likes of one length N (a Rotation of N
+    rotations). Equal to Rotation.from_quat(euler_to_scipy_quat(yaw, pitch, roll)). Raises
+    ImportError without scipy, ValueError for non-finite angles or unequal shapes.
+    """
+
+def scipy_to_euler(rotation: Any) -> Union[Tuple[float, float, float], _Float64Array]:
+    """(yaw, pitch, roll) in radians of eq. (2) from a scipy.spatial.transform.Rotation of the
+    model's orientation, body to world (as euler_to_scipy returns it): the inverse of
+    euler_to_scipy.
+
+    rotation: a scipy Rotation (one, or N). Returns a tuple of three floats for one rotation, a
+    new (N, 3) float64 array [yaw, pitch, roll] otherwise; pitch in [-pi/2, pi/2], gimbal lock
+    as in matrix_to_euler. Raises ValueError for an object without as_matrix().
+    """
+
+@final
+class Attitude:
+    """A series of N attitudes of the model: [yaw, pitch, roll] in radians (the paper's eq. (2);
+    see euler_to_matrix), optionally with their covariance and times.
+
+    Attitude(euler, cov=None, t=None)
+
+    - euler: (N, 3) array-like [yaw, pitch, roll] (rad), or one (3,) attitude; finite.
+    - cov: None or (N, 3, 3) covariance of each row (rad^2; NaN allowed, as attitude returns
+      at gimbal lock).
+    - t: None or (N,) times (s; finite).
+
+    Build it from attitude's result, Attitude(*gyrocal.attitude(spots, ...)), or from
+    read_recording's, Attitude.from_recording(rec). matrix gives the world-to-body matrices B,
+    quaternion their [w, x, y, z]; to_scipy() the scipy Rotation of the body-to-world
+    orientation, scipy_quat() its [x, y, z, w] quaternion. Attitudes are immutable, compare
+    equal when every number is equal (NaN equal to NaN), and pickle losslessly. Raises
+    ValueError for wrong shapes or non-finite angles or times, naming the argument.
+    """
+
+    def __new__(
+        cls,
+        euler: npt.ArrayLike,
+        cov: Optional[npt.ArrayLike] = None,
+        t: Optional[npt.ArrayLike] = None,
+    ) -> Attitude: ...
+    @classmethod
+    def from_recording(cls, rec: Mapping[str, Any]) -> Attitude:
+        """The attitudes of a read_recording result: Attitude(rec["euler"], rec["euler_cov"],
+        rec["t"]).
+        """
+    @property
+    def euler(self) -> _Float64Array:
+        """[yaw, pitch, roll] (rad), a new (N, 3) float64 array."""
+    @property
+    def cov(self) -> Optional[_Float64Array]:
+        """Covariance of each row of euler (rad^2), a new (N, 3, 3) float64 array, or None."""
+    @property
+    def t(self) -> Optional[_Float64Array]:
+        """Times (s), a new (N,) float64 array, or None."""
+    @property
+    def matrix(self) -> _Float64Array:
+        """The world-to-body matrices B of eq. (2) (D v = B W v), a new (N, 3, 3) float64 array."""
+    @property
+    def quaternion(self) -> _Float64Array:
+        """The quaternions [w, x, y, z] (Hamilton, scalar first, w >= 0) of B, as
+        euler_to_quaternion gives them, a new (N, 4) float64 array.
+        """
+    def scipy_quat(self) -> _Float64Array:
+        """The body-to-world quaternions in scipy's order [x, y, z, w] (scalar last), a new (N, 4)
+        float64 array (see euler_to_scipy_quat); needs no scipy.
+        """
+    def to_scipy(self) -> Any:
+        """A scipy.spatial.transform.Rotation of the N body-to-world orientations (as_matrix() is
+        B^T; apply maps body coordinates to world ones). Imports scipy (not a dependency):
+        raises ImportError without it.
+        """
+    @classmethod
+    def from_scipy(
+        cls, rotation: Any, cov: Optional[npt.ArrayLike] = None, t: Optional[npt.ArrayLike] = None
+    ) -> Attitude:
+        """The attitudes of a scipy Rotation of body-to-world orientations (the inverse of
+        to_scipy), with optional cov (N, 3, 3) and t (N,).
+        """
+    def to_dict(self) -> dict[str, Any]:
+        """The attitudes as a dict of built-ins (json.dumps works on it when cov has no NaN):
+        euler (N rows of 3), cov (N 3x3 lists, or None), t (list, or None). Floats are exact:
+        Attitude.from_dict(a.to_dict()) == a.
+        """
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Attitude:
+        """The attitudes from a dict as returned by to_dict. Raises ValueError naming the
+        offending key for a missing, unknown or invalid entry.
+        """
+    def __eq__(self, other: object, /) -> bool: ...
+    def __len__(self) -> int: ...
+    def __reduce__(self) -> Tuple[Any, Tuple[dict[str, Any]]]: ...
+
+_PathLike = Union[str, "os.PathLike[str]"]
+
+def read_recording(
+    path: _PathLike,
+    rig: Optional[_PathLike] = None,
+    topics: Union[str, Iterable[str], None] = None,
+    start: Optional[int] = None,
+    end: Optional[int] = None,
+    *,
+    cameras: Optional[Iterable[Camera]] = None,
+    epoch_ns: Optional[int] = None,
+) -> dict[str, Any]:
+    """Reads a recording of the rig, or an attitude result, into NumPy arrays.
+
+    path: an MCAP file (str or os.PathLike), either
+    - a recording of the rig (camera images, a gyro on sensor_msgs/msg/Imu): with `rig` the
+      frames are computed from the images (spot detection, association, triangulation, optimal
+      attitude: what `gyrocal attitude` does), and the gyro is read from the rig's gyro topic;
+      without a rig only the gyro is read (the file's one sensor_msgs/msg/Imu topic);
+    - an attitude result (the MCAP written by `gyrocal attitude`, topics /gyrocal/...): the
+      frames are read back from it (rig and cameras are not needed); it has no gyro.
+
+    rig: None or the rig file (TOML, str or os.PathLike); its cameras' calibration files are
+    used unless `cameras` is given.
+    topics: None (everything that applies), a topic name or a list of them: only these are
+    read (e.g. the gyro's alone, to skip the images); each must be in the file, and the
+    attitude needs every camera's topic.
+    start, end: None or log times (int, ns, the recorder's clock, inclusive): only messages
+    logged within are read.
+
+    Keyword-only:
+    - cameras: None or the rig's cameras (a sequence of Camera, rig order), e.g. calibrated in
+      Python, instead of the rig's calibration files.
+    - epoch_ns: None or the epoch (int, ns) of the times in seconds; default the first frame's
+      stamp, else the first gyro sample's (read an attitude result and its recording with one
+      epoch_ns to put their times on one axis).
+
+    Returns a dict of new arrays. Per frame with a pose (N, in stamp order): stamp_ns (N,)
+    int64 header stamps (ns, camera clock), t (N,) float64 (s, stamp_ns - epoch_ns), spots
+    (N, 4, 3) [A1, A2, B1, B2] in the world frame (mm), spot_cov (N, 4, 3, 3) (mm^2), euler
+    (N, 3) [yaw, pitch, roll] (rad, eq. 2; see euler_to_matrix), euler_cov (N, 3, 3) (rad^2,
+    NaN at gimbal lock), quaternion (N, 4) [w, x, y, z] of the world-to-body matrix,
+    rotation_cov (N, 3, 3) the body-frame rotation error's covariance (rad^2), position (N, 3)
+    the model's origin (mm), position_cov (N, 3, 3) (mm^2), chi2 (N,) of the attitude fit
+    (NaN if not stored). Frames without a pose: skipped_stamp_ns (K,) int64 and
+    skipped_reason (list of K str). The gyro (G samples, stamp order; empty without one):
+    gyro_topic (str or None), gyro_stamp_ns (G,) int64 (ns, gyro clock), gyro_t (G,) float64
+    (s, gyro_stamp_ns - epoch_ns), gyro (G, 3) the raw angular_velocity, gyro_invalid (G,)
+    bool (not finite). Also source ("recording" or "attitude"), path, epoch_ns (int) and
+    summary (the pipeline's frame counts as a dict, or None when it did not run).
+
+    t, euler, euler_cov, gyro_t and gyro go straight into calibrate_gyro. Raises
+    FileNotFoundError for a missing file, ValueError for invalid arguments, an unreadable or
+    malformed file (naming the file, topic and message) or a rig that does not fit. Releases
+    the GIL (the pipeline runs on every core).
+    """
+
+def simulate(
+    path: _PathLike,
+    *,
+    duration: float = 10.0,
+    rate: float = 200.0,
+    seed: int = 1,
+    gyro: Optional[str] = None,
+    gyro_rate: Optional[float] = None,
+    gyro_clock_offset: Optional[float] = None,
+    bin: int = 1,
+    rig: Optional[_PathLike] = None,
+    noise: bool = True,
+    frames_per_marker: int = 1,
+    overwrite: bool = False,
+) -> dict[str, Any]:
+    """Simulates the rig and writes a recording of it, returning the truth.
+
+    The simulator renders the cameras' images of a calibration sequence (one lit marker per
+    frame) and then of the moving model's four laser spots, with shot and read noise, into an
+    MCAP recording (ROS 2 sensor_msgs/msg/Image; the gyro, if any, on sensor_msgs/msg/Imu), as
+    `gyrocal simulate` does (docs/simulator.md). Beside `path` (say run.mcap) it writes the
+    truth (run.truth.json), the rig it used (run.rig.toml) and its true cameras
+    (run.<camera id>.json), so that read_recording(path, rig=...) processes it like a real
+    recording.
+
+    path: the recording to write (str or os.PathLike, conventionally *.mcap).
+
+    Keyword-only:
+    - duration: length of the spot sequence (s, default 10), after the calibration sequence.
+    - rate: camera frame rate (Hz, default 200).
+    - seed: seed of the motion, the noise and the drawn gyro errors (int, default 1).
+    - gyro: None (default, no gyro), "consumer", "tactical" or "navigation": a gyro of that
+      grade with its errors (K, bias, G) drawn for the seed, its noise, quantisation and range.
+    - gyro_rate: its sample rate (Hz; default the preset's 400).
+    - gyro_clock_offset: its clock offset (s, added to a gyro stamp to give camera time;
+      default 0.0123).
+    - bin: bin the paper rig's pixels bin x bin (int, default 1): smaller images over the same
+      field of view, faster to simulate and to process.
+    - rig: None (the paper's rig) or a rig file (TOML) whose cameras have calibration files
+      (their true models); bin must then be 1.
+    - noise: render shot and read noise (default True).
+    - frames_per_marker: frames each calibration marker stays lit (default 1; 0: no
+      calibration sequence).
+    - overwrite: replace existing files (default False).
+
+    Returns a dict. Files: recording, truth_file, rig, camera_files (str paths). The rig:
+    seed, camera_ids (list of str), cameras (list of the true Camera), separation (the beams'
+    separation, mm). Per spot frame (N): stamp_ns (N,) int64 header stamps (ns, camera clock),
+    t (N,) motion time (s from the first frame), euler (N, 3) the true [yaw, pitch, roll]
+    (rad, eq. 2), rate_body (N, 3) the true body rate (rad/s, body axes), position (N, 3) the
+    model's origin (mm), spots (N, 4, 3) the true [A1, A2, B1, B2] on the screens' planes (mm),
+    on_screen (N, 4) bool. Per calibration frame (M): marker_stamp_ns (M,) int64, marker_id
+    (M,) int64, marker_world (M, 3) the lit marker (mm), marker_pixels {camera id: (M, 2) its
+    ideal pixel, NaN where the camera does not see it}. gyro: None, or a dict of the simulated
+    gyro: topic, K (3, 3), bias (3,), G (3, 3) (the error model of calibrate_gyro, in rad/s,
+    rad/s per rad/s and rad/s per m/s^2), time_offset (s), rate_hz, arw (rad/sqrt(s)),
+    bias_instability (rad/s), bias_correlation (s), rrw (rad/s/sqrt(s)), lsb, range (rad/s),
+    gravity (m/s^2), and per sample (S): stamp_ns (S,) int64 (gyro clock), rate_body (S, 3)
+    the true rate it measures, ideal (S, 3) its noise-free output.
+
+    Match frames with read_recording's by stamp_ns. Raises FileExistsError naming an existing
+    file unless overwrite (before simulating), ValueError for invalid options (naming them).
+    Releases the GIL.
     """
 
 def _panic_for_test(detached: bool = False) -> None: ...

@@ -1,0 +1,280 @@
+//! `gyrocal.read_recording`: a recording or an attitude result as NumPy arrays, around
+//! `gyrocal_io::arrays::read_arrays`.
+
+use crate::convert::{nd_array, value_error};
+use gyrocal_io::arrays::{ArrayRequest, ArraysError, RecordingArrays, read_arrays};
+use gyrocal_io::rig::Rig;
+use numpy::PyArray1;
+use numpy::ndarray::Array1;
+use pyo3::exceptions::PyFileNotFoundError;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyString};
+use std::path::PathBuf;
+
+/// A path argument: str or os.PathLike.
+pub(crate) fn path_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<PathBuf> {
+    obj.extract::<PathBuf>().map_err(|_| {
+        value_error(format!(
+            "{name} must be a path (str or os.PathLike); got {}",
+            obj.get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_default()
+        ))
+    })
+}
+
+/// `FileNotFoundError` naming the argument when `path` does not exist.
+pub(crate) fn must_exist(path: &std::path::Path, name: &str) -> PyResult<()> {
+    if path.exists() {
+        Ok(())
+    } else {
+        Err(PyFileNotFoundError::new_err(format!(
+            "{name}: no such file: {}",
+            path.display()
+        )))
+    }
+}
+
+/// Topic names from None, one str, or an iterable of str.
+fn topic_list(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Vec<String>>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(None);
+    };
+    if let Ok(s) = obj.cast::<PyString>() {
+        return Ok(Some(vec![s.to_cow()?.into_owned()]));
+    }
+    let iter = obj
+        .try_iter()
+        .map_err(|_| value_error("topics must be None, a topic name or a list of topic names"))?;
+    let mut out = Vec::new();
+    for (i, t) in iter.enumerate() {
+        let t = t?;
+        out.push(t.extract::<String>().map_err(|_| {
+            value_error(format!("topics[{i}] must be a topic name (str); got {t}"))
+        })?);
+    }
+    if out.is_empty() {
+        return Err(value_error(
+            "topics is empty; give None to read every topic that applies",
+        ));
+    }
+    Ok(Some(out))
+}
+
+/// A log time in ns (a Python int, >= 0).
+fn log_time(obj: Option<&Bound<'_, PyAny>>, name: &str) -> PyResult<Option<u64>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(None);
+    };
+    if obj.is_instance_of::<pyo3::types::PyBool>() || obj.is_instance_of::<pyo3::types::PyFloat>() {
+        return Err(value_error(format!(
+            "{name} must be an integer log time in nanoseconds (as in stamp_ns); got {obj}"
+        )));
+    }
+    obj.extract::<u64>().map(Some).map_err(|_| {
+        value_error(format!(
+            "{name} must be a non-negative integer log time in nanoseconds; got {obj}"
+        ))
+    })
+}
+
+fn i64_array<'py>(py: Python<'py>, v: Vec<i64>) -> Bound<'py, PyAny> {
+    PyArray1::from_owned_array(py, Array1::from(v)).into_any()
+}
+
+fn bool_array<'py>(py: Python<'py>, v: Vec<bool>) -> Bound<'py, PyAny> {
+    PyArray1::from_owned_array(py, Array1::from(v)).into_any()
+}
+
+/// Flattens fixed-size rows into one C-ordered buffer.
+fn flat<T: Copy, const K: usize>(rows: &[[T; K]]) -> Vec<T> {
+    rows.iter().flatten().copied().collect()
+}
+
+/// The arrays as the dict `read_recording` returns.
+fn arrays_to_dict<'py>(
+    py: Python<'py>,
+    path: &std::path::Path,
+    a: RecordingArrays,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let f = a.frames;
+    let n = f.stamp_ns.len();
+    d.set_item("source", a.kind.name())?;
+    d.set_item("path", path.display().to_string())?;
+    d.set_item("epoch_ns", a.epoch_ns)?;
+    d.set_item("stamp_ns", i64_array(py, f.stamp_ns))?;
+    d.set_item("t", nd_array(py, &[n], f.t_s)?)?;
+    let spots: Vec<f64> = f.spots_mm.iter().flatten().flatten().copied().collect();
+    d.set_item("spots", nd_array(py, &[n, 4, 3], spots)?)?;
+    let spot_cov: Vec<f64> = f
+        .spot_cov_mm2
+        .iter()
+        .flatten()
+        .flatten()
+        .flatten()
+        .copied()
+        .collect();
+    d.set_item("spot_cov", nd_array(py, &[n, 4, 3, 3], spot_cov)?)?;
+    d.set_item("euler", nd_array(py, &[n, 3], flat(&f.euler_rad))?)?;
+    let m3 = |v: &[[[f64; 3]; 3]]| -> Vec<f64> { v.iter().flatten().flatten().copied().collect() };
+    d.set_item(
+        "euler_cov",
+        nd_array(py, &[n, 3, 3], m3(&f.euler_cov_rad2))?,
+    )?;
+    d.set_item("quaternion", nd_array(py, &[n, 4], flat(&f.quaternion))?)?;
+    d.set_item(
+        "rotation_cov",
+        nd_array(py, &[n, 3, 3], m3(&f.rotation_cov_body_rad2))?,
+    )?;
+    d.set_item("position", nd_array(py, &[n, 3], flat(&f.position_mm))?)?;
+    d.set_item(
+        "position_cov",
+        nd_array(py, &[n, 3, 3], m3(&f.position_cov_mm2))?,
+    )?;
+    d.set_item("chi2", nd_array(py, &[n], f.chi2)?)?;
+    let (skipped_ns, reasons): (Vec<i64>, Vec<String>) = a.skipped.into_iter().unzip();
+    d.set_item("skipped_stamp_ns", i64_array(py, skipped_ns))?;
+    d.set_item("skipped_reason", PyList::new(py, reasons)?)?;
+    let g = a.gyro.unwrap_or_default();
+    let m = g.stamp_ns.len();
+    d.set_item(
+        "gyro_topic",
+        (!g.topic.is_empty()).then_some(g.topic.as_str()),
+    )?;
+    d.set_item("gyro_stamp_ns", i64_array(py, g.stamp_ns))?;
+    d.set_item("gyro_t", nd_array(py, &[m], g.t_s)?)?;
+    d.set_item("gyro", nd_array(py, &[m, 3], flat(&g.raw))?)?;
+    d.set_item("gyro_invalid", bool_array(py, g.invalid))?;
+    match a.summary {
+        None => d.set_item("summary", py.None())?,
+        Some(s) => {
+            let v = serde_json::to_value(s).map_err(|e| value_error(e.to_string()))?;
+            d.set_item("summary", crate::convert::value_to_py(py, &v)?)?;
+        }
+    }
+    Ok(d)
+}
+
+/// Reads a recording of the rig, or an attitude result, into NumPy arrays.
+///
+/// path: an MCAP file (str or os.PathLike), either
+/// - a recording of the rig (camera images, a gyro on sensor_msgs/msg/Imu): with `rig` the
+///   frames are computed from the images (spot detection, association, triangulation, optimal
+///   attitude: what `gyrocal attitude` does), and the gyro is read from the rig's gyro topic;
+///   without a rig only the gyro is read (the file's one sensor_msgs/msg/Imu topic);
+/// - an attitude result (the MCAP written by `gyrocal attitude`, topics /gyrocal/...): the
+///   frames are read back from it (rig and cameras are not needed); it has no gyro.
+///
+/// rig: None or the rig file (TOML, str or os.PathLike); its cameras' calibration files are
+/// used unless `cameras` is given.
+/// topics: None (everything that applies), a topic name or a list of them: only these are
+/// read (e.g. the gyro's alone, to skip the images); each must be in the file, and the
+/// attitude needs every camera's topic.
+/// start, end: None or log times (int, ns, the recorder's clock, inclusive): only messages
+/// logged within are read.
+///
+/// Keyword-only:
+/// - cameras: None or the rig's cameras (a sequence of Camera, rig order), e.g. calibrated in
+///   Python, instead of the rig's calibration files.
+/// - epoch_ns: None or the epoch (int, ns) of the times in seconds; default the first frame's
+///   stamp, else the first gyro sample's (read an attitude result and its recording with one
+///   epoch_ns to put their times on one axis).
+///
+/// Returns a dict of new arrays. Per frame with a pose (N, in stamp order): stamp_ns (N,)
+/// int64 header stamps (ns, camera clock), t (N,) float64 (s, stamp_ns - epoch_ns), spots
+/// (N, 4, 3) [A1, A2, B1, B2] in the world frame (mm), spot_cov (N, 4, 3, 3) (mm^2), euler
+/// (N, 3) [yaw, pitch, roll] (rad, eq. 2; see euler_to_matrix), euler_cov (N, 3, 3) (rad^2,
+/// NaN at gimbal lock), quaternion (N, 4) [w, x, y, z] of the world-to-body matrix,
+/// rotation_cov (N, 3, 3) the body-frame rotation error's covariance (rad^2), position (N, 3)
+/// the model's origin (mm), position_cov (N, 3, 3) (mm^2), chi2 (N,) of the attitude fit
+/// (NaN if not stored). Frames without a pose: skipped_stamp_ns (K,) int64 and
+/// skipped_reason (list of K str). The gyro (G samples, stamp order; empty without one):
+/// gyro_topic (str or None), gyro_stamp_ns (G,) int64 (ns, gyro clock), gyro_t (G,) float64
+/// (s, gyro_stamp_ns - epoch_ns), gyro (G, 3) the raw angular_velocity, gyro_invalid (G,)
+/// bool (not finite). Also source ("recording" or "attitude"), path, epoch_ns (int) and
+/// summary (the pipeline's frame counts as a dict, or None when it did not run).
+///
+/// t, euler, euler_cov, gyro_t and gyro go straight into calibrate_gyro. Raises
+/// FileNotFoundError for a missing file, ValueError for invalid arguments, an unreadable or
+/// malformed file (naming the file, topic and message) or a rig that does not fit. Releases
+/// the GIL (the pipeline runs on every core).
+#[pyfunction]
+#[pyo3(signature = (path, rig = None, topics = None, start = None, end = None, *, cameras = None, epoch_ns = None))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn read_recording<'py>(
+    py: Python<'py>,
+    path: &Bound<'py, PyAny>,
+    rig: Option<&Bound<'py, PyAny>>,
+    topics: Option<&Bound<'py, PyAny>>,
+    start: Option<&Bound<'py, PyAny>>,
+    end: Option<&Bound<'py, PyAny>>,
+    cameras: Option<&Bound<'py, PyAny>>,
+    epoch_ns: Option<i64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let path = path_arg(path, "path")?;
+    must_exist(&path, "path")?;
+    let rig = match rig.filter(|r| !r.is_none()) {
+        None => None,
+        Some(r) => {
+            let p = path_arg(r, "rig")?;
+            must_exist(&p, "rig")?;
+            Some(Rig::read(&p).map_err(|e| value_error(e.to_string()))?)
+        }
+    };
+    let cams = match cameras.filter(|c| !c.is_none()) {
+        None => None,
+        Some(c) => {
+            let Some(rig) = &rig else {
+                return Err(value_error("cameras needs the rig (rig=...)"));
+            };
+            let cams = crate::triangulate::read_cameras(c)?;
+            if cams.len() != rig.cameras.len() {
+                return Err(value_error(format!(
+                    "cameras has {} cameras; the rig has {} ({})",
+                    cams.len(),
+                    rig.cameras.len(),
+                    rig.cameras
+                        .iter()
+                        .map(|c| c.id.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )));
+            }
+            for (i, (cam, rc)) in cams.iter().zip(&rig.cameras).enumerate() {
+                if cam.sensor != rc.sensor {
+                    return Err(value_error(format!(
+                        "cameras[{i}] has a different sensor from the rig's camera {}",
+                        rc.id
+                    )));
+                }
+            }
+            Some(cams)
+        }
+    };
+    let topics = topic_list(topics)?;
+    let start = log_time(start, "start")?;
+    let end = log_time(end, "end")?;
+    let request = ArrayRequest {
+        rig: rig.as_ref(),
+        cameras: cams.as_deref(),
+        topics: topics.as_deref(),
+        start_ns: start,
+        end_ns: end,
+        epoch_ns,
+        threads: 0,
+    };
+    let read = py.detach(|| read_arrays(&path, &request, &mut |_| {}));
+    let arrays = read.map_err(|e| {
+        let text = e.to_string();
+        let file = path.display().to_string();
+        match e {
+            ArraysError::Request(_) => value_error(text),
+            // Name the file when the message does not.
+            _ if text.contains(&file) => value_error(text),
+            _ => value_error(format!("{file}: {text}")),
+        }
+    })?;
+    arrays_to_dict(py, &path, arrays)
+}

@@ -1,0 +1,224 @@
+//! The viewer on a small simulated run (tests/common): every view shows what the files hold,
+//! the timeline drives them, and bad input is reported, all headless (egui_kittest without a
+//! renderer; the views are checked through what they report having drawn and through the
+//! AccessKit tree).
+
+mod common;
+
+use egui::Key;
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable as _;
+use gyrocal_viewer::{Tab, ViewerApp};
+use std::time::{Duration, Instant};
+
+fn harness(app: ViewerApp) -> Harness<'static, ViewerApp> {
+    Harness::builder()
+        .with_size(egui::vec2(1400.0, 860.0))
+        .build_ui_state(|ui, app: &mut ViewerApp| app.show(ui), app)
+}
+
+/// Steps until the app has nothing left to load or decode (and a few frames more, so that
+/// what arrived is drawn).
+fn settle(h: &mut Harness<'static, ViewerApp>) {
+    let start = Instant::now();
+    let mut idle_frames = 0;
+    while idle_frames < 3 {
+        h.step();
+        if h.state().is_idle() {
+            idle_frames += 1;
+        } else {
+            idle_frames = 0;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "the viewer did not finish loading: {:?}",
+            h.state().problems()
+        );
+    }
+}
+
+fn open_fixture() -> Harness<'static, ViewerApp> {
+    let file = common::fixture().join("demo.attitude.mcap");
+    let mut h = harness(ViewerApp::new(Some(file)));
+    settle(&mut h);
+    h
+}
+
+#[test]
+fn the_attitude_result_opens_with_its_companions_and_every_view() {
+    let h = open_fixture();
+    let app = h.state();
+    assert_eq!(app.load_error(), None);
+    let o = app.opened().expect("opened");
+    let names = |p: &Option<std::path::PathBuf>| {
+        p.as_ref()
+            .and_then(|p| p.file_name())
+            .map(|n| n.to_string_lossy().into_owned())
+    };
+    assert_eq!(names(&o.sources.recording).as_deref(), Some("demo.mcap"));
+    assert_eq!(names(&o.sources.rig).as_deref(), Some("demo.rig.toml"));
+    h.get_by_label_contains("recording: demo.mcap");
+    let scene = o.scene.as_ref().expect("the rig");
+    assert_eq!(scene.cameras.len(), 4);
+    assert!(
+        scene.cameras.iter().all(|c| c.calibration.is_some()),
+        "calibrated cameras"
+    );
+
+    let s = app.summary();
+    assert_eq!(s.view3d.screens, 2);
+    assert_eq!(s.view3d.cameras, 4);
+    assert_eq!(
+        s.view3d.measured_spots,
+        4,
+        "the first frame's spots: {:?}",
+        app.spots()
+    );
+    assert_eq!(s.view3d.predicted_spots, 4, "the pose's spots");
+    assert!(s.pose.is_some());
+    // The image view: cam1's frame with its blobs and the reprojected spots.
+    assert!(s.image.image, "an image is shown");
+    assert!(s.image.centroids >= 1, "{:?}", s.image);
+    assert_eq!(s.image.centroids, s.image.reprojections, "{:?}", s.image);
+    h.get_by_label_contains("/cam1/image");
+    // The attitude plots, with data.
+    assert_eq!(s.plots.plots, 3);
+    assert!(s.plots.points > 100, "{:?}", s.plots);
+    h.get_by_label_contains("frame at 0.000 s: yaw");
+    // The gyro and its fit loaded.
+    let g = app.gyro().expect("gyro series");
+    assert!(g.raw.len() > 300, "{} gyro samples", g.raw.len());
+    assert!(g.reference.as_ref().is_some_and(|r| r.len() > 60));
+    let f = app
+        .fit()
+        .unwrap_or_else(|| panic!("no gyro fit: {:?}", app.problems()));
+    assert!(f.allan().is_some(), "Allan deviation");
+    assert!(f.residuals.len() > 60);
+}
+
+#[test]
+fn the_timeline_steps_frames_and_the_views_follow() {
+    let mut h = open_fixture();
+    let times: Vec<f64> = h
+        .state()
+        .attitude()
+        .expect("attitude")
+        .series
+        .times()
+        .to_vec();
+    let first_spots = h.state().spots().expect("spots").t_ns;
+    let first_pose = h.state().summary().pose.expect("pose");
+    assert_eq!(first_pose.t, times[0]);
+
+    h.key_press(Key::ArrowRight);
+    settle(&mut h);
+    assert_eq!(h.state().timeline.t, times[1]);
+    let p = h.state().summary().pose.expect("pose");
+    assert_eq!(p.t, times[1]);
+    assert_ne!(p.angles, first_pose.angles, "the model moved");
+    let spots = h.state().spots().expect("spots");
+    let step_ns = ((times[1] - times[0]) * 1e9).round() as i128;
+    assert!(
+        (spots.t_ns - first_spots - step_ns).abs() < 1000,
+        "spots follow the frame"
+    );
+
+    // End, then Home, then a second forward with shift.
+    h.key_press(Key::End);
+    settle(&mut h);
+    let end = h.state().timeline.span.1;
+    assert_eq!(h.state().timeline.t, end);
+    h.get_by_label(&format!("t = {end:.3} s"));
+    h.key_press(Key::Home);
+    settle(&mut h);
+    assert_eq!(h.state().timeline.t, h.state().timeline.span.0);
+
+    // Playing moves time forward by itself.
+    h.key_press(Key::Space);
+    h.step();
+    assert!(h.state().timeline.playing);
+    std::thread::sleep(Duration::from_millis(60));
+    h.step();
+    h.step();
+    assert!(h.state().timeline.t > h.state().timeline.span.0);
+    h.key_press(Key::Space);
+    h.step();
+    assert!(!h.state().timeline.playing);
+
+    // A frame in the middle: the 3D trail has grown behind the model.
+    let mid = times[times.len() / 2];
+    h.state_mut().timeline.set(mid);
+    settle(&mut h);
+    let s = h.state().summary();
+    assert_eq!(s.pose.expect("pose").t, mid);
+    assert!(s.view3d.trail > 10, "{:?}", s.view3d);
+}
+
+#[test]
+fn each_tab_shows_its_plot() {
+    let mut h = open_fixture();
+    for (tab, plots) in [(Tab::Gyro, 3), (Tab::Residuals, 1), (Tab::Allan, 1)] {
+        h.state_mut().tab = tab;
+        settle(&mut h);
+        let s = h.state().summary();
+        assert_eq!(s.plots.plots, plots, "{tab:?}");
+        assert!(s.plots.points > 10, "{tab:?}: {:?}", s.plots);
+    }
+    h.state_mut().tab = Tab::Residuals;
+    settle(&mut h);
+    h.get_by_label_contains("residual RMS");
+    h.state_mut().tab = Tab::Allan;
+    settle(&mut h);
+    assert_eq!(
+        h.query_all_by_label_contains("ARW").count(),
+        3,
+        "one noise line per axis"
+    );
+    h.state_mut().tab = Tab::Calibration;
+    settle(&mut h);
+    let c = h.state().summary().calibration;
+    // Every marker of the first camera with its residual vector, and its statistics.
+    assert!(c.vectors > 10, "{c:?}");
+    h.get_by_label("RMS");
+}
+
+#[test]
+fn another_camera_shows_its_own_image() {
+    let mut h = open_fixture();
+    h.state_mut().image.camera = 2;
+    settle(&mut h);
+    h.get_by_label_contains("/cam3/image");
+    let s = h.state().summary();
+    assert!(s.image.image);
+    assert_eq!(s.image.centroids, s.image.reprojections);
+}
+
+#[test]
+fn the_recording_opens_with_its_attitude_result() {
+    let file = common::fixture().join("demo.mcap");
+    let mut h = harness(ViewerApp::new(Some(file)));
+    settle(&mut h);
+    let o = h.state().opened().expect("opened");
+    let att = o
+        .sources
+        .attitude
+        .as_ref()
+        .and_then(|p| p.file_name())
+        .map(|n| n.to_string_lossy().into_owned());
+    assert_eq!(att.as_deref(), Some("demo.attitude.mcap"));
+    assert!(h.state().attitude().is_some());
+}
+
+#[test]
+fn a_file_that_is_not_mcap_is_reported_by_name() {
+    let dir = std::env::temp_dir().join(format!("gyrocal-viewer-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("notes.mcap");
+    std::fs::write(&bad, b"this is not an MCAP file").unwrap();
+    let mut h = harness(ViewerApp::new(Some(bad.clone())));
+    settle(&mut h);
+    let e = h.state().load_error().expect("an error").to_owned();
+    assert!(e.contains("notes.mcap"), "{e}");
+    h.get_by_label_contains("Error:");
+}
