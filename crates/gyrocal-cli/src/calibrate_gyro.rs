@@ -24,18 +24,8 @@ pub struct Args {
     /// Directory of camera files `<camera id>.json`; default the rig's calibration files.
     #[arg(long)]
     pub cameras: Option<PathBuf>,
-    /// Terms to estimate, among K, bias, G, time_offset, bias_rate, bias_quadratic (default
-    /// the first four: the drift terms are for recordings long enough to show a drift).
-    #[arg(long, value_delimiter = ',')]
-    pub terms: Option<Vec<String>>,
-    /// The gyro's angle random walk (deg/sqrt(h)) from its datasheet, instead of estimating
-    /// the rate noise from the residuals: needed when the attitude's noise hides it (a
-    /// navigation-grade gyro), or the reported uncertainties come out too small.
-    #[arg(long, value_name = "DEG_PER_SQRT_H")]
-    pub arw: Option<f64>,
-    /// Gyro samples with a component of this magnitude or more are saturated (raw units).
-    #[arg(long)]
-    pub gyro_range: Option<f64>,
+    #[command(flatten)]
+    pub model: GyroModelArgs,
     /// Search the clock offset within +- this (s).
     #[arg(long, default_value_t = 0.5)]
     pub max_time_offset_s: f64,
@@ -55,6 +45,39 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// The gyro model's options, shared by `calibrate-gyro` and `run`.
+#[derive(Debug, clap::Args)]
+pub struct GyroModelArgs {
+    /// Terms to estimate, among K, bias, G, time_offset, bias_rate, bias_quadratic (default
+    /// the first four: the drift terms are for recordings long enough to show a drift).
+    #[arg(long, value_delimiter = ',')]
+    pub terms: Option<Vec<String>>,
+    /// The gyro's angle random walk (deg/sqrt(h)) from its datasheet, instead of estimating
+    /// the rate noise from the residuals: needed when the attitude's noise hides it (a
+    /// navigation-grade gyro), or the reported uncertainties come out too small.
+    #[arg(long, value_name = "DEG_PER_SQRT_H")]
+    pub arw: Option<f64>,
+    /// Gyro samples with a component of this magnitude or more are saturated (raw units).
+    #[arg(long)]
+    pub gyro_range: Option<f64>,
+}
+
+impl GyroModelArgs {
+    /// The fit's options: the terms (the static model by default) and the rate noise. Checked
+    /// before any work starts, so that a typo does not cost a pipeline run.
+    pub fn fit_options(&self) -> Result<GyroFitOptions> {
+        let terms = match &self.terms {
+            Some(t) => parse_terms(t)?,
+            None => Terms::STATIC,
+        };
+        Ok(GyroFitOptions {
+            terms,
+            rate_noise_psd: rate_noise_psd(self.arw)?,
+            ..GyroFitOptions::default()
+        })
+    }
 }
 
 /// The rate-noise PSD (rad^2/s) of an angle random walk given in deg/sqrt(h).
@@ -177,9 +200,9 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(dir) = &args.plots {
         gyrocal_io::plot::check_plot_paths(dir, args.force)?;
     }
-    let terms = match &args.terms {
-        Some(t) => parse_terms(t)?,
-        None => Terms::STATIC,
+    let options = GyroFitOptions {
+        max_time_offset_s: args.max_time_offset_s,
+        ..args.model.fit_options()?
     };
     let (att, t0) = match &args.attitude {
         Some(p) => read_attitude(p).with_context(|| format!("reading {}", p.display()))?,
@@ -188,15 +211,8 @@ pub fn run(args: &Args) -> Result<()> {
             attitude_from_recording(&rig, &cameras, &args.recording, args.quiet || args.json)?
         }
     };
-    let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.gyro_range)
+    let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.model.gyro_range)
         .with_context(|| format!("reading the gyro of {}", args.recording.display()))?;
-    let rate_noise_psd = rate_noise_psd(args.arw)?;
-    let options = GyroFitOptions {
-        terms,
-        rate_noise_psd,
-        max_time_offset_s: args.max_time_offset_s,
-        ..GyroFitOptions::default()
-    };
     let result = fit_gyro(&att, &gyro, stats, &options).context("calibrating the gyro")?;
     let json = result.to_json();
     if let Some(o) = &args.output {

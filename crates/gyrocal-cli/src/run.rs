@@ -2,7 +2,6 @@
 //! attitude from its images, the gyro against the attitude; every result into one directory.
 
 use anyhow::{Context, Result, bail};
-use gyrocal_core::gyro::{GyroFitOptions, Terms};
 use gyrocal_io::gyro::{read_attitude, read_gyro};
 use gyrocal_io::markers::calibrate_cameras;
 use gyrocal_io::pipeline::PipelineOptions;
@@ -21,18 +20,8 @@ pub struct Args {
     /// `allan.png`, `residuals.png`.
     #[arg(short, long)]
     pub output_dir: PathBuf,
-    /// Terms of the gyro model to estimate, among K, bias, G, time_offset, bias_rate,
-    /// bias_quadratic (default the first four).
-    #[arg(long, value_delimiter = ',')]
-    pub terms: Option<Vec<String>>,
-    /// The gyro's angle random walk (deg/sqrt(h)) from its datasheet, instead of estimating
-    /// the rate noise from the residuals: needed when the attitude's noise hides it (a
-    /// navigation-grade gyro), or the reported uncertainties come out too small.
-    #[arg(long, value_name = "DEG_PER_SQRT_H")]
-    pub arw: Option<f64>,
-    /// Gyro samples with a component of this magnitude or more are saturated (raw units).
-    #[arg(long)]
-    pub gyro_range: Option<f64>,
+    #[command(flatten)]
+    pub model: crate::calibrate_gyro::GyroModelArgs,
     /// Replace existing outputs.
     #[arg(long)]
     pub force: bool,
@@ -56,10 +45,7 @@ pub fn run(args: &Args) -> Result<()> {
         );
     }
     gyrocal_io::plot::check_plot_paths(dir, args.force)?;
-    let terms = match &args.terms {
-        Some(t) => crate::calibrate_gyro::parse_terms(t)?,
-        None => Terms::STATIC,
-    };
+    let options = args.model.fit_options()?;
     // 1. Cameras.
     let calibrated = calibrate_cameras(&rig, &args.recording).with_context(|| {
         format!(
@@ -108,14 +94,8 @@ pub fn run(args: &Args) -> Result<()> {
     }
     // 3. Gyro, from the attitude as written.
     let (att, t0) = read_attitude(&att_mcap)?;
-    let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.gyro_range)
+    let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.model.gyro_range)
         .with_context(|| format!("reading the gyro of {}", args.recording.display()))?;
-    let rate_noise_psd = crate::calibrate_gyro::rate_noise_psd(args.arw)?;
-    let options = GyroFitOptions {
-        terms,
-        rate_noise_psd,
-        ..GyroFitOptions::default()
-    };
     let result = gyrocal_io::gyro::fit_gyro(&att, &gyro, stats, &options)?;
     let json = result.to_json();
     write_atomic(

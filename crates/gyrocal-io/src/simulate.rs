@@ -1509,6 +1509,13 @@ pub struct GyroStream<'a> {
     noise: GyroNoise,
 }
 
+impl GyroStream<'_> {
+    /// The slowly varying part of the next sample's noise ([`GyroNoise::drift`]).
+    pub fn drift(&self) -> [f64; 3] {
+        self.noise.drift()
+    }
+}
+
 impl Iterator for GyroStream<'_> {
     type Item = GyroSample;
 

@@ -20,8 +20,8 @@
 use crate::pipeline::{PipelineOptions, screen_geometry};
 use crate::rig::{Rig, ScreenId};
 use crate::simulate::{
-    GyroNoise, GyroOptions, Motion, SimError, SimOptions, beam_spots, checked_true_cameras,
-    gyro_noise_seed, gyro_samples, image_spot, in_image, screen_blob,
+    GyroOptions, Motion, SimError, SimOptions, beam_spots, checked_true_cameras, gyro_samples,
+    image_spot, in_image, screen_blob,
 };
 use gyrocal_core::association::{PixelSpot, ScreenViews, View, associate_frame};
 use gyrocal_core::gyro::{AttitudeSample, GyroModel, GyroSample};
@@ -189,21 +189,24 @@ pub fn simulate_spot_level(rig: &Rig, options: &SimOptions) -> Result<SpotLevelR
         // The rendered simulation's gyro stream: the same end (the last frame period of the
         // whole recording) and the same seed.
         let end_ns = stamp(n_cal + n_spot);
-        // The same noise stream again, read for its drift alongside the samples.
-        let mut noise = GyroNoise::new(g, gyro_noise_seed(options.seed));
         let span = match (run.attitude.first(), run.attitude.last()) {
             (Some(a), Some(b)) => (a.t_s, b.t_s),
             _ => (0.0, 0.0),
         };
         let (mut sum, mut count) = (Vector3::zeros(), 0.0);
-        for s in gyro_samples(&motion, options.start_time_ns, g, options.seed, end_ns) {
+        let mut stream = gyro_samples(&motion, options.start_time_ns, g, options.seed, end_ns);
+        // The drift of each sample, read from the stream before it draws the sample.
+        loop {
+            let drift = stream.drift();
+            let Some(s) = stream.next() else {
+                break;
+            };
             let t_s = (s.stamp_ns as i128 - epoch_ns as i128) as f64 * 1e-9;
             let camera_t = t_s + g.clock_offset_s;
             if camera_t >= span.0 && camera_t <= span.1 {
-                sum += Vector3::from(noise.drift());
+                sum += Vector3::from(drift);
                 count += 1.0;
             }
-            noise.next();
             run.gyro.push(GyroSample {
                 t_s,
                 raw: Vector3::from(s.raw),
