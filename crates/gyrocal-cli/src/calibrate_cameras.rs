@@ -26,12 +26,6 @@ pub struct Args {
 
 pub fn run(args: &Args) -> Result<()> {
     let rig = Rig::read(&args.rig)?;
-    let calibrated = calibrate_cameras(&rig, &args.recording).with_context(|| {
-        format!(
-            "reading the marker sequence of {}",
-            args.recording.display()
-        )
-    })?;
     let dir = match &args.output_dir {
         Some(d) => d.clone(),
         None => args
@@ -40,6 +34,24 @@ pub fn run(args: &Args) -> Result<()> {
             .map(PathBuf::from)
             .unwrap_or_else(|| PathBuf::from(".")),
     };
+    // Every destination is checked before the work, so a refused run writes nothing rather
+    // than some cameras.
+    if !args.force
+        && let Some(p) = rig
+            .cameras
+            .iter()
+            .map(|c| dir.join(format!("{}.json", c.id)))
+            .find(|p| p.exists())
+    {
+        bail!("{} already exists; pass --force to replace it", p.display());
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let calibrated = calibrate_cameras(&rig, &args.recording).with_context(|| {
+        format!(
+            "reading the marker sequence of {}",
+            args.recording.display()
+        )
+    })?;
     let mut files = Vec::new();
     let mut failures = Vec::new();
     for (cam, c) in rig.cameras.iter().zip(calibrated) {

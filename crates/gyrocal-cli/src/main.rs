@@ -52,8 +52,24 @@ enum Command {
     Uncertainty(uncertainty::Args),
 }
 
+/// Exit status of an interrupted run (128 + SIGINT, as shells report it).
+const EXIT_INTERRUPTED: u8 = 130;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // The first Ctrl-C asks the run to stop at its next frame and abandons every output not
+    // yet in place; a second one exits at once.
+    let handler = ctrlc::set_handler(|| {
+        if gyrocal_io::interrupt::request() {
+            std::process::exit(i32::from(EXIT_INTERRUPTED));
+        }
+        eprintln!(
+            "\nstopping (outputs not yet complete will not be written; Ctrl-C again to quit now)"
+        );
+    });
+    if let Err(e) = handler {
+        eprintln!("warning: Ctrl-C will stop the run abruptly: {e}");
+    }
     let result = match cli.command {
         Command::Attitude(args) => attitude::run(&args),
         Command::CalibrateCamera(args) => calibrate_camera::run(&args),
@@ -67,6 +83,10 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(_) if gyrocal_io::interrupt::requested() => {
+            eprintln!("interrupted: no incomplete output was left in place");
+            ExitCode::from(EXIT_INTERRUPTED)
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -68,6 +68,15 @@ impl Sensor {
                 return Err(CameraError::InvalidSensor { field: name, value });
             }
         }
+        // Each constant can be fine while the effective pitch dx ncx / nfx over- or
+        // underflows, which would make every projection inf or NaN.
+        let dpx = self.dpx();
+        if !dpx.is_finite() || dpx <= 0.0 {
+            return Err(CameraError::InvalidSensor {
+                field: "dpx = dx * ncx / nfx",
+                value: dpx,
+            });
+        }
         Ok(())
     }
 }
@@ -543,6 +552,25 @@ impl Camera {
     ) -> Result<(Camera, f64), CameraError> {
         sensor.validate()?;
         let k = camera_matrix;
+        if !k.iter().flatten().all(|v| v.is_finite()) || !dist_coeffs.iter().all(|v| v.is_finite())
+        {
+            return Err(CameraError::InvalidParameter {
+                field: "camera_matrix",
+                reason: "camera_matrix and dist_coeffs must be finite",
+            });
+        }
+        if k[1][0] != 0.0 || k[2] != [0.0, 0.0, 1.0] {
+            return Err(CameraError::InvalidParameter {
+                field: "camera_matrix",
+                reason: "must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]",
+            });
+        }
+        if !(k[0][0] > 0.0 && k[1][1] > 0.0) {
+            return Err(CameraError::InvalidParameter {
+                field: "camera_matrix",
+                reason: "the focal lengths fx and fy must be positive",
+            });
+        }
         if abs(k[0][1]) > 1e-12 * abs(k[0][0]) {
             return Err(CameraError::InvalidParameter {
                 field: "camera_matrix",
@@ -599,7 +627,15 @@ impl Camera {
         }
         let kappa = if den > 0.0 { num / den } else { 0.0 };
         cam.kappa1 = kappa / (f * f);
+        // Extreme coefficients or focal lengths can overflow the fit.
+        cam.validate()?;
         let err = cam.opencv_max_error_px(&cv);
+        if !err.is_finite() {
+            return Err(CameraError::InvalidParameter {
+                field: "dist_coeffs",
+                reason: "the distortion cannot be represented by Tsai's kappa1 over the image",
+            });
+        }
         Ok((cam, err))
     }
 }

@@ -96,7 +96,9 @@ pub fn invert_spd<const N: usize>(a: &[[f64; N]; N]) -> Option<[[f64; N]; N]> {
             inv[i][j] = e[i] * d[i] * d[j];
         }
     }
-    Some(inv)
+    // A diagonal so small that its inverse overflows (found by fuzzing: a subnormal
+    // information) is as singular as a zero one.
+    inv.iter().flatten().all(|v| v.is_finite()).then_some(inv)
 }
 
 /// Lower Cholesky factor of `D a D` and the scaling `D`.

@@ -4,7 +4,7 @@
 use gyrocal_core::attitude::euler_to_matrix;
 use gyrocal_core::gyro::{
     AttitudeSample, GyroError, GyroFitOptions, GyroModel, GyroSample, N_PARAMS, PARAMETER_NAMES,
-    TIME_OFFSET_INDEX, Terms, calibrate_gyro,
+    RateNoise, TIME_OFFSET_INDEX, Terms, calibrate_gyro,
 };
 use gyrocal_core::rotation::exp_so3;
 use nalgebra::{Matrix3, Vector3};
@@ -153,10 +153,45 @@ fn recovers_a_tactical_gyro_within_its_uncertainty() {
         std.k
     );
     assert_eq!(fit.terms, Terms::STATIC);
+    assert_eq!(fit.rate_noise, RateNoise::Estimated);
     assert!(
         fit.intervals > 11_000 && fit.intervals_skipped < 5,
         "{fit:?}"
     );
+}
+
+#[test]
+fn a_rate_noise_below_the_attitude_resolution_gives_an_upper_bound() {
+    // A navigation-grade angle random walk (0.0005 deg/sqrt(h)) under 5 arcsec of attitude
+    // noise for two minutes: no rate noise at all fits as well, so the fit says that the data
+    // bound it from above, and its uncertainties, computed at the bound, still cover the
+    // errors.
+    let truth = tactical();
+    let arw = 0.0005 * DEG / 60.0;
+    let mut worst_nse: f64 = 0.0;
+    for seed in [3, 4, 5] {
+        let s = scenario(&truth, 120.0, 5.0 / 3600.0 * DEG, arw, seed, 100.0, 400.0);
+        let fit = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
+        assert_eq!(fit.rate_noise, RateNoise::UpperBound, "seed {seed}");
+        assert!(fit.rate_noise_psd > arw * arw, "seed {seed}: {fit:?}");
+        worst_nse = worst_nse.max(nse(&fit, &truth));
+        // The rate noise given: that is what the fit says it used.
+        let given = calibrate_gyro(
+            &s.att,
+            &s.gyro,
+            &GyroFitOptions {
+                rate_noise_psd: Some(arw * arw),
+                ..GyroFitOptions::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(given.rate_noise, RateNoise::Given);
+        assert_eq!(given.rate_noise_psd, arw * arw);
+        // The bound's uncertainties are the larger (conservative).
+        assert!(fit.std().k[(0, 0)] >= given.std().k[(0, 0)], "seed {seed}");
+    }
+    // chi-square with 22 degrees of freedom: 99.9 % below 48.3 (conservative: smaller).
+    assert!(worst_nse < 48.3, "NSE {worst_nse}");
 }
 
 #[test]

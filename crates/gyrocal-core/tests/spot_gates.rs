@@ -337,3 +337,37 @@ fn noiseless_spot_is_exact() {
         "{s:?}"
     );
 }
+
+#[test]
+fn centroid_outside() {
+    // One row, a stated background of 100 DN and a threshold of 50: the candidate's pixels are
+    // 99, 99, 99, 99, 110, so its background-subtracted weights are -1, -1, -1, -1, 10 and
+    // their mean position (5.67 px from its first pixel) lies beyond its last pixel (4).
+    let mut buf = vec![0u16; W * H];
+    let row = 40 * W;
+    buf[row + 30..row + 35].copy_from_slice(&[99, 99, 99, 99, 110]);
+    let out = detect(
+        &buf,
+        &DetectOptions {
+            background: Background::Fixed {
+                level_dn: 100.0,
+                noise_dn: 1.0,
+            },
+            threshold: Threshold::Absolute(50.0),
+            min_area_px: 1,
+            min_peak_snr: 0.0,
+            max_axis_ratio: 1e9,
+            border_margin_px: 0,
+            ..options()
+        },
+    );
+    match only_rejection(&out, "background") {
+        Rejection::CentroidOutside { x, y } => {
+            assert!(
+                (x - (30.0 + 34.0 / 6.0)).abs() < 1e-9 && y == 40.0,
+                "({x}, {y})"
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+}

@@ -419,6 +419,9 @@ impl AttitudeWriter {
         };
         let temp = self.csv.into_inner().map_err(|e| io(e.into_error()))?;
         temp.as_file().sync_all().map_err(io)?;
+        if crate::interrupt::requested() {
+            return Err(WriteError::Interrupted { path }.into());
+        }
         if self.force {
             temp.persist(&path).map_err(|e| io(e.error))?;
         } else {

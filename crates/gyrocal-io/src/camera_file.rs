@@ -137,12 +137,14 @@ impl CameraFile {
                 path: path.to_owned(),
                 message: e.to_string(),
             })?;
-        let parse = |v: serde_json::Value| serde_json::from_value::<CameraFile>(v);
+        // Typed parsing from the text, not from `value`: its errors give the line and column
+        // (of a `null` or a negative focal length, say), which `from_value` loses.
         let file = if value.get("format").is_some() {
-            let file = parse(value).map_err(|e| CameraFileError::Parse {
-                path: path.to_owned(),
-                message: e.to_string(),
-            })?;
+            let file =
+                serde_json::from_str::<CameraFile>(text).map_err(|e| CameraFileError::Parse {
+                    path: path.to_owned(),
+                    message: e.to_string(),
+                })?;
             if file.format != CAMERA_FORMAT {
                 return Err(CameraFileError::Format {
                     path: path.to_owned(),
@@ -152,7 +154,7 @@ impl CameraFile {
             file
         } else {
             let camera: Camera =
-                serde_json::from_value(value).map_err(|e| CameraFileError::Parse {
+                serde_json::from_str(text).map_err(|e| CameraFileError::Parse {
                     path: path.to_owned(),
                     message: e.to_string(),
                 })?;

@@ -27,8 +27,10 @@ pub enum GyroReadError {
     #[error(transparent)]
     Recording(#[from] Box<RecordingError>),
     /// A message on the topic is not what it should be.
-    #[error("{topic}: message {index}: {message}")]
+    #[error("{path}: topic {topic}, message {index}: {message}")]
     Message {
+        /// The file.
+        path: String,
         /// The topic.
         topic: String,
         /// Its index on the topic.
@@ -59,6 +61,9 @@ pub struct GyroReadStats {
     pub out_of_order: usize,
     /// Median sample interval (s).
     pub median_interval_s: f64,
+    /// For a cut recording, the offset where reading stopped (the samples before it were
+    /// read; see [`crate::recording::Messages::truncated_at`]).
+    pub truncated_at: Option<u64>,
 }
 
 /// Reads the `sensor_msgs/msg/Imu` samples of `topic` (angular velocity = the raw output) with
@@ -74,15 +79,16 @@ pub fn read_gyro(
     let rec = Recording::open(recording).map_err(Box::new)?;
     let mut out: Vec<GyroSample> = Vec::new();
     let mut stats = GyroReadStats::default();
-    for msg in rec
+    let mut messages = rec
         .messages(&MessageFilter::all().topic(topic))
-        .map_err(Box::new)?
-    {
+        .map_err(Box::new)?;
+    for msg in messages.by_ref() {
         let msg = msg.map_err(Box::new)?;
         let imu = match decode(&msg).map_err(Box::new)? {
             Decoded::Imu(i) => i,
             other => {
                 return Err(GyroReadError::Message {
+                    path: recording.display().to_string(),
                     topic: topic.into(),
                     index: msg.index,
                     message: format!("not a sensor_msgs/msg/Imu ({other:?})"),
@@ -113,6 +119,7 @@ pub fn read_gyro(
         });
     }
     stats.samples = out.len();
+    stats.truncated_at = messages.truncated_at();
     let mut gaps: Vec<f64> = out.windows(2).map(|w| w[1].t_s - w[0].t_s).collect();
     gaps.sort_by(f64::total_cmp);
     stats.median_interval_s = gaps.get(gaps.len() / 2).copied().unwrap_or(0.0);
@@ -137,18 +144,31 @@ pub fn read_attitude(path: &Path) -> Result<(Vec<AttitudeSample>, i128), GyroRea
     let rec = Recording::open(path).map_err(Box::new)?;
     let mut out = Vec::new();
     let mut t0 = None;
+    let mut last: Option<i128> = None;
     for msg in rec
         .messages(&MessageFilter::all().topic(POSE_COVARIANCE_TOPIC))
         .map_err(Box::new)?
     {
         let msg = msg.map_err(Box::new)?;
         let bad = |message: String| GyroReadError::Message {
+            path: path.display().to_string(),
             topic: POSE_COVARIANCE_TOPIC.into(),
             index: msg.index,
             message,
         };
         let p = PoseWithCovarianceStamped::from_cdr(&msg.data).map_err(|e| bad(e.to_string()))?;
         let stamp = p.header.stamp.as_nanos();
+        // The fit needs increasing times; `gyrocal attitude` writes them so, and a file that
+        // does not is damaged or was written by other means: say which message.
+        if let Some(prev) = last
+            && stamp <= prev
+        {
+            return Err(bad(format!(
+                "stamp {stamp} ns does not come after the previous message's {prev} ns (out of \
+                 order or duplicated)"
+            )));
+        }
+        last = Some(stamp);
         let t0 = *t0.get_or_insert(stamp);
         let q = p.orientation;
         // The message carries the body-to-world orientation, the conjugate of B's quaternion.
@@ -209,6 +229,10 @@ pub struct GyroReport {
     pub time_offset_us: Value,
     /// Angle random walk from the fit's rate noise (deg/sqrt(h)).
     pub angle_random_walk_deg_sqrt_h: f64,
+    /// Where that rate noise came from: `estimated`, `upper_bound` (below what the attitude
+    /// resolves: the ARW is at most this, and the uncertainties, computed at it, are
+    /// conservative) or `given`.
+    pub rate_noise: &'static str,
     /// Pairs of estimated parameters correlated beyond 0.9 in magnitude.
     pub correlations: Vec<Correlation>,
     /// Attitude intervals used and left out.
@@ -336,6 +360,7 @@ impl GyroReport {
             g_sensitivity_deg_h_g: gs,
             time_offset_us: v(m.time_offset_s * 1e6, s.time_offset_s * 1e6),
             angle_random_walk_deg_sqrt_h: fit.rate_noise_psd.sqrt().to_degrees() * 60.0,
+            rate_noise: fit.rate_noise.name(),
             correlations,
             intervals: fit.intervals,
             intervals_skipped: fit.intervals_skipped,
@@ -412,11 +437,20 @@ impl GyroReport {
             "  clock offset (us)         {}",
             pm(&self.time_offset_us, 2)
         );
-        let _ = writeln!(
-            s,
-            "  angle random walk         {:.5} deg/sqrt(h)",
-            self.angle_random_walk_deg_sqrt_h
-        );
+        let arw = self.angle_random_walk_deg_sqrt_h;
+        let _ = match self.rate_noise {
+            "upper_bound" => writeln!(
+                s,
+                "  angle random walk         < {arw:.5} deg/sqrt(h) (upper bound: the gyro's noise is below \
+                 what the attitude resolves over this recording; the uncertainties above are computed \
+                 at the bound, so conservative; --arw gives a datasheet value)"
+            ),
+            "given" => writeln!(
+                s,
+                "  angle random walk         {arw:.5} deg/sqrt(h) (given)"
+            ),
+            _ => writeln!(s, "  angle random walk         {arw:.5} deg/sqrt(h)"),
+        };
         let _ = writeln!(
             s,
             "  fit: {} intervals ({} left out), chi2/dof {:.3}, residual {:.3} arcsec RMS",

@@ -10,6 +10,7 @@ pub mod camera_file;
 pub mod evaluate;
 pub mod gyro;
 pub mod gyro_rates;
+pub mod interrupt;
 pub mod markers;
 pub mod pipeline;
 pub mod plot;

@@ -9,7 +9,9 @@
 //! within `sync_tolerance_ns` of one another form one frame; a frame that is still missing a
 //! camera when `max_pending` newer frames have begun is reported incomplete. Images logged at
 //! the time of a marker announcement belong to the camera calibration sequence and are left
-//! out. Every frame comes out, in stamp order, with its pose or the reason it has none.
+//! out. Every frame comes out, in stamp order, with its pose or the reason it has none; a frame
+//! whose images all arrive after a later frame has gone out is reported out of order, without
+//! a pose, so that the poses are always in stamp order.
 
 use crate::recording::{
     DecodeLimits, Decoded, MessageFilter, RawMessage, Recording, RecordingError, decode,
@@ -105,6 +107,9 @@ pub enum PipelineError {
     /// The output sink failed.
     #[error("writing the results: {0}")]
     Sink(String),
+    /// A stop was requested (Ctrl-C).
+    #[error(transparent)]
+    Interrupted(#[from] crate::interrupt::Interrupted),
 }
 
 /// Why a frame has no pose.
@@ -124,6 +129,14 @@ pub enum FrameError {
     Duplicate {
         /// Camera id.
         camera: String,
+    },
+    /// The frame's images came after a frame with a later (or the same) stamp had gone out.
+    #[error(
+        "out of order: its images were logged after the frame at stamp {later_ns} ns had gone out"
+    )]
+    OutOfOrder {
+        /// Stamp of the frame that went out first (ns).
+        later_ns: i128,
     },
     /// Spot detection refused an image.
     #[error("camera {camera}: spot detection: {message}")]
@@ -181,6 +194,9 @@ pub struct PipelineSummary {
     pub pose_errors: u64,
     /// Images left out as part of the camera calibration sequence.
     pub calibration_images: u64,
+    /// For a cut recording, the offset where reading stopped (the frames before it were
+    /// read; see [`crate::recording::Messages::truncated_at`]).
+    pub truncated_at: Option<u64>,
 }
 
 /// The screen's geometry for association.
@@ -203,6 +219,8 @@ struct Pending {
     log_time: u64,
     images: Vec<Option<Result<Arrived, String>>>,
     duplicate: Option<usize>,
+    /// The stamp of a later frame that went out before this one.
+    after: Option<i128>,
 }
 
 /// One image as it arrived: decoded up to its pixels, with where it came from.
@@ -361,6 +379,9 @@ fn frame_result(
     buffers: &mut Buffers,
     blobs: &mut [Vec<PixelSpot>],
 ) -> Result<AssociatedFrame, FrameError> {
+    if let Some(later_ns) = frame.after {
+        return Err(FrameError::OutOfOrder { later_ns });
+    }
     if let Some(c) = frame.duplicate {
         return Err(FrameError::Duplicate {
             camera: setup.rig.cameras[c].id.clone(),
@@ -450,7 +471,13 @@ pub fn process_recording(
             .messages(&MessageFilter::all().topic(rig.topics.marker.clone()))
             .map_err(Box::new)?
         {
-            calibration.insert(msg.map_err(Box::new)?.log_time);
+            match msg {
+                Ok(m) => calibration.insert(m.log_time),
+                // Without a summary, whether the topic exists is known only at the end of the
+                // scan: a recording without a calibration sequence has nothing to leave out.
+                Err(RecordingError::UnknownTopic { .. }) => break,
+                Err(e) => return Err(Box::new(e).into()),
+            };
         }
     }
     let chunks = rec.chunks_for(&filter);
@@ -480,6 +507,8 @@ pub fn process_recording(
     let mut previous: Option<Matrix3<f64>> = None;
     let mut buffers: Vec<Buffers> = (0..threads).map(|_| Buffers::new()).collect();
     let mut last_log = 0u64;
+    // The latest stamp of the frames gone out.
+    let mut released: Option<i128> = None;
 
     let mut run_batch = |ready: &mut Vec<Pending>,
                          summary: &mut PipelineSummary,
@@ -529,7 +558,11 @@ pub fn process_recording(
                     summary.posed += 1;
                     *previous = Some(a.pose.attitude.matrix);
                 }
-                Err(FrameError::Incomplete { .. } | FrameError::Duplicate { .. }) => {
+                Err(
+                    FrameError::Incomplete { .. }
+                    | FrameError::Duplicate { .. }
+                    | FrameError::OutOfOrder { .. },
+                ) => {
                     summary.incomplete += 1;
                 }
                 Err(FrameError::Decode(_) | FrameError::Detection { .. }) => {
@@ -555,10 +588,12 @@ pub fn process_recording(
             posed: summary.posed,
             fraction: fraction(log_time),
         });
+        crate::interrupt::check()?;
         Ok(())
     };
 
-    for msg in rec.messages(&filter).map_err(Box::new)? {
+    let mut messages = rec.messages(&filter).map_err(Box::new)?;
+    for msg in messages.by_ref() {
         let msg: RawMessage = msg.map_err(Box::new)?;
         last_log = msg.log_time;
         if calibration.contains(&msg.log_time) {
@@ -611,6 +646,7 @@ pub fn process_recording(
                     log_time: msg.log_time,
                     images,
                     duplicate: None,
+                    after: None,
                 });
                 pending.sort_by_key(|p| p.stamp_ns);
             }
@@ -619,7 +655,12 @@ pub fn process_recording(
         while let Some(p) = pending.first() {
             let complete = p.images.iter().all(Option::is_some);
             if complete || pending.len() > options.max_pending {
-                ready.push(pending.remove(0));
+                let mut p = pending.remove(0);
+                match released {
+                    Some(last) if p.stamp_ns <= last => p.after = Some(last),
+                    _ => released = Some(p.stamp_ns),
+                }
+                ready.push(p);
             } else {
                 break;
             }
@@ -628,7 +669,14 @@ pub fn process_recording(
             run_batch(&mut ready, &mut summary, &mut previous, last_log)?;
         }
     }
-    ready.append(&mut pending);
+    summary.truncated_at = messages.truncated_at();
+    for mut p in pending.drain(..) {
+        match released {
+            Some(last) if p.stamp_ns <= last => p.after = Some(last),
+            _ => released = Some(p.stamp_ns),
+        }
+        ready.push(p);
+    }
     run_batch(&mut ready, &mut summary, &mut previous, last_log)?;
     Ok(summary)
 }

@@ -301,6 +301,9 @@ pub enum SimError {
     /// Writing the truth file failed.
     #[error(transparent)]
     Write(#[from] WriteError),
+    /// A stop was requested (Ctrl-C).
+    #[error(transparent)]
+    Interrupted(#[from] crate::interrupt::Interrupted),
     /// An image could not be built.
     #[error("image: {0}")]
     Image(#[from] ImageError),
@@ -1858,6 +1861,19 @@ pub fn simulate(
     let markers = rig.all_markers();
     let n_cal = markers.len() as u64 * u64::from(options.frames_per_marker);
     let n_spot = (options.duration_s * options.rate_hz).round() as u64;
+    // `validate` bounds the spot frames; the calibration sequence's length also depends on
+    // the rig's markers, so it is bounded here, before any file is created.
+    if n_cal.saturating_add(n_spot) > 100_000_000 {
+        return Err(SimError::Options {
+            field: "frames_per_marker".into(),
+            problem: format!(
+                "{} frames per marker for {} markers, with {n_spot} spot frames, make more than \
+                 1e8 frames",
+                options.frames_per_marker,
+                markers.len()
+            ),
+        });
+    }
     let total = n_cal + n_spot;
     let stamp = |k: u64| options.start_time_ns + (k as f64 * 1e9 / options.rate_hz).round() as u64;
     let mut writer = RecordingWriter::create(
@@ -2024,6 +2040,8 @@ pub fn simulate(
             frames_total: total,
             sim_time_s: t,
         });
+        // Stop between frames; the recording's temporary file goes with the writer.
+        crate::interrupt::check()?;
     }
     if let Some(g) = &mut gyro {
         g.write_until(&mut writer, None)?;

@@ -14,6 +14,12 @@ pub enum WriteError {
         /// The destination.
         path: PathBuf,
     },
+    /// A stop was requested (Ctrl-C) before the file was put in place: nothing was written.
+    #[error("interrupted: {path} was not written")]
+    Interrupted {
+        /// The destination.
+        path: PathBuf,
+    },
     /// The write failed.
     #[error("cannot write {path}: {source}")]
     Io {
@@ -70,6 +76,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8], force: bool) -> Result<(), WriteE
         .map_err(io)?;
     tmp.write_all(bytes).map_err(io)?;
     tmp.as_file().sync_all().map_err(io)?;
+    // The last moment to abandon the output: after the rename it is complete.
+    if crate::interrupt::requested() {
+        return Err(WriteError::Interrupted {
+            path: path.to_owned(),
+        });
+    }
     if force {
         tmp.persist(path).map_err(|e| io(e.error))?;
     } else {

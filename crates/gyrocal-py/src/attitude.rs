@@ -1,7 +1,7 @@
 //! `gyrocal.attitude` and the Euler-angle / quaternion conversions of eq. (2), around
 //! `gyrocal_core::attitude`.
 
-use crate::convert::{float_array, nd_array, shape_text, value_error};
+use crate::convert::{float_array, nd_array, optional_real, real, shape_text, value_error};
 use gyrocal_core::attitude::{
     self as core_att, AttitudeOptions, BeamGeometry, Method, SPOT_NAMES, SpotFrame,
 };
@@ -247,10 +247,10 @@ fn push_matrix(out: &mut Vec<f64>, m: &Matrix3<f64>) {
 pub(crate) fn attitude<'py>(
     py: Python<'py>,
     spots: &Bound<'py, PyAny>,
-    alpha: f64,
-    beta: f64,
+    #[pyo3(from_py_with = real)] alpha: f64,
+    #[pyo3(from_py_with = real)] beta: f64,
     method: &str,
-    sigma: Option<f64>,
+    #[pyo3(from_py_with = optional_real)] sigma: Option<f64>,
     spot_cov: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
     let method = match method {

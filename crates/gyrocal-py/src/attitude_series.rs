@@ -14,7 +14,7 @@ use pyo3::types::{PyDict, PyType};
 ///
 /// - euler: (N, 3) array-like [yaw, pitch, roll] (rad), or one (3,) attitude; finite.
 /// - cov: None or (N, 3, 3) covariance of each row (rad^2; NaN allowed, as attitude returns
-///   at gimbal lock).
+///   at gimbal lock; infinity is refused).
 /// - t: None or (N,) times (s; finite).
 ///
 /// Build it from attitude's result, Attitude(*gyrocal.attitude(spots, ...)), or from
@@ -60,6 +60,7 @@ impl PyAttitude {
         cov: Option<&Bound<'_, PyAny>>,
         t: Option<&Bound<'_, PyAny>>,
         what: &str,
+        cov_key: &str,
     ) -> PyResult<Self> {
         let name = |k: &str| {
             if what.is_empty() {
@@ -91,13 +92,22 @@ impl PyAttitude {
         let cov = match cov.filter(|c| !c.is_none()) {
             None => None,
             Some(c) => {
-                let (cs, cd) = float_array(c, &name("cov"))?;
+                let (cs, cd) = float_array(c, &name(cov_key))?;
                 let ok = cs.as_slice() == [n, 3, 3] || (shape.len() == 1 && cs == [3, 3]);
                 if !ok {
                     return Err(value_error(format!(
                         "{} must have shape ({n}, 3, 3) like euler; got shape {}",
-                        name("cov"),
+                        name(cov_key),
                         shape_text(&cs)
+                    )));
+                }
+                // NaN marks a covariance that is not defined (gimbal lock); infinity is no
+                // covariance at all.
+                if let Some(i) = cd.iter().position(|v| v.is_infinite()) {
+                    return Err(value_error(format!(
+                        "{}[{}] has an infinite entry; NaN marks an undefined covariance",
+                        name(cov_key),
+                        i / 9
                     )));
                 }
                 Some(cd)
@@ -146,7 +156,7 @@ impl PyAttitude {
         cov: Option<&Bound<'_, PyAny>>,
         t: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        Self::new_checked(euler, cov, t, "")
+        Self::new_checked(euler, cov, t, "", "cov")
     }
 
     /// The attitudes of a read_recording result: Attitude(rec["euler"], rec["euler_cov"],
@@ -165,6 +175,7 @@ impl PyAttitude {
             Some(&get("euler_cov")?),
             Some(&get("t")?),
             "rec",
+            "euler_cov",
         )
     }
 
@@ -246,7 +257,7 @@ impl PyAttitude {
     ) -> PyResult<Self> {
         let py = rotation.py();
         let e = crate::attitude::scipy_to_euler(py, rotation)?;
-        Self::new_checked(&e, cov, t, "")
+        Self::new_checked(&e, cov, t, "", "cov")
     }
 
     /// The attitudes as a dict of built-ins (json.dumps works on it when cov has no NaN):
@@ -281,7 +292,12 @@ impl PyAttitude {
             .cast::<PyDict>()
             .map_err(|_| value_error("Attitude.from_dict needs a dict"))?;
         for (k, _) in d.iter() {
-            let k: String = k.extract()?;
+            let k: String = k.extract().map_err(|_| {
+                value_error(format!(
+                    "{what}: keys must be strings; got the key {}",
+                    k.repr().map(|r| r.to_string()).unwrap_or_default()
+                ))
+            })?;
             if !["euler", "cov", "t"].contains(&k.as_str()) {
                 return Err(value_error(format!("{what} has an unknown key '{k}'")));
             }
@@ -289,7 +305,8 @@ impl PyAttitude {
         let euler = d
             .get_item("euler")?
             .ok_or_else(|| value_error(format!("{what} has no key 'euler'")))?;
-        let empty = euler.len()? == 0;
+        // An empty list reads as shape (0,): take it as no attitudes (what to_dict writes).
+        let empty = euler.len().is_ok_and(|n| n == 0);
         if empty {
             return Ok(PyAttitude {
                 euler: Vec::new(),
@@ -307,6 +324,7 @@ impl PyAttitude {
             d.get_item("cov")?.as_ref(),
             d.get_item("t")?.as_ref(),
             what,
+            "cov",
         )
     }
 

@@ -2,7 +2,9 @@
 //! `gyrocal_core::calibrate_tsai`.
 
 use crate::camera::{CalibrationInfo, PyCamera};
-use crate::convert::{Finite, matrix, points, value_error, vector};
+use crate::convert::{
+    Finite, describe, int_i64, matrix, optional_real, points, real, value_error, vector,
+};
 use crate::sensor::PySensor;
 use gyrocal_core::calibration::residuals;
 use gyrocal_core::{
@@ -38,9 +40,10 @@ fn set_initial(
     key: &str,
 ) -> PyResult<()> {
     let number = || {
-        value
-            .extract::<f64>()
-            .map_err(|_| value_error(format!("fix[{key:?}] must be a number or None")))
+        real(value)
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| value_error(format!("fix[{key:?}] must be a number or None (finite)")))
     };
     match p {
         Param::Rotation => {
@@ -95,7 +98,10 @@ fn parse_fix(fix: Option<&Bound<'_, PyAny>>, iv: &mut InitialValues) -> PyResult
     for name in iter {
         let name = name?;
         let name: String = name.extract().map_err(|_| {
-            value_error(format!("fix: parameter names must be strings; got {name}"))
+            value_error(format!(
+                "fix: parameter names must be strings; got {}",
+                describe(&name)
+            ))
         })?;
         set = set.with(param_from_name(&name)?);
     }
@@ -121,7 +127,7 @@ fn parse_robust(robust: Option<&Bound<'_, PyAny>>) -> PyResult<Option<RobustLoss
         return Err(bad());
     };
     let kind: String = kind.extract().map_err(|_| bad())?;
-    let scale_px: f64 = scale.extract().map_err(|_| bad())?;
+    let scale_px: f64 = real(scale).map_err(|_| bad())?;
     if !(scale_px.is_finite() && scale_px > 0.0) {
         return Err(value_error(format!(
             "robust scale_px is {scale_px}; it must be finite and positive (pixels)"
@@ -192,8 +198,8 @@ pub(crate) fn calibrate_tsai(
     fix: Option<&Bound<'_, PyAny>>,
     centre: Option<&Bound<'_, PyAny>>,
     robust: Option<&Bound<'_, PyAny>>,
-    reject_px: Option<f64>,
-    max_iterations: i64,
+    #[pyo3(from_py_with = optional_real)] reject_px: Option<f64>,
+    #[pyo3(from_py_with = int_i64)] max_iterations: i64,
     recentre_origin: bool,
 ) -> PyResult<PyCamera> {
     let (world, _) = points::<3>(world_points, "world_points", false, Finite::Required)?;

@@ -2,13 +2,14 @@
 //! produced it.
 
 use crate::convert::{
-    Finite, any_vector, matrix, matrix_to_array, points, points_to_array, py_to_value, value_error,
-    value_to_py, vector, vector_to_array,
+    Finite, any_vector, from_value, int_usize, matrix, matrix_to_array, points, points_to_array,
+    py_to_value, real, value_error, value_to_py, vector, vector_to_array,
 };
 use crate::sensor::PySensor;
 use gyrocal_core::calibration::{N_PARAMS, ResidualStats};
 use gyrocal_core::{Camera, Param, ParamSet, TsaiCalibration, Variant};
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
+use numpy::PyUntypedArrayMethods;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple, PyType};
 
@@ -79,7 +80,7 @@ pub(crate) fn camera_to_py<'py>(py: Python<'py>, c: &Camera) -> PyResult<Bound<'
 /// A camera from the camera JSON as Python built-ins; `what` names it in errors.
 pub(crate) fn camera_from_py(d: &Bound<'_, PyAny>, what: &str) -> PyResult<Camera> {
     let value = py_to_value(d, what)?;
-    serde_json::from_value::<Camera>(value).map_err(|e| value_error(format!("invalid {what}: {e}")))
+    from_value::<Camera>(value, what)
 }
 
 fn variant_from_name(name: &str) -> PyResult<Variant> {
@@ -101,6 +102,40 @@ fn param_names(set: ParamSet) -> Vec<&'static str> {
         .collect()
 }
 
+/// The items of a list, tuple or 1-D NumPy array (what `to_dict` writes, or a result's
+/// array); anything else, strings and bytes included, is an error naming `what`.
+fn list_items<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Vec<Bound<'py, PyAny>>> {
+    let is_array = obj
+        .cast::<numpy::PyUntypedArray>()
+        .is_ok_and(|a| a.ndim() == 1);
+    if !(obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() || is_array) {
+        return Err(value_error(format!(
+            "{what} must be a list; got {}",
+            obj.get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_default()
+        )));
+    }
+    obj.try_iter()?.collect()
+}
+
+/// An error naming the first key of `d` that is not a string or not in `known`.
+fn only_keys(d: &Bound<'_, PyDict>, known: &[&str], what: &str) -> PyResult<()> {
+    for (k, _) in d.iter() {
+        let k: String = k.extract().map_err(|_| {
+            value_error(format!(
+                "{what}: keys must be strings; got the key {}",
+                k.repr().map(|r| r.to_string()).unwrap_or_default()
+            ))
+        })?;
+        if !known.contains(&k.as_str()) {
+            return Err(value_error(format!("{what} has an unknown key '{k}'")));
+        }
+    }
+    Ok(())
+}
+
 /// `d[key]`, with an error naming the key when missing.
 fn item<'py>(d: &Bound<'py, PyDict>, key: &str, what: &str) -> PyResult<Bound<'py, PyAny>> {
     d.get_item(key)?
@@ -108,9 +143,7 @@ fn item<'py>(d: &Bound<'py, PyDict>, key: &str, what: &str) -> PyResult<Bound<'p
 }
 
 fn float_item(d: &Bound<'_, PyDict>, key: &str, what: &str) -> PyResult<f64> {
-    item(d, key, what)?
-        .extract::<f64>()
-        .map_err(|_| value_error(format!("{what}['{key}'] must be a number")))
+    real(&item(d, key, what)?).map_err(|_| value_error(format!("{what}['{key}'] must be a number")))
 }
 
 fn count_item<'py, T: FromPyObjectOwned<'py>>(
@@ -222,19 +255,14 @@ impl CalibrationInfo {
             "residuals",
             "rejected",
         ];
-        for (k, _) in d.iter() {
-            let k: String = k.extract()?;
-            if !known.contains(&k.as_str()) {
-                return Err(value_error(format!("{what} has an unknown key '{k}'")));
-            }
-        }
+        only_keys(d, &known, what)?;
         let variant_name: String = item(d, "variant", what)?
             .extract()
             .map_err(|_| value_error(format!("{what}['variant'] must be a string")))?;
         let variant = variant_from_name(&variant_name)?;
         let mut free = ParamSet::EMPTY;
-        for name in item(d, "free", what)?.try_iter()? {
-            let name: String = name?
+        for name in list_items(&item(d, "free", what)?, &format!("{what}['free']"))? {
+            let name: String = name
                 .extract()
                 .map_err(|_| value_error(format!("{what}['free'] must be a list of names")))?;
             let p = Param::from_name(&name).ok_or_else(|| {
@@ -252,6 +280,11 @@ impl CalibrationInfo {
         let sd = stats_obj
             .cast::<PyDict>()
             .map_err(|_| value_error(format!("{stats_what} must be a dict")))?;
+        only_keys(
+            sd,
+            &["n", "mean_px", "std_px", "max_px", "sse_px2", "rms_px"],
+            stats_what,
+        )?;
         let stats = ResidualStats {
             n: count_item(sd, "n", stats_what)?,
             mean_px: float_item(sd, "mean_px", stats_what)?,
@@ -272,6 +305,7 @@ impl CalibrationInfo {
             let rd = rej_obj
                 .cast::<PyDict>()
                 .map_err(|_| value_error(format!("{rw} must be a dict or None")))?;
+            only_keys(rd, &["camera", "limit_px"], rw)?;
             let cam = camera_from_py(
                 &item(rd, "camera", rw)?,
                 "camera dict['calibration']['rejection']['camera']",
@@ -286,15 +320,15 @@ impl CalibrationInfo {
         )
         .or_else(|e| {
             // An empty list reads as shape (0,).
-            if item(d, "residuals", what)?.len()? == 0 {
+            if item(d, "residuals", what)?.len().is_ok_and(|n| n == 0) {
                 Ok((Vec::new(), false))
             } else {
                 Err(e)
             }
         })?;
         let mut rejected = Vec::new();
-        for i in item(d, "rejected", what)?.try_iter()? {
-            rejected.push(i?.extract::<usize>().map_err(|_| {
+        for i in list_items(&item(d, "rejected", what)?, &format!("{what}['rejected']"))? {
+            rejected.push(int_usize(&i).map_err(|_| {
                 value_error(format!(
                     "{what}['rejected'] must be a list of point indices"
                 ))
@@ -321,6 +355,20 @@ impl CalibrationInfo {
     }
 }
 
+/// Why a finite input gave a non-finite result.
+const OVERFLOW: &str = "the result overflows (not finite): a coordinate or a camera parameter \
+                        is too large or too small for this camera";
+
+/// The `ValueError` for a point of `name` whose result is not finite.
+fn overflow_error(name: &str, i: usize, single: bool) -> PyErr {
+    let at = if single {
+        String::new()
+    } else {
+        format!("[{i}]")
+    };
+    value_error(format!("{name}{at}: {OVERFLOW}"))
+}
+
 impl PyCamera {
     fn calib(&self) -> Option<&CalibrationInfo> {
         self.calibration.as_deref()
@@ -334,11 +382,11 @@ impl PyCamera {
     #[pyo3(signature = (sensor, f, kappa1, cx, cy, sx, rotation, translation))]
     fn new(
         sensor: PyRef<'_, PySensor>,
-        f: f64,
-        kappa1: f64,
-        cx: f64,
-        cy: f64,
-        sx: f64,
+        #[pyo3(from_py_with = real)] f: f64,
+        #[pyo3(from_py_with = real)] kappa1: f64,
+        #[pyo3(from_py_with = real)] cx: f64,
+        #[pyo3(from_py_with = real)] cy: f64,
+        #[pyo3(from_py_with = real)] sx: f64,
         rotation: &Bound<'_, PyAny>,
         translation: &Bound<'_, PyAny>,
     ) -> PyResult<Self> {
@@ -525,8 +573,8 @@ impl PyCamera {
     ///
     /// world_points: (N, 3) array-like (or a single (3,) point). Returns an (N, 2) float64
     /// array (or (2,)) of observed, i.e. distorted, pixel coordinates. Raises ValueError,
-    /// naming the index, for a point on or behind the camera or outside the distortion's
-    /// valid field. Releases the GIL while projecting.
+    /// naming the index, for a point on or behind the camera, outside the distortion's valid
+    /// field, or whose pixel overflows (not finite). Releases the GIL while projecting.
     fn project<'py>(
         &self,
         py: Python<'py>,
@@ -538,10 +586,12 @@ impl PyCamera {
             world
                 .iter()
                 .enumerate()
-                .map(|(i, w)| {
-                    cam.project(&Vector3::from(*w))
-                        .map(|p| [p.x, p.y])
-                        .map_err(|e| (i, e))
+                .map(|(i, w)| match cam.project(&Vector3::from(*w)) {
+                    Ok(p) if p.x.is_finite() && p.y.is_finite() => Ok([p.x, p.y]),
+                    // Finite input whose pixel overflows (a huge coordinate, or an absurd
+                    // focal length or scale factor): an error rather than inf or NaN.
+                    Ok(_) => Err((i, OVERFLOW.to_owned())),
+                    Err(e) => Err((i, e.to_string())),
                 })
                 .collect::<Result<Vec<[f64; 2]>, _>>()
         });
@@ -564,7 +614,8 @@ impl PyCamera {
     ///
     /// pixels: (N, 2) array-like (or (2,)). Returns (N, 2) float64 (or (2,)): the distortion
     /// removed, in mm on the sensor relative to the image centre, x right, y down
-    /// (Xu = Xd (1 + kappa1 rd^2)).
+    /// (Xu = Xd (1 + kappa1 rd^2)). Raises ValueError, naming the index, for a result that
+    /// overflows (not finite).
     fn undistort<'py>(
         &self,
         py: Python<'py>,
@@ -580,6 +631,9 @@ impl PyCamera {
                 })
                 .collect()
         });
+        if let Some(i) = out.iter().position(|u| !u.iter().all(|v| v.is_finite())) {
+            return Err(overflow_error("pixels", i, single));
+        }
         points_to_array(py, &out, single)
     }
 
@@ -587,7 +641,8 @@ impl PyCamera {
     ///
     /// pixels: (N, 2) array-like (or (2,)). Returns (origins, directions), each (N, 3) float64
     /// (or (3,)): every ray starts at the optical centre (mm) and has a unit direction; the
-    /// world point imaged at the pixel is origin + t direction for some t > 0.
+    /// world point imaged at the pixel is origin + t direction for some t > 0. Raises
+    /// ValueError, naming the index, for a ray that overflows (not finite).
     fn back_project<'py>(
         &self,
         py: Python<'py>,
@@ -604,6 +659,14 @@ impl PyCamera {
                 })
                 .unzip()
         });
+        let bad = |v: &[f64; 3]| !v.iter().all(|x| x.is_finite());
+        // A direction whose norm overflowed normalises to zero instead of a unit vector.
+        let not_unit = |d: &[f64; 3]| (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - 1.0).abs() > 1e-9;
+        if let Some(i) =
+            (0..dirs.len()).find(|&i| bad(&origins[i]) || bad(&dirs[i]) || not_unit(&dirs[i]))
+        {
+            return Err(overflow_error("pixels", i, single));
+        }
         Ok((
             points_to_array(py, &origins, single)?,
             points_to_array(py, &dirs, single)?,
@@ -637,10 +700,12 @@ impl PyCamera {
 
     /// A camera from OpenCV intrinsics and a pose.
     ///
-    /// camera_matrix: (3, 3) without skew; dist_coeffs: [k1, k2, p1, p2, k3, ...] with zero
-    /// tangential and higher terms (4 or more entries); rotation (3, 3) and translation (3,)
-    /// world to camera (mm), defaulting to the identity and zero. kappa1 is fitted to OpenCV's
-    /// radial model over the image. Returns (camera, max_error_px).
+    /// camera_matrix: (3, 3) [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0;
+    /// dist_coeffs: [k1, k2, p1, p2, k3, ...] with zero tangential and higher terms (4 or more
+    /// entries); rotation (3, 3) and translation (3,) world to camera (mm), defaulting to the
+    /// identity and zero. kappa1 is fitted to OpenCV's radial model over the image. Returns
+    /// (camera, max_error_px); raises ValueError for invalid intrinsics or a distortion that
+    /// Tsai's kappa1 cannot represent.
     #[classmethod]
     #[pyo3(signature = (sensor, camera_matrix, dist_coeffs, rotation=None, translation=None))]
     fn from_opencv(

@@ -5,7 +5,7 @@
 use numpy::ndarray::{Array1, Array2, ArrayD, IxDyn};
 use numpy::prelude::*;
 use numpy::{PyArray, PyArrayDyn, PyUntypedArray};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 use serde_json::{Map, Number, Value};
@@ -13,6 +13,109 @@ use serde_json::{Map, Number, Value};
 /// A `ValueError` with the given message.
 pub(crate) fn value_error(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
+}
+
+/// `obj` for an error message: its repr when short, else its type. Never fails: an object
+/// whose repr raises (a list nested too deep to print) is described by its type.
+pub(crate) fn describe(obj: &Bound<'_, PyAny>) -> String {
+    let kind = obj
+        .get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_else(|_| "object".into());
+    match obj.repr() {
+        Ok(r) if r.to_string().chars().count() <= 80 => r.to_string(),
+        _ => format!("a {kind}"),
+    }
+}
+
+/// What kind of non-number `obj` is, when it is a bool, a NumPy array of more than zero
+/// dimensions, or a NumPy scalar (or 0-d array) that is not a real number; None otherwise.
+fn non_number(obj: &Bound<'_, PyAny>) -> PyResult<Option<String>> {
+    if obj.is_exact_instance_of::<PyFloat>()
+        || (obj.is_instance_of::<PyInt>() && !obj.is_instance_of::<PyBool>())
+    {
+        return Ok(None);
+    }
+    if obj.is_instance_of::<PyBool>() {
+        return Ok(Some("bool".into()));
+    }
+    let np = obj.py().import("numpy")?;
+    let array = obj.cast::<PyUntypedArray>().ok();
+    if let Some(a) = &array
+        && a.ndim() > 0
+    {
+        return Ok(Some(format!("an array of shape {}", shape_text(a.shape()))));
+    }
+    if array.is_some() || obj.is_instance(&np.getattr("generic")?)? {
+        let dtype = obj.getattr("dtype")?;
+        let kind: String = dtype.getattr("kind")?.extract()?;
+        if !matches!(kind.as_str(), "f" | "i" | "u") {
+            return Ok(Some(format!("NumPy {}", dtype.str()?)));
+        }
+    }
+    Ok(None)
+}
+
+/// A number argument (`#[pyo3(from_py_with = real)]`): an int, a float or a NumPy real scalar.
+/// Bools, complex numbers (whose imaginary part NumPy would silently drop), strings and arrays
+/// raise TypeError; pyo3 notes the argument's name.
+pub(crate) fn real(obj: &Bound<'_, PyAny>) -> PyResult<f64> {
+    if let Some(kind) = non_number(obj)? {
+        return Err(PyTypeError::new_err(format!(
+            "must be a real number, not {kind}"
+        )));
+    }
+    obj.extract::<f64>()
+}
+
+/// `real` for an optional argument (None stays None).
+pub(crate) fn optional_real(obj: &Bound<'_, PyAny>) -> PyResult<Option<f64>> {
+    if obj.is_none() {
+        Ok(None)
+    } else {
+        real(obj).map(Some)
+    }
+}
+
+/// An integer argument: ints and NumPy integer scalars; bools (which Python would take as
+/// 0 or 1) and everything else raise TypeError, out-of-range values OverflowError.
+fn integer<'py, T: FromPyObjectOwned<'py>>(obj: &Bound<'py, PyAny>) -> PyResult<T> {
+    if let Some(kind) = non_number(obj)? {
+        return Err(PyTypeError::new_err(format!(
+            "must be an integer, not {kind}"
+        )));
+    }
+    obj.extract::<T>().map_err(Into::into)
+}
+
+/// `integer` as i64 (for `#[pyo3(from_py_with = ...)]`).
+pub(crate) fn int_i64(obj: &Bound<'_, PyAny>) -> PyResult<i64> {
+    integer(obj)
+}
+
+/// `integer` as an optional i64 (None stays None).
+pub(crate) fn optional_int_i64(obj: &Bound<'_, PyAny>) -> PyResult<Option<i64>> {
+    if obj.is_none() {
+        Ok(None)
+    } else {
+        integer(obj).map(Some)
+    }
+}
+
+/// `integer` as u64.
+pub(crate) fn int_u64(obj: &Bound<'_, PyAny>) -> PyResult<u64> {
+    integer(obj)
+}
+
+/// `integer` as usize.
+pub(crate) fn int_usize(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
+    integer(obj)
+}
+
+/// `integer` as u32.
+pub(crate) fn int_u32(obj: &Bound<'_, PyAny>) -> PyResult<u32> {
+    integer(obj)
 }
 
 /// Whether non-finite values (NaN, infinity) are accepted.
@@ -218,9 +321,23 @@ pub(crate) fn vector_to_array<'py>(py: Python<'py>, v: &[f64]) -> Bound<'py, PyA
     PyArray::from_owned_array(py, Array1::from(v.to_vec())).into_any()
 }
 
+/// Deepest nesting of lists and dicts `py_to_value` reads: far beyond any camera, sensor or
+/// result dict, and shallow enough that the recursion cannot overflow the stack (a list nested
+/// a million deep is cheap to build in Python).
+const MAX_DEPTH: usize = 64;
+
 /// Python object (dict, list, str, int, float, bool, None; NumPy arrays and scalars via
 /// `tolist()`) to a JSON value. `path` names the position for error messages.
 pub(crate) fn py_to_value(obj: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
+    to_value(obj, path, 0)
+}
+
+fn to_value(obj: &Bound<'_, PyAny>, path: &str, depth: usize) -> PyResult<Value> {
+    if depth > MAX_DEPTH {
+        return Err(value_error(format!(
+            "{path} is nested more than {MAX_DEPTH} levels deep"
+        )));
+    }
     if obj.is_none() {
         return Ok(Value::Null);
     }
@@ -250,10 +367,13 @@ pub(crate) fn py_to_value(obj: &Bound<'_, PyAny>, path: &str) -> PyResult<Value>
     if let Ok(d) = obj.cast::<PyDict>() {
         let mut map = Map::new();
         for (k, v) in d.iter() {
-            let key: String = k
-                .extract()
-                .map_err(|_| value_error(format!("{path}: dictionary keys must be strings")))?;
-            let value = py_to_value(&v, &format!("{path}['{key}']"))?;
+            let key: String = k.extract().map_err(|_| {
+                value_error(format!(
+                    "{path}: dictionary keys must be strings; got the key {}",
+                    k.repr().map(|r| r.to_string()).unwrap_or_default()
+                ))
+            })?;
+            let value = to_value(&v, &format!("{path}['{key}']"), depth + 1)?;
             map.insert(key, value);
         }
         return Ok(Value::Object(map));
@@ -261,18 +381,38 @@ pub(crate) fn py_to_value(obj: &Bound<'_, PyAny>, path: &str) -> PyResult<Value>
     if obj.cast::<PyList>().is_ok() || obj.cast::<PyTuple>().is_ok() {
         let mut items = Vec::new();
         for (i, item) in obj.try_iter()?.enumerate() {
-            items.push(py_to_value(&item?, &format!("{path}[{i}]"))?);
+            items.push(to_value(&item?, &format!("{path}[{i}]"), depth + 1)?);
         }
         return Ok(Value::Array(items));
     }
     let np = obj.py().import("numpy")?;
     if obj.is_instance(&np.getattr("ndarray")?)? || obj.is_instance(&np.getattr("generic")?)? {
-        return py_to_value(&obj.call_method0("tolist")?, path);
+        return to_value(&obj.call_method0("tolist")?, path, depth);
     }
     Err(value_error(format!(
         "{path}: cannot read a value of type {}",
         obj.get_type().name()?
     )))
+}
+
+/// `T` from a JSON value, with errors naming the offending field's path (`sensor.width:
+/// invalid value ...`) after `what`.
+pub(crate) fn from_value<T: serde::de::DeserializeOwned>(value: Value, what: &str) -> PyResult<T> {
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let mut path = e.path().to_string();
+        // An unknown field's message names it already: the path is its parent's.
+        if e.inner().to_string().starts_with("unknown field") {
+            path = path
+                .rsplit_once('.')
+                .map(|(p, _)| p.to_owned())
+                .unwrap_or_default();
+        }
+        if path.is_empty() || path == "." {
+            value_error(format!("invalid {what}: {}", e.inner()))
+        } else {
+            value_error(format!("invalid {what}: {path}: {}", e.inner()))
+        }
+    })
 }
 
 /// JSON value to Python built-ins (integers stay `int`, other numbers become `float`).

@@ -3,14 +3,14 @@
 //! (`gyrocal_core::gyro::allan`).
 
 use crate::convert::{
-    Finite, float_array, matrix, matrix_to_array, points, shape_text, value_error, vector,
-    vector_to_array,
+    Finite, describe, float_array, matrix, matrix_to_array, points, real, shape_text, value_error,
+    vector, vector_to_array,
 };
 use gyrocal_core::attitude::{euler_to_matrix, rotation_vector_jacobian};
 use gyrocal_core::gyro::allan::{MAX_OCTAVE_FACTORS, octave_factors, overlapping_adev_from_angle};
 use gyrocal_core::gyro::{
     self as core_gyro, AttitudeSample, GyroError, GyroFit, GyroFitOptions, GyroModel, GyroSample,
-    N_PARAMS, PARAMETER_NAMES, Terms,
+    N_PARAMS, PARAMETER_NAMES, RateNoise, Terms,
 };
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use pyo3::prelude::*;
@@ -129,7 +129,10 @@ fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
         for item in iter {
             let item = item?;
             v.push(item.extract::<String>().map_err(|_| {
-                value_error(format!("terms: term names must be strings; got {item}"))
+                value_error(format!(
+                    "terms: term names must be strings; got {}",
+                    describe(&item)
+                ))
             })?);
         }
         v
@@ -400,6 +403,15 @@ impl PyGyroCalibration {
         self.fit.rate_noise_psd
     }
 
+    /// Where rate_noise_psd came from: "estimated"; "upper_bound" when the gyro's noise is
+    /// below what the attitude resolves over the recording (the PSD at which the chi-square
+    /// lies two standard deviations low; the uncertainties are then conservative);
+    /// or "given" (the rate_noise_psd argument).
+    #[getter]
+    fn rate_noise(&self) -> &'static str {
+        self.fit.rate_noise.name()
+    }
+
     /// Whitened chi-square of the residuals at the solution.
     #[getter]
     fn chi2(&self) -> f64 {
@@ -435,7 +447,7 @@ impl PyGyroCalibration {
 
     /// The result as a dict of built-ins (lists, floats, ints, str, None; json.dumps works on
     /// it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (one row
-    /// per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, chi2, dof,
+    /// per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, rate_noise, chi2, dof,
     /// intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
     /// coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
     /// bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
@@ -454,6 +466,7 @@ impl PyGyroCalibration {
         d.set_item("terms", PyList::new(py, term_names(&f.terms))?)?;
         d.set_item("residual_rms", f.residual_rms_rad)?;
         d.set_item("rate_noise_psd", f.rate_noise_psd)?;
+        d.set_item("rate_noise", f.rate_noise.name())?;
         d.set_item("chi2", f.chi2)?;
         d.set_item("dof", f.dof)?;
         d.set_item("intervals", f.intervals)?;
@@ -509,7 +522,7 @@ impl PyGyroCalibration {
 }
 
 /// The keys of `GyroCalibration.to_dict()`.
-const DICT_KEYS: [&str; 21] = [
+const DICT_KEYS: [&str; 22] = [
     "K",
     "bias",
     "G",
@@ -520,6 +533,7 @@ const DICT_KEYS: [&str; 21] = [
     "terms",
     "residual_rms",
     "rate_noise_psd",
+    "rate_noise",
     "chi2",
     "dof",
     "intervals",
@@ -550,9 +564,21 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
     };
     let name = |key: &str| format!("{what}['{key}']");
     let float = |key: &str| -> PyResult<f64> {
-        item(key)?
-            .extract::<f64>()
-            .map_err(|_| value_error(format!("{} must be a number", name(key))))
+        real(&item(key)?).map_err(|_| value_error(format!("{} must be a number", name(key))))
+    };
+    // The model's own numbers must be finite: a NaN clock offset would make every corrected
+    // sample NaN.
+    let finite_float = |key: &str| -> PyResult<f64> {
+        float(key).and_then(|v| {
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(value_error(format!(
+                    "{} is {v}; it must be finite",
+                    name(key)
+                )))
+            }
+        })
     };
     let count = |key: &str| -> PyResult<usize> {
         item(key)?
@@ -563,8 +589,7 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
         match d.get_item(key)? {
             None => Ok(None),
             Some(v) if v.is_none() => Ok(None),
-            Some(v) => v
-                .extract::<f64>()
+            Some(v) => real(&v)
                 .map(Some)
                 .map_err(|_| value_error(format!("{} must be a number or None", name(key)))),
         }
@@ -594,10 +619,18 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
             Finite::Required,
         )?),
         g_sensitivity: m3("G")?,
-        time_offset_s: float("time_offset")?,
+        time_offset_s: finite_float("time_offset")?,
         bias_rate: optional_vector("bias_rate")?,
         bias_quadratic: optional_vector("bias_quadratic")?,
-        bias_epoch_s: optional_float("bias_epoch")?.unwrap_or(0.0),
+        bias_epoch_s: match optional_float("bias_epoch")? {
+            Some(v) if !v.is_finite() => {
+                return Err(value_error(format!(
+                    "{} must be finite",
+                    name("bias_epoch")
+                )));
+            }
+            v => v.unwrap_or(0.0),
+        },
     };
     let cov: [[f64; N_PARAMS]; N_PARAMS] =
         matrix(&item("covariance")?, &name("covariance"), Finite::Optional)?;
@@ -611,6 +644,14 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
             name("allan")
         ))
     })?;
+    for (k, _) in allan.iter() {
+        let k: String = k.extract().unwrap_or_else(|_| k.to_string());
+        if k != "taus" && k != "adev" {
+            return Err(value_error(format!(
+                "{what}['allan'] has an unknown key '{k}'"
+            )));
+        }
+    }
     let allan_item = |key: &str| -> PyResult<Bound<'_, PyAny>> {
         allan
             .get_item(key)?
@@ -627,7 +668,7 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
         )));
     }
     let adev_obj = allan_item("adev")?;
-    let allan_adev = if adev_obj.len()? == 0 {
+    let allan_adev = if adev_obj.len().is_ok_and(|n| n == 0) {
         Vec::new()
     } else {
         points::<3>(
@@ -654,11 +695,27 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
             ))
         })?,
     };
+    // Older dicts have no "rate_noise": their rate noise was estimated.
+    let rate_noise = match d.get_item("rate_noise")? {
+        None => RateNoise::Estimated,
+        Some(v) => {
+            let text: String = v
+                .extract()
+                .map_err(|_| value_error(format!("{} must be a string", name("rate_noise"))))?;
+            RateNoise::from_name(&text).ok_or_else(|| {
+                value_error(format!(
+                    "{} must be 'estimated', 'upper_bound' or 'given', not {text:?}",
+                    name("rate_noise")
+                ))
+            })?
+        }
+    };
     let fit = GyroFit {
         model,
         covariance: SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| cov[i][j]),
         terms,
         rate_noise_psd: float("rate_noise_psd")?,
+        rate_noise,
         chi2: float("chi2")?,
         dof: count("dof")?,
         intervals: count("intervals")?,
@@ -721,7 +778,7 @@ pub(crate) fn calibrate_gyro(
     t_gyro: &Bound<'_, PyAny>,
     gyro: &Bound<'_, PyAny>,
     euler_cov: Option<&Bound<'_, PyAny>>,
-    gravity: f64,
+    #[pyo3(from_py_with = real)] gravity: f64,
     terms: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyGyroCalibration> {
     let t_att = times(t_att, "t_att")?;

@@ -22,12 +22,25 @@ pub use gyro::PyGyroCalibration;
 pub use sensor::PySensor;
 
 /// Willson's world-to-camera rotation R = Rz(rz) Ry(ry) Rx(rx) from his Euler angles
-/// (radians), a new (3, 3) float64 array. Inverse of Camera.euler_angles().
+/// (radians), a new (3, 3) float64 array. Inverse of Camera.euler_angles(). Raises
+/// ValueError for an angle that is not finite.
 #[pyfunction]
-fn rotation_from_euler<'py>(py: Python<'py>, rx: f64, ry: f64, rz: f64) -> Bound<'py, PyAny> {
+fn rotation_from_euler<'py>(
+    py: Python<'py>,
+    #[pyo3(from_py_with = convert::real)] rx: f64,
+    #[pyo3(from_py_with = convert::real)] ry: f64,
+    #[pyo3(from_py_with = convert::real)] rz: f64,
+) -> PyResult<Bound<'py, PyAny>> {
+    for (name, v) in [("rx", rx), ("ry", ry), ("rz", rz)] {
+        if !v.is_finite() {
+            return Err(convert::value_error(format!(
+                "{name} is {v}; Euler angles must be finite (radians)"
+            )));
+        }
+    }
     let r = gyrocal_core::rotation::rotation_from_tsai_euler(rx, ry, rz);
     let rows: [[f64; 3]; 3] = core::array::from_fn(|i| core::array::from_fn(|j| r[(i, j)]));
-    convert::matrix_to_array(py, &rows)
+    Ok(convert::matrix_to_array(py, &rows))
 }
 
 /// Test hook: panics inside Rust (with the GIL released when `detached`), to check that a

@@ -1,7 +1,7 @@
 //! `gyrocal.read_recording`: a recording or an attitude result as NumPy arrays, around
 //! `gyrocal_io::arrays::read_arrays`.
 
-use crate::convert::{nd_array, value_error};
+use crate::convert::{describe, nd_array, optional_int_i64, value_error};
 use gyrocal_io::arrays::{ArrayRequest, ArraysError, RecordingArrays, read_arrays};
 use gyrocal_io::rig::Rig;
 use numpy::PyArray1;
@@ -42,7 +42,11 @@ fn topic_list(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Vec<String>>> {
         return Ok(None);
     };
     if let Ok(s) = obj.cast::<PyString>() {
-        return Ok(Some(vec![s.to_cow()?.into_owned()]));
+        let name = s.to_cow()?.into_owned();
+        if name.is_empty() {
+            return Err(value_error("topics is an empty topic name"));
+        }
+        return Ok(Some(vec![name]));
     }
     let iter = obj
         .try_iter()
@@ -50,9 +54,16 @@ fn topic_list(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Vec<String>>> {
     let mut out = Vec::new();
     for (i, t) in iter.enumerate() {
         let t = t?;
-        out.push(t.extract::<String>().map_err(|_| {
-            value_error(format!("topics[{i}] must be a topic name (str); got {t}"))
-        })?);
+        let name = t.extract::<String>().map_err(|_| {
+            value_error(format!(
+                "topics[{i}] must be a topic name (str); got {}",
+                describe(&t)
+            ))
+        })?;
+        if name.is_empty() {
+            return Err(value_error(format!("topics[{i}] is an empty topic name")));
+        }
+        out.push(name);
     }
     if out.is_empty() {
         return Err(value_error(
@@ -69,12 +80,14 @@ fn log_time(obj: Option<&Bound<'_, PyAny>>, name: &str) -> PyResult<Option<u64>>
     };
     if obj.is_instance_of::<pyo3::types::PyBool>() || obj.is_instance_of::<pyo3::types::PyFloat>() {
         return Err(value_error(format!(
-            "{name} must be an integer log time in nanoseconds (as in stamp_ns); got {obj}"
+            "{name} must be an integer log time in nanoseconds (as in stamp_ns); got {}",
+            describe(obj)
         )));
     }
     obj.extract::<u64>().map(Some).map_err(|_| {
         value_error(format!(
-            "{name} must be a non-negative integer log time in nanoseconds; got {obj}"
+            "{name} must be a non-negative integer log time in nanoseconds; got {}",
+            describe(obj)
         ))
     })
 }
@@ -211,7 +224,7 @@ pub(crate) fn read_recording<'py>(
     start: Option<&Bound<'py, PyAny>>,
     end: Option<&Bound<'py, PyAny>>,
     cameras: Option<&Bound<'py, PyAny>>,
-    epoch_ns: Option<i64>,
+    #[pyo3(from_py_with = optional_int_i64)] epoch_ns: Option<i64>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let path = path_arg(path, "path")?;
     must_exist(&path, "path")?;
@@ -270,6 +283,10 @@ pub(crate) fn read_recording<'py>(
         let text = e.to_string();
         let file = path.display().to_string();
         match e {
+            // A topic that is not in the file: name the argument that asked for it.
+            ArraysError::Request(_) if text.contains("no topic") => {
+                value_error(format!("topics: {text}"))
+            }
             ArraysError::Request(_) => value_error(text),
             // Name the file when the message does not.
             _ if text.contains(&file) => value_error(text),

@@ -1,6 +1,6 @@
 //! `gyrocal.Sensor`: the data-sheet constants of a camera and its frame grabber.
 
-use crate::convert::{py_to_value, value_error, value_to_py};
+use crate::convert::{from_value, int_i64, py_to_value, real, value_error, value_to_py};
 use gyrocal_core::Sensor;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple, PyType};
@@ -41,8 +41,7 @@ fn pixel_count(name: &str, v: i64) -> PyResult<u32> {
 /// The sensor from the JSON-shaped dict `{ncx, nfx, dx, dy, width, height}`.
 pub(crate) fn sensor_from_dict(d: &Bound<'_, PyAny>, what: &str) -> PyResult<Sensor> {
     let value = py_to_value(d, what)?;
-    let sensor: Sensor =
-        serde_json::from_value(value).map_err(|e| value_error(format!("invalid {what}: {e}")))?;
+    let sensor: Sensor = from_value(value, what)?;
     sensor
         .validate()
         .map_err(|e| value_error(format!("invalid {what}: {e}")))?;
@@ -60,7 +59,14 @@ impl PySensor {
     // Creates a sensor (documented on the class).
     #[new]
     #[pyo3(signature = (ncx, nfx, dx, dy, width, height))]
-    fn new(ncx: f64, nfx: f64, dx: f64, dy: f64, width: i64, height: i64) -> PyResult<Self> {
+    fn new(
+        #[pyo3(from_py_with = real)] ncx: f64,
+        #[pyo3(from_py_with = real)] nfx: f64,
+        #[pyo3(from_py_with = real)] dx: f64,
+        #[pyo3(from_py_with = real)] dy: f64,
+        #[pyo3(from_py_with = int_i64)] width: i64,
+        #[pyo3(from_py_with = int_i64)] height: i64,
+    ) -> PyResult<Self> {
         let inner = Sensor {
             ncx,
             nfx,

@@ -2,7 +2,9 @@
 //! it used (`gyrocal_io::simulation_files`), returning the truth as NumPy arrays.
 
 use crate::camera::PyCamera;
-use crate::convert::{matrix_to_array, nd_array, value_error, vector_to_array};
+use crate::convert::{
+    int_u32, int_u64, matrix_to_array, nd_array, optional_real, real, value_error, vector_to_array,
+};
 use crate::recording::{must_exist, path_arg};
 use gyrocal_io::rig::Rig;
 use gyrocal_io::simulate::{GyroGrade, GyroOptions, SimError, SimOptions, Truth};
@@ -213,16 +215,16 @@ fn truth_to_dict<'py>(
 pub(crate) fn simulate<'py>(
     py: Python<'py>,
     path: &Bound<'py, PyAny>,
-    duration: f64,
-    rate: f64,
-    seed: u64,
+    #[pyo3(from_py_with = real)] duration: f64,
+    #[pyo3(from_py_with = real)] rate: f64,
+    #[pyo3(from_py_with = int_u64)] seed: u64,
     gyro: Option<&str>,
-    gyro_rate: Option<f64>,
-    gyro_clock_offset: Option<f64>,
-    bin: u32,
+    #[pyo3(from_py_with = optional_real)] gyro_rate: Option<f64>,
+    #[pyo3(from_py_with = optional_real)] gyro_clock_offset: Option<f64>,
+    #[pyo3(from_py_with = int_u32)] bin: u32,
     rig: Option<&Bound<'py, PyAny>>,
     noise: bool,
-    frames_per_marker: u32,
+    #[pyo3(from_py_with = int_u32)] frames_per_marker: u32,
     overwrite: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let path = path_arg(path, "path")?;
@@ -292,6 +294,10 @@ pub(crate) fn simulate<'py>(
                 "{} already exists; pass overwrite=True to replace it",
                 path.display()
             )),
+            // The paper's rig binned too far has no pixels left: name the argument.
+            SimError::Rig(msg) if bin != 1 => {
+                value_error(format!("bin = {bin} does not fit the paper's rig: {msg}"))
+            }
             other => value_error(other.to_string()),
         })?;
     truth_to_dict(py, &truth, &files)

@@ -2,7 +2,7 @@
 //! `gyrocal_core::triangulation`.
 
 use crate::camera::PyCamera;
-use crate::convert::{Finite, float_array, nd_array, shape_text, value_error, vector};
+use crate::convert::{Finite, float_array, nd_array, real, shape_text, value_error, vector};
 use gyrocal_core::Camera;
 use gyrocal_core::triangulation::{
     Observation, Plane, TriangulationError, TriangulationOptions, triangulate_batch,
@@ -81,7 +81,7 @@ pub(crate) fn triangulate<'py>(
     image_points: &Bound<'py, PyAny>,
     method: &str,
     return_cov: bool,
-    sigma_px: f64,
+    #[pyo3(from_py_with = real)] sigma_px: f64,
     plane: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let linear = match method {
@@ -97,6 +97,12 @@ pub(crate) fn triangulate<'py>(
         return Err(value_error(
             "return_cov needs method=\"optimal\": the linear method has no covariance",
         ));
+    }
+    // Checked here too, not only by the core: with no spots the core never sees it.
+    if !(sigma_px.is_finite() && sigma_px > 0.0) {
+        return Err(value_error(format!(
+            "sigma_px is {sigma_px}; it must be finite and positive (pixels)"
+        )));
     }
     let cams = read_cameras(cameras)?;
     let plane = read_plane(plane)?;

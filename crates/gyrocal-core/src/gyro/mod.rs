@@ -344,7 +344,7 @@ impl Default for GyroFitOptions {
             max_time_offset_s: 0.5,
             max_interval_s: 0.1,
             max_gyro_gap_s: 0.05,
-            max_iterations: 50,
+            max_iterations: 200,
         }
     }
 }
@@ -411,6 +411,45 @@ pub const PARAMETER_NAMES: [&str; N_PARAMS] = [
     "bq3",
 ];
 
+/// Where a fit's rate-noise PSD came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RateNoise {
+    /// Estimated: the whitened chi-square equals its degrees of freedom at it.
+    Estimated,
+    /// The gyro's noise is below what the attitude resolves over this recording (without rate
+    /// noise the chi-square exceeds its degrees of freedom by less than two of its standard
+    /// deviations), so the data give only an upper bound: the PSD at which the chi-square
+    /// lies two standard deviations below its degrees of freedom (or below its value without
+    /// rate noise, if lower). The fit weights and its covariance use the bound, so the
+    /// reported uncertainties are conservative.
+    UpperBound,
+    /// Given in the options.
+    Given,
+}
+
+impl RateNoise {
+    /// A short name for reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            RateNoise::Estimated => "estimated",
+            RateNoise::UpperBound => "upper_bound",
+            RateNoise::Given => "given",
+        }
+    }
+
+    /// The inverse of [`RateNoise::name`].
+    pub fn from_name(name: &str) -> Option<RateNoise> {
+        [
+            RateNoise::Estimated,
+            RateNoise::UpperBound,
+            RateNoise::Given,
+        ]
+        .into_iter()
+        .find(|r| r.name() == name)
+    }
+}
+
 /// The result of [`calibrate_gyro`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GyroFit {
@@ -421,8 +460,10 @@ pub struct GyroFit {
     pub covariance: SMatrix<f64, N_PARAMS, N_PARAMS>,
     /// Terms estimated.
     pub terms: Terms,
-    /// Rate-noise PSD used (rad^2/s): estimated or given.
+    /// Rate-noise PSD used (rad^2/s): estimated, an upper bound, or given (see `rate_noise`).
     pub rate_noise_psd: f64,
+    /// Where `rate_noise_psd` came from.
+    pub rate_noise: RateNoise,
     /// Whitened chi-square at the solution.
     pub chi2: f64,
     /// Degrees of freedom (3 per interval less the parameters).
@@ -989,11 +1030,35 @@ fn coarse_offset(att: &[AttitudeSample], gyro: &[GyroSample], model: &GyroModel,
     // Coarse to fine: the correlation peak is as wide as the motion's time scale, far wider
     // than eight fine steps, so a grid of eight-step spacing finds it and the fine grid around
     // the best node places it.
-    let coarse = 8.0 * fine;
-    let steps = libm::ceil(max / coarse) as i64;
-    let best = best_correlation(att, gyro, &kinv, model, model.time_offset_s, coarse, steps);
-    best_correlation(att, gyro, &kinv, model, best, fine, 8)
+    // Each grid node costs a pass over the intervals, so both grids are capped at
+    // `MAX_GRID_STEPS` nodes a side: for sampling far finer than the offset's range (or
+    // timestamps a few ulps apart) the nodes are spread instead of multiplied.
+    let mut coarse = 8.0 * fine;
+    let mut steps = libm::ceil(max / coarse);
+    if !(steps <= MAX_GRID_STEPS) {
+        steps = MAX_GRID_STEPS;
+        coarse = max / MAX_GRID_STEPS;
+    }
+    let best = best_correlation(
+        att,
+        gyro,
+        &kinv,
+        model,
+        model.time_offset_s,
+        coarse,
+        steps as i64,
+    );
+    let mut fine_steps = libm::ceil(coarse / fine);
+    let mut fine = fine;
+    if !(fine_steps <= MAX_GRID_STEPS) {
+        fine_steps = MAX_GRID_STEPS;
+        fine = coarse / MAX_GRID_STEPS;
+    }
+    best_correlation(att, gyro, &kinv, model, best, fine, fine_steps as i64)
 }
+
+/// Most nodes on either side of the centre of the coarse clock-offset search's grids.
+const MAX_GRID_STEPS: f64 = 512.0;
 
 /// The offset among `centre + s step` (`|s| <= steps`) with the largest correlation of the
 /// rate magnitudes.
@@ -1218,7 +1283,7 @@ fn rate_noise(
     model: &GyroModel,
     o: &GyroFitOptions,
     guess: Option<f64>,
-) -> f64 {
+) -> (f64, RateNoise) {
     let e = Eval {
         att,
         gyro,
@@ -1227,13 +1292,35 @@ fn rate_noise(
         gravity: o.gravity,
         max_gap: o.max_gyro_gap_s,
     };
-    let f = |x: f64| {
-        let p = pass::<false>(&e, libm::pow(10.0, x), o.max_interval_s);
-        let dof = (3 * p.intervals).saturating_sub(o.terms.count()).max(1);
-        libm::log(p.chi2 / dof as f64)
-    };
     const LOWEST: f64 = -24.0;
     const HIGHEST: f64 = 0.0;
+    let chi2_dof = |x: f64| {
+        let p = pass::<false>(&e, libm::pow(10.0, x), o.max_interval_s);
+        let dof = (3 * p.intervals).saturating_sub(o.terms.count()).max(1);
+        (p.chi2, dof as f64)
+    };
+    // The chi-square's standard deviation is sqrt(2 dof). Unless the chi-square without rate
+    // noise exceeds its degrees of freedom by two of them, the rate noise is not detected:
+    // the fit then seeks its upper bound, the rate noise at which the chi-square would lie two
+    // standard deviations below what it should (or below its value without rate noise, if
+    // that is lower still). An estimate from an undetected noise would be as likely far too
+    // small as right, and with it the uncertainties.
+    let (chi2_0, dof) = chi2_dof(LOWEST);
+    let two_sd = 2.0 * sqrt(2.0 * dof);
+    let (level, kind) = if chi2_0 <= dof + two_sd {
+        let bound = chi2_0.min(dof) - two_sd;
+        if !(bound > 0.0) {
+            // Too few intervals for even a bound.
+            return (0.0, RateNoise::UpperBound);
+        }
+        (libm::log(bound / dof), RateNoise::UpperBound)
+    } else {
+        (0.0, RateNoise::Estimated)
+    };
+    let f = |x: f64| {
+        let (chi2, dof) = chi2_dof(x);
+        libm::log(chi2 / dof) - level
+    };
     // A bracket [lo, hi] with f(lo) > 0 > f(hi).
     let (mut lo, mut hi) = match guess {
         Some(q) if q > 0.0 => {
@@ -1249,8 +1336,8 @@ fn rate_noise(
         flo = f(lo);
     }
     if flo <= 0.0 {
-        // Even the smallest rate noise leaves the chi-square at or below its dof.
-        return 0.0;
+        // Only when a guess's bracket reached the floor: no rate noise resolved at all.
+        return (0.0, kind);
     }
     let mut fhi = f(hi);
     while fhi > 0.0 && hi < HIGHEST {
@@ -1260,7 +1347,7 @@ fn rate_noise(
         fhi = f(hi);
     }
     if fhi > 0.0 {
-        return libm::pow(10.0, HIGHEST);
+        return (libm::pow(10.0, HIGHEST), kind);
     }
     let mut side = 0;
     for _ in 0..60 {
@@ -1268,7 +1355,7 @@ fn rate_noise(
         let fx = f(x);
         // 1e-5 in ln(chi2/dof) is far below the chi-square's own scatter.
         if abs(fx) < 1e-5 || hi - lo < 1e-6 {
-            return libm::pow(10.0, x);
+            return (libm::pow(10.0, x), kind);
         }
         if fx > 0.0 {
             lo = x;
@@ -1286,7 +1373,7 @@ fn rate_noise(
             side = -1;
         }
     }
-    libm::pow(10.0, 0.5 * (lo + hi))
+    (libm::pow(10.0, 0.5 * (lo + hi)), kind)
 }
 
 /// Calibrates the gyro against the attitude (see the module documentation). Allocates nothing.
@@ -1333,11 +1420,12 @@ pub fn calibrate_gyro(
                 (m, it)
             }
         };
-        let mut q = rate_noise(att, gyro, &m, options, None);
+        let (mut q, mut kind) = rate_noise(att, gyro, &m, options, None);
         let (mut m, mut last, it) = solve(att, gyro, m, q, options)?;
         iterations += it;
         for _ in 0..2 {
-            let q_new = rate_noise(att, gyro, &m, options, Some(q));
+            let (q_new, kind_new) = rate_noise(att, gyro, &m, options, Some(q));
+            kind = kind_new;
             // Refitting no longer moves `q` (1 %, far inside its own uncertainty): the fit at
             // the current `q` is the answer.
             if abs(libm::log(q_new / q)) < 0.01 {
@@ -1349,10 +1437,17 @@ pub fn calibrate_gyro(
             last = l2;
             iterations += it;
         }
-        return finish(m, &last, q, iterations, coarse, options);
+        return finish(m, &last, (q, kind), iterations, coarse, options);
     };
     let (m, last, iterations) = solve(att, gyro, model, q_given, options)?;
-    finish(m, &last, q_given, iterations, coarse, options)
+    finish(
+        m,
+        &last,
+        (q_given, RateNoise::Given),
+        iterations,
+        coarse,
+        options,
+    )
 }
 
 /// The fit's result from the last pass at the solution: the covariance is the inverse of its
@@ -1360,7 +1455,7 @@ pub fn calibrate_gyro(
 fn finish(
     m: GyroModel,
     last: &Pass,
-    q: f64,
+    (q, rate_noise): (f64, RateNoise),
     iterations: u32,
     coarse: Option<f64>,
     options: &GyroFitOptions,
@@ -1389,6 +1484,7 @@ fn finish(
         covariance: (cov + cov.transpose()) * 0.5,
         terms: options.terms,
         rate_noise_psd: q,
+        rate_noise,
         chi2: last.chi2,
         dof,
         intervals: last.intervals,

@@ -553,6 +553,19 @@ pub enum Rejection {
         /// The limit.
         max: f64,
     },
+    /// The background-subtracted centroid lies outside the candidate's pixels: much of the
+    /// candidate is below the background level, so its intensity-weighted mean is not a spot's
+    /// centre (a wrong stated background, or a structured one).
+    #[error(
+        "the background-subtracted centroid ({x:.2}, {y:.2}) lies outside the candidate's \
+         pixels: much of it is below the background level; check the background setting"
+    )]
+    CentroidOutside {
+        /// Centroid column (px).
+        x: f64,
+        /// Centroid row (px).
+        y: f64,
+    },
 }
 
 /// A candidate that failed a gate.
@@ -968,6 +981,24 @@ fn measure<P: Pixels>(
             moments,
         ));
     }
+    // With every pixel above the background the moments centroid lies inside the pixels'
+    // bounding box; pixels below it (negative weights) can throw it anywhere.
+    let inside = |c: &Vector2<f64>, margin: f64| {
+        c.x >= bbox.x_min as f64 - margin
+            && c.x <= bbox.x_max as f64 + margin
+            && c.y >= bbox.y_min as f64 - margin
+            && c.y <= bbox.y_max as f64 + margin
+    };
+    if !inside(&moments, 0.5) {
+        return Err(reject(
+            Rejection::CentroidOutside {
+                x: moments.x,
+                y: moments.y,
+            },
+            peak,
+            moments,
+        ));
+    }
     if saturated as f64 > o.max_saturated_fraction * area as f64 {
         return Err(reject(
             Rejection::Saturated {
@@ -1056,7 +1087,11 @@ fn measure<P: Pixels>(
             inv_gain,
             max_iterations: o.max_fit_iterations,
         };
-        if let Some(f) = job.run(win, moments, bbox, amp0, bg, init) {
+        // A fit whose centre left the candidate's pixels diverged: keep the moments.
+        if let Some(f) = job
+            .run(win, moments, bbox, amp0, bg, init)
+            .filter(|f| inside(&f.centroid, 0.5))
+        {
             spot.centroid = f.centroid;
             spot.covariance = f.covariance;
             spot.method = CentroidMethod::GaussianFit;

@@ -12,7 +12,8 @@
 //! | `foxglove.CompressedImage` | `jsonschema` | `json` | [`Decoded::CompressedImage`] |
 //!
 //! A protobuf channel's `FileDescriptorSet` must declare the message with the field numbers
-//! read here. Any other schema is [`SchemaError::Unsupported`]; a known name with other
+//! read here; a `ros2msg` definition, when the channel has one, the standard fields in their
+//! order (comments, constants and defaults aside). Any other schema is [`SchemaError::Unsupported`]; a known name with other
 //! encodings is [`SchemaError::Mismatch`].
 
 use base64::Engine as _;
@@ -96,6 +97,22 @@ pub fn classify(channel: &ChannelInfo) -> Result<Decodable, SchemaError> {
                 "schema encoding {schema_encoding:?} is not ros2msg or ros2idl"
             )));
         }
+        // A message definition that is not the standard one would be decoded as if it were:
+        // compare its fields (an empty text, which some writers leave, says nothing; IDL is
+        // not parsed here).
+        let text = channel
+            .schema
+            .as_ref()
+            .map_or(&[][..], |s| s.data.as_slice());
+        if schema_encoding == "ros2msg" && !text.is_empty() {
+            let expected = match message_type {
+                MessageType::Image => Image::DEFINITION,
+                MessageType::CompressedImage => CompressedImage::DEFINITION,
+                MessageType::Imu => Imu::DEFINITION,
+                MessageType::CameraInfo => CameraInfo::DEFINITION,
+            };
+            check_ros2msg_fields(&String::from_utf8_lossy(text), expected).map_err(mismatch)?;
+        }
         return Ok(Decodable {
             message_type,
             wire: WireFormat::Ros2Cdr,
@@ -134,6 +151,50 @@ pub fn classify(channel: &ChannelInfo) -> Result<Decodable, SchemaError> {
         schema_encoding: schema_encoding.to_owned(),
         message_encoding: message_encoding.to_owned(),
     })
+}
+
+/// The `(type, name)` of each field of a `ros2msg` definition's top-level message: comments,
+/// constants and default values left out, `pkg/msg/Type` written `pkg/Type`, ROS 1's `Header`
+/// as `std_msgs/Header` and names in lower case (ROS 1's `CameraInfo` has `D`, `K`, ...), as
+/// converters from ROS 1 bags write them: the layout is the same.
+fn ros2msg_fields(text: &str) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    for line in text.lines() {
+        if line.starts_with("===") {
+            break;
+        }
+        let line = line.split('#').next().unwrap_or("");
+        let mut words = line.split_whitespace();
+        let (Some(ty), Some(name)) = (words.next(), words.next()) else {
+            continue;
+        };
+        if name.contains('=') || words.next().is_some_and(|w| w.starts_with('=')) {
+            continue;
+        }
+        let ty = match ty {
+            "Header" => "std_msgs/Header".to_owned(),
+            t => t.replace("/msg/", "/"),
+        };
+        out.push((ty, name.to_ascii_lowercase()));
+    }
+    out
+}
+
+/// `Ok` if `text` declares the same fields, in the same order, as `expected`.
+fn check_ros2msg_fields(text: &str, expected: &str) -> Result<(), String> {
+    let (got, want) = (ros2msg_fields(text), ros2msg_fields(expected));
+    let show = |f: Option<&(String, String)>| {
+        f.map_or_else(|| "nothing".to_owned(), |(t, n)| format!("`{t} {n}`"))
+    };
+    match (0..got.len().max(want.len())).find(|&i| got.get(i) != want.get(i)) {
+        None => Ok(()),
+        Some(i) => Err(format!(
+            "its message definition has {} where the standard one has {} (field {})",
+            show(got.get(i)),
+            show(want.get(i)),
+            i + 1
+        )),
+    }
 }
 
 #[derive(serde::Deserialize)]

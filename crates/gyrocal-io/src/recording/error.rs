@@ -36,13 +36,16 @@ pub enum RecordingError {
         /// What is wrong.
         what: String,
     },
-    /// A topic that was asked for is not in the recording.
-    #[error("{}: no topic {topic:?} in the recording", path.display())]
+    /// A topic that was asked for is not in the recording (or, in a cut one, not in the part
+    /// that is left).
+    #[error("{}: no topic {topic:?} in the recording{}", path.display(), cut_note(cut_at))]
     UnknownTopic {
         /// The recording.
         path: PathBuf,
         /// The topic asked for.
         topic: String,
+        /// For a cut recording, the offset where reading stopped.
+        cut_at: Option<u64>,
     },
     /// The time range asked for ends before it starts.
     #[error("{}: time range ends ({end} ns) before it starts ({start} ns)", path.display())]
@@ -113,6 +116,12 @@ pub enum RecordingError {
     Write(#[from] WriteError),
 }
 
+fn cut_note(cut_at: &Option<u64>) -> String {
+    cut_at.map_or_else(String::new, |at| {
+        format!(" that is left: the file is cut, reading stopped at offset {at}")
+    })
+}
+
 /// Why a channel cannot be decoded.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum SchemaError {
@@ -179,6 +188,15 @@ pub enum DecodeError {
 /// Image validation and conversion errors.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ImageError {
+    /// The image has no pixels (a driver's placeholder for a failed capture, say): nothing to
+    /// look for spots in.
+    #[error("image of {width} x {height} pixels has no pixels")]
+    Empty {
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+    },
     /// `data` holds fewer bytes than `step * height`.
     #[error(
         "image data holds {len} bytes, fewer than step * height = {step} * {height} = {needed}"

@@ -232,6 +232,12 @@ impl Image {
     /// Converts to a grey image (see the module documentation for the encodings).
     pub fn to_grey(&self) -> Result<GreyImage, ImageError> {
         self.validate()?;
+        if self.width == 0 || self.height == 0 {
+            return Err(ImageError::Empty {
+                width: self.width,
+                height: self.height,
+            });
+        }
         let (w, h, step) = (
             self.width as usize,
             self.height as usize,
@@ -321,6 +327,15 @@ fn compressed_format(
     Err(ImageError::UnsupportedFormat(format.to_owned()))
 }
 
+/// Width and height from a PNG's header chunk (`IHDR`, which must come first), if `data` starts
+/// with one.
+fn png_dimensions(data: &[u8]) -> Option<(u32, u32)> {
+    let be = |i: usize| Some(u32::from_be_bytes(data.get(i..i + 4)?.try_into().ok()?));
+    (data.starts_with(b"\x89PNG\r\n\x1a\n") && data.get(12..16)? == b"IHDR")
+        .then(|| Some((be(16)?, be(20)?)))
+        .flatten()
+}
+
 impl CompressedImage {
     /// Decompresses (PNG or JPEG) to a grey image, within `limits`.
     pub fn to_grey(&self, limits: &DecodeLimits) -> Result<GreyImage, ImageError> {
@@ -329,9 +344,14 @@ impl CompressedImage {
             format: name.to_owned(),
             reason: e.to_string().trim().to_owned(),
         };
-        let (width, height) = image::ImageReader::with_format(Cursor::new(&self.data), fmt)
-            .into_dimensions()
-            .map_err(not_decodable)?;
+        // A PNG's size is in its first chunk: read it here, because the decoder refuses an
+        // absurd one only as "memory limit exceeded", without the dimensions.
+        let (width, height) = match png_dimensions(&self.data) {
+            Some(d) if fmt == image::ImageFormat::Png => d,
+            _ => image::ImageReader::with_format(Cursor::new(&self.data), fmt)
+                .into_dimensions()
+                .map_err(not_decodable)?,
+        };
         if width > limits.max_width || height > limits.max_height {
             return Err(ImageError::TooLarge {
                 width,

@@ -425,7 +425,24 @@ impl Recording {
                             return Err(RecordingError::UnknownTopic {
                                 path: self.path.to_path_buf(),
                                 topic: t.clone(),
+                                cut_at: None,
                             });
+                        }
+                    }
+                }
+                // The mcap reader refuses such chunks too, but its error names neither the
+                // chunk nor the limit (and gives the compressed size for either excess).
+                for c in self.chunks_for(filter) {
+                    for (what, size) in [
+                        ("is stored in", c.compressed_size),
+                        ("decompresses to", c.uncompressed_size),
+                    ] {
+                        if size > self.options.max_record_bytes as u64 {
+                            return Err(self.err_corrupt(format!(
+                                "the chunk at offset {} {what} {size} bytes, more than the read \
+                                 limit of {} bytes",
+                                c.offset, self.options.max_record_bytes
+                            )));
                         }
                     }
                 }
@@ -542,6 +559,18 @@ impl Recording {
                 compression = std::mem::take(&mut scan.compression);
                 attachments = scan.attachments;
                 metadata = scan.metadata;
+                if let Some(at) = scan.truncated_at {
+                    notes.push(format!(
+                        "the file is cut: reading stopped at offset {at} of its {} bytes, where a \
+                         record is incomplete or missing; the messages before that offset are \
+                         listed, any after it are lost",
+                        self.file_len
+                    ));
+                } else if !self.footer_ok {
+                    notes.push(
+                        "the data section is complete but the summary after it is cut".into(),
+                    );
+                }
             }
         }
         let mut topics: Vec<TopicSummary> = acc
@@ -843,6 +872,13 @@ struct Scanner {
     done: bool,
     /// Offset of the record being read (for errors).
     offset: u64,
+    /// Length of the file.
+    file_len: u64,
+    /// The data end record was read.
+    saw_data_end: bool,
+    /// For a file without a footer whose data section ends before its data end record: the
+    /// offset of the first record that is missing or cut (see [`Messages::truncated_at`]).
+    truncated_at: Option<u64>,
     compression: BTreeMap<String, CompressionSummary>,
     attachments: u64,
     metadata: u64,
@@ -891,6 +927,9 @@ impl Scanner {
             footer_ok: rec.footer_ok,
             done: false,
             offset: 8,
+            file_len: rec.file_len,
+            saw_data_end: false,
+            truncated_at: None,
             compression: BTreeMap::new(),
             attachments: 0,
             metadata: 0,
@@ -1028,6 +1067,14 @@ impl Scanner {
                 self.finish();
                 Ok(Step::Continue)
             }
+            // In a cut file, a record longer than what is left of the file is the cut record
+            // (its length is beyond the limit only because the limit follows the file's size).
+            Some(Err(McapError::RecordTooLarge { len, .. }))
+                if !self.footer_ok && len > self.file_len.saturating_sub(self.offset + 9) =>
+            {
+                self.finish();
+                Ok(Step::Continue)
+            }
             Some(Err(e)) => Err(self.err(format!("record at offset {}", self.offset), e)),
             Some(Ok(LinearReadEvent::ReadRequest(n))) => {
                 let buf = self.outer.insert(n);
@@ -1066,6 +1113,7 @@ impl Scanner {
                         Ok(Step::Continue)
                     }
                     op::DATA_END => {
+                        self.saw_data_end = true;
                         self.finish();
                         Ok(Step::Continue)
                     }
@@ -1080,6 +1128,11 @@ impl Scanner {
 
     fn finish(&mut self) {
         self.done = true;
+        // A cut file ends inside (or right before) a record: everything before `offset` was
+        // read whole, nothing after it.
+        if !self.footer_ok && !self.saw_data_end {
+            self.truncated_at = Some(self.offset);
+        }
         self.note_channels();
     }
 }
@@ -1121,6 +1174,17 @@ impl Messages {
 
     fn path(&self) -> PathBuf {
         self.path.to_path_buf()
+    }
+
+    /// Where a linear scan of a cut recording stopped: the offset of the first record that is
+    /// incomplete (or missing), once the iterator has yielded its last message. Every message
+    /// stored before that offset was yielded; the bytes from it to the end of the file (the
+    /// file's length) were not usable. `None` for an intact data section and for indexed reads.
+    pub fn truncated_at(&self) -> Option<u64> {
+        match &self.inner {
+            Inner::Linear(scan) => scan.truncated_at,
+            _ => None,
+        }
     }
 
     fn next_indexed(&mut self) -> Option<Result<Scanned, RecordingError>> {
@@ -1207,10 +1271,13 @@ impl Iterator for Messages {
                         let defined: BTreeSet<&str> =
                             scan.infos.values().map(|c| c.topic.as_str()).collect();
                         if let Some(t) = topics.iter().find(|t| !defined.contains(t.as_str())) {
+                            // In a cut file the topic may well be in the part that is lost.
+                            let cut_at = scan.truncated_at;
                             self.done = true;
                             return Some(Err(RecordingError::UnknownTopic {
                                 path: self.path(),
                                 topic: t.clone(),
+                                cut_at,
                             }));
                         }
                     }

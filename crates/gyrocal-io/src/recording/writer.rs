@@ -351,6 +351,10 @@ impl RecordingWriter {
         file.sync_all().map_err(io)?;
         drop(file);
         let temp = self.temp.take().expect("temporary file until finish");
+        // The last moment to abandon the recording (the temporary file is deleted on return).
+        if crate::interrupt::requested() {
+            return Err(WriteError::Interrupted { path }.into());
+        }
         if self.force {
             temp.persist(&path).map_err(|e| io(e.error))?;
         } else {

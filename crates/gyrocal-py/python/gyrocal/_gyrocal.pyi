@@ -224,22 +224,24 @@ class Camera:
 
         world_points: (N, 3) array-like (or a single (3,) point). Returns an (N, 2) float64
         array (or (2,)) of observed, i.e. distorted, pixel coordinates. Raises ValueError,
-        naming the index, for a point on or behind the camera or outside the distortion's
-        valid field. Releases the GIL while projecting.
+        naming the index, for a point on or behind the camera, outside the distortion's valid
+        field, or whose pixel overflows (not finite). Releases the GIL while projecting.
         """
     def undistort(self, pixels: npt.ArrayLike) -> _Float64Array:
         """Observed pixels to ideal (undistorted) sensor coordinates (mm).
 
         pixels: (N, 2) array-like (or (2,)). Returns (N, 2) float64 (or (2,)): the distortion
         removed, in mm on the sensor relative to the image centre, x right, y down
-        (Xu = Xd (1 + kappa1 rd^2)).
+        (Xu = Xd (1 + kappa1 rd^2)). Raises ValueError, naming the index, for a result that
+        overflows (not finite).
         """
     def back_project(self, pixels: npt.ArrayLike) -> Tuple[_Float64Array, _Float64Array]:
         """Rays in the world frame through observed pixels.
 
         pixels: (N, 2) array-like (or (2,)). Returns (origins, directions), each (N, 3) float64
         (or (3,)): every ray starts at the optical centre (mm) and has a unit direction; the
-        world point imaged at the pixel is origin + t direction for some t > 0.
+        world point imaged at the pixel is origin + t direction for some t > 0. Raises
+        ValueError, naming the index, for a ray that overflows (not finite).
         """
     def euler_angles(self) -> Tuple[float, float, float]:
         """Willson's Euler angles (rx, ry, rz) of `rotation` in radians, R = Rz(rz) Ry(ry) Rx(rx),
@@ -266,10 +268,12 @@ class Camera:
     ) -> Tuple[Camera, float]:
         """A camera from OpenCV intrinsics and a pose.
 
-        camera_matrix: (3, 3) without skew; dist_coeffs: [k1, k2, p1, p2, k3, ...] with zero
-        tangential and higher terms (4 or more entries); rotation (3, 3) and translation (3,)
-        world to camera (mm), defaulting to the identity and zero. kappa1 is fitted to OpenCV's
-        radial model over the image. Returns (camera, max_error_px).
+        camera_matrix: (3, 3) [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0;
+        dist_coeffs: [k1, k2, p1, p2, k3, ...] with zero tangential and higher terms (4 or more
+        entries); rotation (3, 3) and translation (3,) world to camera (mm), defaulting to the
+        identity and zero. kappa1 is fitted to OpenCV's radial model over the image. Returns
+        (camera, max_error_px); raises ValueError for invalid intrinsics or a distortion that
+        Tsai's kappa1 cannot represent.
         """
     def to_camera_info(self) -> dict[str, Any]:
         """The ROS sensor_msgs/CameraInfo intrinsics as a dict: width, height,
@@ -345,7 +349,8 @@ def calibrate_tsai(
 
 def rotation_from_euler(rx: float, ry: float, rz: float) -> _Float64Array:
     """Willson's world-to-camera rotation R = Rz(rz) Ry(ry) Rx(rx) from his Euler angles
-    (radians), a new (3, 3) float64 array. Inverse of Camera.euler_angles().
+    (radians), a new (3, 3) float64 array. Inverse of Camera.euler_angles(). Raises
+    ValueError for an angle that is not finite.
     """
 
 _ArrayLike = Union[npt.ArrayLike, float]
@@ -536,6 +541,13 @@ class GyroCalibration:
         root.
         """
     @property
+    def rate_noise(self) -> str:
+        """Where rate_noise_psd came from: "estimated"; "upper_bound" when the gyro's noise is
+        below what the attitude resolves over the recording (the PSD at which the chi-square
+        lies two standard deviations low; the uncertainties are then conservative);
+        or "given" (the rate_noise_psd argument).
+        """
+    @property
     def chi2(self) -> float:
         """Whitened chi-square of the residuals at the solution."""
     @property
@@ -558,7 +570,7 @@ class GyroCalibration:
     def to_dict(self) -> dict[str, Any]:
         """The result as a dict of built-ins (lists, floats, ints, str, None; json.dumps works on
         it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (one row
-        per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, chi2, dof,
+        per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, rate_noise, chi2, dof,
         intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
         coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
         bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
@@ -653,7 +665,7 @@ class Attitude:
 
     - euler: (N, 3) array-like [yaw, pitch, roll] (rad), or one (3,) attitude; finite.
     - cov: None or (N, 3, 3) covariance of each row (rad^2; NaN allowed, as attitude returns
-      at gimbal lock).
+      at gimbal lock; infinity is refused).
     - t: None or (N,) times (s; finite).
 
     Build it from attitude's result, Attitude(*gyrocal.attitude(spots, ...)), or from
