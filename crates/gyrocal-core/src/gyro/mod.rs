@@ -1329,7 +1329,12 @@ fn rate_noise(
         }
         _ => (LOWEST, HIGHEST),
     };
-    let mut flo = f(lo);
+    // At the floor the pass is the one just made for `chi2_0`: reuse it.
+    let mut flo = if lo == LOWEST {
+        libm::log(chi2_0 / dof) - level
+    } else {
+        f(lo)
+    };
     while flo <= 0.0 && lo > LOWEST {
         hi = lo;
         lo = (lo - 4.0).max(LOWEST);

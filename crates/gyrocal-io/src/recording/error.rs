@@ -188,7 +188,7 @@ pub enum DecodeError {
 /// Image validation and conversion errors.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ImageError {
-    /// The image has no pixels (a driver's placeholder for a failed capture, say): nothing to
+    /// The image has no pixels (what some drivers publish for a failed capture): nothing to
     /// look for spots in.
     #[error("image of {width} x {height} pixels has no pixels")]
     Empty {
