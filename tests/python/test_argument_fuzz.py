@@ -1261,7 +1261,7 @@ def test_calibrate_gyro_on_absurd_data(gyro_data, scale, which, cut):
 @given(data=st.data())
 def test_gyro_calibration_from_dict(gyro_cal, data):
     d, path, kind = mutate_dict(data.draw, gyro_cal.to_dict())
-    optional = path[-1] in ("bias_rate", "bias_quadratic", "bias_epoch", "iterations", "coarse_time_offset", "attitude_variance", "rate_noise") and kind == "delete"
+    optional = path[-1] in ("bias_rate", "bias_quadratic", "bias_epoch", "iterations", "coarse_time_offset", "attitude_variance", "rate_noise", "linearity") and kind == "delete"
     # std and parameter_names are derived: only checked for presence (documented).
     derived = path[0] in ("std", "parameter_names") and (len(path) > 1 or kind == "replace")
     nullable = kind == "replace" and path[-1] in ("coarse_time_offset", "attitude_variance", "bias_epoch") and d_get(d, path) is None

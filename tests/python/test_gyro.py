@@ -312,6 +312,54 @@ def test_streams_that_do_not_overlap_fail_with_the_core_message(small):
         gyrocal.calibrate_gyro(t_att, euler, t_gyro + 100.0, gyro, euler_cov=euler_cov)
 
 
+def test_the_fit_checks_its_linear_regime(fit):
+    # A minute of motion: the chi-square rises by 1 (to a few percent) at one standard
+    # deviation either side, as a linear model's does.
+    lin = fit.linearity
+    assert lin["holds"] is True and set(lin) == {"least_determined", "time_offset", "holds"}
+    for rise in [*lin["least_determined"], *lin["time_offset"]]:
+        assert 0.9 < rise < 1.1, lin
+    assert fit.to_dict()["linearity"] == lin
+
+
+def test_a_record_too_short_for_its_uncertainties_warns(data):
+    # Two seconds of this motion: the clock offset's standard deviation is milliseconds, over
+    # which the residuals bend: the result comes with a warning and says so.
+    t_att, euler, euler_cov, t_gyro, gyro = data
+    keep_att, keep_gyro = t_att < 2.0, t_gyro < 2.5
+    with pytest.warns(RuntimeWarning, match="linear regime"):
+        short = gyrocal.calibrate_gyro(
+            t_att[keep_att], euler[keep_att], t_gyro[keep_gyro], gyro[keep_gyro],
+            euler_cov=euler_cov[keep_att],
+        )
+    assert short.linearity["holds"] is False
+    assert max(short.linearity["time_offset"]) > 1.25 or min(short.linearity["time_offset"]) < 0.8
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda d: d.update(linearity=3), r"\['linearity'\] must be a dict or None"),
+        (lambda d: d["linearity"].pop("holds"), r"\['linearity'\] has no key 'holds'"),
+        (lambda d: d["linearity"].update(least_determined=[1.0]), r"\['least_determined'\] must be a pair"),
+        (lambda d: d["linearity"].update(time_offset="x"), r"\['time_offset'\] must be a pair"),
+        (lambda d: d["linearity"].update(holds=1), r"\['holds'\] must be True or False"),
+        (lambda d: d["linearity"].update(extra=1), r"\['linearity'\] has an unknown key 'extra'"),
+    ],
+)
+def test_linearity_from_dict_errors_name_the_key(fit, edit, message):
+    d = fit.to_dict()
+    edit(d)
+    with pytest.raises(ValueError, match=message):
+        gyrocal.GyroCalibration.from_dict(d)
+
+
+def test_a_dict_from_before_the_linearity_check_reads(fit):
+    d = fit.to_dict()
+    del d["linearity"]
+    assert gyrocal.GyroCalibration.from_dict(d).linearity is None
+
+
 def test_result_is_immutable_and_not_constructible(fit):
     with pytest.raises(AttributeError):
         fit.time_offset = 0.0

@@ -253,6 +253,16 @@ fn demo_runs_the_whole_pipeline_and_agrees_with_the_truth() {
         .as_f64()
         .unwrap();
     assert!((us - 12300.0).abs() < 1000.0, "{us}");
+    // The fit's check of its linear regime, in the report and in the summary.
+    let lin = &report["report"]["linearity"];
+    let holds = lin["holds"].as_bool().unwrap();
+    for key in ["least_determined", "time_offset"] {
+        let rises = lin[key].as_array().unwrap();
+        assert!(
+            rises.len() == 2 && rises.iter().all(|r| r.as_f64().unwrap() > 0.0),
+            "{lin}"
+        );
+    }
     // Its plots next to the report decode at their sizes.
     let decoded = |p: PathBuf| {
         let img = image::open(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
@@ -286,6 +296,12 @@ fn demo_runs_the_whole_pipeline_and_agrees_with_the_truth() {
         text.contains("allan.png") && text.contains("residuals.png"),
         "{text}"
     );
+    let regime = if holds {
+        "linearity: chi2 rises"
+    } else {
+        "outside its linear regime"
+    };
+    assert!(text.contains(regime), "{text}");
     assert_eq!(decoded(plots.join("allan.png")), (1000, 700));
     assert_eq!(decoded(plots.join("residuals.png")), (1200, 900));
     let second = calibrate();

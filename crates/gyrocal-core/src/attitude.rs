@@ -411,17 +411,8 @@ pub fn quaternion_to_matrix(q: &[f64; 4]) -> Result<Matrix3<f64>, AttitudeError>
     if !(n.is_finite() && n > 1e-150) {
         return Err(AttitudeError::InvalidQuaternion { norm: n });
     }
-    let (w, x, y, z) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
-    Ok(Matrix3::new(
-        1.0 - 2.0 * (y * y + z * z),
-        2.0 * (x * y - w * z),
-        2.0 * (x * z + w * y),
-        2.0 * (x * y + w * z),
-        1.0 - 2.0 * (x * x + z * z),
-        2.0 * (y * z - w * x),
-        2.0 * (x * z - w * y),
-        2.0 * (y * z + w * x),
-        1.0 - 2.0 * (x * x + y * y),
+    Ok(crate::rotation::quaternion_matrix(
+        &nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]),
     ))
 }
 

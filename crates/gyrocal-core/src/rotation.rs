@@ -2,7 +2,7 @@
 //! Euler-angle convention of Tsai and Willson (`R = Rz(rz) Ry(ry) Rx(rx)`).
 
 use crate::math::{atan2, cos, sin, sq, sqrt};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Quaternion, Vector3};
 
 /// Skew-symmetric matrix `[v x]`, so that `skew(v) * w = v x w`.
 #[inline]
@@ -29,6 +29,44 @@ pub fn exp_so3(w: &Vector3<f64>) -> Matrix3<f64> {
     };
     let k = skew(w);
     Matrix3::identity() + k * a + k * k * b
+}
+
+/// The unit quaternion `(cos(t/2), sin(t/2) w / t)` of `exp([w x])` (`t = |w|`): the same
+/// rotation as [`exp_so3`], cheaper to compose (16 products against 27, and no `[w x]^2`),
+/// which is what a chain of many small rotations (a gyro's integration steps) needs. Series for
+/// `|w| < 0.01`, exact to rounding like [`exp_so3`]'s.
+pub fn exp_so3_quaternion(w: &Vector3<f64>) -> Quaternion<f64> {
+    let t2 = w.norm_squared();
+    let (c, s) = if t2 < 1e-4 {
+        // cos(t/2) and sin(t/2)/t to t^8: the first term left out is below 1e-26.
+        let t4 = t2 * t2;
+        (
+            1.0 - t2 / 8.0 + t4 / 384.0 - t4 * t2 / 46_080.0 + t4 * t4 / 10_321_920.0,
+            0.5 - t2 / 48.0 + t4 / 3840.0 - t4 * t2 / 645_120.0 + t4 * t4 / 185_794_560.0,
+        )
+    } else {
+        let t = sqrt(t2);
+        (cos(0.5 * t), sin(0.5 * t) / t)
+    };
+    Quaternion::new(c, s * w.x, s * w.y, s * w.z)
+}
+
+/// The rotation matrix of the unit quaternion `q` (normalised first: a product of many unit
+/// quaternions drifts from unit length by rounding).
+pub fn quaternion_matrix(q: &Quaternion<f64>) -> Matrix3<f64> {
+    let q = q / q.norm();
+    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+    Matrix3::new(
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y - w * z),
+        2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z),
+        1.0 - 2.0 * (x * x + z * z),
+        2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        1.0 - 2.0 * (x * x + y * y),
+    )
 }
 
 /// Rotation vector `w` with `exp([w x]) = r` (the principal logarithm, `|w| <= pi`).
@@ -138,6 +176,27 @@ pub fn nearest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_quaternion_exponential_is_the_matrix_one() {
+        // Both sides of the series' limit, and their products.
+        let vs = [
+            Vector3::new(1e-9, -2e-9, 3e-9),
+            Vector3::new(3e-3, -4e-3, 5e-3),
+            Vector3::new(0.007, 0.002, -0.006),
+            Vector3::new(0.3, -0.8, 1.1),
+            Vector3::new(-2.0, 1.0, 0.5),
+        ];
+        for a in &vs {
+            let m = quaternion_matrix(&exp_so3_quaternion(a));
+            assert!((m - exp_so3(a)).amax() < 1e-15, "{a:?}");
+            for b in &vs {
+                let q = exp_so3_quaternion(a) * exp_so3_quaternion(b);
+                let m = exp_so3(a) * exp_so3(b);
+                assert!((quaternion_matrix(&q) - m).amax() < 1e-15, "{a:?} {b:?}");
+            }
+        }
+    }
 
     #[test]
     fn exp_log_round_trip() {

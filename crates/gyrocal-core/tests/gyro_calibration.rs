@@ -154,10 +154,51 @@ fn recovers_a_tactical_gyro_within_its_uncertainty() {
     );
     assert_eq!(fit.terms, Terms::STATIC);
     assert_eq!(fit.rate_noise, RateNoise::Estimated);
+    // Two minutes of motion: linear to a few parts in a thousand over one sigma.
+    let lin = fit.linearity.unwrap();
+    assert!(lin.holds() && lin.worst() < 1.02, "{lin:?}");
     assert!(
         fit.intervals > 11_000 && fit.intervals_skipped < 5,
         "{fit:?}"
     );
+}
+
+#[test]
+fn the_linearity_check_flags_records_too_short_for_their_uncertainties() {
+    // Two seconds of this slow motion: the clock offset's standard deviation reaches 4 to 5
+    // ms, over which the residuals are far from linear (rises of 2 to 10); from four seconds
+    // on (0.2 ms) they are linear to 2 %, from eight to 0.1 %.
+    let truth = tactical();
+    let arw = 0.05 * DEG / 60.0;
+    for (seconds, seeds) in [(2.0, 1..4), (6.0, 1..4)] {
+        for seed in seeds {
+            let s = scenario(&truth, seconds, 5.0 / 3600.0 * DEG, arw, seed, 100.0, 400.0);
+            let fit = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
+            let lin = fit.linearity.unwrap();
+            let t = lin.time_offset.unwrap();
+            assert!(t.iter().chain(&lin.least_determined).all(|r| r.is_finite()));
+            if seconds < 3.0 {
+                assert!(!lin.holds(), "{seconds} s, seed {seed}: {lin:?}");
+            } else {
+                assert!(lin.holds(), "{seconds} s, seed {seed}: {lin:?}");
+            }
+        }
+    }
+    // Without the clock offset among the terms there is no rise along it.
+    let s = scenario(&truth, 4.0, 5.0 / 3600.0 * DEG, arw, 1, 100.0, 400.0);
+    let options = GyroFitOptions {
+        terms: Terms {
+            time_offset: false,
+            ..Terms::STATIC
+        },
+        initial: GyroModel {
+            time_offset_s: truth.time_offset_s,
+            ..GyroModel::IDEAL
+        },
+        ..GyroFitOptions::default()
+    };
+    let fit = calibrate_gyro(&s.att, &s.gyro, &options).unwrap();
+    assert_eq!(fit.linearity.unwrap().time_offset, None);
 }
 
 #[test]

@@ -245,6 +245,22 @@ pub struct GyroReport {
     pub residual_rms_arcsec: f64,
     /// The bias drift, when estimated.
     pub bias_drift: Option<BiasDrift>,
+    /// The fit's check of its linear regime, on which the standard deviations rest.
+    pub linearity: Option<LinearityReport>,
+}
+
+/// The chi-square's rise one standard deviation either side of the solution (1 expected when
+/// the residuals are linear in the parameters over that range; see
+/// `gyrocal_core::gyro::Linearity`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LinearityReport {
+    /// Rises at minus and plus one standard deviation along the least determined combination
+    /// of the parameters.
+    pub least_determined: [f64; 2],
+    /// The same along the clock offset (absent when it is not estimated).
+    pub time_offset: Option<[f64; 2]>,
+    /// Every rise within a ratio of 1.25 of 1: the standard deviations describe the errors.
+    pub holds: bool,
 }
 
 /// The bias drift over the recording, as a rate: `b(t) = b + r (t - t0) + q (t - t0)^2` with
@@ -367,6 +383,11 @@ impl GyroReport {
             chi2_per_dof: fit.chi2 / fit.dof.max(1) as f64,
             residual_rms_arcsec: fit.residual_rms_rad / ARCSEC,
             bias_drift,
+            linearity: fit.linearity.map(|l| LinearityReport {
+                least_determined: l.least_determined,
+                time_offset: l.time_offset,
+                holds: l.holds(),
+            }),
         }
     }
 
@@ -456,6 +477,33 @@ impl GyroReport {
             "  fit: {} intervals ({} left out), chi2/dof {:.3}, residual {:.3} arcsec RMS",
             self.intervals, self.intervals_skipped, self.chi2_per_dof, self.residual_rms_arcsec
         );
+        if let Some(l) = &self.linearity {
+            let pair = |r: &[f64; 2]| format!("{:.3} / {:.3}", r[0], r[1]);
+            let along = match &l.time_offset {
+                Some(t) => format!(
+                    "{} along the least determined combination, {} along the clock offset",
+                    pair(&l.least_determined),
+                    pair(t)
+                ),
+                None => format!(
+                    "{} along the least determined combination",
+                    pair(&l.least_determined)
+                ),
+            };
+            if l.holds {
+                let _ = writeln!(
+                    s,
+                    "  linearity: chi2 rises {along} at -/+1 sigma (1 expected): the uncertainties hold"
+                );
+            } else {
+                let _ = writeln!(
+                    s,
+                    "  WARNING: the fit is outside its linear regime: chi2 rises {along} at -/+1 \
+                     sigma (1 expected), so the uncertainties above do not describe the errors; \
+                     record longer or with more motion"
+                );
+            }
+        }
         if !self.correlations.is_empty() {
             let list: Vec<String> = self
                 .correlations

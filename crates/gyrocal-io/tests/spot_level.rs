@@ -305,6 +305,21 @@ fn monte_carlo_with_the_pipelines_noise() {
                         }
                         let mut one = Stats::default();
                         one_run(grade, 2000 + r as u64, seconds, &mut one);
+                        // One line per run as it ends: a long study stopped part way still
+                        // tells what its finished runs showed.
+                        eprintln!(
+                            "run {r}: within 3 sigma {} of {}, NSE {:.2}, scale-factor \
+                             error / std {:.3} {:.3} {:.3}, clock offset error {:.3} us, \
+                             ARW error {:.1} %",
+                            one.within3,
+                            one.total,
+                            one.nse,
+                            one.sf_z[0],
+                            one.sf_z[1],
+                            one.sf_z[2],
+                            one.dt_worst * 1e6,
+                            one.arw_worst * 100.0
+                        );
                         mine.push((r, one));
                     }
                 })

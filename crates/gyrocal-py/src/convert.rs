@@ -156,8 +156,12 @@ fn as_float_array<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<(Vec<usi
         .map_err(|e| value_error(format!("{name}: {e}")))?;
     let view = ro.as_array();
     let shape = view.shape().to_vec();
-    // `iter` walks the logical (C) order whatever the strides.
-    let data: Vec<f64> = view.iter().copied().collect();
+    // A C-contiguous array is copied as one block; otherwise `iter` walks the logical (C)
+    // order whatever the strides (element by element, several times slower).
+    let data: Vec<f64> = match view.as_slice() {
+        Some(flat) => flat.to_vec(),
+        None => view.iter().copied().collect(),
+    };
     Ok((shape, data))
 }
 

@@ -10,11 +10,12 @@ use gyrocal_core::attitude::{euler_to_matrix, rotation_vector_jacobian};
 use gyrocal_core::gyro::allan::{MAX_OCTAVE_FACTORS, octave_factors, overlapping_adev_from_angle};
 use gyrocal_core::gyro::{
     self as core_gyro, AttitudeSample, GyroError, GyroFit, GyroFitOptions, GyroModel, GyroSample,
-    N_PARAMS, PARAMETER_NAMES, RateNoise, Terms,
+    Linearity, N_PARAMS, PARAMETER_NAMES, RateNoise, Terms,
 };
 use nalgebra::{Matrix3, SMatrix, Vector3};
+use pyo3::exceptions::PyRuntimeWarning;
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList, PyString, PyTuple, PyType};
+use pyo3::types::{PyBool, PyDict, PyList, PyString, PyTuple, PyType};
 
 /// The Python names of the terms, in the parameter vector's order.
 pub(crate) const TERM_NAMES: [&str; 6] = Terms::NAMES;
@@ -198,7 +199,7 @@ fn residual_allan(
     model: &GyroModel,
     options: &GyroFitOptions,
 ) -> Result<(Vec<f64>, Vec<[f64; 3]>), String> {
-    let mut visited: Vec<(f64, Vector3<f64>, f64)> = Vec::new();
+    let mut visited: Vec<(f64, Vector3<f64>, f64)> = Vec::with_capacity(att.len());
     core_gyro::residuals(att, gyro, model, options, &mut |t, r, h| {
         visited.push((t, *r, h))
     })
@@ -412,6 +413,22 @@ impl PyGyroCalibration {
         self.fit.rate_noise.name()
     }
 
+    /// The fit's check of its linear regime, on which its standard deviations rest: a dict with
+    /// least_determined and time_offset (the chi-square's rises at minus and plus one standard
+    /// deviation along the least determined combination of the parameters and along the clock
+    /// offset, None when it is not estimated; each is 1 when the residuals are linear in the
+    /// parameters over that range) and holds (every rise within a ratio of 1.25 of 1). When it
+    /// does not hold (records of a second or two) the standard deviations do not describe the
+    /// errors, and calibrate_gyro warns (RuntimeWarning). None for a result rebuilt from a dict
+    /// written before the check existed.
+    #[getter]
+    fn linearity<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.fit
+            .linearity
+            .map(|l| linearity_dict(py, &l))
+            .transpose()
+    }
+
     /// Whitened chi-square of the residuals at the solution.
     #[getter]
     fn chi2(&self) -> f64 {
@@ -447,7 +464,7 @@ impl PyGyroCalibration {
 
     /// The result as a dict of built-ins (lists, floats, ints, str, None; json.dumps works on
     /// it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (one row
-    /// per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, rate_noise, chi2, dof,
+    /// per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, rate_noise, linearity, chi2, dof,
     /// intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
     /// coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
     /// bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
@@ -467,6 +484,10 @@ impl PyGyroCalibration {
         d.set_item("residual_rms", f.residual_rms_rad)?;
         d.set_item("rate_noise_psd", f.rate_noise_psd)?;
         d.set_item("rate_noise", f.rate_noise.name())?;
+        d.set_item(
+            "linearity",
+            f.linearity.map(|l| linearity_dict(py, &l)).transpose()?,
+        )?;
         d.set_item("chi2", f.chi2)?;
         d.set_item("dof", f.dof)?;
         d.set_item("intervals", f.intervals)?;
@@ -521,8 +542,65 @@ impl PyGyroCalibration {
     }
 }
 
+/// `linearity` as a dict of built-ins.
+fn linearity_dict<'py>(py: Python<'py>, l: &Linearity) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("least_determined", l.least_determined.to_vec())?;
+    d.set_item("time_offset", l.time_offset.map(|t| t.to_vec()))?;
+    d.set_item("holds", l.holds())?;
+    Ok(d)
+}
+
+/// `linearity` from its dict (every key present; `holds` is derived and only checked for
+/// type); errors name the key under `name`.
+fn linearity_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Linearity> {
+    let d = v
+        .cast::<PyDict>()
+        .map_err(|_| value_error(format!("{name} must be a dict or None")))?;
+    for (k, _) in d.iter() {
+        let k: String = k
+            .extract()
+            .map_err(|_| value_error(format!("{name}: keys must be strings")))?;
+        if !["least_determined", "time_offset", "holds"].contains(&k.as_str()) {
+            return Err(value_error(format!("{name} has an unknown key '{k}'")));
+        }
+    }
+    let pair = |key: &str, v: &Bound<'_, PyAny>| -> PyResult<[f64; 2]> {
+        let bad = || value_error(format!("{name}['{key}'] must be a pair of numbers"));
+        let items: Vec<Bound<'_, PyAny>> = v
+            .try_iter()
+            .map_err(|_| bad())?
+            .collect::<PyResult<_>>()
+            .map_err(|_| bad())?;
+        match items.as_slice() {
+            [a, b] => Ok([real(a).map_err(|_| bad())?, real(b).map_err(|_| bad())?]),
+            _ => Err(bad()),
+        }
+    };
+    let item = |key: &str| -> PyResult<Bound<'_, PyAny>> {
+        d.get_item(key)?
+            .ok_or_else(|| value_error(format!("{name} has no key '{key}'")))
+    };
+    let least = item("least_determined")?;
+    let time_offset = item("time_offset")?;
+    let time_offset = if time_offset.is_none() {
+        None
+    } else {
+        Some(pair("time_offset", &time_offset)?)
+    };
+    if !item("holds")?.is_instance_of::<PyBool>() {
+        return Err(value_error(format!(
+            "{name}['holds'] must be True or False"
+        )));
+    }
+    Ok(Linearity {
+        least_determined: pair("least_determined", &least)?,
+        time_offset,
+    })
+}
+
 /// The keys of `GyroCalibration.to_dict()`.
-const DICT_KEYS: [&str; 22] = [
+const DICT_KEYS: [&str; 23] = [
     "K",
     "bias",
     "G",
@@ -534,6 +612,7 @@ const DICT_KEYS: [&str; 22] = [
     "residual_rms",
     "rate_noise_psd",
     "rate_noise",
+    "linearity",
     "chi2",
     "dof",
     "intervals",
@@ -723,6 +802,12 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
         residual_rms_rad: float("residual_rms")?,
         coarse_time_offset_s: optional_float("coarse_time_offset")?,
         iterations,
+        // Absent from dicts written before the check existed.
+        linearity: match d.get_item("linearity")? {
+            None => None,
+            Some(v) if v.is_none() => None,
+            Some(v) => Some(linearity_from(&v, &name("linearity"))?),
+        },
     };
     Ok(PyGyroCalibration {
         fit,
@@ -758,7 +843,9 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
 /// gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for
 /// invalid input (naming the argument: wrong shapes, NaN, times that do not increase, unknown
 /// term names) and for a failed calibration (with the core's explanation: the streams do not
-/// overlap, a term is not excited by the motion, ...). Releases the GIL.
+/// overlap, a term is not excited by the motion, ...). Releases the GIL. Warns
+/// (RuntimeWarning) when the fit is outside its linear regime (see GyroCalibration.linearity):
+/// its standard deviations then do not describe its errors.
 #[pyfunction]
 #[pyo3(signature = (
     t_att,
@@ -858,6 +945,24 @@ pub(crate) fn calibrate_gyro(
         })
     });
     let o = outcome.map_err(value_error)?;
+    if let Some(l) = o.fit.linearity.filter(|l| !l.holds()) {
+        // The result stands (a caller may still want it), but its standard deviations do not
+        // describe its errors: say so where a script's author will see it.
+        let warning = py.get_type::<PyRuntimeWarning>();
+        PyErr::warn(
+            py,
+            &warning,
+            &std::ffi::CString::new(format!(
+                "calibrate_gyro: the fit is outside its linear regime (the chi-square's rise at \
+                 one standard deviation is up to {:.3} times off the 1 expected; see \
+                 GyroCalibration.linearity): its standard deviations do not describe its \
+                 errors; record longer or with more motion",
+                l.worst()
+            ))
+            .unwrap_or_default(),
+            1,
+        )?;
+    }
     Ok(PyGyroCalibration {
         fit: o.fit,
         attitude_variance: o.attitude_variance,

@@ -187,8 +187,15 @@ pub fn residual_plot(
     stats: &mut PlotStats,
 ) -> Option<f64> {
     let r = &fit.result.report;
+    // The fit's own check of its linear regime, as the summary text gives it.
+    let regime = match &r.linearity {
+        Some(l) if !l.holds => {
+            "; outside its linear regime: the uncertainties do not describe the errors"
+        }
+        _ => "",
+    };
     ui.label(format!(
-        "residual RMS {:.3}\" over {} intervals, chi2/dof {:.3}",
+        "residual RMS {:.3}\" over {} intervals, chi2/dof {:.3}{regime}",
         r.residual_rms_arcsec, r.intervals, r.chi2_per_dof
     ));
     let h = (ui.available_height() - 8.0).max(80.0);

@@ -64,7 +64,7 @@
 pub mod allan;
 
 use crate::math::{abs, sqrt};
-use crate::rotation::{exp_so3, log_so3, skew};
+use crate::rotation::{exp_so3_quaternion, log_so3, quaternion_matrix, skew};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// Standard gravity (m/s^2).
@@ -217,6 +217,14 @@ pub struct Terms {
 }
 
 impl Terms {
+    /// One past the last estimated parameter's index.
+    fn normal_params(&self) -> usize {
+        (0..N_PARAMS)
+            .rev()
+            .find(|&p| self.free(p))
+            .map_or(0, |p| p + 1)
+    }
+
     /// The static model: `K`, bias, g-sensitivity and clock offset, no drift (the default).
     pub const STATIC: Terms = Terms {
         k: true,
@@ -478,6 +486,53 @@ pub struct GyroFit {
     pub coarse_time_offset_s: Option<f64>,
     /// Gauss-Newton iterations over all passes.
     pub iterations: u32,
+    /// The check of the fit's linear regime (`None` only for a fit rebuilt from a record
+    /// written before the check existed).
+    pub linearity: Option<Linearity>,
+}
+
+/// The fit's check of its own linear regime, on which its covariance rests: the rise of the
+/// chi-square one standard deviation either side of the solution, which is 1 exactly when the
+/// residuals are linear in the parameters over that range. Along the least determined
+/// combination of the parameters (the leading eigenvector of their correlation matrix) and
+/// along the clock offset (with the other parameters following it by their correlations, the
+/// path its profile likelihood takes), both ways. On records too short for their uncertainties
+/// (a second or two of motion) the clock offset's standard deviation reaches milliseconds,
+/// the residuals bend over it and the rises reach tens or thousands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Linearity {
+    /// Rises at minus and plus one standard deviation along the least determined combination.
+    pub least_determined: [f64; 2],
+    /// Rises along the clock offset (`None` when it is not estimated).
+    pub time_offset: Option<[f64; 2]>,
+}
+
+impl Linearity {
+    /// How far a rise may be from 1 (as a ratio either way) for the uncertainties to hold.
+    pub const TOLERANCE: f64 = 1.25;
+
+    /// The rise furthest from 1, as a ratio of at least 1 (`r` or `1 / r`); infinite for a
+    /// rise that is not positive.
+    pub fn worst(&self) -> f64 {
+        let ratio = |r: f64| {
+            if r > 0.0 {
+                r.max(1.0 / r)
+            } else {
+                f64::INFINITY
+            }
+        };
+        self.least_determined
+            .iter()
+            .chain(self.time_offset.iter().flatten())
+            .map(|&r| ratio(r))
+            .fold(1.0, f64::max)
+    }
+
+    /// Whether every rise is within [`Linearity::TOLERANCE`] of 1: the reported standard
+    /// deviations describe the errors.
+    pub fn holds(&self) -> bool {
+        self.worst() <= Self::TOLERANCE
+    }
 }
 
 impl GyroFit {
@@ -601,6 +656,9 @@ struct Eval<'a> {
     kinv: Matrix3<f64>,
     gravity: f64,
     max_gap: f64,
+    /// The normal equations hold parameters `0..normal_params`: every free one (the drift
+    /// terms, last, are fixed by default and then cost nothing).
+    normal_params: usize,
 }
 
 impl Eval<'_> {
@@ -736,7 +794,8 @@ fn interval<const JAC: bool>(
     // as `Q_s = P P_s^T` (`P_s` the product before segment `s`) it accumulates forwards,
     // `A = sum_s P_s^T dphi_s` and `J = P A`, without storing the segments.
     let mut acc = SMatrix::<f64, 3, N_PARAMS>::zeros();
-    let mut p = Matrix3::<f64>::identity();
+    // The product as a quaternion (cheaper to compose), its matrix when needed.
+    let mut pq = nalgebra::Quaternion::<f64>::identity();
     let mut t = ta;
     let mut r0 = cache.rate(e, first, a);
     let mut r1 = cache.rate(e, first + 1, a);
@@ -778,24 +837,31 @@ fn interval<const JAC: bool>(
                 // dphi/dtheta = -h K^-1 [w (x) I, I, f (x) I, tau I, tau^2 I]: with
                 // `c = -h P_s^T K^-1`, the column of K_mn is `c_m w_n`, of b_m `c_m`, of G_mn
                 // `c_m f_n`, of the drift's `c_m tau` and `c_m tau^2`.
-                let c = p.transpose() * e.kinv * (-h);
-                for m in 0..3 {
-                    let cm: Vector3<f64> = c.column(m).into();
-                    for n in 0..3 {
-                        let mut col = acc.column_mut(k_index(m, n));
-                        col += cm * mid.w[n];
-                        let mut col = acc.column_mut(g_index(m, n));
-                        col += cm * mid.f[n];
+                // On the columns' flat storage (three values each, column-major): views
+                // per column would cost more than the additions. The drift's columns only
+                // when the drift is estimated.
+                let c = quaternion_matrix(&pq).transpose() * e.kinv * (-h);
+                let drift = e.normal_params > bias_rate_index(0);
+                let a = acc.as_mut_slice();
+                let mut add = |col: usize, cm: &[f64], x: f64| {
+                    for (v, c) in a[3 * col..3 * col + 3].iter_mut().zip(cm) {
+                        *v += c * x;
                     }
-                    let mut col = acc.column_mut(bias_index(m));
-                    col += cm;
-                    let mut col = acc.column_mut(bias_rate_index(m));
-                    col += cm * mid.tau;
-                    let mut col = acc.column_mut(bias_quadratic_index(m));
-                    col += cm * mid.tau2;
+                };
+                for m in 0..3 {
+                    let cm = &c.as_slice()[3 * m..3 * m + 3];
+                    for n in 0..3 {
+                        add(k_index(m, n), cm, mid.w[n]);
+                        add(g_index(m, n), cm, mid.f[n]);
+                    }
+                    add(bias_index(m), cm, 1.0);
+                    if drift {
+                        add(bias_rate_index(m), cm, mid.tau);
+                        add(bias_quadratic_index(m), cm, mid.tau2);
+                    }
                 }
             }
-            p = exp_so3(&(-phi)) * p;
+            pq = exp_so3_quaternion(&(-phi)) * pq;
             segments += 1;
             w_end = w1;
         }
@@ -810,6 +876,7 @@ fn interval<const JAC: bool>(
     if segments == 0 {
         return None;
     }
+    let p = quaternion_matrix(&pq);
     let meas = e.att[a + 1].matrix * e.att[a].matrix.transpose();
     let r = log_so3(&(meas * p.transpose()));
     let mut j = SMatrix::<f64, 3, N_PARAMS>::zeros();
@@ -836,6 +903,15 @@ struct Pass {
     skipped: usize,
     /// Sum of the squared raw residuals (rad^2).
     sum_r2: f64,
+    /// Sums over the intervals of the attitude's variance per residual component (a third of
+    /// the trace of its covariance, rad^2) and of the interval lengths (s): the scales that
+    /// start the rate-noise search.
+    sum_att_var: f64,
+    sum_h: f64,
+    /// Sum over the chains of unbroken intervals of `N (N + 2) / 6` for a chain of `N`: the
+    /// trace of the inverse of the attitude-only chain covariance, in units of the attitude's
+    /// variance (per residual component).
+    chain_trace: f64,
 }
 
 /// Intervals per chain segment. The block Cholesky runs along the chain of intervals, which is
@@ -854,6 +930,9 @@ impl Pass {
             intervals: 0,
             skipped: 0,
             sum_r2: 0.0,
+            sum_att_var: 0.0,
+            sum_h: 0.0,
+            chain_trace: 0.0,
         }
     }
 
@@ -864,6 +943,9 @@ impl Pass {
         self.intervals += o.intervals;
         self.skipped += o.skipped;
         self.sum_r2 += o.sum_r2;
+        self.sum_att_var += o.sum_att_var;
+        self.sum_h += o.sum_h;
+        self.chain_trace += o.chain_trace;
     }
 }
 
@@ -898,6 +980,9 @@ fn pass_threads<const JAC: bool>(
         )
     };
     let mut out = Pass::new();
+    // Without `std` there are no threads: one, whatever was asked.
+    #[cfg(not(feature = "std"))]
+    let _ = threads;
     #[cfg(feature = "std")]
     {
         let threads = threads.min(chunks);
@@ -947,8 +1032,16 @@ fn pass_chunk<const JAC: bool>(
     let mut cache = RateCache::new();
     let (ta, dt) = (e.att[a0].t_s, e.model.time_offset_s);
     let mut cursor = e.gyro.partition_point(|g| g.t_s + dt < ta);
-    // The previous interval in the chain: its Cholesky block and whitened residual/Jacobian.
+    // The previous interval in the chain: the inverse of its Cholesky block and its whitened
+    // residual and Jacobian.
     let mut prev: Option<(Matrix3<f64>, Vector3<f64>, SMatrix<f64, 3, N_PARAMS>)> = None;
+    // Length of the current chain of unbroken intervals.
+    let mut run = 0usize;
+    let chain_end = |run: &mut usize, out: &mut Pass| {
+        let n = *run as f64;
+        out.chain_trace += n * (n + 2.0) / 6.0;
+        *run = 0;
+    };
     for a in a0..a1 {
         let span = e.att[a + 1].t_s - e.att[a].t_s;
         let iv = if span <= max_interval {
@@ -959,6 +1052,7 @@ fn pass_chunk<const JAC: bool>(
         let Some(iv) = iv else {
             out.skipped += 1;
             prev = None;
+            chain_end(&mut run, &mut out);
             continue;
         };
         let ca = e.att[a].covariance;
@@ -969,9 +1063,7 @@ fn pass_chunk<const JAC: bool>(
         // previous one is L = O^T L_prev^-T with O^T = -P C_a; it removes from this residual
         // what the previous one already explained.
         let (mut rz, mut jz, mut dd) = (iv.r, iv.j, d);
-        if let Some((lp, zp, zj)) = &prev
-            && let Some(lpinv) = lp.try_inverse()
-        {
+        if let Some((lpinv, zp, zj)) = &prev {
             let l = -(iv.p * ca) * lpinv.transpose();
             dd -= l * l.transpose();
             rz -= l * zp;
@@ -982,39 +1074,48 @@ fn pass_chunk<const JAC: bool>(
         let Some(ch) = dd.cholesky() else {
             out.skipped += 1;
             prev = None;
+            chain_end(&mut run, &mut out);
             continue;
         };
         let l = ch.l();
         let Some(linv) = l.try_inverse() else {
             out.skipped += 1;
             prev = None;
+            chain_end(&mut run, &mut out);
             continue;
         };
         let z = linv * rz;
         let zj = if JAC { linv * jz } else { jz };
         if JAC {
-            // The upper triangle only (mirrored at the end): half the work of `zj^T zj`.
-            for c in 0..N_PARAMS {
-                let zc = zj.column(c);
-                out.g[c] += zc.dot(&z);
-                for r in 0..=c {
-                    out.h[(r, c)] += zj.column(r).dot(&zc);
+            // `zj^T zj` column by column from the rows of `zj`: contiguous loops the compiler
+            // vectorises, several times faster than the upper triangle's short dot products.
+            // Each element is the same three products summed in the same order as its mirror,
+            // so the result is exactly symmetric.
+            // Only parameters `0..normal_params`: the rest are fixed.
+            let np = e.normal_params;
+            let rows: [[f64; N_PARAMS]; 3] =
+                core::array::from_fn(|m| core::array::from_fn(|c| zj[(m, c)]));
+            let (r0, r1, r2) = (&rows[0][..np], &rows[1][..np], &rows[2][..np]);
+            let h = out.h.as_mut_slice();
+            for c in 0..np {
+                let (a0, a1, a2) = (r0[c], r1[c], r2[c]);
+                out.g[c] += a0 * z[0] + a1 * z[1] + a2 * z[2];
+                let col = &mut h[c * N_PARAMS..c * N_PARAMS + np];
+                for (((v, x0), x1), x2) in col.iter_mut().zip(r0).zip(r1).zip(r2) {
+                    *v += x0 * a0 + x1 * a1 + x2 * a2;
                 }
             }
         }
         out.chi2 += z.norm_squared();
         out.intervals += 1;
         out.sum_r2 += iv.r.norm_squared();
+        out.sum_att_var += att_part.trace() / 3.0;
+        out.sum_h += iv.h;
         visit(0.5 * (e.att[a].t_s + e.att[a + 1].t_s), &iv.r, iv.h);
-        prev = Some((l, z, zj));
+        prev = Some((linv, z, zj));
+        run += 1;
     }
-    if JAC {
-        for c in 0..N_PARAMS {
-            for r in 0..c {
-                out.h[(c, r)] = out.h[(r, c)];
-            }
-        }
-    }
+    chain_end(&mut run, &mut out);
     out
 }
 
@@ -1042,6 +1143,7 @@ fn coarse_offset(att: &[AttitudeSample], gyro: &[GyroSample], model: &GyroModel,
     let best = best_correlation(
         att,
         gyro,
+        period,
         &kinv,
         model,
         model.time_offset_s,
@@ -1054,17 +1156,32 @@ fn coarse_offset(att: &[AttitudeSample], gyro: &[GyroSample], model: &GyroModel,
         fine_steps = MAX_GRID_STEPS;
         fine = coarse / MAX_GRID_STEPS;
     }
-    best_correlation(att, gyro, &kinv, model, best, fine, fine_steps as i64)
+    best_correlation(
+        att,
+        gyro,
+        period,
+        &kinv,
+        model,
+        best,
+        fine,
+        fine_steps as i64,
+    )
 }
 
 /// Most nodes on either side of the centre of the coarse clock-offset search's grids.
 const MAX_GRID_STEPS: f64 = 512.0;
 
+/// Most intervals the coarse clock-offset search correlates at one offset (a little under
+/// three minutes of a 200 Hz attitude).
+const CORRELATION_INTERVALS: usize = 32_768;
+
 /// The offset among `centre + s step` (`|s| <= steps`) with the largest correlation of the
-/// rate magnitudes.
+/// rate magnitudes (`period`: the gyro's mean sample period).
+#[allow(clippy::too_many_arguments)]
 fn best_correlation(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
+    period: f64,
     kinv: &Matrix3<f64>,
     model: &GyroModel,
     centre: f64,
@@ -1085,16 +1202,36 @@ fn best_correlation(
         0.5 * v.norm() / (att[j + 1].t_s - att[j].t_s)
     };
     let gmag = |k: usize| (kinv * (gyro[k].raw - model.bias)).norm();
+    // Every `stride`-th interval: at most `CORRELATION_INTERVALS` per offset. The peak is as
+    // wide as the motion's time scale, so a long recording places it no better with all its
+    // intervals, while each offset would cost a pass over them.
+    let stride = n.div_ceil(CORRELATION_INTERVALS).max(1);
     let (mut best, mut best_c) = (centre, f64::NEG_INFINITY);
     for s in -steps..=steps {
         let off = centre + s as f64 * step;
         // Pearson correlation over the overlap.
         let (mut sx, mut sy, mut sxx, mut syy, mut sxy, mut cnt) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
         let mut k = 0;
-        for j in 0..n {
+        for j in (0..n).step_by(stride) {
             let t = mid(j) - off; // gyro clock
-            while k + 1 < gyro.len() && gyro[k + 1].t_s < t {
-                k += 1;
+            // The last sample before `t`: a jump by the mean period from the previous one,
+            // then a search back over the jump if it overshot (a gap) or steps on. Skipped
+            // intervals put it many samples on, and a search touching samples all the way
+            // there would miss the cache at each of them.
+            if gyro[k].t_s < t {
+                let jump = (t - gyro[k].t_s) / period;
+                let mut g = if jump < (gyro.len() - k) as f64 {
+                    k + jump as usize
+                } else {
+                    gyro.len() - 1
+                };
+                if gyro[g].t_s >= t {
+                    g = k + gyro[k + 1..=g].partition_point(|s| s.t_s < t);
+                }
+                while g + 1 < gyro.len() && gyro[g + 1].t_s < t {
+                    g += 1;
+                }
+                k = g;
             }
             if k + 1 >= gyro.len() || gyro[k].t_s > t {
                 continue;
@@ -1123,8 +1260,15 @@ fn best_correlation(
     best
 }
 
+/// The change of chi-square below which Gauss-Newton has converged: a hundredth of a standard
+/// deviation along any direction.
+const CONVERGED_CHI2: f64 = 1e-4;
+
 /// Runs Gauss-Newton (with damping) from `model`; returns the model, the last pass and the
-/// iterations.
+/// iterations. Each trial step's pass carries its normal equations: near the solution almost
+/// every step is accepted, and the accepted step's pass is then the next iteration's (one pass
+/// per iteration instead of a pass for the step's cost and another for its derivatives), but
+/// for the last step, whose pass needs only its cost.
 fn solve(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
@@ -1139,12 +1283,13 @@ fn solve(
         kinv: m.k.try_inverse().unwrap_or_else(Matrix3::identity),
         gravity: o.gravity,
         max_gap: o.max_gyro_gap_s,
+        normal_params: o.terms.normal_params(),
     };
     let need = o.terms.count().div_ceil(3) + 2;
     let mut lambda = 1e-6;
     let mut last_step = f64::INFINITY;
+    let mut cur = pass::<true>(&eval(model), q_psd, o.max_interval_s);
     for it in 1..=o.max_iterations {
-        let cur = pass::<true>(&eval(model), q_psd, o.max_interval_s);
         if cur.intervals < need {
             return Err(GyroError::TooFewIntervals {
                 intervals: cur.intervals,
@@ -1174,41 +1319,46 @@ fn solve(
                 lambda *= 10.0;
                 continue;
             }
-            let tp = pass::<false>(&eval(trial), q_psd, o.max_interval_s);
+            // The decrease of the chi-square the linearised model predicts for the step
+            // (`|z + J dx|^2`). Below the convergence threshold the step should be the last:
+            // its pass then needs only the cost, and the normal matrix just computed is the
+            // solution's to rounding (the step is far below the estimate's uncertainty).
+            let predicted = -(2.0 * gs.dot(&dxs) + dxs.dot(&(hs * dxs)));
+            let last = predicted < CONVERGED_CHI2;
+            let tp = if last {
+                pass::<false>(&eval(trial), q_psd, o.max_interval_s)
+            } else {
+                pass::<true>(&eval(trial), q_psd, o.max_interval_s)
+            };
             if tp.intervals >= cur.intervals && tp.chi2 <= cur.chi2 * (1.0 + 1e-12) {
                 model = trial;
                 lambda = (lambda * 0.1).max(1e-12);
                 last_step = dxs.norm();
-                // Converged when the step no longer changes the cost: 1e-4 in chi-square is
-                // a hundredth of a standard deviation along any direction.
-                if cur.chi2 - tp.chi2 < 1e-4 {
+                if cur.chi2 - tp.chi2 < CONVERGED_CHI2 {
                     last_step = 0.0;
                 }
-                accepted = Some(tp);
+                accepted = Some((tp, last));
                 break;
             }
             lambda *= 10.0;
         }
-        let Some(tp) = accepted else {
+        let Some((tp, cost_only)) = accepted else {
             return Ok((model, cur, it));
         };
-        if last_step < 1e-6 {
-            // Converged: the last step moved the estimate by far less than its standard
-            // deviation, so the normal matrix just computed is the solution's to rounding (the
-            // covariance needs no further pass); the cost and counts are the new point's.
-            if tp.intervals == cur.intervals {
-                return Ok((
-                    model,
-                    Pass {
-                        h: cur.h,
-                        g: cur.g,
-                        ..tp
-                    },
-                    it,
-                ));
-            }
-            let fin = pass::<true>(&eval(model), q_psd, o.max_interval_s);
-            return Ok((model, fin, it));
+        let converged = last_step < 1e-6;
+        cur = match (cost_only, converged) {
+            // The cost and counts are the new point's, the normal equations the last ones.
+            (true, true) if tp.intervals == cur.intervals => Pass {
+                h: cur.h,
+                g: cur.g,
+                ..tp
+            },
+            (true, _) => pass::<true>(&eval(model), q_psd, o.max_interval_s),
+            (false, _) => tp,
+        };
+        if converged {
+            // The last step moved the estimate by far less than its standard deviation.
+            return Ok((model, cur, it));
         }
     }
     Err(GyroError::NotConverged {
@@ -1271,19 +1421,31 @@ fn check_observable(h: &SMatrix<f64, N_PARAMS, N_PARAMS>, terms: &Terms) -> Resu
     Ok(())
 }
 
+/// What a rate-noise search found: the PSD (rad^2/s), its kind and the chi-square without rate
+/// noise over its degrees of freedom.
+struct RateNoiseSearch {
+    q: f64,
+    kind: RateNoise,
+    chi2_0_dof: f64,
+}
+
 /// The rate-noise PSD `q` (rad^2/s) at which the whitened chi-square of `model` equals its
 /// degrees of freedom. Per interval the gyro's noise is far below the attitude's, but it
 /// accumulates like a random walk along the chain of intervals while the attitude's does not,
-/// so the chi-square of the whole chain fixes it. The chi-square falls smoothly as `q` grows:
-/// regula falsi (Illinois) on `ln(chi2 / dof)` against `log10 q`, bracketed around `guess`
-/// when there is one, converges in a handful of passes, each of which needs only the cost.
+/// so the chi-square of the whole chain fixes it. The chi-square falls smoothly as `q` grows;
+/// each evaluation is a pass over the whole recording (the cost only), so the search spares
+/// them: it starts at `guess` (the previous search's answer, a refit ago) or else at what the
+/// chi-square without rate noise implies for chains of attitude differences, steps towards the
+/// root by secants until it is bracketed, and closes the bracket by regula falsi (Illinois) on
+/// `ln(chi2 / dof)` against `log10 q`. Typically three to five passes from no guess, one or two
+/// from a guess.
 fn rate_noise(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     model: &GyroModel,
     o: &GyroFitOptions,
-    guess: Option<f64>,
-) -> (f64, RateNoise) {
+    guess: Option<&RateNoiseSearch>,
+) -> RateNoiseSearch {
     let e = Eval {
         att,
         gyro,
@@ -1291,76 +1453,129 @@ fn rate_noise(
         kinv: model.k.try_inverse().unwrap_or_else(Matrix3::identity),
         gravity: o.gravity,
         max_gap: o.max_gyro_gap_s,
+        normal_params: o.terms.normal_params(),
     };
     const LOWEST: f64 = -24.0;
     const HIGHEST: f64 = 0.0;
-    let chi2_dof = |x: f64| {
-        let p = pass::<false>(&e, libm::pow(10.0, x), o.max_interval_s);
-        let dof = (3 * p.intervals).saturating_sub(o.terms.count()).max(1);
-        (p.chi2, dof as f64)
+    let dof_of = |p: &Pass| (3 * p.intervals).saturating_sub(o.terms.count()).max(1) as f64;
+    let done = |x: Option<f64>, kind: RateNoise, chi2_0_dof: f64| RateNoiseSearch {
+        q: x.map_or(0.0, |x| libm::pow(10.0, x)),
+        kind,
+        chi2_0_dof,
     };
     // The chi-square's standard deviation is sqrt(2 dof). Unless the chi-square without rate
     // noise exceeds its degrees of freedom by two of them, the rate noise is not detected:
     // the fit then seeks its upper bound, the rate noise at which the chi-square would lie two
     // standard deviations below what it should (or below its value without rate noise, if
     // that is lower still). An estimate from an undetected noise would be as likely far too
-    // small as right, and with it the uncertainties.
-    let (chi2_0, dof) = chi2_dof(LOWEST);
-    let two_sd = 2.0 * sqrt(2.0 * dof);
-    let (level, kind) = if chi2_0 <= dof + two_sd {
-        let bound = chi2_0.min(dof) - two_sd;
-        if !(bound > 0.0) {
-            // Too few intervals for even a bound.
-            return (0.0, RateNoise::UpperBound);
+    // small as right, and with it the uncertainties. When the previous search (the model then
+    // a refit away from this one) found the chi-square without rate noise over ten times that
+    // far above, the pass that would tell again is spared: a refit moves it by far less.
+    let spared = guess.is_some_and(|g| {
+        let n = (3 * att.len()) as f64;
+        g.kind == RateNoise::Estimated && (g.chi2_0_dof - 1.0) * n > 10.0 * 2.0 * sqrt(2.0 * n)
+    });
+    let (p0, chi2_0_dof, level, kind) = match guess {
+        Some(g) if spared => (None, g.chi2_0_dof, 0.0, RateNoise::Estimated),
+        _ => {
+            let p0 = pass::<false>(&e, libm::pow(10.0, LOWEST), o.max_interval_s);
+            let (chi2_0, dof) = (p0.chi2, dof_of(&p0));
+            let two_sd = 2.0 * sqrt(2.0 * dof);
+            let (level, kind) = if chi2_0 <= dof + two_sd {
+                let bound = chi2_0.min(dof) - two_sd;
+                if !(bound > 0.0) {
+                    // Too few intervals for even a bound.
+                    return done(None, RateNoise::UpperBound, chi2_0 / dof);
+                }
+                (libm::log(bound / dof), RateNoise::UpperBound)
+            } else {
+                (0.0, RateNoise::Estimated)
+            };
+            (Some(p0), chi2_0 / dof, level, kind)
         }
-        (libm::log(bound / dof), RateNoise::UpperBound)
-    } else {
-        (0.0, RateNoise::Estimated)
     };
     let f = |x: f64| {
-        let (chi2, dof) = chi2_dof(x);
-        libm::log(chi2 / dof) - level
+        let p = pass::<false>(&e, libm::pow(10.0, x), o.max_interval_s);
+        libm::log(p.chi2 / dof_of(&p)) - level
     };
-    // A bracket [lo, hi] with f(lo) > 0 > f(hi).
-    let (mut lo, mut hi) = match guess {
-        Some(q) if q > 0.0 => {
-            let x = libm::log10(q).clamp(LOWEST, HIGHEST);
-            ((x - 0.5).max(LOWEST), (x + 0.5).min(HIGHEST))
+    let f_lowest = libm::log(chi2_0_dof) - level;
+    if !(f_lowest > 0.0) {
+        return done(None, kind, chi2_0_dof);
+    }
+    // The start and the first step. Without a guess, from the pass without rate noise: with
+    // `s` the attitude's variance, `h` the interval and chains of `N` intervals whose
+    // residuals are attitude differences (covariance `s` times the second-difference matrix),
+    // a rate noise `q` adds `q h` times the trace of its inverse, `N (N + 2) / 6` per chain
+    // and component, to the chi-square: the excess gives `q`. For the upper bound (no rate
+    // noise), the chi-square falls below its degrees of freedom by the share of the chain's
+    // spectrum below `q h`, about `3/2 n sqrt(q h / s)` over `n` intervals.
+    let (x0, step) = match (guess, &p0) {
+        (Some(g), _) if g.q > 0.0 => (libm::log10(g.q), 0.02),
+        (_, Some(p0)) => {
+            let n = p0.intervals.max(1) as f64;
+            let (s, h) = (0.5 * p0.sum_att_var / n, p0.sum_h / n);
+            let dof = dof_of(p0);
+            let q = match kind {
+                RateNoise::Estimated => s / h * (p0.chi2 - dof) / (3.0 * p0.chain_trace.max(1.0)),
+                _ => {
+                    let r = 2.0 * dof * (1.0 - libm::exp(level)) / (3.0 * n);
+                    s / h * r * r
+                }
+            };
+            (if q > 0.0 { libm::log10(q) } else { LOWEST }, 0.1)
         }
-        _ => (LOWEST, HIGHEST),
+        // Spared only with a guess of zero: from the floor.
+        _ => (LOWEST, 0.1),
     };
-    // At the floor the pass is the one just made for `chi2_0`: reuse it.
-    let mut flo = if lo == LOWEST {
-        libm::log(chi2_0 / dof) - level
-    } else {
-        f(lo)
-    };
-    while flo <= 0.0 && lo > LOWEST {
-        hi = lo;
-        lo = (lo - 4.0).max(LOWEST);
-        flo = f(lo);
+    let x0 = x0.clamp(LOWEST, HIGHEST);
+    let f0 = if x0 == LOWEST { f_lowest } else { f(x0) };
+    // 1e-5 in ln(chi2/dof) is far below the chi-square's own scatter.
+    const TOLERANCE: f64 = 1e-5;
+    if abs(f0) < TOLERANCE {
+        return done(Some(x0), kind, chi2_0_dof);
     }
-    if flo <= 0.0 {
-        // Only when a guess's bracket reached the floor: no rate noise resolved at all.
-        return (0.0, kind);
-    }
-    let mut fhi = f(hi);
-    while fhi > 0.0 && hi < HIGHEST {
-        lo = hi;
-        flo = fhi;
-        hi = (hi + 4.0).min(HIGHEST);
-        fhi = f(hi);
-    }
-    if fhi > 0.0 {
-        return (libm::pow(10.0, HIGHEST), kind);
+    // A bracket [lo, hi] with f(lo) > 0 >= f(hi): from the start, secant steps towards the
+    // root (f falls as q grows), a fifth past where the secant puts it so that they cross it,
+    // and between a quarter and eight times the last stride.
+    let (mut lo, mut flo, mut hi, mut fhi);
+    let (mut x, mut fx) = (x0, f0);
+    let mut stride = if fx > 0.0 { step } else { -step };
+    loop {
+        let xn = (x + stride).clamp(LOWEST, HIGHEST);
+        let fxn = if xn == LOWEST { f_lowest } else { f(xn) };
+        if abs(fxn) < TOLERANCE {
+            return done(Some(xn), kind, chi2_0_dof);
+        }
+        if (fx > 0.0) != (fxn > 0.0) {
+            (lo, flo, hi, fhi) = if fx > 0.0 {
+                (x, fx, xn, fxn)
+            } else {
+                (xn, fxn, x, fx)
+            };
+            break;
+        }
+        if xn == HIGHEST && fxn > 0.0 {
+            return done(Some(HIGHEST), kind, chi2_0_dof);
+        }
+        if xn == LOWEST {
+            // f(LOWEST) > 0 and f(x) <= 0 were bracketing: unreachable; answer the floor.
+            return done(None, kind, chi2_0_dof);
+        }
+        let secant = if fxn != fx {
+            -fxn * (xn - x) / (fxn - fx)
+        } else {
+            f64::INFINITY
+        };
+        stride *= (1.2 * secant / stride).clamp(0.25, 8.0);
+        (x, fx) = (xn, fxn);
     }
     let mut side = 0;
     for _ in 0..60 {
         let x = (lo * fhi - hi * flo) / (fhi - flo);
         let fx = f(x);
-        // 1e-5 in ln(chi2/dof) is far below the chi-square's own scatter.
-        if abs(fx) < 1e-5 || hi - lo < 1e-6 {
-            return (libm::pow(10.0, x), kind);
+        // A bracket of 1e-4 decades is 0.023 % in q.
+        if abs(fx) < TOLERANCE || hi - lo < 1e-4 {
+            return done(Some(x), kind, chi2_0_dof);
         }
         if fx > 0.0 {
             lo = x;
@@ -1378,7 +1593,7 @@ fn rate_noise(
             side = -1;
         }
     }
-    (libm::pow(10.0, 0.5 * (lo + hi)), kind)
+    done(Some(0.5 * (lo + hi)), kind, chi2_0_dof)
 }
 
 /// Calibrates the gyro against the attitude (see the module documentation). Allocates nothing.
@@ -1403,8 +1618,6 @@ pub fn calibrate_gyro(
         model.time_offset_s = coarse_offset(att, gyro, &model, options.max_time_offset_s);
         coarse = Some(model.time_offset_s);
     }
-    // First pass with a small rate noise (or the given one); then the rate noise that makes
-    // the whitened chi-square equal its degrees of freedom, and the fit again with it.
     // With the rate noise given, one fit. Otherwise a first fit with a negligible rate noise,
     // then the rate noise that makes the whitened chi-square equal its degrees of freedom, the
     // fit again with it, and so on until the rate noise settles. On a long recording the first
@@ -1418,41 +1631,47 @@ pub fn calibrate_gyro(
         } else {
             None
         };
-        let (m, mut iterations) = match first {
-            Some((m, _, it)) => (m, it),
+        // The first rate-noise search on the data of the first fit (the head's, on a long
+        // recording: a start for the search over everything, which follows the full fit).
+        let (m, mut iterations, first_att) = match first {
+            Some((m, _, it)) => (m, it, head),
             None => {
                 let (m, _, it) = solve(att, gyro, model, 1e-16, options)?;
-                (m, it)
+                (m, it, att)
             }
         };
-        let (mut q, mut kind) = rate_noise(att, gyro, &m, options, None);
-        let (mut m, mut last, it) = solve(att, gyro, m, q, options)?;
+        let mut search = rate_noise(first_att, gyro, &m, options, None);
+        let (mut m, mut last, it) = solve(att, gyro, m, search.q, options)?;
         iterations += it;
+        let mut q = search.q;
         for _ in 0..2 {
-            let (q_new, kind_new) = rate_noise(att, gyro, &m, options, Some(q));
-            kind = kind_new;
+            search = rate_noise(att, gyro, &m, options, Some(&search));
             // Refitting no longer moves `q` (1 %, far inside its own uncertainty): the fit at
             // the current `q` is the answer.
-            if abs(libm::log(q_new / q)) < 0.01 {
+            if search.q == q || abs(libm::log(search.q / q)) < 0.01 {
                 break;
             }
-            q = q_new;
+            q = search.q;
             let (m2, l2, it) = solve(att, gyro, m, q, options)?;
             m = m2;
             last = l2;
             iterations += it;
         }
-        return finish(m, &last, (q, kind), iterations, coarse, options);
+        let mut fit = finish(m, &last, (q, search.kind), iterations, coarse, options)?;
+        fit.linearity = Some(linearity(att, gyro, &fit, options));
+        return Ok(fit);
     };
     let (m, last, iterations) = solve(att, gyro, model, q_given, options)?;
-    finish(
+    let mut fit = finish(
         m,
         &last,
         (q_given, RateNoise::Given),
         iterations,
         coarse,
         options,
-    )
+    )?;
+    fit.linearity = Some(linearity(att, gyro, &fit, options));
+    Ok(fit)
 }
 
 /// The fit's result from the last pass at the solution: the covariance is the inverse of its
@@ -1497,7 +1716,67 @@ fn finish(
         residual_rms_rad: sqrt(last.sum_r2 / (3.0 * last.intervals as f64)),
         coarse_time_offset_s: coarse,
         iterations,
+        linearity: None,
     })
+}
+
+/// The chi-square's rises at one standard deviation either side of `fit` (see [`Linearity`]):
+/// four passes over the recording, the cost only.
+fn linearity(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    fit: &GyroFit,
+    options: &GyroFitOptions,
+) -> Linearity {
+    let cov = &fit.covariance;
+    let free = |i: usize| options.terms.free(i) && cov[(i, i)] > 0.0;
+    let sd =
+        SVector::<f64, N_PARAMS>::from_fn(|i, _| if free(i) { sqrt(cov[(i, i)]) } else { 0.0 });
+    let rise = |d: &SVector<f64, N_PARAMS>| -> [f64; 2] {
+        [-1.0, 1.0].map(|sign| {
+            let m =
+                GyroModel::from_vector(&(fit.model.to_vector() + d * sign), fit.model.bias_epoch_s);
+            let e = Eval {
+                att,
+                gyro,
+                model: m,
+                kinv: m.k.try_inverse().unwrap_or_else(Matrix3::identity),
+                gravity: options.gravity,
+                max_gap: options.max_gyro_gap_s,
+                normal_params: options.terms.normal_params(),
+            };
+            pass::<false>(&e, fit.rate_noise_psd, options.max_interval_s).chi2 - fit.chi2
+        })
+    };
+    // Correlation matrix of the free parameters (zero rows for the fixed ones, whose
+    // eigenvalues are then 0); its leading eigenvector `v` with eigenvalue `l` gives the
+    // excursion `sqrt(l) v_i sd_i`, on the one-sigma ellipsoid.
+    let corr = SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| {
+        if free(i) && free(j) {
+            cov[(i, j)] / (sd[i] * sd[j])
+        } else {
+            0.0
+        }
+    });
+    let eig = nalgebra::SymmetricEigen::new(corr);
+    let lead = (0..N_PARAMS)
+        .max_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]))
+        .unwrap_or(0);
+    let l = eig.eigenvalues[lead].max(0.0);
+    let v = eig.eigenvectors.column(lead);
+    let least = SVector::<f64, N_PARAMS>::from_fn(|i, _| sqrt(l) * v[i] * sd[i]);
+    // The clock offset's column of the covariance over its standard deviation: one sigma in
+    // the offset, the others moved by their regression on it.
+    let time_offset = free(TIME_OFFSET_INDEX).then(|| {
+        let d = SVector::<f64, N_PARAMS>::from_fn(|i, _| {
+            cov[(i, TIME_OFFSET_INDEX)] / sd[TIME_OFFSET_INDEX]
+        });
+        rise(&d)
+    });
+    Linearity {
+        least_determined: rise(&least),
+        time_offset,
+    }
 }
 
 /// The residual of every interval used by a fit with `model` (as [`calibrate_gyro`] computes
@@ -1522,6 +1801,7 @@ pub fn residuals(
         })?,
         gravity: options.gravity,
         max_gap: options.max_gyro_gap_s,
+        normal_params: options.terms.normal_params(),
     };
     let n = att.len().saturating_sub(1);
     Ok(pass_chunk::<false>(&e, 0.0, options.max_interval_s, 0, n, visit).intervals)
@@ -1560,6 +1840,7 @@ pub fn estimate_attitude_noise(
 #[cfg(all(test, feature = "std"))]
 mod tests {
     use super::*;
+    use crate::rotation::exp_so3;
 
     /// The chunks' totals are added in chunk order whatever the number of threads: the same
     /// bits on one thread and on three.
@@ -1591,6 +1872,7 @@ mod tests {
             kinv: Matrix3::identity(),
             gravity: STANDARD_GRAVITY,
             max_gap: 0.05,
+            normal_params: N_PARAMS,
         };
         let one = pass_threads::<true>(&e, 1e-12, 0.1, 1);
         let three = pass_threads::<true>(&e, 1e-12, 0.1, 3);

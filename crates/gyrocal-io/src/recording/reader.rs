@@ -1,12 +1,15 @@
 //! Reading MCAP recordings with bounded memory.
 //!
 //! [`Recording::open`] reads the header record and the summary section only. With a summary
-//! that has chunk indexes, messages are read through the `mcap` crate's indexed reader: only the
-//! chunks whose time range overlaps the requested range and whose message indexes list a
-//! requested channel are read and decompressed, one (or, for chunks overlapping in time, a few)
-//! at a time. Without a usable summary (none at all, no chunk indexes, a truncated file) the
-//! file is scanned linearly, streaming, one record or chunk at a time. Either way memory is
-//! bounded by the largest chunk, never by the file.
+//! that has chunk indexes, messages are read through the indexes (the `indexed` module): only
+//! the chunks whose time range overlaps the requested range and whose message indexes list a
+//! requested channel are read, decompressed and checked against their CRC, one (or, for chunks
+//! overlapping in time, a few) at a time, the next one on a worker thread while the caller takes
+//! the messages of the current one. Without a usable summary (none at all, no chunk indexes, a
+//! truncated file) the file is scanned linearly, streaming, one record or chunk at a time.
+//! Either way memory is bounded by a few of the largest chunks, never by the file.
+
+mod indexed;
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fs::File;
@@ -18,9 +21,11 @@ use mcap::McapError;
 use mcap::read::ChannelAccumulator;
 use mcap::records::{self, MessageHeader, Record, op};
 use mcap::sans_io::{
-    IndexedReadEvent, IndexedReader, IndexedReaderOptions, LinearReadEvent, LinearReader,
-    LinearReaderOptions, SummaryReadEvent, SummaryReader, SummaryReaderOptions,
+    LinearReadEvent, LinearReader, LinearReaderOptions, SummaryReadEvent, SummaryReader,
+    SummaryReaderOptions,
 };
+
+use indexed::{IndexedIter, Selection};
 
 use super::decode::{Decodable, classify};
 use super::error::{RecordingError, SchemaError};
@@ -351,31 +356,11 @@ impl Recording {
     /// message indexes list a requested channel (or that have no message indexes). Empty for a
     /// linear scan, which reads everything.
     pub fn chunks_for(&self, filter: &MessageFilter) -> Vec<ChunkInfo> {
-        let Some(ix) = &self.index else {
-            return Vec::new();
-        };
-        let wanted: Option<BTreeSet<u16>> = filter.topics.as_ref().map(|t| {
-            ix.channels
-                .values()
-                .filter(|c| t.contains(&c.topic))
-                .map(|c| c.id)
+        self.index.as_ref().map_or_else(Vec::new, |ix| {
+            selected_chunks(ix, filter, &wanted_channels(ix, filter))
+                .map(chunk_info)
                 .collect()
-        });
-        ix.chunks
-            .iter()
-            .filter(|c| {
-                filter.start.is_none_or(|s| c.message_end_time >= s)
-                    && filter.end.is_none_or(|e| c.message_start_time <= e)
-            })
-            .filter(|c| match &wanted {
-                None => true,
-                Some(w) => {
-                    c.message_index_offsets.is_empty()
-                        || c.message_index_offsets.keys().any(|id| w.contains(id))
-                }
-            })
-            .map(chunk_info)
-            .collect()
+        })
     }
 
     /// The channels listed in the summary (`None` for a linear scan: use [`Self::summary`]).
@@ -430,8 +415,7 @@ impl Recording {
                         }
                     }
                 }
-                // The mcap reader refuses such chunks too, but its error names neither the
-                // chunk nor the limit (and gives the compressed size for either excess).
+                // Refused before anything is read, naming the chunk and the limit.
                 for c in self.chunks_for(filter) {
                     for (what, size) in [
                         ("is stored in", c.compressed_size),
@@ -449,43 +433,35 @@ impl Recording {
                 if filter.topics.as_ref().is_some_and(BTreeSet::is_empty) {
                     Inner::Done
                 } else {
-                    let mut opts =
-                        // Decompressed chunks may be far larger than the file: the limit here
-                        // is the configured one; compressed reads are checked against the file.
-                        IndexedReaderOptions::new()
-                            .with_record_length_limit(self.options.max_record_bytes);
-                    if let Some(t) = &filter.topics {
-                        opts = opts.include_topics(t.iter().cloned());
-                    }
-                    if let Some(s) = filter.start {
-                        opts = opts.starting_at(s);
-                    }
-                    if let Some(e) = filter.end {
-                        opts = opts.ending_at(e);
-                    }
-                    let reader = IndexedReader::new_with_options(&ix.summary, opts)
-                        .map_err(|e| self.err_mcap("preparing the indexed read", e))?;
+                    let channels = wanted_channels(ix, filter);
+                    let plan = selected_chunks(ix, filter, &channels).cloned().collect();
                     let file = File::open(&self.path).map_err(|source| RecordingError::Io {
                         path: self.path.to_path_buf(),
                         source,
                     })?;
-                    Inner::Indexed(Box::new(IndexedIter {
+                    // Decompressed chunks may be far larger than the file: the limit on them
+                    // is the configured one, not the file's size.
+                    Inner::Indexed(Box::new(IndexedIter::new(
+                        self.path.clone(),
                         file,
-                        reader,
-                        channels: ix.channels.clone(),
-                        buf: Vec::new(),
-                    }))
+                        self.file_len,
+                        self.options.max_record_bytes,
+                        ix.channels.clone(),
+                        Selection {
+                            channels,
+                            filter: filter.clone(),
+                        },
+                        plan,
+                    )?))
                 }
             }
             None => Inner::Linear(Box::new(Scanner::new(self)?)),
         };
         Ok(Messages {
             path: self.path.clone(),
-            file_len: self.file_len,
             filter: filter.clone(),
             inner,
             counts: HashMap::new(),
-            chunks_read: 0,
             done: false,
         })
     }
@@ -698,6 +674,40 @@ impl Recording {
     }
 }
 
+/// The ids of the channels whose topics `filter` asks for (`None`: every channel).
+fn wanted_channels(ix: &Index, filter: &MessageFilter) -> Option<BTreeSet<u16>> {
+    filter.topics.as_ref().map(|t| {
+        ix.channels
+            .values()
+            .filter(|c| t.contains(&c.topic))
+            .map(|c| c.id)
+            .collect()
+    })
+}
+
+/// The chunks an indexed read of `filter` needs, in file order: those overlapping its time
+/// range whose message indexes list a wanted channel (or that have no message indexes, which
+/// may hold anything).
+fn selected_chunks<'a>(
+    ix: &'a Index,
+    filter: &'a MessageFilter,
+    wanted: &'a Option<BTreeSet<u16>>,
+) -> impl Iterator<Item = &'a records::ChunkIndex> + 'a {
+    ix.chunks
+        .iter()
+        .filter(|c| {
+            filter.start.is_none_or(|s| c.message_end_time >= s)
+                && filter.end.is_none_or(|e| c.message_start_time <= e)
+        })
+        .filter(move |c| match wanted {
+            None => true,
+            Some(w) => {
+                c.message_index_offsets.is_empty()
+                    || c.message_index_offsets.keys().any(|id| w.contains(id))
+            }
+        })
+}
+
 fn chunk_info(c: &records::ChunkIndex) -> ChunkInfo {
     ChunkInfo {
         offset: c.chunk_start_offset,
@@ -846,13 +856,6 @@ fn check_chunk_indexes(summary: &mcap::Summary, file_len: u64) -> Result<(), Str
         return Err("the summary lists no channels".into());
     }
     Ok(())
-}
-
-struct IndexedIter {
-    file: File,
-    reader: IndexedReader,
-    channels: BTreeMap<u16, Arc<ChannelInfo>>,
-    buf: Vec<u8>,
 }
 
 /// The linear scanner: outer records streamed from the file, each chunk's records through a
@@ -1157,19 +1160,20 @@ impl std::fmt::Debug for Inner {
 #[derive(Debug)]
 pub struct Messages {
     path: Arc<Path>,
-    file_len: u64,
     filter: MessageFilter,
     inner: Inner,
     counts: HashMap<u16, u64>,
-    chunks_read: usize,
     done: bool,
 }
 
 impl Messages {
-    /// How many chunks have been read from the file so far by an indexed read (0 for a linear
-    /// scan, which reads the whole data section).
+    /// How many chunks an indexed read has taken in so far (0 for a linear scan, which reads
+    /// the whole data section). A worker thread may have read and decompressed one more.
     pub fn chunks_read(&self) -> usize {
-        self.chunks_read
+        match &self.inner {
+            Inner::Indexed(it) => it.chunks_read(),
+            _ => 0,
+        }
     }
 
     fn path(&self) -> PathBuf {
@@ -1186,71 +1190,6 @@ impl Messages {
             _ => None,
         }
     }
-
-    fn next_indexed(&mut self) -> Option<Result<Scanned, RecordingError>> {
-        let Inner::Indexed(it) = &mut self.inner else {
-            return None;
-        };
-        loop {
-            let event = match it.reader.next_event() {
-                None => return None,
-                Some(Err(source)) => {
-                    return Some(Err(RecordingError::Mcap {
-                        path: self.path.to_path_buf(),
-                        what: "indexed read".into(),
-                        source,
-                    }));
-                }
-                Some(Ok(e)) => e,
-            };
-            match event {
-                IndexedReadEvent::ReadChunkRequest { offset, length } => {
-                    if offset
-                        .checked_add(length as u64)
-                        .is_none_or(|end| end > self.file_len)
-                    {
-                        return Some(Err(RecordingError::Corrupt {
-                            path: self.path.to_path_buf(),
-                            what: format!("chunk data at offset {offset} lies outside the file"),
-                        }));
-                    }
-                    let io = |source| RecordingError::Io {
-                        path: self.path.to_path_buf(),
-                        source,
-                    };
-                    if let Err(e) = it.file.seek(SeekFrom::Start(offset)) {
-                        return Some(Err(io(e)));
-                    }
-                    it.buf.clear();
-                    it.buf.resize(length, 0);
-                    if let Err(e) = it.file.read_exact(&mut it.buf) {
-                        return Some(Err(io(e)));
-                    }
-                    self.chunks_read += 1;
-                    if let Err(source) = it.reader.insert_chunk_record_data(offset, &it.buf) {
-                        return Some(Err(RecordingError::Mcap {
-                            path: self.path.to_path_buf(),
-                            what: format!("chunk with data at offset {offset}"),
-                            source,
-                        }));
-                    }
-                }
-                IndexedReadEvent::Message { header, data } => {
-                    let Some(channel) = it.channels.get(&header.channel_id) else {
-                        return Some(Err(RecordingError::Corrupt {
-                            path: self.path.to_path_buf(),
-                            what: format!(
-                                "a message at log time {} is on channel {}, which the summary \
-                                 does not list",
-                                header.log_time, header.channel_id
-                            ),
-                        }));
-                    };
-                    return Some(Ok((channel.clone(), header, data.to_vec())));
-                }
-            }
-        }
-    }
 }
 
 impl Iterator for Messages {
@@ -1262,7 +1201,7 @@ impl Iterator for Messages {
         }
         let item = match &mut self.inner {
             Inner::Done => None,
-            Inner::Indexed(_) => self.next_indexed(),
+            Inner::Indexed(it) => it.next(),
             Inner::Linear(scan) => {
                 let item = scan.next_message(&self.filter, true);
                 if item.is_none() {

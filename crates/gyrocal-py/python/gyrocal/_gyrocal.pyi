@@ -548,6 +548,17 @@ class GyroCalibration:
         or "given" (the rate_noise_psd argument).
         """
     @property
+    def linearity(self) -> Optional[dict[str, Any]]:
+        """The fit's check of its linear regime, on which its standard deviations rest: a dict with
+        least_determined and time_offset (the chi-square's rises at minus and plus one standard
+        deviation along the least determined combination of the parameters and along the clock
+        offset, None when it is not estimated; each is 1 when the residuals are linear in the
+        parameters over that range) and holds (every rise within a ratio of 1.25 of 1). When it
+        does not hold (records of a second or two) the standard deviations do not describe the
+        errors, and calibrate_gyro warns (RuntimeWarning). None for a result rebuilt from a dict
+        written before the check existed.
+        """
+    @property
     def chi2(self) -> float:
         """Whitened chi-square of the residuals at the solution."""
     @property
@@ -570,7 +581,7 @@ class GyroCalibration:
     def to_dict(self) -> dict[str, Any]:
         """The result as a dict of built-ins (lists, floats, ints, str, None; json.dumps works on
         it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (one row
-        per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, rate_noise, chi2, dof,
+        per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, rate_noise, linearity, chi2, dof,
         intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
         coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
         bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
@@ -621,7 +632,9 @@ def calibrate_gyro(
     gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for
     invalid input (naming the argument: wrong shapes, NaN, times that do not increase, unknown
     term names) and for a failed calibration (with the core's explanation: the streams do not
-    overlap, a term is not excited by the motion, ...). Releases the GIL.
+    overlap, a term is not excited by the motion, ...). Releases the GIL. Warns
+    (RuntimeWarning) when the fit is outside its linear regime (see GyroCalibration.linearity):
+    its standard deviations then do not describe its errors.
     """
 
 def euler_to_scipy_quat(yaw: _ArrayLike, pitch: _ArrayLike, roll: _ArrayLike) -> _Float64Array:
