@@ -44,11 +44,13 @@ import gyrocal
 from test_gyro import simulate as simulate_gyro
 
 # Sized so that the whole file runs in well under a minute on two cores; `database=None` keeps
-# hypothesis from writing a .hypothesis directory into the checkout.
+# hypothesis from writing a .hypothesis directory into the checkout, and `derandomize` makes
+# every run draw the same examples, so that a failure reproduces and a pass stays a pass.
 FUZZ = settings(
     max_examples=60,
     deadline=None,
     database=None,
+    derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
 )
 FEW = settings(FUZZ, max_examples=25)
@@ -1198,9 +1200,10 @@ def gyro_spec(t_att, euler, euler_cov, t_gyro, gyro):
         "euler": (st.just((euler, True)), array_arg(st.just(euler), shape_is((m, 3)))),
         "t_gyro": (st.just((t_gyro, True)), array_arg(st.just(t_gyro), shape_is((n,))).map(lambda a: (a[0], a[1] and times_ok(a[0])))),
         "gyro": (st.just((gyro, True)), array_arg(st.just(gyro), shape_is((n, 3)))),
+        # None is the documented "not given" (a dtype that cannot be cast also draws None).
         "euler_cov": (
             st.sampled_from([None, euler_cov]).map(lambda v: (v, True)),
-            array_arg(st.just(euler_cov), shape_is((m, 3, 3))),
+            array_arg(st.just(euler_cov), shape_is((m, 3, 3))).map(lambda a: (a[0], a[1] or a[0] is None)),
         ),
         "gravity": (st.just((9.80665, True)), scalar_arg(st.floats(-10.0, 100.0), lambda v: finite_number(v, lambda x: x >= 0))),
         "terms": (
