@@ -2,7 +2,7 @@
 # Peak memory of `gyrocal attitude` against the recording's length: simulates two recordings of
 # the paper's rig, one four times as long as the other, computes the attitude of each and prints
 # the peak resident memory of each run and their ratio. The pipeline reads the recording through
-# the MCAP index and keeps a batch of frames in memory, so the ratio stays near 1.
+# the MCAP index and keeps two batches of frames in memory, so the ratio stays near 1.
 #
 # Usage: scripts/bench_memory.sh [SHORT_SECONDS] [BIN]   (defaults 5 and 2)
 set -euo pipefail

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 import gyrocal
-from common import best_time
+from common import best_times
 
 STAR_I = (576, 576, 0.023, 0.023, 576, 384)  # ncx, nfx, dx, dy (mm), width, height (px)
 
@@ -67,9 +67,11 @@ def rms(residuals):
 
 
 def one(name, world, image, sensor, centre, repeat):
-    t_ours, cam = best_time(lambda: gyrocal.calibrate_tsai(world, image, sensor, centre=centre), repeat)
-    ours_rms = rms(cam.project(world) - image)
+    def ours():
+        return gyrocal.calibrate_tsai(world, image, sensor, centre=centre)
 
+    # OpenCV's guess takes gyrocal's focal length (below): from a first, untimed call.
+    cam = ours()
     fx = cam.f * cam.sx / sensor.dpx
     fy = cam.f / sensor.dpy
     guess = np.array([[fx, 0, centre[0]], [0, fy, centre[1]], [0, 0, 1]], dtype=np.float64)
@@ -86,7 +88,8 @@ def one(name, world, image, sensor, centre, repeat):
     def opencv():
         return cv2.calibrateCamera(obj, img, size, guess.copy(), np.zeros(5), flags=flags)
 
-    t_cv, (_, K, dist, rvecs, tvecs) = best_time(opencv, repeat)
+    (t_ours, t_cv), (cam, (_, K, dist, rvecs, tvecs)) = best_times([ours, opencv], repeat)
+    ours_rms = rms(cam.project(world) - image)
     proj, _ = cv2.projectPoints(np.ascontiguousarray(world).reshape(-1, 1, 3), rvecs[0], tvecs[0], K, dist)
     cv_rms = rms(proj.reshape(-1, 2) - image)
     return {

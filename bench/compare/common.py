@@ -11,7 +11,8 @@ def best_time(fn, repeat):
     """Best (smallest) wall time in seconds of `repeat` calls of `fn`, and the last result.
 
     On a shared machine the fastest run is the least disturbed one; both sides of every
-    comparison are timed this way, the Rust side by `peers` with the same rule.
+    comparison are timed this way (alternating, with `best_times`, when both are Python
+    calls), the Rust side by `peers` with the same rule.
     """
     best, result = float("inf"), None
     for _ in range(max(1, repeat)):
@@ -19,6 +20,22 @@ def best_time(fn, repeat):
         result = fn()
         best = min(best, time.perf_counter() - t0)
     return best, result
+
+
+def best_times(fns, repeat):
+    """Best wall time in seconds of each of `fns` over `repeat` rounds, and each last result.
+
+    The calls alternate (one of each per round), so that a slow spell of a shared machine falls
+    on both sides of a comparison alike instead of on whichever side ran during it.
+    """
+    best = [float("inf")] * len(fns)
+    results = [None] * len(fns)
+    for _ in range(max(1, repeat)):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            results[i] = fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best, results
 
 
 def run_json(cmd, **kwargs):

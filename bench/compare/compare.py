@@ -134,7 +134,10 @@ def table(results, info, command):
             o = r[key]
             note = ""
             if key == "zstd" and read:
-                note = f"; reading and decoding the images alone (1 thread): {fmt(read['ours_s'])} s"
+                note = (
+                    "; reading and decoding the images alone (chunks decompressed on every "
+                    f"core): {fmt(read['ours_s'])} s"
+                )
             lines.append(
                 f"| whole pipeline (`gyrocal attitude`), default rig, 4 cameras at 200 Hz, {what}, "
                 f"{o['frames']} frames ({fmt(o['recording_s'])} s) | {fmt(o['wall_s'])} s, "

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 import gyrocal
-from common import best_time
+from common import best_times
 
 
 def look_at(sensor, centre, kappa1, f=16.0):
@@ -26,7 +26,7 @@ def look_at(sensor, centre, kappa1, f=16.0):
     return gyrocal.Camera(sensor, f, kappa1, 290.3, 188.7, 1.001, rotation, -rotation @ centre)
 
 
-def run(n=100_000, repeat=5):
+def run(n=100_000, repeat=10):
     cv2.setNumThreads(1)
     rng = np.random.default_rng(11)
     sensor = gyrocal.Sensor(576, 576, 0.023, 0.023, 576, 384)
@@ -39,16 +39,6 @@ def run(n=100_000, repeat=5):
     )
     pixels = np.stack([c.project(truth) for c in cams], axis=1)
     pixels += 0.1 * rng.standard_normal(pixels.shape)
-
-    results = {}
-    for method in ("optimal", "linear"):
-        t, points = best_time(lambda: gyrocal.triangulate(cams, pixels, method=method), repeat)
-        err = points - truth
-        results[method] = {
-            "seconds": t,
-            "ns_per_spot": 1e9 * t / n,
-            "rms_error_mm": float(np.sqrt(np.mean(np.sum(err**2, axis=1)))),
-        }
 
     cvs = [c.to_opencv() for c in cams]
     projections = [np.hstack([c.rotation, c.translation.reshape(3, 1)]) for c in cams]
@@ -64,7 +54,19 @@ def run(n=100_000, repeat=5):
         h = cv2.triangulatePoints(projections[0], projections[1], und[0], und[1])
         return (h[:3] / h[3]).T
 
-    t, points = best_time(opencv, repeat)
+    def ours(method):
+        return lambda: gyrocal.triangulate(cams, pixels, method=method)
+
+    times, outputs = best_times([ours("optimal"), ours("linear"), opencv], repeat)
+    results = {}
+    for method, t, points in zip(("optimal", "linear"), times, outputs):
+        err = points - truth
+        results[method] = {
+            "seconds": t,
+            "ns_per_spot": 1e9 * t / n,
+            "rms_error_mm": float(np.sqrt(np.mean(np.sum(err**2, axis=1)))),
+        }
+    t, points = times[2], outputs[2]
     err = points - truth
     results["opencv"] = {
         "seconds": t,

@@ -21,7 +21,8 @@ use gyrocal_core::spot::{
     render_spots,
 };
 use gyrocal_core::triangulation::{
-    Observation, TriangulationOptions, triangulate_linear, triangulate_optimal,
+    Observation, TriangulationOptions, triangulate_batch, triangulate_linear,
+    triangulate_linear_batch, triangulate_optimal,
 };
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::rngs::StdRng;
@@ -168,6 +169,34 @@ fn triangulation(c: &mut Criterion) {
                 sum += triangulate_linear(black_box(&obs)).unwrap();
             }
             sum
+        })
+    });
+    // The same spots through the batch (cameras gathered once), as `gyrocal.triangulate`
+    // calls it; and the optimal batch.
+    let flat: Vec<[f64; 2]> = pixels.iter().flatten().map(|p| [p.x, p.y]).collect();
+    let cams = [left, right];
+    let mut points = vec![[0.0; 3]; pixels.len()];
+    let mut covariances = vec![[[0.0; 3]; 3]; pixels.len()];
+    g.bench_function("linear_batch_per_spot", |b| {
+        b.iter(|| {
+            triangulate_linear_batch(&cams, black_box(&flat), &options, &mut points, None)
+                .unwrap()
+                .solved
+        })
+    });
+    g.bench_function("optimal_batch_per_spot", |b| {
+        b.iter(|| {
+            triangulate_batch(
+                &cams,
+                black_box(&flat),
+                None,
+                &options,
+                &mut points,
+                &mut covariances,
+                None,
+            )
+            .unwrap()
+            .solved
         })
     });
     g.finish();

@@ -2,10 +2,19 @@
 //!
 //! `f64::sqrt` and friends live in `std`; the core is `no_std`, so it calls these instead.
 
-/// Square root.
+/// Square root. With `std`, the standard library's, which the compiler knows and can
+/// vectorise (`libm`'s is the same correctly rounded instruction, behind inline assembly that
+/// it cannot).
 #[inline]
 pub fn sqrt(x: f64) -> f64 {
-    libm::sqrt(x)
+    #[cfg(feature = "std")]
+    {
+        x.sqrt()
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        libm::sqrt(x)
+    }
 }
 /// Cube root (real, odd: `cbrt(-8) = -2`).
 #[inline]
@@ -101,6 +110,63 @@ pub fn invert_spd<const N: usize>(a: &[[f64; N]; N]) -> Option<[[f64; N]; N]> {
     inv.iter().flatten().all(|v| v.is_finite()).then_some(inv)
 }
 
+/// A 3x3 symmetric positive-definite matrix factored for several right-hand sides, as
+/// `a = L P L^T` (unit lower `L`, pivots `P`: no square root), refused where [`solve_spd`]
+/// refuses: a diagonal not positive and finite, or a pivot below `1e-14` of its diagonal
+/// element (in exact arithmetic the Jacobi-scaled Cholesky's pivot threshold). It costs three
+/// divisions once and each solve only multiplies (the triangulation's hot path solves two
+/// systems with one matrix per spot).
+#[derive(Debug, Clone, Copy)]
+pub struct Spd3 {
+    l10: f64,
+    l20: f64,
+    l21: f64,
+    inv_p: [f64; 3],
+}
+
+impl Spd3 {
+    /// Factors `a` (only its lower triangle is read); `None` when it is not positive definite
+    /// to working precision.
+    #[inline]
+    pub fn new(a: &[[f64; 3]; 3]) -> Option<Self> {
+        if !(0..3).all(|i| a[i][i] > 0.0 && a[i][i].is_finite()) {
+            return None;
+        }
+        let inv_p0 = 1.0 / a[0][0];
+        let l10 = a[1][0] * inv_p0;
+        let l20 = a[2][0] * inv_p0;
+        let p1 = a[1][1] - l10 * a[1][0];
+        if !(p1 > 1e-14 * a[1][1]) {
+            return None;
+        }
+        let inv_p1 = 1.0 / p1;
+        let e21 = a[2][1] - l20 * a[1][0];
+        let l21 = e21 * inv_p1;
+        let p2 = a[2][2] - l20 * a[2][0] - l21 * e21;
+        if !(p2 > 1e-14 * a[2][2]) {
+            return None;
+        }
+        Some(Spd3 {
+            l10,
+            l20,
+            l21,
+            inv_p: [inv_p0, inv_p1, 1.0 / p2],
+        })
+    }
+
+    /// Solves `a x = b`.
+    #[inline]
+    pub fn solve(&self, b: &[f64; 3]) -> [f64; 3] {
+        let z0 = b[0];
+        let z1 = b[1] - self.l10 * z0;
+        let z2 = b[2] - self.l20 * z0 - self.l21 * z1;
+        let x2 = z2 * self.inv_p[2];
+        let x1 = z1 * self.inv_p[1] - self.l21 * x2;
+        let x0 = z0 * self.inv_p[0] - self.l10 * x1 - self.l20 * x2;
+        [x0, x1, x2]
+    }
+}
+
 /// Lower Cholesky factor of `D a D` and the scaling `D`.
 fn cholesky_scaled<const N: usize>(a: &[[f64; N]; N]) -> Option<([[f64; N]; N], [f64; N])> {
     let mut d = [0.0; N];
@@ -154,6 +220,36 @@ fn forward_backward<const N: usize>(l: &[[f64; N]; N], y: &mut [f64; N]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_3x3_factor_solves_as_the_general_one() {
+        let a = [
+            [4.0e6, 1.0e3, -2.0],
+            [1.0e3, 9.0, 0.01],
+            [-2.0, 0.01, 1.0e-4],
+        ];
+        let f = Spd3::new(&a).unwrap();
+        for b in [[1.0, 2.0, 3.0], [-7.0e5, 0.25, 1.0e-6]] {
+            let x = f.solve(&b);
+            let y = solve_spd(&a, &b).unwrap();
+            for i in 0..3 {
+                assert!(
+                    (x[i] - y[i]).abs() <= 1e-12 * y[i].abs().max(1e-300),
+                    "{x:?} {y:?}"
+                );
+            }
+        }
+        // Refused where the general solver refuses: not positive definite, singular to
+        // working precision, not finite.
+        let indefinite = [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let singular = [[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let rank2 = [[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [1.0, 1.0, 2.0]];
+        let nan = [[f64::NAN, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        for m in [indefinite, singular, rank2, nan] {
+            assert!(Spd3::new(&m).is_none(), "{m:?}");
+            assert!(solve_spd(&m, &[1.0; 3]).is_none(), "{m:?}");
+        }
+    }
 
     #[test]
     fn spd_solve_and_inverse() {

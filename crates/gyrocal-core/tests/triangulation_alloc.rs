@@ -8,7 +8,7 @@ mod rig;
 
 use gyrocal_core::triangulation::{
     Observation, SpotInfo, SpotStatus, TriangulationOptions, triangulate_batch, triangulate_linear,
-    triangulate_optimal,
+    triangulate_linear_batch, triangulate_optimal,
 };
 use nalgebra::{Matrix2, Vector2};
 
@@ -44,6 +44,7 @@ fn triangulation_makes_no_heap_allocation() {
         });
         spots.len()
     ];
+    let mut linear_status = vec![Ok(()); spots.len()];
     let free = TriangulationOptions::default();
     let on_plane = TriangulationOptions {
         plane: Some(rig::screen2()),
@@ -75,6 +76,15 @@ fn triangulation_makes_no_heap_allocation() {
         )
         .unwrap();
         solved += summary.solved;
+        let summary = triangulate_linear_batch(
+            &cams,
+            &pixels,
+            options,
+            &mut points,
+            Some(&mut linear_status),
+        )
+        .unwrap();
+        solved += summary.solved;
         for s in 0..spots.len() {
             let obs = [
                 Observation::new(&cams[0], Vector2::from(pixels[2 * s]))
@@ -94,10 +104,12 @@ fn triangulation_makes_no_heap_allocation() {
     }
     let during = allocations() - before;
     assert_eq!(during, 0, "{during} heap allocations while triangulating");
-    // 63 good spots, each solved by 2 batches, the two-camera optimal and the linear method
-    // under both options, plus the one-camera optimal on the plane (without it: an error).
-    assert_eq!(solved, 2 * 4 * 63 + 63, "{solved}");
+    // 63 good spots, each solved by 2 optimal batches, the linear batch, the two-camera
+    // optimal and the linear method under both options, plus the one-camera optimal on the
+    // plane (without it: an error).
+    assert_eq!(solved, 2 * 5 * 63 + 63, "{solved}");
     assert!(status[9].is_err() && status[10].is_ok());
+    assert!(linear_status[9].is_err() && linear_status[10].is_ok());
     // The counter does count.
     let before = allocations();
     let v = std::hint::black_box(vec![0u8; 16]);

@@ -355,6 +355,53 @@ fn associate(
     associate_frame(&screens, &setup.options.association, previous).map_err(FrameError::Association)
 }
 
+/// A batch of frames on the worker threads: each returns its frames' records and its buffers.
+type Batch<'scope> = Vec<std::thread::ScopedJoinHandle<'scope, (Vec<FrameRecord>, Buffers)>>;
+
+/// Hands `frames` (the first numbered `first`) to up to `threads` workers, one contiguous part
+/// each, each with a buffer set from `spare`.
+fn start_batch<'scope, 'env>(
+    scope: &'scope std::thread::Scope<'scope, 'env>,
+    setup: &'env Setup<'env>,
+    frames: Vec<Pending>,
+    first: u64,
+    threads: usize,
+    spare: &mut Vec<Buffers>,
+) -> Batch<'scope> {
+    let per = frames.len().div_ceil(threads.max(1)).max(1);
+    let mut frames = frames.into_iter();
+    let mut batch = Vec::with_capacity(threads);
+    for w in 0.. {
+        let part: Vec<Pending> = frames.by_ref().take(per).collect();
+        if part.is_empty() {
+            break;
+        }
+        let mut buf = spare.pop().unwrap_or_else(Buffers::new);
+        batch.push(scope.spawn(move || {
+            let records = part
+                .iter()
+                .enumerate()
+                .map(|(k, f)| process_frame(setup, first + (w * per + k) as u64, f, &mut buf))
+                .collect::<Vec<_>>();
+            (records, buf)
+        }));
+    }
+    batch
+}
+
+/// Waits for a batch: its records in frame order; the buffers go back to `spare`.
+fn join_batch(batch: Batch<'_>, spare: &mut Vec<Buffers>) -> Vec<FrameRecord> {
+    let mut records = Vec::new();
+    for h in batch {
+        let (r, buf) = h
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        records.extend(r);
+        spare.push(buf);
+    }
+    records
+}
+
 fn process_frame(
     setup: &Setup<'_>,
     index: u64,
@@ -505,44 +552,25 @@ pub fn process_recording(
     let mut pending: Vec<Pending> = Vec::new();
     let mut ready: Vec<Pending> = Vec::with_capacity(batch_len);
     let mut previous: Option<Matrix3<f64>> = None;
-    let mut buffers: Vec<Buffers> = (0..threads).map(|_| Buffers::new()).collect();
+    let mut spare: Vec<Buffers> = (0..threads).map(|_| Buffers::new()).collect();
     let mut last_log = 0u64;
     // The latest stamp of the frames gone out.
     let mut released: Option<i128> = None;
+    // Frames handed to the workers so far (the index of the next batch's first frame).
+    let mut started = 0u64;
 
-    let mut run_batch = |ready: &mut Vec<Pending>,
-                         summary: &mut PipelineSummary,
-                         previous: &mut Option<Matrix3<f64>>,
-                         log_time: u64|
+    // A batch's frames go to the workers (`start_batch`), which run while the next batch is
+    // read: reading (chunk decompression above all) and the frames' processing overlap. The
+    // sequential part (labels left to the previous frame, counts, the sink, in stamp order)
+    // runs when the batch is taken back, before the next one starts.
+    let mut finish_batch = |mut records: Vec<FrameRecord>,
+                            summary: &mut PipelineSummary,
+                            previous: &mut Option<Matrix3<f64>>,
+                            log_time: u64|
      -> Result<(), PipelineError> {
-        if ready.is_empty() {
+        if records.is_empty() {
             return Ok(());
         }
-        let first = summary.frames;
-        let frames = std::mem::take(ready);
-        let per = frames.len().div_ceil(threads);
-        let mut records: Vec<FrameRecord> = std::thread::scope(|scope| {
-            let handles: Vec<_> = frames
-                .chunks(per)
-                .zip(buffers.iter_mut())
-                .enumerate()
-                .map(|(w, (part, buf))| {
-                    let setup = &setup;
-                    scope.spawn(move || {
-                        part.iter()
-                            .enumerate()
-                            .map(|(k, f)| {
-                                process_frame(setup, first + (w * per + k) as u64, f, buf)
-                            })
-                            .collect::<Vec<_>>()
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .flat_map(|h| h.join().expect("frame processing does not panic"))
-                .collect()
-        });
         for r in &mut records {
             // Labels the upright rule could not decide follow the previous frame.
             if let (
@@ -592,91 +620,125 @@ pub fn process_recording(
         Ok(())
     };
 
-    let mut messages = rec.messages(&filter).map_err(Box::new)?;
-    for msg in messages.by_ref() {
-        let msg: RawMessage = msg.map_err(Box::new)?;
-        last_log = msg.log_time;
-        if calibration.contains(&msg.log_time) {
-            summary.calibration_images += 1;
-            continue;
-        }
-        let Some(&cam) = topic_index.get(msg.topic()) else {
-            continue;
-        };
-        let (stamp, image) = match decode(&msg) {
-            Ok(Decoded::Image(i)) => (i.header.stamp.as_nanos(), Ok(Decoded::Image(i))),
-            Ok(Decoded::CompressedImage(i)) => {
-                (i.header.stamp.as_nanos(), Ok(Decoded::CompressedImage(i)))
+    std::thread::scope(|scope| {
+        let mut messages = rec.messages(&filter).map_err(Box::new)?;
+        // The batch the workers are on, with the log time read when it started.
+        let mut in_flight: (Batch<'_>, u64) = (Vec::new(), 0);
+        for msg in messages.by_ref() {
+            let msg: RawMessage = msg.map_err(Box::new)?;
+            last_log = msg.log_time;
+            if calibration.contains(&msg.log_time) {
+                summary.calibration_images += 1;
+                continue;
             }
-            Ok(_) => (
-                i128::from(msg.log_time),
-                Err(format!(
-                    "{}: message {} is not an image",
-                    msg.topic(),
-                    msg.index
-                )),
-            ),
-            // Without a header the log time stands in for the stamp.
-            Err(e) => (i128::from(msg.log_time), Err(e.to_string())),
-        };
-        let image = image.map(|image| Arrived {
-            image,
-            index: msg.index,
-            log_time: msg.log_time,
-        });
-        let tol = i128::from(options.sync_tolerance_ns);
-        match pending
-            .iter_mut()
-            .find(|p| (p.stamp_ns - stamp).abs() <= tol)
-        {
-            Some(p) => {
-                if p.images[cam].is_some() {
-                    p.duplicate = Some(cam);
+            let Some(&cam) = topic_index.get(msg.topic()) else {
+                continue;
+            };
+            let (stamp, image) = match decode(&msg) {
+                Ok(Decoded::Image(i)) => (i.header.stamp.as_nanos(), Ok(Decoded::Image(i))),
+                Ok(Decoded::CompressedImage(i)) => {
+                    (i.header.stamp.as_nanos(), Ok(Decoded::CompressedImage(i)))
+                }
+                Ok(_) => (
+                    i128::from(msg.log_time),
+                    Err(format!(
+                        "{}: message {} is not an image",
+                        msg.topic(),
+                        msg.index
+                    )),
+                ),
+                // Without a header the log time stands in for the stamp.
+                Err(e) => (i128::from(msg.log_time), Err(e.to_string())),
+            };
+            let image = image.map(|image| Arrived {
+                image,
+                index: msg.index,
+                log_time: msg.log_time,
+            });
+            let tol = i128::from(options.sync_tolerance_ns);
+            match pending
+                .iter_mut()
+                .find(|p| (p.stamp_ns - stamp).abs() <= tol)
+            {
+                Some(p) => {
+                    if p.images[cam].is_some() {
+                        p.duplicate = Some(cam);
+                    } else {
+                        p.images[cam] = Some(image);
+                    }
+                    p.log_time = p.log_time.min(msg.log_time);
+                }
+                None => {
+                    let mut images: Vec<Option<Result<Arrived, String>>> =
+                        (0..cameras.len()).map(|_| None).collect();
+                    images[cam] = Some(image);
+                    pending.push(Pending {
+                        stamp_ns: stamp,
+                        log_time: msg.log_time,
+                        images,
+                        duplicate: None,
+                        after: None,
+                    });
+                    pending.sort_by_key(|p| p.stamp_ns);
+                }
+            }
+            // Complete frames at the front go; so does the oldest when too many are open.
+            while let Some(p) = pending.first() {
+                let complete = p.images.iter().all(Option::is_some);
+                if complete || pending.len() > options.max_pending {
+                    let mut p = pending.remove(0);
+                    match released {
+                        Some(last) if p.stamp_ns <= last => p.after = Some(last),
+                        _ => released = Some(p.stamp_ns),
+                    }
+                    ready.push(p);
                 } else {
-                    p.images[cam] = Some(image);
+                    break;
                 }
-                p.log_time = p.log_time.min(msg.log_time);
             }
-            None => {
-                let mut images: Vec<Option<Result<Arrived, String>>> =
-                    (0..cameras.len()).map(|_| None).collect();
-                images[cam] = Some(image);
-                pending.push(Pending {
-                    stamp_ns: stamp,
-                    log_time: msg.log_time,
-                    images,
-                    duplicate: None,
-                    after: None,
-                });
-                pending.sort_by_key(|p| p.stamp_ns);
-            }
-        }
-        // Complete frames at the front go; so does the oldest when too many are open.
-        while let Some(p) = pending.first() {
-            let complete = p.images.iter().all(Option::is_some);
-            if complete || pending.len() > options.max_pending {
-                let mut p = pending.remove(0);
-                match released {
-                    Some(last) if p.stamp_ns <= last => p.after = Some(last),
-                    _ => released = Some(p.stamp_ns),
-                }
-                ready.push(p);
-            } else {
-                break;
+            if ready.len() >= batch_len {
+                let first = started;
+                started += ready.len() as u64;
+                let frames = std::mem::take(&mut ready);
+                let next = start_batch(scope, &setup, frames, first, threads, &mut spare);
+                let (done, at) = std::mem::replace(&mut in_flight, (next, last_log));
+                finish_batch(
+                    join_batch(done, &mut spare),
+                    &mut summary,
+                    &mut previous,
+                    at,
+                )?;
             }
         }
-        if ready.len() >= batch_len {
-            run_batch(&mut ready, &mut summary, &mut previous, last_log)?;
+        summary.truncated_at = messages.truncated_at();
+        for mut p in pending.drain(..) {
+            match released {
+                Some(last) if p.stamp_ns <= last => p.after = Some(last),
+                _ => released = Some(p.stamp_ns),
+            }
+            ready.push(p);
         }
-    }
-    summary.truncated_at = messages.truncated_at();
-    for mut p in pending.drain(..) {
-        match released {
-            Some(last) if p.stamp_ns <= last => p.after = Some(last),
-            _ => released = Some(p.stamp_ns),
-        }
-        ready.push(p);
-    }
-    run_batch(&mut ready, &mut summary, &mut previous, last_log)?;
-    Ok(summary)
+        let (done, at) = std::mem::take(&mut in_flight);
+        finish_batch(
+            join_batch(done, &mut spare),
+            &mut summary,
+            &mut previous,
+            at,
+        )?;
+        let last = start_batch(
+            scope,
+            &setup,
+            std::mem::take(&mut ready),
+            started,
+            threads,
+            &mut spare,
+        );
+        finish_batch(
+            join_batch(last, &mut spare),
+            &mut summary,
+            &mut previous,
+            last_log,
+        )?;
+        Ok(summary)
+    })
 }

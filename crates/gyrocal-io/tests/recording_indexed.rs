@@ -310,15 +310,22 @@ fn chunk_workers() -> usize {
         .count()
 }
 
-/// The worker threads running, once a thread just started has named itself (a new thread
-/// takes its name from its first instructions, so for a moment it has its parent's).
+/// The worker threads running, once `expected` have started and named themselves (a new
+/// thread takes its name from its first instructions, so for a moment it has its parent's).
 #[cfg(target_os = "linux")]
-fn chunk_workers_started() -> usize {
+fn chunk_workers_started(expected: usize) -> usize {
     let deadline = Instant::now() + Duration::from_secs(2);
-    while chunk_workers() == 0 && Instant::now() < deadline {
+    while chunk_workers() < expected && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(5));
     }
     chunk_workers()
+}
+
+/// The workers a read of `chunks` chunks starts: one per core, at most 8, at most one per chunk.
+#[cfg(target_os = "linux")]
+fn workers_for(chunks: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    cores.clamp(1, 8).min(chunks)
 }
 
 /// The worker threads left once those that were joined are gone. A joined thread's entry in
@@ -334,7 +341,7 @@ fn chunk_workers_left() -> usize {
 }
 
 #[test]
-fn dropping_the_iterator_mid_file_stops_its_worker() {
+fn dropping_the_iterator_mid_file_stops_its_workers() {
     let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("many.mcap");
@@ -354,7 +361,12 @@ fn dropping_the_iterator_mid_file_stops_its_worker() {
             .collect();
         assert_eq!(first, all[..take]);
         #[cfg(target_os = "linux")]
-        assert_eq!(chunk_workers_started(), 1, "after {take} messages");
+        let expected = workers_for(rec.chunks().len());
+        assert_eq!(
+            chunk_workers_started(expected),
+            expected,
+            "after {take} messages"
+        );
         drop(it);
         let dropped = t0.elapsed();
         // A hang would never return; the bound is loose for a loaded machine.
@@ -362,7 +374,7 @@ fn dropping_the_iterator_mid_file_stops_its_worker() {
         #[cfg(target_os = "linux")]
         assert_eq!(chunk_workers_left(), 0, "after dropping at message {take}");
     }
-    // Reading to the end also ends the worker, and a read of one chunk needs none.
+    // Reading to the end also ends the workers, and a read of one chunk needs none.
     assert_eq!(read(&rec, &MessageFilter::all()).len(), 48);
     #[cfg(target_os = "linux")]
     assert_eq!(chunk_workers_left(), 0);

@@ -132,6 +132,36 @@ pub(crate) enum Finite {
 /// Accepts anything `numpy.asarray` accepts whose dtype is a real number (float, signed or
 /// unsigned integer); booleans, complex numbers, strings and objects are refused.
 fn as_float_array<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<(Vec<usize>, Vec<f64>)> {
+    let (shape, data) = float_data(obj, name)?;
+    let data = match data {
+        FloatData::Borrowed(ro) => ro.as_array().as_slice().unwrap_or(&[]).to_vec(),
+        FloatData::Owned(v) => v,
+    };
+    Ok((shape, data))
+}
+
+/// Float64 data in C order: borrowed from a C-contiguous float64 NumPy array, else a copy.
+pub(crate) enum FloatData<'py> {
+    Borrowed(numpy::PyReadonlyArrayDyn<'py, f64>),
+    Owned(Vec<f64>),
+}
+
+impl FloatData<'_> {
+    pub(crate) fn as_slice(&self) -> &[f64] {
+        match self {
+            // Only made from an array in C order (`float_data`).
+            FloatData::Borrowed(ro) => ro.as_array().to_slice().unwrap_or(&[]),
+            FloatData::Owned(v) => v,
+        }
+    }
+}
+
+/// `obj` as float64 data of any shape, without a copy when it already is a C-contiguous
+/// float64 array (large inputs: the triangulation's pixels); errors naming `name`.
+pub(crate) fn float_data<'py>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<(Vec<usize>, FloatData<'py>)> {
     let py = obj.py();
     let np = py.import("numpy")?;
     let arr = np
@@ -154,15 +184,15 @@ fn as_float_array<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<(Vec<usi
     let ro = arr
         .try_readonly()
         .map_err(|e| value_error(format!("{name}: {e}")))?;
-    let view = ro.as_array();
-    let shape = view.shape().to_vec();
-    // A C-contiguous array is copied as one block; otherwise `iter` walks the logical (C)
-    // order whatever the strides (element by element, several times slower).
-    let data: Vec<f64> = match view.as_slice() {
-        Some(flat) => flat.to_vec(),
-        None => view.iter().copied().collect(),
-    };
-    Ok((shape, data))
+    let shape = ro.as_array().shape().to_vec();
+    // In C order (NumPy's `as_slice` would also take Fortran order, in memory order).
+    if ro.as_array().as_slice().is_some() {
+        return Ok((shape, FloatData::Borrowed(ro)));
+    }
+    // Not C-contiguous: `iter` walks the logical (C) order whatever the strides (element by
+    // element, several times slower than a block copy).
+    let data = ro.as_array().iter().copied().collect();
+    Ok((shape, FloatData::Owned(data)))
 }
 
 /// `obj` as a float64 array of any shape: `(shape, data in C order)`, errors naming `name`.

@@ -2,13 +2,12 @@
 //! `gyrocal_core::triangulation`.
 
 use crate::camera::PyCamera;
-use crate::convert::{Finite, float_array, nd_array, real, shape_text, value_error, vector};
+use crate::convert::{Finite, float_data, nd_array, real, shape_text, value_error, vector};
 use gyrocal_core::Camera;
 use gyrocal_core::triangulation::{
-    Observation, Plane, TriangulationError, TriangulationOptions, triangulate_batch,
-    triangulate_linear_with,
+    Plane, TriangulationError, TriangulationOptions, triangulate_batch, triangulate_linear_batch,
 };
-use nalgebra::{Vector2, Vector3};
+use nalgebra::Vector3;
 use pyo3::prelude::*;
 
 /// The cameras of `cameras`, each a `gyrocal.Camera`.
@@ -112,7 +111,7 @@ pub(crate) fn triangulate<'py>(
         let e = TriangulationError::TooFewObservations { got: nc, need };
         return Err(value_error(format!("cameras: {e}")));
     }
-    let (shape, data) = float_array(image_points, "image_points")?;
+    let (shape, data) = float_data(image_points, "image_points")?;
     let n = match shape.as_slice() {
         [n, c, 2] if *c == nc => *n,
         _ => {
@@ -123,17 +122,8 @@ pub(crate) fn triangulate<'py>(
             )));
         }
     };
-    let pixels: Vec<[f64; 2]> = data.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
-    if let Some(i) = pixels.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
-        return Err(value_error(format!(
-            "image_points[{}, {}] (spot {}, camera {}) is not finite (NaN or infinity): every \
-             camera must see every spot; drop the spot or the camera",
-            i / nc,
-            i % nc,
-            i / nc,
-            i % nc
-        )));
-    }
+    // Pixels that are not finite are found by the core's checks, spot by spot (below).
+    let (pixels, _) = data.as_slice().as_chunks::<2>();
     let options = TriangulationOptions {
         sigma_px,
         plane,
@@ -142,7 +132,8 @@ pub(crate) fn triangulate<'py>(
     type Outcome = Result<(Vec<[f64; 3]>, Vec<[[f64; 3]; 3]>), (Option<usize>, TriangulationError)>;
     let outcome: Outcome = py.detach(move || {
         let mut points = vec![[0.0; 3]; n];
-        let mut covs = vec![[[0.0; 3]; 3]; n];
+        // The linear method has no covariance: none is allocated for it.
+        let mut covs = vec![[[0.0; 3]; 3]; if linear { 0 } else { n }];
         // Spots are independent: split them over the cores in contiguous blocks (each block
         // writes its own part of the outputs), and report the failure of the lowest index.
         let threads = worker_threads(n);
@@ -150,36 +141,31 @@ pub(crate) fn triangulate<'py>(
         let solve = |first: usize, points: &mut [[f64; 3]], covs: &mut [[[f64; 3]; 3]]| {
             let m = points.len();
             let px = &pixels[first * nc..(first + m) * nc];
-            if linear {
-                let mut obs = Vec::with_capacity(nc);
-                for (s, point) in points.iter_mut().enumerate() {
-                    obs.clear();
-                    obs.extend(
-                        (0..nc).map(|c| Observation::new(&cams[c], Vector2::from(px[s * nc + c]))),
-                    );
-                    let p = triangulate_linear_with(&obs, &options)
-                        .map_err(|e| (Some(first + s), e))?;
-                    *point = [p.x, p.y, p.z];
-                }
-                Ok(())
+            let first_failure = if linear {
+                triangulate_linear_batch(&cams, px, &options, points, None)
+                    .map_err(|e| (None, e))?
+                    .first_failure
             } else {
-                let summary = triangulate_batch(&cams, px, None, &options, points, covs, None)
-                    .map_err(|e| (None, e))?;
-                match summary.first_failure {
-                    Some((s, e)) => Err((Some(first + s), e)),
-                    None => Ok(()),
-                }
+                triangulate_batch(&cams, px, None, &options, points, covs, None)
+                    .map_err(|e| (None, e))?
+                    .first_failure
+            };
+            match first_failure {
+                Some((s, e)) => Err((Some(first + s), e)),
+                None => Ok(()),
             }
         };
         let results: Vec<Result<(), (Option<usize>, TriangulationError)>> = if threads == 1 {
             vec![solve(0, &mut points, &mut covs)]
         } else {
             std::thread::scope(|scope| {
+                // Empty for the linear method: every block gets an empty slice.
+                let mut cov_parts = covs.chunks_mut(block);
                 let handles: Vec<_> = points
                     .chunks_mut(block)
-                    .zip(covs.chunks_mut(block))
                     .enumerate()
-                    .map(|(k, (p, c))| {
+                    .map(|(k, p)| {
+                        let c = cov_parts.next().unwrap_or(&mut []);
                         let solve = &solve;
                         scope.spawn(move || solve(k * block, p, c))
                     })
@@ -194,21 +180,27 @@ pub(crate) fn triangulate<'py>(
         results.into_iter().collect::<Result<(), _>>()?;
         Ok((points, covs))
     });
-    let (points, covs) = outcome.map_err(|(spot, e)| match spot {
-        Some(s) => value_error(format!(
+    let (points, covs) = outcome.map_err(|(spot, e)| match (spot, e) {
+        (
+            Some(s),
+            TriangulationError::NonFinite {
+                observation: c,
+                what: "pixel",
+            },
+        ) => value_error(format!(
+            "image_points[{s}, {c}] (spot {s}, camera {c}) is not finite (NaN or infinity): \
+             every camera must see every spot; drop the spot or the camera"
+        )),
+        (Some(s), e) => value_error(format!(
             "image_points[{s}]: spot {s} cannot be triangulated: {e}"
         )),
-        None => value_error(e.to_string()),
+        (None, e) => value_error(e.to_string()),
     })?;
-    let points = nd_array(py, &[n, 3], points.into_iter().flatten().collect())?;
+    let points = nd_array(py, &[n, 3], points.into_flattened())?;
     if !return_cov {
         return Ok(points);
     }
-    let covs = nd_array(
-        py,
-        &[n, 3, 3],
-        covs.into_iter().flatten().flatten().collect(),
-    )?;
+    let covs = nd_array(py, &[n, 3, 3], covs.into_flattened().into_flattened())?;
     Ok((points, covs).into_pyobject(py)?.into_any())
 }
 

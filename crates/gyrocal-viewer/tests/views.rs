@@ -221,4 +221,6 @@ fn a_file_that_is_not_mcap_is_reported_by_name() {
     let e = h.state().load_error().expect("an error").to_owned();
     assert!(e.contains("notes.mcap"), "{e}");
     h.get_by_label_contains("Error:");
+    drop(h);
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -683,7 +683,7 @@ impl Eval<'_> {
         let za: Vector3<f64> = a.matrix.column(2).into();
         let zb: Vector3<f64> = b.matrix.column(2).into();
         let z = za * (1.0 - u) + zb * u;
-        z / z.norm() * self.gravity
+        z * (self.gravity / z.norm())
     }
 
     /// The corrected rate at sample `k`, the specific force it used and its time from the
@@ -704,10 +704,10 @@ impl Eval<'_> {
     }
 }
 
-/// One interval's residual, its Jacobian and the pieces of its covariance.
+/// One interval's residual and the pieces of its covariance (its Jacobian goes to the caller's
+/// buffer).
 struct Interval {
     r: Vector3<f64>,
-    j: SMatrix<f64, 3, N_PARAMS>,
     /// Predicted rotation over the interval.
     p: Matrix3<f64>,
     h: f64,
@@ -753,14 +753,15 @@ impl RateCache {
 }
 
 /// The residual of interval `[att[a], att[a + 1]]`, or `None` if the gyro does not cover it;
-/// with its Jacobian if `JAC` (the passes that only need the cost, the damped trial steps and
-/// the rate-noise search, skip it). `cursor` is the index of the first gyro sample at or after
-/// the interval's start (advanced).
+/// with its Jacobian, written to `j`, if `JAC` (the passes that only need the cost, the damped
+/// trial steps and the rate-noise search, skip it). `cursor` is the index of the first gyro
+/// sample at or after the interval's start (advanced).
 fn interval<const JAC: bool>(
     e: &Eval<'_>,
     a: usize,
     cursor: &mut usize,
     cache: &mut RateCache,
+    j: &mut SMatrix<f64, 3, N_PARAMS>,
 ) -> Option<Interval> {
     let (ta, tb) = (e.att[a].t_s, e.att[a + 1].t_s);
     let dt = e.model.time_offset_s;
@@ -785,8 +786,9 @@ fn interval<const JAC: bool>(
             return None;
         }
     }
-    let at = |r0: &Rate, r1: &Rate, t0: f64, t1: f64, t: f64| -> Rate {
-        r0.lerp(r1, ((t - t0) / (t1 - t0)).clamp(0.0, 1.0))
+    // The rate at `t` on the line through the samples at `t0` (`r0`) and `t0 + 1 / inv_span`.
+    let at = |r0: &Rate, r1: &Rate, t0: f64, inv_span: f64, t: f64| -> Rate {
+        r0.lerp(r1, ((t - t0) * inv_span).clamp(0.0, 1.0))
     };
     // Walk the segments between consecutive knots (the interval's ends and the gyro samples
     // inside it), composing the predicted rotation `P = E_n-1 ... E_0`. The Jacobian needs
@@ -802,7 +804,8 @@ fn interval<const JAC: bool>(
     // The neighbours of the current pair, for the rate's curvature.
     let mut rm = (first >= 1).then(|| cache.rate(e, first - 1, a));
     let mut k = first;
-    let w_start = at(&r0, &r1, g[k].t_s + dt, g[k + 1].t_s + dt, ta).w;
+    let (t0, t1) = (g[k].t_s + dt, g[k + 1].t_s + dt);
+    let w_start = at(&r0, &r1, t0, 1.0 / (t1 - t0), ta).w;
     let mut w_end = w_start;
     let mut segments = 0;
     while t < tb {
@@ -811,16 +814,17 @@ fn interval<const JAC: bool>(
         let h = t1 - t;
         let rp = (k + 2 < g.len()).then(|| cache.rate(e, k + 2, a));
         if h > 0.0 {
-            let mid = at(&r0, &r1, t0k, t1k, 0.5 * (t + t1));
-            let w0 = at(&r0, &r1, t0k, t1k, t).w;
-            let w1 = at(&r0, &r1, t0k, t1k, t1).w;
+            let hh = t1k - t0k;
+            let inv_span = 1.0 / hh;
+            let mid = at(&r0, &r1, t0k, inv_span, 0.5 * (t + t1));
+            let w0 = at(&r0, &r1, t0k, inv_span, t).w;
+            let w1 = at(&r0, &r1, t0k, inv_span, t1).w;
             // The samples are of the rate at instants: the straight line between two of them
             // misses the rate's curvature, `w = line + w'' (u (u - H)) / 2` (`u` from the
             // first sample, `H` apart), whose mean over a sinusoid's period scales the rate by
             // `1 - (omega H)^2 / 12`: a scale-factor error of ppm. `w''` from the second
             // differences of the neighbouring samples corrects it (its derivative with
             // respect to the parameters is of that relative size and left out).
-            let hh = t1k - t0k;
             let curvature = match (&rm, &rp) {
                 (Some(wm), Some(wp)) => (wp.w - r1.w - r0.w + wm.w) / (2.0 * hh * hh),
                 _ => Vector3::zeros(),
@@ -879,19 +883,13 @@ fn interval<const JAC: bool>(
     let p = quaternion_matrix(&pq);
     let meas = e.att[a + 1].matrix * e.att[a].matrix.transpose();
     let r = log_so3(&(meas * p.transpose()));
-    let mut j = SMatrix::<f64, 3, N_PARAMS>::zeros();
     if JAC {
         let jri = jr_inv(&r);
-        j = jri * p * acc;
+        (jri * p).mul_to(&acc, j);
         let djdt = -(jri * (w_end - p * w_start));
         j.set_column(TIME_OFFSET_INDEX, &djdt);
     }
-    Some(Interval {
-        r,
-        j,
-        p,
-        h: tb - ta,
-    })
+    Some(Interval { r, p, h: tb - ta })
 }
 
 /// Totals of one pass over the intervals.
@@ -1033,10 +1031,16 @@ fn pass_chunk<const JAC: bool>(
     let (ta, dt) = (e.att[a0].t_s, e.model.time_offset_s);
     let mut cursor = e.gyro.partition_point(|g| g.t_s + dt < ta);
     // The previous interval in the chain: the inverse of its Cholesky block and its whitened
-    // residual and Jacobian.
-    let mut prev: Option<(Matrix3<f64>, Vector3<f64>, SMatrix<f64, 3, N_PARAMS>)> = None;
+    // residual; its whitened Jacobian is `zj[1 - cur]` (with `JAC`). The Jacobians stay in
+    // these buffers, written in place: moving 3 x 28 matrices around costs as much as the
+    // arithmetic on them.
+    let mut prev: Option<(Matrix3<f64>, Vector3<f64>)> = None;
+    let mut jz = SMatrix::<f64, 3, N_PARAMS>::zeros();
+    let mut zjs = [SMatrix::<f64, 3, N_PARAMS>::zeros(); 2];
+    let mut cur = 0;
     // Length of the current chain of unbroken intervals.
     let mut run = 0usize;
+    let mut rows = [[0.0; N_PARAMS]; 3];
     let chain_end = |run: &mut usize, out: &mut Pass| {
         let n = *run as f64;
         out.chain_trace += n * (n + 2.0) / 6.0;
@@ -1045,7 +1049,7 @@ fn pass_chunk<const JAC: bool>(
     for a in a0..a1 {
         let span = e.att[a + 1].t_s - e.att[a].t_s;
         let iv = if span <= max_interval {
-            interval::<JAC>(e, a, &mut cursor, &mut cache)
+            interval::<JAC>(e, a, &mut cursor, &mut cache, &mut jz)
         } else {
             None
         };
@@ -1062,13 +1066,13 @@ fn pass_chunk<const JAC: bool>(
         // cov(r_prev, r_this) = -C_a P^T, so the block of the Cholesky factor below the
         // previous one is L = O^T L_prev^-T with O^T = -P C_a; it removes from this residual
         // what the previous one already explained.
-        let (mut rz, mut jz, mut dd) = (iv.r, iv.j, d);
-        if let Some((lpinv, zp, zj)) = &prev {
+        let (mut rz, mut dd) = (iv.r, d);
+        if let Some((lpinv, zp)) = &prev {
             let l = -(iv.p * ca) * lpinv.transpose();
             dd -= l * l.transpose();
             rz -= l * zp;
             if JAC {
-                jz -= l * zj;
+                jz.gemm(-1.0, &l, &zjs[1 - cur], 1.0);
             }
         }
         let Some(ch) = dd.cholesky() else {
@@ -1085,16 +1089,22 @@ fn pass_chunk<const JAC: bool>(
             continue;
         };
         let z = linv * rz;
-        let zj = if JAC { linv * jz } else { jz };
         if JAC {
+            linv.mul_to(&jz, &mut zjs[cur]);
+            let zj = &zjs[cur];
             // `zj^T zj` column by column from the rows of `zj`: contiguous loops the compiler
             // vectorises, several times faster than the upper triangle's short dot products.
             // Each element is the same three products summed in the same order as its mirror,
             // so the result is exactly symmetric.
             // Only parameters `0..normal_params`: the rest are fixed.
             let np = e.normal_params;
-            let rows: [[f64; N_PARAMS]; 3] =
-                core::array::from_fn(|m| core::array::from_fn(|c| zj[(m, c)]));
+            // The rows, from the column-major storage, into a buffer kept across intervals
+            // (building fresh arrays copies them once more).
+            for (c, col) in zj.as_slice().chunks_exact(3).take(np).enumerate() {
+                for m in 0..3 {
+                    rows[m][c] = col[m];
+                }
+            }
             let (r0, r1, r2) = (&rows[0][..np], &rows[1][..np], &rows[2][..np]);
             let h = out.h.as_mut_slice();
             for c in 0..np {
@@ -1112,7 +1122,8 @@ fn pass_chunk<const JAC: bool>(
         out.sum_att_var += att_part.trace() / 3.0;
         out.sum_h += iv.h;
         visit(0.5 * (e.att[a].t_s + e.att[a + 1].t_s), &iv.r, iv.h);
-        prev = Some((linv, z, zj));
+        prev = Some((linv, z));
+        cur = 1 - cur;
         run += 1;
     }
     chain_end(&mut run, &mut out);

@@ -4,8 +4,8 @@
 //! that has chunk indexes, messages are read through the indexes (the `indexed` module): only
 //! the chunks whose time range overlaps the requested range and whose message indexes list a
 //! requested channel are read, decompressed and checked against their CRC, one (or, for chunks
-//! overlapping in time, a few) at a time, the next one on a worker thread while the caller takes
-//! the messages of the current one. Without a usable summary (none at all, no chunk indexes, a
+//! overlapping in time, a few) at a time, the next ones on worker threads (one per core) while
+//! the caller takes the messages of the current one. Without a usable summary (none at all, no chunk indexes, a
 //! truncated file) the file is scanned linearly, streaming, one record or chunk at a time.
 //! Either way memory is bounded by a few of the largest chunks, never by the file.
 
@@ -1168,7 +1168,7 @@ pub struct Messages {
 
 impl Messages {
     /// How many chunks an indexed read has taken in so far (0 for a linear scan, which reads
-    /// the whole data section). A worker thread may have read and decompressed one more.
+    /// the whole data section). Each worker thread may have read and decompressed one more.
     pub fn chunks_read(&self) -> usize {
         match &self.inner {
             Inner::Indexed(it) => it.chunks_read(),

@@ -2,12 +2,17 @@
 //! reused from chunk to chunk and checked against its CRC, and their messages merged into
 //! log-time order.
 //!
-//! With more than one chunk to read, a worker thread reads and decompresses the next chunk while
-//! the caller takes the messages of the current one. It stays at most one chunk ahead: it hands
-//! each chunk over through a rendezvous channel, so it holds one finished chunk while it waits,
-//! and memory stays at about two decompressed chunks (more only while chunks overlap in time,
-//! as they must then be merged). Dropping the iterator drops the receiving end, which makes the
-//! worker's next hand-over fail; the worker then returns and the drop joins it.
+//! With more than one chunk to read, worker threads read and decompress the next chunks while
+//! the caller takes the messages of the current one: one worker per core (at most
+//! [`MAX_WORKERS`], and no more than there are chunks), worker `k` taking chunks `k`, `k + n`,
+//! `k + 2n`, ... of the reading order, so that the caller, taking from them in turn, gets the
+//! chunks in that order whatever the threads' timing. Decompression, which bounds the reading of
+//! image streams, runs on every core. Each worker stays at most one chunk ahead: it hands each
+//! chunk over through a rendezvous channel, so it holds one finished chunk while it waits, and
+//! memory stays at about one decompressed chunk per worker plus the caller's (more only while
+//! chunks overlap in time, as they must then be merged). Dropping the iterator drops the
+//! receiving ends, which makes each worker's next hand-over fail; the workers then return and
+//! the drop joins them.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
@@ -467,6 +472,10 @@ fn work(
     }
 }
 
+/// Most worker threads an iterator starts: beyond the cores of a workstation, more only hold
+/// memory.
+const MAX_WORKERS: usize = 8;
+
 enum Source {
     /// One chunk or none: read on the caller's thread.
     Inline {
@@ -474,7 +483,12 @@ enum Source {
         plan: Vec<ChunkIndex>,
         spare: Vec<u8>,
     },
-    Worker(Worker),
+    /// Worker `k` reads chunks `k, k + n, ...` of the reading order; `recycled` counts the
+    /// buffers given back, which go to the workers in turn.
+    Workers {
+        workers: Vec<Worker>,
+        recycled: usize,
+    },
 }
 
 /// The messages of the selected chunks, in log-time order.
@@ -508,29 +522,45 @@ impl IndexedIter {
             .iter()
             .map(|c| (c.message_start_time, c.chunk_start_offset))
             .collect();
-        let loader = Loader {
+        let loader = |file| Loader {
             path: path.clone(),
             file,
             file_len,
             limit,
-            selection,
+            selection: selection.clone(),
             zstd: None,
             head: Vec::new(),
             compressed: Vec::new(),
         };
+        let io = |source| RecordingError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         let source = if plan.len() < 2 {
             Source::Inline {
-                loader: Box::new(loader),
+                loader: Box::new(loader(file)),
                 plan,
                 spare: Vec::new(),
             }
         } else {
-            Source::Worker(
-                Worker::start(loader, plan).map_err(|source| RecordingError::Io {
-                    path: path.to_path_buf(),
-                    source,
-                })?,
-            )
+            let cores = std::thread::available_parallelism().map_or(1, usize::from);
+            let n = cores.clamp(1, MAX_WORKERS).min(plan.len());
+            let mut workers = Vec::with_capacity(n);
+            let mut file = Some(file);
+            for k in 0..n {
+                // Each worker seeks on its own handle: the first is the one given, the others
+                // open the same path.
+                let f = match file.take() {
+                    Some(f) => f,
+                    None => File::open(&*path).map_err(io)?,
+                };
+                let part = plan.iter().skip(k).step_by(n).cloned().collect();
+                workers.push(Worker::start(loader(f), part).map_err(io)?);
+            }
+            Source::Workers {
+                workers,
+                recycled: 0,
+            }
         };
         Ok(IndexedIter {
             path,
@@ -542,7 +572,7 @@ impl IndexedIter {
         })
     }
 
-    /// How many chunks the iterator has taken in (the worker may have read one more).
+    /// How many chunks the iterator has taken in (each worker may have read one more).
     pub(super) fn chunks_read(&self) -> usize {
         self.taken
     }
@@ -554,16 +584,20 @@ impl IndexedIter {
                 plan,
                 spare,
             } => loader.load(&plan[self.taken], std::mem::take(spare)),
-            Source::Worker(w) => w.take(&self.path),
+            Source::Workers { workers, .. } => {
+                let n = workers.len();
+                workers[self.taken % n].take(&self.path)
+            }
         }
     }
 
     fn recycle(&mut self, buf: Vec<u8>) {
         match &mut self.source {
             Source::Inline { spare, .. } => *spare = buf,
-            // The worker is gone once it has sent its last chunk: nothing to recycle then.
-            Source::Worker(w) => {
-                let _ = w.spent.send(buf);
+            // A worker is gone once it has sent its last chunk: nothing to recycle then.
+            Source::Workers { workers, recycled } => {
+                let _ = workers[*recycled % workers.len()].spent.send(buf);
+                *recycled += 1;
             }
         }
     }
