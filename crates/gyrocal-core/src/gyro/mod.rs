@@ -1217,8 +1217,8 @@ fn best_correlation(
     // wide as the motion's time scale, so a long recording places it no better with all its
     // intervals, while each offset would cost a pass over them.
     let stride = n.div_ceil(CORRELATION_INTERVALS).max(1);
-    let (mut best, mut best_c) = (centre, f64::NEG_INFINITY);
-    for s in -steps..=steps {
+    // The correlation at offset `centre + s step`, if enough intervals overlap.
+    let correlation = |s: i64| -> Option<f64> {
         let off = centre + s as f64 * step;
         // Pearson correlation over the overlap.
         let (mut sx, mut sy, mut sxx, mut syy, mut sxy, mut cnt) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -1258,17 +1258,52 @@ fn best_correlation(
             cnt += 1.0;
         }
         if cnt < 10.0 {
-            continue;
+            return None;
         }
         let cov = sxy - sx * sy / cnt;
         let den = sqrt((sxx - sx * sx / cnt) * (syy - sy * sy / cnt));
-        let c = if den > 0.0 { cov / den } else { 0.0 };
-        if c > best_c {
-            best_c = c;
-            best = off;
+        Some(if den > 0.0 { cov / den } else { 0.0 })
+    };
+    // The first offset of `range` with the largest correlation: `(s, correlation)`.
+    let best_in = |range: core::ops::RangeInclusive<i64>| {
+        let mut best: Option<(i64, f64)> = None;
+        for s in range {
+            // A correlation that is not a number is never the best.
+            if let Some(c) = correlation(s)
+                && c > best.map_or(f64::NEG_INFINITY, |(_, b)| b)
+            {
+                best = Some((s, c));
+            }
         }
-    }
-    best
+        best
+    };
+    #[cfg(feature = "std")]
+    let best = {
+        // The offsets are independent: two halves on two threads, the first half's best kept
+        // unless the second's is strictly larger, which is the serial loop's choice.
+        let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
+        if threads > 1 && steps >= 8 {
+            let (lower, upper) = std::thread::scope(|scope| {
+                let upper = scope.spawn(|| best_in(1..=steps));
+                let lower = best_in(-steps..=0);
+                (
+                    lower,
+                    upper
+                        .join()
+                        .unwrap_or_else(|p| std::panic::resume_unwind(p)),
+                )
+            });
+            match (lower, upper) {
+                (Some(l), Some(u)) => Some(if u.1 > l.1 { u } else { l }),
+                (l, u) => l.or(u),
+            }
+        } else {
+            best_in(-steps..=steps)
+        }
+    };
+    #[cfg(not(feature = "std"))]
+    let best = best_in(-steps..=steps);
+    best.map_or(centre, |(s, _)| centre + s as f64 * step)
 }
 
 /// The change of chi-square below which Gauss-Newton has converged: a hundredth of a standard
