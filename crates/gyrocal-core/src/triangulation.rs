@@ -928,6 +928,17 @@ pub struct BatchSummary {
     pub max_iterations: u32,
 }
 
+/// A batch's count of failed spots, and the first of them with its error.
+fn count_failure(
+    failed: &mut usize,
+    first: &mut Option<(usize, TriangulationError)>,
+    spot: usize,
+    error: TriangulationError,
+) {
+    *failed += 1;
+    first.get_or_insert((spot, error));
+}
+
 /// The checks of a batch's inputs as a whole, in this order: the options, enough cameras, the
 /// lengths `(name, length if given, expected)`, every camera.
 fn check_batch(
@@ -1035,10 +1046,7 @@ pub fn triangulate_batch(
             Err(e) => {
                 points[s] = [f64::NAN; 3];
                 covariances[s] = [[f64::NAN; 3]; 3];
-                summary.failed += 1;
-                if summary.first_failure.is_none() {
-                    summary.first_failure = Some((s, e));
-                }
+                count_failure(&mut summary.failed, &mut summary.first_failure, s, e);
                 Err(e)
             }
         };
@@ -1366,10 +1374,7 @@ pub fn triangulate_linear_batch(
             }
             Err(e) => {
                 *point = [f64::NAN; 3];
-                summary.failed += 1;
-                if summary.first_failure.is_none() {
-                    summary.first_failure = Some((s, e));
-                }
+                count_failure(&mut summary.failed, &mut summary.first_failure, s, e);
                 Err(e)
             }
         };

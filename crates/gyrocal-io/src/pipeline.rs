@@ -624,6 +624,23 @@ pub fn process_recording(
         let mut messages = rec.messages(&filter).map_err(Box::new)?;
         // The batch the workers are on, with the log time read when it started.
         let mut in_flight: (Batch<'_>, u64) = (Vec::new(), 0);
+        // The ready frames go to the workers; the batch they were on is taken back and
+        // finished.
+        macro_rules! hand_over {
+            () => {{
+                let first = started;
+                started += ready.len() as u64;
+                let frames = std::mem::take(&mut ready);
+                let next = start_batch(scope, &setup, frames, first, threads, &mut spare);
+                let (done, at) = std::mem::replace(&mut in_flight, (next, last_log));
+                finish_batch(
+                    join_batch(done, &mut spare),
+                    &mut summary,
+                    &mut previous,
+                    at,
+                )?;
+            }};
+        }
         for msg in messages.by_ref() {
             let msg: RawMessage = msg.map_err(Box::new)?;
             last_log = msg.log_time;
@@ -697,17 +714,7 @@ pub fn process_recording(
                 }
             }
             if ready.len() >= batch_len {
-                let first = started;
-                started += ready.len() as u64;
-                let frames = std::mem::take(&mut ready);
-                let next = start_batch(scope, &setup, frames, first, threads, &mut spare);
-                let (done, at) = std::mem::replace(&mut in_flight, (next, last_log));
-                finish_batch(
-                    join_batch(done, &mut spare),
-                    &mut summary,
-                    &mut previous,
-                    at,
-                )?;
+                hand_over!();
             }
         }
         summary.truncated_at = messages.truncated_at();
@@ -718,27 +725,10 @@ pub fn process_recording(
             }
             ready.push(p);
         }
-        let (done, at) = std::mem::take(&mut in_flight);
-        finish_batch(
-            join_batch(done, &mut spare),
-            &mut summary,
-            &mut previous,
-            at,
-        )?;
-        let last = start_batch(
-            scope,
-            &setup,
-            std::mem::take(&mut ready),
-            started,
-            threads,
-            &mut spare,
-        );
-        finish_batch(
-            join_batch(last, &mut spare),
-            &mut summary,
-            &mut previous,
-            last_log,
-        )?;
+        // The last frames go out, then the batch they make is taken back (the second hand-over
+        // starts nothing).
+        hand_over!();
+        hand_over!();
         Ok(summary)
     })
 }
