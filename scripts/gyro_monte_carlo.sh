@@ -4,7 +4,7 @@
 #
 # 1. the analytic scenario (crates/gyrocal-core/tests/gyro_calibration.rs): a fixed tactical
 #    gyro at 400 Hz, attitude at 100 Hz with 5" isotropic noise; RUNS runs of SECONDS;
-# 2. the image pipeline's noise (crates/gyrocal-io/tests/spot_level.rs): the paper rig's
+# 2. the image pipeline's noise (crates/gyrocal-sim/tests/spot_level.rs): the paper rig's
 #    cameras, spots carrying the centroid noise the pipeline achieves, the pipeline's own
 #    association and attitude with its covariances, and the simulator's gyro of each grade
 #    (errors drawn per run, with bias instability, rate random walk, quantisation);
@@ -60,9 +60,9 @@ for grade in $grades; do
     [ "$grade" = navigation ] && rate_noise=known
     log=$(GYROCAL_MC_RUNS=$pipeline_runs GYROCAL_MC_SECONDS=$seconds GYROCAL_MC_GRADE=$grade \
         GYROCAL_MC_RATE_NOISE=$rate_noise \
-        cargo test --release --locked -p gyrocal-io --test spot_level \
+        cargo test --release --locked -p gyrocal-sim --test spot_level \
         monte_carlo_with_the_pipelines_noise -- --nocapture 2>&1) || status=$?
-    section "The image pipeline's noise: $grade grade (\`gyrocal-io\` test \`monte_carlo_with_the_pipelines_noise\`)" "$log"
+    section "The image pipeline's noise: $grade grade (\`gyrocal-sim\` test \`monte_carlo_with_the_pipelines_noise\`)" "$log"
 done
 mv "$doc.tmp" "$doc"
 exit "$status"

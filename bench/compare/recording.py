@@ -1,4 +1,4 @@
-"""Reading recordings: gyrocal_io::recording (through `peers read`, which opens the file and
+"""Reading recordings: gyrocal_mcap (through `peers read`, which opens the file and
 decodes every message of the chosen topics into its typed value) against the Python `mcap`
 reader with `mcap-ros2-support` decoding the same messages (`iter_decoded_messages`).
 

@@ -3,9 +3,9 @@
 use anyhow::{Context, Result, bail};
 use gyrocal_core::camera::Camera;
 use gyrocal_io::CameraFile;
-use gyrocal_io::attitude_output::AttitudeWriter;
+use gyrocal_io::files::rig::Rig;
+use gyrocal_io::pipeline::output::AttitudeWriter;
 use gyrocal_io::pipeline::{OnError, PipelineOptions, PipelineSummary, process_recording};
-use gyrocal_io::rig::Rig;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;

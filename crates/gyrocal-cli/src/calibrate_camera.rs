@@ -5,7 +5,8 @@ use gyrocal_core::Sensor;
 use gyrocal_core::calibration::{
     CalibrationOptions, InitialValues, Param, ParamSet, RobustLoss, Variant, calibrate_tsai,
 };
-use gyrocal_io::{CameraFile, read_point_file, read_sensor_file, write_atomic};
+use gyrocal_io::{CameraFile, read_point_file, read_sensor_file};
+use gyrocal_output::write_atomic;
 use std::path::PathBuf;
 
 /// Options of `calibrate-camera`.

@@ -1,9 +1,9 @@
 //! `gyrocal calibrate-cameras`: every camera of a rig from the marker sequence of a recording.
 
 use anyhow::{Context, Result, bail};
-use gyrocal_io::markers::calibrate_cameras;
-use gyrocal_io::rig::Rig;
-use gyrocal_io::write_atomic;
+use gyrocal_io::files::rig::Rig;
+use gyrocal_io::pipeline::markers::calibrate_cameras;
+use gyrocal_output::write_atomic;
 use std::path::PathBuf;
 
 /// Options of `calibrate-cameras`.

@@ -3,10 +3,10 @@
 
 use anyhow::{Context, Result, bail};
 use gyrocal_core::gyro::{AttitudeSample, GyroFitOptions, Terms};
+use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::{GyroResult, attitude_sample, fit_gyro, read_attitude, read_gyro};
 use gyrocal_io::pipeline::{PipelineOptions, process_recording};
-use gyrocal_io::rig::Rig;
-use gyrocal_io::write_atomic;
+use gyrocal_output::write_atomic;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
@@ -198,7 +198,7 @@ pub fn run(args: &Args) -> Result<()> {
         bail!("{} already exists; pass --force to replace it", o.display());
     }
     if let Some(dir) = &args.plots {
-        gyrocal_io::plot::check_plot_paths(dir, args.force)?;
+        gyrocal_plot::check_plot_paths(dir, args.force)?;
     }
     let options = GyroFitOptions {
         max_time_offset_s: args.max_time_offset_s,
@@ -223,7 +223,7 @@ pub fn run(args: &Args) -> Result<()> {
         )?;
     }
     let plots = match &args.plots {
-        Some(dir) => Some(gyrocal_io::plot::write_gyro_plots(
+        Some(dir) => Some(gyrocal_plot::write_gyro_plots(
             dir, &att, &gyro, &options, &result, args.force,
         )?),
         None => None,
@@ -240,7 +240,7 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 /// Names the plot files written (and says why the Allan plot is missing, if it is).
-pub fn print_plots(p: &gyrocal_io::plot::WrittenPlots) {
+pub fn print_plots(p: &gyrocal_plot::WrittenPlots) {
     match &p.allan {
         Some(a) => println!(
             "  plots: {} (Allan deviation), {} (residuals over time)",

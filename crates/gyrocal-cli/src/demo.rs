@@ -7,14 +7,14 @@
 
 use anyhow::{Context, Result, bail};
 use gyrocal_core::gyro::{GyroFitOptions, GyroModel};
-use gyrocal_io::attitude_output::AttitudeWriter;
-use gyrocal_io::evaluate::{AttitudeCheck, CameraCheck, all_visible, check_camera};
+use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::{attitude_sample, check_gyro, read_gyro};
-use gyrocal_io::markers::calibrate_cameras;
+use gyrocal_io::pipeline::markers::calibrate_cameras;
+use gyrocal_io::pipeline::output::AttitudeWriter;
 use gyrocal_io::pipeline::{PipelineOptions, PipelineSummary, process_recording};
-use gyrocal_io::rig::Rig;
-use gyrocal_io::simulate::{GyroGrade, GyroOptions, SimOptions, simulate};
-use gyrocal_io::write_atomic;
+use gyrocal_output::write_atomic;
+use gyrocal_sim::evaluate::{AttitudeCheck, CameraCheck, all_visible, check_camera};
+use gyrocal_sim::simulate::{GyroGrade, GyroOptions, SimOptions, simulate};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Matrix3, Vector3};
 use std::collections::BTreeMap;

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, anyhow, bail};
-use gyrocal_io::recording::{
+use gyrocal_mcap::{
     Access, DecodeLimits, Decoded, MessageFilter, RawMessage, Recording, RecordingSummary,
     TopicSummary, decode,
 };

@@ -60,7 +60,7 @@ fn main() -> ExitCode {
     // The first Ctrl-C asks the run to stop at its next frame and abandons every output not
     // yet in place; a second one exits at once.
     let handler = ctrlc::set_handler(|| {
-        if gyrocal_io::interrupt::request() {
+        if gyrocal_output::interrupt::request() {
             std::process::exit(i32::from(EXIT_INTERRUPTED));
         }
         eprintln!(
@@ -83,7 +83,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(_) if gyrocal_io::interrupt::requested() => {
+        Err(_) if gyrocal_output::interrupt::requested() => {
             eprintln!("interrupted: no incomplete output was left in place");
             ExitCode::from(EXIT_INTERRUPTED)
         }

@@ -2,11 +2,11 @@
 //! attitude from its images, the gyro against the attitude; every result into one directory.
 
 use anyhow::{Context, Result, bail};
+use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::{read_attitude, read_gyro};
-use gyrocal_io::markers::calibrate_cameras;
 use gyrocal_io::pipeline::PipelineOptions;
-use gyrocal_io::rig::Rig;
-use gyrocal_io::write_atomic;
+use gyrocal_io::pipeline::markers::calibrate_cameras;
+use gyrocal_output::write_atomic;
 use std::path::PathBuf;
 
 /// Options of `run`.
@@ -44,7 +44,7 @@ pub fn run(args: &Args) -> Result<()> {
             gyro_json.display()
         );
     }
-    gyrocal_io::plot::check_plot_paths(dir, args.force)?;
+    gyrocal_plot::check_plot_paths(dir, args.force)?;
     let options = args.model.fit_options()?;
     // 1. Cameras.
     let calibrated = calibrate_cameras(&rig, &args.recording).with_context(|| {
@@ -103,8 +103,7 @@ pub fn run(args: &Args) -> Result<()> {
         serde_json::to_string_pretty(&json)?.as_bytes(),
         args.force,
     )?;
-    let plots =
-        gyrocal_io::plot::write_gyro_plots(dir, &att, &gyro, &options, &result, args.force)?;
+    let plots = gyrocal_plot::write_gyro_plots(dir, &att, &gyro, &options, &result, args.force)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {

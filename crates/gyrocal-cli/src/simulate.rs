@@ -2,10 +2,10 @@
 //! with its truth file and the rig it used. See `docs/simulator.md`.
 
 use anyhow::{Context, Result, bail};
-use gyrocal_io::camera_file::{CAMERA_FORMAT, CameraFile};
-use gyrocal_io::rig::Rig;
-use gyrocal_io::simulate::{Compression, GyroGrade, GyroOptions, SimOptions, simulate};
-use gyrocal_io::write_atomic;
+use gyrocal_io::files::camera_file::{CAMERA_FORMAT, CameraFile};
+use gyrocal_io::files::rig::Rig;
+use gyrocal_output::write_atomic;
+use gyrocal_sim::simulate::{Compression, GyroGrade, GyroOptions, SimOptions, simulate};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;

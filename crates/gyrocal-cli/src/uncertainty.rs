@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, bail};
 use gyrocal_core::attitude::BeamGeometry;
 use gyrocal_core::uncertainty::{AngleStd, PoseAnalysis, StudyConfig, analyse_pose};
-use gyrocal_io::write_atomic;
+use gyrocal_output::write_atomic;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, StandardNormal};

@@ -5,12 +5,12 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use gyrocal_io::attitude_output::POSE_COVARIANCE_TOPIC;
-use gyrocal_io::recording::{
+use gyrocal_io::files::rig::Rig;
+use gyrocal_io::pipeline::output::POSE_COVARIANCE_TOPIC;
+use gyrocal_mcap::{
     Header, Image, Imu, PoseWithCovarianceStamped, Quaternion, RecordingWriter, Time, Vector3,
     WriterOptions, raw_image_to_foxglove_json,
 };
-use gyrocal_io::rig::Rig;
 
 const MS: u64 = 1_000_000;
 const T0: u64 = 1_700_000_000_000_000_000;

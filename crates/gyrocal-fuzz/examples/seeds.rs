@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use gyrocal_fuzz::PAYLOAD_KINDS;
-use gyrocal_io::recording::{
+use gyrocal_mcap::{
     ChunkCompression, CompressedImage, GreyImage, Header, Image, Imu, MessageFilter, Quaternion,
     Recording, RecordingWriter, Time, Vector3, WriterOptions, compressed_image_to_foxglove_json,
     raw_image_to_foxglove_json,

@@ -25,11 +25,11 @@ use gyrocal_core::camera::{Camera, Sensor};
 use gyrocal_core::gyro::{self, AttitudeSample, GyroFitOptions, GyroSample, Terms};
 use gyrocal_core::spot::{self, DetectOptions, ImageView, PixelFormat, Run};
 use gyrocal_core::triangulation::{self, Observation, Plane, TriangulationOptions};
-use gyrocal_io::recording::{
+use gyrocal_io::files::rig::Rig;
+use gyrocal_mcap::{
     self, Decodable, DecodeLimits, Decoded, MessageFilter, MessageType, ReadOptions, Recording,
     WireFormat,
 };
-use gyrocal_io::rig::Rig;
 use nalgebra::{Matrix2, Matrix3, Rotation3, Vector2, Vector3};
 
 /// A reader of fuzzer bytes: every read succeeds (zeros once the input is used up), so any
@@ -178,7 +178,7 @@ pub fn recording(data: &[u8]) {
 }
 
 fn payload(what: Decodable, bytes: &[u8]) {
-    let Ok(decoded) = recording::decode_bytes(what, bytes) else {
+    let Ok(decoded) = gyrocal_mcap::decode_bytes(what, bytes) else {
         return;
     };
     check_decoded(&decoded);
@@ -200,11 +200,11 @@ fn check_decoded(decoded: &Decoded) {
     }
 }
 
-fn check_grey(grey: &recording::GreyImage) {
+fn check_grey(grey: &gyrocal_mcap::GreyImage) {
     let (w, h) = (grey.width() as usize, grey.height() as usize);
     let n = match grey {
-        recording::GreyImage::Mono8 { pixels, .. } => pixels.len(),
-        recording::GreyImage::Mono16 { pixels, .. } => pixels.len(),
+        gyrocal_mcap::GreyImage::Mono8 { pixels, .. } => pixels.len(),
+        gyrocal_mcap::GreyImage::Mono16 { pixels, .. } => pixels.len(),
     };
     assert_eq!(n, w * h, "grey image of {w} x {h} holds {n} pixels");
     assert!(grey.view().is_ok(), "grey image of {w} x {h} has no view");
@@ -253,10 +253,10 @@ fn read_recording(path: &Path, file_len: usize) {
             if topics.len() < 4 && !topics.iter().any(|t: &String| t == m.topic()) {
                 topics.push(m.topic().to_owned());
             }
-            if let Ok(decoded) = recording::decode(&m) {
+            if let Ok(decoded) = gyrocal_mcap::decode(&m) {
                 check_decoded(&decoded);
             }
-            let _ = recording::decode_grey(&m, &small_limits());
+            let _ = gyrocal_mcap::decode_grey(&m, &small_limits());
         }
     }
     // A subset read (one topic, a time window) of an intact file must not find more than the
@@ -298,10 +298,10 @@ pub fn text_inputs(data: &[u8]) {
             }
         }
         2 => {
-            let _ = gyrocal_io::sensor_file::parse_sensor(&text, path);
+            let _ = gyrocal_io::files::sensor_file::parse_sensor(&text, path);
         }
         3 => {
-            if let Ok(points) = gyrocal_io::points::parse_points(&text, path) {
+            if let Ok(points) = gyrocal_io::files::points::parse_points(&text, path) {
                 assert!(
                     points.world.iter().flatten().all(|v| v.is_finite())
                         && points.image.iter().flatten().all(|v| v.is_finite()),
@@ -310,7 +310,7 @@ pub fn text_inputs(data: &[u8]) {
             }
         }
         _ => {
-            if let Ok(markers) = gyrocal_io::rig::parse_markers(&text) {
+            if let Ok(markers) = gyrocal_io::files::rig::parse_markers(&text) {
                 assert!(
                     markers
                         .iter()

@@ -24,10 +24,10 @@ use std::time::Instant;
 use gyrocal_core::spot::{
     Background, CentroidMethod, DetectOptions, ImageView, Run, Spot, Threshold, detect_spots,
 };
-use gyrocal_io::recording::{
+use gyrocal_io::files::rig::Rig;
+use gyrocal_mcap::{
     DecodeLimits, Decoded, GreyImage, MessageFilter, Recording, decode, decode_grey,
 };
-use gyrocal_io::rig::Rig;
 use serde_json::json;
 
 type Fallible<T> = Result<T, String>;

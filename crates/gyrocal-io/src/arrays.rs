@@ -8,24 +8,24 @@
 //! - a recording of the rig (camera images, a gyro on `sensor_msgs/msg/Imu`): the frames are
 //!   computed by the pipeline ([`process_recording`]) when a rig and its calibrated cameras
 //!   are given, and the gyro is read from the rig's gyro topic (or the one IMU topic);
-//! - an attitude result (`gyrocal attitude`'s MCAP, [`crate::attitude_output`]): the frames
+//! - an attitude result (`gyrocal attitude`'s MCAP, [`crate::pipeline::output`]): the frames
 //!   are read back from its pose, spot and attitude topics; its skipped frames are listed.
 //!
 //! Times: header stamps in ns as recorded, and seconds relative to an epoch (by default the
 //! first frame's stamp, else the first gyro sample's), as the gyro calibration wants them.
 
-use crate::attitude_output::{ATTITUDE_TOPIC, POSE_COVARIANCE_TOPIC, SKIPPED_TOPIC, SPOTS_TOPIC};
+use crate::files::rig::Rig;
 use crate::gyro::GyroReadStats;
+use crate::pipeline::output::{ATTITUDE_TOPIC, POSE_COVARIANCE_TOPIC, SKIPPED_TOPIC, SPOTS_TOPIC};
 use crate::pipeline::{FrameRecord, PipelineError, PipelineOptions, PipelineSummary};
-use crate::recording::{
-    Decoded, MessageFilter, PoseWithCovarianceStamped, Recording, RecordingError, Ros2Message,
-    decode,
-};
-use crate::rig::Rig;
 use gyrocal_core::attitude::{
     matrix_to_euler, matrix_to_quaternion, quaternion_to_matrix, rotation_vector_jacobian,
 };
 use gyrocal_core::camera::Camera;
+use gyrocal_mcap::{
+    Decoded, MessageFilter, PoseWithCovarianceStamped, Recording, RecordingError, Ros2Message,
+    decode,
+};
 use nalgebra::Matrix3;
 use std::collections::BTreeMap;
 use std::path::Path;

@@ -1,30 +1,24 @@
 //! # gyrocal-io
 //!
-//! Files in and out for gyrocal, shared by the command line, the viewer and the Python package
-//! so that all three read and write the same formats: point files, sensor descriptions, camera
-//! calibration files, and simulated data. Writes are atomic and never overwrite silently.
+//! gyrocal's files and runs, shared by the command line, the viewer and the Python package so
+//! that all three read, compute and write the same way:
+//!
+//! - [`files`]: the rig description, sensor files, camera calibration files and point files.
+//! - [`pipeline`]: a recording to the attitude of every frame: the lit markers of the camera
+//!   calibration sequence, frames grouped by stamp, spots detected and associated, the attitude
+//!   and its output (MCAP and CSV).
+//! - [`gyro`]: the gyro's samples read from a recording, the fit of its error model against the
+//!   attitude, the report and the residuals' Allan deviation.
+//! - [`arrays`]: recordings and results as flat arrays (what the Python package hands out).
+//!
+//! Recordings themselves are `gyrocal-mcap`'s; writes go through `gyrocal-output`. Nothing here
+//! depends on the simulator.
 
 pub mod arrays;
-pub mod attitude_output;
-pub mod camera_file;
-pub mod evaluate;
+pub mod files;
 pub mod gyro;
-pub mod gyro_rates;
-pub mod interrupt;
-pub mod markers;
 pub mod pipeline;
-pub mod plot;
-pub mod points;
-pub mod recording;
-pub mod rig;
-pub mod sensor_file;
-pub mod sim;
-pub mod simulate;
-pub mod simulation_files;
-pub mod spot_level;
-pub mod write;
 
-pub use camera_file::{CalibrationRecord, CameraFile};
-pub use points::{PointFileError, read_point_file};
-pub use sensor_file::{SensorFile, SensorFileError, read_sensor_file};
-pub use write::{WriteError, write_atomic};
+pub use files::camera_file::{CalibrationRecord, CameraFile};
+pub use files::points::{PointFileError, read_point_file};
+pub use files::sensor_file::{SensorFile, SensorFileError, read_sensor_file};

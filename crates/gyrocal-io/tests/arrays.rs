@@ -3,12 +3,12 @@
 //! written by the pipeline's writer read back to the same numbers, and the requests refused.
 
 use gyrocal_io::arrays::{ArrayRequest, ArraysError, SourceKind, read_arrays};
-use gyrocal_io::attitude_output::AttitudeWriter;
+use gyrocal_io::files::rig::Rig;
+use gyrocal_io::pipeline::output::AttitudeWriter;
 use gyrocal_io::pipeline::{PipelineOptions, process_recording};
-use gyrocal_io::rig::Rig;
-use gyrocal_io::simulate::{GyroGrade, GyroOptions, SimError, SimOptions, Truth};
-use gyrocal_io::simulation_files::{SimulationFiles, simulate_to_files};
-use gyrocal_io::write::WriteError;
+use gyrocal_output::write::WriteError;
+use gyrocal_sim::files::{SimulationFiles, simulate_to_files};
+use gyrocal_sim::simulate::{GyroGrade, GyroOptions, SimError, SimOptions, Truth};
 use std::path::Path;
 
 fn options() -> SimOptions {

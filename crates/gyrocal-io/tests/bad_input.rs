@@ -17,19 +17,19 @@ use gyrocal_core::camera::Camera;
 use gyrocal_core::gyro::{
     AttitudeSample, GyroError, GyroFitOptions, GyroModel, GyroSample, calibrate_gyro,
 };
-use gyrocal_io::attitude_output::POSE_COVARIANCE_TOPIC;
-use gyrocal_io::camera_file::{CameraFile, CameraFileError};
+use gyrocal_io::files::camera_file::{CameraFile, CameraFileError};
+use gyrocal_io::files::points::{PointFileError, parse_points};
+use gyrocal_io::files::rig::{Rig, RigError, ScreenId};
 use gyrocal_io::gyro::{GyroReadError, fit_gyro, read_attitude, read_gyro};
+use gyrocal_io::pipeline::output::POSE_COVARIANCE_TOPIC;
 use gyrocal_io::pipeline::{FrameError, FrameRecord, PipelineOptions, process_recording};
-use gyrocal_io::points::{PointFileError, parse_points};
-use gyrocal_io::recording::{
+use gyrocal_mcap::{
     Access, DecodeError, DecodeLimits, Decoded, Header, Image, ImageError, Imu, MessageFilter,
     PoseWithCovarianceStamped, Quaternion, RawMessage, ReadOptions, Recording, RecordingError,
     RecordingWriter, Ros2Message, SchemaError, Time, Vector3 as RosVector3, WriterOptions, decode,
     decode_grey, raw_image_to_foxglove_json,
 };
-use gyrocal_io::rig::{Rig, RigError, ScreenId};
-use gyrocal_io::simulate::{SimOptions, simulate};
+use gyrocal_sim::simulate::{SimOptions, simulate};
 use nalgebra::{Matrix3, Vector3};
 
 // ---------------------------------------------------------------------------------------------
@@ -378,7 +378,7 @@ fn a_recording_cut_at_every_byte_reads_its_complete_chunks_and_says_where_it_sto
 fn a_larger_recording_cut_at_hundreds_of_offsets() {
     let dir = tempfile::tempdir().unwrap();
     for (name, compression) in [
-        ("lz4", Some(gyrocal_io::recording::ChunkCompression::Lz4)),
+        ("lz4", Some(gyrocal_mcap::ChunkCompression::Lz4)),
         ("none", None),
     ] {
         let path = dir.path().join(format!("{name}.mcap"));
@@ -482,7 +482,7 @@ fn an_unknown_compression_is_an_error_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("lz4.mcap");
     let options = WriterOptions {
-        compression: Some(gyrocal_io::recording::ChunkCompression::Lz4),
+        compression: Some(gyrocal_mcap::ChunkCompression::Lz4),
         ..small_options(600)
     };
     write_small(&path, options, 30);
@@ -955,14 +955,14 @@ fn absurd_image_dimensions_are_an_error_without_a_large_allocation() {
     let path = dir.path().join("absurd.mcap");
     let def = Image::DEFINITION.as_bytes();
     let big = 1u32 << 31;
-    let compressed = gyrocal_io::recording::CompressedImage {
+    let compressed = gyrocal_mcap::CompressedImage {
         header: header(T0, "cam1"),
         format: "png".into(),
         data: png_header_only(big - 1, big - 1),
     }
     .to_cdr()
     .unwrap();
-    let cdef = gyrocal_io::recording::CompressedImage::DEFINITION.as_bytes();
+    let cdef = gyrocal_mcap::CompressedImage::DEFINITION.as_bytes();
     let huge = Image {
         header: header(T0, "cam1"),
         height: big,
@@ -1496,7 +1496,7 @@ fn nan_or_infinite_rig_numbers_are_an_error_naming_the_field() {
 fn nan_or_infinite_camera_file_values_are_an_error_naming_the_file() {
     let cam = Rig::paper().cameras[0].model.unwrap();
     let file = CameraFile {
-        format: gyrocal_io::camera_file::CAMERA_FORMAT.into(),
+        format: gyrocal_io::files::camera_file::CAMERA_FORMAT.into(),
         camera: cam,
         calibration: None,
     };

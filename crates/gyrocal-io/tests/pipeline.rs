@@ -5,14 +5,14 @@
 use gyrocal_core::attitude::euler_to_matrix;
 use gyrocal_core::camera::Camera;
 use gyrocal_core::rotation::log_so3;
+use gyrocal_io::files::rig::Rig;
 use gyrocal_io::pipeline::{
     FrameError, FrameRecord, OnError, PipelineError, PipelineOptions, process_recording,
 };
-use gyrocal_io::recording::{
+use gyrocal_mcap::{
     CompressedImage, Decoded, MessageFilter, Recording, RecordingWriter, WriterOptions, decode,
 };
-use gyrocal_io::rig::Rig;
-use gyrocal_io::simulate::{SimOptions, Truth, simulate};
+use gyrocal_sim::simulate::{SimOptions, Truth, simulate};
 use std::path::Path;
 
 fn simulated(dir: &Path) -> (Rig, Vec<Camera>, Truth) {

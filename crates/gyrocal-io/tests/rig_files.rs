@@ -1,8 +1,8 @@
 //! Rig files: the paper rig round-trips, every kind of error names the file, the field and the
 //! problem, and the examples in tests/data/rigs parse.
 
-use gyrocal_io::camera_file::{CAMERA_FORMAT, CameraFile};
-use gyrocal_io::rig::{Rig, ScreenId, parse_markers};
+use gyrocal_io::files::camera_file::{CAMERA_FORMAT, CameraFile};
+use gyrocal_io::files::rig::{Rig, ScreenId, parse_markers};
 use nalgebra::Vector2;
 use std::path::{Path, PathBuf};
 

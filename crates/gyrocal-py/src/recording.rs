@@ -3,7 +3,7 @@
 
 use crate::convert::{describe, nd_array, optional_int_i64, value_error};
 use gyrocal_io::arrays::{ArrayRequest, ArraysError, RecordingArrays, read_arrays};
-use gyrocal_io::rig::Rig;
+use gyrocal_io::files::rig::Rig;
 use numpy::PyArray1;
 use numpy::ndarray::Array1;
 use pyo3::exceptions::PyFileNotFoundError;

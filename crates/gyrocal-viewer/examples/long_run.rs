@@ -17,17 +17,15 @@ use gyrocal_core::association::{
     AssociatedFrame, Labelling, MAX_SCREEN_VIEWS, PixelSpot, SpotSource,
 };
 use gyrocal_core::attitude::{AttitudeOptions, SpotFrame, estimate_pose};
-use gyrocal_io::attitude_output::AttitudeWriter;
-use gyrocal_io::camera_file::{CAMERA_FORMAT, CameraFile};
+use gyrocal_io::files::camera_file::{CAMERA_FORMAT, CameraFile};
+use gyrocal_io::files::rig::Rig;
 use gyrocal_io::pipeline::FrameRecord;
-use gyrocal_io::recording::{
-    Header, Imu, Quaternion, RecordingWriter, Time, Vector3, WriterOptions,
+use gyrocal_io::pipeline::output::AttitudeWriter;
+use gyrocal_mcap::{Header, Imu, Quaternion, RecordingWriter, Time, Vector3, WriterOptions};
+use gyrocal_output::write_atomic;
+use gyrocal_sim::simulate::{
+    GyroGrade, GyroOptions, Motion, MotionOptions, Term, gyro_samples, ideal_pixel,
 };
-use gyrocal_io::rig::Rig;
-use gyrocal_io::simulate::{
-    GyroGrade, GyroOptions, Motion, MotionOptions, Term, beam_spots, gyro_samples, ideal_pixel,
-};
-use gyrocal_io::write_atomic;
 use nalgebra::{Matrix2, Matrix3, Vector2};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -150,7 +148,7 @@ fn run(a: &Args) -> Result<(), String> {
         let stamp = start_ns + (i as f64 * 1e9 / a.rate_hz).round() as u64;
         let t = (stamp - start_ns) as f64 * 1e-9;
         let state = motion.state(t);
-        let Some((spots, _)) = beam_spots(&rig, &state, separation) else {
+        let Some((spots, _)) = rig.beam_spots(&state.matrix, &state.origin, separation) else {
             continue;
         };
         let mut noisy = spots;

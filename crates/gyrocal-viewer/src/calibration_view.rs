@@ -7,7 +7,7 @@
 use crate::data::ViewCamera;
 use egui::{Color32, Ui};
 use egui_plot::{Arrows, Legend, Line, MarkerShape, Plot, PlotPoints, Points};
-use gyrocal_io::markers::CameraMarkers;
+use gyrocal_io::pipeline::markers::CameraMarkers;
 
 /// The calibration view's state.
 #[derive(Debug, Clone)]

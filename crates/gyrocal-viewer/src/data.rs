@@ -14,12 +14,12 @@ use crate::decimate::Series;
 use gyrocal_core::camera::Camera;
 use gyrocal_core::gyro::{AttitudeSample, GyroFitOptions, GyroSample, residuals};
 use gyrocal_io::CameraFile;
-use gyrocal_io::attitude_output::{ATTITUDE_TOPIC, POSE_COVARIANCE_TOPIC, SKIPPED_TOPIC};
+use gyrocal_io::files::rig::Rig;
+use gyrocal_io::gyro::rates::reference_rates;
 use gyrocal_io::gyro::{AllanReport, GyroResult, fit_gyro, read_attitude, read_gyro};
-use gyrocal_io::gyro_rates::reference_rates;
-use gyrocal_io::markers::{CameraMarkers, marker_observations};
-use gyrocal_io::recording::{MessageFilter, Recording};
-use gyrocal_io::rig::Rig;
+use gyrocal_io::pipeline::markers::{CameraMarkers, marker_observations};
+use gyrocal_io::pipeline::output::{ATTITUDE_TOPIC, POSE_COVARIANCE_TOPIC, SKIPPED_TOPIC};
+use gyrocal_mcap::{MessageFilter, Recording};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, channel};
 
@@ -236,8 +236,8 @@ fn load_scene(rig_path: &Path, near: &Path, notes: &mut Vec<String>) -> Result<S
                 id: c.id.clone(),
                 topic: c.topic.clone(),
                 screen: match c.watches {
-                    gyrocal_io::rig::ScreenId::Screen1 => 1,
-                    gyrocal_io::rig::ScreenId::Screen2 => 2,
+                    gyrocal_io::files::rig::ScreenId::Screen1 => 1,
+                    gyrocal_io::files::rig::ScreenId::Screen2 => 2,
                 },
                 size: [c.sensor.width, c.sensor.height],
                 model,

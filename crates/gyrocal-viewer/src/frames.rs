@@ -4,8 +4,8 @@
 //! never waits for a decode; the worker always serves the newest request and drops the ones
 //! overtaken while it was busy. Only the frame on screen is held in memory.
 
-use gyrocal_io::attitude_output::SPOTS_TOPIC;
-use gyrocal_io::recording::{DecodeLimits, GreyImage, MessageFilter, Recording, decode_grey};
+use gyrocal_io::pipeline::output::SPOTS_TOPIC;
+use gyrocal_mcap::{DecodeLimits, GreyImage, MessageFilter, Recording, decode_grey};
 use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, Sender, TryRecvError, channel};
 
@@ -188,14 +188,14 @@ fn nearest(
     t_ns: i128,
     start: u64,
     end: u64,
-) -> Result<Option<gyrocal_io::recording::RawMessage>, String> {
+) -> Result<Option<gyrocal_mcap::RawMessage>, String> {
     let has = rec
         .channels()
         .is_none_or(|c| c.iter().any(|c| c.topic == topic));
     if !has {
         return Err(format!("{}: no topic {topic}", rec.path().display()));
     }
-    let mut best: Option<gyrocal_io::recording::RawMessage> = None;
+    let mut best: Option<gyrocal_mcap::RawMessage> = None;
     for m in rec
         .messages(&MessageFilter::all().topic(topic).start(start).end(end))
         .map_err(|e| e.to_string())?

@@ -22,7 +22,7 @@ pub mod view3d;
 use calibration_view::{CalibrationDrawn, CalibrationView};
 use data::{AttitudeTrack, FitTrack, GyroTrack, Inputs, LoadEvent, Opened, PoseAt};
 use frames::{FrameRequest, FrameSpots, FrameWorker};
-use gyrocal_io::markers::CameraMarkers;
+use gyrocal_io::pipeline::markers::CameraMarkers;
 use image_view::{ImageDrawn, ImageView};
 use plots::PlotStats;
 use std::io;

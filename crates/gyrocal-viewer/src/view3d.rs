@@ -11,7 +11,6 @@ use crate::data::{AttitudeTrack, PoseAt, Scene};
 use crate::frames::FrameSpots;
 use egui::{Color32, Pos2, Rect, Sense, Shape, Stroke, Ui, Vec2, pos2};
 use gyrocal_core::attitude::euler_to_matrix;
-use gyrocal_io::simulate::{MotionState, beam_spots};
 use nalgebra::{Matrix3, Vector3};
 
 type V3 = Vector3<f64>;
@@ -361,15 +360,7 @@ impl View3d {
                 );
             }
             if let Some(s) = scene {
-                let state = MotionState {
-                    angles: p.angles,
-                    angle_rates: [0.0; 3],
-                    matrix: b,
-                    rate_body: V3::zeros(),
-                    origin: o,
-                    velocity: V3::zeros(),
-                };
-                if let Some((pred, _)) = beam_spots(&s.rig, &state, separation_mm) {
+                if let Some((pred, _)) = s.rig.beam_spots(&b, &o, separation_mm) {
                     for beam in 0..2 {
                         let c = BEAM_COLOURS[beam];
                         line(

@@ -3,7 +3,7 @@
 Two high-speed camera pairs watch the four laser spots that two beams fixed to a model draw on
 two screens; from the images gyrocal calibrates the cameras (Tsai's method), triangulates the
 spots, computes the model's attitude and fits the gyro's error model against it. Everything is
-implemented in Rust (gyrocal-core, gyrocal-io) and bound with NumPy in, NumPy out.
+implemented in Rust (gyrocal-core, gyrocal-io, gyrocal-sim) and bound with NumPy in, NumPy out.
 
 From a recording to a gyro calibration::
 

@@ -4,12 +4,12 @@
 //! gyro), the cameras calibrated from it, and the attitude computed from its images, all with
 //! gyrocal's own code and laid out as `gyrocal demo --keep` lays them out.
 
-use gyrocal_io::attitude_output::AttitudeWriter;
-use gyrocal_io::markers::calibrate_cameras;
+use gyrocal_io::files::rig::Rig;
+use gyrocal_io::pipeline::markers::calibrate_cameras;
+use gyrocal_io::pipeline::output::AttitudeWriter;
 use gyrocal_io::pipeline::{PipelineOptions, process_recording};
-use gyrocal_io::rig::Rig;
-use gyrocal_io::simulate::{GyroGrade, GyroOptions, SimOptions, simulate};
-use gyrocal_io::write_atomic;
+use gyrocal_output::write_atomic;
+use gyrocal_sim::simulate::{GyroGrade, GyroOptions, SimOptions, simulate};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 

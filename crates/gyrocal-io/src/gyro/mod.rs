@@ -1,0 +1,731 @@
+//! The gyro's side of a recording and of a calibration report: `sensor_msgs/msg/Imu` samples
+//! read from a recording, attitude samples taken from the pipeline's frames or from an attitude
+//! result file, and the report in the units a gyro engineer reads.
+//!
+//! Times: samples carry seconds relative to an epoch `t0_ns` chosen by the caller (the first
+//! attitude stamp), so that f64 keeps sub-microsecond resolution; the gyro's header stamps are
+//! on its own clock and the attitude's on the cameras' (the fit finds the offset).
+
+pub mod rates;
+
+use crate::pipeline::FrameRecord;
+use crate::pipeline::output::POSE_COVARIANCE_TOPIC;
+use gyrocal_core::attitude::quaternion_to_matrix;
+use gyrocal_core::gyro::{
+    AttitudeSample, GyroFit, GyroFitOptions, GyroModel, GyroSample, N_PARAMS, PARAMETER_NAMES,
+    STANDARD_GRAVITY, calibrate_gyro, residuals,
+};
+use gyrocal_mcap::{
+    Decoded, MessageFilter, PoseWithCovarianceStamped, Recording, RecordingError, Ros2Message,
+    decode,
+};
+use nalgebra::{Matrix3, Vector3};
+use std::path::Path;
+
+/// Errors reading gyro or attitude samples.
+#[derive(Debug, thiserror::Error)]
+pub enum GyroReadError {
+    /// The recording could not be read (boxed: large and cold).
+    #[error(transparent)]
+    Recording(#[from] Box<RecordingError>),
+    /// A message on the topic is not what it should be.
+    #[error("{path}: topic {topic}, message {index}: {message}")]
+    Message {
+        /// The file.
+        path: String,
+        /// The topic.
+        topic: String,
+        /// Its index on the topic.
+        index: u64,
+        /// What is wrong.
+        message: String,
+    },
+    /// No samples.
+    #[error("no {what} messages on topic {topic} of {path}")]
+    Empty {
+        /// What was looked for.
+        what: &'static str,
+        /// The topic.
+        topic: String,
+        /// The file.
+        path: String,
+    },
+}
+
+/// What reading the gyro found besides the samples.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct GyroReadStats {
+    /// Samples read.
+    pub samples: usize,
+    /// Samples flagged saturated (a component at or beyond the range) or not finite.
+    pub invalid: usize,
+    /// Samples dropped because their stamp did not increase.
+    pub out_of_order: usize,
+    /// Median sample interval (s).
+    pub median_interval_s: f64,
+    /// For a cut recording, the offset where reading stopped (the samples before it were
+    /// read; see [`gyrocal_mcap::Messages::truncated_at`]).
+    pub truncated_at: Option<u64>,
+}
+
+/// Reads the `sensor_msgs/msg/Imu` samples of `topic` (angular velocity = the raw output) with
+/// times `(header.stamp - t0_ns) / 1e9` s. Samples with a component of magnitude `range` or
+/// more (saturated) or not finite are kept but flagged invalid; samples whose stamp does not
+/// increase are dropped and counted.
+pub fn read_gyro(
+    recording: &Path,
+    topic: &str,
+    t0_ns: i128,
+    range: Option<f64>,
+) -> Result<(Vec<GyroSample>, GyroReadStats), GyroReadError> {
+    let rec = Recording::open(recording).map_err(Box::new)?;
+    let mut out: Vec<GyroSample> = Vec::new();
+    let mut stats = GyroReadStats::default();
+    let mut messages = rec
+        .messages(&MessageFilter::all().topic(topic))
+        .map_err(Box::new)?;
+    for msg in messages.by_ref() {
+        let msg = msg.map_err(Box::new)?;
+        let imu = match decode(&msg).map_err(Box::new)? {
+            Decoded::Imu(i) => i,
+            other => {
+                return Err(GyroReadError::Message {
+                    path: recording.display().to_string(),
+                    topic: topic.into(),
+                    index: msg.index,
+                    message: format!("not a sensor_msgs/msg/Imu ({other:?})"),
+                });
+            }
+        };
+        let t = (imu.header.stamp.as_nanos() - t0_ns) as f64 * 1e-9;
+        let v = imu.angular_velocity;
+        let raw = Vector3::new(v.x, v.y, v.z);
+        if out.last().is_some_and(|p| !(t > p.t_s)) {
+            stats.out_of_order += 1;
+            continue;
+        }
+        let invalid = !raw.iter().all(|x| x.is_finite())
+            || range.is_some_and(|r| raw.iter().any(|x| x.abs() >= r));
+        stats.invalid += usize::from(invalid);
+        out.push(GyroSample {
+            t_s: t,
+            raw,
+            invalid,
+        });
+    }
+    if out.is_empty() {
+        return Err(GyroReadError::Empty {
+            what: "sensor_msgs/msg/Imu",
+            topic: topic.into(),
+            path: recording.display().to_string(),
+        });
+    }
+    stats.samples = out.len();
+    stats.truncated_at = messages.truncated_at();
+    let mut gaps: Vec<f64> = out.windows(2).map(|w| w[1].t_s - w[0].t_s).collect();
+    gaps.sort_by(f64::total_cmp);
+    stats.median_interval_s = gaps.get(gaps.len() / 2).copied().unwrap_or(0.0);
+    Ok((out, stats))
+}
+
+/// The attitude sample of a posed frame, time relative to `t0_ns`.
+pub fn attitude_sample(r: &FrameRecord, t0_ns: i128) -> Option<AttitudeSample> {
+    let a = r.result.as_ref().ok()?;
+    Some(AttitudeSample {
+        t_s: (r.stamp_ns - t0_ns) as f64 * 1e-9,
+        matrix: a.pose.attitude.matrix,
+        covariance: a.pose.attitude.rotation_covariance_body(),
+    })
+}
+
+/// Reads the attitude samples of an attitude result (`gyrocal attitude`'s MCAP): the
+/// `geometry_msgs/msg/PoseWithCovarianceStamped` messages of [`POSE_COVARIANCE_TOPIC`] (the
+/// body-to-world orientation and the world-frame rotation covariance, turned into `B` and the
+/// body-frame covariance). Returns the samples and the epoch used (the first stamp, ns).
+pub fn read_attitude(path: &Path) -> Result<(Vec<AttitudeSample>, i128), GyroReadError> {
+    let rec = Recording::open(path).map_err(Box::new)?;
+    let mut out = Vec::new();
+    let mut t0 = None;
+    let mut last: Option<i128> = None;
+    for msg in rec
+        .messages(&MessageFilter::all().topic(POSE_COVARIANCE_TOPIC))
+        .map_err(Box::new)?
+    {
+        let msg = msg.map_err(Box::new)?;
+        let bad = |message: String| GyroReadError::Message {
+            path: path.display().to_string(),
+            topic: POSE_COVARIANCE_TOPIC.into(),
+            index: msg.index,
+            message,
+        };
+        let p = PoseWithCovarianceStamped::from_cdr(&msg.data).map_err(|e| bad(e.to_string()))?;
+        let stamp = p.header.stamp.as_nanos();
+        // The fit needs increasing times; `gyrocal attitude` writes them so, and a file that
+        // does not is damaged or was written by other means: say which message.
+        if let Some(prev) = last
+            && stamp <= prev
+        {
+            return Err(bad(format!(
+                "stamp {stamp} ns does not come after the previous message's {prev} ns (out of \
+                 order or duplicated)"
+            )));
+        }
+        last = Some(stamp);
+        let t0 = *t0.get_or_insert(stamp);
+        let q = p.orientation;
+        // The message carries the body-to-world orientation, the conjugate of B's quaternion.
+        let b = quaternion_to_matrix(&[q.w, -q.x, -q.y, -q.z]).map_err(|e| bad(e.to_string()))?;
+        let c = Matrix3::from_fn(|i, j| p.covariance[6 * (i + 3) + j + 3]);
+        out.push(AttitudeSample {
+            t_s: (stamp - t0) as f64 * 1e-9,
+            matrix: b,
+            covariance: b * c * b.transpose(),
+        });
+    }
+    let Some(t0) = t0 else {
+        return Err(GyroReadError::Empty {
+            what: "geometry_msgs/msg/PoseWithCovarianceStamped",
+            topic: POSE_COVARIANCE_TOPIC.into(),
+            path: path.display().to_string(),
+        });
+    };
+    Ok((out, t0))
+}
+
+/// A number with its standard deviation.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Value {
+    /// The estimate.
+    pub value: f64,
+    /// Its standard deviation (0 for a fixed term).
+    pub std: f64,
+}
+
+/// A pair of strongly correlated parameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Correlation {
+    /// First parameter.
+    pub a: &'static str,
+    /// Second parameter.
+    pub b: &'static str,
+    /// Their correlation coefficient.
+    pub rho: f64,
+}
+
+/// The calibration in a gyro engineer's units. Rates are referred to the output through `K`:
+/// the bias as a rate is `K^-1 b`, the g-sensitivity `K^-1 G`; scale-factor errors are
+/// `K_ii - 1` (meaningful when the output is in rad/s), misalignments `K_ij / K_jj`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GyroReport {
+    /// `K` row-major, raw units per rad/s.
+    pub k: [[Value; 3]; 3],
+    /// Scale-factor errors `K_ii - 1` (ppm).
+    pub scale_factor_error_ppm: [Value; 3],
+    /// Misalignments `K_ij / K_jj` off the diagonal (arcsec), row-major with 0 on the diagonal.
+    pub misalignment_arcsec: [[Value; 3]; 3],
+    /// Bias as a rate (deg/h).
+    pub bias_deg_h: [Value; 3],
+    /// g-sensitivity as a rate per g, row-major (deg/h/g).
+    pub g_sensitivity_deg_h_g: [[Value; 3]; 3],
+    /// Clock offset (microseconds) to add to the gyro's stamps.
+    pub time_offset_us: Value,
+    /// Angle random walk from the fit's rate noise (deg/sqrt(h)).
+    pub angle_random_walk_deg_sqrt_h: f64,
+    /// Where that rate noise came from: `estimated`, `upper_bound` (below what the attitude
+    /// resolves: the ARW is at most this, and the uncertainties, computed at it, are
+    /// conservative) or `given`.
+    pub rate_noise: &'static str,
+    /// Pairs of estimated parameters correlated beyond 0.9 in magnitude.
+    pub correlations: Vec<Correlation>,
+    /// Attitude intervals used and left out.
+    pub intervals: usize,
+    /// Intervals left out (gaps, saturated samples).
+    pub intervals_skipped: usize,
+    /// Whitened chi-square per degree of freedom.
+    pub chi2_per_dof: f64,
+    /// RMS residual rotation per interval (arcsec).
+    pub residual_rms_arcsec: f64,
+    /// The bias drift, when estimated.
+    pub bias_drift: Option<BiasDrift>,
+    /// The fit's check of its linear regime, on which the standard deviations rest.
+    pub linearity: Option<LinearityReport>,
+}
+
+/// The chi-square's rise one standard deviation either side of the solution (1 expected when
+/// the residuals are linear in the parameters over that range; see
+/// `gyrocal_core::gyro::Linearity`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LinearityReport {
+    /// Rises at minus and plus one standard deviation along the least determined combination
+    /// of the parameters.
+    pub least_determined: [f64; 2],
+    /// The same along the clock offset (absent when it is not estimated).
+    pub time_offset: Option<[f64; 2]>,
+    /// Every rise within a ratio of 1.25 of 1: the standard deviations describe the errors.
+    pub holds: bool,
+}
+
+/// The bias drift over the recording, as a rate: `b(t) = b + r (t - t0) + q (t - t0)^2` with
+/// `t` in hours from the epoch.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct BiasDrift {
+    /// The epoch `t0` (s on the gyro clock, from the first posed frame like the samples).
+    pub epoch_s: f64,
+    /// Drift rate `r` (deg/h per hour).
+    pub rate_deg_h_per_h: [Value; 3],
+    /// Quadratic coefficient `q` (deg/h per hour^2).
+    pub quadratic_deg_h_per_h2: [Value; 3],
+    /// The model as a formula with its coefficients, per axis.
+    pub formula: [String; 3],
+}
+
+const DEG_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+const ARCSEC: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+
+impl GyroReport {
+    /// The report of a fit. Standard deviations of the derived quantities are first-order
+    /// (through `K^-1` at the estimate; `K`'s own uncertainty in them is second order).
+    pub fn new(fit: &GyroFit) -> Self {
+        let m = &fit.model;
+        let s = fit.std();
+        let kinv = m.k.try_inverse().unwrap_or_else(Matrix3::identity);
+        let v = |value, std| Value { value, std };
+        let k = std::array::from_fn(|i| std::array::from_fn(|j| v(m.k[(i, j)], s.k[(i, j)])));
+        let sf = std::array::from_fn(|i| v((m.k[(i, i)] - 1.0) * 1e6, s.k[(i, i)] * 1e6));
+        let mis = std::array::from_fn(|i| {
+            std::array::from_fn(|j| {
+                if i == j {
+                    v(0.0, 0.0)
+                } else {
+                    v(
+                        m.k[(i, j)] / m.k[(j, j)] / ARCSEC,
+                        s.k[(i, j)] / m.k[(j, j)].abs() / ARCSEC,
+                    )
+                }
+            })
+        });
+        // Rates: propagate the covariance of b (and G) through K^-1.
+        let cov = &fit.covariance;
+        let block = |r0: usize, stride: usize| {
+            Matrix3::from_fn(|i, j| cov[(r0 + stride * i, r0 + stride * j)])
+        };
+        let rate_bias = kinv * m.bias;
+        let cb = kinv * block(9, 1) * kinv.transpose();
+        let bias =
+            std::array::from_fn(|i| v(rate_bias[i] / DEG_H, cb[(i, i)].max(0.0).sqrt() / DEG_H));
+        let g = kinv * m.g_sensitivity;
+        let per_g = STANDARD_GRAVITY / DEG_H;
+        let gs = std::array::from_fn(|i| {
+            std::array::from_fn(|j| {
+                // Column j of G: its covariance block, through K^-1.
+                let cj = kinv * block(12 + j, 3) * kinv.transpose();
+                v(g[(i, j)] * per_g, cj[(i, i)].max(0.0).sqrt() * per_g)
+            })
+        });
+        let bias_drift = (fit.terms.bias_rate || fit.terms.bias_quadratic).then(|| {
+            let hour = 3600.0;
+            let rate = kinv * m.bias_rate;
+            let cr = kinv * block(22, 1) * kinv.transpose();
+            let quad = kinv * m.bias_quadratic;
+            let cq = kinv * block(25, 1) * kinv.transpose();
+            let rate_deg_h_per_h: [Value; 3] = std::array::from_fn(|i| {
+                v(
+                    rate[i] * hour / DEG_H,
+                    cr[(i, i)].max(0.0).sqrt() * hour / DEG_H,
+                )
+            });
+            let quadratic_deg_h_per_h2: [Value; 3] = std::array::from_fn(|i| {
+                v(
+                    quad[i] * hour * hour / DEG_H,
+                    cq[(i, i)].max(0.0).sqrt() * hour * hour / DEG_H,
+                )
+            });
+            let formula = std::array::from_fn(|i| {
+                format!(
+                    "b_{axis}(t) = {:+.4} {:+.4} u {:+.4} u^2 deg/h, u = (t - {:.3} s) / 1 h",
+                    rate_bias[i] / DEG_H,
+                    rate_deg_h_per_h[i].value,
+                    quadratic_deg_h_per_h2[i].value,
+                    m.bias_epoch_s,
+                    axis = ["x", "y", "z"][i]
+                )
+            });
+            BiasDrift {
+                epoch_s: m.bias_epoch_s,
+                rate_deg_h_per_h,
+                quadratic_deg_h_per_h2,
+                formula,
+            }
+        });
+        let mut correlations = Vec::new();
+        for a in 0..N_PARAMS {
+            for b in a + 1..N_PARAMS {
+                let rho = fit.correlation(a, b);
+                if rho.abs() > 0.9 {
+                    correlations.push(Correlation {
+                        a: PARAMETER_NAMES[a],
+                        b: PARAMETER_NAMES[b],
+                        rho,
+                    });
+                }
+            }
+        }
+        GyroReport {
+            k,
+            scale_factor_error_ppm: sf,
+            misalignment_arcsec: mis,
+            bias_deg_h: bias,
+            g_sensitivity_deg_h_g: gs,
+            time_offset_us: v(m.time_offset_s * 1e6, s.time_offset_s * 1e6),
+            angle_random_walk_deg_sqrt_h: fit.rate_noise_psd.sqrt().to_degrees() * 60.0,
+            rate_noise: fit.rate_noise.name(),
+            correlations,
+            intervals: fit.intervals,
+            intervals_skipped: fit.intervals_skipped,
+            chi2_per_dof: fit.chi2 / fit.dof.max(1) as f64,
+            residual_rms_arcsec: fit.residual_rms_rad / ARCSEC,
+            bias_drift,
+            linearity: fit.linearity.map(|l| LinearityReport {
+                least_determined: l.least_determined,
+                time_offset: l.time_offset,
+                holds: l.holds(),
+            }),
+        }
+    }
+
+    /// A readable summary.
+    pub fn text(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let pm = |x: &Value, d: usize| format!("{:+.*} +- {:.*}", d, x.value, d, x.std);
+        let _ = writeln!(s, "gyro error model (value +- std):");
+        let _ = writeln!(
+            s,
+            "  scale-factor error (ppm)  x {}   y {}   z {}",
+            pm(&self.scale_factor_error_ppm[0], 1),
+            pm(&self.scale_factor_error_ppm[1], 1),
+            pm(&self.scale_factor_error_ppm[2], 1)
+        );
+        let _ = writeln!(s, "  misalignment (arcsec), K_ij / K_jj:");
+        for i in 0..3 {
+            let row: Vec<String> = (0..3)
+                .map(|j| {
+                    if i == j {
+                        format!("{:>20}", "-")
+                    } else {
+                        format!("{:>20}", pm(&self.misalignment_arcsec[i][j], 2))
+                    }
+                })
+                .collect();
+            let _ = writeln!(s, "    {}", row.join(" "));
+        }
+        let _ = writeln!(
+            s,
+            "  bias (deg/h)              x {}   y {}   z {}",
+            pm(&self.bias_deg_h[0], 4),
+            pm(&self.bias_deg_h[1], 4),
+            pm(&self.bias_deg_h[2], 4)
+        );
+        if let Some(d) = &self.bias_drift {
+            let _ = writeln!(
+                s,
+                "  bias drift rate (deg/h/h)  x {}   y {}   z {}",
+                pm(&d.rate_deg_h_per_h[0], 4),
+                pm(&d.rate_deg_h_per_h[1], 4),
+                pm(&d.rate_deg_h_per_h[2], 4)
+            );
+            let _ = writeln!(
+                s,
+                "  bias drift quadratic (deg/h/h^2)  x {}   y {}   z {}",
+                pm(&d.quadratic_deg_h_per_h2[0], 4),
+                pm(&d.quadratic_deg_h_per_h2[1], 4),
+                pm(&d.quadratic_deg_h_per_h2[2], 4)
+            );
+            for f in &d.formula {
+                let _ = writeln!(s, "    {f}");
+            }
+        }
+        let _ = writeln!(
+            s,
+            "  g-sensitivity (deg/h/g), rows x y z, columns f_x f_y f_z:"
+        );
+        for i in 0..3 {
+            let row: Vec<String> = (0..3)
+                .map(|j| format!("{:>22}", pm(&self.g_sensitivity_deg_h_g[i][j], 4)))
+                .collect();
+            let _ = writeln!(s, "    {}", row.join(" "));
+        }
+        let _ = writeln!(
+            s,
+            "  clock offset (us)         {}",
+            pm(&self.time_offset_us, 2)
+        );
+        let arw = self.angle_random_walk_deg_sqrt_h;
+        let _ = match self.rate_noise {
+            "upper_bound" => writeln!(
+                s,
+                "  angle random walk         < {arw:.5} deg/sqrt(h) (upper bound: the gyro's noise is below \
+                 what the attitude resolves over this recording; the uncertainties above are computed \
+                 at the bound, so conservative; --arw gives a datasheet value)"
+            ),
+            "given" => writeln!(
+                s,
+                "  angle random walk         {arw:.5} deg/sqrt(h) (given)"
+            ),
+            _ => writeln!(s, "  angle random walk         {arw:.5} deg/sqrt(h)"),
+        };
+        let _ = writeln!(
+            s,
+            "  fit: {} intervals ({} left out), chi2/dof {:.3}, residual {:.3} arcsec RMS",
+            self.intervals, self.intervals_skipped, self.chi2_per_dof, self.residual_rms_arcsec
+        );
+        if let Some(l) = &self.linearity {
+            let pair = |r: &[f64; 2]| format!("{:.3} / {:.3}", r[0], r[1]);
+            let along = match &l.time_offset {
+                Some(t) => format!(
+                    "{} along the least determined combination, {} along the clock offset",
+                    pair(&l.least_determined),
+                    pair(t)
+                ),
+                None => format!(
+                    "{} along the least determined combination",
+                    pair(&l.least_determined)
+                ),
+            };
+            if l.holds {
+                let _ = writeln!(
+                    s,
+                    "  linearity: chi2 rises {along} at -/+1 sigma (1 expected): the uncertainties hold"
+                );
+            } else {
+                let _ = writeln!(
+                    s,
+                    "  WARNING: the fit is outside its linear regime: chi2 rises {along} at -/+1 \
+                     sigma (1 expected), so the uncertainties above do not describe the errors; \
+                     record longer or with more motion"
+                );
+            }
+        }
+        if !self.correlations.is_empty() {
+            let list: Vec<String> = self
+                .correlations
+                .iter()
+                .map(|c| format!("{}~{} {:+.3}", c.a, c.b, c.rho))
+                .collect();
+            let _ = writeln!(
+                s,
+                "  strongly correlated (the motion barely separates them): {}",
+                list.join(", ")
+            );
+        }
+        s
+    }
+}
+
+/// The NSE of a fit's estimated parameters against the true model (mean = the number of
+/// estimated parameters when the covariance is right), and that number.
+pub fn check_gyro(fit: &GyroFit, truth: &GyroModel) -> Option<(f64, usize)> {
+    let free: Vec<usize> = (0..N_PARAMS).filter(|&p| fit.terms.free(p)).collect();
+    let n = free.len();
+    // The truth's drift polynomial about the fit's epoch, so that the biases compare.
+    let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
+    let c = nalgebra::DMatrix::from_fn(n, n, |i, j| fit.covariance[(free[i], free[j])]);
+    let v = nalgebra::DVector::from_fn(n, |i, _| e[free[i]]);
+    let inv = c.cholesky()?.inverse();
+    Some(((v.transpose() * inv * v)[(0, 0)], n))
+}
+
+/// One noise term read from the Allan deviation, with its interval (1 sigma).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct NoiseValue {
+    /// The estimate.
+    pub value: f64,
+    /// Lower end of its 1-sigma interval.
+    pub lower: f64,
+    /// Upper end.
+    pub upper: f64,
+    /// Averaging time where the term dominates (s).
+    pub tau_s: f64,
+}
+
+/// The Allan deviation of the gyro's error about the fitted model, per axis, and the noise
+/// read from it. The error is the residual rotation of consecutive attitude intervals
+/// accumulated into an angle: it holds the gyro's noise and the attitude's (white angle noise,
+/// the ADEV's -1 slope at short averaging times).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct AllanReport {
+    /// Averaging times (s).
+    pub taus_s: Vec<f64>,
+    /// ADEV per axis (rad/s), `adev[k][axis]`.
+    pub adev_rad_s: Vec<[f64; 3]>,
+    /// Angle random walk per axis (deg/sqrt(h)); `None` where the curve does not show it.
+    pub angle_random_walk_deg_sqrt_h: [Option<NoiseValue>; 3],
+    /// Bias instability per axis (deg/h): the flat region's value (an upper bound when the
+    /// curve has no minimum inside the range).
+    pub bias_instability_deg_h: [NoiseValue; 3],
+    /// Whether a minimum was seen inside the range, per axis.
+    pub bias_instability_seen: [bool; 3],
+    /// Rate random walk per axis (deg/h/sqrt(h)); `None`: needs a longer recording.
+    pub rate_random_walk_deg_h_sqrt_h: [Option<NoiseValue>; 3],
+    /// White angle noise per axis (arcsec), the attitude reference's.
+    pub white_angle_arcsec: [Option<NoiseValue>; 3],
+}
+
+/// The Allan report of `model`'s residuals, or `None` when the record is too short (fewer than
+/// 64 intervals).
+pub fn allan_report(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    model: &GyroModel,
+    options: &GyroFitOptions,
+) -> Option<AllanReport> {
+    use gyrocal_core::gyro::allan::{fit_noise, octave_factors, overlapping_adev_from_angle};
+    let mut angle = vec![[0.0f64; 3]];
+    let mut spans = Vec::new();
+    residuals(att, gyro, model, options, &mut |_, r, h| {
+        let last = *angle.last().expect("starts with zero");
+        angle.push([last[0] + r.x, last[1] + r.y, last[2] + r.z]);
+        spans.push(h);
+    })
+    .ok()?;
+    if spans.len() < 64 {
+        return None;
+    }
+    spans.sort_by(f64::total_cmp);
+    let tau0 = spans[spans.len() / 2];
+    let n = angle.len();
+    let mut ms = vec![0usize; 64];
+    let nm = octave_factors(n, &mut ms);
+    ms.truncate(nm);
+    let mut taus = vec![0.0; nm];
+    let mut adev = vec![[0.0; 3]; nm];
+    let mut counts = vec![0usize; nm];
+    let mut fits = Vec::new();
+    for axis in 0..3 {
+        let a: Vec<f64> = angle.iter().map(|v| v[axis]).collect();
+        let mut d = vec![0.0; nm];
+        let k = overlapping_adev_from_angle(&a, tau0, &ms, &mut taus, &mut d, &mut counts).ok()?;
+        for i in 0..k {
+            adev[i][axis] = d[i];
+        }
+        fits.push(fit_noise(&taus[..k], &d[..k], &counts[..k], n).ok());
+        taus.truncate(k);
+        adev.truncate(k);
+        counts.truncate(k);
+    }
+    let deg = 180.0 / std::f64::consts::PI;
+    let scaled = |e: Option<gyrocal_core::gyro::allan::Estimate>, f: f64| {
+        e.map(|e| NoiseValue {
+            value: e.value * f,
+            lower: e.lower * f,
+            upper: e.upper * f,
+            tau_s: e.tau_s,
+        })
+    };
+    let get = |axis: usize| fits[axis].as_ref();
+    Some(AllanReport {
+        taus_s: taus,
+        adev_rad_s: adev,
+        angle_random_walk_deg_sqrt_h: std::array::from_fn(|a| {
+            get(a).and_then(|f| scaled(f.angle_random_walk, deg * 60.0))
+        }),
+        bias_instability_deg_h: std::array::from_fn(|a| {
+            get(a).map_or(
+                NoiseValue {
+                    value: f64::NAN,
+                    lower: f64::NAN,
+                    upper: f64::NAN,
+                    tau_s: f64::NAN,
+                },
+                |f| {
+                    let b = &f.bias_instability;
+                    NoiseValue {
+                        value: b.value * deg * 3600.0,
+                        lower: b.lower * deg * 3600.0,
+                        upper: b.upper * deg * 3600.0,
+                        tau_s: b.tau_s,
+                    }
+                },
+            )
+        }),
+        bias_instability_seen: std::array::from_fn(|a| {
+            get(a).is_some_and(|f| f.bias_instability.interior)
+        }),
+        rate_random_walk_deg_h_sqrt_h: std::array::from_fn(|a| {
+            get(a).and_then(|f| scaled(f.rate_random_walk, deg * 3600.0 * 60.0))
+        }),
+        white_angle_arcsec: std::array::from_fn(|a| {
+            get(a).and_then(|f| scaled(f.white_angle, deg * 3600.0))
+        }),
+    })
+}
+
+/// The fit, the report and a hold-out check: the model fitted on the first 70 % of the
+/// attitude predicts the rest (its residual RMS there against the fit's own).
+#[derive(Debug, Clone)]
+pub struct GyroResult {
+    /// The fit on all samples.
+    pub fit: GyroFit,
+    /// The report.
+    pub report: GyroReport,
+    /// Gyro reading statistics.
+    pub stats: GyroReadStats,
+    /// Residual RMS (arcsec) of the 70 % fit over its own intervals and over the held-out 30 %.
+    pub holdout_arcsec: Option<(f64, f64)>,
+    /// The Allan deviation of the residuals and the noise read from it.
+    pub allan: Option<AllanReport>,
+}
+
+/// Calibrates the gyro from attitude and gyro samples, with the report, the hold-out check and
+/// the Allan deviation of the residuals.
+pub fn fit_gyro(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    stats: GyroReadStats,
+    options: &GyroFitOptions,
+) -> Result<GyroResult, gyrocal_core::gyro::GyroError> {
+    let fit = calibrate_gyro(att, gyro, options)?;
+    let report = GyroReport::new(&fit);
+    let cut = att.len() * 7 / 10;
+    let arcsec = std::f64::consts::PI / 180.0 / 3600.0;
+    let rms = |part: &[AttitudeSample], model: &GyroModel| {
+        let (mut s, mut n) = (0.0, 0usize);
+        residuals(part, gyro, model, options, &mut |_, r, _| {
+            s += r.norm_squared();
+            n += 1;
+        })
+        .ok()
+        .filter(|_| n > 0)
+        .map(|_| (s / (3 * n) as f64).sqrt() / arcsec)
+    };
+    let holdout = calibrate_gyro(&att[..cut], gyro, options)
+        .ok()
+        .and_then(|f| Some((rms(&att[..cut], &f.model)?, rms(&att[cut..], &f.model)?)));
+    let allan = allan_report(att, gyro, &fit.model, options);
+    Ok(GyroResult {
+        fit,
+        report,
+        stats,
+        holdout_arcsec: holdout,
+        allan,
+    })
+}
+
+impl GyroResult {
+    /// The result as JSON.
+    pub fn to_json(&self) -> serde_json::Value {
+        let r = self;
+        serde_json::json!({
+            "report": r.report,
+            "gyro": r.stats,
+            "rate_noise_psd_rad2_s": r.fit.rate_noise_psd,
+            "coarse_time_offset_s": r.fit.coarse_time_offset_s,
+            "allan": r.allan,
+            "holdout": r.holdout_arcsec.map(|(a, b)| serde_json::json!({
+                "fit_fraction": 0.7,
+                "residual_rms_fit_arcsec": a,
+                "residual_rms_holdout_arcsec": b,
+            })),
+        })
+    }
+}

@@ -1,0 +1,737 @@
+//! Recording in, poses out: the frames of a rig's cameras are gathered by their header stamps,
+//! their spots detected and associated, and the model's pose estimated, frame by frame in
+//! parallel on all cores, with memory bounded by a batch of frames whatever the recording's
+//! length. The mathematics is the core's ([`gyrocal_core::spot`],
+//! [`gyrocal_core::association`], [`gyrocal_core::attitude`]); this module reads, schedules and
+//! reports.
+//!
+//! Frames are read in log-time order. Images of the rig's cameras whose header stamps lie
+//! within `sync_tolerance_ns` of one another form one frame; a frame that is still missing a
+//! camera when `max_pending` newer frames have begun is reported incomplete. Images logged at
+//! the time of a marker announcement belong to the camera calibration sequence and are left
+//! out. Every frame comes out, in stamp order, with its pose or the reason it has none; a frame
+//! whose images all arrive after a later frame has gone out is reported out of order, without
+//! a pose, so that the poses are always in stamp order.
+
+pub mod markers;
+pub mod output;
+
+use crate::files::rig::{Rig, ScreenId};
+use gyrocal_core::association::{
+    AssociatedFrame, AssociationError, AssociationOptions, MAX_VIEW_SPOTS, PixelSpot,
+    ScreenGeometry, ScreenViews, View, associate_frame,
+};
+use gyrocal_core::camera::Camera;
+use gyrocal_core::spot::{DetectOptions, RejectedCandidate, Run, Spot, detect_spots};
+use gyrocal_mcap::{
+    DecodeLimits, Decoded, MessageFilter, RawMessage, Recording, RecordingError, decode,
+};
+use nalgebra::Matrix3;
+use std::collections::BTreeSet;
+use std::path::Path;
+
+/// What to do when an image cannot be decoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OnError {
+    /// Report the frame and go on.
+    #[default]
+    Skip,
+    /// Stop with the error.
+    Stop,
+}
+
+/// Options of [`process_recording`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PipelineOptions {
+    /// Spot detection.
+    pub detect: DetectOptions,
+    /// Association and pose.
+    pub association: AssociationOptions,
+    /// Images whose header stamps differ by at most this much belong to one frame (ns).
+    pub sync_tolerance_ns: u64,
+    /// Frames begun after an incomplete one before it is given up (per camera lag allowed).
+    pub max_pending: usize,
+    /// Earliest log time read (ns).
+    pub start_ns: Option<u64>,
+    /// Latest log time read (ns).
+    pub end_ns: Option<u64>,
+    /// Worker threads (0: one per core).
+    pub threads: usize,
+    /// Frames per parallel batch and worker.
+    pub frames_per_worker: usize,
+    /// Undecodable images: skip the frame or stop.
+    pub on_error: OnError,
+}
+
+impl Default for PipelineOptions {
+    fn default() -> Self {
+        PipelineOptions {
+            detect: DetectOptions::default(),
+            association: AssociationOptions::default(),
+            sync_tolerance_ns: 1_000_000,
+            max_pending: 16,
+            start_ns: None,
+            end_ns: None,
+            threads: 0,
+            frames_per_worker: 8,
+            on_error: OnError::Skip,
+        }
+    }
+}
+
+impl PipelineOptions {
+    /// The defaults with the rig's beams: their angles and, if the rig gives it, their
+    /// separation.
+    pub fn for_rig(rig: &Rig) -> Self {
+        let mut o = PipelineOptions::default();
+        o.association.attitude.geometry = rig.beams.geometry();
+        o.association.attitude.separation_mm = rig.beams.separation_mm;
+        o
+    }
+}
+
+/// Errors that stop the pipeline.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// The rig cannot be processed as given.
+    #[error("{0}")]
+    Rig(String),
+    /// Reading the recording failed (boxed: large and cold).
+    #[error(transparent)]
+    Recording(#[from] Box<RecordingError>),
+    /// A frame failed and the options say stop.
+    #[error("frame at stamp {stamp_ns} ns: {reason}")]
+    Frame {
+        /// Header stamp (ns).
+        stamp_ns: i128,
+        /// Why.
+        reason: FrameError,
+    },
+    /// The output sink failed.
+    #[error("writing the results: {0}")]
+    Sink(String),
+    /// A stop was requested (Ctrl-C).
+    #[error(transparent)]
+    Interrupted(#[from] gyrocal_output::interrupt::Interrupted),
+}
+
+/// Why a frame has no pose.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FrameError {
+    /// Some cameras have no image with this stamp.
+    #[error("no image from camera(s) {}", missing.join(", "))]
+    Incomplete {
+        /// Camera ids without an image.
+        missing: Vec<String>,
+    },
+    /// An image could not be decoded.
+    #[error("{0}")]
+    Decode(String),
+    /// Two images of one camera share the stamp.
+    #[error("camera {camera}: two images with the same stamp")]
+    Duplicate {
+        /// Camera id.
+        camera: String,
+    },
+    /// The frame's images came after a frame with a later (or the same) stamp had gone out.
+    #[error(
+        "out of order: its images were logged after the frame at stamp {later_ns} ns had gone out"
+    )]
+    OutOfOrder {
+        /// Stamp of the frame that went out first (ns).
+        later_ns: i128,
+    },
+    /// Spot detection refused an image.
+    #[error("camera {camera}: spot detection: {message}")]
+    Detection {
+        /// Camera id.
+        camera: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// The spots could not be associated or the pose failed.
+    #[error("{0}")]
+    Association(AssociationError),
+}
+
+/// One frame's result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameRecord {
+    /// Position among the frames of the run (0-based).
+    pub index: u64,
+    /// Header stamp (ns).
+    pub stamp_ns: i128,
+    /// Earliest log time of its images (ns).
+    pub log_time: u64,
+    /// Blobs detected per camera (rig order; empty for a camera without an image).
+    pub blobs: Vec<Vec<PixelSpot>>,
+    /// The associated spots and the pose, or why there are none.
+    pub result: Result<AssociatedFrame, FrameError>,
+}
+
+/// Progress of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PipelineProgress {
+    /// Frames finished.
+    pub frames: u64,
+    /// Frames with a pose.
+    pub posed: u64,
+    /// Fraction of the selected log-time span read (0 to 1).
+    pub fraction: f64,
+}
+
+/// Totals of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct PipelineSummary {
+    /// Frames seen.
+    pub frames: u64,
+    /// Frames with a pose.
+    pub posed: u64,
+    /// Frames skipped, by reason.
+    pub incomplete: u64,
+    /// Frames with an undecodable image.
+    pub decode_errors: u64,
+    /// Frames whose spots could not be associated.
+    pub unassociated: u64,
+    /// Frames whose pose failed after association.
+    pub pose_errors: u64,
+    /// Images left out as part of the camera calibration sequence.
+    pub calibration_images: u64,
+    /// For a cut recording, the offset where reading stopped (the frames before it were
+    /// read; see [`gyrocal_mcap::Messages::truncated_at`]).
+    pub truncated_at: Option<u64>,
+}
+
+/// The screen's geometry for association.
+pub fn screen_geometry(rig: &Rig, id: ScreenId) -> ScreenGeometry {
+    let s = rig.screen(id);
+    let (h, v) = s.axes();
+    ScreenGeometry {
+        centre: s.centre(),
+        normal: s.unit_normal(),
+        horizontal: h,
+        vertical: v,
+        half_width_mm: 0.5 * s.width_mm,
+        half_height_mm: 0.5 * s.height_mm,
+    }
+}
+
+/// One frame's images, gathered.
+struct Pending {
+    stamp_ns: i128,
+    log_time: u64,
+    images: Vec<Option<Result<Arrived, String>>>,
+    duplicate: Option<usize>,
+    /// The stamp of a later frame that went out before this one.
+    after: Option<i128>,
+}
+
+/// One image as it arrived: decoded up to its pixels, with where it came from.
+struct Arrived {
+    image: Decoded,
+    /// Its index on its topic.
+    index: u64,
+    /// Its log time (ns).
+    log_time: u64,
+}
+
+/// The per-worker buffers of spot detection.
+struct Buffers {
+    runs: Vec<Run>,
+    spots: [Spot; MAX_VIEW_SPOTS + 1],
+    rejected: [RejectedCandidate; 16],
+}
+
+impl Buffers {
+    fn new() -> Self {
+        Buffers {
+            runs: vec![Run::EMPTY; 1 << 16],
+            spots: [Spot::EMPTY; MAX_VIEW_SPOTS + 1],
+            rejected: [RejectedCandidate::EMPTY; 16],
+        }
+    }
+}
+
+/// Everything a worker needs, shared.
+struct Setup<'a> {
+    rig: &'a Rig,
+    cameras: &'a [Camera],
+    options: &'a PipelineOptions,
+    limits: DecodeLimits,
+    /// Camera indices per screen.
+    screen_cameras: [Vec<usize>; 2],
+    screens: [ScreenGeometry; 2],
+}
+
+fn detect(
+    setup: &Setup<'_>,
+    cam: usize,
+    arrived: &Arrived,
+    buffers: &mut Buffers,
+) -> Result<Vec<PixelSpot>, FrameError> {
+    let id = &setup.rig.cameras[cam].id;
+    let grey = match &arrived.image {
+        Decoded::Image(img) => img.to_grey().map_err(|e| e.to_string()),
+        Decoded::CompressedImage(img) => img.to_grey(&setup.limits).map_err(|e| e.to_string()),
+        _ => Err("not an image message".to_owned()),
+    }
+    .map_err(|e| {
+        FrameError::Decode(format!(
+            "camera {id}: topic {}, message {} (log time {} ns): {e}",
+            setup.rig.cameras[cam].topic, arrived.index, arrived.log_time
+        ))
+    })?;
+    let sensor = &setup.cameras[cam].sensor;
+    if grey.width() != sensor.width || grey.height() != sensor.height {
+        return Err(FrameError::Decode(format!(
+            "camera {id} ({}): image is {} x {} px, its calibration is for {} x {} px",
+            setup.rig.cameras[cam].topic,
+            grey.width(),
+            grey.height(),
+            sensor.width,
+            sensor.height
+        )));
+    }
+    let view = grey.view().map_err(|e| FrameError::Detection {
+        camera: id.clone(),
+        message: e.to_string(),
+    })?;
+    let options = DetectOptions {
+        gain_e_per_dn: setup.rig.cameras[cam]
+            .gain_e_per_dn
+            .or(setup.options.detect.gain_e_per_dn),
+        ..setup.options.detect
+    };
+    let det = detect_spots(
+        &view,
+        &options,
+        &mut buffers.runs,
+        &mut buffers.spots,
+        &mut buffers.rejected,
+    )
+    .map_err(|e| FrameError::Detection {
+        camera: id.clone(),
+        message: e.to_string(),
+    })?;
+    if det.spots_found > MAX_VIEW_SPOTS {
+        return Err(FrameError::Detection {
+            camera: id.clone(),
+            message: format!(
+                "{} blobs, more than the {MAX_VIEW_SPOTS} association considers (stray light \
+                 or a threshold too low)",
+                det.spots_found
+            ),
+        });
+    }
+    Ok(buffers.spots[..det.spots_found]
+        .iter()
+        .map(PixelSpot::from)
+        .collect())
+}
+
+/// Associates a frame's blobs (given per camera) with the pose, using `previous` when the
+/// labels need continuity.
+fn associate(
+    setup: &Setup<'_>,
+    blobs: &[Vec<PixelSpot>],
+    previous: Option<&Matrix3<f64>>,
+) -> Result<AssociatedFrame, FrameError> {
+    let views: [Vec<View<'_>>; 2] = [0, 1].map(|s| {
+        setup.screen_cameras[s]
+            .iter()
+            .map(|&c| View {
+                camera: &setup.cameras[c],
+                spots: &blobs[c],
+            })
+            .collect()
+    });
+    let screens = [
+        ScreenViews {
+            screen: setup.screens[0],
+            views: &views[0],
+        },
+        ScreenViews {
+            screen: setup.screens[1],
+            views: &views[1],
+        },
+    ];
+    associate_frame(&screens, &setup.options.association, previous).map_err(FrameError::Association)
+}
+
+/// A batch of frames on the worker threads: each returns its frames' records and its buffers.
+type Batch<'scope> = Vec<std::thread::ScopedJoinHandle<'scope, (Vec<FrameRecord>, Buffers)>>;
+
+/// Hands `frames` (the first numbered `first`) to up to `threads` workers, one contiguous part
+/// each, each with a buffer set from `spare`.
+fn start_batch<'scope, 'env>(
+    scope: &'scope std::thread::Scope<'scope, 'env>,
+    setup: &'env Setup<'env>,
+    frames: Vec<Pending>,
+    first: u64,
+    threads: usize,
+    spare: &mut Vec<Buffers>,
+) -> Batch<'scope> {
+    let per = frames.len().div_ceil(threads.max(1)).max(1);
+    let mut frames = frames.into_iter();
+    let mut batch = Vec::with_capacity(threads);
+    for w in 0.. {
+        let part: Vec<Pending> = frames.by_ref().take(per).collect();
+        if part.is_empty() {
+            break;
+        }
+        let mut buf = spare.pop().unwrap_or_else(Buffers::new);
+        batch.push(scope.spawn(move || {
+            let records = part
+                .iter()
+                .enumerate()
+                .map(|(k, f)| process_frame(setup, first + (w * per + k) as u64, f, &mut buf))
+                .collect::<Vec<_>>();
+            (records, buf)
+        }));
+    }
+    batch
+}
+
+/// Waits for a batch: its records in frame order; the buffers go back to `spare`.
+fn join_batch(batch: Batch<'_>, spare: &mut Vec<Buffers>) -> Vec<FrameRecord> {
+    let mut records = Vec::new();
+    for h in batch {
+        let (r, buf) = h
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        records.extend(r);
+        spare.push(buf);
+    }
+    records
+}
+
+fn process_frame(
+    setup: &Setup<'_>,
+    index: u64,
+    frame: &Pending,
+    buffers: &mut Buffers,
+) -> FrameRecord {
+    let n = setup.cameras.len();
+    let mut blobs = vec![Vec::new(); n];
+    let result = frame_result(setup, frame, buffers, &mut blobs);
+    FrameRecord {
+        index,
+        stamp_ns: frame.stamp_ns,
+        log_time: frame.log_time,
+        blobs,
+        result,
+    }
+}
+
+fn frame_result(
+    setup: &Setup<'_>,
+    frame: &Pending,
+    buffers: &mut Buffers,
+    blobs: &mut [Vec<PixelSpot>],
+) -> Result<AssociatedFrame, FrameError> {
+    if let Some(later_ns) = frame.after {
+        return Err(FrameError::OutOfOrder { later_ns });
+    }
+    if let Some(c) = frame.duplicate {
+        return Err(FrameError::Duplicate {
+            camera: setup.rig.cameras[c].id.clone(),
+        });
+    }
+    if let Some(Err(e)) = frame.images.iter().flatten().find(|r| r.is_err()) {
+        return Err(FrameError::Decode(e.clone()));
+    }
+    let missing: Vec<String> = (0..blobs.len())
+        .filter(|&c| frame.images[c].is_none())
+        .map(|c| setup.rig.cameras[c].id.clone())
+        .collect();
+    if !missing.is_empty() {
+        return Err(FrameError::Incomplete { missing });
+    }
+    for (c, slot) in frame.images.iter().enumerate() {
+        let Some(Ok(image)) = slot else {
+            unreachable!("checked: every camera has a decoded image");
+        };
+        blobs[c] = detect(setup, c, image, buffers)?;
+    }
+    associate(setup, blobs, None)
+}
+
+/// Processes the frames of `recording` with the rig's cameras `cameras` (calibrated, in the
+/// rig's order). Each frame's record is passed to `sink` in stamp order; `progress` is called
+/// after every batch. Stops at the first error of the recording, of the sink, or of a frame
+/// when `options.on_error` is [`OnError::Stop`].
+pub fn process_recording(
+    rig: &Rig,
+    cameras: &[Camera],
+    recording: &Path,
+    options: &PipelineOptions,
+    sink: &mut dyn FnMut(&FrameRecord) -> Result<(), String>,
+    progress: &mut dyn FnMut(&PipelineProgress),
+) -> Result<PipelineSummary, PipelineError> {
+    options
+        .association
+        .validate()
+        .map_err(|e| PipelineError::Rig(e.to_string()))?;
+    if cameras.len() != rig.cameras.len() {
+        return Err(PipelineError::Rig(format!(
+            "{} camera models for the rig's {} cameras",
+            cameras.len(),
+            rig.cameras.len()
+        )));
+    }
+    let mut screen_cameras = [Vec::new(), Vec::new()];
+    for (i, c) in rig.cameras.iter().enumerate() {
+        screen_cameras[usize::from(c.watches == ScreenId::Screen2)].push(i);
+    }
+    for (s, cams) in screen_cameras.iter().enumerate() {
+        if cams.is_empty() || cams.len() > 2 {
+            return Err(PipelineError::Rig(format!(
+                "screen{} is watched by {} cameras; attitude needs one or two per screen",
+                s + 1,
+                cams.len()
+            )));
+        }
+    }
+    let setup = Setup {
+        rig,
+        cameras,
+        options,
+        limits: DecodeLimits::default(),
+        screen_cameras,
+        screens: [
+            screen_geometry(rig, ScreenId::Screen1),
+            screen_geometry(rig, ScreenId::Screen2),
+        ],
+    };
+    let rec = Recording::open(recording).map_err(Box::new)?;
+    let mut filter = MessageFilter::all().topics(rig.cameras.iter().map(|c| c.topic.clone()));
+    if let Some(s) = options.start_ns {
+        filter = filter.start(s);
+    }
+    if let Some(e) = options.end_ns {
+        filter = filter.end(e);
+    }
+    // The calibration sequence's frames, by the log times of its announcements.
+    let mut calibration = BTreeSet::new();
+    let announced = rec
+        .channels()
+        .is_none_or(|chs| chs.iter().any(|c| c.topic == rig.topics.marker));
+    if announced {
+        for msg in rec
+            .messages(&MessageFilter::all().topic(rig.topics.marker.clone()))
+            .map_err(Box::new)?
+        {
+            match msg {
+                Ok(m) => calibration.insert(m.log_time),
+                // Without a summary, whether the topic exists is known only at the end of the
+                // scan: a recording without a calibration sequence has nothing to leave out.
+                Err(RecordingError::UnknownTopic { .. }) => break,
+                Err(e) => return Err(Box::new(e).into()),
+            };
+        }
+    }
+    let chunks = rec.chunks_for(&filter);
+    let span = (
+        chunks.iter().map(|c| c.message_start_time).min(),
+        chunks.iter().map(|c| c.message_end_time).max(),
+    );
+    let fraction = |t: u64| match span {
+        (Some(a), Some(b)) if b > a => (t.saturating_sub(a)) as f64 / (b - a) as f64,
+        _ => 0.0,
+    };
+    let topic_index: std::collections::HashMap<&str, usize> = rig
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (c.topic.as_str(), i))
+        .collect();
+    let threads = if options.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        options.threads
+    };
+    let batch_len = threads * options.frames_per_worker.max(1);
+    let mut summary = PipelineSummary::default();
+    let mut pending: Vec<Pending> = Vec::new();
+    let mut ready: Vec<Pending> = Vec::with_capacity(batch_len);
+    let mut previous: Option<Matrix3<f64>> = None;
+    let mut spare: Vec<Buffers> = (0..threads).map(|_| Buffers::new()).collect();
+    let mut last_log = 0u64;
+    // The latest stamp of the frames gone out.
+    let mut released: Option<i128> = None;
+    // Frames handed to the workers so far (the index of the next batch's first frame).
+    let mut started = 0u64;
+
+    // A batch's frames go to the workers (`start_batch`), which run while the next batch is
+    // read: reading (chunk decompression above all) and the frames' processing overlap. The
+    // sequential part (labels left to the previous frame, counts, the sink, in stamp order)
+    // runs when the batch is taken back, before the next one starts.
+    let mut finish_batch = |mut records: Vec<FrameRecord>,
+                            summary: &mut PipelineSummary,
+                            previous: &mut Option<Matrix3<f64>>,
+                            log_time: u64|
+     -> Result<(), PipelineError> {
+        if records.is_empty() {
+            return Ok(());
+        }
+        for r in &mut records {
+            // Labels the upright rule could not decide follow the previous frame.
+            if let (
+                Err(FrameError::Association(AssociationError::AmbiguousLabels { .. })),
+                Some(p),
+            ) = (&r.result, previous.as_ref())
+            {
+                r.result = associate(&setup, &r.blobs, Some(p));
+            }
+            summary.frames += 1;
+            match &r.result {
+                Ok(a) => {
+                    summary.posed += 1;
+                    *previous = Some(a.pose.attitude.matrix);
+                }
+                Err(
+                    FrameError::Incomplete { .. }
+                    | FrameError::Duplicate { .. }
+                    | FrameError::OutOfOrder { .. },
+                ) => {
+                    summary.incomplete += 1;
+                }
+                Err(FrameError::Decode(_) | FrameError::Detection { .. }) => {
+                    summary.decode_errors += 1;
+                }
+                Err(FrameError::Association(AssociationError::Attitude(_))) => {
+                    summary.pose_errors += 1;
+                }
+                Err(FrameError::Association(_)) => summary.unassociated += 1,
+            }
+            if options.on_error == OnError::Stop
+                && let Err(e @ (FrameError::Decode(_) | FrameError::Detection { .. })) = &r.result
+            {
+                return Err(PipelineError::Frame {
+                    stamp_ns: r.stamp_ns,
+                    reason: e.clone(),
+                });
+            }
+            sink(r).map_err(PipelineError::Sink)?;
+        }
+        progress(&PipelineProgress {
+            frames: summary.frames,
+            posed: summary.posed,
+            fraction: fraction(log_time),
+        });
+        gyrocal_output::interrupt::check()?;
+        Ok(())
+    };
+
+    std::thread::scope(|scope| {
+        let mut messages = rec.messages(&filter).map_err(Box::new)?;
+        // The batch the workers are on, with the log time read when it started.
+        let mut in_flight: (Batch<'_>, u64) = (Vec::new(), 0);
+        // The ready frames go to the workers; the batch they were on is taken back and
+        // finished.
+        macro_rules! hand_over {
+            () => {{
+                let first = started;
+                started += ready.len() as u64;
+                let frames = std::mem::take(&mut ready);
+                let next = start_batch(scope, &setup, frames, first, threads, &mut spare);
+                let (done, at) = std::mem::replace(&mut in_flight, (next, last_log));
+                finish_batch(
+                    join_batch(done, &mut spare),
+                    &mut summary,
+                    &mut previous,
+                    at,
+                )?;
+            }};
+        }
+        for msg in messages.by_ref() {
+            let msg: RawMessage = msg.map_err(Box::new)?;
+            last_log = msg.log_time;
+            if calibration.contains(&msg.log_time) {
+                summary.calibration_images += 1;
+                continue;
+            }
+            let Some(&cam) = topic_index.get(msg.topic()) else {
+                continue;
+            };
+            let (stamp, image) = match decode(&msg) {
+                Ok(Decoded::Image(i)) => (i.header.stamp.as_nanos(), Ok(Decoded::Image(i))),
+                Ok(Decoded::CompressedImage(i)) => {
+                    (i.header.stamp.as_nanos(), Ok(Decoded::CompressedImage(i)))
+                }
+                Ok(_) => (
+                    i128::from(msg.log_time),
+                    Err(format!(
+                        "{}: message {} is not an image",
+                        msg.topic(),
+                        msg.index
+                    )),
+                ),
+                // Without a header the log time stands in for the stamp.
+                Err(e) => (i128::from(msg.log_time), Err(e.to_string())),
+            };
+            let image = image.map(|image| Arrived {
+                image,
+                index: msg.index,
+                log_time: msg.log_time,
+            });
+            let tol = i128::from(options.sync_tolerance_ns);
+            match pending
+                .iter_mut()
+                .find(|p| (p.stamp_ns - stamp).abs() <= tol)
+            {
+                Some(p) => {
+                    if p.images[cam].is_some() {
+                        p.duplicate = Some(cam);
+                    } else {
+                        p.images[cam] = Some(image);
+                    }
+                    p.log_time = p.log_time.min(msg.log_time);
+                }
+                None => {
+                    let mut images: Vec<Option<Result<Arrived, String>>> =
+                        (0..cameras.len()).map(|_| None).collect();
+                    images[cam] = Some(image);
+                    pending.push(Pending {
+                        stamp_ns: stamp,
+                        log_time: msg.log_time,
+                        images,
+                        duplicate: None,
+                        after: None,
+                    });
+                    pending.sort_by_key(|p| p.stamp_ns);
+                }
+            }
+            // Complete frames at the front go; so does the oldest when too many are open.
+            while let Some(p) = pending.first() {
+                let complete = p.images.iter().all(Option::is_some);
+                if complete || pending.len() > options.max_pending {
+                    let mut p = pending.remove(0);
+                    match released {
+                        Some(last) if p.stamp_ns <= last => p.after = Some(last),
+                        _ => released = Some(p.stamp_ns),
+                    }
+                    ready.push(p);
+                } else {
+                    break;
+                }
+            }
+            if ready.len() >= batch_len {
+                hand_over!();
+            }
+        }
+        summary.truncated_at = messages.truncated_at();
+        for mut p in pending.drain(..) {
+            match released {
+                Some(last) if p.stamp_ns <= last => p.after = Some(last),
+                _ => released = Some(p.stamp_ns),
+            }
+            ready.push(p);
+        }
+        // The last frames go out, then the batch they make is taken back (the second hand-over
+        // starts nothing).
+        hand_over!();
+        hand_over!();
+        Ok(summary)
+    })
+}
