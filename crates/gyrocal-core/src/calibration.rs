@@ -279,6 +279,15 @@ pub enum CalibrationError {
         /// Number of image points.
         image: usize,
     },
+    /// The survey sensitivity's output does not match the points
+    /// ([`crate::survey::survey_sensitivity`]).
+    #[error("{points} points but room for the survey sensitivity of {outputs}")]
+    SurveyLengthMismatch {
+        /// Number of points.
+        points: usize,
+        /// Number of output blocks.
+        outputs: usize,
+    },
     /// Too few points for the variant (or for the free parameters).
     #[error(
         "{got} points are too few for the {variant} variant with {free} free parameters: it \
@@ -1323,6 +1332,50 @@ struct Normal {
     cost: f64,
 }
 
+/// The projection of one world point and its derivatives: `rows`, the two rows of the
+/// Jacobian of the pixel with respect to the solver's 11 parameters (in their order), and
+/// `world`, the Jacobian with respect to the world point (how a survey error moves the pixel).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointJacobian {
+    /// The projected pixel.
+    pub pixel: Vector2<f64>,
+    /// d pixel / d parameters, one row per pixel coordinate.
+    pub rows: [[f64; N_PARAMS]; 2],
+    /// d pixel / d world point (px/mm).
+    pub world: nalgebra::Matrix2x3<f64>,
+}
+
+/// [`PointJacobian`] of `cam` at world point `w`.
+#[inline]
+pub fn point_jacobian(cam: &Camera, w: &[f64; 3]) -> Result<PointJacobian, CameraError> {
+    let pw = Vector3::from(*w);
+    let rp = cam.rotation * pw;
+    let pj = cam.project_with_jacobian(&(rp + cam.translation))?;
+    // d Pc / d w = -[R Pw x] for the left perturbation exp([w x]) R.
+    let drot = pj.d_camera_point * (-skew(&rp));
+    let dpc = &pj.d_camera_point;
+    let row = |k: usize, unit_cx: f64, unit_cy: f64| -> [f64; N_PARAMS] {
+        [
+            drot[(k, 0)],
+            drot[(k, 1)],
+            drot[(k, 2)],
+            dpc[(k, 0)],
+            dpc[(k, 1)],
+            dpc[(k, 2)],
+            pj.d_f[k],
+            pj.d_kappa1[k],
+            unit_cx,
+            unit_cy,
+            pj.d_sx[k],
+        ]
+    };
+    Ok(PointJacobian {
+        pixel: pj.pixel,
+        rows: [row(0, 1.0, 0.0), row(1, 0.0, 1.0)],
+        world: pj.d_camera_point * cam.rotation,
+    })
+}
+
 /// Accumulates `J^T W J`, `J^T W r` and the cost over the kept points; `None` if a point cannot
 /// be projected.
 fn accumulate(
@@ -1341,34 +1394,13 @@ fn accumulate(
         if !keep(w, i) {
             continue;
         }
-        let pw = Vector3::from(*w);
-        let rp = cam.rotation * pw;
-        let pj = cam.project_with_jacobian(&(rp + cam.translation)).ok()?;
+        let pj = point_jacobian(cam, w).ok()?;
         let r = pj.pixel - Vector2::from(*i);
         let (rho, weight) = match robust {
             None => (r.norm_squared(), 1.0),
             Some(l) => l.rho_weight(r.norm_squared()),
         };
-        // The two rows of the Jacobian, in the order of the parameters. d Pc / d w = -[R Pw x]
-        // for the left perturbation exp([w x]) R.
-        let drot = pj.d_camera_point * (-skew(&rp));
-        let dpc = &pj.d_camera_point;
-        let row = |k: usize, unit_cx: f64, unit_cy: f64| -> [f64; N_PARAMS] {
-            [
-                drot[(k, 0)],
-                drot[(k, 1)],
-                drot[(k, 2)],
-                dpc[(k, 0)],
-                dpc[(k, 1)],
-                dpc[(k, 2)],
-                pj.d_f[k],
-                pj.d_kappa1[k],
-                unit_cx,
-                unit_cy,
-                pj.d_sx[k],
-            ]
-        };
-        let (j0, j1) = (row(0, 1.0, 0.0), row(1, 0.0, 1.0));
+        let (j0, j1) = (pj.rows[0], pj.rows[1]);
         // The upper triangle only (this loop is most of a calibration's time); mirrored below.
         for a in 0..N_PARAMS {
             for b in a..N_PARAMS {
@@ -1424,7 +1456,9 @@ fn restrict(h: &[[f64; N_PARAMS]; N_PARAMS], free: ParamSet) -> [[f64; N_PARAMS]
     a
 }
 
-fn apply_step(cam: &Camera, d: &[f64; N_PARAMS]) -> Camera {
+/// The camera moved by `d` in the solver's 11 coordinates (the coordinates of
+/// [`TsaiCalibration::covariance`]): the rotation by `exp([d0..d2 x])` on the left, the rest added.
+pub fn perturbed_camera(cam: &Camera, d: &[f64; N_PARAMS]) -> Camera {
     let mut c = *cam;
     c.rotation = exp_so3(&Vector3::new(d[0], d[1], d[2])) * cam.rotation;
     c.translation += Vector3::new(d[3], d[4], d[5]);
@@ -1482,7 +1516,7 @@ fn refine(
                 lambda *= 10.0;
                 continue;
             };
-            let cand = apply_step(&cam, &step);
+            let cand = perturbed_camera(&cam, &step);
             // The trial's normal equations along with its cost: one pass over the points, and
             // an accepted step (most of them) needs no second one.
             match accumulate(&cand, world, image, robust, keep) {
@@ -1591,9 +1625,9 @@ mod gradient_tests {
         for i in 0..N_PARAMS {
             let mut d = [0.0; N_PARAMS];
             d[i] = steps[i];
-            let cp = cost_only(&apply_step(&cam, &d), &world, &image, None, &all).unwrap();
+            let cp = cost_only(&perturbed_camera(&cam, &d), &world, &image, None, &all).unwrap();
             d[i] = -steps[i];
-            let cm = cost_only(&apply_step(&cam, &d), &world, &image, None, &all).unwrap();
+            let cm = cost_only(&perturbed_camera(&cam, &d), &world, &image, None, &all).unwrap();
             let fd = (cp - cm) / (2.0 * steps[i]) * 0.5;
             assert!(
                 (fd - n.g[i]).abs() <= 1e-5 * n.g[i].abs().max(1e-3),

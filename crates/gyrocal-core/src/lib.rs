@@ -31,6 +31,7 @@ pub mod gyro;
 pub mod math;
 pub mod rotation;
 pub mod spot;
+pub mod survey;
 pub mod triangulation;
 pub mod uncertainty;
 

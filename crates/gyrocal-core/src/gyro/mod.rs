@@ -1853,6 +1853,38 @@ pub fn residuals(
     Ok(pass_chunk::<false>(&e, 0.0, options.max_interval_s, 0, n, visit).intervals)
 }
 
+/// The gradient `J^T W r` of the whitened chi-square of `model` on `att` at rate-noise PSD
+/// `q_psd` (the fit's weights): how a change of the attitude series moves the fit. To first
+/// order a fit at `model` with covariance `C` moves by `-C (g' - g)` when the series changes
+/// from the one giving `g` to the one giving `g'` (the uncertainty budget propagates the
+/// reference's errors this way). Zero for the terms not estimated.
+pub fn normal_gradient(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    model: &GyroModel,
+    q_psd: f64,
+    options: &GyroFitOptions,
+) -> Result<SVector<f64, N_PARAMS>, GyroError> {
+    validate(att, gyro, options)?;
+    let e = Eval {
+        att,
+        gyro,
+        model: *model,
+        kinv: model.k.try_inverse().ok_or(GyroError::InvalidOption {
+            field: "model",
+            reason: "K is singular",
+        })?,
+        gravity: options.gravity,
+        max_gap: options.max_gyro_gap_s,
+        normal_params: options.terms.normal_params(),
+    };
+    let mut g = pass::<true>(&e, q_psd, options.max_interval_s).g;
+    for p in (0..N_PARAMS).filter(|&p| !options.terms.free(p)) {
+        g[p] = 0.0;
+    }
+    Ok(g)
+}
+
 /// The attitude's noise variance per axis (rad^2), assumed isotropic and the same for every
 /// sample, estimated from the residuals of `model` when the attitude covariances are not known:
 /// consecutive intervals share one attitude error, so `E[r_i . r_i+1] = -tr(C)` to first order
