@@ -29,6 +29,7 @@ pub mod calibration;
 pub mod camera;
 pub mod gyro;
 pub mod math;
+pub mod parallel;
 pub mod rotation;
 pub mod spot;
 pub mod triangulation;

@@ -58,12 +58,16 @@
 //!
 //! A pass over the intervals needs the Jacobian only when it builds the normal equations: the
 //! damped trial steps and the rate-noise search evaluate the cost alone. The chain is cut
-//! every [`CHAIN_CHUNK`] intervals so that the chunks run on separate threads (with `std`),
-//! and on a long recording the first, roughly weighted fit runs on the first chunk only.
+//! every [`CHAIN_CHUNK`] intervals so that the chunks can run on separate threads, driven by
+//! the caller's [`Executor`](crate::parallel::Executor) ([`calibrate_gyro_with`]; the core
+//! starts no threads), and on a long recording the first, roughly weighted fit runs on the first chunk only.
 
 pub mod allan;
 
 use crate::math::{abs, sqrt};
+#[cfg(feature = "alloc")]
+use crate::parallel::{Executor, Mapped};
+use crate::parallel::{Inline, Jobs};
 use crate::rotation::{exp_so3_quaternion, log_so3, quaternion_matrix, skew};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -915,8 +919,8 @@ struct Pass {
 /// Intervals per chain segment. The block Cholesky runs along the chain of intervals, which is
 /// sequential; cutting the chain every `CHAIN_CHUNK` intervals (dropping one interval's
 /// correlation with its predecessor, a 1/16384 part of the information) lets the chunks run on
-/// separate threads. The cuts depend on the data alone, never on the number of threads, so the
-/// result is the same on any machine.
+/// separate threads. The cuts depend on the data alone, never on the executor or its number of
+/// threads, so the result is the same on any machine.
 pub const CHAIN_CHUNK: usize = 16384;
 
 impl Pass {
@@ -947,23 +951,10 @@ impl Pass {
     }
 }
 
-/// One pass over every interval, chunk by chunk ([`CHAIN_CHUNK`]; on several threads with
-/// `std`), the chunks' totals added in order.
-fn pass<const JAC: bool>(e: &Eval<'_>, q_psd: f64, max_interval: f64) -> Pass {
-    #[cfg(feature = "std")]
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
-    #[cfg(not(feature = "std"))]
-    let threads = 1;
-    pass_threads::<JAC>(e, q_psd, max_interval, threads)
-}
-
-/// [`pass`] on at most `threads` threads (one without `std`).
-fn pass_threads<const JAC: bool>(
-    e: &Eval<'_>,
-    q_psd: f64,
-    max_interval: f64,
-    threads: usize,
-) -> Pass {
+/// One pass over every interval, chunk by chunk ([`CHAIN_CHUNK`]): the chunks are `jobs`'s
+/// (on several threads if its executor has them), their totals added in chunk order whoever
+/// ran them, so the result does not depend on the executor.
+fn pass<const JAC: bool, J: Jobs>(e: &Eval<'_>, q_psd: f64, max_interval: f64, jobs: &J) -> Pass {
     let n = e.att.len().saturating_sub(1);
     let chunks = n.div_ceil(CHAIN_CHUNK).max(1);
     let chunk = |c: usize| {
@@ -978,40 +969,7 @@ fn pass_threads<const JAC: bool>(
         )
     };
     let mut out = Pass::new();
-    // Without `std` there are no threads: one, whatever was asked.
-    #[cfg(not(feature = "std"))]
-    let _ = threads;
-    #[cfg(feature = "std")]
-    {
-        let threads = threads.min(chunks);
-        if threads > 1 {
-            // Contiguous runs of chunks per thread, joined in order: the totals are added in
-            // chunk order whatever the thread count.
-            let per = chunks.div_ceil(threads);
-            let parts: std::vec::Vec<Pass> = std::thread::scope(|scope| {
-                let handles: std::vec::Vec<_> = (0..threads)
-                    .map(|t| {
-                        scope.spawn(move || {
-                            (t * per..((t + 1) * per).min(chunks))
-                                .map(chunk)
-                                .collect::<std::vec::Vec<_>>()
-                        })
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-                    .collect()
-            });
-            for p in &parts {
-                out.add(p);
-            }
-            return out;
-        }
-    }
-    for c in 0..chunks {
-        out.add(&chunk(c));
-    }
+    jobs.run(chunks, chunk, |p| out.add(&p));
     out
 }
 
@@ -1132,7 +1090,13 @@ fn pass_chunk<const JAC: bool>(
 
 /// Coarse clock offset: the shift maximising the correlation of the attitude's rate magnitude
 /// with the gyro's output magnitude (bias removed by the mean).
-fn coarse_offset(att: &[AttitudeSample], gyro: &[GyroSample], model: &GyroModel, max: f64) -> f64 {
+fn coarse_offset<J: Jobs>(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    model: &GyroModel,
+    max: f64,
+    jobs: &J,
+) -> f64 {
     // Attitude rate magnitudes at interval midpoints against the gyro's.
     let n = att.len() - 1;
     let kinv = model.k.try_inverse().unwrap_or_else(Matrix3::identity);
@@ -1160,6 +1124,7 @@ fn coarse_offset(att: &[AttitudeSample], gyro: &[GyroSample], model: &GyroModel,
         model.time_offset_s,
         coarse,
         steps as i64,
+        jobs,
     );
     let mut fine_steps = libm::ceil(coarse / fine);
     let mut fine = fine;
@@ -1176,6 +1141,7 @@ fn coarse_offset(att: &[AttitudeSample], gyro: &[GyroSample], model: &GyroModel,
         best,
         fine,
         fine_steps as i64,
+        jobs,
     )
 }
 
@@ -1189,7 +1155,7 @@ const CORRELATION_INTERVALS: usize = 32_768;
 /// The offset among `centre + s step` (`|s| <= steps`) with the largest correlation of the
 /// rate magnitudes (`period`: the gyro's mean sample period).
 #[allow(clippy::too_many_arguments)]
-fn best_correlation(
+fn best_correlation<J: Jobs>(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     period: f64,
@@ -1198,6 +1164,7 @@ fn best_correlation(
     centre: f64,
     step: f64,
     steps: i64,
+    jobs: &J,
 ) -> f64 {
     let n = att.len() - 1;
     let mid = |j: usize| 0.5 * (att[j].t_s + att[j + 1].t_s);
@@ -1264,45 +1231,24 @@ fn best_correlation(
         let den = sqrt((sxx - sx * sx / cnt) * (syy - sy * sy / cnt));
         Some(if den > 0.0 { cov / den } else { 0.0 })
     };
-    // The first offset of `range` with the largest correlation: `(s, correlation)`.
-    let best_in = |range: core::ops::RangeInclusive<i64>| {
-        let mut best: Option<(i64, f64)> = None;
-        for s in range {
-            // A correlation that is not a number is never the best.
-            if let Some(c) = correlation(s)
+    // The offsets are independent: one job each, their correlations taken in order of the
+    // offset by the serial loop's rule (the first offset with the largest correlation is kept
+    // unless a later one is strictly larger; a correlation that is not a number is never the
+    // best), so the choice does not depend on who ran the jobs.
+    let mut best: Option<(i64, f64)> = None;
+    let mut s = -steps;
+    jobs.run(
+        (2 * steps + 1) as usize,
+        |i| correlation(i as i64 - steps),
+        |c| {
+            if let Some(c) = c
                 && c > best.map_or(f64::NEG_INFINITY, |(_, b)| b)
             {
                 best = Some((s, c));
             }
-        }
-        best
-    };
-    #[cfg(feature = "std")]
-    let best = {
-        // The offsets are independent: two halves on two threads, the first half's best kept
-        // unless the second's is strictly larger, which is the serial loop's choice.
-        let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
-        if threads > 1 && steps >= 8 {
-            let (lower, upper) = std::thread::scope(|scope| {
-                let upper = scope.spawn(|| best_in(1..=steps));
-                let lower = best_in(-steps..=0);
-                (
-                    lower,
-                    upper
-                        .join()
-                        .unwrap_or_else(|p| std::panic::resume_unwind(p)),
-                )
-            });
-            match (lower, upper) {
-                (Some(l), Some(u)) => Some(if u.1 > l.1 { u } else { l }),
-                (l, u) => l.or(u),
-            }
-        } else {
-            best_in(-steps..=steps)
-        }
-    };
-    #[cfg(not(feature = "std"))]
-    let best = best_in(-steps..=steps);
+            s += 1;
+        },
+    );
     best.map_or(centre, |(s, _)| centre + s as f64 * step)
 }
 
@@ -1315,12 +1261,13 @@ const CONVERGED_CHI2: f64 = 1e-4;
 /// every step is accepted, and the accepted step's pass is then the next iteration's (one pass
 /// per iteration instead of a pass for the step's cost and another for its derivatives), but
 /// for the last step, whose pass needs only its cost.
-fn solve(
+fn solve<J: Jobs>(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     mut model: GyroModel,
     q_psd: f64,
     o: &GyroFitOptions,
+    jobs: &J,
 ) -> Result<(GyroModel, Pass, u32), GyroError> {
     let eval = |m: GyroModel| Eval {
         att,
@@ -1334,7 +1281,7 @@ fn solve(
     let need = o.terms.count().div_ceil(3) + 2;
     let mut lambda = 1e-6;
     let mut last_step = f64::INFINITY;
-    let mut cur = pass::<true>(&eval(model), q_psd, o.max_interval_s);
+    let mut cur = pass::<true, J>(&eval(model), q_psd, o.max_interval_s, jobs);
     for it in 1..=o.max_iterations {
         if cur.intervals < need {
             return Err(GyroError::TooFewIntervals {
@@ -1372,9 +1319,9 @@ fn solve(
             let predicted = -(2.0 * gs.dot(&dxs) + dxs.dot(&(hs * dxs)));
             let last = predicted < CONVERGED_CHI2;
             let tp = if last {
-                pass::<false>(&eval(trial), q_psd, o.max_interval_s)
+                pass::<false, J>(&eval(trial), q_psd, o.max_interval_s, jobs)
             } else {
-                pass::<true>(&eval(trial), q_psd, o.max_interval_s)
+                pass::<true, J>(&eval(trial), q_psd, o.max_interval_s, jobs)
             };
             if tp.intervals >= cur.intervals && tp.chi2 <= cur.chi2 * (1.0 + 1e-12) {
                 model = trial;
@@ -1399,7 +1346,7 @@ fn solve(
                 g: cur.g,
                 ..tp
             },
-            (true, _) => pass::<true>(&eval(model), q_psd, o.max_interval_s),
+            (true, _) => pass::<true, J>(&eval(model), q_psd, o.max_interval_s, jobs),
             (false, _) => tp,
         };
         if converged {
@@ -1485,12 +1432,13 @@ struct RateNoiseSearch {
 /// root by secants until it is bracketed, and closes the bracket by regula falsi (Illinois) on
 /// `ln(chi2 / dof)` against `log10 q`. Typically three to five passes from no guess, one or two
 /// from a guess.
-fn rate_noise(
+fn rate_noise<J: Jobs>(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     model: &GyroModel,
     o: &GyroFitOptions,
     guess: Option<&RateNoiseSearch>,
+    jobs: &J,
 ) -> RateNoiseSearch {
     let e = Eval {
         att,
@@ -1524,7 +1472,7 @@ fn rate_noise(
     let (p0, chi2_0_dof, level, kind) = match guess {
         Some(g) if spared => (None, g.chi2_0_dof, 0.0, RateNoise::Estimated),
         _ => {
-            let p0 = pass::<false>(&e, libm::pow(10.0, LOWEST), o.max_interval_s);
+            let p0 = pass::<false, J>(&e, libm::pow(10.0, LOWEST), o.max_interval_s, jobs);
             let (chi2_0, dof) = (p0.chi2, dof_of(&p0));
             let two_sd = 2.0 * sqrt(2.0 * dof);
             let (level, kind) = if chi2_0 <= dof + two_sd {
@@ -1541,7 +1489,7 @@ fn rate_noise(
         }
     };
     let f = |x: f64| {
-        let p = pass::<false>(&e, libm::pow(10.0, x), o.max_interval_s);
+        let p = pass::<false, J>(&e, libm::pow(10.0, x), o.max_interval_s, jobs);
         libm::log(p.chi2 / dof_of(&p)) - level
     };
     let f_lowest = libm::log(chi2_0_dof) - level;
@@ -1642,11 +1590,35 @@ fn rate_noise(
     done(Some(0.5 * (lo + hi)), kind, chi2_0_dof)
 }
 
-/// Calibrates the gyro against the attitude (see the module documentation). Allocates nothing.
+/// Calibrates the gyro against the attitude (see the module documentation), on the calling
+/// thread. Allocates nothing. The same bits as [`calibrate_gyro_with`] with any executor.
 pub fn calibrate_gyro(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     options: &GyroFitOptions,
+) -> Result<GyroFit, GyroError> {
+    fit(att, gyro, options, &Inline)
+}
+
+/// [`calibrate_gyro`] with its passes over the recording (chunks of [`CHAIN_CHUNK`] intervals)
+/// and its coarse clock-offset search (one job per candidate offset) run by `executor`, for
+/// instance on a thread pool. The jobs' results are combined in index order, so the fit is
+/// the same bits whatever the executor and its number of threads.
+#[cfg(feature = "alloc")]
+pub fn calibrate_gyro_with(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    options: &GyroFitOptions,
+    executor: &impl Executor,
+) -> Result<GyroFit, GyroError> {
+    fit(att, gyro, options, &Mapped(executor))
+}
+
+fn fit<J: Jobs>(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    options: &GyroFitOptions,
+    jobs: &J,
 ) -> Result<GyroFit, GyroError> {
     validate(att, gyro, options)?;
     if att.len() < 3 || gyro.len() < 3 {
@@ -1661,7 +1633,7 @@ pub fn calibrate_gyro(
     let mut model = options.initial.with_bias_epoch(mid);
     let mut coarse = None;
     if options.terms.time_offset && options.max_time_offset_s > 0.0 {
-        model.time_offset_s = coarse_offset(att, gyro, &model, options.max_time_offset_s);
+        model.time_offset_s = coarse_offset(att, gyro, &model, options.max_time_offset_s, jobs);
         coarse = Some(model.time_offset_s);
     }
     // With the rate noise given, one fit. Otherwise a first fit with a negligible rate noise,
@@ -1673,7 +1645,7 @@ pub fn calibrate_gyro(
     let Some(q_given) = options.rate_noise_psd else {
         let head = &att[..att.len().min(CHAIN_CHUNK + 1)];
         let first = if head.len() < att.len() {
-            solve(head, gyro, model, 1e-16, options).ok()
+            solve(head, gyro, model, 1e-16, options, jobs).ok()
         } else {
             None
         };
@@ -1682,32 +1654,32 @@ pub fn calibrate_gyro(
         let (m, mut iterations, first_att) = match first {
             Some((m, _, it)) => (m, it, head),
             None => {
-                let (m, _, it) = solve(att, gyro, model, 1e-16, options)?;
+                let (m, _, it) = solve(att, gyro, model, 1e-16, options, jobs)?;
                 (m, it, att)
             }
         };
-        let mut search = rate_noise(first_att, gyro, &m, options, None);
-        let (mut m, mut last, it) = solve(att, gyro, m, search.q, options)?;
+        let mut search = rate_noise(first_att, gyro, &m, options, None, jobs);
+        let (mut m, mut last, it) = solve(att, gyro, m, search.q, options, jobs)?;
         iterations += it;
         let mut q = search.q;
         for _ in 0..2 {
-            search = rate_noise(att, gyro, &m, options, Some(&search));
+            search = rate_noise(att, gyro, &m, options, Some(&search), jobs);
             // Refitting no longer moves `q` (1 %, far inside its own uncertainty): the fit at
             // the current `q` is the answer.
             if search.q == q || abs(libm::log(search.q / q)) < 0.01 {
                 break;
             }
             q = search.q;
-            let (m2, l2, it) = solve(att, gyro, m, q, options)?;
+            let (m2, l2, it) = solve(att, gyro, m, q, options, jobs)?;
             m = m2;
             last = l2;
             iterations += it;
         }
         let mut fit = finish(m, &last, (q, search.kind), iterations, coarse, options)?;
-        fit.linearity = Some(linearity(att, gyro, &fit, options));
+        fit.linearity = Some(linearity(att, gyro, &fit, options, jobs));
         return Ok(fit);
     };
-    let (m, last, iterations) = solve(att, gyro, model, q_given, options)?;
+    let (m, last, iterations) = solve(att, gyro, model, q_given, options, jobs)?;
     let mut fit = finish(
         m,
         &last,
@@ -1716,7 +1688,7 @@ pub fn calibrate_gyro(
         coarse,
         options,
     )?;
-    fit.linearity = Some(linearity(att, gyro, &fit, options));
+    fit.linearity = Some(linearity(att, gyro, &fit, options, jobs));
     Ok(fit)
 }
 
@@ -1768,11 +1740,12 @@ fn finish(
 
 /// The chi-square's rises at one standard deviation either side of `fit` (see [`Linearity`]):
 /// four passes over the recording, the cost only.
-fn linearity(
+fn linearity<J: Jobs>(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     fit: &GyroFit,
     options: &GyroFitOptions,
+    jobs: &J,
 ) -> Linearity {
     let cov = &fit.covariance;
     let free = |i: usize| options.terms.free(i) && cov[(i, i)] > 0.0;
@@ -1791,7 +1764,7 @@ fn linearity(
                 max_gap: options.max_gyro_gap_s,
                 normal_params: options.terms.normal_params(),
             };
-            pass::<false>(&e, fit.rate_noise_psd, options.max_interval_s).chi2 - fit.chi2
+            pass::<false, J>(&e, fit.rate_noise_psd, options.max_interval_s, jobs).chi2 - fit.chi2
         })
     };
     // Correlation matrix of the free parameters (zero rows for the fixed ones, whose
@@ -1888,10 +1861,21 @@ mod tests {
     use super::*;
     use crate::rotation::exp_so3;
 
-    /// The chunks' totals are added in chunk order whatever the number of threads: the same
-    /// bits on one thread and on three.
+    /// Runs the jobs last to first, handing the results on in index order.
+    struct Reversed;
+
+    impl Jobs for Reversed {
+        fn run<T: Send, F: Fn(usize) -> T + Sync>(&self, n: usize, f: F, sink: impl FnMut(T)) {
+            let mut v: std::vec::Vec<T> = (0..n).rev().map(f).collect();
+            v.reverse();
+            v.into_iter().for_each(sink);
+        }
+    }
+
+    /// The chunks' totals are added in chunk order whatever order the jobs ran in: the same
+    /// bits in order and in reverse (threads: `tests/gyro_executor.rs`).
     #[test]
-    fn passes_do_not_depend_on_the_thread_count() {
+    fn passes_do_not_depend_on_the_order_of_the_jobs() {
         let w = Vector3::new(0.3, -0.2, 0.5);
         let att: std::vec::Vec<_> = (0..(2 * CHAIN_CHUNK + 500))
             .map(|j| {
@@ -1920,8 +1904,8 @@ mod tests {
             max_gap: 0.05,
             normal_params: N_PARAMS,
         };
-        let one = pass_threads::<true>(&e, 1e-12, 0.1, 1);
-        let three = pass_threads::<true>(&e, 1e-12, 0.1, 3);
+        let one = pass::<true, _>(&e, 1e-12, 0.1, &Inline);
+        let three = pass::<true, _>(&e, 1e-12, 0.1, &Reversed);
         assert_eq!(one.intervals, att.len() - 1);
         assert_eq!(one.intervals, three.intervals);
         assert_eq!(one.chi2.to_bits(), three.chi2.to_bits());
