@@ -1,5 +1,20 @@
-//! Rotations: the exponential map used as the minimal parameterisation in the solvers, and the
-//! Euler-angle convention of Tsai and Willson (`R = Rz(rz) Ry(ry) Rx(rx)`).
+//! Rotations: the exponential map used as the minimal parameterisation in the solvers, the
+//! Euler-angle convention of Tsai and Willson (`R = Rz(rz) Ry(ry) Rx(rx)`), a camera's
+//! [`look_at`] rotation, and (submodules, re-exported here) the attitude's parameterisations:
+//! the paper's eq. (2) Euler angles and other tools' sequences ([`euler`]), and scalar-first
+//! Hamilton quaternions ([`quaternion`]).
+
+pub mod euler;
+pub mod quaternion;
+
+pub use euler::{
+    EulerConvention, GIMBAL_LOCK_COS, aerospace_zyx_to_matrix, euler_jacobian, euler_to_matrix,
+    intrinsic_xyz_to_matrix, matrix_to_aerospace_zyx, matrix_to_euler, matrix_to_intrinsic_xyz,
+    rotation_vector_jacobian,
+};
+pub use quaternion::{
+    euler_to_quaternion, matrix_to_quaternion, quaternion_to_euler, quaternion_to_matrix,
+};
 
 use crate::math::{atan2, cos, sin, sq, sqrt};
 use nalgebra::{Matrix3, Quaternion, Vector3};
@@ -173,9 +188,39 @@ pub fn nearest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
     u * d * vt
 }
 
+/// World-to-camera rotation of a camera at `eye` looking at `target`: camera z towards the
+/// target, x to the right, y down in the image (as close to `-up` as the view allows). The rows
+/// are the camera axes in world coordinates. `up` must not be parallel to the line of sight.
+pub fn look_at(eye: &Vector3<f64>, target: &Vector3<f64>, up: &Vector3<f64>) -> Matrix3<f64> {
+    let z = (target - eye).normalize();
+    let x = z.cross(up).normalize();
+    let y = z.cross(&x);
+    Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn look_at_points_z_at_the_target_with_y_down() {
+        let eye = Vector3::new(100.0, -2000.0, 300.0);
+        let target = Vector3::new(-50.0, 40.0, 0.0);
+        let up = Vector3::new(0.0, 0.0, 1.0);
+        let r = look_at(&eye, &target, &up);
+        assert!((r * r.transpose() - Matrix3::identity()).amax() < 1e-15);
+        assert!((r.determinant() - 1.0).abs() < 1e-15);
+        // The target is on the optical axis, in front of the camera.
+        let t = r * (target - eye);
+        assert!(t.x.abs() < 1e-12 && t.y.abs() < 1e-12 && t.z > 0.0, "{t}");
+        // Up in the world is up in the image (negative y), and x is horizontal.
+        let u = r * up;
+        assert!(u.y < 0.0 && u.x.abs() < 1e-15, "{u}");
+        // A camera level at the origin looking along world y: x = world x, y = -world z.
+        let r = look_at(&Vector3::zeros(), &Vector3::new(0.0, 5.0, 0.0), &up);
+        let want = Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0);
+        assert!((r - want).amax() < 1e-15, "{r}");
+    }
 
     #[test]
     fn the_quaternion_exponential_is_the_matrix_one() {
