@@ -260,7 +260,7 @@ pub enum AttitudeError {
 // ---------------------------------------------------------------------------------------------
 
 /// The beams' directions in the body frame: angles from x_d in the x_d-y_d plane (radians).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BeamGeometry {
     /// Angle of beam A (beam 1) from x_d (rad): `D l1 = [cos alpha, sin alpha, 0]`.
     pub alpha: f64,
@@ -315,7 +315,7 @@ impl BeamGeometry {
 
 /// One frame of measurements: the four spots in the world frame (mm) and their covariances
 /// (mm^2), ordered `[A1, A2, B1, B2]`. Spots are assumed independent of one another.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SpotFrame {
     /// Spot positions in {W} (mm), `[A1, A2, B1, B2]`.
     pub spots: [Vector3<f64>; 4],
@@ -352,7 +352,7 @@ impl SpotFrame {
 }
 
 /// Which attitude estimator to use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum Method {
     /// Maximum likelihood from the two spot differences and their covariances (Gauss-Newton on
     /// the rotation group); reaches the Cramer-Rao bound.
@@ -364,7 +364,7 @@ pub enum Method {
 }
 
 /// Options of [`estimate_attitude`], [`estimate_pose`] and [`estimate_poses`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AttitudeOptions {
     /// The beams' angles in the body.
     pub geometry: BeamGeometry,
@@ -434,7 +434,7 @@ impl AttitudeOptions {
 }
 
 /// An attitude estimate with its uncertainty.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AttitudeEstimate {
     /// The estimator that produced it.
     pub method: Method,
@@ -489,7 +489,7 @@ impl AttitudeEstimate {
 }
 
 /// The model's position, given its attitude.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PositionEstimate {
     /// Body origin `o` in {W} (mm): the foot on beam B of the beams' common perpendicular.
     pub origin: Vector3<f64>,
@@ -512,7 +512,7 @@ pub struct PositionEstimate {
 }
 
 /// Attitude and position of the model in one frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Pose {
     /// The attitude.
     pub attitude: AttitudeEstimate,

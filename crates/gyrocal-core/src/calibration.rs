@@ -54,7 +54,7 @@ impl core::fmt::Display for Variant {
 }
 
 /// A parameter (or, for the rotation, a group of three) that can be held fixed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Param {
     /// The three rotation angles together.
     Rotation,
@@ -129,7 +129,7 @@ impl Param {
 }
 
 /// A set of [`Param`]s.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct ParamSet(u16);
 
 impl ParamSet {
@@ -171,7 +171,7 @@ impl ParamSet {
 
 /// Values to start from, or to hold when the parameter is fixed. `None` means "estimate the
 /// starting value" (the linear stage; `kappa1 = 0`; the sensor's nominal centre; `sx = 1`).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct InitialValues {
     /// Focal length (mm).
     pub f: Option<f64>,
@@ -193,7 +193,7 @@ pub struct InitialValues {
 /// reweighted least squares. After the robust fit, points farther than the rejection distance
 /// are dropped and the remaining points are refitted by plain least squares, so that the
 /// reported covariance has its usual meaning.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum RobustLoss {
     /// Quadratic up to `scale_px`, linear beyond.
     Huber {
@@ -233,7 +233,7 @@ impl RobustLoss {
 }
 
 /// Options of [`calibrate_tsai`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CalibrationOptions {
     /// The variant; `None` chooses from the points' geometry (coplanar when the target's
     /// thickness is below 1e-3 of its extent).
@@ -450,7 +450,7 @@ pub struct ParameterStd {
 }
 
 /// The result of [`calibrate_tsai`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TsaiCalibration {
     /// The calibrated camera.
     pub camera: Camera,

@@ -82,7 +82,7 @@ impl Sensor {
 }
 
 /// Errors of the camera model.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, serde::Serialize)]
 pub enum CameraError {
     /// The point is on or behind the camera's image plane (`Zc <= 0`).
     #[error(

@@ -23,7 +23,7 @@ use core::f64::consts::PI;
 use nalgebra::{Matrix3, Vector3};
 
 /// The rig and measurement a study describes.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StudyConfig {
     /// Beam angles.
     pub geometry: BeamGeometry,
@@ -123,7 +123,7 @@ pub fn paper_first_order(
 }
 
 /// What is known about where the spots lie along their beams.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Screens {
     /// Each spot is anywhere on its beam (the information the optimal estimator uses).
     Unknown,
@@ -268,7 +268,7 @@ pub fn diagonal_std(c: &Matrix3<f64>) -> AngleStd {
 }
 
 /// RMS errors of both estimators in a Monte Carlo run.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MonteCarlo {
     /// RMS error of the paper's closed form (rad).
     pub paper: AngleStd,
@@ -354,7 +354,7 @@ fn wrap(a: f64) -> f64 {
 }
 
 /// Every analysis at one pose.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PoseAnalysis {
     /// Yaw, pitch, roll of the pose (rad).
     pub pose: [f64; 3],

@@ -265,7 +265,7 @@ pub enum AllanError {
 }
 
 /// One term of the gyro noise model, in the order of [`NoiseFit::coefficients`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum NoiseTerm {
     /// White angle noise `Q` (rad): `AVAR = 3 Q^2 / tau^2` (white PM; IEEE 952's quantization
     /// noise).
@@ -524,7 +524,7 @@ fn factor_from_count(n_samples: usize, count: usize, index: usize) -> Result<usi
 }
 
 /// One noise parameter from [`fit_noise`], with its 1-sigma interval.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Estimate {
     /// The parameter (`Q` rad, `N` rad/sqrt(s), `B` rad/s or `K` rad/s/sqrt(s)).
     pub value: f64,
@@ -541,7 +541,7 @@ pub struct Estimate {
 }
 
 /// The conventional bias-instability reading at the minimum of the ADEV curve.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BiasInstabilityReading {
     /// `B = min ADEV / sqrt(2 ln 2 / pi)` (rad/s).
     pub value: f64,
@@ -564,7 +564,7 @@ pub struct BiasInstabilityReading {
 /// The noise terms fitted to an ADEV curve by [`fit_noise`] (method in the
 /// [module docs](self)). A term is `None` when it never dominates the curve or is not
 /// significantly above zero.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NoiseFit {
     /// White angle noise `Q` (rad). `None`: hidden by the other terms even at the shortest tau
     /// (a higher sample rate would show it).

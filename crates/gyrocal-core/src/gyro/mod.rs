@@ -103,7 +103,7 @@ pub const fn bias_quadratic_index(i: usize) -> usize {
 }
 
 /// The gyro's error model (see the module documentation).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GyroModel {
     /// Scale factors and misalignment (raw units per rad/s).
     pub k: Matrix3<f64>,
@@ -304,7 +304,7 @@ impl Terms {
 /// One attitude sample: time (camera clock, s), world-to-body matrix, and the covariance of
 /// its body-frame error `e` (`B_meas = exp(-[e x]) B`), rad^2 (what
 /// [`crate::attitude::AttitudeEstimate::rotation_covariance_body`] gives).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AttitudeSample {
     /// Time (s, camera clock).
     pub t_s: f64,
@@ -315,7 +315,7 @@ pub struct AttitudeSample {
 }
 
 /// One gyro sample: time (s, gyro clock) and raw output.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GyroSample {
     /// Time (s, gyro clock).
     pub t_s: f64,
@@ -326,7 +326,7 @@ pub struct GyroSample {
 }
 
 /// Options of [`calibrate_gyro`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GyroFitOptions {
     /// Terms estimated.
     pub terms: Terms,
@@ -463,7 +463,7 @@ impl RateNoise {
 }
 
 /// The result of [`calibrate_gyro`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GyroFit {
     /// The estimate.
     pub model: GyroModel,
@@ -503,7 +503,7 @@ pub struct GyroFit {
 /// path its profile likelihood takes), both ways. On records too short for their uncertainties
 /// (a second or two of motion) the clock offset's standard deviation reaches milliseconds,
 /// the residuals bend over it and the rises reach tens or thousands.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Linearity {
     /// Rises at minus and plus one standard deviation along the least determined combination.
     pub least_determined: [f64; 2],

@@ -173,7 +173,7 @@ pub fn matrix_to_intrinsic_xyz(m: &Matrix3<f64>) -> (f64, f64, f64) {
 
 /// An Euler-angle convention, for converting attitudes to and from other tools' sequences.
 /// Every convention describes the same world-to-body matrix `B`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum EulerConvention {
     /// The paper's eq. (2): `(yaw, pitch, roll)`, see [`euler_to_matrix`].
     #[default]

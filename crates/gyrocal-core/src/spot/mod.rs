@@ -141,7 +141,7 @@ use nalgebra::{Matrix2, Vector2};
 pub const MAX_FIT_WINDOW: usize = 2 * MAX_HALF + 1;
 
 /// How the background is obtained.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Background {
     /// Estimated per tile of about `tile_size` px (at least 8; tiles grow so that there are at
     /// most [`MAX_TILES_PER_AXIS`] per axis). Make tiles several times larger than a spot.
@@ -165,7 +165,7 @@ impl Default for Background {
 }
 
 /// The candidate-pixel threshold.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Threshold {
     /// `level + k noise` with the tile's background level and noise; `k > 0`.
     Sigma(f64),
@@ -180,7 +180,7 @@ impl Default for Threshold {
 }
 
 /// Which centroid [`Spot::centroid`] reports.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum CentroidMethod {
     /// Background-subtracted intensity moments of the above-threshold pixels.
     Moments,
@@ -191,7 +191,7 @@ pub enum CentroidMethod {
 }
 
 /// Options of [`detect_spots`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DetectOptions {
     /// Background estimate. Default: tiles of 128 px.
     pub background: Background,
@@ -314,7 +314,7 @@ impl DetectOptions {
 }
 
 /// Inclusive pixel bounding box.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct BoundingBox {
     /// First column.
     pub x_min: u32,
@@ -338,7 +338,7 @@ impl BoundingBox {
 }
 
 /// Shape of a spot: the axes of its intensity distribution.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Shape {
     /// Standard deviation along the major axis (px).
     pub sigma_major: f64,
@@ -360,7 +360,7 @@ impl Shape {
 }
 
 /// Diagnostics of a converged Gaussian fit.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FitInfo {
     /// Levenberg–Marquardt iterations.
     pub iterations: u32,
@@ -378,7 +378,7 @@ pub struct FitInfo {
 }
 
 /// One detected spot.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Spot {
     /// Centroid `(u, v)` (px, origin at the top-left pixel's centre) by [`Spot::method`].
     pub centroid: Vector2<f64>,
@@ -459,7 +459,7 @@ impl Default for Spot {
 }
 
 /// Why a candidate was not accepted as a spot; each message says what to do.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
 pub enum Rejection {
     /// Fewer pixels than `min_area_px`.
     #[error(
@@ -569,7 +569,7 @@ pub enum Rejection {
 }
 
 /// A candidate that failed a gate.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RejectedCandidate {
     /// Why.
     pub reason: Rejection,
@@ -606,7 +606,7 @@ impl Default for RejectedCandidate {
 }
 
 /// Summary of one detection.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Detection {
     /// Spots accepted; more than `spots_written` when the output slice was too short.
     pub spots_found: usize,

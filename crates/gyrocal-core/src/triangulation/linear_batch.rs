@@ -13,7 +13,7 @@ use crate::math::{cos, sin};
 use nalgebra::Vector2;
 
 /// Summary of a [`triangulate_linear_batch`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct LinearBatchSummary {
     /// Number of spots.
     pub spots: usize,

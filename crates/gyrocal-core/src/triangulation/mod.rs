@@ -123,7 +123,7 @@ impl<'a> Observation<'a> {
 
 /// A plane `n . (P - point) = 0`, such as a screen. `normal` need not be unit length (it is
 /// normalised where used) but must be finite and non-zero.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Plane {
     /// A point of the plane (mm, world frame).
     pub point: Vector3<f64>,
@@ -177,7 +177,7 @@ impl Plane {
 }
 
 /// How the linear method weighs its equations (see the module documentation).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum LinearWeighting {
     /// Each equation divided by the norm of its coefficients: residuals are distances in mm
     /// from the point to the plane the equation describes. The default.
@@ -188,7 +188,7 @@ pub enum LinearWeighting {
 }
 
 /// Options of the triangulation.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TriangulationOptions {
     /// Standard deviation of each pixel coordinate (px) for observations without their own
     /// covariance. Set it to your spot centroid's noise: the reported covariance scales with
@@ -249,7 +249,7 @@ impl TriangulationOptions {
 
 /// Why a triangulation failed; each message says what to do. Observation indices count from 0
 /// in the order given (in the batch API, the camera's index).
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, serde::Serialize)]
 pub enum TriangulationError {
     /// Too few cameras see the spot.
     #[error(
@@ -384,7 +384,7 @@ pub enum TriangulationError {
 }
 
 /// The result of [`triangulate_optimal`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Triangulated {
     /// The spot (mm, world frame).
     pub point: Vector3<f64>,
@@ -905,7 +905,7 @@ pub fn triangulate_optimal(
 pub type SpotStatus = Result<SpotInfo, TriangulationError>;
 
 /// Statistics of one spot's fit in the batch.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SpotInfo {
     /// RMS reprojection distance (px).
     pub rms_px: f64,
@@ -916,7 +916,7 @@ pub struct SpotInfo {
 }
 
 /// Summary of a batch.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct BatchSummary {
     /// Number of spots.
     pub spots: usize,
@@ -1063,7 +1063,7 @@ pub fn triangulate_batch(
 
 /// The outputs of [`triangulate_batch_vec`].
 #[cfg(feature = "alloc")]
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct BatchResult {
     /// One point per spot (NaN for failed spots).
     pub points: alloc::vec::Vec<[f64; 3]>,
