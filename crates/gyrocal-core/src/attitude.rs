@@ -47,6 +47,7 @@
 //! Nothing here allocates: every per-frame function works on fixed-size matrices, and the batch
 //! function [`estimate_poses`] writes into a slice the caller provides.
 
+// math's SPD solves kept: a per-frame hot path, and nalgebra's round and refuse differently.
 use crate::math::{abs, asin, atan2, cos, invert_spd, sin, solve_spd, sq, sqrt};
 use crate::rotation::{exp_so3, skew};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
@@ -67,7 +68,6 @@ pub use crate::rotation::euler::{
 pub use crate::rotation::quaternion::{
     euler_to_quaternion, matrix_to_quaternion, quaternion_to_euler, quaternion_to_matrix,
 };
-
 
 /// Largest accepted spot coordinate (mm): 1000 km, far beyond any rig, but small enough that
 /// the solvers cannot overflow.

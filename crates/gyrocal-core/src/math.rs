@@ -80,6 +80,12 @@ pub fn normal_interval(lo: f64, hi: f64) -> f64 {
 /// scaling (`D a D`, `D = diag(a)^-1/2`), which makes the factorisation insensitive to the very
 /// different units of the unknowns (a focal length in mm beside a distortion in 1/mm^2).
 /// Returns `None` when `a` is not positive definite to working precision.
+///
+/// Kept beside nalgebra's `Cholesky` for the hot paths (the attitude per frame, the spot fit
+/// and the triangulation per spot) and the results that depend on its exact rounding: nalgebra
+/// subtracts a dot product in its back substitution where this subtracts term by term, and has
+/// no relative pivot threshold, so it would change results in the last bits and refuse
+/// different near-singular systems.
 pub fn solve_spd<const N: usize>(a: &[[f64; N]; N], b: &[f64; N]) -> Option<[f64; N]> {
     let (l, d) = cholesky_scaled(a)?;
     let mut y = [0.0; N];

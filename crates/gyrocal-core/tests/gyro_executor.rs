@@ -25,7 +25,8 @@ impl Executor for Threads {
         std::thread::scope(|scope| {
             let handles: Vec<_> = (0..self.0)
                 .map(|t| {
-                    scope.spawn(move || (t * per..((t + 1) * per).min(n)).map(f).collect::<Vec<_>>())
+                    scope
+                        .spawn(move || (t * per..((t + 1) * per).min(n)).map(f).collect::<Vec<_>>())
                 })
                 .collect();
             handles

@@ -29,8 +29,7 @@ use serde::de::DeserializeOwned;
 /// `v` through JSON: equal after, and the JSON again the same text.
 fn round_trip<T: Serialize + DeserializeOwned + PartialEq + std::fmt::Debug>(v: &T) -> String {
     let json = serde_json::to_string(v).unwrap();
-    let back: T = serde_json::from_str(&json)
-        .unwrap_or_else(|e| panic!("{e} reading back {json}"));
+    let back: T = serde_json::from_str(&json).unwrap_or_else(|e| panic!("{e} reading back {json}"));
     assert_eq!(&back, v, "{json}");
     assert_eq!(serde_json::to_string(&back).unwrap(), json);
     json
@@ -63,8 +62,13 @@ fn a_calibration_round_trips() {
         false,
     );
     let image = project_all(&truth, &world);
-    let cal: TsaiCalibration =
-        calibrate_tsai(&world, &image, &truth.sensor, &CalibrationOptions::default()).unwrap();
+    let cal: TsaiCalibration = calibrate_tsai(
+        &world,
+        &image,
+        &truth.sensor,
+        &CalibrationOptions::default(),
+    )
+    .unwrap();
     let json = round_trip(&cal);
     assert!(json.contains("\"camera\""), "{json}");
 }

@@ -17,6 +17,7 @@
 //! carry no weight: a saturated spot is fitted to its unsaturated wings, which keeps the fit
 //! unbiased (censored pixels simply drop out).
 
+// math's SPD solves kept: a per-spot hot path, and nalgebra's round and refuse differently.
 use crate::math::{abs, atan2, invert_spd, solve_spd, sqrt};
 
 /// Largest half-width of the fit window (pixels): windows are at most 41 x 41.

@@ -78,6 +78,7 @@ mod linear_batch;
 pub use linear_batch::{LinearBatchSummary, triangulate_linear_batch};
 
 use crate::camera::{Camera, CameraError};
+// math's SPD solves kept: a per-spot hot path, and nalgebra's round and refuse differently.
 use crate::math::{Spd3, abs, atan2, invert_spd, solve_spd, sqrt};
 use nalgebra::{Matrix2, Matrix3, Matrix3x2, Vector2, Vector3};
 
