@@ -59,7 +59,7 @@
 //! A pass over the intervals needs the Jacobian only when it builds the normal equations: the
 //! damped trial steps and the rate-noise search evaluate the cost alone. The chain is cut
 //! every [`CHAIN_CHUNK`] intervals so that the chunks can run on separate threads, driven by
-//! the caller's [`Executor`](crate::parallel::Executor) ([`calibrate_gyro_with`]; the core
+//! the caller's [`Executor`] ([`calibrate_gyro_with`]; the core
 //! starts no threads), and on a long recording the first, roughly weighted fit runs on the first chunk only.
 
 pub mod allan;

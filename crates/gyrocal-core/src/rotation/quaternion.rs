@@ -84,7 +84,7 @@ pub fn quaternion_to_matrix(q: &[f64; 4]) -> Result<Matrix3<f64>, AttitudeError>
 
 /// Quaternion `[w, x, y, z]` (`w >= 0`) of `B = D_B_W(yaw, pitch, roll)` (eq. 2), the
 /// world-to-body rotation. Built from the elementary factors `B = Ry(roll) Rx(-pitch)
-/// Rz(-yaw)`, independently of [`euler_to_matrix`].
+/// Rz(-yaw)`, independently of [`euler_to_matrix`](super::euler_to_matrix).
 pub fn euler_to_quaternion(yaw: f64, pitch: f64, roll: f64) -> [f64; 4] {
     let qy = [cos(0.5 * roll), 0.0, sin(0.5 * roll), 0.0];
     let qx = [cos(0.5 * pitch), -sin(0.5 * pitch), 0.0, 0.0];

@@ -284,16 +284,18 @@ fn lanes_blocks<const NC: usize>(
 
 /// Linear triangulation (eqs. 31-33) of many spots seen by the same cameras, into a
 /// caller-provided slice; no heap allocation. Each spot's point and error are those of
-/// [`triangulate_linear_with`] on its observations (to rounding): the same checks, weighting
-/// and refinement. With two to four cameras and no plane, the cameras' constants are gathered
-/// once and spots are solved several at a time in vector instructions (several times faster
-/// per spot), each with the same arithmetic whatever its place in the batch, so that a spot
-/// gets the same bits alone as among others; otherwise spot by spot.
+/// [`triangulate_linear_with`](super::triangulate_linear_with) on its observations (to
+/// rounding): the same checks, weighting and refinement. With two to four cameras and no plane,
+/// the cameras' constants are gathered once and spots are solved several at a time in vector
+/// instructions (several times faster per spot), each with the same arithmetic whatever its
+/// place in the batch, so that a spot gets the same bits alone as among others; otherwise spot
+/// by spot.
 ///
-/// Layout as [`triangulate_batch`]: `pixels[s * cameras.len() + c]` is spot `s` in camera `c`;
-/// `points` fixes the number of spots, and `status`, if given, has the same length. Problems
-/// with the inputs as a whole are returned before anything is written; a failing spot's point
-/// is NaN, its status holds the error, and the summary counts it.
+/// Layout as [`triangulate_batch`](super::triangulate_batch): `pixels[s * cameras.len() + c]`
+/// is spot `s` in camera `c`; `points` fixes the number of spots, and `status`, if given, has
+/// the same length. Problems with the inputs as a whole are returned before anything is
+/// written; a failing spot's point is NaN, its status holds the error, and the summary counts
+/// it.
 pub fn triangulate_linear_batch(
     cameras: &[Camera],
     pixels: &[[f64; 2]],
