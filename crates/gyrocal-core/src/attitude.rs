@@ -47,7 +47,8 @@
 //! Nothing here allocates: every per-frame function works on fixed-size matrices, and the batch
 //! function [`estimate_poses`] writes into a slice the caller provides.
 
-use crate::math::{abs, asin, atan2, cos, hypot, invert_spd, sin, solve_spd, sq, sqrt};
+// math's SPD solves kept: a per-frame hot path, and nalgebra's round and refuse differently.
+use crate::math::{abs, asin, atan2, cos, invert_spd, sin, solve_spd, sq, sqrt};
 use crate::rotation::{exp_so3, skew};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -57,11 +58,16 @@ pub const SPOT_NAMES: [&str; 4] = ["A1", "A2", "B1", "B2"];
 /// Names of the two beams (beam A = beam 1, beam B = beam 2).
 pub const BEAM_NAMES: [&str; 2] = ["A", "B"];
 
-/// Below this value of `cos(pitch)` (pitch within about 1e-12 rad of +-90 deg) the
-/// decompositions treat the matrix as gimbal-locked (roll, or the sequence's last angle, set to
-/// 0) and the Euler-angle covariance is undefined. Setting the last angle to 0 changes the
-/// matrix by about `cos(pitch)`, so the threshold is kept at the rounding level.
-pub const GIMBAL_LOCK_COS: f64 = 1e-12;
+// The attitude's parameterisations (eq. 2's Euler angles, quaternions, other tools' Euler
+// sequences) live with the other rotation code; their old paths here stay valid.
+pub use crate::rotation::euler::{
+    EulerConvention, GIMBAL_LOCK_COS, aerospace_zyx_to_matrix, euler_jacobian, euler_to_matrix,
+    intrinsic_xyz_to_matrix, matrix_to_aerospace_zyx, matrix_to_euler, matrix_to_intrinsic_xyz,
+    rotation_vector_jacobian,
+};
+pub use crate::rotation::quaternion::{
+    euler_to_quaternion, matrix_to_quaternion, quaternion_to_euler, quaternion_to_matrix,
+};
 
 /// Largest accepted spot coordinate (mm): 1000 km, far beyond any rig, but small enough that
 /// the solvers cannot overflow.
@@ -250,298 +256,11 @@ pub enum AttitudeError {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Euler angles of eq. (2)
-// ---------------------------------------------------------------------------------------------
-
-/// The world-to-body matrix `B = D_B_W(yaw, pitch, roll)` of eq. (2), exactly as printed
-/// (`D v = B W v`; radians).
-pub fn euler_to_matrix(yaw: f64, pitch: f64, roll: f64) -> Matrix3<f64> {
-    let (sp, cp) = (sin(yaw), cos(yaw));
-    let (st, ct) = (sin(pitch), cos(pitch));
-    let (sg, cg) = (sin(roll), cos(roll));
-    Matrix3::new(
-        cg * cp + sg * st * sp,
-        cg * sp - sg * st * cp,
-        sg * ct,
-        -ct * sp,
-        ct * cp,
-        st,
-        -sg * cp + cg * st * sp,
-        -sg * sp - cg * st * cp,
-        cg * ct,
-    )
-}
-
-/// `(yaw, pitch, roll)` (radians) of a world-to-body matrix `b` in the convention of eq. (2),
-/// over the full range: pitch in `[-pi/2, pi/2]`, yaw and roll in `(-pi, pi]`.
-///
-/// Uses atan2 of the matrix elements (`theta = atan2(B23, hypot(B21, B22))`,
-/// `psi = atan2(-B21, B22)`, and gamma equal to `atan2(B13, B33)`, computed in a form that stays
-/// consistent with psi near gimbal lock) rather than eq. (6)'s asin, which only covers
-/// `|psi|, |gamma| < 90 deg`.
-///
-/// Gimbal lock: at pitch = +90 deg only `yaw - roll` is defined, at -90 deg only `yaw + roll`
-/// (the first row of eq. 2 becomes `[cos(yaw -+ roll), sin(yaw -+ roll), 0]`). When
-/// `cos(pitch) < GIMBAL_LOCK_COS` this returns roll = 0 and puts the whole angle into yaw,
-/// `yaw = atan2(B12, B11)`.
-pub fn matrix_to_euler(b: &Matrix3<f64>) -> (f64, f64, f64) {
-    let ct = hypot(b[(1, 0)], b[(1, 1)]);
-    let pitch = atan2(b[(1, 2)], ct);
-    if ct < GIMBAL_LOCK_COS {
-        return (atan2(b[(0, 1)], b[(0, 0)]), pitch, 0.0);
-    }
-    let yaw = atan2(-b[(1, 0)], b[(1, 1)]);
-    // Roll from B Rz(yaw) = Ry(roll) Rx(-pitch), whose first column is [cos roll, 0, -sin roll].
-    // Equal to atan2(B13, B33) in exact arithmetic, but consistent with the yaw just computed:
-    // near gimbal lock yaw and roll are individually ill-determined (errors ~ eps / cos pitch)
-    // and only this pairing reproduces the matrix to rounding.
-    let (sy, cy) = (sin(yaw), cos(yaw));
-    let roll = atan2(
-        -(cy * b[(2, 0)] + sy * b[(2, 1)]),
-        cy * b[(0, 0)] + sy * b[(0, 1)],
-    );
-    (yaw, pitch, roll)
-}
-
-/// `d delta / d(yaw, pitch, roll)`: the world-frame rotation vector produced by small changes
-/// of the Euler angles of eq. (2) (columns for yaw, pitch, roll). From
-/// `B^T = Rz(yaw) Rx(pitch) Ry(-roll)`: yaw turns about `z_w`, pitch about `Rz(yaw) x`, roll
-/// about minus the body's y axis in the world, `-B^T e_y`.
-pub fn rotation_vector_jacobian(yaw: f64, pitch: f64) -> Matrix3<f64> {
-    let (sp, cp) = (sin(yaw), cos(yaw));
-    let (st, ct) = (sin(pitch), cos(pitch));
-    Matrix3::new(0.0, cp, sp * ct, 0.0, sp, -cp * ct, 1.0, 0.0, -st)
-}
-
-/// `d(yaw, pitch, roll) / d delta` at `b`: the inverse of [`rotation_vector_jacobian`], used to
-/// map a rotation-vector covariance to Euler angles. `None` at gimbal lock
-/// (`cos(pitch) < GIMBAL_LOCK_COS`), where the Euler angles are not differentiable.
-pub fn euler_jacobian(b: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-    let (yaw, pitch, _) = matrix_to_euler(b);
-    let ct = cos(pitch);
-    if !(ct >= GIMBAL_LOCK_COS) {
-        return None;
-    }
-    // Solving delta = yaw' e_z + pitch' [c, s, 0] + roll' [s ct, -c ct, -st] for the rates:
-    // pitch' = c dx + s dy, roll' = (s dx - c dy) / ct, yaw' = dz + st roll'.
-    let (sp, cp) = (sin(yaw), cos(yaw));
-    let tt = sin(pitch) / ct;
-    Some(Matrix3::new(
-        tt * sp,
-        -tt * cp,
-        1.0,
-        cp,
-        sp,
-        0.0,
-        sp / ct,
-        -cp / ct,
-        0.0,
-    ))
-}
-
-// ---------------------------------------------------------------------------------------------
-// Quaternions and other Euler sequences
-// ---------------------------------------------------------------------------------------------
-
-fn quat_mul(a: &[f64; 4], b: &[f64; 4]) -> [f64; 4] {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
-}
-
-fn quat_canonical(q: [f64; 4]) -> [f64; 4] {
-    if q[0] < 0.0 {
-        [-q[0], -q[1], -q[2], -q[3]]
-    } else {
-        q
-    }
-}
-
-/// Unit quaternion `[w, x, y, z]` (Hamilton, scalar first, `w >= 0`) of the rotation matrix
-/// `b`; for a world-to-body `b` it rotates world into body coordinates, `D v = q (W v) q*`.
-/// Shepperd's method (largest of the four squared components first), stable for every
-/// rotation. `b` must be a rotation matrix.
-pub fn matrix_to_quaternion(b: &Matrix3<f64>) -> [f64; 4] {
-    let m = |i: usize, j: usize| b[(i, j)];
-    let tr = m(0, 0) + m(1, 1) + m(2, 2);
-    let q = if tr >= m(0, 0) && tr >= m(1, 1) && tr >= m(2, 2) {
-        let s = 2.0 * sqrt(1.0 + tr);
-        [
-            0.25 * s,
-            (m(2, 1) - m(1, 2)) / s,
-            (m(0, 2) - m(2, 0)) / s,
-            (m(1, 0) - m(0, 1)) / s,
-        ]
-    } else if m(0, 0) >= m(1, 1) && m(0, 0) >= m(2, 2) {
-        let s = 2.0 * sqrt(1.0 + m(0, 0) - m(1, 1) - m(2, 2));
-        [
-            (m(2, 1) - m(1, 2)) / s,
-            0.25 * s,
-            (m(0, 1) + m(1, 0)) / s,
-            (m(0, 2) + m(2, 0)) / s,
-        ]
-    } else if m(1, 1) >= m(2, 2) {
-        let s = 2.0 * sqrt(1.0 + m(1, 1) - m(0, 0) - m(2, 2));
-        [
-            (m(0, 2) - m(2, 0)) / s,
-            (m(0, 1) + m(1, 0)) / s,
-            0.25 * s,
-            (m(1, 2) + m(2, 1)) / s,
-        ]
-    } else {
-        let s = 2.0 * sqrt(1.0 + m(2, 2) - m(0, 0) - m(1, 1));
-        [
-            (m(1, 0) - m(0, 1)) / s,
-            (m(0, 2) + m(2, 0)) / s,
-            (m(1, 2) + m(2, 1)) / s,
-            0.25 * s,
-        ]
-    };
-    let n = sqrt(q.iter().map(|v| v * v).sum::<f64>());
-    quat_canonical([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
-}
-
-/// Rotation matrix of the quaternion `[w, x, y, z]` (Hamilton, scalar first), normalised first:
-/// `R v = q v q*`. Errors if `q` is zero or not finite.
-pub fn quaternion_to_matrix(q: &[f64; 4]) -> Result<Matrix3<f64>, AttitudeError> {
-    let n = sqrt(q.iter().map(|v| v * v).sum::<f64>());
-    if !(n.is_finite() && n > 1e-150) {
-        return Err(AttitudeError::InvalidQuaternion { norm: n });
-    }
-    Ok(crate::rotation::quaternion_matrix(
-        &nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]),
-    ))
-}
-
-/// Quaternion `[w, x, y, z]` (`w >= 0`) of `B = D_B_W(yaw, pitch, roll)` (eq. 2), the
-/// world-to-body rotation. Built from the elementary factors `B = Ry(roll) Rx(-pitch)
-/// Rz(-yaw)`, independently of [`euler_to_matrix`].
-pub fn euler_to_quaternion(yaw: f64, pitch: f64, roll: f64) -> [f64; 4] {
-    let qy = [cos(0.5 * roll), 0.0, sin(0.5 * roll), 0.0];
-    let qx = [cos(0.5 * pitch), -sin(0.5 * pitch), 0.0, 0.0];
-    let qz = [cos(0.5 * yaw), 0.0, 0.0, -sin(0.5 * yaw)];
-    quat_canonical(quat_mul(&quat_mul(&qy, &qx), &qz))
-}
-
-/// `(yaw, pitch, roll)` of eq. (2) from a world-to-body quaternion `[w, x, y, z]` (normalised
-/// first; the gimbal-lock convention of [`matrix_to_euler`]).
-pub fn quaternion_to_euler(q: &[f64; 4]) -> Result<(f64, f64, f64), AttitudeError> {
-    Ok(matrix_to_euler(&quaternion_to_matrix(q)?))
-}
-
-fn rot_x(a: f64) -> Matrix3<f64> {
-    let (s, c) = (sin(a), cos(a));
-    Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
-}
-fn rot_y(a: f64) -> Matrix3<f64> {
-    let (s, c) = (sin(a), cos(a));
-    Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
-}
-fn rot_z(a: f64) -> Matrix3<f64> {
-    let (s, c) = (sin(a), cos(a));
-    Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
-}
-
-/// World-to-body `B` from the aerospace Z-Y-X (3-2-1) angles of the body-to-world rotation:
-/// `B^T = Rz(yaw) Ry(pitch) Rx(roll)` (active rotations, intrinsic z, then y', then x'').
-/// This is the sequence as a mathematical convention, for exchanging attitudes with tools that
-/// use it; applied to this rig's body axes (y_d forward) its "roll" turns about x_d, which is
-/// the paper's pitch axis.
-pub fn aerospace_zyx_to_matrix(yaw: f64, pitch: f64, roll: f64) -> Matrix3<f64> {
-    (rot_z(yaw) * rot_y(pitch) * rot_x(roll)).transpose()
-}
-
-/// Inverse of [`aerospace_zyx_to_matrix`]: `(yaw, pitch, roll)` with pitch in
-/// `[-pi/2, pi/2]`. At gimbal lock (`cos(pitch) < GIMBAL_LOCK_COS`) roll = 0 is returned and
-/// yaw carries the combination that is defined.
-pub fn matrix_to_aerospace_zyx(b: &Matrix3<f64>) -> (f64, f64, f64) {
-    let r = b.transpose();
-    let cp = hypot(r[(2, 1)], r[(2, 2)]);
-    let pitch = atan2(-r[(2, 0)], cp);
-    if cp < GIMBAL_LOCK_COS {
-        // R = Rz(yaw) Ry(+-pi/2) has R12 = -sin(yaw), R22 = cos(yaw) for either sign.
-        return (atan2(-r[(0, 1)], r[(1, 1)]), pitch, 0.0);
-    }
-    let yaw = atan2(r[(1, 0)], r[(0, 0)]);
-    // Roll from the middle row of Rz(yaw)^T R = Ry(pitch) Rx(roll), [0, cos roll, -sin roll]
-    // (consistent with yaw near gimbal lock, as in `matrix_to_euler`).
-    let (sy, cy) = (sin(yaw), cos(yaw));
-    let roll = atan2(
-        sy * r[(0, 2)] - cy * r[(1, 2)],
-        cy * r[(1, 1)] - sy * r[(0, 1)],
-    );
-    (yaw, pitch, roll)
-}
-
-/// World-to-body `B` from intrinsic X-Y-Z angles of the body-to-world rotation:
-/// `B^T = Rx(a) Ry(b) Rz(c)` (active rotations about x, then y', then z'').
-pub fn intrinsic_xyz_to_matrix(a: f64, b: f64, c: f64) -> Matrix3<f64> {
-    (rot_x(a) * rot_y(b) * rot_z(c)).transpose()
-}
-
-/// Inverse of [`intrinsic_xyz_to_matrix`]: `(a, b, c)` with b in `[-pi/2, pi/2]`. At gimbal
-/// lock (`cos b < GIMBAL_LOCK_COS`) c = 0 is returned and a carries the defined combination.
-pub fn matrix_to_intrinsic_xyz(m: &Matrix3<f64>) -> (f64, f64, f64) {
-    let r = m.transpose();
-    let cb = hypot(r[(0, 0)], r[(0, 1)]);
-    let b = atan2(r[(0, 2)], cb);
-    if cb < GIMBAL_LOCK_COS {
-        return (atan2(r[(2, 1)], r[(1, 1)]), b, 0.0);
-    }
-    let a = atan2(-r[(1, 2)], r[(2, 2)]);
-    // c from the middle row of Rx(a)^T R = Ry(b) Rz(c), [sin c, cos c, 0] (consistent with a
-    // near gimbal lock, as in `matrix_to_euler`).
-    let (sa, ca) = (sin(a), cos(a));
-    let c = atan2(
-        ca * r[(1, 0)] + sa * r[(2, 0)],
-        ca * r[(1, 1)] + sa * r[(2, 1)],
-    );
-    (a, b, c)
-}
-
-/// An Euler-angle convention, for converting attitudes to and from other tools' sequences.
-/// Every convention describes the same world-to-body matrix `B`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum EulerConvention {
-    /// The paper's eq. (2): `(yaw, pitch, roll)`, see [`euler_to_matrix`].
-    #[default]
-    Paper,
-    /// Aerospace Z-Y-X of the body-to-world rotation, see [`aerospace_zyx_to_matrix`].
-    AerospaceZyx,
-    /// Intrinsic X-Y-Z of the body-to-world rotation, see [`intrinsic_xyz_to_matrix`].
-    IntrinsicXyz,
-}
-
-impl EulerConvention {
-    /// World-to-body matrix of the three angles (radians, in the convention's order).
-    pub fn to_matrix(self, angles: [f64; 3]) -> Matrix3<f64> {
-        let [a, b, c] = angles;
-        match self {
-            EulerConvention::Paper => euler_to_matrix(a, b, c),
-            EulerConvention::AerospaceZyx => aerospace_zyx_to_matrix(a, b, c),
-            EulerConvention::IntrinsicXyz => intrinsic_xyz_to_matrix(a, b, c),
-        }
-    }
-    /// The three angles (radians) of a world-to-body matrix in this convention.
-    pub fn from_matrix(self, b: &Matrix3<f64>) -> [f64; 3] {
-        let (x, y, z) = match self {
-            EulerConvention::Paper => matrix_to_euler(b),
-            EulerConvention::AerospaceZyx => matrix_to_aerospace_zyx(b),
-            EulerConvention::IntrinsicXyz => matrix_to_intrinsic_xyz(b),
-        };
-        [x, y, z]
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
 // Rig geometry, data and options
 // ---------------------------------------------------------------------------------------------
 
 /// The beams' directions in the body frame: angles from x_d in the x_d-y_d plane (radians).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BeamGeometry {
     /// Angle of beam A (beam 1) from x_d (rad): `D l1 = [cos alpha, sin alpha, 0]`.
     pub alpha: f64,
@@ -596,7 +315,7 @@ impl BeamGeometry {
 
 /// One frame of measurements: the four spots in the world frame (mm) and their covariances
 /// (mm^2), ordered `[A1, A2, B1, B2]`. Spots are assumed independent of one another.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SpotFrame {
     /// Spot positions in {W} (mm), `[A1, A2, B1, B2]`.
     pub spots: [Vector3<f64>; 4],
@@ -633,7 +352,7 @@ impl SpotFrame {
 }
 
 /// Which attitude estimator to use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum Method {
     /// Maximum likelihood from the two spot differences and their covariances (Gauss-Newton on
     /// the rotation group); reaches the Cramer-Rao bound.
@@ -645,7 +364,7 @@ pub enum Method {
 }
 
 /// Options of [`estimate_attitude`], [`estimate_pose`] and [`estimate_poses`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AttitudeOptions {
     /// The beams' angles in the body.
     pub geometry: BeamGeometry,
@@ -715,7 +434,7 @@ impl AttitudeOptions {
 }
 
 /// An attitude estimate with its uncertainty.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AttitudeEstimate {
     /// The estimator that produced it.
     pub method: Method,
@@ -770,7 +489,7 @@ impl AttitudeEstimate {
 }
 
 /// The model's position, given its attitude.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PositionEstimate {
     /// Body origin `o` in {W} (mm): the foot on beam B of the beams' common perpendicular.
     pub origin: Vector3<f64>,
@@ -793,7 +512,7 @@ pub struct PositionEstimate {
 }
 
 /// Attitude and position of the model in one frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Pose {
     /// The attitude.
     pub attitude: AttitudeEstimate,
@@ -1533,218 +1252,6 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     const DEG: f64 = PI / 180.0;
-
-    fn wrap(a: f64) -> f64 {
-        let mut a = a % (2.0 * PI);
-        if a > PI {
-            a -= 2.0 * PI;
-        } else if a <= -PI {
-            a += 2.0 * PI;
-        }
-        a
-    }
-
-    fn random_angles(rng: &mut StdRng) -> (f64, f64, f64) {
-        (
-            rng.random_range(-PI..PI),
-            rng.random_range(-FRAC_PI_2..FRAC_PI_2),
-            rng.random_range(-PI..PI),
-        )
-    }
-
-    #[test]
-    fn eq2_is_orthonormal_and_the_documented_product() {
-        let mut rng = StdRng::seed_from_u64(1);
-        for _ in 0..1000 {
-            let (y, p, r) = random_angles(&mut rng);
-            let b = euler_to_matrix(y, p, r);
-            assert!((b * b.transpose() - Matrix3::identity()).amax() < 1e-15);
-            assert!((b.determinant() - 1.0).abs() < 1e-15);
-            let prod = (rot_z(y) * rot_x(p) * rot_y(-r)).transpose();
-            assert!((b - prod).amax() < 1e-15);
-        }
-        // psi = theta = 0: a rotation about y (the notes' check of eq. 2).
-        let b = euler_to_matrix(0.0, 0.0, 0.3);
-        assert!((b - rot_y(0.3)).amax() < 1e-16);
-    }
-
-    #[test]
-    fn euler_round_trip_full_range() {
-        let mut rng = StdRng::seed_from_u64(2);
-        for _ in 0..10000 {
-            let (y, p, r) = random_angles(&mut rng);
-            let b = euler_to_matrix(y, p, r);
-            let (y2, p2, r2) = matrix_to_euler(&b);
-            let tol = 1e-14 / cos(p);
-            assert!(
-                wrap(y2 - y).abs() < tol && (p2 - p).abs() < 1e-14 && wrap(r2 - r).abs() < tol,
-                "{y} {p} {r}"
-            );
-            assert!((euler_to_matrix(y2, p2, r2) - b).amax() < 1e-15);
-        }
-    }
-
-    #[test]
-    fn euler_gimbal_lock_convention() {
-        for (y, r) in [(0.3, 0.5), (-2.0, 1.0), (3.0, -2.9)] {
-            for sign in [1.0, -1.0] {
-                let b = euler_to_matrix(y, sign * FRAC_PI_2, r);
-                let (y2, p2, r2) = matrix_to_euler(&b);
-                assert_eq!(r2, 0.0);
-                assert!((p2 - sign * FRAC_PI_2).abs() < 1e-15);
-                // +90 deg: only yaw - roll is defined; -90 deg: only yaw + roll.
-                assert!(
-                    wrap(y2 - (y - sign * r)).abs() < 1e-14,
-                    "{y2} vs {}",
-                    y - sign * r
-                );
-                assert!((euler_to_matrix(y2, p2, r2) - b).amax() < 1e-15);
-                assert!(euler_jacobian(&b).is_none());
-            }
-        }
-        // Next to the lock, yaw and roll are individually ill-conditioned but the pair read
-        // back reproduces the matrix to rounding, in every convention.
-        for dp in [1e-6, 1e-9, 1e-11] {
-            for sign in [1.0, -1.0] {
-                for conv in [
-                    EulerConvention::Paper,
-                    EulerConvention::AerospaceZyx,
-                    EulerConvention::IntrinsicXyz,
-                ] {
-                    let m = conv.to_matrix([0.9, sign * (FRAC_PI_2 - dp), -2.2]);
-                    let back = conv.to_matrix(conv.from_matrix(&m));
-                    assert!(
-                        (back - m).amax() < 1e-15,
-                        "{conv:?} {dp} {sign}: {}",
-                        (back - m).amax()
-                    );
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn euler_jacobians_match_finite_differences() {
-        let mut rng = StdRng::seed_from_u64(3);
-        for _ in 0..50 {
-            let (y, p, r) = (
-                rng.random_range(-3.0..3.0),
-                rng.random_range(-1.4..1.4),
-                rng.random_range(-3.0..3.0),
-            );
-            let b = euler_to_matrix(y, p, r);
-            let je = euler_jacobian(&b).unwrap();
-            let me = rotation_vector_jacobian(y, p);
-            assert!((je * me - Matrix3::identity()).amax() < 1e-12);
-            let h = 1e-6;
-            for k in 0..3 {
-                let mut w = Vector3::zeros();
-                w[k] = h;
-                // delta perturbs B^T on the left.
-                let f =
-                    |w: &Vector3<f64>| matrix_to_euler(&(exp_so3(w) * b.transpose()).transpose());
-                let (a1, b1, c1) = f(&w);
-                let (a0, b0, c0) = f(&-w);
-                let fd = Vector3::new(wrap(a1 - a0), b1 - b0, wrap(c1 - c0)) / (2.0 * h);
-                assert!(
-                    (fd - je.column(k)).norm() < 1e-8 * (1.0 + je.column(k).norm()),
-                    "{fd} vs {}",
-                    je.column(k)
-                );
-            }
-        }
-    }
-
-    #[test]
-    fn quaternion_conventions_and_round_trips() {
-        let mut rng = StdRng::seed_from_u64(4);
-        for _ in 0..5000 {
-            let (y, p, r) = random_angles(&mut rng);
-            let b = euler_to_matrix(y, p, r);
-            let q = euler_to_quaternion(y, p, r);
-            let q2 = matrix_to_quaternion(&b);
-            assert!(q[0] >= 0.0);
-            for i in 0..4 {
-                assert!((q[i] - q2[i]).abs() < 1e-14, "{q:?} vs {q2:?}");
-            }
-            assert!((quaternion_to_matrix(&q).unwrap() - b).amax() < 1e-15);
-            // q rotates world into body: q v q* = B v.
-            let v = Vector3::new(
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                0.7,
-            );
-            let qc = [q[0], -q[1], -q[2], -q[3]];
-            let rv = quat_mul(&quat_mul(&q, &[0.0, v.x, v.y, v.z]), &qc);
-            assert!((Vector3::new(rv[1], rv[2], rv[3]) - b * v).norm() < 1e-14);
-            let (y2, p2, r2) = quaternion_to_euler(&q).unwrap();
-            assert!((euler_to_matrix(y2, p2, r2) - b).amax() < 1e-14);
-        }
-        // Non-unit quaternions are normalised; zero and NaN ones are rejected.
-        let q = euler_to_quaternion(0.1, 0.2, 0.3);
-        let q3 = [3.0 * q[0], 3.0 * q[1], 3.0 * q[2], 3.0 * q[3]];
-        assert!(
-            (quaternion_to_matrix(&q3).unwrap() - euler_to_matrix(0.1, 0.2, 0.3)).amax() < 1e-15
-        );
-        assert!(matches!(
-            quaternion_to_matrix(&[0.0; 4]),
-            Err(AttitudeError::InvalidQuaternion { .. })
-        ));
-        assert!(quaternion_to_matrix(&[f64::NAN, 0.0, 0.0, 1.0]).is_err());
-        // 180-degree rotations take the other branches of Shepperd's method.
-        for b in [
-            rot_x(PI).transpose(),
-            rot_y(PI),
-            rot_z(PI),
-            euler_to_matrix(PI, 0.0, 0.0),
-        ] {
-            let q = matrix_to_quaternion(&b);
-            assert!((quaternion_to_matrix(&q).unwrap() - b).amax() < 1e-15);
-        }
-    }
-
-    #[test]
-    fn other_sequences_round_trip() {
-        let mut rng = StdRng::seed_from_u64(5);
-        for conv in [
-            EulerConvention::AerospaceZyx,
-            EulerConvention::IntrinsicXyz,
-            EulerConvention::Paper,
-        ] {
-            for _ in 0..5000 {
-                let (a, b, c) = random_angles(&mut rng);
-                let m = conv.to_matrix([a, b, c]);
-                assert!((m * m.transpose() - Matrix3::identity()).amax() < 1e-15);
-                let [a2, b2, c2] = conv.from_matrix(&m);
-                let tol = 1e-14 / cos(b);
-                assert!(
-                    wrap(a2 - a).abs() < tol && (b2 - b).abs() < 1e-14 && wrap(c2 - c).abs() < tol,
-                    "{conv:?}"
-                );
-                // Through every other convention and back to this one's matrix.
-                for other in [
-                    EulerConvention::AerospaceZyx,
-                    EulerConvention::IntrinsicXyz,
-                    EulerConvention::Paper,
-                ] {
-                    let m2 = other.to_matrix(other.from_matrix(&m));
-                    assert!((m2 - m).amax() < 1e-14);
-                }
-            }
-            // Gimbal lock: the last angle is 0 and the matrix is reproduced.
-            for sign in [1.0, -1.0] {
-                let m = conv.to_matrix([0.4, sign * FRAC_PI_2, -1.1]);
-                let ang = conv.from_matrix(&m);
-                assert_eq!(ang[2], 0.0);
-                assert!((conv.to_matrix(ang) - m).amax() < 1e-15, "{conv:?} {sign}");
-            }
-        }
-        // Definitions: the aerospace body-to-world matrix is Rz Ry Rx; the intrinsic one Rx Ry Rz.
-        let r = aerospace_zyx_to_matrix(0.3, 0.2, 0.1).transpose();
-        assert!((r - crate::rotation::rotation_from_tsai_euler(0.1, 0.2, 0.3)).amax() < 1e-15);
-        let r = intrinsic_xyz_to_matrix(0.3, 0.0, 0.0).transpose();
-        assert!((r - rot_x(0.3)).amax() < 1e-16 && (r[(2, 1)] - sin(0.3)).abs() < 1e-16);
-    }
 
     fn paper_frame(y: f64, p: f64, r: f64, sigma: f64) -> (Matrix3<f64>, SpotFrame) {
         let b = euler_to_matrix(y, p, r);
