@@ -9,14 +9,19 @@
 //!   and its output (MCAP and CSV).
 //! - [`gyro`]: the gyro's samples read from a recording, the fit of its error model against the
 //!   attitude, the report and the residuals' Allan deviation.
+//! - [`budget`]: the uncertainty budget: the optical reference's sources (camera calibration,
+//!   marker survey, beam angles) and their propagation into the gyro's parameters.
+//! - [`parallel`]: rayon's pool driving the core's parallel work (one mechanism everywhere).
 //! - [`arrays`]: recordings and results as flat arrays (what the Python package hands out).
 //!
 //! Recordings themselves are `gyrocal-mcap`'s; writes go through `gyrocal-output`. Nothing here
 //! depends on the simulator.
 
 pub mod arrays;
+pub mod budget;
 pub mod files;
 pub mod gyro;
+pub mod parallel;
 pub mod pipeline;
 
 pub use files::camera_file::{CalibrationRecord, CameraFile};

@@ -10,11 +10,14 @@
 //! - [`spot_level`]: the same scenario at the level of the spots, for Monte Carlo studies that
 //!   need tens of thousands of frames per run.
 //! - [`evaluate`]: results against the truth, as normalised squared errors.
+//! - [`reference_run`]: a gyro calibration against a reference with its own errors (survey,
+//!   marker pixels, beam angles) and its uncertainty budget, checked against the truth.
 //!
 //! Nothing in a production path depends on this crate: only the tests, the demo and the Python
 //! package's `simulate` do.
 
 pub mod evaluate;
 pub mod files;
+pub mod reference_run;
 pub mod simulate;
 pub mod spot_level;

@@ -21,11 +21,14 @@ use crate::simulate::{
     GyroOptions, Motion, SimError, SimOptions, checked_true_cameras, gyro_samples, image_spot,
     in_image, screen_blob,
 };
-use gyrocal_core::association::{PixelSpot, ScreenViews, View, associate_frame};
+use gyrocal_core::association::PixelSpot;
+use gyrocal_core::attitude::BeamGeometry;
+use gyrocal_core::camera::Camera;
 use gyrocal_core::gyro::{AttitudeSample, GyroModel, GyroSample};
 use gyrocal_core::spot::centroid_cramer_rao;
+use gyrocal_io::budget::FrameBlobs;
 use gyrocal_io::files::rig::{Rig, ScreenId};
-use gyrocal_io::pipeline::{PipelineOptions, screen_geometry};
+use gyrocal_io::pipeline::{PipelineOptions, RigViews};
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -59,6 +62,9 @@ pub struct SpotLevelRun {
     pub first_failure: Option<String>,
     /// Camera-clock stamp of the first frame (ns): the epoch of the times above.
     pub epoch_ns: u64,
+    /// The blobs of every posed frame (same order as `attitude`), as the image pipeline would
+    /// have detected them: what the uncertainty budget poses again.
+    pub frame_blobs: Vec<FrameBlobs>,
 }
 
 /// The true error model of a simulated gyro, as `gyrocal_core::gyro` parametrises it.
@@ -76,17 +82,44 @@ pub fn gyro_truth(g: &GyroOptions) -> GyroModel {
 /// are those of the spot sequence of [`crate::simulate::simulate`] with the same options: the
 /// calibration sequence's frames come first in time but are not simulated.
 pub fn simulate_spot_level(rig: &Rig, options: &SimOptions) -> Result<SpotLevelRun, SimError> {
+    simulate_spot_level_measured(rig, options, None)
+}
+
+/// What the rig is measured with when it is not its truth: calibrated cameras and measured
+/// beam angles, with their errors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Measuring {
+    /// The cameras (rig order).
+    pub cameras: Vec<Camera>,
+    /// The beams' angles.
+    pub beams: BeamGeometry,
+}
+
+/// [`simulate_spot_level`] with the spots associated and posed by `measuring` (calibrated
+/// cameras, measured beams) instead of the true cameras and beams that place them: the
+/// attitude then carries the reference's errors, as a real rig's does.
+pub fn simulate_spot_level_measured(
+    rig: &Rig,
+    options: &SimOptions,
+    measuring: Option<&Measuring>,
+) -> Result<SpotLevelRun, SimError> {
     let cameras = checked_true_cameras(rig, options)?;
-    let pipeline = PipelineOptions::for_rig(rig);
-    let screens = [
-        screen_geometry(rig, ScreenId::Screen1),
-        screen_geometry(rig, ScreenId::Screen2),
-    ];
-    let by_screen: [Vec<usize>; 2] = [ScreenId::Screen1, ScreenId::Screen2].map(|s| {
-        (0..rig.cameras.len())
-            .filter(|&c| rig.cameras[c].watches == s)
-            .collect()
-    });
+    let mut pipeline = PipelineOptions::for_rig(rig);
+    let measuring_cameras = match measuring {
+        Some(m) if m.cameras.len() != cameras.len() => {
+            return Err(SimError::Rig(format!(
+                "{} measuring cameras for the rig's {}",
+                m.cameras.len(),
+                cameras.len()
+            )));
+        }
+        Some(m) => {
+            pipeline.association.attitude.geometry = m.beams;
+            &m.cameras
+        }
+        None => &cameras,
+    };
+    let views = RigViews::new(rig).map_err(SimError::Rig)?;
     let axes = [rig.screen1.axes(), rig.screen2.axes()];
     let sensor = options.sensor_model();
     let separation = options
@@ -112,6 +145,7 @@ pub fn simulate_spot_level(rig: &Rig, options: &SimOptions) -> Result<SpotLevelR
         frames_lost: 0,
         first_failure: None,
         epoch_ns,
+        frame_blobs: Vec::new(),
     };
     let mut blobs: Vec<Vec<PixelSpot>> = vec![Vec::new(); cameras.len()];
     let mut bounds = Bounds(vec![None; 4 * cameras.len()]);
@@ -150,26 +184,7 @@ pub fn simulate_spot_level(rig: &Rig, options: &SimOptions) -> Result<SpotLevelR
                 seen[s] = true;
             }
         }
-        let views: [Vec<View<'_>>; 2] = [0, 1].map(|s| {
-            by_screen[s]
-                .iter()
-                .map(|&c| View {
-                    camera: &cameras[c],
-                    spots: &blobs[c],
-                })
-                .collect()
-        });
-        let frame = [
-            ScreenViews {
-                screen: screens[0],
-                views: &views[0],
-            },
-            ScreenViews {
-                screen: screens[1],
-                views: &views[1],
-            },
-        ];
-        match associate_frame(&frame, &pipeline.association, None) {
+        match views.associate(measuring_cameras, &blobs, &pipeline.association, None) {
             Ok(a) => {
                 run.attitude.push(AttitudeSample {
                     t_s: (ns - epoch_ns) as f64 * 1e-9,
@@ -177,6 +192,10 @@ pub fn simulate_spot_level(rig: &Rig, options: &SimOptions) -> Result<SpotLevelR
                     covariance: a.pose.attitude.rotation_covariance_body(),
                 });
                 run.true_attitude.push(state.matrix);
+                run.frame_blobs.push(FrameBlobs {
+                    stamp_ns: i128::from(ns),
+                    blobs: blobs.clone(),
+                });
             }
             Err(e) => {
                 run.frames_without_pose += 1;

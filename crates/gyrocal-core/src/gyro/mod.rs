@@ -1851,7 +1851,7 @@ pub fn normal_gradient(
         max_gap: options.max_gyro_gap_s,
         normal_params: options.terms.normal_params(),
     };
-    let mut g = pass::<true>(&e, q_psd, options.max_interval_s).g;
+    let mut g = pass::<true, _>(&e, q_psd, options.max_interval_s, &Inline).g;
     for p in (0..N_PARAMS).filter(|&p| !options.terms.free(p)) {
         g[p] = 0.0;
     }

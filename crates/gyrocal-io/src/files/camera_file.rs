@@ -2,9 +2,11 @@
 //! how certainly. See `docs/camera-json.md`.
 
 use gyrocal_core::calibration::{
-    N_PARAMS, ParameterStd, ResidualStats, TsaiCalibration, Variant, residuals,
+    CalibrationError, N_PARAMS, ParameterStd, ResidualStats, TsaiCalibration, Variant, residuals,
 };
 use gyrocal_core::camera::Camera;
+use gyrocal_core::survey::{CalibrationSurvey, PointSurvey, survey_sensitivity};
+use nalgebra::{Matrix3, SMatrix};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -72,6 +74,114 @@ pub struct CalibrationRecord {
     pub covariance: Vec<Vec<f64>>,
     /// Per-point residuals, projected minus observed (px), in input order.
     pub residuals_px: Vec<[f64; 2]>,
+    /// What each marker does to the calibration, for the uncertainty budget (written by
+    /// `calibrate-cameras`, which knows the markers; absent for a calibration from a point file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub survey: Option<SurveyRecord>,
+}
+
+/// What the markers of a calibration do to it ([`gyrocal_core::survey`]): enough to split the
+/// camera's error into pixel noise and survey for any survey covariance of the markers, and to
+/// correlate cameras that share markers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SurveyRecord {
+    /// The marker of each point (input order, as `residuals_px`).
+    pub marker_ids: Vec<u32>,
+    /// The calibration's `H^-1`, unscaled, in [`PARAMETER_ORDER`].
+    pub h_inverse: Vec<Vec<f64>>,
+    /// Sum of squared residuals over the points used (px^2).
+    pub sse_px2: f64,
+    /// Degrees of freedom, `2 n - p`.
+    pub dof: usize,
+    /// Per point: how the parameters ([`PARAMETER_ORDER`]) move with the marker's position,
+    /// 11 rows of 3 (per mm).
+    pub sensitivity: Vec<Vec<[f64; 3]>>,
+    /// Per point: `M_i` (px^2/mm^2), the survey's share of the residuals (3 x 3).
+    pub residual_share: Vec<[[f64; 3]; 3]>,
+}
+
+impl SurveyRecord {
+    /// The record of calibration `cal` from markers `ids` at `world`, seen at `image`.
+    pub fn new(
+        cal: &TsaiCalibration,
+        ids: &[u32],
+        world: &[[f64; 3]],
+        image: &[[f64; 2]],
+    ) -> Result<Self, CalibrationError> {
+        let mut points = vec![PointSurvey::NONE; world.len()];
+        let normal = survey_sensitivity(cal, world, image, &mut points)?;
+        Ok(SurveyRecord {
+            marker_ids: ids.to_vec(),
+            h_inverse: (0..N_PARAMS)
+                .map(|i| (0..N_PARAMS).map(|j| normal.h_inverse[(i, j)]).collect())
+                .collect(),
+            sse_px2: normal.sse_px2,
+            dof: normal.dof,
+            sensitivity: points
+                .iter()
+                .map(|p| {
+                    (0..N_PARAMS)
+                        .map(|r| [0, 1, 2].map(|c| p.sensitivity[(r, c)]))
+                        .collect()
+                })
+                .collect(),
+            residual_share: points
+                .iter()
+                .map(|p| [0, 1, 2].map(|r| [0, 1, 2].map(|c| p.residual_share[(r, c)])))
+                .collect(),
+        })
+    }
+
+    /// The core's form, checking the shapes (an error names the field).
+    pub fn to_core(&self) -> Result<(CalibrationSurvey, Vec<PointSurvey>), String> {
+        let n = self.marker_ids.len();
+        if self.sensitivity.len() != n || self.residual_share.len() != n {
+            return Err(format!(
+                "survey: {n} marker ids but {} sensitivities and {} residual shares",
+                self.sensitivity.len(),
+                self.residual_share.len()
+            ));
+        }
+        if self.h_inverse.len() != N_PARAMS || self.h_inverse.iter().any(|r| r.len() != N_PARAMS) {
+            return Err(format!("survey.h_inverse: not {N_PARAMS} x {N_PARAMS}"));
+        }
+        if let Some(k) = self.sensitivity.iter().position(|s| s.len() != N_PARAMS) {
+            return Err(format!("survey.sensitivity[{k}]: not {N_PARAMS} rows"));
+        }
+        let finite = self.h_inverse.iter().flatten().all(|v| v.is_finite())
+            && self
+                .sensitivity
+                .iter()
+                .flatten()
+                .flatten()
+                .all(|v| v.is_finite())
+            && self
+                .residual_share
+                .iter()
+                .flatten()
+                .flatten()
+                .all(|v| v.is_finite())
+            && self.sse_px2.is_finite();
+        if !finite {
+            return Err("survey: a value is not finite".into());
+        }
+        let normal = CalibrationSurvey {
+            h_inverse: SMatrix::from_fn(|i, j| self.h_inverse[i][j]),
+            sse_px2: self.sse_px2,
+            dof: self.dof.max(1),
+        };
+        let points = self
+            .sensitivity
+            .iter()
+            .zip(&self.residual_share)
+            .map(|(s, m)| PointSurvey {
+                sensitivity: SMatrix::from_fn(|r, c| s[r][c]),
+                residual_share: Matrix3::from_fn(|r, c| m[r][c]),
+            })
+            .collect();
+        Ok((normal, points))
+    }
 }
 
 impl CalibrationRecord {
@@ -111,6 +221,7 @@ impl CalibrationRecord {
                 .map(|i| (0..N_PARAMS).map(|j| cal.covariance[(i, j)]).collect())
                 .collect(),
             residuals_px: res,
+            survey: None,
         }
     }
 }

@@ -7,19 +7,24 @@
 //! on its own clock and the attitude's on the cameras' (the fit finds the offset).
 
 pub mod rates;
+pub mod report;
+
+pub use report::{BiasDrift, Correlation, GyroReport, LinearityReport, Value};
 
 use crate::pipeline::FrameRecord;
-use crate::pipeline::output::POSE_COVARIANCE_TOPIC;
+use crate::budget::{FrameBlobs, GyroBudget};
+use crate::pipeline::output::{POSE_COVARIANCE_TOPIC, SPOTS_TOPIC};
+use gyrocal_core::association::PixelSpot;
 use gyrocal_core::attitude::quaternion_to_matrix;
 use gyrocal_core::gyro::{
-    AttitudeSample, GyroFit, GyroFitOptions, GyroModel, GyroSample, N_PARAMS, PARAMETER_NAMES,
-    STANDARD_GRAVITY, calibrate_gyro, residuals,
+    AttitudeSample, GyroFit, GyroFitOptions, GyroModel, GyroSample, N_PARAMS, residuals,
 };
+use crate::parallel::calibrate_gyro;
 use gyrocal_mcap::{
     Decoded, MessageFilter, PoseWithCovarianceStamped, Recording, RecordingError, Ros2Message,
     decode,
 };
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use std::path::Path;
 
 /// Errors reading gyro or attitude samples.
@@ -192,334 +197,66 @@ pub fn read_attitude(path: &Path) -> Result<(Vec<AttitudeSample>, i128), GyroRea
     Ok((out, t0))
 }
 
-/// A number with its standard deviation.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct Value {
-    /// The estimate.
-    pub value: f64,
-    /// Its standard deviation (0 for a fixed term).
-    pub std: f64,
-}
-
-/// A pair of strongly correlated parameters.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Correlation {
-    /// First parameter.
-    pub a: &'static str,
-    /// Second parameter.
-    pub b: &'static str,
-    /// Their correlation coefficient.
-    pub rho: f64,
-}
-
-/// The calibration in a gyro engineer's units. Rates are referred to the output through `K`:
-/// the bias as a rate is `K^-1 b`, the g-sensitivity `K^-1 G`; scale-factor errors are
-/// `K_ii - 1` (meaningful when the output is in rad/s), misalignments `K_ij / K_jj`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct GyroReport {
-    /// `K` row-major, raw units per rad/s.
-    pub k: [[Value; 3]; 3],
-    /// Scale-factor errors `K_ii - 1` (ppm).
-    pub scale_factor_error_ppm: [Value; 3],
-    /// Misalignments `K_ij / K_jj` off the diagonal (arcsec), row-major with 0 on the diagonal.
-    pub misalignment_arcsec: [[Value; 3]; 3],
-    /// Bias as a rate (deg/h).
-    pub bias_deg_h: [Value; 3],
-    /// g-sensitivity as a rate per g, row-major (deg/h/g).
-    pub g_sensitivity_deg_h_g: [[Value; 3]; 3],
-    /// Clock offset (microseconds) to add to the gyro's stamps.
-    pub time_offset_us: Value,
-    /// Angle random walk from the fit's rate noise (deg/sqrt(h)).
-    pub angle_random_walk_deg_sqrt_h: f64,
-    /// Where that rate noise came from: `estimated`, `upper_bound` (below what the attitude
-    /// resolves: the ARW is at most this, and the uncertainties, computed at it, are
-    /// conservative) or `given`.
-    pub rate_noise: &'static str,
-    /// Pairs of estimated parameters correlated beyond 0.9 in magnitude.
-    pub correlations: Vec<Correlation>,
-    /// Attitude intervals used and left out.
-    pub intervals: usize,
-    /// Intervals left out (gaps, saturated samples).
-    pub intervals_skipped: usize,
-    /// Whitened chi-square per degree of freedom.
-    pub chi2_per_dof: f64,
-    /// RMS residual rotation per interval (arcsec).
-    pub residual_rms_arcsec: f64,
-    /// The bias drift, when estimated.
-    pub bias_drift: Option<BiasDrift>,
-    /// The fit's check of its linear regime, on which the standard deviations rest.
-    pub linearity: Option<LinearityReport>,
-}
-
-/// The chi-square's rise one standard deviation either side of the solution (1 expected when
-/// the residuals are linear in the parameters over that range; see
-/// `gyrocal_core::gyro::Linearity`).
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct LinearityReport {
-    /// Rises at minus and plus one standard deviation along the least determined combination
-    /// of the parameters.
-    pub least_determined: [f64; 2],
-    /// The same along the clock offset (absent when it is not estimated).
-    pub time_offset: Option<[f64; 2]>,
-    /// Every rise within a ratio of 1.25 of 1: the standard deviations describe the errors.
-    pub holds: bool,
-}
-
-/// The bias drift over the recording, as a rate: `b(t) = b + r (t - t0) + q (t - t0)^2` with
-/// `t` in hours from the epoch.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct BiasDrift {
-    /// The epoch `t0` (s on the gyro clock, from the first posed frame like the samples).
-    pub epoch_s: f64,
-    /// Drift rate `r` (deg/h per hour).
-    pub rate_deg_h_per_h: [Value; 3],
-    /// Quadratic coefficient `q` (deg/h per hour^2).
-    pub quadratic_deg_h_per_h2: [Value; 3],
-    /// The model as a formula with its coefficients, per axis.
-    pub formula: [String; 3],
-}
-
-const DEG_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
-const ARCSEC: f64 = std::f64::consts::PI / 180.0 / 3600.0;
-
-impl GyroReport {
-    /// The report of a fit. Standard deviations of the derived quantities are first-order
-    /// (through `K^-1` at the estimate; `K`'s own uncertainty in them is second order).
-    pub fn new(fit: &GyroFit) -> Self {
-        let m = &fit.model;
-        let s = fit.std();
-        let kinv = m.k.try_inverse().unwrap_or_else(Matrix3::identity);
-        let v = |value, std| Value { value, std };
-        let k = std::array::from_fn(|i| std::array::from_fn(|j| v(m.k[(i, j)], s.k[(i, j)])));
-        let sf = std::array::from_fn(|i| v((m.k[(i, i)] - 1.0) * 1e6, s.k[(i, i)] * 1e6));
-        let mis = std::array::from_fn(|i| {
-            std::array::from_fn(|j| {
-                if i == j {
-                    v(0.0, 0.0)
-                } else {
-                    v(
-                        m.k[(i, j)] / m.k[(j, j)] / ARCSEC,
-                        s.k[(i, j)] / m.k[(j, j)].abs() / ARCSEC,
-                    )
-                }
-            })
-        });
-        // Rates: propagate the covariance of b (and G) through K^-1.
-        let cov = &fit.covariance;
-        let block = |r0: usize, stride: usize| {
-            Matrix3::from_fn(|i, j| cov[(r0 + stride * i, r0 + stride * j)])
+/// Reads the blobs of every posed frame of an attitude result (the `gyrocal.Spots` messages of
+/// [`SPOTS_TOPIC`], in stamp order): what the uncertainty budget poses again with the
+/// reference moved. `camera_ids` gives the rig's order; a camera missing from a message, or a
+/// blob without its pixel and covariance, is an error naming the message.
+pub fn read_frame_blobs(path: &Path, camera_ids: &[String]) -> Result<Vec<FrameBlobs>, GyroReadError> {
+    let rec = Recording::open(path).map_err(Box::new)?;
+    let mut out = Vec::new();
+    for msg in rec
+        .messages(&MessageFilter::all().topic(SPOTS_TOPIC))
+        .map_err(Box::new)?
+    {
+        let msg = msg.map_err(Box::new)?;
+        let bad = |message: String| GyroReadError::Message {
+            path: path.display().to_string(),
+            topic: SPOTS_TOPIC.into(),
+            index: msg.index,
+            message,
         };
-        let rate_bias = kinv * m.bias;
-        let cb = kinv * block(9, 1) * kinv.transpose();
-        let bias =
-            std::array::from_fn(|i| v(rate_bias[i] / DEG_H, cb[(i, i)].max(0.0).sqrt() / DEG_H));
-        let g = kinv * m.g_sensitivity;
-        let per_g = STANDARD_GRAVITY / DEG_H;
-        let gs = std::array::from_fn(|i| {
-            std::array::from_fn(|j| {
-                // Column j of G: its covariance block, through K^-1.
-                let cj = kinv * block(12 + j, 3) * kinv.transpose();
-                v(g[(i, j)] * per_g, cj[(i, i)].max(0.0).sqrt() * per_g)
-            })
+        #[derive(serde::Deserialize)]
+        struct Time {
+            sec: i64,
+            nsec: i64,
+        }
+        #[derive(serde::Deserialize)]
+        struct Blob {
+            pixel: [f64; 2],
+            covariance_px2: [[f64; 2]; 2],
+        }
+        #[derive(serde::Deserialize)]
+        struct Spots {
+            timestamp: Time,
+            blobs: std::collections::BTreeMap<String, Vec<Blob>>,
+        }
+        let m: Spots = serde_json::from_slice(&msg.data).map_err(|e| bad(e.to_string()))?;
+        let mut blobs = Vec::with_capacity(camera_ids.len());
+        for id in camera_ids {
+            let b = m
+                .blobs
+                .get(id)
+                .ok_or_else(|| bad(format!("no blobs of camera `{id}` (is it this rig's result?)")))?;
+            blobs.push(
+                b.iter()
+                    .map(|b| PixelSpot {
+                        pixel: Vector2::from(b.pixel),
+                        covariance: Matrix2::new(
+                            b.covariance_px2[0][0],
+                            b.covariance_px2[0][1],
+                            b.covariance_px2[1][0],
+                            b.covariance_px2[1][1],
+                        ),
+                    })
+                    .collect(),
+            );
+        }
+        out.push(FrameBlobs {
+            stamp_ns: i128::from(m.timestamp.sec) * 1_000_000_000 + i128::from(m.timestamp.nsec),
+            blobs,
         });
-        let bias_drift = (fit.terms.bias_rate || fit.terms.bias_quadratic).then(|| {
-            let hour = 3600.0;
-            let rate = kinv * m.bias_rate;
-            let cr = kinv * block(22, 1) * kinv.transpose();
-            let quad = kinv * m.bias_quadratic;
-            let cq = kinv * block(25, 1) * kinv.transpose();
-            let rate_deg_h_per_h: [Value; 3] = std::array::from_fn(|i| {
-                v(
-                    rate[i] * hour / DEG_H,
-                    cr[(i, i)].max(0.0).sqrt() * hour / DEG_H,
-                )
-            });
-            let quadratic_deg_h_per_h2: [Value; 3] = std::array::from_fn(|i| {
-                v(
-                    quad[i] * hour * hour / DEG_H,
-                    cq[(i, i)].max(0.0).sqrt() * hour * hour / DEG_H,
-                )
-            });
-            let formula = std::array::from_fn(|i| {
-                format!(
-                    "b_{axis}(t) = {:+.4} {:+.4} u {:+.4} u^2 deg/h, u = (t - {:.3} s) / 1 h",
-                    rate_bias[i] / DEG_H,
-                    rate_deg_h_per_h[i].value,
-                    quadratic_deg_h_per_h2[i].value,
-                    m.bias_epoch_s,
-                    axis = ["x", "y", "z"][i]
-                )
-            });
-            BiasDrift {
-                epoch_s: m.bias_epoch_s,
-                rate_deg_h_per_h,
-                quadratic_deg_h_per_h2,
-                formula,
-            }
-        });
-        let mut correlations = Vec::new();
-        for a in 0..N_PARAMS {
-            for b in a + 1..N_PARAMS {
-                let rho = fit.correlation(a, b);
-                if rho.abs() > 0.9 {
-                    correlations.push(Correlation {
-                        a: PARAMETER_NAMES[a],
-                        b: PARAMETER_NAMES[b],
-                        rho,
-                    });
-                }
-            }
-        }
-        GyroReport {
-            k,
-            scale_factor_error_ppm: sf,
-            misalignment_arcsec: mis,
-            bias_deg_h: bias,
-            g_sensitivity_deg_h_g: gs,
-            time_offset_us: v(m.time_offset_s * 1e6, s.time_offset_s * 1e6),
-            angle_random_walk_deg_sqrt_h: fit.rate_noise_psd.sqrt().to_degrees() * 60.0,
-            rate_noise: fit.rate_noise.name(),
-            correlations,
-            intervals: fit.intervals,
-            intervals_skipped: fit.intervals_skipped,
-            chi2_per_dof: fit.chi2 / fit.dof.max(1) as f64,
-            residual_rms_arcsec: fit.residual_rms_rad / ARCSEC,
-            bias_drift,
-            linearity: fit.linearity.map(|l| LinearityReport {
-                least_determined: l.least_determined,
-                time_offset: l.time_offset,
-                holds: l.holds(),
-            }),
-        }
     }
-
-    /// A readable summary.
-    pub fn text(&self) -> String {
-        use std::fmt::Write;
-        let mut s = String::new();
-        let pm = |x: &Value, d: usize| format!("{:+.*} +- {:.*}", d, x.value, d, x.std);
-        let _ = writeln!(s, "gyro error model (value +- std):");
-        let _ = writeln!(
-            s,
-            "  scale-factor error (ppm)  x {}   y {}   z {}",
-            pm(&self.scale_factor_error_ppm[0], 1),
-            pm(&self.scale_factor_error_ppm[1], 1),
-            pm(&self.scale_factor_error_ppm[2], 1)
-        );
-        let _ = writeln!(s, "  misalignment (arcsec), K_ij / K_jj:");
-        for i in 0..3 {
-            let row: Vec<String> = (0..3)
-                .map(|j| {
-                    if i == j {
-                        format!("{:>20}", "-")
-                    } else {
-                        format!("{:>20}", pm(&self.misalignment_arcsec[i][j], 2))
-                    }
-                })
-                .collect();
-            let _ = writeln!(s, "    {}", row.join(" "));
-        }
-        let _ = writeln!(
-            s,
-            "  bias (deg/h)              x {}   y {}   z {}",
-            pm(&self.bias_deg_h[0], 4),
-            pm(&self.bias_deg_h[1], 4),
-            pm(&self.bias_deg_h[2], 4)
-        );
-        if let Some(d) = &self.bias_drift {
-            let _ = writeln!(
-                s,
-                "  bias drift rate (deg/h/h)  x {}   y {}   z {}",
-                pm(&d.rate_deg_h_per_h[0], 4),
-                pm(&d.rate_deg_h_per_h[1], 4),
-                pm(&d.rate_deg_h_per_h[2], 4)
-            );
-            let _ = writeln!(
-                s,
-                "  bias drift quadratic (deg/h/h^2)  x {}   y {}   z {}",
-                pm(&d.quadratic_deg_h_per_h2[0], 4),
-                pm(&d.quadratic_deg_h_per_h2[1], 4),
-                pm(&d.quadratic_deg_h_per_h2[2], 4)
-            );
-            for f in &d.formula {
-                let _ = writeln!(s, "    {f}");
-            }
-        }
-        let _ = writeln!(
-            s,
-            "  g-sensitivity (deg/h/g), rows x y z, columns f_x f_y f_z:"
-        );
-        for i in 0..3 {
-            let row: Vec<String> = (0..3)
-                .map(|j| format!("{:>22}", pm(&self.g_sensitivity_deg_h_g[i][j], 4)))
-                .collect();
-            let _ = writeln!(s, "    {}", row.join(" "));
-        }
-        let _ = writeln!(
-            s,
-            "  clock offset (us)         {}",
-            pm(&self.time_offset_us, 2)
-        );
-        let arw = self.angle_random_walk_deg_sqrt_h;
-        let _ = match self.rate_noise {
-            "upper_bound" => writeln!(
-                s,
-                "  angle random walk         < {arw:.5} deg/sqrt(h) (upper bound: the gyro's noise is below \
-                 what the attitude resolves over this recording; the uncertainties above are computed \
-                 at the bound, so conservative; --arw gives a datasheet value)"
-            ),
-            "given" => writeln!(
-                s,
-                "  angle random walk         {arw:.5} deg/sqrt(h) (given)"
-            ),
-            _ => writeln!(s, "  angle random walk         {arw:.5} deg/sqrt(h)"),
-        };
-        let _ = writeln!(
-            s,
-            "  fit: {} intervals ({} left out), chi2/dof {:.3}, residual {:.3} arcsec RMS",
-            self.intervals, self.intervals_skipped, self.chi2_per_dof, self.residual_rms_arcsec
-        );
-        if let Some(l) = &self.linearity {
-            let pair = |r: &[f64; 2]| format!("{:.3} / {:.3}", r[0], r[1]);
-            let along = match &l.time_offset {
-                Some(t) => format!(
-                    "{} along the least determined combination, {} along the clock offset",
-                    pair(&l.least_determined),
-                    pair(t)
-                ),
-                None => format!(
-                    "{} along the least determined combination",
-                    pair(&l.least_determined)
-                ),
-            };
-            if l.holds {
-                let _ = writeln!(
-                    s,
-                    "  linearity: chi2 rises {along} at -/+1 sigma (1 expected): the uncertainties hold"
-                );
-            } else {
-                let _ = writeln!(
-                    s,
-                    "  WARNING: the fit is outside its linear regime: chi2 rises {along} at -/+1 \
-                     sigma (1 expected), so the uncertainties above do not describe the errors; \
-                     record longer or with more motion"
-                );
-            }
-        }
-        if !self.correlations.is_empty() {
-            let list: Vec<String> = self
-                .correlations
-                .iter()
-                .map(|c| format!("{}~{} {:+.3}", c.a, c.b, c.rho))
-                .collect();
-            let _ = writeln!(
-                s,
-                "  strongly correlated (the motion barely separates them): {}",
-                list.join(", ")
-            );
-        }
-        s
-    }
+    Ok(out)
 }
 
 /// The NSE of a fit's estimated parameters against the true model (mean = the number of
@@ -674,6 +411,8 @@ pub struct GyroResult {
     pub holdout_arcsec: Option<(f64, f64)>,
     /// The Allan deviation of the residuals and the noise read from it.
     pub allan: Option<AllanReport>,
+    /// The uncertainty budget, when the reference's was made.
+    pub budget: Option<GyroBudget>,
 }
 
 /// Calibrates the gyro from attitude and gyro samples, with the report, the hold-out check and
@@ -708,10 +447,19 @@ pub fn fit_gyro(
         stats,
         holdout_arcsec: holdout,
         allan,
+        budget: None,
     })
 }
 
 impl GyroResult {
+    /// The result with the reference's budget: the report's values gain their reference and
+    /// total standard deviations and their shares by source.
+    pub fn with_budget(mut self, budget: GyroBudget) -> Self {
+        self.report = GyroReport::with_budget(&self.fit, &budget);
+        self.budget = Some(budget);
+        self
+    }
+
     /// The result as JSON.
     pub fn to_json(&self) -> serde_json::Value {
         let r = self;

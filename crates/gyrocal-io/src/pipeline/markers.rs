@@ -2,6 +2,7 @@
 //! one marker is lit (announced on the rig's marker topic); every camera that sees it records
 //! one blob, whose centroid is that marker's image.
 
+use crate::files::camera_file::SurveyRecord;
 use crate::files::rig::Rig;
 use gyrocal_core::spot::{DetectOptions, RejectedCandidate, Run, Spot, detect_spots};
 use gyrocal_mcap::schemas::LitMarker;
@@ -180,7 +181,14 @@ pub fn calibrate_cameras(
                 &cam.sensor,
                 &gyrocal_core::calibration::CalibrationOptions::default(),
             )
-            .map(|cal| crate::CameraFile::calibrated(&cal, &obs.world, &obs.image));
+            .and_then(|cal| {
+                let mut file = crate::CameraFile::calibrated(&cal, &obs.world, &obs.image);
+                let survey = SurveyRecord::new(&cal, &obs.ids, &obs.world, &obs.image)?;
+                if let Some(record) = file.calibration.as_mut() {
+                    record.survey = Some(survey);
+                }
+                Ok(file)
+            });
             CalibratedCamera {
                 observations: obs,
                 result,

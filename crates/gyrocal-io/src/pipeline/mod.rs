@@ -15,6 +15,9 @@
 
 pub mod markers;
 pub mod output;
+pub mod views;
+
+pub use views::{RigViews, screen_geometry};
 
 use crate::files::rig::{Rig, ScreenId};
 use gyrocal_core::association::{
@@ -200,20 +203,6 @@ pub struct PipelineSummary {
     /// For a cut recording, the offset where reading stopped (the frames before it were
     /// read; see [`gyrocal_mcap::Messages::truncated_at`]).
     pub truncated_at: Option<u64>,
-}
-
-/// The screen's geometry for association.
-pub fn screen_geometry(rig: &Rig, id: ScreenId) -> ScreenGeometry {
-    let s = rig.screen(id);
-    let (h, v) = s.axes();
-    ScreenGeometry {
-        centre: s.centre(),
-        normal: s.unit_normal(),
-        horizontal: h,
-        vertical: v,
-        half_width_mm: 0.5 * s.width_mm,
-        half_height_mm: 0.5 * s.height_mm,
-    }
 }
 
 /// One frame's images, gathered.

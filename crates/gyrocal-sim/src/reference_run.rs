@@ -1,0 +1,249 @@
+//! A gyro calibration against a reference with its own errors, and its check against the truth.
+//!
+//! One run: the markers are surveyed with an error (the same survey for every camera that sees
+//! a marker), each camera sees its markers with pixel noise and is calibrated from the surveyed
+//! positions (Tsai, with the survey's sensitivity), the beams' angles are measured with an
+//! error; the spot-level simulation then measures the model's attitude with those cameras and
+//! beams, the gyro is fitted, and the budget propagates the reference's covariance into the
+//! gyro's parameters. The errors of the gyro parameters against the truth, normalised by the
+//! total covariance, say whether the budget is honest: the Monte Carlo of
+//! `docs/uncertainty.md` repeats this with every error redrawn.
+
+use crate::simulate::{SimError, SimOptions, checked_true_cameras, ideal_pixel};
+use crate::spot_level::{Measuring, simulate_spot_level_measured};
+use gyrocal_core::calibration::{CalibrationOptions, calibrate_tsai};
+use gyrocal_core::gyro::{GyroFit, GyroFitOptions, GyroModel, N_PARAMS};
+use gyrocal_io::parallel::calibrate_gyro;
+use gyrocal_io::budget::{GyroBudget, Reference, gyro_budget};
+use gyrocal_io::files::camera_file::{CameraFile, SurveyRecord};
+use gyrocal_io::files::rig::{Marker, Rig};
+use gyrocal_io::pipeline::PipelineOptions;
+use nalgebra::{DMatrix, DVector, Vector3};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// The reference's errors to draw.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceErrors {
+    /// The markers' survey error, per coordinate (mm).
+    pub survey_sigma_mm: f64,
+    /// The marker centroids' pixel noise, per coordinate (px).
+    pub marker_pixel_sigma_px: f64,
+    /// The beams' angle measurement error (rad).
+    pub beam_sigma_rad: f64,
+}
+
+/// One run's result.
+#[derive(Debug, Clone)]
+pub struct ReferenceRun {
+    /// The gyro fit.
+    pub fit: GyroFit,
+    /// Its budget.
+    pub budget: GyroBudget,
+    /// The gyro's true model as a constant-bias fit sees it.
+    pub truth: GyroModel,
+    /// Indices of the estimated parameters.
+    pub free: Vec<usize>,
+    /// Their errors (estimate - truth).
+    pub errors: Vec<f64>,
+    /// NSE of the estimated parameters with the total covariance.
+    pub nse_total: f64,
+    /// NSE with the statistical covariance alone.
+    pub nse_statistical: f64,
+    /// Frames posed.
+    pub frames_posed: usize,
+}
+
+/// Draws the reference's errors with `seed`, calibrates the cameras, runs `options` at the
+/// spot level measured with them, fits the gyro with `fit_options` and makes its budget.
+/// `rig` carries the true cameras and markers; its survey and beam uncertainties are replaced
+/// by `errors`.
+pub fn reference_run(
+    rig: &Rig,
+    options: &SimOptions,
+    errors: &ReferenceErrors,
+    fit_options: &GyroFitOptions,
+    seed: u64,
+) -> Result<ReferenceRun, SimError> {
+    let truths = checked_true_cameras(rig, options)?;
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x5245_4645_5245_4e43);
+    let mut normal = |s: f64| s * Distribution::<f64>::sample(&StandardNormal, &mut rng);
+    // The surveyed rig: every marker moved by the survey error, the uncertainties stated.
+    let markers: Vec<Marker> = rig.all_markers();
+    let surveyed: Vec<Marker> = markers
+        .iter()
+        .map(|m| Marker {
+            world_mm: m.world_mm.map(|v| v + normal(errors.survey_sigma_mm)),
+            ..*m
+        })
+        .collect();
+    let mut measured = rig.clone();
+    measured.markers = surveyed.clone();
+    measured.markers_file = None;
+    measured.file_markers = Vec::new();
+    measured.marker_sigma_mm = Some(errors.survey_sigma_mm);
+    measured.beams.alpha_rad += normal(errors.beam_sigma_rad);
+    measured.beams.beta_rad += normal(errors.beam_sigma_rad);
+    measured.beams.alpha_sigma_rad = Some(errors.beam_sigma_rad);
+    measured.beams.beta_sigma_rad = Some(errors.beam_sigma_rad);
+    // Each camera calibrated from the markers it sees, with pixel noise.
+    let mut files = Vec::with_capacity(truths.len());
+    for (c, truth) in truths.iter().enumerate() {
+        let (mut ids, mut world, mut image) = (Vec::new(), Vec::new(), Vec::new());
+        for (m, s) in markers.iter().zip(&surveyed) {
+            let Some(p) = ideal_pixel(truth, &Vector3::from(m.world_mm)) else {
+                continue;
+            };
+            ids.push(m.id);
+            world.push(s.world_mm);
+            image.push([
+                p.x + normal(errors.marker_pixel_sigma_px),
+                p.y + normal(errors.marker_pixel_sigma_px),
+            ]);
+        }
+        let camera_error = |e: String| {
+            SimError::Rig(format!(
+                "calibrating camera {} from {} markers: {e}",
+                rig.cameras[c].id,
+                ids.len()
+            ))
+        };
+        let cal = calibrate_tsai(
+            &world,
+            &image,
+            &truth.sensor,
+            &CalibrationOptions::default(),
+        )
+        .map_err(|e| camera_error(e.to_string()))?;
+        let mut file = CameraFile::calibrated(&cal, &world, &image);
+        let survey = SurveyRecord::new(&cal, &ids, &world, &image)
+            .map_err(|e| camera_error(e.to_string()))?;
+        if let Some(r) = file.calibration.as_mut() {
+            r.survey = Some(survey);
+        }
+        files.push(file);
+    }
+    let reference =
+        Reference::new(&measured, &files).map_err(|e| SimError::Rig(e.to_string()))?;
+    let measuring = Measuring {
+        cameras: reference.cameras.clone(),
+        beams: reference.beams,
+    };
+    let run = simulate_spot_level_measured(rig, options, Some(&measuring))?;
+    let truth = run
+        .effective_gyro_truth()
+        .ok_or_else(|| SimError::Rig("the scenario has no gyro".into()))?;
+    let gyro_error = |e: gyrocal_core::gyro::GyroError| SimError::Rig(format!("gyro fit: {e}"));
+    let fit = calibrate_gyro(&run.attitude, &run.gyro, fit_options).map_err(gyro_error)?;
+    let association = PipelineOptions::for_rig(&measured).association;
+    let budget = gyro_budget(
+        &fit,
+        &run.gyro,
+        &run.frame_blobs,
+        i128::from(run.epoch_ns),
+        &reference,
+        &measured,
+        &association,
+        fit_options,
+    )
+    .map_err(|e| SimError::Rig(e.to_string()))?;
+    // The truth's bias about the fit's epoch, so that the biases compare.
+    let truth = truth.with_bias_epoch(fit.model.bias_epoch_s);
+    let free: Vec<usize> = (0..N_PARAMS).filter(|&p| fit.terms.free(p)).collect();
+    let (est, tru) = (fit.model.to_vector(), truth.to_vector());
+    let errors: Vec<f64> = free.iter().map(|&p| est[p] - tru[p]).collect();
+    let nse = |cov: &nalgebra::SMatrix<f64, N_PARAMS, N_PARAMS>| {
+        let c = DMatrix::from_fn(free.len(), free.len(), |a, b| cov[(free[a], free[b])]);
+        let e = DVector::from_column_slice(&errors);
+        c.cholesky()
+            .map_or(f64::NAN, |ch| e.dot(&ch.solve(&e)))
+    };
+    Ok(ReferenceRun {
+        nse_total: nse(&budget.covariance_total),
+        nse_statistical: nse(&fit.covariance),
+        frames_posed: run.attitude.len(),
+        fit,
+        budget,
+        truth,
+        free,
+        errors,
+    })
+}
+
+/// What a set of runs says of the budget.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Coverage {
+    /// Runs.
+    pub runs: usize,
+    /// Estimated parameters per run.
+    pub parameters: usize,
+    /// Mean NSE with the total covariance (`parameters` expected).
+    pub mean_nse_total: f64,
+    /// Mean NSE with the statistical covariance alone.
+    pub mean_nse_statistical: f64,
+    /// Fraction of the parameters' errors within 3 total standard deviations.
+    pub within_3_total: f64,
+    /// The same with the statistical standard deviations.
+    pub within_3_statistical: f64,
+    /// Largest error in total standard deviations.
+    pub worst_z_total: f64,
+    /// RMS of the scale-factor errors (ppm).
+    pub scale_factor_rms_ppm: f64,
+    /// RMS of the scale factors' total standard deviations (ppm).
+    pub scale_factor_std_total_ppm: f64,
+    /// RMS of their statistical standard deviations (ppm).
+    pub scale_factor_std_statistical_ppm: f64,
+    /// RMS of the misalignment errors (`K_ij`, i != j; arcsec for a gyro in rad/s).
+    pub misalignment_rms_arcsec: f64,
+    /// RMS of their total standard deviations (arcsec).
+    pub misalignment_std_total_arcsec: f64,
+}
+
+/// The coverage of `runs`.
+pub fn coverage(runs: &[ReferenceRun]) -> Coverage {
+    const ARCSEC: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+    let n = runs.len().max(1) as f64;
+    let (mut within_t, mut within_s, mut count, mut worst) = (0usize, 0usize, 0usize, 0.0f64);
+    let (mut sf, mut sf_t, mut sf_s, mut nsf) = (0.0, 0.0, 0.0, 0.0);
+    let (mut mis, mut mis_t, mut nmis) = (0.0, 0.0, 0.0);
+    for r in runs {
+        for (k, &p) in r.free.iter().enumerate() {
+            let (st, ss) = (r.budget.std_total[p], r.budget.std_statistical[p]);
+            let e = r.errors[k];
+            within_t += usize::from((e / st).abs() < 3.0);
+            within_s += usize::from((e / ss).abs() < 3.0);
+            worst = worst.max((e / st).abs());
+            count += 1;
+            if p < 9 {
+                let (i, j) = (p / 3, p % 3);
+                if i == j {
+                    sf += (e * 1e6).powi(2);
+                    sf_t += (st * 1e6).powi(2);
+                    sf_s += (ss * 1e6).powi(2);
+                    nsf += 1.0;
+                } else {
+                    mis += (e / ARCSEC).powi(2);
+                    mis_t += (st / ARCSEC).powi(2);
+                    nmis += 1.0;
+                }
+            }
+        }
+    }
+    let rms = |s: f64, k: f64| if k > 0.0 { (s / k).sqrt() } else { f64::NAN };
+    let c = count.max(1) as f64;
+    Coverage {
+        runs: runs.len(),
+        parameters: runs.first().map_or(0, |r| r.free.len()),
+        mean_nse_total: runs.iter().map(|r| r.nse_total).sum::<f64>() / n,
+        mean_nse_statistical: runs.iter().map(|r| r.nse_statistical).sum::<f64>() / n,
+        within_3_total: within_t as f64 / c,
+        within_3_statistical: within_s as f64 / c,
+        worst_z_total: worst,
+        scale_factor_rms_ppm: rms(sf, nsf),
+        scale_factor_std_total_ppm: rms(sf_t, nsf),
+        scale_factor_std_statistical_ppm: rms(sf_s, nsf),
+        misalignment_rms_arcsec: rms(mis, nmis),
+        misalignment_std_total_arcsec: rms(mis_t, nmis),
+    }
+}
