@@ -1,17 +1,17 @@
 //! `gyrocal.calibrate_gyro` and `gyrocal.GyroCalibration`: argument parsing and validation
 //! around `gyrocal_core::gyro::calibrate_gyro`, and the Allan deviation of the fit's residual
-//! (`gyrocal_core::gyro::allan`).
+//! (`gyrocal_io::gyro::residual_allan`, the command line's).
 
 use crate::convert::{
     Finite, describe, float_array, matrix, matrix_to_array, points, real, shape_text, value_error,
     vector, vector_to_array,
 };
 use gyrocal_core::attitude::{euler_to_matrix, rotation_vector_jacobian};
-use gyrocal_core::gyro::allan::{MAX_OCTAVE_FACTORS, octave_factors, overlapping_adev_from_angle};
 use gyrocal_core::gyro::{
     self as core_gyro, AttitudeSample, GyroError, GyroFit, GyroFitOptions, GyroModel, GyroSample,
     Linearity, N_PARAMS, PARAMETER_NAMES, RateNoise, Terms,
 };
+use gyrocal_io::gyro::ResidualAllanError;
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use pyo3::exceptions::PyRuntimeWarning;
 use pyo3::prelude::*;
@@ -187,71 +187,6 @@ fn gyro_error_message(e: &GyroError) -> String {
         } => format!("t_gyro[{index}] / gyro[{index}]: {e}"),
         _ => e.to_string(),
     }
-}
-
-/// The overlapping Allan deviation per body axis of the residual angle of `model`: the
-/// residual rotations of consecutive intervals (the longest run without a gap) summed into an
-/// angle series at the attitude rate. Returns `(taus, adev)`, both empty when the run is
-/// shorter than two intervals.
-fn residual_allan(
-    att: &[AttitudeSample],
-    gyro: &[GyroSample],
-    model: &GyroModel,
-    options: &GyroFitOptions,
-) -> Result<(Vec<f64>, Vec<[f64; 3]>), String> {
-    let mut visited: Vec<(f64, Vector3<f64>, f64)> = Vec::with_capacity(att.len());
-    core_gyro::residuals(att, gyro, model, options, &mut |t, r, h| {
-        visited.push((t, *r, h))
-    })
-    .map_err(|e| gyro_error_message(&e))?;
-    // Longest run of intervals that follow each other without a gap (as
-    // `estimate_attitude_noise` tells consecutive intervals).
-    let follows = |a: &(f64, Vector3<f64>, f64), b: &(f64, Vector3<f64>, f64)| {
-        (b.0 - a.0 - 0.5 * (a.2 + b.2)).abs() < 1e-6 * (a.2 + b.2)
-    };
-    let (mut best, mut start) = ((0, 0), 0);
-    for i in 0..visited.len() {
-        if i > 0 && !follows(&visited[i - 1], &visited[i]) {
-            start = i;
-        }
-        if i + 1 - start > best.1 - best.0 {
-            best = (start, i + 1);
-        }
-    }
-    let run = &visited[best.0..best.1];
-    if run.len() < 2 {
-        return Ok((Vec::new(), Vec::new()));
-    }
-    let tau0 = run.iter().map(|v| v.2).sum::<f64>() / run.len() as f64;
-    let n = run.len() + 1;
-    let mut factors = [0usize; MAX_OCTAVE_FACTORS];
-    let k = octave_factors(n, &mut factors);
-    let mut taus = vec![0.0; k];
-    let mut adev = vec![[0.0; 3]; k];
-    let mut written = 0;
-    let mut angle = vec![0.0; n];
-    for axis in 0..3 {
-        for (i, v) in run.iter().enumerate() {
-            angle[i + 1] = angle[i] + v.1[axis];
-        }
-        let mut dev = vec![0.0; k];
-        let mut counts = vec![0usize; k];
-        written = overlapping_adev_from_angle(
-            &angle,
-            tau0,
-            &factors[..k],
-            &mut taus,
-            &mut dev,
-            &mut counts,
-        )
-        .map_err(|e| format!("Allan deviation of the residual: {e}"))?;
-        for (row, d) in adev.iter_mut().zip(&dev) {
-            row[axis] = *d;
-        }
-    }
-    taus.truncate(written);
-    adev.truncate(written);
-    Ok((taus, adev))
 }
 
 /// What the detached computation returns.
@@ -936,12 +871,16 @@ pub(crate) fn calibrate_gyro(
                 fit = core_gyro::calibrate_gyro(&att, &samples, &options).map_err(err)?;
             }
         }
-        let (allan_taus, allan_adev) = residual_allan(&att, &samples, &fit.model, &options)?;
+        let allan = gyrocal_io::gyro::residual_allan(&att, &samples, &fit.model, &options)
+            .map_err(|e| match e {
+                ResidualAllanError::Gyro(e) => gyro_error_message(&e),
+                e => e.to_string(),
+            })?;
         Ok(Outcome {
             fit,
             attitude_variance,
-            allan_taus,
-            allan_adev,
+            allan_taus: allan.taus_s,
+            allan_adev: allan.adev_rad_s,
         })
     });
     let o = outcome.map_err(value_error)?;

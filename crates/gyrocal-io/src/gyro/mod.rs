@@ -571,48 +571,133 @@ pub struct AllanReport {
     pub white_angle_arcsec: [Option<NoiseValue>; 3],
 }
 
-/// The Allan report of `model`'s residuals, or `None` when the record is too short (fewer than
-/// 64 intervals).
+/// The overlapping Allan deviation of `model`'s residual angle per body axis, before any noise
+/// is read from it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResidualAllan {
+    /// Averaging times (s): octaves of the mean interval.
+    pub taus_s: Vec<f64>,
+    /// ADEV per axis (rad/s), `adev[k][axis]`.
+    pub adev_rad_s: Vec<[f64; 3]>,
+    /// Second differences behind each point (what the noise fit's confidence needs).
+    pub counts: Vec<usize>,
+    /// Intervals of the run the curve comes from.
+    pub intervals: usize,
+}
+
+/// Why the residual Allan deviation could not be computed.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum ResidualAllanError {
+    /// The residuals could not be computed (the fit's own input errors).
+    #[error(transparent)]
+    Gyro(#[from] gyrocal_core::gyro::GyroError),
+    /// The Allan deviation refused the series.
+    #[error("Allan deviation of the residual: {0}")]
+    Allan(#[from] gyrocal_core::gyro::allan::AllanError),
+}
+
+/// The overlapping Allan deviation per body axis of `model`'s residual angle: the residual
+/// rotations of consecutive attitude intervals summed into an angle series, one sample per
+/// attitude. The command line and the Python bindings both report this curve.
+///
+/// Only the longest run of intervals that follow each other without a gap is used (as
+/// [`gyrocal_core::gyro::estimate_attitude_noise`] tells consecutive intervals): chaining the
+/// residuals across a skipped interval would treat samples either side of the gap as one
+/// `tau0` apart, which shortens every averaging time after it and biases the curve. Within
+/// the run the intervals are contiguous, so their mean is the exact average spacing of the
+/// angle samples (a dropped frame, a double interval, counts at its true length), which the
+/// median would not be. Empty when the run is shorter than two intervals.
+pub fn residual_allan(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    model: &GyroModel,
+    options: &GyroFitOptions,
+) -> Result<ResidualAllan, ResidualAllanError> {
+    use gyrocal_core::gyro::allan::{
+        MAX_OCTAVE_FACTORS, octave_factors, overlapping_adev_from_angle,
+    };
+    let mut visited: Vec<(f64, Vector3<f64>, f64)> = Vec::with_capacity(att.len());
+    residuals(att, gyro, model, options, &mut |t, r, h| {
+        visited.push((t, *r, h))
+    })?;
+    let follows = |a: &(f64, Vector3<f64>, f64), b: &(f64, Vector3<f64>, f64)| {
+        (b.0 - a.0 - 0.5 * (a.2 + b.2)).abs() < 1e-6 * (a.2 + b.2)
+    };
+    let (mut best, mut start) = ((0, 0), 0);
+    for i in 0..visited.len() {
+        if i > 0 && !follows(&visited[i - 1], &visited[i]) {
+            start = i;
+        }
+        if i + 1 - start > best.1 - best.0 {
+            best = (start, i + 1);
+        }
+    }
+    let run = &visited[best.0..best.1];
+    let mut out = ResidualAllan {
+        taus_s: Vec::new(),
+        adev_rad_s: Vec::new(),
+        counts: Vec::new(),
+        intervals: run.len(),
+    };
+    if run.len() < 2 {
+        return Ok(out);
+    }
+    let tau0 = run.iter().map(|v| v.2).sum::<f64>() / run.len() as f64;
+    let n = run.len() + 1;
+    let mut factors = [0usize; MAX_OCTAVE_FACTORS];
+    let k = octave_factors(n, &mut factors);
+    let mut taus = vec![0.0; k];
+    let mut adev = vec![[0.0; 3]; k];
+    let mut counts = vec![0usize; k];
+    let mut written = 0;
+    let mut angle = vec![0.0; n];
+    let mut dev = vec![0.0; k];
+    for axis in 0..3 {
+        for (i, v) in run.iter().enumerate() {
+            angle[i + 1] = angle[i] + v.1[axis];
+        }
+        written = overlapping_adev_from_angle(
+            &angle,
+            tau0,
+            &factors[..k],
+            &mut taus,
+            &mut dev,
+            &mut counts,
+        )?;
+        for (row, d) in adev.iter_mut().zip(&dev) {
+            row[axis] = *d;
+        }
+    }
+    taus.truncate(written);
+    adev.truncate(written);
+    counts.truncate(written);
+    out.taus_s = taus;
+    out.adev_rad_s = adev;
+    out.counts = counts;
+    Ok(out)
+}
+
+/// The Allan report of `model`'s residuals ([`residual_allan`]), or `None` when the gap-free
+/// run is too short (fewer than 64 intervals) or the residuals cannot be computed.
 pub fn allan_report(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     model: &GyroModel,
     options: &GyroFitOptions,
 ) -> Option<AllanReport> {
-    use gyrocal_core::gyro::allan::{fit_noise, octave_factors, overlapping_adev_from_angle};
-    let mut angle = vec![[0.0f64; 3]];
-    let mut spans = Vec::new();
-    residuals(att, gyro, model, options, &mut |_, r, h| {
-        let last = *angle.last().expect("starts with zero");
-        angle.push([last[0] + r.x, last[1] + r.y, last[2] + r.z]);
-        spans.push(h);
-    })
-    .ok()?;
-    if spans.len() < 64 {
+    use gyrocal_core::gyro::allan::fit_noise;
+    let curve = residual_allan(att, gyro, model, options).ok()?;
+    if curve.intervals < 64 {
         return None;
     }
-    spans.sort_by(f64::total_cmp);
-    let tau0 = spans[spans.len() / 2];
-    let n = angle.len();
-    let mut ms = vec![0usize; 64];
-    let nm = octave_factors(n, &mut ms);
-    ms.truncate(nm);
-    let mut taus = vec![0.0; nm];
-    let mut adev = vec![[0.0; 3]; nm];
-    let mut counts = vec![0usize; nm];
-    let mut fits = Vec::new();
-    for axis in 0..3 {
-        let a: Vec<f64> = angle.iter().map(|v| v[axis]).collect();
-        let mut d = vec![0.0; nm];
-        let k = overlapping_adev_from_angle(&a, tau0, &ms, &mut taus, &mut d, &mut counts).ok()?;
-        for i in 0..k {
-            adev[i][axis] = d[i];
-        }
-        fits.push(fit_noise(&taus[..k], &d[..k], &counts[..k], n).ok());
-        taus.truncate(k);
-        adev.truncate(k);
-        counts.truncate(k);
-    }
+    let n = curve.intervals + 1;
+    let fits: Vec<_> = (0..3)
+        .map(|axis| {
+            let d: Vec<f64> = curve.adev_rad_s.iter().map(|row| row[axis]).collect();
+            fit_noise(&curve.taus_s, &d, &curve.counts, n).ok()
+        })
+        .collect();
+    let (taus, adev) = (curve.taus_s, curve.adev_rad_s);
     let deg = 180.0 / std::f64::consts::PI;
     let scaled = |e: Option<gyrocal_core::gyro::allan::Estimate>, f: f64| {
         e.map(|e| NoiseValue {
