@@ -2,7 +2,7 @@
 //! times) that serialises (to_dict, from_dict, pickle) and converts to scipy.
 
 use crate::attitude::euler_to_scipy_quat;
-use crate::convert::{float_array, nd_array, shape_text, value_error};
+use crate::convert::{float_array, nd_array, shape_text, to_py_dict, value_error};
 use gyrocal_core::attitude::{euler_to_matrix, euler_to_quaternion};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
@@ -29,6 +29,14 @@ pub struct PyAttitude {
     euler: Vec<[f64; 3]>,
     cov: Option<Vec<f64>>,
     t: Option<Vec<f64>>,
+}
+
+/// `Attitude.to_dict()`.
+#[derive(serde::Serialize)]
+struct AttitudeDict<'a> {
+    euler: &'a [[f64; 3]],
+    cov: Option<Vec<[[f64; 3]; 3]>>,
+    t: Option<&'a [f64]>,
 }
 
 /// Bitwise equality of floats, so that NaN (gimbal lock) equals NaN and pickling round-trips
@@ -264,23 +272,19 @@ impl PyAttitude {
     /// euler (N rows of 3), cov (N 3x3 lists, or None), t (list, or None). Floats are exact:
     /// Attitude.from_dict(a.to_dict()) == a.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let d = PyDict::new(py);
-        d.set_item(
-            "euler",
-            self.euler.iter().map(|e| e.to_vec()).collect::<Vec<_>>(),
-        )?;
-        match &self.cov {
-            None => d.set_item("cov", py.None())?,
-            Some(c) => {
-                let m: Vec<Vec<Vec<f64>>> = c
-                    .chunks_exact(9)
-                    .map(|m| m.chunks_exact(3).map(<[f64]>::to_vec).collect())
-                    .collect();
-                d.set_item("cov", m)?;
-            }
-        }
-        d.set_item("t", self.t.clone())?;
-        Ok(d)
+        let cov = self.cov.as_ref().map(|c| {
+            c.chunks_exact(9)
+                .map(|m| core::array::from_fn(|i| core::array::from_fn(|j| m[3 * i + j])))
+                .collect()
+        });
+        to_py_dict(
+            py,
+            &AttitudeDict {
+                euler: &self.euler,
+                cov,
+                t: self.t.as_deref(),
+            },
+        )
     }
 
     /// The attitudes from a dict as returned by to_dict. Raises ValueError naming the

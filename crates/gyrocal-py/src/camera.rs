@@ -3,10 +3,10 @@
 
 use crate::convert::{
     Finite, any_vector, from_value, int_usize, matrix, matrix_to_array, points, points_to_array,
-    py_to_value, real, value_error, value_to_py, vector, vector_to_array,
+    py_to_value, real, to_py, to_py_dict, value_error, vector, vector_to_array,
 };
 use crate::sensor::PySensor;
-use gyrocal_core::calibration::{N_PARAMS, ResidualStats};
+use gyrocal_core::calibration::{N_PARAMS, ParameterStd, ResidualStats};
 use gyrocal_core::{Camera, Param, ParamSet, TsaiCalibration, Variant};
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
 use numpy::PyUntypedArrayMethods;
@@ -73,8 +73,7 @@ fn matrix3(r: &[[f64; 3]; 3]) -> Matrix3<f64> {
 
 /// The camera JSON (docs/camera-json.md) as Python built-ins.
 pub(crate) fn camera_to_py<'py>(py: Python<'py>, c: &Camera) -> PyResult<Bound<'py, PyDict>> {
-    let v = serde_json::to_value(c).map_err(|e| value_error(e.to_string()))?;
-    Ok(value_to_py(py, &v)?.cast_into::<PyDict>()?)
+    to_py_dict(py, c)
 }
 
 /// A camera from the camera JSON as Python built-ins; `what` names it in errors.
@@ -156,41 +155,34 @@ fn count_item<'py, T: FromPyObjectOwned<'py>>(
         .map_err(|_| value_error(format!("{what}['{key}'] must be a non-negative integer")))
 }
 
-fn stats_to_py<'py>(py: Python<'py>, s: &ResidualStats) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("n", s.n)?;
-    d.set_item("mean_px", s.mean_px)?;
-    d.set_item("std_px", s.std_px)?;
-    d.set_item("max_px", s.max_px)?;
-    d.set_item("sse_px2", s.sse_px2)?;
-    d.set_item("rms_px", s.rms_px)?;
-    Ok(d)
-}
-
-fn std_to_py<'py>(py: Python<'py>, r: &TsaiCalibration) -> PyResult<Bound<'py, PyDict>> {
-    let s = r.std();
-    let d = PyDict::new(py);
-    for (k, v) in [
-        ("f", s.f),
-        ("kappa1", s.kappa1),
-        ("cx", s.cx),
-        ("cy", s.cy),
-        ("sx", s.sx),
-        ("tx", s.tx),
-        ("ty", s.ty),
-        ("tz", s.tz),
-        ("rx", s.rx),
-        ("ry", s.ry),
-        ("rz", s.rz),
-        ("tz_over_f", s.tz_over_f),
-    ] {
-        d.set_item(k, v)?;
-    }
-    Ok(d)
-}
-
 fn covariance_rows(c: &SMatrix<f64, N_PARAMS, N_PARAMS>) -> [[f64; N_PARAMS]; N_PARAMS] {
     core::array::from_fn(|i| core::array::from_fn(|j| c[(i, j)]))
+}
+
+/// The robust stage's camera and rejection distance.
+#[derive(serde::Serialize)]
+struct RejectionDict<'a> {
+    camera: &'a Camera,
+    limit_px: f64,
+}
+
+/// The `calibration` entry of `Camera.to_dict()`.
+#[derive(serde::Serialize)]
+struct CalibrationDict<'a> {
+    variant: &'static str,
+    free: Vec<&'static str>,
+    covariance: [[f64; N_PARAMS]; N_PARAMS],
+    covariance_parameters: [&'static str; N_PARAMS],
+    sigma_px: f64,
+    stats: &'a ResidualStats,
+    std: ParameterStd,
+    iterations: u32,
+    n_points: usize,
+    n_rejected: usize,
+    initial_camera: &'a Camera,
+    rejection: Option<RejectionDict<'a>>,
+    residuals: &'a [[f64; 2]],
+    rejected: &'a [usize],
 }
 
 impl CalibrationInfo {
@@ -198,39 +190,31 @@ impl CalibrationInfo {
     /// strings), so that `json.dumps` works on it.
     fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let r = &self.result;
-        let d = PyDict::new(py);
-        d.set_item("variant", r.variant.name())?;
-        d.set_item("free", PyList::new(py, param_names(r.free))?)?;
-        d.set_item(
-            "covariance",
-            PyList::new(py, covariance_rows(&r.covariance))?,
-        )?;
-        d.set_item(
-            "covariance_parameters",
-            PyList::new(py, COVARIANCE_PARAMETERS)?,
-        )?;
-        d.set_item("sigma_px", r.sigma_px)?;
-        d.set_item("stats", stats_to_py(py, &r.stats)?)?;
-        d.set_item("std", std_to_py(py, r)?)?;
-        d.set_item("iterations", r.iterations)?;
-        d.set_item("n_points", r.n_points)?;
-        d.set_item("n_rejected", r.n_rejected)?;
-        d.set_item("initial_camera", camera_to_py(py, &r.initial_camera)?)?;
-        match &r.rejection {
-            None => d.set_item("rejection", py.None())?,
-            Some((cam, limit)) => {
-                let rej = PyDict::new(py);
-                rej.set_item("camera", camera_to_py(py, cam)?)?;
-                rej.set_item("limit_px", *limit)?;
-                d.set_item("rejection", rej)?;
-            }
-        }
-        d.set_item(
-            "residuals",
-            PyList::new(py, self.residuals.iter().map(|r| r.to_vec()))?,
-        )?;
-        d.set_item("rejected", PyList::new(py, &self.rejected)?)?;
-        Ok(d)
+        to_py_dict(
+            py,
+            &CalibrationDict {
+                variant: r.variant.name(),
+                free: param_names(r.free),
+                covariance: covariance_rows(&r.covariance),
+                covariance_parameters: COVARIANCE_PARAMETERS,
+                sigma_px: r.sigma_px,
+                stats: &r.stats,
+                std: r.std(),
+                iterations: r.iterations,
+                n_points: r.n_points,
+                n_rejected: r.n_rejected,
+                initial_camera: &r.initial_camera,
+                rejection: r
+                    .rejection
+                    .as_ref()
+                    .map(|(camera, limit_px)| RejectionDict {
+                        camera,
+                        limit_px: *limit_px,
+                    }),
+                residuals: &self.residuals,
+                rejected: &self.rejected,
+            },
+        )
     }
 
     /// Inverse of `to_py`. `std` and `covariance_parameters` are derived and ignored.
@@ -486,7 +470,9 @@ impl PyCamera {
     /// parameters have 0.
     #[getter]
     fn std<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
-        self.calib().map(|c| std_to_py(py, &c.result)).transpose()
+        self.calib()
+            .map(|c| to_py_dict(py, &c.result.std()))
+            .transpose()
     }
 
     /// Reprojection residuals of the calibration's points, projected minus observed, a new
@@ -514,7 +500,7 @@ impl PyCamera {
     #[getter]
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         self.calib()
-            .map(|c| stats_to_py(py, &c.result.stats))
+            .map(|c| to_py_dict(py, &c.result.stats))
             .transpose()
     }
 
@@ -742,9 +728,7 @@ impl PyCamera {
     /// p (12, row-major) and max_error_px (the plumb_bob model's largest disagreement with
     /// this camera, px; see `to_opencv`).
     fn to_camera_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let v = serde_json::to_value(self.camera.to_camera_info())
-            .map_err(|e| value_error(e.to_string()))?;
-        value_to_py(py, &v)
+        to_py(py, &self.camera.to_camera_info())
     }
 
     /// The camera as a dict of built-ins (json.dumps works on it).

@@ -449,34 +449,46 @@ pub(crate) fn from_value<T: serde::de::DeserializeOwned>(value: Value, what: &st
     })
 }
 
-/// JSON value to Python built-ins (integers stay `int`, other numbers become `float`).
-pub(crate) fn value_to_py<'py>(py: Python<'py>, v: &Value) -> PyResult<Bound<'py, PyAny>> {
-    Ok(match v {
-        Value::Null => py.None().into_bound(py),
-        Value::Bool(b) => PyBool::new(py, *b).to_owned().into_any(),
-        Value::Number(n) => {
-            if let Some(u) = n.as_u64() {
-                u.into_pyobject(py)?.into_any()
-            } else if let Some(i) = n.as_i64() {
-                i.into_pyobject(py)?.into_any()
-            } else {
-                PyFloat::new(py, n.as_f64().unwrap_or(f64::NAN)).into_any()
+/// A serde value as Python built-ins, the one conversion behind every `to_dict`: structs and
+/// maps become dicts (keys in field order), sequences lists, integers `int`, floats `float`
+/// (NaN kept), `None` None and unit variants their name. pythonize makes fixed-size arrays
+/// tuples; the dicts have always held lists, so tuples are turned into lists.
+pub(crate) fn to_py<'py, T: serde::Serialize + ?Sized>(
+    py: Python<'py>,
+    value: &T,
+) -> PyResult<Bound<'py, PyAny>> {
+    let obj = pythonize::pythonize(py, value).map_err(|e| value_error(e.to_string()))?;
+    tuples_to_lists(obj)
+}
+
+/// `to_py` of a value that serializes as a struct or map.
+pub(crate) fn to_py_dict<'py, T: serde::Serialize + ?Sized>(
+    py: Python<'py>,
+    value: &T,
+) -> PyResult<Bound<'py, PyDict>> {
+    Ok(to_py(py, value)?.cast_into::<PyDict>()?)
+}
+
+fn tuples_to_lists(obj: Bound<'_, PyAny>) -> PyResult<Bound<'_, PyAny>> {
+    if let Ok(t) = obj.cast::<PyTuple>() {
+        let items: Vec<_> = t.iter().map(tuples_to_lists).collect::<PyResult<_>>()?;
+        return Ok(PyList::new(obj.py(), items)?.into_any());
+    }
+    if let Ok(l) = obj.cast::<PyList>() {
+        for i in 0..l.len() {
+            let item = l.get_item(i)?;
+            if item.is_instance_of::<PyTuple>()
+                || item.is_instance_of::<PyList>()
+                || item.is_instance_of::<PyDict>()
+            {
+                l.set_item(i, tuples_to_lists(item)?)?;
             }
         }
-        Value::String(s) => PyString::new(py, s).into_any(),
-        Value::Array(items) => {
-            let list = PyList::empty(py);
-            for item in items {
-                list.append(value_to_py(py, item)?)?;
-            }
-            list.into_any()
+    } else if let Ok(d) = obj.cast::<PyDict>() {
+        let items: Vec<_> = d.iter().collect();
+        for (k, v) in items {
+            d.set_item(k, tuples_to_lists(v)?)?;
         }
-        Value::Object(map) => {
-            let d = PyDict::new(py);
-            for (k, item) in map {
-                d.set_item(k, value_to_py(py, item)?)?;
-            }
-            d.into_any()
-        }
-    })
+    }
+    Ok(obj)
 }

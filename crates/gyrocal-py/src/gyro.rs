@@ -3,8 +3,8 @@
 //! (`gyrocal_io::gyro::residual_allan`, the command line's).
 
 use crate::convert::{
-    Finite, describe, float_array, matrix, matrix_to_array, points, real, shape_text, value_error,
-    vector, vector_to_array,
+    Finite, describe, float_array, matrix, matrix_to_array, points, real, shape_text, to_py_dict,
+    value_error, vector, vector_to_array,
 };
 use gyrocal_core::attitude::{euler_to_matrix, rotation_vector_jacobian};
 use gyrocal_core::gyro::{
@@ -15,7 +15,7 @@ use gyrocal_io::gyro::ResidualAllanError;
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use pyo3::exceptions::PyRuntimeWarning;
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyDict, PyList, PyString, PyTuple, PyType};
+use pyo3::types::{PyBool, PyDict, PyString, PyTuple, PyType};
 
 /// The Python names of the terms, in the parameter vector's order.
 pub(crate) const TERM_NAMES: [&str; 6] = Terms::NAMES;
@@ -228,21 +228,118 @@ fn covariance_rows(c: &SMatrix<f64, N_PARAMS, N_PARAMS>) -> Vec<Vec<f64>> {
 }
 
 impl PyGyroCalibration {
-    fn std_dict<'py>(&self, py: Python<'py>, lists: bool) -> PyResult<Bound<'py, PyDict>> {
+    /// The standard deviations, with the keys and shapes of the estimate.
+    fn std_dict(&self) -> StdDict {
         let s = self.fit.std();
-        let d = PyDict::new(py);
-        if lists {
-            d.set_item("K", rows3(&s.k))?;
-            d.set_item("bias", [s.bias.x, s.bias.y, s.bias.z])?;
-            d.set_item("G", rows3(&s.g_sensitivity))?;
-        } else {
-            d.set_item("K", matrix_to_array(py, &rows3(&s.k)))?;
-            d.set_item("bias", vector_to_array(py, s.bias.as_slice()))?;
-            d.set_item("G", matrix_to_array(py, &rows3(&s.g_sensitivity)))?;
+        StdDict {
+            k: rows3(&s.k),
+            bias: s.bias.into(),
+            g: rows3(&s.g_sensitivity),
+            time_offset: s.time_offset_s,
         }
-        d.set_item("time_offset", s.time_offset_s)?;
-        Ok(d)
     }
+
+    /// The dict of `to_dict`.
+    fn dict(&self) -> GyroDict<'_> {
+        let f = &self.fit;
+        let m = &f.model;
+        GyroDict {
+            k: rows3(&m.k),
+            bias: m.bias.into(),
+            g: rows3(&m.g_sensitivity),
+            time_offset: m.time_offset_s,
+            std: self.std_dict(),
+            covariance: covariance_rows(&f.covariance),
+            parameter_names: PARAMETER_NAMES,
+            terms: term_names(&f.terms),
+            residual_rms: f.residual_rms_rad,
+            rate_noise_psd: f.rate_noise_psd,
+            rate_noise: f.rate_noise.name(),
+            linearity: f.linearity.as_ref().map(LinearityDict::from),
+            chi2: f.chi2,
+            dof: f.dof,
+            intervals: f.intervals,
+            intervals_skipped: f.intervals_skipped,
+            attitude_variance: self.attitude_variance,
+            allan: AllanDict {
+                taus: &self.allan_taus,
+                adev: &self.allan_adev,
+            },
+            coarse_time_offset: f.coarse_time_offset_s,
+            iterations: f.iterations,
+            bias_rate: m.bias_rate.into(),
+            bias_quadratic: m.bias_quadratic.into(),
+            bias_epoch: m.bias_epoch_s,
+        }
+    }
+}
+
+/// `GyroCalibration.std` (as lists in `to_dict`).
+#[derive(serde::Serialize)]
+struct StdDict {
+    #[serde(rename = "K")]
+    k: [[f64; 3]; 3],
+    bias: [f64; 3],
+    #[serde(rename = "G")]
+    g: [[f64; 3]; 3],
+    time_offset: f64,
+}
+
+/// `GyroCalibration.linearity`.
+#[derive(serde::Serialize)]
+struct LinearityDict {
+    least_determined: [f64; 2],
+    time_offset: Option<[f64; 2]>,
+    holds: bool,
+}
+
+impl From<&Linearity> for LinearityDict {
+    fn from(l: &Linearity) -> Self {
+        LinearityDict {
+            least_determined: l.least_determined,
+            time_offset: l.time_offset,
+            holds: l.holds(),
+        }
+    }
+}
+
+/// The `allan` entry of `to_dict`.
+#[derive(serde::Serialize)]
+struct AllanDict<'a> {
+    taus: &'a [f64],
+    adev: &'a [[f64; 3]],
+}
+
+/// `GyroCalibration.to_dict()`, in its keys' order.
+#[derive(serde::Serialize)]
+struct GyroDict<'a> {
+    #[serde(rename = "K")]
+    k: [[f64; 3]; 3],
+    bias: [f64; 3],
+    #[serde(rename = "G")]
+    g: [[f64; 3]; 3],
+    time_offset: f64,
+    std: StdDict,
+    covariance: Vec<Vec<f64>>,
+    parameter_names: [&'static str; N_PARAMS],
+    terms: Vec<&'static str>,
+    residual_rms: f64,
+    rate_noise_psd: f64,
+    rate_noise: &'static str,
+    linearity: Option<LinearityDict>,
+    chi2: f64,
+    dof: usize,
+    intervals: usize,
+    intervals_skipped: usize,
+    attitude_variance: Option<f64>,
+    allan: AllanDict<'a>,
+    coarse_time_offset: Option<f64>,
+    iterations: u32,
+    // The bias drift (zero unless its terms were estimated) and its epoch: with them the dict
+    // holds the whole model, so that from_dict is exact.
+    bias_rate: [f64; 3],
+    bias_quadratic: [f64; 3],
+    bias_epoch: f64,
 }
 
 #[pymethods]
@@ -278,7 +375,13 @@ impl PyGyroCalibration {
     /// estimated.
     #[getter]
     fn std<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        self.std_dict(py, false)
+        let s = self.std_dict();
+        let d = PyDict::new(py);
+        d.set_item("K", matrix_to_array(py, &s.k))?;
+        d.set_item("bias", vector_to_array(py, &s.bias))?;
+        d.set_item("G", matrix_to_array(py, &s.g))?;
+        d.set_item("time_offset", s.time_offset)?;
+        Ok(d)
     }
 
     /// Covariance of the 28 parameters, a new (28, 28) float64 array in the order of
@@ -360,7 +463,8 @@ impl PyGyroCalibration {
     fn linearity<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         self.fit
             .linearity
-            .map(|l| linearity_dict(py, &l))
+            .as_ref()
+            .map(|l| to_py_dict(py, &LinearityDict::from(l)))
             .transpose()
     }
 
@@ -405,44 +509,7 @@ impl PyGyroCalibration {
     /// bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
     /// bias_epoch (s, gyro clock). Floats are exact: GyroCalibration.from_dict(c.to_dict()) == c.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let f = &self.fit;
-        let m = &f.model;
-        let d = PyDict::new(py);
-        d.set_item("K", rows3(&m.k))?;
-        d.set_item("bias", [m.bias.x, m.bias.y, m.bias.z])?;
-        d.set_item("G", rows3(&m.g_sensitivity))?;
-        d.set_item("time_offset", m.time_offset_s)?;
-        d.set_item("std", self.std_dict(py, true)?)?;
-        d.set_item("covariance", covariance_rows(&f.covariance))?;
-        d.set_item("parameter_names", PyList::new(py, PARAMETER_NAMES)?)?;
-        d.set_item("terms", PyList::new(py, term_names(&f.terms))?)?;
-        d.set_item("residual_rms", f.residual_rms_rad)?;
-        d.set_item("rate_noise_psd", f.rate_noise_psd)?;
-        d.set_item("rate_noise", f.rate_noise.name())?;
-        d.set_item(
-            "linearity",
-            f.linearity.map(|l| linearity_dict(py, &l)).transpose()?,
-        )?;
-        d.set_item("chi2", f.chi2)?;
-        d.set_item("dof", f.dof)?;
-        d.set_item("intervals", f.intervals)?;
-        d.set_item("intervals_skipped", f.intervals_skipped)?;
-        d.set_item("attitude_variance", self.attitude_variance)?;
-        let allan = PyDict::new(py);
-        allan.set_item("taus", self.allan_taus.clone())?;
-        allan.set_item("adev", self.allan_adev.clone())?;
-        d.set_item("allan", allan)?;
-        d.set_item("coarse_time_offset", f.coarse_time_offset_s)?;
-        d.set_item("iterations", f.iterations)?;
-        // The bias drift (zero unless its terms were estimated) and its epoch: with them the
-        // dict holds the whole model, so that from_dict is exact.
-        d.set_item("bias_rate", [m.bias_rate.x, m.bias_rate.y, m.bias_rate.z])?;
-        d.set_item(
-            "bias_quadratic",
-            [m.bias_quadratic.x, m.bias_quadratic.y, m.bias_quadratic.z],
-        )?;
-        d.set_item("bias_epoch", m.bias_epoch_s)?;
-        Ok(d)
+        to_py_dict(py, &self.dict())
     }
 
     /// The result from a dict as returned by to_dict (std and parameter_names are derived and
@@ -475,15 +542,6 @@ impl PyGyroCalibration {
             f.chi2 / f.dof.max(1) as f64
         )
     }
-}
-
-/// `linearity` as a dict of built-ins.
-fn linearity_dict<'py>(py: Python<'py>, l: &Linearity) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("least_determined", l.least_determined.to_vec())?;
-    d.set_item("time_offset", l.time_offset.map(|t| t.to_vec()))?;
-    d.set_item("holds", l.holds())?;
-    Ok(d)
 }
 
 /// `linearity` from its dict (every key present; `holds` is derived and only checked for

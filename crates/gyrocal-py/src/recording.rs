@@ -160,13 +160,7 @@ fn arrays_to_dict<'py>(
     d.set_item("gyro_t", nd_array(py, &[m], g.t_s)?)?;
     d.set_item("gyro", nd_array(py, &[m, 3], flat(&g.raw))?)?;
     d.set_item("gyro_invalid", bool_array(py, g.invalid))?;
-    match a.summary {
-        None => d.set_item("summary", py.None())?,
-        Some(s) => {
-            let v = serde_json::to_value(s).map_err(|e| value_error(e.to_string()))?;
-            d.set_item("summary", crate::convert::value_to_py(py, &v)?)?;
-        }
-    }
+    d.set_item("summary", crate::convert::to_py(py, &a.summary)?)?;
     Ok(d)
 }
 

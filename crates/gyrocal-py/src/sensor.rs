@@ -1,6 +1,6 @@
 //! `gyrocal.Sensor`: the data-sheet constants of a camera and its frame grabber.
 
-use crate::convert::{from_value, int_i64, py_to_value, real, value_error, value_to_py};
+use crate::convert::{from_value, int_i64, py_to_value, real, to_py, value_error};
 use gyrocal_core::Sensor;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple, PyType};
@@ -50,8 +50,7 @@ pub(crate) fn sensor_from_dict(d: &Bound<'_, PyAny>, what: &str) -> PyResult<Sen
 
 /// The sensor as a dict of built-ins, the same shape as the camera JSON's `sensor` object.
 pub(crate) fn sensor_to_dict<'py>(py: Python<'py>, s: &Sensor) -> PyResult<Bound<'py, PyAny>> {
-    let v = serde_json::to_value(s).map_err(|e| value_error(e.to_string()))?;
-    value_to_py(py, &v)
+    to_py(py, s)
 }
 
 #[pymethods]
