@@ -25,8 +25,11 @@ SIM_ARGS = ["--bin", "4", "--duration-s", "4", "--rate-hz", "100", "--frames-per
 # Frames whose images are all left out: 0.2 s, longer than the fit's 0.1 s interval limit.
 GAP = range(150, 170)
 # The CLI and Python build the attitude samples from one pose by different routes (the
-# pipeline's matrix, and the Euler angles the bindings take), which differ by rounding only.
-RTOL = 1e-12
+# pipeline's matrix and covariance, and the Euler angles and their covariance the bindings
+# take), which differ by rounding only: the curves agree to a few 1e-12 (the longest averaging
+# time, from the fewest differences, the least). Chaining across the gap, or another interval,
+# would move them by percents.
+RTOL = 1e-11
 
 
 def drop_images(source, target, frames):
