@@ -249,3 +249,31 @@ impl Reference {
         })
     }
 }
+
+/// `result` (a gyro fit on `gyro` against the attitude of `frames`, times from `t0_ns`) with the
+/// budget of the reference made of `rig` and its cameras' files: what `gyrocal run` and
+/// `gyrocal calibrate-gyro` report.
+#[allow(clippy::too_many_arguments)]
+pub fn with_reference_budget(
+    result: crate::gyro::GyroResult,
+    gyro: &[gyrocal_core::gyro::GyroSample],
+    frames: &[FrameBlobs],
+    t0_ns: i128,
+    rig: &Rig,
+    files: &[CameraFile],
+    fit_options: &gyrocal_core::gyro::GyroFitOptions,
+) -> Result<crate::gyro::GyroResult, BudgetError> {
+    let reference = Reference::new(rig, files)?;
+    let association = crate::pipeline::PipelineOptions::for_rig(rig).association;
+    let budget = gyro_budget(
+        &result.fit,
+        gyro,
+        frames,
+        t0_ns,
+        &reference,
+        rig,
+        &association,
+        fit_options,
+    )?;
+    Ok(result.with_budget(budget))
+}
