@@ -4,6 +4,11 @@
 //! [`Rig::read`] parses and validates a file; every error names the file, the field's path
 //! (`cameras[1].sensor.dx`, `[beams]`) and what is wrong. [`Rig::paper`] is the rig of Chen et
 //! al. (2007) with its true cameras, and [`Rig::to_toml`] writes a rig back.
+//!
+//! The reference's own uncertainties (the marker survey, the beams' angles, the screens'
+//! flatness) are optional; absent means exact. [`Rig::marker_covariance`],
+//! [`Beams::angle_sigmas`] and [`Screen::flatness`] give them to the uncertainty budget and
+//! [`Rig::exact_sources`] names those taken as exact.
 
 use gyrocal_core::attitude::BeamGeometry;
 use gyrocal_core::camera::{Camera, Sensor};
@@ -37,9 +42,13 @@ pub struct Rig {
     /// Surveyed calibration markers given inline.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub markers: Vec<Marker>,
-    /// A file of further markers, lines `id x y z` (mm), relative to the rig file.
+    /// A file of further markers, lines `id x y z [sigma_mm]` (mm), relative to the rig file.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub markers_file: Option<PathBuf>,
+    /// The survey's standard deviation per coordinate (mm), for every marker without a
+    /// `sigma_mm` or `covariance_mm2` of its own; absent: exact.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub marker_sigma_mm: Option<f64>,
     /// Topics of the recordings made on this rig.
     pub topics: Topics,
     /// Markers loaded from `markers_file` by [`Rig::read`] (not written back).
@@ -48,7 +57,7 @@ pub struct Rig {
 }
 
 /// The two beams, in the body's `x_d`-`y_d` plane (paper-notes section 2).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Beams {
     /// Angle of beam A from `x_d` towards `y_d` (rad).
@@ -58,6 +67,12 @@ pub struct Beams {
     /// Offset of beam A from beam B along `z_d` (mm); unknown (estimated per frame) if absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub separation_mm: Option<f64>,
+    /// Standard deviation of `alpha_rad` as measured on the model (rad); absent: exact.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alpha_sigma_rad: Option<f64>,
+    /// Standard deviation of `beta_rad` as measured on the model (rad); absent: exact.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta_sigma_rad: Option<f64>,
 }
 
 impl Beams {
@@ -68,10 +83,19 @@ impl Beams {
             beta: self.beta_rad,
         }
     }
+
+    /// The standard deviations of `[alpha_rad, beta_rad]` (rad); zero for an angle taken as
+    /// exact.
+    pub fn angle_sigmas(&self) -> [f64; 2] {
+        [
+            self.alpha_sigma_rad.unwrap_or(0.0),
+            self.beta_sigma_rad.unwrap_or(0.0),
+        ]
+    }
 }
 
 /// A flat rectangular screen.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Screen {
     /// Centre of the screen's surface in {W} (mm).
@@ -82,9 +106,17 @@ pub struct Screen {
     pub width_mm: f64,
     /// Extent along the screen's vertical axis, `normal x horizontal` (close to `z_w`) (mm).
     pub height_mm: f64,
+    /// Flatness: the standard deviation of the surface from its plane (mm); absent: exact.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flatness_mm: Option<f64>,
 }
 
 impl Screen {
+    /// The flatness (mm): the standard deviation of the surface from its plane; zero when the
+    /// screen is taken as exactly flat.
+    pub fn flatness(&self) -> f64 {
+        self.flatness_mm.unwrap_or(0.0)
+    }
     /// Centre (mm).
     pub fn centre(&self) -> Vector3<f64> {
         Vector3::from(self.centre_mm)
@@ -179,13 +211,42 @@ pub struct RigCamera {
 }
 
 /// A surveyed calibration marker.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Marker {
     /// Unique id.
     pub id: u32,
     /// Position in {W} (mm).
     pub world_mm: [f64; 3],
+    /// The survey's standard deviation of each coordinate of this marker (mm); overrides the
+    /// rig's `marker_sigma_mm`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_mm: Option<f64>,
+    /// The survey's covariance of this marker's position (mm^2, row-major); overrides the
+    /// rig's `marker_sigma_mm`. Not together with `sigma_mm`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance_mm2: Option<[[f64; 3]; 3]>,
+}
+
+impl Marker {
+    /// A marker with no uncertainty of its own.
+    pub fn new(id: u32, world_mm: [f64; 3]) -> Marker {
+        Marker {
+            id,
+            world_mm,
+            ..Default::default()
+        }
+    }
+
+    /// The covariance of the position (mm^2) from the marker's own `covariance_mm2` or
+    /// `sigma_mm`, else from `default_sigma_mm` (the rig's `marker_sigma_mm`); zero when none.
+    pub fn covariance(&self, default_sigma_mm: Option<f64>) -> Matrix3<f64> {
+        if let Some(c) = self.covariance_mm2 {
+            return Matrix3::from_fn(|i, j| c[i][j]);
+        }
+        let s = self.sigma_mm.or(default_sigma_mm).unwrap_or(0.0);
+        Matrix3::identity() * (s * s)
+    }
 }
 
 /// Topics of recordings on this rig.
@@ -391,6 +452,40 @@ impl Rig {
         }
     }
 
+    /// The covariance (mm^2) of the position of the marker `id` (inline or from
+    /// `markers_file`): its own `covariance_mm2`, else its own `sigma_mm`, else the rig's
+    /// `marker_sigma_mm` (per coordinate, uncorrelated); the zero matrix when none is given
+    /// (taken as exact). `None` for an unknown id.
+    pub fn marker_covariance(&self, id: u32) -> Option<Matrix3<f64>> {
+        self.markers
+            .iter()
+            .chain(&self.file_markers)
+            .find(|m| m.id == id)
+            .map(|m| m.covariance(self.marker_sigma_mm))
+    }
+
+    /// The sources of the reference's uncertainty that the rig takes as exact, from
+    /// `"marker survey"` (no marker has a non-zero covariance), `"beam angles"` (both beam
+    /// sigmas zero) and `"screen flatness"` (both screens' flatness zero), in that order.
+    pub fn exact_sources(&self) -> Vec<&'static str> {
+        let mut out = Vec::new();
+        if self
+            .markers
+            .iter()
+            .chain(&self.file_markers)
+            .all(|m| m.covariance(self.marker_sigma_mm).iter().all(|&v| v == 0.0))
+        {
+            out.push("marker survey");
+        }
+        if self.beams.angle_sigmas() == [0.0, 0.0] {
+            out.push("beam angles");
+        }
+        if self.screen1.flatness() == 0.0 && self.screen2.flatness() == 0.0 {
+            out.push("screen flatness");
+        }
+        out
+    }
+
     /// Checks the rig's semantics (see `docs/rig.md`); `path` is used in messages.
     pub fn validate(&self, path: &Path) -> Result<(), RigError> {
         let err = |field: &str, problem: String| {
@@ -424,6 +519,22 @@ impl Rig {
             && !s.is_finite()
         {
             return err("beams.separation_mm", format!("{s} is not finite"));
+        }
+        for (name, v) in [
+            ("marker_sigma_mm", self.marker_sigma_mm),
+            ("beams.alpha_sigma_rad", b.alpha_sigma_rad),
+            ("beams.beta_sigma_rad", b.beta_sigma_rad),
+            ("screen1.flatness_mm", self.screen1.flatness_mm),
+            ("screen2.flatness_mm", self.screen2.flatness_mm),
+        ] {
+            if let Some(v) = v
+                && !(v.is_finite() && v >= 0.0)
+            {
+                return err(
+                    name,
+                    format!("{v} must be finite and non-negative (a standard deviation)"),
+                );
+            }
         }
         for (name, s) in [("screen1", &self.screen1), ("screen2", &self.screen2)] {
             if !s.centre_mm.iter().all(|v| v.is_finite()) {
@@ -578,6 +689,29 @@ impl Rig {
                     format!("duplicate marker id {}", m.id),
                 );
             }
+            if let Some(s) = m.sigma_mm
+                && !(s.is_finite() && s >= 0.0)
+            {
+                return err(
+                    &format!("{field}.sigma_mm"),
+                    format!("marker {}: {s} must be finite and non-negative (mm)", m.id),
+                );
+            }
+            if let Some(c) = &m.covariance_mm2 {
+                let field = format!("{field}.covariance_mm2");
+                if m.sigma_mm.is_some() {
+                    return err(
+                        &field,
+                        format!(
+                            "marker {}: give either sigma_mm or covariance_mm2, not both",
+                            m.id
+                        ),
+                    );
+                }
+                if let Err(problem) = check_covariance(c) {
+                    return err(&field, format!("marker {}: {problem}", m.id));
+                }
+            }
         }
         Ok(())
     }
@@ -620,6 +754,7 @@ impl Rig {
             normal: [-x.signum(), 0.0, 0.0],
             width_mm: 7000.0,
             height_mm: 6000.0,
+            flatness_mm: None,
         };
         let (screen1, screen2) = (screen(-3500.0), screen(3500.0));
         let sensor = Sensor {
@@ -713,10 +848,7 @@ impl Rig {
                 for i in 0..7 {
                     let y = -3000.0 + 1000.0 * f64::from(i);
                     let z = -2500.0 + 1000.0 * f64::from(j);
-                    markers.push(Marker {
-                        id: base + k,
-                        world_mm: [x, y, z],
-                    });
+                    markers.push(Marker::new(base + k, [x, y, z]));
                     k += 1;
                 }
             }
@@ -729,10 +861,10 @@ impl Rig {
             .into_iter()
             .enumerate()
             {
-                markers.push(Marker {
-                    id: base + 51 + p as u32,
-                    world_mm: [x + inward * 500.0, y, z],
-                });
+                markers.push(Marker::new(
+                    base + 51 + p as u32,
+                    [x + inward * 500.0, y, z],
+                ));
             }
         }
         Rig {
@@ -746,12 +878,15 @@ impl Rig {
                 alpha_rad: 5f64.to_radians(),
                 beta_rad: -(5f64.to_radians()),
                 separation_mm: Some(20.0),
+                alpha_sigma_rad: None,
+                beta_sigma_rad: None,
             },
             screen1,
             screen2,
             cameras,
             markers,
             markers_file: None,
+            marker_sigma_mm: None,
             topics: Topics {
                 gyro: "/imu".into(),
                 marker: "/calibration/marker".into(),
@@ -761,7 +896,8 @@ impl Rig {
     }
 }
 
-/// Parses a marker file: lines `id x y z` (mm), `#` comments and blank lines ignored.
+/// Parses a marker file: lines `id x y z [sigma_mm]` (mm; the optional fifth column is the
+/// survey's standard deviation per coordinate), `#` comments and blank lines ignored.
 /// Errors give the 1-based line and the problem.
 pub fn parse_markers(text: &str) -> Result<Vec<Marker>, (usize, String)> {
     let mut out = Vec::new();
@@ -771,10 +907,10 @@ pub fn parse_markers(text: &str) -> Result<Vec<Marker>, (usize, String)> {
             continue;
         }
         let f: Vec<&str> = line.split_whitespace().collect();
-        if f.len() != 4 {
+        if !(4..=5).contains(&f.len()) {
             return Err((
                 i + 1,
-                format!("expected `id x y z`, found {} fields", f.len()),
+                format!("expected `id x y z [sigma_mm]`, found {} fields", f.len()),
             ));
         }
         let id = f[0]
@@ -786,9 +922,59 @@ pub fn parse_markers(text: &str) -> Result<Vec<Marker>, (usize, String)> {
                 .parse::<f64>()
                 .map_err(|e| (i + 1, format!("coordinate `{}`: {e}", f[k + 1])))?;
         }
-        out.push(Marker { id, world_mm: w });
+        let sigma_mm = match f.get(4) {
+            None => None,
+            Some(t) => {
+                let s = t
+                    .parse::<f64>()
+                    .map_err(|e| (i + 1, format!("sigma_mm `{t}`: {e}")))?;
+                if !(s.is_finite() && s >= 0.0) {
+                    return Err((
+                        i + 1,
+                        format!("sigma_mm `{t}` must be finite and non-negative (mm)"),
+                    ));
+                }
+                Some(s)
+            }
+        };
+        out.push(Marker {
+            id,
+            world_mm: w,
+            sigma_mm,
+            covariance_mm2: None,
+        });
     }
     Ok(out)
+}
+
+/// Checks a marker's covariance (mm^2): finite, symmetric (relative tolerance 1e-9 of its
+/// largest entry) and positive definite, or all zeros (exact).
+fn check_covariance(c: &[[f64; 3]; 3]) -> Result<(), String> {
+    let m = Matrix3::from_fn(|i, j| c[i][j]);
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err("not finite".into());
+    }
+    if m.iter().all(|&v| v == 0.0) {
+        return Ok(());
+    }
+    let scale = m.amax();
+    for i in 0..3 {
+        for j in 0..i {
+            if (m[(i, j)] - m[(j, i)]).abs() > 1e-9 * scale {
+                return Err(format!(
+                    "not symmetric: [{i}][{j}] = {} but [{j}][{i}] = {}",
+                    m[(i, j)],
+                    m[(j, i)]
+                ));
+            }
+        }
+    }
+    if m.cholesky().is_none() {
+        return Err(
+            "not positive definite (a covariance in mm^2; all zeros for an exact marker)".into(),
+        );
+    }
+    Ok(())
 }
 
 /// Rotation world to camera for a camera at `eye` looking at `target`: camera z towards the
