@@ -471,10 +471,15 @@ fn with_every_uncertainty() -> String {
 #[test]
 fn marker_covariances() {
     let rig = parse(&with_every_uncertainty()).unwrap();
-    assert_eq!(rig.marker_covariance(1), Some(Matrix3::identity() * (0.2 * 0.2)));
+    assert_eq!(
+        rig.marker_covariance(1),
+        Some(Matrix3::identity() * (0.2 * 0.2))
+    );
     assert_eq!(
         rig.marker_covariance(2),
-        Some(Matrix3::new(0.04, 0.01, 0.0, 0.01, 0.09, 0.0, 0.0, 0.0, 0.01))
+        Some(Matrix3::new(
+            0.04, 0.01, 0.0, 0.01, 0.09, 0.0, 0.0, 0.0, 0.01
+        ))
     );
     // Without one of its own, the rig's; a marker's own zero overrides it.
     assert_eq!(
@@ -484,7 +489,10 @@ fn marker_covariances() {
     assert_eq!(rig.marker_covariance(4), Some(Matrix3::zeros()));
     assert_eq!(rig.marker_covariance(5), None);
     assert_eq!(rig.beams.angle_sigmas(), [2e-5, 3e-5]);
-    assert_eq!((rig.screen1.flatness(), rig.screen2.flatness()), (0.5, 0.25));
+    assert_eq!(
+        (rig.screen1.flatness(), rig.screen2.flatness()),
+        (0.5, 0.25)
+    );
     assert!(rig.exact_sources().is_empty());
     // An all-zero covariance is exact.
     let rig = parse(&MINIMAL.replace(
@@ -661,7 +669,11 @@ fn marker_file_sigmas() {
     // Through a rig: the file's sigmas, the rig's for the others, and the file line on error.
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("rig.toml");
-    std::fs::write(dir.path().join("m.txt"), "# id x y z sigma\n7 0 0 0 0.3\n8 1 1 1\n").unwrap();
+    std::fs::write(
+        dir.path().join("m.txt"),
+        "# id x y z sigma\n7 0 0 0 0.3\n8 1 1 1\n",
+    )
+    .unwrap();
     std::fs::write(
         &path,
         format!("markers_file = \"m.txt\"\nmarker_sigma_mm = 0.1\n{MINIMAL}"),
