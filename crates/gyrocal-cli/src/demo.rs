@@ -14,7 +14,7 @@ use gyrocal_io::pipeline::output::AttitudeWriter;
 use gyrocal_io::pipeline::{PipelineOptions, PipelineSummary, process_recording};
 use gyrocal_output::write_atomic;
 use gyrocal_sim::evaluate::{AttitudeCheck, CameraCheck, all_visible, check_camera};
-use gyrocal_sim::simulate::{GyroGrade, GyroOptions, SimOptions, simulate};
+use gyrocal_sim::{GyroGrade, GyroOptions, SimOptions, simulate};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Matrix3, Vector3};
 use std::collections::BTreeMap;

@@ -5,7 +5,7 @@ use anyhow::{Context, Result, bail};
 use gyrocal_io::files::camera_file::{CAMERA_FORMAT, CameraFile};
 use gyrocal_io::files::rig::Rig;
 use gyrocal_output::write_atomic;
-use gyrocal_sim::simulate::{Compression, GyroGrade, GyroOptions, SimOptions, simulate};
+use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions, simulate};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -8,7 +8,7 @@ use gyrocal_io::pipeline::output::AttitudeWriter;
 use gyrocal_io::pipeline::{PipelineOptions, process_recording};
 use gyrocal_output::write::WriteError;
 use gyrocal_sim::files::{SimulationFiles, simulate_to_files};
-use gyrocal_sim::simulate::{GyroGrade, GyroOptions, SimError, SimOptions, Truth};
+use gyrocal_sim::{GyroGrade, GyroOptions, SimError, SimOptions, Truth};
 use std::path::Path;
 
 fn options() -> SimOptions {

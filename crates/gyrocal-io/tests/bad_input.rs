@@ -29,7 +29,7 @@ use gyrocal_mcap::{
     RecordingWriter, Ros2Message, SchemaError, Time, Vector3 as RosVector3, WriterOptions, decode,
     decode_grey, raw_image_to_foxglove_json,
 };
-use gyrocal_sim::simulate::{SimOptions, simulate};
+use gyrocal_sim::{SimOptions, simulate};
 use nalgebra::{Matrix3, Vector3};
 
 // ---------------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ use gyrocal_io::pipeline::{
 use gyrocal_mcap::{
     CompressedImage, Decoded, MessageFilter, Recording, RecordingWriter, WriterOptions, decode,
 };
-use gyrocal_sim::simulate::{SimOptions, Truth, simulate};
+use gyrocal_sim::{SimOptions, Truth, simulate};
 use std::path::Path;
 
 fn simulated(dir: &Path) -> (Rig, Vec<Camera>, Truth) {

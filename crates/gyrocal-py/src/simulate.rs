@@ -9,7 +9,7 @@ use crate::recording::{must_exist, path_arg};
 use gyrocal_io::files::rig::Rig;
 use gyrocal_output::write::WriteError;
 use gyrocal_sim::files::{SimulationFiles, simulate_to_files};
-use gyrocal_sim::simulate::{GyroGrade, GyroOptions, SimError, SimOptions, Truth};
+use gyrocal_sim::{GyroGrade, GyroOptions, SimError, SimOptions, Truth};
 use numpy::PyArray1;
 use numpy::ndarray::Array1;
 use pyo3::exceptions::PyFileExistsError;
@@ -76,7 +76,7 @@ fn truth_to_dict<'py>(
         PyArray1::from_owned_array(py, Array1::from(stamps)),
     )?;
     d.set_item("t", nd_array(py, &[n], f.iter().map(|x| x.t_s).collect())?)?;
-    let rows = |get: &dyn Fn(&gyrocal_sim::simulate::SpotFrameTruth) -> [f64; 3]| -> Vec<f64> {
+    let rows = |get: &dyn Fn(&gyrocal_sim::SpotFrameTruth) -> [f64; 3]| -> Vec<f64> {
         f.iter().flat_map(get).collect()
     };
     d.set_item("euler", nd_array(py, &[n, 3], rows(&|x| x.angles_rad))?)?;
@@ -131,8 +131,7 @@ fn truth_to_dict<'py>(
             gd.set_item("lsb", o.lsb)?;
             gd.set_item("range", o.range)?;
             gd.set_item("gravity", o.gravity)?;
-            let samples: Vec<gyrocal_sim::simulate::GyroSample> =
-                py.detach(move || stream.collect());
+            let samples: Vec<gyrocal_sim::GyroSample> = py.detach(move || stream.collect());
             let k = samples.len();
             let st: Vec<i64> = samples.iter().map(|x| ns(x.stamp_ns)).collect();
             gd.set_item("stamp_ns", PyArray1::from_owned_array(py, Array1::from(st)))?;

@@ -3,7 +3,7 @@
 //! the reported covariance, whose mean is the number of parameters when the covariance is right
 //! (chi-square distributed for Gaussian errors).
 
-use crate::simulate::SpotFrameTruth;
+use crate::SpotFrameTruth;
 use gyrocal_core::association::AssociatedFrame;
 use gyrocal_core::attitude::euler_to_matrix;
 use gyrocal_core::camera::Camera;

@@ -3,7 +3,7 @@
 //! processed (attitude, gyro) as if it came from a real rig. The layout of `gyrocal simulate`:
 //! for `OUT.mcap`, `OUT.truth.json`, `OUT.rig.toml` and `OUT.<camera id>.json`.
 
-use crate::simulate::{Progress, SimError, SimOptions, Truth, simulate};
+use crate::{Progress, SimError, SimOptions, Truth, simulate};
 use gyrocal_io::files::camera_file::{CAMERA_FORMAT, CameraFile};
 use gyrocal_io::files::rig::Rig;
 use gyrocal_output::write::{WriteError, write_atomic};

@@ -7,7 +7,7 @@
 //! which the spot fit attains: `crates/gyrocal-core/tests/spot_precision.rs`), and reported
 //! with that covariance; the spots then go through the pipeline's own association and attitude
 //! (`gyrocal_core::association`). The gyro stream is the simulator's, sample for sample: the
-//! same seed gives the same gyro samples as [`crate::simulate::simulate`], and the same motion
+//! same seed gives the same gyro samples as [`crate::simulate`], and the same motion
 //! over the same frames. What the images add beyond this (pixel quantisation, the fit's own
 //! small departures from the bound, detection failures) is what the comparison with a
 //! rendered run measures (`crates/gyrocal-io/tests/spot_level.rs`). The cameras are the rig's
@@ -17,7 +17,7 @@
 //! A Monte Carlo of the gyro calibration over ten-minute recordings needs tens of thousands of
 //! frames per run: rendered, that is minutes per run; at the spot level, seconds.
 
-use crate::simulate::{
+use crate::{
     GyroOptions, Motion, SimError, SimOptions, checked_true_cameras, gyro_samples, image_spot,
     in_image, screen_blob,
 };
@@ -73,7 +73,7 @@ pub fn gyro_truth(g: &GyroOptions) -> GyroModel {
 }
 
 /// Simulates `options` on `rig` at the spot level (see the module documentation). The frames
-/// are those of the spot sequence of [`crate::simulate::simulate`] with the same options: the
+/// are those of the spot sequence of [`crate::simulate`] with the same options: the
 /// calibration sequence's frames come first in time but are not simulated.
 pub fn simulate_spot_level(rig: &Rig, options: &SimOptions) -> Result<SpotLevelRun, SimError> {
     let cameras = checked_true_cameras(rig, options)?;

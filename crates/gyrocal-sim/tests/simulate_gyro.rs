@@ -3,7 +3,7 @@
 
 use gyrocal_io::files::rig::Rig;
 use gyrocal_mcap::{Decoded, MessageFilter, Recording, decode};
-use gyrocal_sim::simulate::{
+use gyrocal_sim::{
     Compression, GM_ALLAN_PEAK, GM_ALLAN_PEAK_TAU, GyroGrade, GyroOptions, SimOptions, Truth,
     gauss_markov_allan_deviation, gyro_noise, gyro_truth_rate, read_truth, simulate,
 };

@@ -5,7 +5,7 @@ use gyrocal_core::spot::{SimSpot, noiseless, render_spots};
 use gyrocal_io::files::rig::Rig;
 use gyrocal_mcap::schemas::LitMarker;
 use gyrocal_mcap::{DecodeLimits, MessageFilter, Recording, decode_grey};
-use gyrocal_sim::simulate::{
+use gyrocal_sim::{
     Blob, Motion, MotionOptions, Pixels, SimOptions, image_spot, read_truth, render_camera_image,
     screen_blob, simulate,
 };
@@ -23,7 +23,7 @@ fn quick(seed: u64) -> SimOptions {
     }
 }
 
-fn run(rig: &Rig, opts: &SimOptions, dir: &Path, name: &str) -> gyrocal_sim::simulate::Truth {
+fn run(rig: &Rig, opts: &SimOptions, dir: &Path, name: &str) -> gyrocal_sim::Truth {
     let rec = dir.join(format!("{name}.mcap"));
     let truth = dir.join(format!("{name}.truth.json"));
     let mut calls = 0;
@@ -550,8 +550,8 @@ fn options_without_a_gyro_keep_their_json_form() {
     assert_eq!(back, SimOptions::default());
     // With one, it round-trips (preset errors drawn for the seed).
     let with = SimOptions {
-        gyro: Some(gyrocal_sim::simulate::GyroOptions::preset_drawn(
-            gyrocal_sim::simulate::GyroGrade::Tactical,
+        gyro: Some(gyrocal_sim::GyroOptions::preset_drawn(
+            gyrocal_sim::GyroGrade::Tactical,
             4,
         )),
         ..SimOptions::default()

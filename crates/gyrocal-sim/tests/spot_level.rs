@@ -13,8 +13,8 @@ use gyrocal_core::rotation::log_so3;
 use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::{GyroReadStats, attitude_sample, check_gyro, fit_gyro, read_gyro};
 use gyrocal_io::pipeline::{PipelineOptions, process_recording};
-use gyrocal_sim::simulate::{Compression, GyroGrade, GyroOptions, SimOptions, simulate};
 use gyrocal_sim::spot_level::{SpotLevelRun, simulate_spot_level};
+use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions, simulate};
 use nalgebra::Matrix3;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;

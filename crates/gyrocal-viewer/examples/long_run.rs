@@ -23,9 +23,7 @@ use gyrocal_io::pipeline::FrameRecord;
 use gyrocal_io::pipeline::output::AttitudeWriter;
 use gyrocal_mcap::{Header, Imu, Quaternion, RecordingWriter, Time, Vector3, WriterOptions};
 use gyrocal_output::write_atomic;
-use gyrocal_sim::simulate::{
-    GyroGrade, GyroOptions, Motion, MotionOptions, Term, gyro_samples, ideal_pixel,
-};
+use gyrocal_sim::{GyroGrade, GyroOptions, Motion, MotionOptions, Term, gyro_samples, ideal_pixel};
 use nalgebra::{Matrix2, Matrix3, Vector2};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};

@@ -9,7 +9,7 @@ use gyrocal_io::pipeline::markers::calibrate_cameras;
 use gyrocal_io::pipeline::output::AttitudeWriter;
 use gyrocal_io::pipeline::{PipelineOptions, process_recording};
 use gyrocal_output::write_atomic;
-use gyrocal_sim::simulate::{GyroGrade, GyroOptions, SimOptions, simulate};
+use gyrocal_sim::{GyroGrade, GyroOptions, SimOptions, simulate};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 

@@ -1,0 +1,265 @@
+//! The options of a simulation and its errors: what a scenario is made of ([`SimOptions`], with
+//! the motion's [`MotionOptions`] and the recording's [`Compression`]), checked in one place
+//! ([`SimOptions::validate`]) before anything is simulated, and [`SimError`], the error of
+//! every part of the simulator.
+
+use crate::gyro::GyroOptions;
+use gyrocal_core::spot::SensorModel;
+use gyrocal_mcap::{ImageError, RecordingError};
+use gyrocal_output::write::WriteError;
+use serde::{Deserialize, Serialize};
+
+/// Chunk compression of the recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    /// Zstandard.
+    Zstd,
+    /// LZ4.
+    Lz4,
+    /// Uncompressed chunks.
+    None,
+}
+
+/// Parameters of the motion model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotionOptions {
+    /// Largest |yaw| (rad).
+    pub yaw_rad: f64,
+    /// Largest |pitch| (rad).
+    pub pitch_rad: f64,
+    /// Largest |roll| (rad).
+    pub roll_rad: f64,
+    /// Largest sway of the origin along each world axis (mm).
+    pub sway_mm: f64,
+    /// Sinusoids per angle and per position axis.
+    pub terms: u32,
+    /// Lowest frequency (Hz).
+    pub min_hz: f64,
+    /// Highest frequency (Hz).
+    pub max_hz: f64,
+    /// Mean position of the model's origin (mm).
+    pub centre_mm: [f64; 3],
+}
+
+impl Default for MotionOptions {
+    /// The paper's ranges (yaw +-45, pitch +-30, roll +-40 deg), 50 mm sway, 3 terms of
+    /// 0.05-0.5 Hz, centred at the world origin.
+    fn default() -> Self {
+        MotionOptions {
+            yaw_rad: 45f64.to_radians(),
+            pitch_rad: 30f64.to_radians(),
+            roll_rad: 40f64.to_radians(),
+            sway_mm: 50.0,
+            terms: 3,
+            min_hz: 0.05,
+            max_hz: 0.5,
+            centre_mm: [0.0; 3],
+        }
+    }
+}
+
+/// Simulation options.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimOptions {
+    /// Seed of every random choice (motion and noise).
+    pub seed: u64,
+    /// Length of the spot sequence (s), after the calibration sequence.
+    pub duration_s: f64,
+    /// Camera frame rate (Hz); all cameras are synchronous.
+    pub rate_hz: f64,
+    /// Camera-clock time of the first frame (ns).
+    pub start_time_ns: u64,
+    /// Frames each marker stays lit in the calibration sequence (0: no calibration sequence).
+    pub frames_per_marker: u32,
+    /// Bits per pixel, 8 (`mono8`) or 16 (`mono16`).
+    pub bit_depth: u8,
+    /// Shot and read noise on (off: every pixel is its expected value, rounded).
+    pub noise: bool,
+    /// Charge at full scale (electrons); the gain is `full_well_e / (2^bit_depth - 1)`.
+    pub full_well_e: f64,
+    /// Background (screen illumination), electrons per pixel.
+    pub background_e: f64,
+    /// Read noise (electrons RMS).
+    pub read_noise_e: f64,
+    /// Offset of every pixel (electrons equivalent).
+    pub black_level_e: f64,
+    /// Standard deviation of a laser spot on the screen, per axis of the screen (mm).
+    pub spot_sigma_mm: f64,
+    /// Total signal of a spot in an image (electrons).
+    pub spot_electrons: f64,
+    /// Standard deviation of a lit marker, isotropic in 3D (mm).
+    pub marker_sigma_mm: f64,
+    /// Total signal of a lit marker in an image (electrons).
+    pub marker_electrons: f64,
+    /// The beams' separation (mm); the rig's if absent, else 0.
+    pub separation_mm: Option<f64>,
+    /// Chunk compression.
+    pub compression: Compression,
+    /// The motion model.
+    pub motion: MotionOptions,
+    /// The gyro in the model (`None`: no gyro topic); see [`GyroOptions`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gyro: Option<GyroOptions>,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        SimOptions {
+            seed: 1,
+            duration_s: 10.0,
+            rate_hz: 200.0,
+            start_time_ns: 1_000_000_000,
+            frames_per_marker: 1,
+            bit_depth: 8,
+            noise: true,
+            full_well_e: 20_000.0,
+            background_e: 1_000.0,
+            read_noise_e: 15.0,
+            black_level_e: 400.0,
+            // About 2 px in the paper's cameras (1 px binned 2 x 2), peaking at about 60 % of
+            // the full well when binned: well sampled and unsaturated, as a user sets a rig up.
+            spot_sigma_mm: 15.0,
+            spot_electrons: 75_000.0,
+            marker_sigma_mm: 10.0,
+            marker_electrons: 150_000.0,
+            separation_mm: None,
+            compression: Compression::Zstd,
+            motion: MotionOptions::default(),
+            gyro: None,
+        }
+    }
+}
+
+impl SimOptions {
+    /// The sensor model at this bit depth.
+    pub fn sensor_model(&self) -> SensorModel {
+        let full = if self.bit_depth == 16 { u16::MAX } else { 255 };
+        let gain = self.full_well_e / f64::from(full);
+        SensorModel {
+            gain_e_per_dn: gain,
+            read_noise_e: self.read_noise_e,
+            background_e: self.background_e,
+            black_level_dn: self.black_level_e / gain,
+            full_scale_dn: full,
+        }
+    }
+
+    /// Checks every option; errors name the option.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |field: &str, problem: String| {
+            Err(SimError::Options {
+                field: field.into(),
+                problem,
+            })
+        };
+        let pos = [
+            ("duration_s", self.duration_s),
+            ("rate_hz", self.rate_hz),
+            ("full_well_e", self.full_well_e),
+            ("spot_sigma_mm", self.spot_sigma_mm),
+            ("marker_sigma_mm", self.marker_sigma_mm),
+            ("motion.min_hz", self.motion.min_hz),
+            ("motion.max_hz", self.motion.max_hz),
+        ];
+        for (f, v) in pos {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(f, format!("{v} must be finite and positive"));
+            }
+        }
+        let nonneg = [
+            ("background_e", self.background_e),
+            ("read_noise_e", self.read_noise_e),
+            ("black_level_e", self.black_level_e),
+            ("spot_electrons", self.spot_electrons),
+            ("marker_electrons", self.marker_electrons),
+            ("motion.yaw_rad", self.motion.yaw_rad),
+            ("motion.pitch_rad", self.motion.pitch_rad),
+            ("motion.roll_rad", self.motion.roll_rad),
+            ("motion.sway_mm", self.motion.sway_mm),
+        ];
+        for (f, v) in nonneg {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(f, format!("{v} must be finite and >= 0"));
+            }
+        }
+        if self.bit_depth != 8 && self.bit_depth != 16 {
+            return bad("bit_depth", format!("{} is not 8 or 16", self.bit_depth));
+        }
+        if self.motion.min_hz > self.motion.max_hz {
+            return bad("motion.min_hz", "exceeds motion.max_hz".into());
+        }
+        if self.motion.terms == 0 {
+            return bad("motion.terms", "must be at least 1".into());
+        }
+        if self.motion.pitch_rad >= std::f64::consts::FRAC_PI_2 {
+            return bad(
+                "motion.pitch_rad",
+                "must stay below pi/2 (gimbal lock)".into(),
+            );
+        }
+        if !self.motion.centre_mm.iter().all(|v| v.is_finite()) {
+            return bad("motion.centre_mm", "not finite".into());
+        }
+        if let Some(s) = self.separation_mm
+            && !s.is_finite()
+        {
+            return bad("separation_mm", "not finite".into());
+        }
+        if self.duration_s * self.rate_hz > 1e8 {
+            return bad("duration_s", "more than 1e8 frames".into());
+        }
+        if let Some(g) = &self.gyro {
+            g.validate()?;
+            if self.start_time_ns as f64 + g.start_delay_s * 1e9 < 0.0 {
+                return bad(
+                    "gyro.start_delay_s",
+                    format!(
+                        "{} s puts the first sample before the clock's zero (start_time_ns {})",
+                        g.start_delay_s, self.start_time_ns
+                    ),
+                );
+            }
+            if self.duration_s * g.rate_hz > 1e9 {
+                return bad("gyro.rate_hz", "more than 1e9 gyro samples".into());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Errors of the simulator.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// An option is out of range.
+    #[error("simulation option `{field}`: {problem}")]
+    Options {
+        /// The option.
+        field: String,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The rig cannot be simulated.
+    #[error("rig: {0}")]
+    Rig(String),
+    /// Writing the recording failed.
+    #[error(transparent)]
+    Recording(Box<RecordingError>),
+    /// Writing the truth file failed.
+    #[error(transparent)]
+    Write(#[from] WriteError),
+    /// A stop was requested (Ctrl-C).
+    #[error(transparent)]
+    Interrupted(#[from] gyrocal_output::interrupt::Interrupted),
+    /// An image could not be built.
+    #[error("image: {0}")]
+    Image(#[from] ImageError),
+}
+
+impl From<RecordingError> for SimError {
+    fn from(e: RecordingError) -> Self {
+        SimError::Recording(Box::new(e))
+    }
+}

@@ -1,0 +1,713 @@
+//! A camera's image rendered from blobs ([`render_camera_image`]): each spot's light integrated
+//! over the pixels on a background, with shot and read noise, quantisation and saturation. The
+//! noise of every image comes from a generator of its own ([`frame_seed`]), so an image is
+//! reproducible on its own, whatever the order or the threading; the pixels no spot reaches are
+//! drawn from an inverse-CDF table built once per sensor model.
+
+use crate::geometry::{Blob, image_spot};
+use crate::options::SimOptions;
+use gyrocal_core::camera::Camera;
+use gyrocal_core::spot::{NoiseDraw, SensorModel, SimPixel, SimSpot, render_spots};
+use rand::RngCore;
+use rand::rngs::StdRng;
+use rand_distr::{Distribution, Poisson, StandardNormal};
+use std::any::{Any, TypeId};
+use std::sync::{Arc, Mutex, PoisonError};
+
+/// Pixels of one rendered image.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Pixels {
+    /// 8-bit.
+    U8(Vec<u8>),
+    /// 16-bit.
+    U16(Vec<u16>),
+}
+
+/// Renders the image of `blobs` in `camera` (row-major, `width x height`): each blob's image
+/// ellipse (see [`image_spot`]) integrated over the pixels on the background, with shot and read
+/// noise drawn from `rng` when `noise` (Poisson below a mean of 30 electrons, its Gaussian
+/// approximation above), quantised at `bit_depth` bits and clamped at full scale (saturation).
+///
+/// The pixels near a spot are rendered by `gyrocal_core::spot::render_spots`, one window around
+/// each group of overlapping spots; every other pixel has the same distribution, drawn from an
+/// inverse-CDF table of its DN values (`docs/simulator.md`, "Rendering"). Without noise the
+/// image equals `render_spots` over the whole image, byte for byte.
+pub fn render_camera_image(
+    camera: &Camera,
+    blobs: &[Blob],
+    options: &SimOptions,
+    rng: &mut StdRng,
+) -> Pixels {
+    let spots: Vec<SimSpot> = blobs.iter().filter_map(|b| image_spot(camera, b)).collect();
+    let (w, h) = (camera.sensor.width as usize, camera.sensor.height as usize);
+    if options.bit_depth == 16 {
+        Pixels::U16(render_pixels(w, h, &spots, options, rng))
+    } else {
+        Pixels::U8(render_pixels(w, h, &spots, options, rng))
+    }
+}
+
+/// Mean charge (electrons) below which shot noise is drawn from the Poisson distribution itself;
+/// above it the Gaussian approximation is within the read noise's blur and much cheaper.
+const EXACT_POISSON_BELOW: f64 = 30.0;
+
+/// The `w x h` image of `spots` (see [`render_camera_image`]).
+fn render_pixels<T: SimPixel + Send + Sync + 'static>(
+    w: usize,
+    h: usize,
+    spots: &[SimSpot],
+    options: &SimOptions,
+    rng: &mut StdRng,
+) -> Vec<T> {
+    let model = options.sensor_model();
+    let full = model.full_scale_dn.min(T::MAX);
+    let mut buf = if options.noise {
+        let table = background_table::<T>(&model, full);
+        let mut buf = vec![T::from_dn(0); w * h];
+        // Four 16-bit table indices per 64-bit draw.
+        for chunk in buf.chunks_mut(4) {
+            let bits = rng.next_u64();
+            let lanes: [u16; 4] = std::array::from_fn(|j| (bits >> (16 * j)) as u16);
+            for (px, &index) in chunk.iter_mut().zip(&lanes) {
+                *px = table.central[usize::from(index)];
+            }
+            if lanes.iter().any(|&i| i == 0 || i == u16::MAX) {
+                for (px, &index) in chunk.iter_mut().zip(&lanes) {
+                    if index == 0 || index == u16::MAX {
+                        *px = table.tail(index, rng);
+                    }
+                }
+            }
+        }
+        buf
+    } else {
+        // The value `render_spots` stores for a pixel no spot reaches, by the same arithmetic.
+        let dn = (model.black_level_dn + model.background_e / model.gain_e_per_dn)
+            .round()
+            .clamp(0.0, f64::from(full));
+        vec![T::from_dn(dn as u16); w * h]
+    };
+    let placed: Vec<(SimSpot, Window)> = spots
+        .iter()
+        .filter_map(|s| Window::around(s, w, h).map(|win| (*s, win)))
+        .collect();
+    if placed.is_empty() {
+        return buf;
+    }
+    let read = model.read_noise_e;
+    // Read noise is folded into the Poisson draw (one Gaussian variate per bright pixel).
+    let quiet = SensorModel {
+        read_noise_e: 0.0,
+        ..model
+    };
+    let noise = options.noise;
+    let mut draw = |d: NoiseDraw| -> f64 {
+        match d {
+            NoiseDraw::Poisson(mean) if !noise => mean,
+            NoiseDraw::Poisson(mean) if mean < EXACT_POISSON_BELOW => {
+                let p = Poisson::new(mean.max(1e-12)).map_or(mean, |p| p.sample(rng));
+                let n: f64 = StandardNormal.sample(rng);
+                p + read * n
+            }
+            NoiseDraw::Poisson(mean) => {
+                let n: f64 = StandardNormal.sample(rng);
+                mean + (mean + read * read).sqrt() * n
+            }
+            NoiseDraw::StandardNormal => 0.0,
+        }
+    };
+    for win in merged_windows(placed.iter().map(|(_, win)| *win)) {
+        // Every spot whose window meets this one lies within it (the windows are merged), so its
+        // light adds up here in the order of `spots`, as over the whole image. The shift by the
+        // window's origin is exact: the origin is 0 or an integer between 0 and the centre.
+        let local: Vec<SimSpot> = placed
+            .iter()
+            .filter(|(_, sw)| sw.meets(&win))
+            .map(|(s, _)| SimSpot {
+                u: s.u - win.x0 as f64,
+                v: s.v - win.y0 as f64,
+                ..*s
+            })
+            .collect();
+        render_spots(
+            &mut buf[win.y0 * w + win.x0..],
+            win.x1 - win.x0 + 1,
+            win.y1 - win.y0 + 1,
+            w,
+            &local,
+            &quiet,
+            &mut draw,
+        )
+        .expect("validated spots and sensor");
+    }
+    buf
+}
+
+/// The pixels `x0..=x1` by `y0..=y1` of an image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Window {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+impl Window {
+    /// The pixels of a `w x h` image that `spot` may light, if any: those within
+    /// `8 sigma_major + 1` of its centre per axis, as [`image_spot`] culls. That covers the
+    /// core's reach (`7.5 sigma + 1`), beyond which `render_spots` adds no light; the floor and
+    /// ceiling keep every pixel the core's own test could accept.
+    fn around(spot: &SimSpot, w: usize, h: usize) -> Option<Window> {
+        let reach = 8.0 * spot.sigma_major.max(spot.sigma_minor) + 1.0;
+        let span = |c: f64, n: usize| {
+            let lo = (c - reach).floor().max(0.0);
+            let hi = (c + reach).ceil().min(n as f64 - 1.0);
+            (lo <= hi).then_some((lo as usize, hi as usize))
+        };
+        let (x0, x1) = span(spot.u, w)?;
+        let (y0, y1) = span(spot.v, h)?;
+        Some(Window { x0, y0, x1, y1 })
+    }
+
+    fn meets(&self, other: &Window) -> bool {
+        self.x0 <= other.x1 && other.x0 <= self.x1 && self.y0 <= other.y1 && other.y0 <= self.y1
+    }
+
+    fn union(&self, other: &Window) -> Window {
+        Window {
+            x0: self.x0.min(other.x0),
+            y0: self.y0.min(other.y0),
+            x1: self.x1.max(other.x1),
+            y1: self.y1.max(other.y1),
+        }
+    }
+}
+
+/// Disjoint windows covering `windows`: overlapping ones are replaced by their bounding box, so
+/// no pixel is rendered twice and the work never exceeds one pass over the image.
+fn merged_windows(windows: impl Iterator<Item = Window>) -> Vec<Window> {
+    let mut merged: Vec<Window> = Vec::new();
+    for mut win in windows {
+        // The merged windows stay pairwise disjoint: a grown window absorbs every one it meets.
+        while let Some(i) = merged.iter().position(|m| m.meets(&win)) {
+            win = win.union(&merged.swap_remove(i));
+        }
+        merged.push(win);
+    }
+    merged
+}
+
+/// Entries of the background's inverse-CDF table: one per 16-bit random index.
+const TABLE_LEN: usize = 1 << 16;
+
+/// Standard deviations beyond which a Gaussian component's probability (< 2e-33) is dropped.
+const NORMAL_CUT: f64 = 12.0;
+
+/// The distribution of a pixel no spot reaches, for drawing by inversion.
+///
+/// Index `i` of a uniform 16-bit draw selects the DN at quantile `(i + 1/2) / 2^16`; indices 0
+/// and `2^16 - 1` instead select the lowest and highest `2^-16` of the probability, inverted
+/// exactly from the cumulative distribution with a 53-bit uniform, so the tails are not cut
+/// off. The distribution function of the values drawn is within `2^-17` of the model's at
+/// every DN.
+#[derive(Debug)]
+struct BackgroundTable<T> {
+    /// DN at quantile `(i + 1/2) / 2^16`; elements 0 and `2^16 - 1` stand for the tails (a
+    /// full-length array lets the 16-bit index go unchecked).
+    central: Box<[T; TABLE_LEN]>,
+    /// Lowest DN of `cdf` and `sf`.
+    first: u16,
+    /// `P(DN <= first + k)`; the last element is 1.
+    cdf: Vec<f64>,
+    /// `P(DN > first + k)`, summed from the top so the upper tail keeps its precision; the last
+    /// element is 0.
+    sf: Vec<f64>,
+}
+
+impl<T: SimPixel> BackgroundTable<T> {
+    /// The table of `model`'s background pixel (charge `background_e`) with values clamped to
+    /// `[0, full]`.
+    fn new(model: &SensorModel, full: u16) -> Self {
+        let (first, pmf) = background_pmf(model, full);
+        let total: f64 = pmf.iter().sum();
+        let mut cdf = Vec::with_capacity(pmf.len());
+        let mut acc = 0.0;
+        for p in &pmf {
+            acc += p;
+            cdf.push(acc / total);
+        }
+        let mut sf = vec![0.0; pmf.len()];
+        let mut acc = 0.0;
+        for k in (1..pmf.len()).rev() {
+            acc += pmf[k];
+            sf[k - 1] = acc / total;
+        }
+        let last = pmf.len() - 1;
+        cdf[last] = 1.0;
+        // Entry i holds the smallest DN k with P(DN <= k) > (i + 1/2) / 2^16, so the entries up
+        // to k are those with i < 2^16 P(DN <= k) - 1/2: filled a run per DN value.
+        let mut central = Box::new([T::from_dn(first); TABLE_LEN]);
+        let mut start = 0;
+        for (k, &f) in cdf.iter().enumerate() {
+            let end = ((f * TABLE_LEN as f64 - 0.5)
+                .ceil()
+                .clamp(0.0, TABLE_LEN as f64) as usize)
+                .max(start);
+            central[start..end].fill(T::from_dn(first + k as u16));
+            start = end;
+        }
+        BackgroundTable {
+            central,
+            first,
+            cdf,
+            sf,
+        }
+    }
+
+    /// The DN of the tail index 0 (lowest `2^-16` of the probability) or `2^16 - 1` (highest).
+    #[cold]
+    fn tail(&self, index: u16, rng: &mut StdRng) -> T {
+        let k = if index == 0 {
+            // Quantile q uniform in [0, 2^-16): the smallest DN with P(DN <= k) > q.
+            let q = unit_interval(rng) / TABLE_LEN as f64;
+            self.cdf.partition_point(|&f| f <= q)
+        } else {
+            // Quantile 1 - s, s uniform in (0, 2^-16]: the smallest DN with P(DN > k) < s.
+            let s = (1.0 - unit_interval(rng)) / TABLE_LEN as f64;
+            self.sf.partition_point(|&f| f >= s)
+        };
+        T::from_dn(self.first + k.min(self.cdf.len() - 1) as u16)
+    }
+}
+
+/// The background table of `model` with values clamped to `[0, full]`, built once per sensor
+/// model and pixel type: a simulation renders thousands of images with one model, each on a
+/// thread of its own, and a table can take milliseconds to build (16 bits with a small
+/// background: one Gaussian per electron count over thousands of DN).
+fn background_table<T: SimPixel + Send + Sync + 'static>(
+    model: &SensorModel,
+    full: u16,
+) -> Arc<BackgroundTable<T>> {
+    type Entry = ([u64; 5], TypeId, Arc<dyn Any + Send + Sync>);
+    // A few models at once (tests, several simulations in one process); the oldest goes first.
+    const KEPT: usize = 8;
+    static CACHE: Mutex<Vec<Entry>> = Mutex::new(Vec::new());
+    let key = [
+        model.background_e,
+        model.read_noise_e,
+        model.black_level_dn,
+        model.gain_e_per_dn,
+        f64::from(full),
+    ]
+    .map(f64::to_bits);
+    let id = TypeId::of::<T>();
+    // A panic elsewhere while holding the lock leaves the cache consistent (entries are only
+    // pushed or removed whole).
+    let mut cache = CACHE.lock().unwrap_or_else(PoisonError::into_inner);
+    let hit = cache
+        .iter()
+        .find(|(k, t, _)| *k == key && *t == id)
+        .and_then(|(_, _, table)| Arc::clone(table).downcast::<BackgroundTable<T>>().ok());
+    if let Some(table) = hit {
+        return table;
+    }
+    let table = Arc::new(BackgroundTable::<T>::new(model, full));
+    if cache.len() == KEPT {
+        cache.remove(0);
+    }
+    cache.push((key, id, Arc::clone(&table) as Arc<dyn Any + Send + Sync>));
+    table
+}
+
+/// A uniform variate in `[0, 1)` with 53 random bits.
+fn unit_interval(rng: &mut StdRng) -> f64 {
+    (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// The DN probabilities of a background pixel: `(first, p)` with `p[k]` the probability of
+/// `first + k`, as [`render_camera_image`]'s noise makes it (before the table's rounding).
+///
+/// The value before rounding, `black_level_dn + charge / gain`, is a mixture of Gaussians in
+/// DN: one, of variance `(background_e + read_noise_e^2) / gain^2`, when the Poisson is
+/// approximated; otherwise one per photo-electron count `n` (weight the Poisson probability of
+/// `n`, centre `black_level_dn + n / gain`, standard deviation `read_noise_e / gain`; a point
+/// without read noise). Rounding to DN integrates each over the unit bins; clamping puts
+/// everything below 0 in bin 0 and above full scale in bin `full`.
+fn background_pmf(model: &SensorModel, full: u16) -> (u16, Vec<f64>) {
+    let bg = model.background_e;
+    let gain = model.gain_e_per_dn;
+    let black = model.black_level_dn;
+    let read = model.read_noise_e;
+    // (weight, centre DN, standard deviation DN)
+    let mut components = Vec::new();
+    if bg < EXACT_POISSON_BELOW {
+        let mut p = (-bg).exp();
+        let mut n = 0.0;
+        loop {
+            components.push((p, black + n / gain, read / gain));
+            n += 1.0;
+            p *= bg / n;
+            // Past the mode the terms fall fast; the rest is below f64 resolution of the sum.
+            if n > bg && p < 1e-20 {
+                break;
+            }
+        }
+    } else {
+        components.push((1.0, black + bg / gain, (bg + read * read).sqrt() / gain));
+    }
+    let top = f64::from(full);
+    let bin = |x: f64| x.clamp(0.0, top) as u16;
+    let span = |c: f64, r: f64| {
+        let half = NORMAL_CUT * r + 1.0;
+        (bin((c - half).floor()), bin((c + half).ceil()))
+    };
+    let first = components
+        .iter()
+        .map(|&(_, c, r)| span(c, r).0)
+        .min()
+        .unwrap_or(0);
+    let last = components
+        .iter()
+        .map(|&(_, c, r)| span(c, r).1)
+        .max()
+        .unwrap_or(0);
+    let mut pmf = vec![0.0; usize::from(last - first) + 1];
+    for &(weight, c, r) in &components {
+        if !(r > 0.0) {
+            pmf[usize::from(bin(c.round()) - first)] += weight;
+            continue;
+        }
+        let (lo, hi) = span(c, r);
+        for k in lo..=hi {
+            // The end bins of the span take the tails beyond it: the clamp when they are 0 or
+            // full scale, else less than the dropped 2e-33.
+            let a = if k == lo {
+                f64::NEG_INFINITY
+            } else {
+                (f64::from(k) - 0.5 - c) / r
+            };
+            let b = if k == hi {
+                f64::INFINITY
+            } else {
+                (f64::from(k) + 0.5 - c) / r
+            };
+            pmf[usize::from(k - first)] += weight * normal_mass(a, b);
+        }
+    }
+    (first, pmf)
+}
+
+/// Probability of `[a, b]` under the standard normal distribution (either end may be
+/// infinite), within `NORMAL_CUT`.
+fn normal_mass(a: f64, b: f64) -> f64 {
+    let (a, b) = (a.max(-NORMAL_CUT), b.min(NORMAL_CUT));
+    if !(a < b) {
+        return 0.0;
+    }
+    gyrocal_core::math::normal_interval(a, b)
+}
+
+/// The noise seed of camera `camera` in frame `frame` (SplitMix64 of the three), so every image
+/// is reproducible on its own, whatever the order or threading.
+pub fn frame_seed(seed: u64, frame: u64, camera: usize) -> u64 {
+    let mut z = seed
+        ^ frame.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (camera as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gyrocal_core::spot::{noiseless, pixel_fraction};
+    use rand::SeedableRng;
+
+    fn spot(u: f64, v: f64, major: f64, minor: f64, angle: f64, electrons: f64) -> SimSpot {
+        SimSpot {
+            u,
+            v,
+            sigma_major: major,
+            sigma_minor: minor,
+            angle,
+            electrons,
+        }
+    }
+
+    /// Spot layouts on a 97 x 61 image: lone, overlapping, on and over every border, bridged
+    /// (A and C apart, B meeting both), saturating, larger than the image, out of reach.
+    fn layouts() -> Vec<Vec<SimSpot>> {
+        vec![
+            vec![],
+            vec![SimSpot::round(40.3, 30.7, 1.2, 5e4)],
+            vec![
+                spot(20.25, 15.5, 3.0, 1.0, 0.6, 8e4),
+                SimSpot::round(24.9, 18.1, 1.5, 3e4),
+            ],
+            vec![
+                spot(-1.7, 10.2, 2.0, 1.3, -0.4, 1e5),
+                SimSpot::round(96.6, 60.4, 1.0, 4e4),
+                SimSpot::round(100.5, 30.0, 1.5, 6e4),
+                spot(50.0, -4.0, 0.8, 0.5, 1.1, 2e4),
+                SimSpot::round(0.0, 0.0, 0.05, 1e4),
+            ],
+            vec![
+                SimSpot::round(10.0, 30.0, 1.0, 3e4),
+                SimSpot::round(70.0, 30.0, 1.0, 3e4),
+                spot(40.0, 31.5, 3.5, 0.7, 0.05, 5e4),
+            ],
+            vec![
+                SimSpot::round(60.2, 20.8, 2.0, 1e9),
+                SimSpot::round(63.0, 22.0, 1.0, 5e3),
+            ],
+            vec![
+                SimSpot::round(48.0, 30.0, 30.0, 1e7),
+                SimSpot::round(12.3, 44.4, 0.7, 2e4),
+            ],
+            vec![SimSpot::round(-200.0, 30.0, 1.0, 1e5)],
+        ]
+    }
+
+    fn full_image<T: SimPixel>(w: usize, h: usize, spots: &[SimSpot], opts: &SimOptions) -> Vec<T> {
+        let mut buf = vec![T::from_dn(0); w * h];
+        render_spots(
+            &mut buf,
+            w,
+            h,
+            w,
+            spots,
+            &opts.sensor_model(),
+            &mut noiseless,
+        )
+        .unwrap();
+        buf
+    }
+
+    #[test]
+    fn noiseless_windows_equal_the_whole_image_render() {
+        let (w, h) = (97, 61);
+        for bits in [8, 16] {
+            let opts = SimOptions {
+                noise: false,
+                bit_depth: bits,
+                ..SimOptions::default()
+            };
+            for (i, spots) in layouts().iter().enumerate() {
+                let mut rng = StdRng::seed_from_u64(1);
+                if bits == 8 {
+                    let fast: Vec<u8> = render_pixels(w, h, spots, &opts, &mut rng);
+                    assert!(
+                        fast == full_image::<u8>(w, h, spots, &opts),
+                        "layout {i}, 8 bit"
+                    );
+                } else {
+                    let fast: Vec<u16> = render_pixels(w, h, spots, &opts, &mut rng);
+                    assert!(
+                        fast == full_image::<u16>(w, h, spots, &opts),
+                        "layout {i}, 16 bit"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn overlapping_windows_merge_into_disjoint_ones() {
+        let win = |x0, y0, x1, y1| Window { x0, y0, x1, y1 };
+        // The third window bridges the first two, which do not meet.
+        let merged = merged_windows(
+            [
+                win(0, 0, 4, 4),
+                win(10, 0, 14, 4),
+                win(3, 2, 11, 3),
+                win(20, 20, 21, 21),
+            ]
+            .into_iter(),
+        );
+        assert_eq!(merged, vec![win(0, 0, 14, 4), win(20, 20, 21, 21)]);
+        // Reach 9 px, clipped to the 10 x 10 image.
+        let s = SimSpot::round(-3.5, 2.25, 1.0, 1.0);
+        assert_eq!(Window::around(&s, 10, 10), Some(win(0, 0, 6, 9)));
+        assert_eq!(
+            Window::around(&SimSpot::round(-12.5, 2.0, 1.0, 1.0), 10, 10),
+            None
+        );
+    }
+
+    #[test]
+    fn noisy_spots_have_the_expected_mean_and_spread() {
+        // Overlapping spots and one over the border, 16-bit (noise >> 1 DN, so the mean of the
+        // rounded values is the mean charge in DN).
+        let (w, h) = (48, 40);
+        let spots = [
+            spot(20.3, 18.6, 3.5, 2.0, 0.7, 6e4),
+            SimSpot::round(26.1, 22.0, 2.5, 4e4),
+            SimSpot::round(46.8, 5.5, 2.0, 3e4),
+        ];
+        let opts = SimOptions {
+            bit_depth: 16,
+            ..SimOptions::default()
+        };
+        let m = opts.sensor_model();
+        let images = 300;
+        let (mut sum, mut sum2) = (vec![0.0; w * h], vec![0.0; w * h]);
+        for seed in 0..images {
+            let px: Vec<u16> = render_pixels(w, h, &spots, &opts, &mut StdRng::seed_from_u64(seed));
+            for ((s, s2), &v) in sum.iter_mut().zip(&mut sum2).zip(&px) {
+                *s += f64::from(v);
+                *s2 += f64::from(v) * f64::from(v);
+            }
+        }
+        let n = images as f64;
+        let (mut chi2, mut var_ratio, mut lit) = (0.0, 0.0, 0);
+        for y in 0..h {
+            for x in 0..w {
+                let light: f64 = spots
+                    .iter()
+                    .map(|s| s.electrons * pixel_fraction(s, x as f64, y as f64))
+                    .sum();
+                if light < 50.0 {
+                    continue;
+                }
+                let charge = m.background_e + light;
+                let expect = m.black_level_dn + charge / m.gain_e_per_dn;
+                let var = (charge + m.read_noise_e * m.read_noise_e) / m.gain_e_per_dn.powi(2)
+                    + 1.0 / 12.0;
+                let i = y * w + x;
+                let mean = sum[i] / n;
+                let z = (mean - expect) / (var / n).sqrt();
+                assert!(z.abs() < 5.0, "pixel ({x}, {y}): z = {z}");
+                chi2 += z * z;
+                var_ratio += (sum2[i] - n * mean * mean) / (n - 1.0) / var;
+                lit += 1;
+            }
+        }
+        let dof = f64::from(lit);
+        assert!(lit > 100, "{lit}");
+        assert!(
+            (chi2 - dof).abs() < 5.0 * (2.0 * dof).sqrt(),
+            "{chi2} over {lit}"
+        );
+        // Sample variances of n Gaussian values: relative spread sqrt(2 / (n - 1)) each.
+        let spread = var_ratio / dof - 1.0;
+        assert!(
+            spread.abs() < 5.0 * (2.0 / (n - 1.0) / dof).sqrt(),
+            "{spread}"
+        );
+    }
+
+    #[test]
+    fn table_draws_the_distribution_within_half_an_entry() {
+        let n = TABLE_LEN as f64;
+        for (bits, background_e, read_noise_e, black_level_e) in [
+            (8, 1000.0, 15.0, 400.0),
+            (16, 1000.0, 15.0, 400.0),
+            (16, 8.0, 0.4, 400.0),
+            (16, 20.0, 30.0, 0.0),
+            (8, 0.0, 0.0, 400.0),
+        ] {
+            let opts = SimOptions {
+                bit_depth: bits,
+                background_e,
+                read_noise_e,
+                black_level_e,
+                ..SimOptions::default()
+            };
+            let model = opts.sensor_model();
+            let table = BackgroundTable::<u16>::new(&model, model.full_scale_dn);
+            let (first, pmf) = background_pmf(&model, model.full_scale_dn);
+            let total: f64 = pmf.iter().sum();
+            assert!((total - 1.0).abs() < 1e-12, "{total}");
+            // P(DN <= k) of the draws: the central entries, 1 / N each, and the tails, the
+            // lowest and highest 1 / N of the distribution.
+            let (mut f, mut below) = (0.0, 0);
+            for (k, p) in pmf.iter().enumerate() {
+                f += p;
+                let dn = first + k as u16;
+                while below < TABLE_LEN - 2 && table.central[below + 1] <= dn {
+                    below += 1;
+                }
+                let g = f.min(1.0 / n) + below as f64 / n + (f - (1.0 - 1.0 / n)).max(0.0);
+                assert!(
+                    (g - f).abs() <= 0.5 / n + 1e-12,
+                    "{bits} bit, {background_e} e: DN {dn}: {g} vs {f}"
+                );
+            }
+            // The tail draws follow the distribution's lowest and highest 1 / N.
+            let mut rng = StdRng::seed_from_u64(3);
+            for (index, lowest) in [(0, true), (u16::MAX, false)] {
+                let draws = 20_000;
+                let mut cond = 0.0;
+                let mut mean = 0.0;
+                let mut var = 0.0;
+                let mut f = 0.0;
+                for (k, p) in pmf.iter().enumerate() {
+                    let before = f;
+                    f += p;
+                    let tail = if lowest {
+                        f.min(1.0 / n) - before.min(1.0 / n)
+                    } else {
+                        (f - (1.0 - 1.0 / n)).max(0.0) - (before - (1.0 - 1.0 / n)).max(0.0)
+                    } * n;
+                    let dn = f64::from(first) + k as f64;
+                    cond += tail;
+                    mean += tail * dn;
+                    var += tail * dn * dn;
+                }
+                var -= mean * mean;
+                assert!((cond - 1.0).abs() < 1e-6, "{cond}");
+                let drawn = (0..draws)
+                    .map(|_| f64::from(table.tail(index, &mut rng)))
+                    .sum::<f64>()
+                    / f64::from(draws);
+                assert!(
+                    (drawn - mean).abs() <= 5.0 * (var.max(0.0) / f64::from(draws)).sqrt() + 1e-9,
+                    "{bits} bit, {background_e} e, tail {index}: {drawn} vs {mean}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn background_tables_are_kept_per_model_and_pixel_type() {
+        let m = SensorModel {
+            background_e: 321.0,
+            ..SimOptions::default().sensor_model()
+        };
+        let a = background_table::<u8>(&m, 255);
+        assert!(Arc::ptr_eq(&a, &background_table::<u8>(&m, 255)));
+        let other = SensorModel {
+            read_noise_e: 16.0,
+            ..m
+        };
+        assert!(!Arc::ptr_eq(&a, &background_table::<u8>(&other, 255)));
+        let wide = background_table::<u16>(&m, 255);
+        assert!(
+            wide.central
+                .iter()
+                .zip(a.central.iter())
+                .all(|(&w, &n)| w == u16::from(n))
+        );
+    }
+
+    #[test]
+    fn normal_mass_matches_known_values() {
+        let inf = f64::INFINITY;
+        let close = |a: f64, b: f64, rel: f64| (a - b).abs() <= rel * b.abs();
+        assert!(close(normal_mass(-inf, inf), 1.0, 1e-14));
+        assert!(close(normal_mass(-inf, 0.0), 0.5, 1e-14));
+        assert!(close(normal_mass(1.0, 2.0), 0.135_905_121_983_277_9, 1e-13));
+        assert!(close(
+            normal_mass(-inf, -3.0),
+            1.349_898_031_630_094_6e-3,
+            1e-13
+        ));
+        assert!(close(
+            normal_mass(6.0, inf),
+            9.865_876_450_376_946e-10,
+            1e-10
+        ));
+        assert_eq!(normal_mass(2.0, 1.0), 0.0);
+    }
+}
