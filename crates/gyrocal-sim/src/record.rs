@@ -22,6 +22,7 @@ use gyrocal_output::write::{WriteError, write_atomic};
 use nalgebra::{Matrix3, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
+use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -215,28 +216,21 @@ pub fn simulate(
                 pixels,
             });
         }
-        // Render the cameras in parallel; each image has its own noise stream.
-        let images: Vec<Pixels> = std::thread::scope(|scope| {
-            let handles: Vec<_> = cameras
-                .iter()
-                .zip(&per_camera)
-                .enumerate()
-                .map(|(i, (cam, blobs))| {
-                    scope.spawn(move || {
-                        render_camera_image(
-                            cam,
-                            blobs,
-                            options,
-                            &mut StdRng::seed_from_u64(frame_seed(options.seed, k, i)),
-                        )
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("rendering does not panic"))
-                .collect()
-        });
+        // Render the cameras in parallel; each image has its own noise stream, and the images
+        // are collected in camera order, so the recording does not depend on the threads.
+        let images: Vec<Pixels> = cameras
+            .par_iter()
+            .zip(&per_camera)
+            .enumerate()
+            .map(|(i, (cam, blobs))| {
+                render_camera_image(
+                    cam,
+                    blobs,
+                    options,
+                    &mut StdRng::seed_from_u64(frame_seed(options.seed, k, i)),
+                )
+            })
+            .collect();
         for ((rc, cam), pixels) in rig.cameras.iter().zip(&cameras).zip(images) {
             let header = Header {
                 stamp: Time::from_nanos(ns),

@@ -281,9 +281,9 @@ impl<T: SimPixel> BackgroundTable<T> {
 }
 
 /// The background table of `model` with values clamped to `[0, full]`, built once per sensor
-/// model and pixel type: a simulation renders thousands of images with one model, each on a
-/// thread of its own, and a table can take milliseconds to build (16 bits with a small
-/// background: one Gaussian per electron count over thousands of DN).
+/// model and pixel type: a simulation renders thousands of images with one model, on the threads
+/// of a pool, and a table can take milliseconds to build (16 bits with a small background: one
+/// Gaussian per electron count over thousands of DN).
 fn background_table<T: SimPixel + Send + Sync + 'static>(
     model: &SensorModel,
     full: u16,
