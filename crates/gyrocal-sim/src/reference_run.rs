@@ -9,7 +9,7 @@
 //! total covariance, say whether the budget is honest: the Monte Carlo of
 //! `docs/uncertainty.md` repeats this with every error redrawn.
 
-use crate::simulate::{SimError, SimOptions, checked_true_cameras, ideal_pixel};
+use crate::{SimError, SimOptions, checked_true_cameras, ideal_pixel};
 use crate::spot_level::{Measuring, simulate_spot_level_measured};
 use gyrocal_core::calibration::{CalibrationOptions, calibrate_tsai};
 use gyrocal_core::gyro::{GyroFit, GyroFitOptions, GyroModel, N_PARAMS};

@@ -7,7 +7,7 @@
 use gyrocal_core::gyro::GyroFitOptions;
 use gyrocal_io::files::rig::Rig;
 use gyrocal_sim::reference_run::{ReferenceErrors, coverage, reference_run};
-use gyrocal_sim::simulate::{Compression, GyroGrade, GyroOptions, SimOptions};
+use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions};
 use rayon::prelude::*;
 
 #[test]
