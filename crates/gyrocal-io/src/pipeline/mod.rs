@@ -27,8 +27,10 @@ use gyrocal_mcap::{
     DecodeLimits, Decoded, MessageFilter, RawMessage, Recording, RecordingError, decode,
 };
 use nalgebra::Matrix3;
+use rayon::prelude::*;
 use std::collections::BTreeSet;
 use std::path::Path;
+use std::sync::{Mutex, PoisonError};
 
 /// What to do when an image cannot be decoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -55,7 +57,9 @@ pub struct PipelineOptions {
     pub start_ns: Option<u64>,
     /// Latest log time read (ns).
     pub end_ns: Option<u64>,
-    /// Worker threads (0: one per core).
+    /// Worker threads: 0 for the current rayon pool (the global one, one thread per core,
+    /// unless the caller runs the pipeline inside another pool's `install`), otherwise a pool
+    /// of this many threads for the run. The results do not depend on it.
     pub threads: usize,
     /// Frames per parallel batch and worker.
     pub frames_per_worker: usize,
@@ -358,51 +362,72 @@ fn associate(
     associate_frame(&screens, &setup.options.association, previous).map_err(FrameError::Association)
 }
 
-/// A batch of frames on the worker threads: each returns its frames' records and its buffers.
-type Batch<'scope> = Vec<std::thread::ScopedJoinHandle<'scope, (Vec<FrameRecord>, Buffers)>>;
+/// Spot-detection buffer sets not in use, recycled from batch to batch.
+type Spare = Mutex<Vec<Buffers>>;
 
-/// Hands `frames` (the first numbered `first`) to up to `threads` workers, one contiguous part
-/// each, each with a buffer set from `spare`.
-fn start_batch<'scope, 'env>(
-    scope: &'scope std::thread::Scope<'scope, 'env>,
-    setup: &'env Setup<'env>,
-    frames: Vec<Pending>,
-    first: u64,
-    threads: usize,
-    spare: &mut Vec<Buffers>,
-) -> Batch<'scope> {
-    let per = frames.len().div_ceil(threads.max(1)).max(1);
-    let mut frames = frames.into_iter();
-    let mut batch = Vec::with_capacity(threads);
-    for w in 0.. {
-        let part: Vec<Pending> = frames.by_ref().take(per).collect();
-        if part.is_empty() {
-            break;
-        }
-        let mut buf = spare.pop().unwrap_or_else(Buffers::new);
-        batch.push(scope.spawn(move || {
-            let records = part
-                .iter()
-                .enumerate()
-                .map(|(k, f)| process_frame(setup, first + (w * per + k) as u64, f, &mut buf))
-                .collect::<Vec<_>>();
-            (records, buf)
-        }));
-    }
-    batch
+/// A buffer set lent from [`Spare`] to one task of a batch, given back when the task is done.
+struct Lent<'a> {
+    buffers: Option<Buffers>,
+    spare: &'a Spare,
 }
 
-/// Waits for a batch: its records in frame order; the buffers go back to `spare`.
-fn join_batch(batch: Batch<'_>, spare: &mut Vec<Buffers>) -> Vec<FrameRecord> {
-    let mut records = Vec::new();
-    for h in batch {
-        let (r, buf) = h
-            .join()
-            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-        records.extend(r);
-        spare.push(buf);
+impl<'a> Lent<'a> {
+    fn new(spare: &'a Spare) -> Self {
+        let buffers = spare
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .pop()
+            .unwrap_or_else(Buffers::new);
+        Lent {
+            buffers: Some(buffers),
+            spare,
+        }
     }
-    records
+
+    fn buffers(&mut self) -> &mut Buffers {
+        self.buffers.as_mut().expect("lent until dropped")
+    }
+}
+
+impl Drop for Lent<'_> {
+    fn drop(&mut self) {
+        if let Some(b) = self.buffers.take() {
+            self.spare
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .push(b);
+        }
+    }
+}
+
+/// Processes `frames` (the first numbered `first`) in parallel on the current rayon pool, each
+/// task with a buffer set lent from `spare`: their records, in frame order.
+fn process_batch(
+    setup: &Setup<'_>,
+    frames: Vec<Pending>,
+    first: u64,
+    spare: &Spare,
+) -> Vec<FrameRecord> {
+    frames
+        .into_par_iter()
+        .enumerate()
+        .map_init(
+            || Lent::new(spare),
+            |lent, (k, f)| process_frame(setup, first + k as u64, &f, lent.buffers()),
+        )
+        .collect()
+}
+
+/// Runs `op` on the calling thread in a rayon scope of `pool` (the current pool when `None`):
+/// what `op` spawns runs on the pool, and the scope returns once that is done too.
+fn in_scope<'scope, R>(
+    pool: Option<&rayon::ThreadPool>,
+    op: impl FnOnce(&rayon::Scope<'scope>) -> R,
+) -> R {
+    match pool {
+        Some(p) => p.in_place_scope(op),
+        None => rayon::in_place_scope(op),
+    }
 }
 
 fn process_frame(
@@ -545,27 +570,35 @@ pub fn process_recording(
         .enumerate()
         .map(|(i, c)| (c.topic.as_str(), i))
         .collect();
-    let threads = if options.threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        options.threads
-    };
+    // A pool of its own when the options ask for a thread count; without one (or should its
+    // threads fail to start) the current pool, which changes the batch length, not the results.
+    let own_pool = (options.threads > 0)
+        .then(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(options.threads)
+                .build()
+                .ok()
+        })
+        .flatten();
+    let pool = own_pool.as_ref();
+    let threads = pool.map_or_else(rayon::current_num_threads, |p| p.current_num_threads());
     let batch_len = threads * options.frames_per_worker.max(1);
     let mut summary = PipelineSummary::default();
     let mut pending: Vec<Pending> = Vec::new();
     let mut ready: Vec<Pending> = Vec::with_capacity(batch_len);
     let mut previous: Option<Matrix3<f64>> = None;
-    let mut spare: Vec<Buffers> = (0..threads).map(|_| Buffers::new()).collect();
+    let spare: Spare = Mutex::new(Vec::with_capacity(threads));
     let mut last_log = 0u64;
     // The latest stamp of the frames gone out.
     let mut released: Option<i128> = None;
-    // Frames handed to the workers so far (the index of the next batch's first frame).
+    // Frames handed to the pool so far (the index of the next batch's first frame).
     let mut started = 0u64;
 
-    // A batch's frames go to the workers (`start_batch`), which run while the next batch is
-    // read: reading (chunk decompression above all) and the frames' processing overlap. The
-    // sequential part (labels left to the previous frame, counts, the sink, in stamp order)
-    // runs when the batch is taken back, before the next one starts.
+    // A batch's frames go to the pool (`process_batch`, spawned in a scope) while the calling
+    // thread reads the next batch: reading (chunk decompression above all) and the frames'
+    // processing overlap, and at most two batches are in memory. The sequential part (labels
+    // left to the previous frame, counts, the sink, in stamp order) runs on the calling thread
+    // in the next scope, while the pool processes the batch after it.
     let mut finish_batch = |mut records: Vec<FrameRecord>,
                             summary: &mut PipelineSummary,
                             previous: &mut Option<Matrix3<f64>>,
@@ -623,115 +656,124 @@ pub fn process_recording(
         Ok(())
     };
 
-    std::thread::scope(|scope| {
-        let mut messages = rec.messages(&filter).map_err(Box::new)?;
-        // The batch the workers are on, with the log time read when it started.
-        let mut in_flight: (Batch<'_>, u64) = (Vec::new(), 0);
-        // The ready frames go to the workers; the batch they were on is taken back and
-        // finished.
-        macro_rules! hand_over {
-            () => {{
-                let first = started;
-                started += ready.len() as u64;
-                let frames = std::mem::take(&mut ready);
-                let next = start_batch(scope, &setup, frames, first, threads, &mut spare);
-                let (done, at) = std::mem::replace(&mut in_flight, (next, last_log));
-                finish_batch(
-                    join_batch(done, &mut spare),
-                    &mut summary,
-                    &mut previous,
-                    at,
-                )?;
-            }};
-        }
-        for msg in messages.by_ref() {
-            let msg: RawMessage = msg.map_err(Box::new)?;
-            last_log = msg.log_time;
-            if calibration.contains(&msg.log_time) {
-                summary.calibration_images += 1;
-                continue;
+    let mut messages = rec.messages(&filter).map_err(Box::new)?;
+    // The frames for the pool, with the index of the first and the log time read when they
+    // were handed over.
+    let mut to_process: Option<(Vec<Pending>, u64, u64)> = None;
+    // The records the pool returned, waiting to be finished, with that log time.
+    let mut processed: Option<(Vec<FrameRecord>, u64)> = None;
+    // Every message has been read and every frame is in `ready` or beyond.
+    let mut read_all = false;
+    loop {
+        let batch = to_process.take();
+        let mut records: Option<(Vec<FrameRecord>, u64)> = None;
+        in_scope(pool, |scope| -> Result<(), PipelineError> {
+            if let Some((frames, first, at)) = batch {
+                let (records, setup, spare) = (&mut records, &setup, &spare);
+                scope.spawn(move |_| {
+                    *records = Some((process_batch(setup, frames, first, spare), at))
+                });
             }
-            let Some(&cam) = topic_index.get(msg.topic()) else {
-                continue;
-            };
-            let (stamp, image) = match decode(&msg) {
-                Ok(Decoded::Image(i)) => (i.header.stamp.as_nanos(), Ok(Decoded::Image(i))),
-                Ok(Decoded::CompressedImage(i)) => {
-                    (i.header.stamp.as_nanos(), Ok(Decoded::CompressedImage(i)))
-                }
-                Ok(_) => (
-                    i128::from(msg.log_time),
-                    Err(format!(
-                        "{}: message {} is not an image",
-                        msg.topic(),
-                        msg.index
-                    )),
-                ),
-                // Without a header the log time stands in for the stamp.
-                Err(e) => (i128::from(msg.log_time), Err(e.to_string())),
-            };
-            let image = image.map(|image| Arrived {
-                image,
-                index: msg.index,
-                log_time: msg.log_time,
-            });
-            let tol = i128::from(options.sync_tolerance_ns);
-            match pending
-                .iter_mut()
-                .find(|p| (p.stamp_ns - stamp).abs() <= tol)
-            {
-                Some(p) => {
-                    if p.images[cam].is_some() {
-                        p.duplicate = Some(cam);
-                    } else {
-                        p.images[cam] = Some(image);
-                    }
-                    p.log_time = p.log_time.min(msg.log_time);
-                }
-                None => {
-                    let mut images: Vec<Option<Result<Arrived, String>>> =
-                        (0..cameras.len()).map(|_| None).collect();
-                    images[cam] = Some(image);
-                    pending.push(Pending {
-                        stamp_ns: stamp,
-                        log_time: msg.log_time,
-                        images,
-                        duplicate: None,
-                        after: None,
-                    });
-                    pending.sort_by_key(|p| p.stamp_ns);
-                }
+            if let Some((done, at)) = processed.take() {
+                finish_batch(done, &mut summary, &mut previous, at)?;
             }
-            // Complete frames at the front go; so does the oldest when too many are open.
-            while let Some(p) = pending.first() {
-                let complete = p.images.iter().all(Option::is_some);
-                if complete || pending.len() > options.max_pending {
-                    let mut p = pending.remove(0);
-                    match released {
-                        Some(last) if p.stamp_ns <= last => p.after = Some(last),
-                        _ => released = Some(p.stamp_ns),
+            // Reads until a batch is ready or the recording ends.
+            while !read_all && ready.len() < batch_len {
+                let Some(msg) = messages.next() else {
+                    summary.truncated_at = messages.truncated_at();
+                    for mut p in pending.drain(..) {
+                        match released {
+                            Some(last) if p.stamp_ns <= last => p.after = Some(last),
+                            _ => released = Some(p.stamp_ns),
+                        }
+                        ready.push(p);
                     }
-                    ready.push(p);
-                } else {
+                    read_all = true;
                     break;
+                };
+                let msg: RawMessage = msg.map_err(Box::new)?;
+                last_log = msg.log_time;
+                if calibration.contains(&msg.log_time) {
+                    summary.calibration_images += 1;
+                    continue;
+                }
+                let Some(&cam) = topic_index.get(msg.topic()) else {
+                    continue;
+                };
+                let (stamp, image) = match decode(&msg) {
+                    Ok(Decoded::Image(i)) => (i.header.stamp.as_nanos(), Ok(Decoded::Image(i))),
+                    Ok(Decoded::CompressedImage(i)) => {
+                        (i.header.stamp.as_nanos(), Ok(Decoded::CompressedImage(i)))
+                    }
+                    Ok(_) => (
+                        i128::from(msg.log_time),
+                        Err(format!(
+                            "{}: message {} is not an image",
+                            msg.topic(),
+                            msg.index
+                        )),
+                    ),
+                    // Without a header the log time stands in for the stamp.
+                    Err(e) => (i128::from(msg.log_time), Err(e.to_string())),
+                };
+                let image = image.map(|image| Arrived {
+                    image,
+                    index: msg.index,
+                    log_time: msg.log_time,
+                });
+                let tol = i128::from(options.sync_tolerance_ns);
+                match pending
+                    .iter_mut()
+                    .find(|p| (p.stamp_ns - stamp).abs() <= tol)
+                {
+                    Some(p) => {
+                        if p.images[cam].is_some() {
+                            p.duplicate = Some(cam);
+                        } else {
+                            p.images[cam] = Some(image);
+                        }
+                        p.log_time = p.log_time.min(msg.log_time);
+                    }
+                    None => {
+                        let mut images: Vec<Option<Result<Arrived, String>>> =
+                            (0..cameras.len()).map(|_| None).collect();
+                        images[cam] = Some(image);
+                        pending.push(Pending {
+                            stamp_ns: stamp,
+                            log_time: msg.log_time,
+                            images,
+                            duplicate: None,
+                            after: None,
+                        });
+                        pending.sort_by_key(|p| p.stamp_ns);
+                    }
+                }
+                // Complete frames at the front go; so does the oldest when too many are open.
+                while let Some(p) = pending.first() {
+                    let complete = p.images.iter().all(Option::is_some);
+                    if complete || pending.len() > options.max_pending {
+                        let mut p = pending.remove(0);
+                        match released {
+                            Some(last) if p.stamp_ns <= last => p.after = Some(last),
+                            _ => released = Some(p.stamp_ns),
+                        }
+                        ready.push(p);
+                    } else {
+                        break;
+                    }
                 }
             }
-            if ready.len() >= batch_len {
-                hand_over!();
-            }
+            Ok(())
+        })?;
+        processed = records;
+        if !ready.is_empty() {
+            let frames = std::mem::replace(&mut ready, Vec::with_capacity(batch_len));
+            let first = started;
+            started += frames.len() as u64;
+            to_process = Some((frames, first, last_log));
         }
-        summary.truncated_at = messages.truncated_at();
-        for mut p in pending.drain(..) {
-            match released {
-                Some(last) if p.stamp_ns <= last => p.after = Some(last),
-                _ => released = Some(p.stamp_ns),
-            }
-            ready.push(p);
+        if read_all && to_process.is_none() && processed.is_none() {
+            return Ok(summary);
         }
-        // The last frames go out, then the batch they make is taken back (the second hand-over
-        // starts nothing).
-        hand_over!();
-        hand_over!();
-        Ok(summary)
-    })
+    }
 }
