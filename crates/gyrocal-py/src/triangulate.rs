@@ -9,6 +9,7 @@ use gyrocal_core::triangulation::{
 };
 use nalgebra::Vector3;
 use pyo3::prelude::*;
+use rayon::prelude::*;
 
 /// The cameras of `cameras`, each a `gyrocal.Camera`.
 pub(crate) fn read_cameras(cameras: &Bound<'_, PyAny>) -> PyResult<Vec<Camera>> {
@@ -129,55 +130,12 @@ pub(crate) fn triangulate<'py>(
         plane,
         ..TriangulationOptions::default()
     };
-    type Outcome = Result<(Vec<[f64; 3]>, Vec<[[f64; 3]; 3]>), (Option<usize>, TriangulationError)>;
+    type Outcome = Result<(Vec<[f64; 3]>, Vec<[[f64; 3]; 3]>), SpotFailure>;
     let outcome: Outcome = py.detach(move || {
         let mut points = vec![[0.0; 3]; n];
         // The linear method has no covariance: none is allocated for it.
         let mut covs = vec![[[0.0; 3]; 3]; if linear { 0 } else { n }];
-        // Spots are independent: split them over the cores in contiguous blocks (each block
-        // writes its own part of the outputs), and report the failure of the lowest index.
-        let threads = worker_threads(n);
-        let block = n.div_ceil(threads).max(1);
-        let solve = |first: usize, points: &mut [[f64; 3]], covs: &mut [[[f64; 3]; 3]]| {
-            let m = points.len();
-            let px = &pixels[first * nc..(first + m) * nc];
-            let first_failure = if linear {
-                triangulate_linear_batch(&cams, px, &options, points, None)
-                    .map_err(|e| (None, e))?
-                    .first_failure
-            } else {
-                triangulate_batch(&cams, px, None, &options, points, covs, None)
-                    .map_err(|e| (None, e))?
-                    .first_failure
-            };
-            match first_failure {
-                Some((s, e)) => Err((Some(first + s), e)),
-                None => Ok(()),
-            }
-        };
-        let results: Vec<Result<(), (Option<usize>, TriangulationError)>> = if threads == 1 {
-            vec![solve(0, &mut points, &mut covs)]
-        } else {
-            std::thread::scope(|scope| {
-                // Empty for the linear method: every block gets an empty slice.
-                let mut cov_parts = covs.chunks_mut(block);
-                let handles: Vec<_> = points
-                    .chunks_mut(block)
-                    .enumerate()
-                    .map(|(k, p)| {
-                        let c = cov_parts.next().unwrap_or(&mut []);
-                        let solve = &solve;
-                        scope.spawn(move || solve(k * block, p, c))
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-                    .collect()
-            })
-        };
-        // Blocks are in spot order, so the first error is the lowest spot's.
-        results.into_iter().collect::<Result<(), _>>()?;
+        solve_blocks(&cams, pixels, linear, &options, &mut points, &mut covs)?;
         Ok((points, covs))
     });
     let (points, covs) = outcome.map_err(|(spot, e)| match (spot, e) {
@@ -204,12 +162,152 @@ pub(crate) fn triangulate<'py>(
     Ok((points, covs).into_pyobject(py)?.into_any())
 }
 
-/// Spots per worker below which a thread costs more than it saves (a spot takes a few
-/// microseconds; spawning a thread some tens).
-const MIN_SPOTS_PER_THREAD: usize = 2048;
+/// A failed triangulation: the spot (none for a problem of the batch as a whole) and why.
+type SpotFailure = (Option<usize>, TriangulationError);
 
-/// Worker threads for `n` spots: one per core, fewer for small batches.
-fn worker_threads(n: usize) -> usize {
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    cores.min(n / MIN_SPOTS_PER_THREAD).max(1)
+/// Spots per block of work on the thread pool: a spot takes a few microseconds, handing a block
+/// to the pool well under one; fewer spots are solved on the calling thread.
+const SPOTS_PER_BLOCK: usize = 2048;
+
+/// Triangulates every spot (`pixels[s * cams.len() + c]` is spot `s` in camera `c`) into
+/// `points` and, for the optimal method, `covs` (empty for the linear method), by the linear
+/// method or the optimal one. Spots are independent: they are split in contiguous blocks of
+/// [`SPOTS_PER_BLOCK`] solved on the rayon pool, each writing its own part of the outputs, so
+/// the outputs are those of one call on all the spots whatever the number of threads. The error
+/// is that of the lowest failed spot (the other spots are still solved, their outputs NaN).
+fn solve_blocks(
+    cams: &[Camera],
+    pixels: &[[f64; 2]],
+    linear: bool,
+    options: &TriangulationOptions,
+    points: &mut [[f64; 3]],
+    covs: &mut [[[f64; 3]; 3]],
+) -> Result<(), SpotFailure> {
+    let nc = cams.len();
+    let solve = |first: usize, points: &mut [[f64; 3]], covs: &mut [[[f64; 3]; 3]]| {
+        let m = points.len();
+        let px = &pixels[first * nc..(first + m) * nc];
+        let first_failure = if linear {
+            triangulate_linear_batch(cams, px, options, points, None)
+                .map_err(|e| (None, e))?
+                .first_failure
+        } else {
+            triangulate_batch(cams, px, None, options, points, covs, None)
+                .map_err(|e| (None, e))?
+                .first_failure
+        };
+        match first_failure {
+            Some((s, e)) => Err((Some(first + s), e)),
+            None => Ok(()),
+        }
+    };
+    let n = points.len();
+    if n <= SPOTS_PER_BLOCK {
+        return solve(0, points, covs);
+    }
+    // Empty for the linear method: then every block gets an empty slice.
+    let mut cov_parts: Vec<&mut [[[f64; 3]; 3]]> = covs.chunks_mut(SPOTS_PER_BLOCK).collect();
+    cov_parts.resize_with(n.div_ceil(SPOTS_PER_BLOCK), || &mut []);
+    let results: Vec<Result<(), SpotFailure>> = points
+        .par_chunks_mut(SPOTS_PER_BLOCK)
+        .zip(cov_parts)
+        .enumerate()
+        .map(|(k, (p, c))| solve(k * SPOTS_PER_BLOCK, p, c))
+        .collect();
+    // Blocks are in spot order, so the first error is the lowest spot's.
+    results.into_iter().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gyrocal_io::files::rig::{Rig, ScreenId};
+
+    /// Screen 1's two cameras and `n` spots spread over the screen as they see them (spot-major),
+    /// the first pixel of each spot of `bad` NaN.
+    fn spots(n: usize, bad: &[usize]) -> (Vec<Camera>, Vec<[f64; 2]>) {
+        let rig = Rig::paper_binned(2);
+        let cams: Vec<Camera> = rig
+            .cameras
+            .iter()
+            .filter(|c| c.watches == ScreenId::Screen1)
+            .map(|c| c.model.unwrap())
+            .collect();
+        let screen = rig.screen(ScreenId::Screen1);
+        let (h, v) = screen.axes();
+        let mut pixels = Vec::with_capacity(n * cams.len());
+        for k in 0..n {
+            let a = ((k as f64 * 0.618_034).fract() - 0.5) * 0.8 * screen.width_mm;
+            let b = ((k as f64 * 0.414_214).fract() - 0.5) * 0.8 * screen.height_mm;
+            let p = screen.centre() + h * a + v * b;
+            for c in &cams {
+                let px = c.project(&p).unwrap();
+                pixels.push([px.x, px.y]);
+            }
+        }
+        for &s in bad {
+            pixels[s * cams.len()][0] = f64::NAN;
+        }
+        (cams, pixels)
+    }
+
+    type Solved = (Result<(), SpotFailure>, Vec<u64>);
+
+    /// The outcome and the outputs' bits (NaN compared as any other value).
+    fn solved(cams: &[Camera], pixels: &[[f64; 2]], linear: bool) -> Solved {
+        let n = pixels.len() / cams.len();
+        let mut points = vec![[0.0; 3]; n];
+        let mut covs = vec![[[0.0; 3]; 3]; if linear { 0 } else { n }];
+        let options = TriangulationOptions::default();
+        let r = solve_blocks(cams, pixels, linear, &options, &mut points, &mut covs);
+        let bits = points
+            .as_flattened()
+            .iter()
+            .chain(covs.as_flattened().as_flattened())
+            .map(|x| x.to_bits())
+            .collect();
+        (r, bits)
+    }
+
+    #[test]
+    fn blocks_do_not_depend_on_the_thread_count() {
+        let n = 3 * SPOTS_PER_BLOCK + 5;
+        let bad = [2 * SPOTS_PER_BLOCK + 7, SPOTS_PER_BLOCK + 3];
+        for bad in [&bad[..0], &bad[..]] {
+            let (cams, pixels) = spots(n, bad);
+            for linear in [false, true] {
+                let on = |threads: usize| {
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .unwrap()
+                        .install(|| solved(&cams, &pixels, linear))
+                };
+                let one = on(1);
+                assert_eq!(one, on(3), "linear {linear}, bad spots {bad:?}");
+                // The same bits as one call on all the spots.
+                let mut points = vec![[0.0; 3]; n];
+                let mut covs = vec![[[0.0; 3]; 3]; if linear { 0 } else { n }];
+                let options = TriangulationOptions::default();
+                if linear {
+                    triangulate_linear_batch(&cams, &pixels, &options, &mut points, None).unwrap();
+                } else {
+                    triangulate_batch(&cams, &pixels, None, &options, &mut points, &mut covs, None)
+                        .unwrap();
+                }
+                let whole: Vec<u64> = points
+                    .as_flattened()
+                    .iter()
+                    .chain(covs.as_flattened().as_flattened())
+                    .map(|x| x.to_bits())
+                    .collect();
+                assert_eq!(one.1, whole, "linear {linear}, bad spots {bad:?}");
+                match (&one.0, bad) {
+                    (Ok(()), []) => {}
+                    (Err((Some(s), _)), [_, lowest]) => assert_eq!(*s, *lowest),
+                    (r, _) => panic!("linear {linear}, bad spots {bad:?}: {r:?}"),
+                }
+            }
+        }
+    }
 }
