@@ -396,6 +396,7 @@ fn index_messages(
     Ok(entries)
 }
 
+// Own threads, not the rayon pool: ordered chunk delivery, bounded memory; measured faster.
 /// The worker thread and its two channels: chunks to the caller, spent buffers back.
 struct Worker {
     chunks: Option<Receiver<Result<Chunk, RecordingError>>>,
