@@ -19,10 +19,9 @@ pub mod views;
 
 pub use views::{RigViews, screen_geometry};
 
-use crate::files::rig::{Rig, ScreenId};
+use crate::files::rig::Rig;
 use gyrocal_core::association::{
     AssociatedFrame, AssociationError, AssociationOptions, MAX_VIEW_SPOTS, PixelSpot,
-    ScreenGeometry, ScreenViews, View, associate_frame,
 };
 use gyrocal_core::camera::Camera;
 use gyrocal_core::spot::{DetectOptions, RejectedCandidate, Run, Spot, detect_spots};
@@ -87,12 +86,18 @@ impl Default for PipelineOptions {
 }
 
 impl PipelineOptions {
-    /// The defaults with the rig's beams: their angles and, if the rig gives it, their
-    /// separation.
+    /// The defaults with the rig's beams (their angles and, if the rig gives it, their
+    /// separation) and its screens' flatness, if given.
     pub fn for_rig(rig: &Rig) -> Self {
         let mut o = PipelineOptions::default();
         o.association.attitude.geometry = rig.beams.geometry();
         o.association.attitude.separation_mm = rig.beams.separation_mm;
+        // A spot placed on a screen from one camera carries the screen's flatness along its
+        // normal; the rougher screen's when the rig states them (else the default, 1 mm).
+        let flatness = rig.screen1.flatness().max(rig.screen2.flatness());
+        if flatness > 0.0 {
+            o.association.flatness_mm = flatness;
+        }
         o
     }
 }
@@ -251,9 +256,7 @@ struct Setup<'a> {
     cameras: &'a [Camera],
     options: &'a PipelineOptions,
     limits: DecodeLimits,
-    /// Camera indices per screen.
-    screen_cameras: [Vec<usize>; 2],
-    screens: [ScreenGeometry; 2],
+    views: RigViews,
 }
 
 fn detect(
@@ -329,26 +332,10 @@ fn associate(
     blobs: &[Vec<PixelSpot>],
     previous: Option<&Matrix3<f64>>,
 ) -> Result<AssociatedFrame, FrameError> {
-    let views: [Vec<View<'_>>; 2] = [0, 1].map(|s| {
-        setup.screen_cameras[s]
-            .iter()
-            .map(|&c| View {
-                camera: &setup.cameras[c],
-                spots: &blobs[c],
-            })
-            .collect()
-    });
-    let screens = [
-        ScreenViews {
-            screen: setup.screens[0],
-            views: &views[0],
-        },
-        ScreenViews {
-            screen: setup.screens[1],
-            views: &views[1],
-        },
-    ];
-    associate_frame(&screens, &setup.options.association, previous).map_err(FrameError::Association)
+    setup
+        .views
+        .associate(setup.cameras, blobs, &setup.options.association, previous)
+        .map_err(FrameError::Association)
 }
 
 /// Spot-detection buffer sets not in use, recycled from batch to batch.
@@ -493,29 +480,12 @@ pub fn process_recording(
             rig.cameras.len()
         )));
     }
-    let mut screen_cameras = [Vec::new(), Vec::new()];
-    for (i, c) in rig.cameras.iter().enumerate() {
-        screen_cameras[usize::from(c.watches == ScreenId::Screen2)].push(i);
-    }
-    for (s, cams) in screen_cameras.iter().enumerate() {
-        if cams.is_empty() || cams.len() > 2 {
-            return Err(PipelineError::Rig(format!(
-                "screen{} is watched by {} cameras; attitude needs one or two per screen",
-                s + 1,
-                cams.len()
-            )));
-        }
-    }
     let setup = Setup {
         rig,
         cameras,
         options,
         limits: DecodeLimits::default(),
-        screen_cameras,
-        screens: [
-            screen_geometry(rig, ScreenId::Screen1),
-            screen_geometry(rig, ScreenId::Screen2),
-        ],
+        views: RigViews::new(rig).map_err(PipelineError::Rig)?,
     };
     let rec = Recording::open(recording).map_err(Box::new)?;
     let mut filter = MessageFilter::all().topics(rig.cameras.iter().map(|c| c.topic.clone()));
