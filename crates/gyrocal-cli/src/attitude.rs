@@ -23,10 +23,8 @@ pub struct Args {
     /// Output CSV, one row per frame. Default: OUTPUT with the extension `.csv`.
     #[arg(long)]
     pub csv: Option<PathBuf>,
-    /// Directory of camera files `<camera id>.json` (from `calibrate-cameras`); default: the
-    /// rig's `calibration` files.
-    #[arg(long)]
-    pub cameras: Option<PathBuf>,
+    #[command(flatten)]
+    pub cameras: crate::flags::CamerasDir,
     /// On an undecodable image: `skip` the frame (reported) or `stop`.
     #[arg(long, default_value = "skip", value_parser = ["skip", "stop"])]
     pub on_error: String,
@@ -42,15 +40,12 @@ pub struct Args {
     /// Worker threads (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
-    /// Replace existing outputs.
-    #[arg(long)]
-    pub force: bool,
-    /// Print the summary as JSON.
-    #[arg(long)]
-    pub json: bool,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
+    #[command(flatten)]
+    pub replace: crate::flags::Force,
+    #[command(flatten)]
+    pub print: crate::flags::Json,
+    #[command(flatten)]
+    pub progress: crate::flags::Quiet,
 }
 
 /// The calibrated cameras, in the rig's order.
@@ -126,7 +121,7 @@ pub fn run_attitude(
 
 pub fn run(args: &Args) -> Result<()> {
     let rig = Rig::read(&args.rig)?;
-    let cameras = load_cameras(&rig, args.cameras.as_deref())?;
+    let cameras = args.cameras.load(&rig)?;
     let csv = args
         .csv
         .clone()
@@ -154,11 +149,11 @@ pub fn run(args: &Args) -> Result<()> {
         &args.output,
         &csv,
         &options,
-        args.force,
-        args.quiet || args.json,
+        args.replace.force,
+        args.progress.quiet || args.print.json,
     )?;
     let seconds = started.elapsed().as_secs_f64();
-    if args.json {
+    if args.print.json {
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({

@@ -11,6 +11,8 @@ use std::path::PathBuf;
 
 /// Options of `calibrate-camera`.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("force", |a| a.help("Replace the output file if it exists")))]
+#[command(mut_arg("json", |a| a.help("Print machine-readable JSON (the camera file's content) instead of the table")))]
 pub struct Args {
     /// Point file: one `xw yw zw u v` line per marker (world mm, image pixels); `#` comments.
     pub points: PathBuf,
@@ -66,12 +68,10 @@ pub struct Args {
     /// Write the camera (with its uncertainty and residuals) to this JSON file.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
-    /// Replace the output file if it exists.
-    #[arg(long)]
-    pub force: bool,
-    /// Print machine-readable JSON (the camera file's content) instead of the table.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub replace: crate::flags::Force,
+    #[command(flatten)]
+    pub print: crate::flags::Json,
 }
 
 /// `--variant` values.
@@ -138,9 +138,9 @@ pub fn run(args: &Args) -> Result<()> {
         .with_context(|| format!("calibrating from {}", args.points.display()))?;
     let file = CameraFile::calibrated(&cal, &points.world, &points.image);
     if let Some(out) = &args.output {
-        write_atomic(out, file.to_json().as_bytes(), args.force)?;
+        write_atomic(out, file.to_json().as_bytes(), args.replace.force)?;
     }
-    if args.json {
+    if args.print.json {
         println!("{}", file.to_json());
     } else {
         print!("{}", crate::report::calibration_table(&file, None));

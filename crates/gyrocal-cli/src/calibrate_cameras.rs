@@ -8,6 +8,8 @@ use std::path::PathBuf;
 
 /// Options of `calibrate-cameras`.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("force", |a| a.help("Replace existing camera files")))]
+#[command(mut_arg("json", |a| a.help("Print machine-readable JSON (one camera file per camera) instead of tables")))]
 pub struct Args {
     /// Rig file (TOML, docs/rig.md): cameras, markers and topics.
     pub rig: PathBuf,
@@ -16,12 +18,10 @@ pub struct Args {
     /// Directory for the camera files (`<camera id>.json`); default beside the recording.
     #[arg(short, long)]
     pub output_dir: Option<PathBuf>,
-    /// Replace existing camera files.
-    #[arg(long)]
-    pub force: bool,
-    /// Print machine-readable JSON (one camera file per camera) instead of tables.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub replace: crate::flags::Force,
+    #[command(flatten)]
+    pub print: crate::flags::Json,
 }
 
 pub fn run(args: &Args) -> Result<()> {
@@ -36,7 +36,7 @@ pub fn run(args: &Args) -> Result<()> {
     };
     // Every destination is checked before the work, so a refused run writes nothing rather
     // than some cameras.
-    if !args.force
+    if !args.replace.force
         && let Some(p) = rig
             .cameras
             .iter()
@@ -59,8 +59,8 @@ pub fn run(args: &Args) -> Result<()> {
         match c.result {
             Ok(file) => {
                 let path = dir.join(format!("{}.json", cam.id));
-                write_atomic(&path, file.to_json().as_bytes(), args.force)?;
-                if !args.json {
+                write_atomic(&path, file.to_json().as_bytes(), args.replace.force)?;
+                if !args.print.json {
                     println!(
                         "camera {} ({}): {} markers seen, {} not in view, {} ambiguous frames left out; written to {}",
                         cam.id,
@@ -86,7 +86,7 @@ pub fn run(args: &Args) -> Result<()> {
             )),
         }
     }
-    if args.json {
+    if args.print.json {
         println!(
             "{}",
             serde_json::to_string_pretty(

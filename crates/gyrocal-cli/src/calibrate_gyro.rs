@@ -12,6 +12,9 @@ use std::path::{Path, PathBuf};
 
 /// Options of `calibrate-gyro`.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("force", |a| a.help("Replace an existing report (and plots)")))]
+#[command(mut_arg("json", |a| a.help("Print the report as JSON")))]
+#[command(mut_arg("cameras", |a| a.help("Directory of camera files `<camera id>.json`; default the rig's calibration files")))]
 pub struct Args {
     /// Rig file (TOML, docs/rig.md): cameras, topics (`topics.gyro`).
     pub rig: PathBuf,
@@ -21,9 +24,8 @@ pub struct Args {
     /// An attitude result (`gyrocal attitude`'s MCAP) instead of computing the attitude.
     #[arg(long)]
     pub attitude: Option<PathBuf>,
-    /// Directory of camera files `<camera id>.json`; default the rig's calibration files.
-    #[arg(long)]
-    pub cameras: Option<PathBuf>,
+    #[command(flatten)]
+    pub cameras: crate::flags::CamerasDir,
     #[command(flatten)]
     pub model: GyroModelArgs,
     /// Search the clock offset within +- this (s).
@@ -36,15 +38,12 @@ pub struct Args {
     /// (residuals over time) into this directory (created if missing).
     #[arg(long, value_name = "DIR")]
     pub plots: Option<PathBuf>,
-    /// Replace an existing report (and plots).
-    #[arg(long)]
-    pub force: bool,
-    /// Print the report as JSON.
-    #[arg(long)]
-    pub json: bool,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
+    #[command(flatten)]
+    pub replace: crate::flags::Force,
+    #[command(flatten)]
+    pub print: crate::flags::Json,
+    #[command(flatten)]
+    pub progress: crate::flags::Quiet,
 }
 
 /// The gyro model's options, shared by `calibrate-gyro` and `run`.
@@ -192,13 +191,13 @@ pub fn print_result(r: &GyroResult) {
 pub fn run(args: &Args) -> Result<()> {
     let rig = Rig::read(&args.rig)?;
     if let Some(o) = &args.output
-        && !args.force
+        && !args.replace.force
         && o.exists()
     {
         bail!("{} already exists; pass --force to replace it", o.display());
     }
     if let Some(dir) = &args.plots {
-        gyrocal_plot::check_plot_paths(dir, args.force)?;
+        gyrocal_plot::check_plot_paths(dir, args.replace.force)?;
     }
     let options = GyroFitOptions {
         max_time_offset_s: args.max_time_offset_s,
@@ -207,8 +206,13 @@ pub fn run(args: &Args) -> Result<()> {
     let (att, t0) = match &args.attitude {
         Some(p) => read_attitude(p).with_context(|| format!("reading {}", p.display()))?,
         None => {
-            let cameras = crate::attitude::load_cameras(&rig, args.cameras.as_deref())?;
-            attitude_from_recording(&rig, &cameras, &args.recording, args.quiet || args.json)?
+            let cameras = args.cameras.load(&rig)?;
+            attitude_from_recording(
+                &rig,
+                &cameras,
+                &args.recording,
+                args.progress.quiet || args.print.json,
+            )?
         }
     };
     let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.model.gyro_range)
@@ -219,16 +223,21 @@ pub fn run(args: &Args) -> Result<()> {
         write_atomic(
             o,
             serde_json::to_string_pretty(&json)?.as_bytes(),
-            args.force,
+            args.replace.force,
         )?;
     }
     let plots = match &args.plots {
         Some(dir) => Some(gyrocal_plot::write_gyro_plots(
-            dir, &att, &gyro, &options, &result, args.force,
+            dir,
+            &att,
+            &gyro,
+            &options,
+            &result,
+            args.replace.force,
         )?),
         None => None,
     };
-    if args.json {
+    if args.print.json {
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         print_result(&result);

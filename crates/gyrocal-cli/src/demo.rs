@@ -23,6 +23,9 @@ use std::time::Instant;
 
 /// Options of `demo`.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("force", |a| a.help("Replace existing files in the --keep directory")))]
+#[command(mut_arg("json", |a| a.help("Print machine-readable JSON")))]
+#[command(mut_arg("quiet", |a| a.help("No progress bars")))]
 pub struct Args {
     /// Seed of the simulation (motion and noise).
     #[arg(long, default_value_t = 1)]
@@ -40,15 +43,12 @@ pub struct Args {
     /// temporary directory removed at the end.
     #[arg(long)]
     pub keep: Option<PathBuf>,
-    /// Replace existing files in the --keep directory.
-    #[arg(long)]
-    pub force: bool,
-    /// Print machine-readable JSON.
-    #[arg(long)]
-    pub json: bool,
-    /// No progress bars.
-    #[arg(long)]
-    pub quiet: bool,
+    #[command(flatten)]
+    pub replace: crate::flags::Force,
+    #[command(flatten)]
+    pub print: crate::flags::Json,
+    #[command(flatten)]
+    pub progress: crate::flags::Quiet,
 }
 
 fn bar(quiet: bool, len: u64, what: &str) -> ProgressBar {
@@ -105,13 +105,13 @@ pub fn run(args: &Args) -> Result<()> {
     let recording = dir.join("demo.mcap");
     let truth_path = dir.join("demo.truth.json");
     // 1. Simulate.
-    let sim_bar = bar(args.quiet || args.json, 1, "simulate");
+    let sim_bar = bar(args.progress.quiet || args.print.json, 1, "simulate");
     let truth = simulate(
         &rig,
         &options,
         &recording,
         &truth_path,
-        args.force,
+        args.replace.force,
         &mut |p| {
             sim_bar.set_length(p.frames_total);
             sim_bar.set_position(p.frames_done);
@@ -127,7 +127,7 @@ pub fn run(args: &Args) -> Result<()> {
     write_atomic(
         &dir.join("demo.rig.toml"),
         rig_file.to_toml().as_bytes(),
-        args.force,
+        args.replace.force,
     )?;
     let sim_seconds = started.elapsed().as_secs_f64();
     // 2. Calibrate the cameras from the marker sequence.
@@ -142,7 +142,7 @@ pub fn run(args: &Args) -> Result<()> {
         write_atomic(
             &dir.join(format!("{}.json", rc.id)),
             file.to_json().as_bytes(),
-            args.force,
+            args.replace.force,
         )?;
         let truth_model = rc.model.expect("the paper rig has true cameras");
         camera_results.push(CameraResult {
@@ -173,12 +173,12 @@ pub fn run(args: &Args) -> Result<()> {
     let ids = rig.cameras.iter().map(|c| c.id.clone()).collect();
     let out = dir.join("demo.attitude.mcap");
     let csv = dir.join("demo.attitude.csv");
-    let mut writer = AttitudeWriter::create(&out, &csv, ids, args.force)?;
+    let mut writer = AttitudeWriter::create(&out, &csv, ids, args.replace.force)?;
     let mut check = AttitudeCheck::default();
     let mut att_samples = Vec::new();
     let mut t0 = None;
     let mut unmatched = 0usize;
-    let att_bar = bar(args.quiet || args.json, 1000, "attitude");
+    let att_bar = bar(args.progress.quiet || args.print.json, 1000, "attitude");
     let summary: PipelineSummary = process_recording(
         &rig,
         &cameras,
@@ -240,7 +240,7 @@ pub fn run(args: &Args) -> Result<()> {
         bail!("no frame gave a pose: {summary:?}");
     }
     let arcsec = |v: f64| v.to_degrees() * 3600.0;
-    if args.json {
+    if args.print.json {
         let out = serde_json::json!({
             "seed": args.seed,
             "bin": args.bin,

@@ -11,12 +11,12 @@ use serde_json::{Value, json};
 
 /// Options of `inspect`.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("json", |a| a.help("Print the summary as JSON instead of text")))]
 pub struct Args {
     /// The MCAP recording.
     pub file: PathBuf,
-    /// Print the summary as JSON instead of text.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub print: crate::flags::Json,
     /// Also decode the first N messages of each decodable topic (images: size and encoding;
     /// IMU: angular velocity), reporting decode errors per message.
     #[arg(long, value_name = "N")]
@@ -50,7 +50,7 @@ pub fn run(args: &Args) -> Result<()> {
             }
         }
     }
-    if args.json {
+    if args.print.json {
         let mut v = serde_json::to_value(&summary)?;
         if let Some(d) = &decoded {
             v["decoded"] = Value::Array(d.iter().map(TopicDecode::to_json).collect());

@@ -5,6 +5,7 @@ mod calibrate_camera;
 mod calibrate_cameras;
 mod calibrate_gyro;
 mod demo;
+mod flags;
 mod inspect;
 mod report;
 mod run;

@@ -11,6 +11,8 @@ use std::path::PathBuf;
 
 /// Options of `run`.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("json", |a| a.help("Print the gyro report as JSON")))]
+#[command(mut_arg("quiet", |a| a.help("No progress bars")))]
 pub struct Args {
     /// Rig file (TOML, docs/rig.md).
     pub rig: PathBuf,
@@ -22,15 +24,12 @@ pub struct Args {
     pub output_dir: PathBuf,
     #[command(flatten)]
     pub model: crate::calibrate_gyro::GyroModelArgs,
-    /// Replace existing outputs.
-    #[arg(long)]
-    pub force: bool,
-    /// Print the gyro report as JSON.
-    #[arg(long)]
-    pub json: bool,
-    /// No progress bars.
-    #[arg(long)]
-    pub quiet: bool,
+    #[command(flatten)]
+    pub replace: crate::flags::Force,
+    #[command(flatten)]
+    pub print: crate::flags::Json,
+    #[command(flatten)]
+    pub progress: crate::flags::Quiet,
 }
 
 pub fn run(args: &Args) -> Result<()> {
@@ -38,13 +37,13 @@ pub fn run(args: &Args) -> Result<()> {
     let dir = &args.output_dir;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let gyro_json = dir.join("gyro.json");
-    if !args.force && gyro_json.exists() {
+    if !args.replace.force && gyro_json.exists() {
         bail!(
             "{} already exists; pass --force to replace it",
             gyro_json.display()
         );
     }
-    gyrocal_plot::check_plot_paths(dir, args.force)?;
+    gyrocal_plot::check_plot_paths(dir, args.replace.force)?;
     let options = args.model.fit_options()?;
     // 1. Cameras.
     let calibrated = calibrate_cameras(&rig, &args.recording).with_context(|| {
@@ -59,8 +58,8 @@ pub fn run(args: &Args) -> Result<()> {
             .result
             .with_context(|| format!("calibrating camera {}", rc.id))?;
         let path = dir.join(format!("{}.json", rc.id));
-        write_atomic(&path, file.to_json().as_bytes(), args.force)?;
-        if !args.json {
+        write_atomic(&path, file.to_json().as_bytes(), args.replace.force)?;
+        if !args.print.json {
             println!(
                 "camera {}: {} markers, rms {:.4} px -> {}",
                 rc.id,
@@ -83,10 +82,10 @@ pub fn run(args: &Args) -> Result<()> {
         &att_mcap,
         &att_csv,
         &PipelineOptions::for_rig(&rig),
-        args.force,
-        args.quiet || args.json,
+        args.replace.force,
+        args.progress.quiet || args.print.json,
     )?;
-    if !args.json {
+    if !args.print.json {
         crate::attitude::print_summary(&summary);
     }
     if summary.posed == 0 {
@@ -101,10 +100,11 @@ pub fn run(args: &Args) -> Result<()> {
     write_atomic(
         &gyro_json,
         serde_json::to_string_pretty(&json)?.as_bytes(),
-        args.force,
+        args.replace.force,
     )?;
-    let plots = gyrocal_plot::write_gyro_plots(dir, &att, &gyro, &options, &result, args.force)?;
-    if args.json {
+    let plots =
+        gyrocal_plot::write_gyro_plots(dir, &att, &gyro, &options, &result, args.replace.force)?;
+    if args.print.json {
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         crate::calibrate_gyro::print_result(&result);

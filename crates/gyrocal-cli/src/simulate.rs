@@ -62,12 +62,10 @@ pub struct Args {
     /// Gyro clock offset dt (s), added to gyro stamps to give camera time; default 0.0123.
     #[arg(long, allow_negative_numbers = true)]
     pub gyro_clock_offset_s: Option<f64>,
-    /// Replace existing outputs.
-    #[arg(long)]
-    pub force: bool,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
+    #[command(flatten)]
+    pub replace: crate::flags::Force,
+    #[command(flatten)]
+    pub progress: crate::flags::Quiet,
 }
 
 fn sibling(output: &Path, suffix: &str) -> PathBuf {
@@ -137,7 +135,7 @@ pub fn run(args: &Args) -> Result<()> {
         .iter()
         .map(|c| sibling(&args.output, &format!(".{}.json", c.id)))
         .collect();
-    if !args.force {
+    if !args.replace.force {
         for p in [&args.output, &truth, &rig_out]
             .into_iter()
             .chain(&cam_files)
@@ -148,7 +146,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     let started = Instant::now();
-    let bar = if args.quiet {
+    let bar = if args.progress.quiet {
         ProgressBar::hidden()
     } else {
         ProgressBar::new(1)
@@ -159,11 +157,18 @@ pub fn run(args: &Args) -> Result<()> {
         )
         .expect("a valid template"),
     );
-    let result = simulate(&rig, &options, &args.output, &truth, args.force, &mut |p| {
-        bar.set_length(p.frames_total);
-        bar.set_position(p.frames_done);
-        bar.set_message(format!("{:.2} s of camera time", p.sim_time_s));
-    })
+    let result = simulate(
+        &rig,
+        &options,
+        &args.output,
+        &truth,
+        args.replace.force,
+        &mut |p| {
+            bar.set_length(p.frames_total);
+            bar.set_position(p.frames_done);
+            bar.set_message(format!("{:.2} s of camera time", p.sim_time_s));
+        },
+    )
     .with_context(|| format!("simulating into {}", args.output.display()))?;
     bar.finish_and_clear();
     // The rig it used, with its true cameras beside it, so the run can be repeated.
@@ -174,7 +179,7 @@ pub fn run(args: &Args) -> Result<()> {
             camera: c.model.expect("simulated cameras have models"),
             calibration: None,
         };
-        write_atomic(file, cf.to_json().as_bytes(), args.force)?;
+        write_atomic(file, cf.to_json().as_bytes(), args.replace.force)?;
         c.calibration = Some(PathBuf::from(file.file_name().expect("a file name")));
         c.gain_e_per_dn = Some(options.sensor_model().gain_e_per_dn);
     }
@@ -182,7 +187,7 @@ pub fn run(args: &Args) -> Result<()> {
     used.file_markers.clear();
     used.markers_file = None;
     used.name = format!("{} (simulated, seed {})", rig.name, args.seed);
-    write_atomic(&rig_out, used.to_toml().as_bytes(), args.force)?;
+    write_atomic(&rig_out, used.to_toml().as_bytes(), args.replace.force)?;
     eprintln!(
         "simulate: wrote {} ({} calibration + {} spot frames x {} cameras), {}, {} in {:.1} s",
         args.output.display(),

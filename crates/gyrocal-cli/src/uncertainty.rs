@@ -16,6 +16,8 @@ const ARCSEC: f64 = DEG / 3600.0;
 
 /// Options of `uncertainty`; the defaults are the paper's.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("force", |a| a.help("Replace the CSV file if it exists")))]
+#[command(mut_arg("json", |a| a.help("Print JSON instead of tables")))]
 pub struct Args {
     /// Standard deviation of each spot coordinate (mm).
     #[arg(long, default_value_t = 0.1)]
@@ -56,12 +58,10 @@ pub struct Args {
     /// Write the whole map over the grid as CSV (arcsec).
     #[arg(long)]
     pub csv: Option<PathBuf>,
-    /// Replace the CSV file if it exists.
-    #[arg(long)]
-    pub force: bool,
-    /// Print JSON instead of tables.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub replace: crate::flags::Force,
+    #[command(flatten)]
+    pub print: crate::flags::Json,
 }
 
 const ROWS: [&str; 6] = [
@@ -181,9 +181,9 @@ pub fn run(args: &Args) -> Result<()> {
         })
         .collect();
     if let Some(path) = &args.csv {
-        write_atomic(path, csv(&grid).as_bytes(), args.force)?;
+        write_atomic(path, csv(&grid).as_bytes(), args.replace.force)?;
     }
-    if args.json {
+    if args.print.json {
         let pose_json = |a: &PoseAnalysis| {
             let mut m = serde_json::Map::new();
             m.insert(
