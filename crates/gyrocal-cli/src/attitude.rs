@@ -50,11 +50,24 @@ pub struct Args {
 
 /// The calibrated cameras, in the rig's order.
 pub fn load_cameras(rig: &Rig, dir: Option<&Path>) -> Result<Vec<Camera>> {
+    Ok(load_camera_files(rig, None, dir)?
+        .into_iter()
+        .map(|f| f.camera)
+        .collect())
+}
+
+/// The cameras' files, in the rig's order: `<id>.json` in `dir`, or the rig's `calibration`
+/// files (relative to `rig_path`'s directory; without `rig_path`, the rig's loaded models
+/// without their calibration records).
+pub fn load_camera_files(
+    rig: &Rig,
+    rig_path: Option<&Path>,
+    dir: Option<&Path>,
+) -> Result<Vec<CameraFile>> {
     rig.cameras
         .iter()
-        .map(|c| match dir {
-            Some(d) => {
-                let p = d.join(format!("{}.json", c.id));
+        .map(|c| {
+            let from_file = |p: PathBuf| -> Result<CameraFile> {
                 let file = CameraFile::read(&p)
                     .with_context(|| format!("camera {}: reading {}", c.id, p.display()))?;
                 if file.camera.sensor != c.sensor {
@@ -64,16 +77,27 @@ pub fn load_cameras(rig: &Rig, dir: Option<&Path>) -> Result<Vec<Camera>> {
                         p.display()
                     );
                 }
-                Ok(file.camera)
+                Ok(file)
+            };
+            match (dir, rig_path.and_then(Path::parent), &c.calibration) {
+                (Some(d), _, _) => from_file(d.join(format!("{}.json", c.id))),
+                (None, Some(base), Some(f)) => from_file(base.join(f)),
+                _ => c
+                    .model
+                    .map(|camera| CameraFile {
+                        format: gyrocal_io::files::camera_file::CAMERA_FORMAT.to_owned(),
+                        camera,
+                        calibration: None,
+                    })
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "camera {} has no calibration: give it a `calibration` file in the \
+                             rig, or --cameras DIR with {}.json (from `gyrocal calibrate-cameras`)",
+                            c.id,
+                            c.id
+                        )
+                    }),
             }
-            None => c.model.ok_or_else(|| {
-                anyhow::anyhow!(
-                    "camera {} has no calibration: give it a `calibration` file in the rig, or \
-                     --cameras DIR with {}.json (from `gyrocal calibrate-cameras`)",
-                    c.id,
-                    c.id
-                )
-            }),
         })
         .collect()
 }

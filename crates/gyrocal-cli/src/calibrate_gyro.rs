@@ -3,8 +3,11 @@
 
 use anyhow::{Context, Result, bail};
 use gyrocal_core::gyro::{AttitudeSample, GyroFitOptions, Terms};
+use gyrocal_io::budget::FrameBlobs;
 use gyrocal_io::files::rig::Rig;
-use gyrocal_io::gyro::{GyroResult, attitude_sample, fit_gyro, read_attitude, read_gyro};
+use gyrocal_io::gyro::{
+    GyroResult, attitude_sample, fit_gyro, read_attitude, read_frame_blobs, read_gyro,
+};
 use gyrocal_io::pipeline::{PipelineOptions, process_recording};
 use gyrocal_output::write_atomic;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -113,7 +116,7 @@ pub fn attitude_from_recording(
     cameras: &[gyrocal_core::camera::Camera],
     recording: &Path,
     quiet: bool,
-) -> Result<(Vec<AttitudeSample>, i128)> {
+) -> Result<(Vec<AttitudeSample>, i128, Vec<FrameBlobs>)> {
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -124,6 +127,7 @@ pub fn attitude_from_recording(
             .expect("a valid template"),
     );
     let mut samples = Vec::new();
+    let mut frames = Vec::new();
     let mut t0 = None;
     process_recording(
         rig,
@@ -134,6 +138,10 @@ pub fn attitude_from_recording(
             if r.result.is_ok() {
                 let t = *t0.get_or_insert(r.stamp_ns);
                 samples.extend(attitude_sample(r, t));
+                frames.push(FrameBlobs {
+                    stamp_ns: r.stamp_ns,
+                    blobs: r.blobs.clone(),
+                });
             }
             Ok(())
         },
@@ -144,7 +152,7 @@ pub fn attitude_from_recording(
     let Some(t0) = t0 else {
         bail!("no frame of {} gave a pose", recording.display());
     };
-    Ok((samples, t0))
+    Ok((samples, t0, frames))
 }
 
 /// Prints the result as text.
@@ -203,10 +211,20 @@ pub fn run(args: &Args) -> Result<()> {
         max_time_offset_s: args.max_time_offset_s,
         ..args.model.fit_options()?
     };
-    let (att, t0) = match &args.attitude {
-        Some(p) => read_attitude(p).with_context(|| format!("reading {}", p.display()))?,
+    let files =
+        crate::attitude::load_camera_files(&rig, Some(&args.rig), args.cameras.cameras.as_deref());
+    let (att, t0, frames) = match &args.attitude {
+        Some(p) => {
+            let (att, t0) = read_attitude(p).with_context(|| format!("reading {}", p.display()))?;
+            let frames = read_frame_blobs(p, &rig.camera_ids())
+                .with_context(|| format!("reading {}", p.display()))?;
+            (att, t0, frames)
+        }
         None => {
-            let cameras = args.cameras.load(&rig)?;
+            let cameras: Vec<_> = match &files {
+                Ok(f) => f.iter().map(|f| f.camera).collect(),
+                Err(e) => bail!("{e:#}"),
+            };
             attitude_from_recording(
                 &rig,
                 &cameras,
@@ -218,6 +236,22 @@ pub fn run(args: &Args) -> Result<()> {
     let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.model.gyro_range)
         .with_context(|| format!("reading the gyro of {}", args.recording.display()))?;
     let result = fit_gyro(&att, &gyro, stats, &options).context("calibrating the gyro")?;
+    // The reference's errors, when its cameras' files are at hand.
+    let result = match &files {
+        Ok(files) => gyrocal_io::budget::with_reference_budget(
+            result, &gyro, &frames, t0, &rig, files, &options,
+        )
+        .context("the uncertainty budget")?,
+        Err(e) => {
+            if !args.print.json {
+                eprintln!(
+                    "note: the reference's errors are not in the uncertainty ({e:#}); give \
+                     --cameras DIR with the camera files"
+                );
+            }
+            result
+        }
+    };
     let json = result.to_json();
     if let Some(o) = &args.output {
         write_atomic(

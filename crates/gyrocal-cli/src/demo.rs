@@ -7,8 +7,9 @@
 
 use anyhow::{Context, Result, bail};
 use gyrocal_core::gyro::{GyroFitOptions, GyroModel};
+use gyrocal_io::budget::{FrameBlobs, with_reference_budget};
 use gyrocal_io::files::rig::Rig;
-use gyrocal_io::gyro::{attitude_sample, check_gyro, read_gyro};
+use gyrocal_io::gyro::{attitude_sample, check_gyro, check_gyro_with, read_gyro};
 use gyrocal_io::pipeline::markers::calibrate_cameras;
 use gyrocal_io::pipeline::output::AttitudeWriter;
 use gyrocal_io::pipeline::{PipelineOptions, PipelineSummary, process_recording};
@@ -134,6 +135,7 @@ pub fn run(args: &Args) -> Result<()> {
     let calibrated = calibrate_cameras(&rig, &recording)
         .with_context(|| format!("reading the marker sequence of {}", recording.display()))?;
     let mut cameras = Vec::new();
+    let mut camera_files = Vec::new();
     let mut camera_results = Vec::new();
     for (rc, c) in rig.cameras.iter().zip(calibrated) {
         let file = c
@@ -155,6 +157,7 @@ pub fn run(args: &Args) -> Result<()> {
             check: check_camera(&truth_model, &file),
         });
         cameras.push(file.camera);
+        camera_files.push(file);
     }
     let cal_seconds = started.elapsed().as_secs_f64() - sim_seconds;
     // 3. The attitude trajectory with the calibrated cameras.
@@ -176,6 +179,7 @@ pub fn run(args: &Args) -> Result<()> {
     let mut writer = AttitudeWriter::create(&out, &csv, ids, args.replace.force)?;
     let mut check = AttitudeCheck::default();
     let mut att_samples = Vec::new();
+    let mut frames = Vec::new();
     let mut t0 = None;
     let mut unmatched = 0usize;
     let att_bar = bar(args.progress.quiet || args.print.json, 1000, "attitude");
@@ -188,6 +192,10 @@ pub fn run(args: &Args) -> Result<()> {
             if r.result.is_ok() {
                 let t = *t0.get_or_insert(r.stamp_ns);
                 att_samples.extend(attitude_sample(r, t));
+                frames.push(FrameBlobs {
+                    stamp_ns: r.stamp_ns,
+                    blobs: r.blobs.clone(),
+                });
             }
             match by_stamp.get(&r.stamp_ns) {
                 Some(&i) => {
@@ -225,7 +233,22 @@ pub fn run(args: &Args) -> Result<()> {
         gyro_stats,
         &GyroFitOptions::default(),
     )?;
+    let gyro = with_reference_budget(
+        gyro,
+        &gyro_samples,
+        &frames,
+        t0,
+        &rig,
+        &camera_files,
+        &GyroFitOptions::default(),
+    )
+    .context("the uncertainty budget")?;
     let (gyro_nse, gyro_params) = check_gyro(&gyro.fit, &gyro_truth).unwrap_or((f64::NAN, 0));
+    let gyro_nse_total = gyro
+        .budget
+        .as_ref()
+        .and_then(|b| check_gyro_with(&gyro.fit, &b.covariance_total, &gyro_truth))
+        .map_or(f64::NAN, |(n, _)| n);
     let e = gyro.fit.model.to_vector() - gyro_truth.to_vector();
     let sd = gyro.fit.std().to_vector();
     let worst_gyro = (0..e.len())
@@ -260,6 +283,7 @@ pub fn run(args: &Args) -> Result<()> {
             },
             "gyro": {
                 "nse": gyro_nse,
+                "nse_total": gyro_nse_total,
                 "parameters": gyro_params,
                 "max_normalised_error": worst_gyro,
                 "time_offset_error_us": e[21] * 1e6,
@@ -354,6 +378,9 @@ pub fn run(args: &Args) -> Result<()> {
     println!(
         "  against the truth: NSE {gyro_nse:.2} over {gyro_params} parameters ({gyro_params} when the covariance is right), largest |error|/std {worst_gyro:.2}, clock offset error {:.2} us",
         e[21] * 1e6
+    );
+    println!(
+        "  with the reference's budget (total covariance): NSE {gyro_nse_total:.2} over {gyro_params} parameters"
     );
     match &args.keep {
         Some(d) => println!(

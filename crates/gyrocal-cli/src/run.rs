@@ -53,6 +53,7 @@ pub fn run(args: &Args) -> Result<()> {
         )
     })?;
     let mut cameras = Vec::new();
+    let mut files = Vec::new();
     for (rc, c) in rig.cameras.iter().zip(calibrated) {
         let file = c
             .result
@@ -71,6 +72,7 @@ pub fn run(args: &Args) -> Result<()> {
             );
         }
         cameras.push(file.camera);
+        files.push(file);
     }
     // 2. Attitude.
     let att_mcap = dir.join("attitude.mcap");
@@ -96,6 +98,12 @@ pub fn run(args: &Args) -> Result<()> {
     let (gyro, stats) = read_gyro(&args.recording, &rig.topics.gyro, t0, args.model.gyro_range)
         .with_context(|| format!("reading the gyro of {}", args.recording.display()))?;
     let result = gyrocal_io::gyro::fit_gyro(&att, &gyro, stats, &options)?;
+    // 4. The reference's errors carried into the gyro's uncertainty.
+    let frames = gyrocal_io::gyro::read_frame_blobs(&att_mcap, &rig.camera_ids())?;
+    let result = gyrocal_io::budget::with_reference_budget(
+        result, &gyro, &frames, t0, &rig, &files, &options,
+    )
+    .context("the uncertainty budget")?;
     let json = result.to_json();
     write_atomic(
         &gyro_json,

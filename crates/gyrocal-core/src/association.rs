@@ -657,3 +657,64 @@ pub fn associate_frame(
         labelling,
     })
 }
+
+/// The pose of a frame already associated (`sources`, from [`associate_frame`]), with its
+/// spots triangulated again from the same blobs by the cameras of `screens`: what the frame
+/// would have measured with other cameras or beams (the uncertainty budget's sensitivity). No
+/// gate is applied: the association is the one decided with the nominal cameras. Allocates
+/// nothing.
+pub fn repose_frame(
+    screens: &[ScreenViews<'_>; 2],
+    sources: &[SpotSource; 4],
+    options: &AssociationOptions,
+) -> Result<Pose, AssociationError> {
+    let mut points = [Vector3::zeros(); 4];
+    let mut covariances = [Matrix3::zeros(); 4];
+    for (k, src) in sources.iter().enumerate() {
+        let screen_no = src.screen;
+        let sv = screens.get(usize::from(screen_no).wrapping_sub(1)).ok_or(
+            AssociationError::ViewCount {
+                screen: screen_no,
+                views: 0,
+            },
+        )?;
+        let mut obs = [Observation::new(sv.views[0].camera, Vector2::zeros()); MAX_SCREEN_VIEWS];
+        let mut n = 0;
+        for (v, b) in src.blobs.iter().enumerate() {
+            let Some(b) = *b else { continue };
+            let view = sv.views.get(v).ok_or(AssociationError::ViewCount {
+                screen: screen_no,
+                views: sv.views.len(),
+            })?;
+            let spot = view
+                .spots
+                .get(usize::from(b))
+                .ok_or(AssociationError::TooManyBlobs {
+                    screen: screen_no,
+                    view: v,
+                    spots: view.spots.len(),
+                    max: MAX_VIEW_SPOTS,
+                })?;
+            obs[n] = Observation::new(view.camera, spot.pixel).with_covariance(spot.covariance);
+            n += 1;
+        }
+        let topts = TriangulationOptions {
+            plane: src.mono.then(|| sv.screen.plane()),
+            ..options.triangulation
+        };
+        let t =
+            triangulate_optimal(&obs[..n], &topts).map_err(|_| AssociationError::ViewCount {
+                screen: screen_no,
+                views: n,
+            })?;
+        points[k] = t.point;
+        covariances[k] = if src.mono {
+            let nrm = sv.screen.normal;
+            t.covariance + nrm * nrm.transpose() * sq(options.flatness_mm)
+        } else {
+            t.covariance
+        };
+    }
+    estimate_pose(&SpotFrame::new(points, covariances), &options.attitude)
+        .map_err(AssociationError::Attitude)
+}

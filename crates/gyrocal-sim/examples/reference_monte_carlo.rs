@@ -63,9 +63,11 @@ fn parse() -> Result<Args, String> {
                 }
             }
             "-h" | "--help" => {
-                return Err("options: --runs N --seconds S --rate-hz F --survey-mm A,B,.. \
+                return Err(
+                    "options: --runs N --seconds S --rate-hz F --survey-mm A,B,.. \
                             --marker-pixel-px P --beam-sigma-rad R --grade G --first-seed K"
-                    .into());
+                        .into(),
+                );
             }
             f => return Err(format!("unknown option {f} (--help lists them)")),
         }

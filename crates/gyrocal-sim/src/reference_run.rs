@@ -9,14 +9,14 @@
 //! total covariance, say whether the budget is honest: the Monte Carlo of
 //! `docs/uncertainty.md` repeats this with every error redrawn.
 
-use crate::{SimError, SimOptions, checked_true_cameras, ideal_pixel};
 use crate::spot_level::{Measuring, simulate_spot_level_measured};
+use crate::{SimError, SimOptions, checked_true_cameras, ideal_pixel};
 use gyrocal_core::calibration::{CalibrationOptions, calibrate_tsai};
 use gyrocal_core::gyro::{GyroFit, GyroFitOptions, GyroModel, N_PARAMS};
-use gyrocal_io::parallel::calibrate_gyro;
 use gyrocal_io::budget::{GyroBudget, Reference, gyro_budget};
 use gyrocal_io::files::camera_file::{CameraFile, SurveyRecord};
 use gyrocal_io::files::rig::{Marker, Rig};
+use gyrocal_io::parallel::calibrate_gyro;
 use gyrocal_io::pipeline::PipelineOptions;
 use nalgebra::{DMatrix, DVector, Vector3};
 use rand::SeedableRng;
@@ -124,8 +124,7 @@ pub fn reference_run(
         }
         files.push(file);
     }
-    let reference =
-        Reference::new(&measured, &files).map_err(|e| SimError::Rig(e.to_string()))?;
+    let reference = Reference::new(&measured, &files).map_err(|e| SimError::Rig(e.to_string()))?;
     let measuring = Measuring {
         cameras: reference.cameras.clone(),
         beams: reference.beams,
@@ -156,8 +155,7 @@ pub fn reference_run(
     let nse = |cov: &nalgebra::SMatrix<f64, N_PARAMS, N_PARAMS>| {
         let c = DMatrix::from_fn(free.len(), free.len(), |a, b| cov[(free[a], free[b])]);
         let e = DVector::from_column_slice(&errors);
-        c.cholesky()
-            .map_or(f64::NAN, |ch| e.dot(&ch.solve(&e)))
+        c.cholesky().map_or(f64::NAN, |ch| e.dot(&ch.solve(&e)))
     };
     Ok(ReferenceRun {
         nse_total: nse(&budget.covariance_total),

@@ -359,20 +359,20 @@ impl View3d {
                     Stroke::new(3.0, c),
                 );
             }
-            if let Some(s) = scene {
-                if let Some((pred, _)) = s.rig.beam_spots(&b, &o, separation_mm) {
-                    for beam in 0..2 {
-                        let c = BEAM_COLOURS[beam];
-                        line(
-                            &pred[2 * beam],
-                            &pred[2 * beam + 1],
-                            Stroke::new(1.5, c.gamma_multiply(0.8)),
-                        );
-                        for k in 0..2 {
-                            if let Some(q) = proj.point(&pred[2 * beam + k]) {
-                                painter.circle_stroke(q, 6.0, Stroke::new(1.5, c));
-                                drawn.predicted_spots += 1;
-                            }
+            if let Some(s) = scene
+                && let Some((pred, _)) = s.rig.beam_spots(&b, &o, separation_mm)
+            {
+                for beam in 0..2 {
+                    let c = BEAM_COLOURS[beam];
+                    line(
+                        &pred[2 * beam],
+                        &pred[2 * beam + 1],
+                        Stroke::new(1.5, c.gamma_multiply(0.8)),
+                    );
+                    for k in 0..2 {
+                        if let Some(q) = proj.point(&pred[2 * beam + k]) {
+                            painter.circle_stroke(q, 6.0, Stroke::new(1.5, c));
+                            drawn.predicted_spots += 1;
                         }
                     }
                 }

@@ -1,8 +1,10 @@
 //! The reference's errors carried into the gyro's parameters, by a linearised sensitivity.
 //!
-//! For each reference parameter `j` with a non-zero variance, every posed frame is associated
-//! and posed again with the parameter moved by `+-h_j` (`h_j` its total standard deviation),
-//! keeping the frame's association, and the gyro fit's normal equations are evaluated on the
+//! For each reference parameter `j` with a non-zero variance, every posed frame's spots are
+//! triangulated again from its blobs and the frame posed again with the parameter moved by
+//! `+-h_j` (`h_j` its total standard deviation), keeping the frame's association (its gates
+//! are not applied again: a moved parameter alone, without the others that compensate it in
+//! the calibration, could fail them), and the gyro fit's normal equations are evaluated on the
 //! moved attitude series at the fitted model: the fit would move by `-C (g+ - g-) / 2` (`C` its
 //! covariance), so column `j` of the sensitivity `J` is `-C (g+ - g-) / (2 h_j)`. Each source's
 //! share of the gyro covariance is then `J S J^T`. The reference's covariance and the
@@ -63,42 +65,24 @@ pub struct GyroBudget {
     /// Frames posed again.
     pub frames: usize,
     /// Frame poses that kept their nominal value for some moved parameter because the moved
-    /// reference associated them differently or not at all.
+    /// reference could not pose them.
     pub frames_held: usize,
 }
 
-/// The association that decides a frame's spots: which blobs, on which screen, from how many
-/// cameras. Equal for two poses of a frame that differ by the reference only.
-fn same_association(a: &AssociatedFrame, b: &AssociatedFrame) -> bool {
-    a.sources
-        .iter()
-        .zip(&b.sources)
-        .all(|(x, y)| x.screen == y.screen && x.blobs == y.blobs && x.mono == y.mono)
-}
-
-/// Every frame posed with `cameras` and `options` (the labels decided as the nominal poses
-/// decided them where they need continuity). `None` where the frame cannot be posed.
+/// Every frame associated and posed with the nominal reference. `None` where the frame cannot
+/// be posed.
 fn pose_all(
     views: &RigViews,
     cameras: &[gyrocal_core::camera::Camera],
     frames: &[FrameBlobs],
     options: &AssociationOptions,
-    nominal: Option<&[Option<AssociatedFrame>]>,
 ) -> Vec<Option<AssociatedFrame>> {
     let mut previous: Option<Matrix3<f64>> = None;
     frames
         .iter()
-        .enumerate()
-        .map(|(i, f)| {
-            let prev = match nominal {
-                Some(n) => (0..i)
-                    .rev()
-                    .find_map(|k| n[k].as_ref())
-                    .map(|a| a.pose.attitude.matrix),
-                None => previous,
-            };
+        .map(|f| {
             let r = views
-                .associate(cameras, &f.blobs, options, prev.as_ref())
+                .associate(cameras, &f.blobs, options, previous.as_ref())
                 .ok();
             if let Some(a) = &r {
                 previous = Some(a.pose.attitude.matrix);
@@ -125,7 +109,7 @@ pub fn gyro_budget(
     let views = RigViews::new(rig).map_err(BudgetError::Rig)?;
     let mut nominal_options = *association;
     nominal_options.attitude.geometry = reference.beams;
-    let nominal = pose_all(&views, &reference.cameras, frames, &nominal_options, None);
+    let nominal = pose_all(&views, &reference.cameras, frames, &nominal_options);
     let posed = nominal.iter().filter(|a| a.is_some()).count();
     if posed < 3 {
         return Err(BudgetError::Frames(format!(
@@ -162,17 +146,21 @@ pub fn gyro_budget(
             let (cams, beams) = reference.perturbed(&d);
             let mut o = *association;
             o.attitude.geometry = beams;
-            let moved = pose_all(&views, &cams, frames, &o, Some(&nominal));
+            // Each frame's spots triangulated again from its blobs with the moved reference,
+            // its association kept.
             let att: Vec<AttitudeSample> = base
                 .iter()
-                .map(|(i, s)| match (&moved[*i], &nominal[*i]) {
-                    (Some(m), Some(a)) if same_association(m, a) => AttitudeSample {
-                        matrix: m.pose.attitude.matrix,
-                        ..*s
-                    },
-                    _ => {
-                        held += 1;
-                        *s
+                .map(|(i, s)| {
+                    let a = nominal[*i].as_ref().expect("base frames are posed");
+                    match views.repose(&cams, &frames[*i].blobs, &a.sources, &o) {
+                        Ok(p) => AttitudeSample {
+                            matrix: p.attitude.matrix,
+                            ..*s
+                        },
+                        Err(_) => {
+                            held += 1;
+                            *s
+                        }
                     }
                 })
                 .collect();

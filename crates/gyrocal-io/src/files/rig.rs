@@ -336,6 +336,11 @@ fn line_col(text: &str, at: usize) -> (usize, usize) {
 }
 
 impl Rig {
+    /// The cameras' ids, in the rig's order.
+    pub fn camera_ids(&self) -> Vec<String> {
+        self.cameras.iter().map(|c| c.id.clone()).collect()
+    }
+
     /// The four spots `[A1, A2, B1, B2]` (mm) where the beams of a model with world-to-body
     /// matrix `b` and origin `origin` meet the planes of the rig's screens (A1, B1 on screen
     /// 1), and whether each lies within its screen's extent. Beam B passes through the origin,

@@ -11,15 +11,15 @@ pub mod report;
 
 pub use report::{BiasDrift, Correlation, GyroReport, LinearityReport, Value};
 
-use crate::pipeline::FrameRecord;
 use crate::budget::{FrameBlobs, GyroBudget};
+use crate::parallel::calibrate_gyro;
+use crate::pipeline::FrameRecord;
 use crate::pipeline::output::{POSE_COVARIANCE_TOPIC, SPOTS_TOPIC};
 use gyrocal_core::association::PixelSpot;
 use gyrocal_core::attitude::quaternion_to_matrix;
 use gyrocal_core::gyro::{
     AttitudeSample, GyroFit, GyroFitOptions, GyroModel, GyroSample, N_PARAMS, residuals,
 };
-use crate::parallel::calibrate_gyro;
 use gyrocal_mcap::{
     Decoded, MessageFilter, PoseWithCovarianceStamped, Recording, RecordingError, Ros2Message,
     decode,
@@ -201,7 +201,10 @@ pub fn read_attitude(path: &Path) -> Result<(Vec<AttitudeSample>, i128), GyroRea
 /// [`SPOTS_TOPIC`], in stamp order): what the uncertainty budget poses again with the
 /// reference moved. `camera_ids` gives the rig's order; a camera missing from a message, or a
 /// blob without its pixel and covariance, is an error naming the message.
-pub fn read_frame_blobs(path: &Path, camera_ids: &[String]) -> Result<Vec<FrameBlobs>, GyroReadError> {
+pub fn read_frame_blobs(
+    path: &Path,
+    camera_ids: &[String],
+) -> Result<Vec<FrameBlobs>, GyroReadError> {
     let rec = Recording::open(path).map_err(Box::new)?;
     let mut out = Vec::new();
     for msg in rec
@@ -233,10 +236,11 @@ pub fn read_frame_blobs(path: &Path, camera_ids: &[String]) -> Result<Vec<FrameB
         let m: Spots = serde_json::from_slice(&msg.data).map_err(|e| bad(e.to_string()))?;
         let mut blobs = Vec::with_capacity(camera_ids.len());
         for id in camera_ids {
-            let b = m
-                .blobs
-                .get(id)
-                .ok_or_else(|| bad(format!("no blobs of camera `{id}` (is it this rig's result?)")))?;
+            let b = m.blobs.get(id).ok_or_else(|| {
+                bad(format!(
+                    "no blobs of camera `{id}` (is it this rig's result?)"
+                ))
+            })?;
             blobs.push(
                 b.iter()
                     .map(|b| PixelSpot {
@@ -262,11 +266,20 @@ pub fn read_frame_blobs(path: &Path, camera_ids: &[String]) -> Result<Vec<FrameB
 /// The NSE of a fit's estimated parameters against the true model (mean = the number of
 /// estimated parameters when the covariance is right), and that number.
 pub fn check_gyro(fit: &GyroFit, truth: &GyroModel) -> Option<(f64, usize)> {
+    check_gyro_with(fit, &fit.covariance, truth)
+}
+
+/// [`check_gyro`] with covariance `cov` (the budget's total, say) instead of the fit's.
+pub fn check_gyro_with(
+    fit: &GyroFit,
+    cov: &nalgebra::SMatrix<f64, N_PARAMS, N_PARAMS>,
+    truth: &GyroModel,
+) -> Option<(f64, usize)> {
     let free: Vec<usize> = (0..N_PARAMS).filter(|&p| fit.terms.free(p)).collect();
     let n = free.len();
     // The truth's drift polynomial about the fit's epoch, so that the biases compare.
     let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
-    let c = nalgebra::DMatrix::from_fn(n, n, |i, j| fit.covariance[(free[i], free[j])]);
+    let c = nalgebra::DMatrix::from_fn(n, n, |i, j| cov[(free[i], free[j])]);
     let v = nalgebra::DVector::from_fn(n, |i, _| e[free[i]]);
     let inv = c.cholesky()?.inverse();
     Some(((v.transpose() * inv * v)[(0, 0)], n))

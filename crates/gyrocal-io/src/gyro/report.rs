@@ -358,8 +358,7 @@ impl GyroReport {
     pub fn text(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
-        let pm =
-            |x: &Value, d: usize| format!("{:+.*} +- {:.*}", d, x.value, d, x.uncertainty());
+        let pm = |x: &Value, d: usize| format!("{:+.*} +- {:.*}", d, x.value, d, x.uncertainty());
         if self.budget.is_some() {
             let _ = writeln!(
                 s,
@@ -499,7 +498,8 @@ impl GyroReport {
     /// The budget's table: each main parameter's standard deviation by source.
     fn budget_text(&self, s: &mut String, b: &BudgetSummary) {
         use std::fmt::Write;
-        let cell = |v: Option<f64>, d: usize| v.map_or_else(|| "exact".to_owned(), |x| format!("{x:.d$}"));
+        let cell =
+            |v: Option<f64>, d: usize| v.map_or_else(|| "exact".to_owned(), |x| format!("{x:.d$}"));
         let _ = writeln!(s, "  uncertainty budget (standard deviation by source):");
         let _ = writeln!(
             s,
@@ -521,7 +521,11 @@ impl GyroReport {
         };
         let axes = ["x", "y", "z"];
         for i in 0..3 {
-            row(format!("scale factor {} (ppm)", axes[i]), &self.scale_factor_error_ppm[i], 2);
+            row(
+                format!("scale factor {} (ppm)", axes[i]),
+                &self.scale_factor_error_ppm[i],
+                2,
+            );
         }
         for i in 0..3 {
             for j in 0..3 {
@@ -555,4 +559,3 @@ impl GyroReport {
         }
     }
 }
-

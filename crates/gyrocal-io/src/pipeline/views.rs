@@ -5,8 +5,9 @@
 use crate::files::rig::{Rig, ScreenId};
 use gyrocal_core::association::{
     AssociatedFrame, AssociationError, AssociationOptions, PixelSpot, ScreenGeometry, ScreenViews,
-    View, associate_frame,
+    SpotSource, View, associate_frame, repose_frame,
 };
+use gyrocal_core::attitude::Pose;
 use gyrocal_core::camera::Camera;
 use nalgebra::Matrix3;
 
@@ -68,6 +69,32 @@ impl RigViews {
         options: &AssociationOptions,
         previous: Option<&Matrix3<f64>>,
     ) -> Result<AssociatedFrame, AssociationError> {
+        self.with_screens(cameras, blobs, |screens| {
+            associate_frame(screens, options, previous)
+        })
+    }
+
+    /// Poses again a frame associated as `sources` say, its spots triangulated from the same
+    /// blobs by `cameras` ([`gyrocal_core::association::repose_frame`]).
+    pub fn repose(
+        &self,
+        cameras: &[Camera],
+        blobs: &[Vec<PixelSpot>],
+        sources: &[SpotSource; 4],
+        options: &AssociationOptions,
+    ) -> Result<Pose, AssociationError> {
+        self.with_screens(cameras, blobs, |screens| {
+            repose_frame(screens, sources, options)
+        })
+    }
+
+    /// `f` of the two screens' views of a frame.
+    fn with_screens<T>(
+        &self,
+        cameras: &[Camera],
+        blobs: &[Vec<PixelSpot>],
+        f: impl FnOnce(&[ScreenViews<'_>; 2]) -> T,
+    ) -> T {
         let views: [Vec<View<'_>>; 2] = [0, 1].map(|s| {
             self.screen_cameras[s]
                 .iter()
@@ -77,7 +104,7 @@ impl RigViews {
                 })
                 .collect()
         });
-        let screens = [
+        f(&[
             ScreenViews {
                 screen: self.screens[0],
                 views: &views[0],
@@ -86,7 +113,6 @@ impl RigViews {
                 screen: self.screens[1],
                 views: &views[1],
             },
-        ];
-        associate_frame(&screens, options, previous)
+        ])
     }
 }
