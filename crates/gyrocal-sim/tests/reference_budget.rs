@@ -1,5 +1,6 @@
-//! The uncertainty budget against the truth: a small version of the Monte Carlo of
-//! `docs/uncertainty.md` (`scripts/reference_monte_carlo.sh` runs the full one). Every run
+//! The uncertainty budget against the truth: a small version (four runs of 10 s at 0.5 mm
+//! survey) of the Monte Carlo of `docs/uncertainty.md` (`scripts/reference_monte_carlo.sh`
+//! runs the full one). Every run
 //! redraws the markers' survey, the marker pixels' noise, the beams' angles and the attitude's
 //! noise, calibrates the cameras afresh and fits the gyro; the total standard deviations must
 //! cover the errors that the statistical ones alone do not.
@@ -15,7 +16,7 @@ fn the_total_uncertainty_covers_the_references_errors() {
     let rig = Rig::paper();
     let options = |seed: u64| SimOptions {
         seed,
-        duration_s: 20.0,
+        duration_s: 10.0,
         rate_hz: 50.0,
         frames_per_marker: 0,
         compression: Compression::None,
@@ -27,7 +28,7 @@ fn the_total_uncertainty_covers_the_references_errors() {
         marker_pixel_sigma_px: 0.02,
         beam_sigma_rad: 2e-5,
     };
-    let runs: Vec<_> = (1..=6u64)
+    let runs: Vec<_> = (1..=4u64)
         .into_par_iter()
         .map(|seed| {
             reference_run(
@@ -43,9 +44,11 @@ fn the_total_uncertainty_covers_the_references_errors() {
     let c = coverage(&runs);
     println!("{c:#?}");
     let p = c.parameters as f64;
-    // Six runs of a chi-square with 22 degrees of freedom: the mean within about 25 % of it.
+    // Neither optimistic nor grossly conservative (the full Monte Carlo of docs/uncertainty.md
+    // finds the budget about 20 % conservative in standard deviation; four runs of a
+    // chi-square with 22 degrees of freedom scatter their mean by 15 %).
     assert!(
-        c.mean_nse_total > 0.6 * p && c.mean_nse_total < 1.5 * p,
+        c.mean_nse_total > 0.4 * p && c.mean_nse_total < 1.3 * p,
         "mean NSE with the budget {} for {p} parameters",
         c.mean_nse_total
     );

@@ -1,13 +1,12 @@
 //! The reference's errors carried into the gyro's parameters, by a linearised sensitivity.
 //!
-//! For each reference parameter `j` with a non-zero variance, every posed frame's spots are
-//! triangulated again from its blobs and the frame posed again with the parameter moved by
-//! `+-h_j` (`h_j` its total standard deviation), keeping the frame's association (its gates
-//! are not applied again: a moved parameter alone, without the others that compensate it in
-//! the calibration, could fail them), and the gyro fit's normal equations are evaluated on the
-//! moved attitude series at the fitted model: the fit would move by `-C (g+ - g-) / 2` (`C` its
-//! covariance), so column `j` of the sensitivity `J` is `-C (g+ - g-) / (2 h_j)`. Each source's
-//! share of the gyro covariance is then `J S J^T`. The reference's covariance and the
+//! The reference is moved by plus and minus one standard deviation along each principal
+//! direction `u_k` of its total covariance (eigenvalue `l_k`); every posed frame's spots are
+//! triangulated again from its blobs and the frame posed again, keeping the frame's
+//! association (its gates are not applied again), and the gyro fit's normal equations are
+//! evaluated on the moved attitude series at the fitted model: the fit would move by
+//! `r_k = -C (g+ - g-) / 2` (`C` its covariance). The sensitivity is `J = sum_k r_k u_k^T /
+//! sqrt(l_k)`; each source's share of the gyro covariance is then `J S J^T`. The reference's covariance and the
 //! statistical one are independent (one is common to all frames, the other frame to frame), so
 //! the total is their sum. The Monte Carlo of `docs/uncertainty.md`, which redraws the survey,
 //! the marker pixels and the attitude noise in every run, checks that the total covers the
@@ -134,15 +133,28 @@ pub fn gyro_budget(
         .collect();
     let total = reference.total();
     let n = reference.dim();
-    let columns: Vec<usize> = (0..n).filter(|&j| total[(j, j)] > 0.0).collect();
-    // Column j of the sensitivity, and how many frames kept their nominal pose.
-    let column = |j: usize| -> Result<(SMatrix<f64, N_PARAMS, 1>, usize), BudgetError> {
-        let h = total[(j, j)].sqrt();
+    // The reference is moved along the principal directions of its total covariance, by one
+    // standard deviation each: combinations its errors really take. Moving one parameter at a
+    // time by its marginal deviation instead (a camera's depth without the focal length that
+    // compensates it, say) makes responses that cancel in `J S J^T` only to first order, and
+    // their second-order remainders inflate the budget.
+    let eigen = nalgebra::SymmetricEigen::new(total.clone());
+    let largest = eigen.eigenvalues.iter().copied().fold(0.0, f64::max);
+    let columns: Vec<usize> = (0..n)
+        .filter(|&k| eigen.eigenvalues[k] > 1e-14 * largest)
+        .collect();
+    let step = |k: usize| -> Vec<f64> {
+        let s = eigen.eigenvalues[k].sqrt();
+        eigen.eigenvectors.column(k).iter().map(|v| v * s).collect()
+    };
+    // The gyro's response to a one-sigma move along direction k, and how many frames kept
+    // their nominal pose.
+    let column = |k: usize| -> Result<(SMatrix<f64, N_PARAMS, 1>, usize), BudgetError> {
+        let dk = step(k);
         let mut g = [SMatrix::<f64, N_PARAMS, 1>::zeros(); 2];
         let mut held = 0;
-        for (k, sign) in [1.0, -1.0].into_iter().enumerate() {
-            let mut d = vec![0.0; n];
-            d[j] = sign * h;
+        for (i, sign) in [1.0, -1.0].into_iter().enumerate() {
+            let d: Vec<f64> = dk.iter().map(|v| sign * v).collect();
             let (cams, beams) = reference.perturbed(&d);
             let mut o = *association;
             o.attitude.geometry = beams;
@@ -164,18 +176,24 @@ pub fn gyro_budget(
                     }
                 })
                 .collect();
-            g[k] = normal_gradient(&att, gyro, &fit.model, fit.rate_noise_psd, fit_options)?;
+            g[i] = normal_gradient(&att, gyro, &fit.model, fit.rate_noise_psd, fit_options)?;
         }
-        Ok((-(fit.covariance * (g[0] - g[1])) / (2.0 * h), held))
+        Ok((-(fit.covariance * (g[0] - g[1])) / 2.0, held))
     };
-    let results: Vec<Result<_, BudgetError>> = columns.par_iter().map(|&j| column(j)).collect();
+    let results: Vec<Result<_, BudgetError>> = columns.par_iter().map(|&k| column(k)).collect();
+    // J = R L^-1/2 U^T over the directions used (R: the responses, L, U: the eigenvalues and
+    // vectors).
     let mut jac = DMatrix::<f64>::zeros(N_PARAMS, n);
     let mut frames_held = 0;
-    for (&j, r) in columns.iter().zip(results) {
+    for (&k, r) in columns.iter().zip(results) {
         let (c, held) = r?;
         frames_held += held;
+        let u = eigen.eigenvectors.column(k);
+        let s = eigen.eigenvalues[k].sqrt();
         for p in 0..N_PARAMS {
-            jac[(p, j)] = c[p];
+            for j in 0..n {
+                jac[(p, j)] += c[p] * u[j] / s;
+            }
         }
     }
     let share = |s: &DMatrix<f64>| -> SMatrix<f64, N_PARAMS, N_PARAMS> {
