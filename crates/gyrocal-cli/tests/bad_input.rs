@@ -2,7 +2,8 @@
 //! succeeds and says where it stopped), its message names the file and what in it is wrong,
 //! and nothing panics. The library-level suite is `crates/gyrocal-io/tests/bad_input.rs`.
 
-use std::path::{Path, PathBuf};
+use gyrocal_test_support::data;
+use std::path::Path;
 use std::process::{Command, Output};
 
 use gyrocal_io::files::rig::Rig;
@@ -20,12 +21,6 @@ fn gyrocal(args: &[&std::ffi::OsStr]) -> Output {
         .args(args)
         .output()
         .unwrap()
-}
-
-fn data(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/data")
-        .join(name)
 }
 
 /// Runs `gyrocal args`, expecting failure; returns stderr, which must hold each of `needles`.

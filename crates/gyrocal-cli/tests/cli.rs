@@ -1,16 +1,11 @@
 //! The command line, run as a user would.
 
+use gyrocal_test_support::data;
 use std::path::PathBuf;
 use std::process::Command;
 
 fn gyrocal() -> Command {
     Command::new(env!("CARGO_BIN_EXE_gyrocal"))
-}
-
-fn data(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/data")
-        .join(name)
 }
 
 #[test]

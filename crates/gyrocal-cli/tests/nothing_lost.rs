@@ -2,6 +2,7 @@
 //! `--force`, and a run stopped by Ctrl-C leaves each of its outputs either absent or complete
 //! (never a partial file, never a temporary file, never a damaged older output).
 
+use gyrocal_test_support::data;
 use std::collections::BTreeMap;
 use std::hash::{DefaultHasher, Hash, Hasher};
 use std::path::{Path, PathBuf};
@@ -10,12 +11,6 @@ use std::time::{Duration, Instant};
 
 fn gyrocal() -> Command {
     Command::new(env!("CARGO_BIN_EXE_gyrocal"))
-}
-
-fn data(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/data")
-        .join(name)
 }
 
 fn ok(out: &Output, what: &str) {

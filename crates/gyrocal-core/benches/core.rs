@@ -13,7 +13,7 @@ use gyrocal_core::attitude::{
     screen_spots,
 };
 use gyrocal_core::calibration::{CalibrationOptions, calibrate_tsai};
-use gyrocal_core::camera::{Camera, Sensor};
+use gyrocal_core::camera::Camera;
 use gyrocal_core::gyro::{AttitudeSample, GyroFitOptions, GyroModel, GyroSample, calibrate_gyro};
 use gyrocal_core::rotation::exp_so3;
 use gyrocal_core::spot::{
@@ -24,24 +24,14 @@ use gyrocal_core::triangulation::{
     Observation, TriangulationOptions, triangulate_batch, triangulate_linear,
     triangulate_linear_batch, triangulate_optimal,
 };
+use gyrocal_test_support::gyro::{attitude as motion, rate as body_rate, tactical};
+use gyrocal_test_support::star_i;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal, Poisson, StandardNormal};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
-
-/// Willson's Photometrics Star I.
-fn star_i() -> Sensor {
-    Sensor {
-        ncx: 576.0,
-        nfx: 576.0,
-        dx: 0.023,
-        dy: 0.023,
-        width: 576,
-        height: 384,
-    }
-}
 
 /// World-to-camera rotation of a camera at `eye` looking at `target`, image y down.
 fn look_at(eye: &Vector3<f64>, target: &Vector3<f64>, up: &Vector3<f64>) -> Matrix3<f64> {
@@ -303,46 +293,13 @@ fn spot_detection(c: &mut Criterion) {
     g.finish();
 }
 
-/// Smooth motion over the paper's ranges (world-to-body matrix at camera time `t`, s).
-fn motion(t: f64) -> Matrix3<f64> {
-    let w = 2.0 * std::f64::consts::PI;
-    euler_to_matrix(
-        30.0 * DEG * (w * 0.11 * t).sin() + 12.0 * DEG * (w * 0.37 * t + 1.0).sin(),
-        20.0 * DEG * (w * 0.13 * t + 0.5).sin() + 8.0 * DEG * (w * 0.41 * t).sin(),
-        25.0 * DEG * (w * 0.07 * t + 2.0).sin() + 10.0 * DEG * (w * 0.29 * t + 0.3).sin(),
-    )
-}
-
-/// Body rate `[w x] = -dB/dt B^T` by central difference.
-fn body_rate(t: f64) -> Vector3<f64> {
-    let e = 1e-5;
-    let m = -(motion(t + e) - motion(t - e)) / (2.0 * e) * motion(t).transpose();
-    Vector3::new(
-        0.5 * (m[(2, 1)] - m[(1, 2)]),
-        0.5 * (m[(0, 2)] - m[(2, 0)]),
-        0.5 * (m[(1, 0)] - m[(0, 1)]),
-    )
-}
-
 fn gyro_calibration(c: &mut Criterion) {
     // 60 s of a 1 kHz tactical-grade gyro against a 200 Hz attitude with 5 arcsec of noise.
     let (seconds, att_hz, gyro_hz): (f64, f64, f64) = (60.0, 200.0, 1000.0);
+    // The tests' tactical gyro with a g-sensitivity of 0.5 deg/h/g on each axis.
     let truth = GyroModel {
-        k: Matrix3::new(
-            1.0 + 300e-6,
-            1e-3,
-            -0.5e-3,
-            -0.8e-3,
-            1.0 - 200e-6,
-            0.7e-3,
-            0.4e-3,
-            -0.6e-3,
-            1.0 + 150e-6,
-        ),
-        bias: Vector3::new(1.0, -2.0, 0.5) * (DEG / 3600.0),
         g_sensitivity: Matrix3::identity() * (0.5 * DEG / 3600.0 / 9.80665),
-        time_offset_s: 0.0123,
-        ..GyroModel::IDEAL
+        ..tactical()
     };
     let mut rng = StdRng::seed_from_u64(6);
     let n01 = Normal::new(0.0, 1.0).unwrap();

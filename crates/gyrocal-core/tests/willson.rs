@@ -1,18 +1,15 @@
 //! Tsai calibration against Willson's published results (tests/data/willson-tsai).
 
-use gyrocal_core::Sensor;
 use gyrocal_core::calibration::{
     CalibrationError, CalibrationOptions, InitialValues, Param, ParamSet, Variant, calibrate_tsai,
 };
 use gyrocal_core::rotation::rotation_from_tsai_euler;
+use gyrocal_test_support::{data_dir, star_i};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
 fn load(name: &str) -> (Vec<[f64; 3]>, Vec<[f64; 2]>) {
-    let path = format!(
-        "{}/../../tests/data/willson-tsai/{name}",
-        env!("CARGO_MANIFEST_DIR")
-    );
+    let path = data_dir().join("willson-tsai").join(name);
     let text = std::fs::read_to_string(&path).unwrap();
     let (mut w, mut i) = (Vec::new(), Vec::new());
     for line in text.lines().filter(|l| !l.trim().is_empty()) {
@@ -24,17 +21,6 @@ fn load(name: &str) -> (Vec<[f64; 3]>, Vec<[f64; 2]>) {
         i.push([v[3], v[4]]);
     }
     (w, i)
-}
-
-fn star_i() -> Sensor {
-    Sensor {
-        ncx: 576.0,
-        nfx: 576.0,
-        dx: 0.023,
-        dy: 0.023,
-        width: 576,
-        height: 384,
-    }
 }
 
 /// Willson's starting centre (nccal.log).

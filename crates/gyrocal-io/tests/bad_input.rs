@@ -1094,18 +1094,9 @@ fn rate(t: f64) -> Vector3<f64> {
 }
 
 fn truth() -> GyroModel {
+    // The tactical gyro's scale factors and misalignments, larger biases, nothing else.
     GyroModel {
-        k: Matrix3::new(
-            1.0 + 300e-6,
-            1.0e-3,
-            -0.5e-3,
-            -0.8e-3,
-            1.0 - 200e-6,
-            0.7e-3,
-            0.4e-3,
-            -0.6e-3,
-            1.0 + 150e-6,
-        ),
+        k: gyrocal_test_support::gyro::tactical().k,
         bias: Vector3::new(10.0, -20.0, 5.0) * DEG_H,
         ..GyroModel::IDEAL
     }
@@ -1584,16 +1575,9 @@ fn nan_or_infinite_calibration_points_are_an_error_naming_the_line_and_column() 
 // Degenerate calibration data (Willson's points with the Photometrics Star I).
 
 fn willson(name: &str) -> (Vec<[f64; 3]>, Vec<[f64; 2]>) {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/data/willson-tsai")
-        .join(name);
+    let p = gyrocal_test_support::data("willson-tsai").join(name);
     let pts = gyrocal_io::read_point_file(&p).unwrap();
     (pts.world, pts.image)
-}
-
-fn star_i() -> gyrocal_core::camera::Sensor {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/star-i.toml");
-    gyrocal_io::read_sensor_file(&p).unwrap().sensor()
 }
 
 fn variant(v: Variant) -> CalibrationOptions {
@@ -1605,7 +1589,7 @@ fn variant(v: Variant) -> CalibrationOptions {
 
 #[test]
 fn degenerate_calibration_data_is_an_error_naming_the_problem() {
-    let sensor = star_i();
+    let sensor = gyrocal_test_support::star_i();
     let (cw, ci) = willson("cc_cd.dat");
     // Coplanar points for the non-coplanar method.
     let e = calibrate_tsai(&cw, &ci, &sensor, &variant(Variant::NonCoplanar)).unwrap_err();
@@ -1662,7 +1646,7 @@ fn duplicated_calibration_points_are_repeated_observations_of_the_same_camera() 
     // Every point given twice (a marker seen in two frames): the same camera, since each
     // point's residual just counts twice, and the reported uncertainty shrinks by sqrt(2) as
     // for any repeated independent observation.
-    let sensor = star_i();
+    let sensor = gyrocal_test_support::star_i();
     let (w, i) = willson("ncc_cd.dat");
     let once = calibrate_tsai(&w, &i, &sensor, &CalibrationOptions::default()).unwrap();
     let w2: Vec<_> = w.iter().chain(&w).copied().collect();

@@ -7,7 +7,7 @@ use nalgebra::Vector2;
 use std::path::{Path, PathBuf};
 
 fn data() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/rigs")
+    gyrocal_test_support::data("rigs")
 }
 
 /// A small valid rig, as text, for the error tests to break.

@@ -1,20 +1,11 @@
 //! Synthetic cameras and targets shared by the integration tests.
 #![allow(dead_code)]
 
-use gyrocal_core::camera::{Camera, Sensor};
+use gyrocal_core::camera::Camera;
 use nalgebra::{Matrix3, Vector3};
 use rand::Rng;
 
-pub fn star_i() -> Sensor {
-    Sensor {
-        ncx: 576.0,
-        nfx: 576.0,
-        dx: 0.023,
-        dy: 0.023,
-        width: 576,
-        height: 384,
-    }
-}
+pub use gyrocal_test_support::star_i;
 
 /// Rotation world to camera looking from `eye` at `target`, camera y pointing down in the
 /// image (towards -`up` as far as possible).
