@@ -2,9 +2,11 @@
 # Monte Carlo of the gyro calibration, optimised build; prints the statistics and writes them
 # into docs/gyro-monte-carlo.md. Two studies:
 #
-# 1. the analytic scenario (crates/gyrocal-core/tests/gyro_calibration.rs): a fixed tactical
-#    gyro at 400 Hz, attitude at 100 Hz with 5" isotropic noise; RUNS runs of SECONDS;
-# 2. the image pipeline's noise (crates/gyrocal-sim/tests/spot_level.rs): the paper rig's
+# 1. the analytic scenario (example crates/gyrocal-core/examples/tactical_monte_carlo.rs): a
+#    fixed tactical gyro at 400 Hz, attitude at 100 Hz with 5" isotropic noise; RUNS runs of
+#    SECONDS;
+# 2. the image pipeline's noise (example crates/gyrocal-sim/examples/pipeline_monte_carlo.rs):
+#    the paper rig's
 #    cameras, spots carrying the centroid noise the pipeline achieves, the pipeline's own
 #    association and attitude with its covariances, and the simulator's gyro of each grade
 #    (errors drawn per run, with bias instability, rate random walk, quantisation);
@@ -20,12 +22,13 @@ seconds=${2:-600}
 pipeline_runs=${3:-10}
 grades=${4:-tactical navigation consumer}
 
-# Each test asserts what its runs must show; the statistics are kept whether it passes or not.
+# Each study checks what its runs must show (`checks passed`, or the panic naming the failed
+# check); the statistics are kept whether it passes or not.
 status=0
 section() { # title, log
     local out verdict
     out=$(printf '%s\n' "$2" | sed -n '/^\(runs\|grade\) /,/^typical/p')
-    verdict=$(printf '%s\n' "$2" | grep -E "panicked|^test result" | head -3)
+    verdict=$(printf '%s\n' "$2" | grep -E "panicked|^checks passed" | head -3)
     printf '%s\n%s\n' "$out" "$verdict" >&2
     {
         echo "## $1"
@@ -48,21 +51,19 @@ doc=docs/gyro-monte-carlo.md
     echo
 } >"$doc.tmp"
 
-log=$(GYROCAL_MC_RUNS=$runs GYROCAL_MC_SECONDS=$seconds \
-    cargo test --release --locked -p gyrocal-core --test gyro_calibration \
-    monte_carlo_of_the_tactical_scenario -- --nocapture 2>&1) || status=$?
-section "Analytic scenario: tactical gyro, 5\" attitude noise (\`gyrocal-core\` test \`monte_carlo_of_the_tactical_scenario\`)" "$log"
+log=$(cargo run --release --locked -p gyrocal-core --example tactical_monte_carlo -- \
+    --runs "$runs" --seconds "$seconds" 2>&1) || status=$?
+section "Analytic scenario: tactical gyro, 5\" attitude noise (\`gyrocal-core\` example \`tactical_monte_carlo\`)" "$log"
 
 for grade in $grades; do
     # A navigation gyro's rate noise is below what 10" of attitude noise resolves: the
     # calibration is given its datasheet value (the simulated one), as a user would.
     rate_noise=estimated
     [ "$grade" = navigation ] && rate_noise=known
-    log=$(GYROCAL_MC_RUNS=$pipeline_runs GYROCAL_MC_SECONDS=$seconds GYROCAL_MC_GRADE=$grade \
-        GYROCAL_MC_RATE_NOISE=$rate_noise \
-        cargo test --release --locked -p gyrocal-sim --test spot_level \
-        monte_carlo_with_the_pipelines_noise -- --nocapture 2>&1) || status=$?
-    section "The image pipeline's noise: $grade grade (\`gyrocal-sim\` test \`monte_carlo_with_the_pipelines_noise\`)" "$log"
+    log=$(cargo run --release --locked -p gyrocal-sim --example pipeline_monte_carlo -- \
+        --runs "$pipeline_runs" --seconds "$seconds" --grade "$grade" \
+        --rate-noise "$rate_noise" 2>&1) || status=$?
+    section "The image pipeline's noise: $grade grade (\`gyrocal-sim\` example \`pipeline_monte_carlo\`)" "$log"
 done
 mv "$doc.tmp" "$doc"
 exit "$status"
