@@ -1809,19 +1809,7 @@ pub fn residuals(
     options: &GyroFitOptions,
     visit: &mut dyn FnMut(f64, &Vector3<f64>, f64),
 ) -> Result<usize, GyroError> {
-    validate(att, gyro, options)?;
-    let e = Eval {
-        att,
-        gyro,
-        model: *model,
-        kinv: model.k.try_inverse().ok_or(GyroError::InvalidOption {
-            field: "model",
-            reason: "K is singular",
-        })?,
-        gravity: options.gravity,
-        max_gap: options.max_gyro_gap_s,
-        normal_params: options.terms.normal_params(),
-    };
+    let e = checked_eval(att, gyro, model, options)?;
     let n = att.len().saturating_sub(1);
     Ok(pass_chunk::<false>(&e, 0.0, options.max_interval_s, 0, n, visit).intervals)
 }
@@ -1838,8 +1826,23 @@ pub fn normal_gradient(
     q_psd: f64,
     options: &GyroFitOptions,
 ) -> Result<SVector<f64, N_PARAMS>, GyroError> {
+    let e = checked_eval(att, gyro, model, options)?;
+    let mut g = pass::<true, _>(&e, q_psd, options.max_interval_s, &Inline).g;
+    for p in (0..N_PARAMS).filter(|&p| !options.terms.free(p)) {
+        g[p] = 0.0;
+    }
+    Ok(g)
+}
+
+/// The evaluation of a given `model` (not a fit's iterate): the inputs checked, `K` invertible.
+fn checked_eval<'a>(
+    att: &'a [AttitudeSample],
+    gyro: &'a [GyroSample],
+    model: &GyroModel,
+    options: &GyroFitOptions,
+) -> Result<Eval<'a>, GyroError> {
     validate(att, gyro, options)?;
-    let e = Eval {
+    Ok(Eval {
         att,
         gyro,
         model: *model,
@@ -1850,12 +1853,7 @@ pub fn normal_gradient(
         gravity: options.gravity,
         max_gap: options.max_gyro_gap_s,
         normal_params: options.terms.normal_params(),
-    };
-    let mut g = pass::<true, _>(&e, q_psd, options.max_interval_s, &Inline).g;
-    for p in (0..N_PARAMS).filter(|&p| !options.terms.free(p)) {
-        g[p] = 0.0;
-    }
-    Ok(g)
+    })
 }
 
 /// The attitude's noise variance per axis (rad^2), assumed isotropic and the same for every
