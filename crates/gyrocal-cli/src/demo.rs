@@ -7,7 +7,7 @@
 
 use anyhow::{Context, Result, bail};
 use gyrocal_core::gyro::{GyroFitOptions, GyroModel};
-use gyrocal_io::budget::{FrameBlobs, with_reference_budget};
+use gyrocal_io::budget::{FrameBlobs, with_budget_of};
 use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::{attitude_sample, check_gyro, check_gyro_with, read_gyro};
 use gyrocal_io::pipeline::markers::calibrate_cameras;
@@ -44,6 +44,9 @@ pub struct Args {
     /// temporary directory removed at the end.
     #[arg(long)]
     pub keep: Option<PathBuf>,
+    /// Calibrate each camera from its own markers only, without the rig's self-calibration.
+    #[arg(long)]
+    pub no_self_calibration: bool,
     #[command(flatten)]
     pub replace: crate::flags::Force,
     #[command(flatten)]
@@ -137,6 +140,7 @@ pub fn run(args: &Args) -> Result<()> {
     let mut cameras = Vec::new();
     let mut camera_files = Vec::new();
     let mut camera_results = Vec::new();
+    let own = calibrated.clone();
     for (rc, c) in rig.cameras.iter().zip(calibrated) {
         let file = c
             .result
@@ -159,9 +163,43 @@ pub fn run(args: &Args) -> Result<()> {
         cameras.push(file.camera);
         camera_files.push(file);
     }
+    // 2b. The rig self-calibrated: the cameras' own calibrations refined with the spot frames.
+    let mut pipeline = PipelineOptions::for_rig(&rig);
+    let reference = if args.no_self_calibration {
+        gyrocal_io::budget::Reference::new(&rig, &camera_files)
+            .context("the uncertainty budget's reference")?
+    } else {
+        let sc = gyrocal_io::self_calibration::self_calibrate(&rig, &recording, own, &pipeline)
+            .with_context(|| format!("self-calibrating the rig from {}", recording.display()))?;
+        // The adjusted cameras replace the own calibrations just written (the camera checks
+        // above are of those).
+        for (rc, file) in rig
+            .cameras
+            .iter()
+            .zip(crate::calibrate_rig::camera_files(&sc))
+        {
+            write_atomic(
+                &dir.join(format!("{}.json", rc.id)),
+                file.to_json().as_bytes(),
+                true,
+            )?;
+        }
+        write_atomic(
+            &dir.join(crate::calibrate_rig::ADJUSTMENT_FILE),
+            serde_json::to_string_pretty(&gyrocal_io::self_calibration::to_json(&sc, &rig))?
+                .as_bytes(),
+            args.replace.force,
+        )?;
+        if !args.print.json {
+            print!("{}", crate::calibrate_rig::summary(&sc, &rig));
+        }
+        let reference = gyrocal_io::budget::Reference::from_adjustment(&sc.adjustment, &rig);
+        cameras = reference.cameras.clone();
+        pipeline.association.attitude.geometry = reference.beams;
+        reference
+    };
     let cal_seconds = started.elapsed().as_secs_f64() - sim_seconds;
     // 3. The attitude trajectory with the calibrated cameras.
-    let pipeline = PipelineOptions::for_rig(&rig);
     let by_stamp: BTreeMap<i128, usize> = truth
         .frames
         .iter()
@@ -233,13 +271,13 @@ pub fn run(args: &Args) -> Result<()> {
         gyro_stats,
         &GyroFitOptions::default(),
     )?;
-    let gyro = with_reference_budget(
+    let gyro = with_budget_of(
         gyro,
         &gyro_samples,
         &frames,
         t0,
         &rig,
-        &camera_files,
+        &reference,
         &GyroFitOptions::default(),
     )
     .context("the uncertainty budget")?;

@@ -4,6 +4,7 @@ mod attitude;
 mod calibrate_camera;
 mod calibrate_cameras;
 mod calibrate_gyro;
+mod calibrate_rig;
 mod demo;
 mod flags;
 mod inspect;
@@ -38,6 +39,10 @@ enum Command {
     /// Calibrate the gyro (scale factors, misalignment, bias, g-sensitivity, clock offset,
     /// noise) against the attitude measured from the recording's images.
     CalibrateGyro(calibrate_gyro::Args),
+    /// Self-calibrate the rig: cameras, markers, screens and beams adjusted together from the
+    /// marker sequence and the spot frames of a recording; names markers whose survey the
+    /// images contradict.
+    CalibrateRig(calibrate_rig::Args),
     /// The whole job on a simulated recording of the paper's rig: cameras, attitude, gyro,
     /// each compared with the truth.
     Demo(demo::Args),
@@ -76,6 +81,7 @@ fn main() -> ExitCode {
         Command::CalibrateCamera(args) => calibrate_camera::run(&args),
         Command::CalibrateCameras(args) => calibrate_cameras::run(&args),
         Command::CalibrateGyro(args) => calibrate_gyro::run(&args),
+        Command::CalibrateRig(args) => calibrate_rig::run(&args),
         Command::Demo(args) => demo::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Run(args) => run::run(&args),

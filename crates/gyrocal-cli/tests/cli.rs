@@ -626,3 +626,120 @@ fn calibrate_cameras_says_when_the_recording_has_no_marker_sequence() {
         "nothing is written on failure"
     );
 }
+
+/// The demo's rig file as a survey would give it: every marker off by a drawn 0.3 mm error,
+/// `marker_sigma_mm = 0.3` stated, and marker `moved` off by 5 mm more along z.
+fn surveyed_rig(text: &str, moved: u32) -> String {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let survey = Normal::new(0.0, 0.3).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::new();
+    let mut id = None;
+    let mut i = 0;
+    while i < lines.len() {
+        let l = lines[i];
+        if let Some(v) = l.strip_prefix("id = ") {
+            id = v.parse::<u32>().ok();
+        }
+        if l == "world_mm = [" && id.is_some() {
+            out.push(l.to_owned());
+            for k in 0..3 {
+                let v: f64 = lines[i + 1 + k]
+                    .trim()
+                    .trim_end_matches(',')
+                    .parse()
+                    .unwrap();
+                let extra = if id == Some(moved) && k == 2 {
+                    5.0
+                } else {
+                    0.0
+                };
+                out.push(format!("    {:?},", v + survey.sample(&mut rng) + extra));
+            }
+            i += 4;
+            id = None;
+            continue;
+        }
+        out.push(l.to_owned());
+        if l.starts_with("name = ") {
+            out.push("marker_sigma_mm = 0.3".to_owned());
+        }
+        i += 1;
+    }
+    out.join("\n")
+}
+
+#[test]
+fn calibrate_rig_names_a_marker_whose_survey_is_5_mm_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let demo = gyrocal()
+        .arg("demo")
+        .arg("--keep")
+        .arg(dir.path())
+        .args([
+            "--bin",
+            "2",
+            "--duration-s",
+            "2",
+            "--rate-hz",
+            "50",
+            "--quiet",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        demo.status.success(),
+        "{}",
+        String::from_utf8_lossy(&demo.stderr)
+    );
+    let rig = dir.path().join("surveyed.rig.toml");
+    let text = std::fs::read_to_string(dir.path().join("demo.rig.toml")).unwrap();
+    std::fs::write(&rig, surveyed_rig(&text, 117)).unwrap();
+    let out_dir = dir.path().join("rig");
+    let calibrate = || {
+        gyrocal()
+            .arg("calibrate-rig")
+            .arg(&rig)
+            .arg(dir.path().join("demo.mcap"))
+            .arg("-o")
+            .arg(&out_dir)
+            .output()
+            .unwrap()
+    };
+    let out = calibrate();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("marker 117: its survey disagrees with the images"),
+        "{text}"
+    );
+    let adj: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("rig-adjustment.json")).unwrap())
+            .unwrap();
+    // That marker alone: the others' surveys agree with the images.
+    assert_eq!(
+        adj["markers_disagreeing"],
+        serde_json::json!([117]),
+        "{text}"
+    );
+    let n = adj["parameters"].as_array().unwrap().len();
+    assert_eq!(adj["covariance"].as_array().unwrap().len(), n);
+    for id in ["cam1", "cam2", "cam3", "cam4"] {
+        assert!(out_dir.join(format!("{id}.json")).is_file(), "{id}");
+    }
+    // A second run refuses to replace them.
+    let before = std::fs::read(out_dir.join("rig-adjustment.json")).unwrap();
+    let again = calibrate();
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("--force"));
+    assert_eq!(
+        std::fs::read(out_dir.join("rig-adjustment.json")).unwrap(),
+        before
+    );
+}

@@ -23,6 +23,7 @@ pub mod files;
 pub mod gyro;
 pub mod parallel;
 pub mod pipeline;
+pub mod self_calibration;
 
 pub use files::camera_file::{CalibrationRecord, CameraFile};
 pub use files::points::{PointFileError, read_point_file};

@@ -10,7 +10,9 @@
 
 use gyrocal_core::gyro::GyroFitOptions;
 use gyrocal_io::files::rig::Rig;
-use gyrocal_sim::reference_run::{Coverage, ReferenceErrors, coverage, reference_run};
+use gyrocal_sim::reference_run::{
+    Calibration, Coverage, ReferenceErrors, ReferenceRun, coverage, reference_run,
+};
 use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions};
 use rayon::prelude::*;
 use std::process::ExitCode;
@@ -24,6 +26,7 @@ struct Args {
     beam_rad: f64,
     grade: GyroGrade,
     first_seed: u64,
+    calibrations: Vec<Calibration>,
 }
 
 fn parse() -> Result<Args, String> {
@@ -36,6 +39,7 @@ fn parse() -> Result<Args, String> {
         beam_rad: 2e-5,
         grade: GyroGrade::Tactical,
         first_seed: 1,
+        calibrations: vec![Calibration::PerCamera, Calibration::SelfCalibrated],
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -54,6 +58,16 @@ fn parse() -> Result<Args, String> {
             "--marker-pixel-px" => a.pixel_px = num(value()?)?,
             "--beam-sigma-rad" => a.beam_rad = num(value()?)?,
             "--first-seed" => a.first_seed = num(value()?)? as u64,
+            "--calibration" => {
+                a.calibrations = value()?
+                    .split(',')
+                    .map(|c| match c {
+                        "per-camera" => Ok(Calibration::PerCamera),
+                        "self" => Ok(Calibration::SelfCalibrated),
+                        c => Err(format!("--calibration {c}: per-camera or self")),
+                    })
+                    .collect::<Result<_, _>>()?
+            }
             "--grade" => {
                 a.grade = match value()?.as_str() {
                     "consumer" => GyroGrade::Consumer,
@@ -65,7 +79,8 @@ fn parse() -> Result<Args, String> {
             "-h" | "--help" => {
                 return Err(
                     "options: --runs N --seconds S --rate-hz F --survey-mm A,B,.. \
-                            --marker-pixel-px P --beam-sigma-rad R --grade G --first-seed K"
+                            --marker-pixel-px P --beam-sigma-rad R --grade G --first-seed K \
+                            --calibration per-camera,self"
                         .into(),
                 );
             }
@@ -75,9 +90,17 @@ fn parse() -> Result<Args, String> {
     Ok(a)
 }
 
-fn row(survey: f64, c: &Coverage) -> String {
+fn name(c: Calibration) -> &'static str {
+    match c {
+        Calibration::PerCamera => "per camera",
+        Calibration::SelfCalibrated => "self-calibrated",
+    }
+}
+
+fn row(survey: f64, cal: Calibration, c: &Coverage) -> String {
     format!(
-        "| {survey} | {} | {:.2} | {:.1} % | {:.2} | {:.1} % | {:.2} | {:.2} | {:.2} | {:.2} | {:.3} | {:.3} |",
+        "| {survey} | {} | {} | {:.2} | {:.1} % | {:.2} | {:.1} % | {:.2} | {:.2} | {:.2} | {:.2} | {:.3} | {:.3} |",
+        name(cal),
         c.runs,
         c.mean_nse_total,
         100.0 * c.within_3_total,
@@ -90,6 +113,84 @@ fn row(survey: f64, c: &Coverage) -> String {
         c.misalignment_rms_arcsec,
         c.misalignment_std_total_arcsec,
     )
+}
+
+/// Mean squared error in total and statistical standard deviations, per parameter group: which
+/// parameters a budget over- or under-covers.
+fn by_group(runs: &[ReferenceRun]) -> Vec<(&'static str, usize, f64, f64)> {
+    let group = |p: usize| match p {
+        0 | 4 | 8 => "scale factor (K ii)",
+        0..=8 => "misalignment (K ij)",
+        9..=11 => "bias",
+        12..=20 => "g-sensitivity",
+        21 => "clock offset",
+        _ => "bias drift",
+    };
+    let mut out: Vec<(&'static str, usize, f64, f64)> = Vec::new();
+    for r in runs {
+        for (k, &p) in r.free.iter().enumerate() {
+            let e = r.errors[k];
+            let (t, s) = (r.budget.std_total[p], r.budget.std_statistical[p]);
+            let g = group(p);
+            let i = match out.iter().position(|o| o.0 == g) {
+                Some(i) => i,
+                None => {
+                    out.push((g, 0, 0.0, 0.0));
+                    out.len() - 1
+                }
+            };
+            out[i].1 += 1;
+            out[i].2 += (e / t).powi(2);
+            out[i].3 += (e / s).powi(2);
+        }
+    }
+    for o in &mut out {
+        o.2 /= o.1 as f64;
+        o.3 /= o.1 as f64;
+        o.1 /= runs.len().max(1);
+    }
+    out
+}
+
+/// The reference's NSE against its own covariance (median and mean over the runs) and the gyro's
+/// NSE once the reference's true error, carried by the budget's sensitivity, is taken out.
+fn reference_checks(runs: &[ReferenceRun]) -> (usize, f64, f64, f64) {
+    let n = runs.len().max(1) as f64;
+    let mut r: Vec<f64> = runs.iter().map(|r| r.nse_reference).collect();
+    r.sort_by(f64::total_cmp);
+    let median = r.get(r.len() / 2).copied().unwrap_or(f64::NAN);
+    (
+        runs.first().map_or(0, |r| r.reference_parameters),
+        median,
+        r.iter().sum::<f64>() / n,
+        runs.iter().map(|r| r.nse_after_reference).sum::<f64>() / n,
+    )
+}
+
+/// The scale factors' standard deviation (ppm, RMS over runs and axes): statistical, each
+/// reference source (absent where no run has it), the reference's and the total.
+fn by_source(runs: &[ReferenceRun]) -> Vec<Option<f64>> {
+    let names = gyrocal_io::budget::REFERENCE_SOURCES;
+    let mut sums = vec![(0.0, 0usize); names.len() + 3];
+    for r in runs {
+        for p in [0, 4, 8] {
+            let mut add = |k: usize, v: f64| {
+                sums[k].0 += (v * 1e6).powi(2);
+                sums[k].1 += 1;
+            };
+            add(0, r.budget.std_statistical[p]);
+            for s in &r.budget.sources {
+                if let Some(k) = names.iter().position(|n| *n == s.name) {
+                    add(1 + k, s.std[p]);
+                }
+            }
+            add(names.len() + 1, r.budget.std_reference[p]);
+            add(names.len() + 2, r.budget.std_total[p]);
+        }
+    }
+    sums.iter()
+        .map(|&(s, n)| (n > 0).then(|| (s / n as f64).sqrt()))
+        .collect()
 }
 
 fn main() -> ExitCode {
@@ -112,43 +213,99 @@ fn main() -> ExitCode {
     );
     println!();
     println!(
-        "| survey (mm) | runs | mean NSE, total (22 expected) | within 3 sigma, total | worst z | within 3 sigma, statistical | mean NSE, statistical | scale-factor error RMS (ppm) | its total std (ppm) | its statistical std (ppm) | misalignment error RMS (\") | its total std (\") |"
+        "| survey (mm) | reference | runs | mean NSE, total (22 expected) | within 3 sigma, total | worst z | within 3 sigma, statistical | mean NSE, statistical | scale-factor error RMS (ppm) | its total std (ppm) | its statistical std (ppm) | misalignment error RMS (\") | its total std (\") |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut failed = false;
+    let mut groups = Vec::new();
+    let mut checks = Vec::new();
+    let mut sources = Vec::new();
     for &survey in &a.survey_mm {
-        let errors = ReferenceErrors {
-            survey_sigma_mm: survey,
-            marker_pixel_sigma_px: a.pixel_px,
-            beam_sigma_rad: a.beam_rad,
-        };
-        let results: Vec<_> = (a.first_seed..a.first_seed + a.runs)
-            .into_par_iter()
-            .map(|seed| {
-                let options = SimOptions {
-                    seed,
-                    duration_s: a.seconds,
-                    rate_hz: a.rate_hz,
-                    frames_per_marker: 0,
-                    compression: Compression::None,
-                    gyro: Some(GyroOptions::preset_drawn(a.grade, seed)),
-                    ..SimOptions::default()
-                };
-                reference_run(&rig, &options, &errors, &GyroFitOptions::default(), seed)
+        for &cal in &a.calibrations {
+            let errors = ReferenceErrors {
+                survey_sigma_mm: survey,
+                marker_pixel_sigma_px: a.pixel_px,
+                beam_sigma_rad: a.beam_rad,
+            };
+            let results: Vec<_> = (a.first_seed..a.first_seed + a.runs)
+                .into_par_iter()
+                .map(|seed| {
+                    let options = SimOptions {
+                        seed,
+                        duration_s: a.seconds,
+                        rate_hz: a.rate_hz,
+                        frames_per_marker: 0,
+                        compression: Compression::None,
+                        gyro: Some(GyroOptions::preset_drawn(a.grade, seed)),
+                        ..SimOptions::default()
+                    };
+                    reference_run(
+                        &rig,
+                        &options,
+                        &errors,
+                        cal,
+                        &GyroFitOptions::default(),
+                        seed,
+                    )
                     .map_err(|e| format!("seed {seed}: {e}"))
-            })
-            .collect();
-        let mut runs = Vec::new();
-        for r in results {
-            match r {
-                Ok(r) => runs.push(r),
-                Err(e) => {
-                    eprintln!("survey {survey} mm: {e}");
-                    failed = true;
+                })
+                .collect();
+            let mut runs = Vec::new();
+            for r in results {
+                match r {
+                    Ok(r) => runs.push(r),
+                    Err(e) => {
+                        eprintln!("survey {survey} mm, {}: {e}", name(cal));
+                        failed = true;
+                    }
                 }
             }
+            println!("{}", row(survey, cal, &coverage(&runs)));
+            groups.push((survey, cal, by_group(&runs)));
+            checks.push((survey, cal, reference_checks(&runs)));
+            sources.push((survey, cal, by_source(&runs)));
         }
-        println!("{}", row(survey, &coverage(&runs)));
+    }
+    println!();
+    println!("The reference's own error and the sensitivity, checked apart:");
+    println!();
+    println!(
+        "| survey (mm) | reference | reference parameters | reference NSE, median | its mean | gyro NSE with the reference's error taken out (statistical) |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for (survey, cal, (n, median, mean, after)) in &checks {
+        println!(
+            "| {survey} | {} | {n} | {median:.1} | {mean:.1} | {after:.2} |",
+            name(*cal)
+        );
+    }
+    println!();
+    println!("The scale factors' standard deviation by source (ppm, RMS over the runs and axes):");
+    println!();
+    println!(
+        "| survey (mm) | reference | statistical | camera calibration | marker survey | beam angles | spot frames | reference | total |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for (survey, cal, v) in &sources {
+        let cell = |x: &Option<f64>| x.map_or_else(|| "-".to_owned(), |x| format!("{x:.2}"));
+        println!(
+            "| {survey} | {} | {} |",
+            name(*cal),
+            v.iter().map(cell).collect::<Vec<_>>().join(" | ")
+        );
+    }
+    println!();
+    println!("Mean squared error in standard deviations, per parameter group (1 expected):");
+    println!();
+    println!("| survey (mm) | reference | group | parameters | total | statistical |");
+    println!("|---|---|---|---|---|---|");
+    for (survey, cal, rows) in &groups {
+        for (group, n, t, s) in rows {
+            println!(
+                "| {survey} | {} | {group} | {n} | {t:.2} | {s:.2} |",
+                name(*cal)
+            );
+        }
     }
     if failed {
         ExitCode::FAILURE

@@ -17,7 +17,9 @@ use gyrocal_io::budget::{GyroBudget, Reference, gyro_budget};
 use gyrocal_io::files::camera_file::{CameraFile, SurveyRecord};
 use gyrocal_io::files::rig::{Marker, Rig};
 use gyrocal_io::parallel::calibrate_gyro;
-use gyrocal_io::pipeline::PipelineOptions;
+use gyrocal_io::pipeline::markers::CameraMarkers;
+use gyrocal_io::pipeline::{PipelineOptions, RigViews};
+use gyrocal_io::self_calibration::{self, PosedFrame};
 use nalgebra::{DMatrix, DVector, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -32,6 +34,16 @@ pub struct ReferenceErrors {
     pub marker_pixel_sigma_px: f64,
     /// The beams' angle measurement error (rad).
     pub beam_sigma_rad: f64,
+}
+
+/// How the reference is calibrated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Calibration {
+    /// Each camera from its own markers (Tsai).
+    PerCamera,
+    /// The rig's self-calibration: the per-camera calibrations refined by the bundle adjustment
+    /// of the markers and the spot frames together ([`gyrocal_adjust`]).
+    SelfCalibrated,
 }
 
 /// One run's result.
@@ -51,6 +63,14 @@ pub struct ReferenceRun {
     pub nse_total: f64,
     /// NSE with the statistical covariance alone.
     pub nse_statistical: f64,
+    /// NSE of the reference's own error (its parameters, measured against the truth) with its
+    /// total covariance: how honest the reference's covariance is, before any propagation.
+    pub nse_reference: f64,
+    /// The reference's parameters.
+    pub reference_parameters: usize,
+    /// NSE of the gyro errors left once the reference's error, carried by the budget's
+    /// sensitivity, is taken out, with the statistical covariance: how right the sensitivity is.
+    pub nse_after_reference: f64,
     /// Frames posed.
     pub frames_posed: usize,
 }
@@ -63,6 +83,7 @@ pub fn reference_run(
     rig: &Rig,
     options: &SimOptions,
     errors: &ReferenceErrors,
+    calibration: Calibration,
     fit_options: &GyroFitOptions,
     seed: u64,
 ) -> Result<ReferenceRun, SimError> {
@@ -89,6 +110,7 @@ pub fn reference_run(
     measured.beams.beta_sigma_rad = Some(errors.beam_sigma_rad);
     // Each camera calibrated from the markers it sees, with pixel noise.
     let mut files = Vec::with_capacity(truths.len());
+    let mut observed = Vec::with_capacity(truths.len());
     for (c, truth) in truths.iter().enumerate() {
         let (mut ids, mut world, mut image) = (Vec::new(), Vec::new(), Vec::new());
         for (m, s) in markers.iter().zip(&surveyed) {
@@ -123,19 +145,71 @@ pub fn reference_run(
             r.survey = Some(survey);
         }
         files.push(file);
+        observed.push(CameraMarkers {
+            ids,
+            world,
+            image,
+            ..CameraMarkers::default()
+        });
     }
-    let reference = Reference::new(&measured, &files).map_err(|e| SimError::Rig(e.to_string()))?;
+    let rig_error = |e: String| SimError::Rig(e);
+    let mut reference = Reference::new(&measured, &files).map_err(|e| rig_error(e.to_string()))?;
     let measuring = Measuring {
         cameras: reference.cameras.clone(),
         beams: reference.beams,
     };
-    let run = simulate_spot_level_measured(rig, options, Some(&measuring))?;
+    let mut run = simulate_spot_level_measured(rig, options, Some(&measuring))?;
+    let association = PipelineOptions::for_rig(&measured).association;
+    if calibration == Calibration::SelfCalibrated {
+        // The frames as the pipeline posed them with the cameras' own calibrations.
+        let views = RigViews::new(&measured).map_err(rig_error)?;
+        let mut o = association;
+        o.attitude.geometry = reference.beams;
+        let posed: Vec<PosedFrame> = run
+            .frame_blobs
+            .iter()
+            .filter_map(|f| {
+                let a = views
+                    .associate(&reference.cameras, &f.blobs, &o, None)
+                    .ok()?;
+                Some(PosedFrame {
+                    stamp_ns: f.stamp_ns,
+                    blobs: f.blobs.clone(),
+                    associated: a,
+                })
+            })
+            .collect();
+        let pairs: Vec<_> = observed.into_iter().zip(files.iter().cloned()).collect();
+        let (problem, _) = self_calibration::problem(&measured, &pairs, &posed)
+            .map_err(|e| rig_error(e.to_string()))?;
+        let adjustment =
+            gyrocal_adjust::adjust(&problem, &gyrocal_adjust::AdjustOptions::default())
+                .map_err(|e| rig_error(format!("self-calibration: {e}")))?;
+        reference = Reference::from_adjustment(&adjustment, &measured);
+        // The attitude measured again with the adjusted cameras and beams.
+        let mut o = association;
+        o.attitude.geometry = reference.beams;
+        let epoch = i128::from(run.epoch_ns);
+        let mut attitude = Vec::with_capacity(run.frame_blobs.len());
+        let mut blobs = Vec::with_capacity(run.frame_blobs.len());
+        for f in &run.frame_blobs {
+            if let Ok(a) = views.associate(&reference.cameras, &f.blobs, &o, None) {
+                attitude.push(gyrocal_core::gyro::AttitudeSample {
+                    t_s: (f.stamp_ns - epoch) as f64 * 1e-9,
+                    matrix: a.pose.attitude.matrix,
+                    covariance: a.pose.attitude.rotation_covariance_body(),
+                });
+                blobs.push(f.clone());
+            }
+        }
+        run.attitude = attitude;
+        run.frame_blobs = blobs;
+    }
     let truth = run
         .effective_gyro_truth()
         .ok_or_else(|| SimError::Rig("the scenario has no gyro".into()))?;
     let gyro_error = |e: gyrocal_core::gyro::GyroError| SimError::Rig(format!("gyro fit: {e}"));
     let fit = calibrate_gyro(&run.attitude, &run.gyro, fit_options).map_err(gyro_error)?;
-    let association = PipelineOptions::for_rig(&measured).association;
     let budget = gyro_budget(
         &fit,
         &run.gyro,
@@ -157,7 +231,59 @@ pub fn reference_run(
         let e = DVector::from_column_slice(&errors);
         c.cholesky().map_or(f64::NAN, |ch| e.dot(&ch.solve(&e)))
     };
+    // The reference's true error, in the coordinates the budget moves it in: the truth is the
+    // measured reference moved by `d_true`.
+    let n_ref = reference.dim();
+    let mut d_true = DVector::<f64>::zeros(n_ref);
+    for (c, (cal, tru)) in reference.cameras.iter().zip(&truths).enumerate() {
+        let b = gyrocal_core::calibration::N_PARAMS * c;
+        let w = gyrocal_core::rotation::log_so3(&(tru.rotation * cal.rotation.transpose()));
+        let dt = tru.translation - cal.translation;
+        let v = [
+            w.x,
+            w.y,
+            w.z,
+            dt.x,
+            dt.y,
+            dt.z,
+            tru.f - cal.f,
+            tru.kappa1 - cal.kappa1,
+            tru.cx - cal.cx,
+            tru.cy - cal.cy,
+            tru.sx - cal.sx,
+        ];
+        for (k, x) in v.into_iter().enumerate() {
+            d_true[b + k] = x;
+        }
+    }
+    d_true[n_ref - 2] = rig.beams.alpha_rad - reference.beams.alpha;
+    d_true[n_ref - 1] = rig.beams.beta_rad - reference.beams.beta;
+    let total_ref = reference.total();
+    let used: Vec<usize> = (0..n_ref).filter(|&k| total_ref[(k, k)] > 0.0).collect();
+    let nse_reference = {
+        let c = DMatrix::from_fn(used.len(), used.len(), |a, b| total_ref[(used[a], used[b])]);
+        let e = DVector::from_fn(used.len(), |a, _| d_true[used[a]]);
+        c.cholesky().map_or(f64::NAN, |ch| e.dot(&ch.solve(&e)))
+    };
+    // Fitted against the measured reference, the gyro is off by `-J d_true` from what the true
+    // reference would give.
+    let carried = -(&budget.sensitivity * &d_true);
+    let after: Vec<f64> = free
+        .iter()
+        .zip(&errors)
+        .map(|(&p, e)| e - carried[p])
+        .collect();
+    let nse_after_reference = {
+        let c = DMatrix::from_fn(free.len(), free.len(), |a, b| {
+            fit.covariance[(free[a], free[b])]
+        });
+        let e = DVector::from_column_slice(&after);
+        c.cholesky().map_or(f64::NAN, |ch| e.dot(&ch.solve(&e)))
+    };
     Ok(ReferenceRun {
+        nse_reference,
+        reference_parameters: used.len(),
+        nse_after_reference,
         nse_total: nse(&budget.covariance_total),
         nse_statistical: nse(&fit.covariance),
         frames_posed: run.attitude.len(),

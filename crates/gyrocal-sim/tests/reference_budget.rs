@@ -7,7 +7,7 @@
 
 use gyrocal_core::gyro::GyroFitOptions;
 use gyrocal_io::files::rig::Rig;
-use gyrocal_sim::reference_run::{ReferenceErrors, coverage, reference_run};
+use gyrocal_sim::reference_run::{Calibration, ReferenceErrors, coverage, reference_run};
 use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions};
 use rayon::prelude::*;
 
@@ -35,6 +35,7 @@ fn the_total_uncertainty_covers_the_references_errors() {
                 &rig,
                 &options(seed),
                 &errors,
+                Calibration::PerCamera,
                 &GyroFitOptions::default(),
                 seed,
             )
@@ -45,8 +46,8 @@ fn the_total_uncertainty_covers_the_references_errors() {
     println!("{c:#?}");
     let p = c.parameters as f64;
     // Neither optimistic nor grossly conservative (the full Monte Carlo of docs/uncertainty.md
-    // finds the budget about 20 % conservative in standard deviation; four runs of a
-    // chi-square with 22 degrees of freedom scatter their mean by 15 %).
+    // finds the mean NSE within 5 % of 22; four runs of a chi-square with 22 degrees of freedom
+    // scatter their mean by 15 %).
     assert!(
         c.mean_nse_total > 0.4 * p && c.mean_nse_total < 1.3 * p,
         "mean NSE with the budget {} for {p} parameters",
@@ -61,4 +62,75 @@ fn the_total_uncertainty_covers_the_references_errors() {
     assert!(c.within_3_total >= 0.95, "{c:?}");
     // The reference dominates the scale factors at this survey.
     assert!(c.scale_factor_std_total_ppm > 1.5 * c.scale_factor_std_statistical_ppm);
+}
+
+/// The self-calibrated reference on the same runs: its covariance describes its own errors (the
+/// cameras' and beams' 46 parameters against the truth), the gyro's total covers the gyro's
+/// errors, and the reference's share of the scale factors is smaller than the per-camera
+/// calibration's.
+#[test]
+fn the_self_calibrated_reference_is_honest_and_better_than_its_markers() {
+    let rig = Rig::paper();
+    let options = |seed: u64| SimOptions {
+        seed,
+        duration_s: 10.0,
+        rate_hz: 50.0,
+        frames_per_marker: 0,
+        compression: Compression::None,
+        gyro: Some(GyroOptions::preset(GyroGrade::Tactical)),
+        ..SimOptions::default()
+    };
+    let errors = ReferenceErrors {
+        survey_sigma_mm: 0.3,
+        marker_pixel_sigma_px: 0.02,
+        beam_sigma_rad: 2e-5,
+    };
+    let run = |cal: Calibration| -> Vec<_> {
+        (1..=3u64)
+            .into_par_iter()
+            .map(|seed| {
+                reference_run(
+                    &rig,
+                    &options(seed),
+                    &errors,
+                    cal,
+                    &GyroFitOptions::default(),
+                    seed,
+                )
+                .unwrap()
+            })
+            .collect()
+    };
+    let own = run(Calibration::PerCamera);
+    let adjusted = run(Calibration::SelfCalibrated);
+    let reference_nse =
+        adjusted.iter().map(|r| r.nse_reference).sum::<f64>() / adjusted.len() as f64;
+    let n = adjusted[0].reference_parameters as f64;
+    // Three runs of a chi-square with 46 degrees of freedom scatter their mean by 12 %.
+    assert!(
+        reference_nse > 0.6 * n && reference_nse < 1.5 * n,
+        "the adjusted reference's NSE {reference_nse} for {n} parameters"
+    );
+    let c = coverage(&adjusted);
+    println!("{c:#?}");
+    let p = c.parameters as f64;
+    assert!(
+        c.mean_nse_total > 0.4 * p && c.mean_nse_total < 1.4 * p,
+        "mean NSE with the self-calibrated budget {} for {p} parameters",
+        c.mean_nse_total
+    );
+    assert!(c.within_3_total >= 0.95, "{c:?}");
+    // The reference's share of the scale factors, RMS over runs and axes.
+    let share = |runs: &[gyrocal_sim::reference_run::ReferenceRun]| {
+        let s: f64 = runs
+            .iter()
+            .flat_map(|r| [0, 4, 8].map(|k| r.budget.std_reference[k].powi(2)))
+            .sum();
+        (s / (3 * runs.len()) as f64).sqrt() * 1e6
+    };
+    let (before, after) = (share(&own), share(&adjusted));
+    println!(
+        "scale factors' reference std: per camera {before:.2} ppm, self-calibrated {after:.2} ppm"
+    );
+    assert!(after < 0.8 * before, "{before} -> {after} ppm");
 }

@@ -29,7 +29,12 @@ use std::collections::BTreeMap;
 pub use propagate::{FrameBlobs, GyroBudget, SourceStd, gyro_budget};
 
 /// The reference's sources of uncertainty, in the order of the report.
-pub const REFERENCE_SOURCES: [&str; 3] = ["camera calibration", "marker survey", "beam angles"];
+pub const REFERENCE_SOURCES: [&str; 4] = [
+    "camera calibration",
+    "marker survey",
+    "beam angles",
+    "spot frames",
+];
 
 /// Why a budget cannot be made.
 #[derive(Debug, thiserror::Error)]
@@ -263,14 +268,35 @@ pub fn with_reference_budget(
     files: &[CameraFile],
     fit_options: &gyrocal_core::gyro::GyroFitOptions,
 ) -> Result<crate::gyro::GyroResult, BudgetError> {
-    let reference = Reference::new(rig, files)?;
+    with_budget_of(
+        result,
+        gyro,
+        frames,
+        t0_ns,
+        rig,
+        &Reference::new(rig, files)?,
+        fit_options,
+    )
+}
+
+/// [`with_reference_budget`] for a reference already made (a self-calibrated rig's,
+/// [`Reference::from_adjustment`]).
+pub fn with_budget_of(
+    result: crate::gyro::GyroResult,
+    gyro: &[gyrocal_core::gyro::GyroSample],
+    frames: &[FrameBlobs],
+    t0_ns: i128,
+    rig: &Rig,
+    reference: &Reference,
+    fit_options: &gyrocal_core::gyro::GyroFitOptions,
+) -> Result<crate::gyro::GyroResult, BudgetError> {
     let association = crate::pipeline::PipelineOptions::for_rig(rig).association;
     let budget = gyro_budget(
         &result.fit,
         gyro,
         frames,
         t0_ns,
-        &reference,
+        reference,
         rig,
         &association,
         fit_options,

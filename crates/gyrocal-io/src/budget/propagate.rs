@@ -61,6 +61,10 @@ pub struct GyroBudget {
     pub covariance_total: SMatrix<f64, N_PARAMS, N_PARAMS>,
     /// Sources taken as exact, with why.
     pub exact: Vec<String>,
+    /// The sensitivity of the gyro parameters to the reference's
+    /// ([`Reference::perturbed`] coordinates): `N_PARAMS` rows, one column per reference
+    /// parameter.
+    pub sensitivity: DMatrix<f64>,
     /// Frames posed again.
     pub frames: usize,
     /// Frame poses that kept their nominal value for some moved parameter because the moved
@@ -223,6 +227,7 @@ pub fn gyro_budget(
         covariance_reference,
         covariance_total,
         exact: reference.exact.clone(),
+        sensitivity: jac,
         frames: posed,
         frames_held,
     })

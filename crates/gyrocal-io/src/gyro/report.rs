@@ -60,6 +60,10 @@ pub struct SourceShares {
     /// The beams' angles.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub beam_angles: Option<f64>,
+    /// The spot frames' own share of a self-calibrated reference (their pixel noise through the
+    /// adjustment); absent for cameras calibrated each on its own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spot_frames: Option<f64>,
 }
 
 /// What the budget covered.
@@ -197,6 +201,7 @@ impl GyroReport {
                 let slot = match name.as_str() {
                     "camera calibration" => &mut shares.camera_calibration,
                     "marker survey" => &mut shares.marker_survey,
+                    "spot frames" => &mut shares.spot_frames,
                     _ => &mut shares.beam_angles,
                 };
                 *slot = Some(values[k].std);
@@ -503,18 +508,27 @@ impl GyroReport {
         let _ = writeln!(s, "  uncertainty budget (standard deviation by source):");
         let _ = writeln!(
             s,
-            "    {:<24} {:>11} {:>11} {:>11} {:>11} {:>11} {:>11}",
-            "", "statistical", "camera cal.", "survey", "beams", "reference", "total"
+            "    {:<24} {:>11} {:>11} {:>11} {:>11} {:>11} {:>11} {:>11}",
+            "",
+            "statistical",
+            "camera cal.",
+            "survey",
+            "beams",
+            "spot frames",
+            "reference",
+            "total"
         );
         let mut row = |name: String, v: &Value, d: usize| {
             let sh = v.budget.unwrap_or_default();
             let _ = writeln!(
                 s,
-                "    {name:<24} {:>11} {:>11} {:>11} {:>11} {:>11} {:>11}",
+                "    {name:<24} {:>11} {:>11} {:>11} {:>11} {:>11} {:>11} {:>11}",
                 format!("{:.d$}", v.std),
                 cell(sh.camera_calibration, d),
                 cell(sh.marker_survey, d),
                 cell(sh.beam_angles, d),
+                sh.spot_frames
+                    .map_or_else(|| "-".to_owned(), |x| format!("{x:.d$}")),
                 cell(v.std_reference, d),
                 cell(v.std_total, d),
             );
