@@ -60,6 +60,14 @@ impl Default for MotionOptions {
     }
 }
 
+/// Smallest non-zero speckle contrast: the pattern is the mean of `1 / contrast^2`
+/// independent fully developed patterns, so fainter speckle would cost hundreds of them.
+pub const MIN_SPECKLE_CONTRAST: f64 = 0.1;
+/// Smallest speckle grain (px); finer grains are independent from pixel to pixel all the same.
+pub const MIN_SPECKLE_GRAIN_PX: f64 = 0.1;
+/// Largest speckle grain (px).
+pub const MAX_SPECKLE_GRAIN_PX: f64 = 10.0;
+
 /// Simulation options.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -90,6 +98,20 @@ pub struct SimOptions {
     pub spot_sigma_mm: f64,
     /// Total signal of a spot in an image (electrons).
     pub spot_electrons: f64,
+    /// Contrast of the laser spots' speckle in the images (standard deviation over mean of the
+    /// pattern's intensity, in `[0, 1]`): 0 (the default) renders smooth spots, 1 fully
+    /// developed speckle, 0.2 to 0.6 what a matte screen typically gives once the pattern is
+    /// averaged over the lens' aperture and a pixel. See `docs/simulator.md`, "Speckle".
+    pub speckle_contrast: f64,
+    /// Grain size of the speckle (px): the standard deviation of the Gaussian autocorrelation
+    /// of the pattern's intensity in the image. Default 1.
+    pub speckle_grain_px: f64,
+    /// Uneven illumination of the screens: a background rising linearly across each image by
+    /// this much (DN, >= 0; light, so with its shot noise) from the image's darkest corner to its
+    /// brightest. Default 0.
+    pub background_ramp_dn: f64,
+    /// Direction in which the background ramp rises (rad, from +u towards +v). Default 0.
+    pub background_ramp_angle_rad: f64,
     /// Standard deviation of a lit marker, isotropic in 3D (mm).
     pub marker_sigma_mm: f64,
     /// Total signal of a lit marker in an image (electrons).
@@ -123,6 +145,10 @@ impl Default for SimOptions {
             // the full well when binned: well sampled and unsaturated, as a user sets a rig up.
             spot_sigma_mm: 15.0,
             spot_electrons: 75_000.0,
+            speckle_contrast: 0.0,
+            speckle_grain_px: 1.0,
+            background_ramp_dn: 0.0,
+            background_ramp_angle_rad: 0.0,
             marker_sigma_mm: 10.0,
             marker_electrons: 150_000.0,
             separation_mm: None,
@@ -184,6 +210,42 @@ impl SimOptions {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(f, format!("{v} must be finite and >= 0"));
             }
+        }
+        if !(0.0..=1.0).contains(&self.speckle_contrast) {
+            return bad(
+                "speckle_contrast",
+                format!("{} must be in [0, 1]", self.speckle_contrast),
+            );
+        }
+        if !(self.speckle_contrast >= MIN_SPECKLE_CONTRAST || self.speckle_contrast == 0.0) {
+            return bad(
+                "speckle_contrast",
+                format!(
+                    "{} is below {MIN_SPECKLE_CONTRAST}: a speckle that faint changes nothing \
+                     the shot noise does not; give 0 for smooth spots",
+                    self.speckle_contrast
+                ),
+            );
+        }
+        if !(self.speckle_grain_px.is_finite()
+            && (MIN_SPECKLE_GRAIN_PX..=MAX_SPECKLE_GRAIN_PX).contains(&self.speckle_grain_px))
+        {
+            return bad(
+                "speckle_grain_px",
+                format!(
+                    "{} must be in [{MIN_SPECKLE_GRAIN_PX}, {MAX_SPECKLE_GRAIN_PX}] px",
+                    self.speckle_grain_px
+                ),
+            );
+        }
+        if !(self.background_ramp_dn.is_finite() && self.background_ramp_dn >= 0.0) {
+            return bad(
+                "background_ramp_dn",
+                format!("{} must be finite and >= 0", self.background_ramp_dn),
+            );
+        }
+        if !self.background_ramp_angle_rad.is_finite() {
+            return bad("background_ramp_angle_rad", "not finite".into());
         }
         if self.bit_depth != 8 && self.bit_depth != 16 {
             return bad("bit_depth", format!("{} is not 8 or 16", self.bit_depth));

@@ -7,7 +7,9 @@
 use crate::geometry::{Blob, image_spot};
 use crate::options::SimOptions;
 use gyrocal_core::camera::Camera;
-use gyrocal_core::spot::{NoiseDraw, SensorModel, SimPixel, SimSpot, render_spots};
+use gyrocal_core::spot::{
+    NoiseDraw, SensorModel, SimPixel, SimSpot, render_spots, render_spots_lit,
+};
 use rand::RngCore;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Poisson, StandardNormal};
@@ -61,7 +63,11 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
 ) -> Vec<T> {
     let model = options.sensor_model();
     let full = model.full_scale_dn.min(T::MAX);
-    let mut buf = if options.noise {
+    let ramp = Ramp::new(options, &model, w, h);
+    let mut buf = if ramp.is_some() {
+        // Every pixel is rendered below, the background being uneven.
+        vec![T::from_dn(0); w * h]
+    } else if options.noise {
         let table = background_table::<T>(&model, full);
         let mut buf = vec![T::from_dn(0); w * h];
         // Four 16-bit table indices per 64-bit draw.
@@ -91,9 +97,27 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
         .iter()
         .filter_map(|s| Window::around(s, w, h).map(|win| (*s, win)))
         .collect();
-    if placed.is_empty() {
+    if placed.is_empty() && ramp.is_none() {
         return buf;
     }
+    let windows = merged_windows(placed.iter().map(|(_, win)| *win));
+    // The speckle of each window, drawn after the background and before any spot's noise.
+    let speckle: Vec<Vec<f64>> = if options.speckle_contrast > 0.0 {
+        windows
+            .iter()
+            .map(|win| {
+                speckle_pattern(
+                    win.x1 - win.x0 + 1,
+                    win.y1 - win.y0 + 1,
+                    options.speckle_contrast,
+                    options.speckle_grain_px,
+                    rng,
+                )
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let read = model.read_noise_e;
     // Read noise is folded into the Poisson draw (one Gaussian variate per bright pixel).
     let quiet = SensorModel {
@@ -116,31 +140,180 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
             NoiseDraw::StandardNormal => 0.0,
         }
     };
-    for win in merged_windows(placed.iter().map(|(_, win)| *win)) {
+    if let Some(ramp) = ramp {
+        // One pass over the whole image: the ramp's light everywhere, the spots' (speckled)
+        // where they reach.
+        let all: Vec<SimSpot> = placed.iter().map(|(s, _)| *s).collect();
+        let speckle_at = |x: usize, y: usize| -> f64 {
+            windows
+                .iter()
+                .zip(&speckle)
+                .find(|(win, _)| win.contains(x, y))
+                .map_or(1.0, |(win, field)| {
+                    field[(y - win.y0) * (win.x1 - win.x0 + 1) + (x - win.x0)]
+                })
+        };
+        render_spots_lit(
+            &mut buf,
+            w,
+            h,
+            w,
+            &all,
+            &quiet,
+            &mut |x, y, e| ramp.electrons(x, y) + e * speckle_at(x, y),
+            &mut draw,
+        )
+        .expect("validated spots and sensor");
+        return buf;
+    }
+    for (k, win) in windows.iter().enumerate() {
         // Every spot whose window meets this one lies within it (the windows are merged), so its
         // light adds up here in the order of `spots`, as over the whole image. The shift by the
         // window's origin is exact: the origin is 0 or an integer between 0 and the centre.
         let local: Vec<SimSpot> = placed
             .iter()
-            .filter(|(_, sw)| sw.meets(&win))
+            .filter(|(_, sw)| sw.meets(win))
             .map(|(s, _)| SimSpot {
                 u: s.u - win.x0 as f64,
                 v: s.v - win.y0 as f64,
                 ..*s
             })
             .collect();
-        render_spots(
-            &mut buf[win.y0 * w + win.x0..],
-            win.x1 - win.x0 + 1,
-            win.y1 - win.y0 + 1,
-            w,
-            &local,
-            &quiet,
-            &mut draw,
-        )
+        let (nx, ny) = (win.x1 - win.x0 + 1, win.y1 - win.y0 + 1);
+        let out = &mut buf[win.y0 * w + win.x0..];
+        match speckle.get(k) {
+            Some(field) => render_spots_lit(
+                out,
+                nx,
+                ny,
+                w,
+                &local,
+                &quiet,
+                &mut |x, y, e| e * field[y * nx + x],
+                &mut draw,
+            ),
+            None => render_spots(out, nx, ny, w, &local, &quiet, &mut draw),
+        }
         .expect("validated spots and sensor");
     }
     buf
+}
+
+/// The background ramp of an image: its light (electrons) rises linearly along the ramp's
+/// direction from 0 at the image's first corner that way to `background_ramp_dn` DN at the last.
+#[derive(Debug, Clone, Copy)]
+struct Ramp {
+    /// Electrons per pixel of distance along the direction.
+    slope_x: f64,
+    slope_y: f64,
+    /// Electrons at pixel (0, 0).
+    offset: f64,
+}
+
+impl Ramp {
+    fn new(options: &SimOptions, model: &SensorModel, w: usize, h: usize) -> Option<Ramp> {
+        if !(options.background_ramp_dn > 0.0) {
+            return None;
+        }
+        let (s, c) = options.background_ramp_angle_rad.sin_cos();
+        let along = |x: f64, y: f64| x * c + y * s;
+        let (xm, ym) = ((w - 1) as f64, (h - 1) as f64);
+        let corners = [
+            along(0.0, 0.0),
+            along(xm, 0.0),
+            along(0.0, ym),
+            along(xm, ym),
+        ];
+        let lo = corners.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = corners.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let span = hi - lo;
+        let total = options.background_ramp_dn * model.gain_e_per_dn;
+        let per = if span > 0.0 { total / span } else { 0.0 };
+        Some(Ramp {
+            slope_x: per * c,
+            slope_y: per * s,
+            offset: -per * lo,
+        })
+    }
+
+    fn electrons(&self, x: usize, y: usize) -> f64 {
+        self.offset + self.slope_x * x as f64 + self.slope_y * y as f64
+    }
+}
+
+/// The intensity of a speckle pattern over `nx x ny` pixels, mean 1 and contrast `contrast`
+/// (standard deviation over mean) in expectation, its autocorrelation Gaussian of standard
+/// deviation `grain_px`.
+///
+/// Each fully developed pattern is the squared modulus of a circular complex Gaussian field
+/// (white noise smoothed by a Gaussian kernel of standard deviation `grain_px`, so the field's
+/// correlation is `exp(-d^2 / (4 grain^2))` and the intensity's `exp(-d^2 / (2 grain^2))`),
+/// exponentially distributed with contrast 1. `n = ceil(1 / contrast^2)` independent ones are
+/// averaged with weights `w_k` (`n - 1` equal, one smaller) such that `sum w_k = 1` and
+/// `sum w_k^2 = contrast^2`: the contrast is the one asked, not only the nearest `1 / sqrt(n)`.
+fn speckle_pattern(
+    nx: usize,
+    ny: usize,
+    contrast: f64,
+    grain_px: f64,
+    rng: &mut StdRng,
+) -> Vec<f64> {
+    let c2 = contrast * contrast;
+    let n = ((1.0 / c2 - 1e-9).ceil() as usize).max(1);
+    let weights: Vec<f64> = if n == 1 {
+        vec![1.0]
+    } else {
+        let m = (n - 1) as f64;
+        // (n - 1) a + b = 1 and (n - 1) a^2 + b^2 = contrast^2, with 0 <= b <= a.
+        let a = (m + (m * (n as f64 * c2 - 1.0)).max(0.0).sqrt()) / (n as f64 * m);
+        let b = (1.0 - m * a).max(0.0);
+        let mut w = vec![a; n - 1];
+        w.push(b);
+        w
+    };
+    // The kernel, normalised so that smoothed unit white noise has unit variance.
+    let r = (3.0 * grain_px).ceil() as usize;
+    let mut taps: Vec<f64> = (0..=2 * r)
+        .map(|i| {
+            let d = i as f64 - r as f64;
+            (-0.5 * d * d / (grain_px * grain_px)).exp()
+        })
+        .collect();
+    let norm = taps.iter().map(|t| t * t).sum::<f64>().sqrt();
+    taps.iter_mut().for_each(|t| *t /= norm);
+    let (px, py) = (nx + 2 * r, ny + 2 * r);
+    let mut white = vec![0.0; px * py];
+    let mut rows = vec![0.0; nx * py];
+    let mut field = [vec![0.0; nx * ny], vec![0.0; nx * ny]];
+    let mut intensity = vec![0.0; nx * ny];
+    for &wk in &weights {
+        for part in &mut field {
+            // Real and imaginary parts of variance 1/2 each: |E|^2 has mean 1.
+            for v in &mut white {
+                let z: f64 = StandardNormal.sample(rng);
+                *v = std::f64::consts::FRAC_1_SQRT_2 * z;
+            }
+            for y in 0..py {
+                let src = &white[y * px..(y + 1) * px];
+                for x in 0..nx {
+                    rows[y * nx + x] = taps.iter().zip(&src[x..]).map(|(t, v)| t * v).sum();
+                }
+            }
+            for y in 0..ny {
+                for x in 0..nx {
+                    part[y * nx + x] = taps
+                        .iter()
+                        .enumerate()
+                        .map(|(j, t)| t * rows[(y + j) * nx + x])
+                        .sum();
+                }
+            }
+        }
+        for ((i, re), im) in intensity.iter_mut().zip(&field[0]).zip(&field[1]) {
+            *i += wk * (re * re + im * im);
+        }
+    }
+    intensity
 }
 
 /// The pixels `x0..=x1` by `y0..=y1` of an image.
@@ -167,6 +340,10 @@ impl Window {
         let (x0, x1) = span(spot.u, w)?;
         let (y0, y1) = span(spot.v, h)?;
         Some(Window { x0, y0, x1, y1 })
+    }
+
+    fn contains(&self, x: usize, y: usize) -> bool {
+        self.x0 <= x && x <= self.x1 && self.y0 <= y && y <= self.y1
     }
 
     fn meets(&self, other: &Window) -> bool {
@@ -508,6 +685,185 @@ mod tests {
                         "layout {i}, 16 bit"
                     );
                 }
+            }
+        }
+    }
+
+    /// Mean, contrast and the correlation of neighbours (lag 1 and 3 px along rows) of a
+    /// pattern.
+    fn pattern_stats(field: &[f64], nx: usize) -> (f64, f64, f64, f64) {
+        let n = field.len() as f64;
+        let mean = field.iter().sum::<f64>() / n;
+        let var = field.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
+        let corr = |lag: usize| {
+            let (mut s, mut k) = (0.0, 0.0);
+            for (i, v) in field.iter().enumerate() {
+                if i % nx + lag < nx {
+                    s += (v - mean) * (field[i + lag] - mean);
+                    k += 1.0;
+                }
+            }
+            s / k / var
+        };
+        (mean, var.sqrt() / mean, corr(1), corr(3))
+    }
+
+    #[test]
+    fn speckle_has_the_contrast_and_grain_asked() {
+        for (contrast, grain) in [(1.0, 1.0), (0.6, 1.5), (0.3, 1.0), (0.3, 0.1), (0.15, 2.0)] {
+            let (nx, ny) = (240, 200);
+            let field = speckle_pattern(nx, ny, contrast, grain, &mut StdRng::seed_from_u64(7));
+            let (mean, c, r1, r3) = pattern_stats(&field, nx);
+            // About nx ny / (4 pi grain^2) independent grains (at least one per pixel): the
+            // mean and the contrast within a few of their standard errors.
+            let grains = (nx * ny) as f64 / (4.0 * std::f64::consts::PI * grain * grain).max(1.0);
+            let se = contrast / grains.sqrt();
+            assert!(
+                (mean - 1.0).abs() < 5.0 * se,
+                "{contrast} {grain}: mean {mean}"
+            );
+            assert!(
+                (c / contrast - 1.0).abs() < 0.05 + 5.0 * se,
+                "{contrast} {grain}: contrast {c}"
+            );
+            assert!(field.iter().all(|&v| v >= 0.0));
+            // The intensity's autocorrelation exp(-d^2 / (2 grain^2)).
+            let expect = |d: f64| (-0.5 * d * d / (grain * grain)).exp();
+            assert!((r1 - expect(1.0)).abs() < 0.05, "{grain}: lag 1 {r1}");
+            assert!((r3 - expect(3.0)).abs() < 0.05, "{grain}: lag 3 {r3}");
+        }
+        // Reproducible from the generator's state, different for another.
+        let a = speckle_pattern(20, 10, 0.3, 1.0, &mut StdRng::seed_from_u64(1));
+        assert_eq!(
+            a,
+            speckle_pattern(20, 10, 0.3, 1.0, &mut StdRng::seed_from_u64(1))
+        );
+        assert_ne!(
+            a,
+            speckle_pattern(20, 10, 0.3, 1.0, &mut StdRng::seed_from_u64(2))
+        );
+    }
+
+    #[test]
+    fn speckled_spots_keep_their_mean_light_and_scatter_it_by_the_contrast() {
+        // Noiseless 16-bit renders: the pixel's spread over patterns is the speckle alone.
+        let (w, h) = (40, 36);
+        let spots = [spot(20.3, 17.6, 2.5, 1.8, 0.4, 1e5)];
+        let contrast = 0.4;
+        let opts = SimOptions {
+            noise: false,
+            bit_depth: 16,
+            speckle_contrast: contrast,
+            speckle_grain_px: 1.2,
+            ..SimOptions::default()
+        };
+        let m = opts.sensor_model();
+        let images = 400;
+        let (mut sum, mut sum2) = (vec![0.0; w * h], vec![0.0; w * h]);
+        for seed in 0..images {
+            let px: Vec<u16> = render_pixels(w, h, &spots, &opts, &mut StdRng::seed_from_u64(seed));
+            for ((s, s2), &v) in sum.iter_mut().zip(&mut sum2).zip(&px) {
+                *s += f64::from(v);
+                *s2 += f64::from(v) * f64::from(v);
+            }
+        }
+        let n = images as f64;
+        let (mut checked, mut ratio) = (0, 0.0);
+        for y in 0..h {
+            for x in 0..w {
+                let light = spots[0].electrons * pixel_fraction(&spots[0], x as f64, y as f64);
+                let light_dn = light / m.gain_e_per_dn;
+                if light_dn < 200.0 {
+                    continue;
+                }
+                let i = y * w + x;
+                let mean = sum[i] / n;
+                let sd = (sum2[i] / n - mean * mean).max(0.0).sqrt();
+                let expect = m.black_level_dn + (m.background_e + light) / m.gain_e_per_dn;
+                // The mean within 5 standard errors, the spread within 20 %.
+                let se = contrast * light_dn / n.sqrt();
+                assert!(
+                    (mean - expect).abs() < 5.0 * se + 1.0,
+                    "({x}, {y}): {mean} vs {expect}"
+                );
+                assert!(
+                    (sd / (contrast * light_dn) - 1.0).abs() < 0.2,
+                    "({x}, {y}): {sd} vs {}",
+                    contrast * light_dn
+                );
+                ratio += sd / (contrast * light_dn);
+                checked += 1;
+            }
+        }
+        assert!(checked > 40, "{checked}");
+        assert!(
+            (ratio / f64::from(checked) - 1.0).abs() < 0.05,
+            "{}",
+            ratio / f64::from(checked)
+        );
+        // The background far from the spot is untouched.
+        let clean = full_image::<u16>(w, h, &[], &opts);
+        let px: Vec<u16> = render_pixels(w, h, &spots, &opts, &mut StdRng::seed_from_u64(1));
+        assert_eq!(px[0], clean[0]);
+    }
+
+    #[test]
+    fn the_background_ramp_rises_by_its_dn_across_the_image() {
+        let (w, h) = (64, 48);
+        let spots = [SimSpot::round(30.2, 20.7, 1.5, 3e4)];
+        for (angle, noise) in [(0.0, false), (0.0, true), (1.2, false), (-2.5, true)] {
+            let opts = SimOptions {
+                noise,
+                bit_depth: 16,
+                background_ramp_dn: 2000.0,
+                background_ramp_angle_rad: angle,
+                ..SimOptions::default()
+            };
+            let m = opts.sensor_model();
+            let flat = m.black_level_dn + m.background_e / m.gain_e_per_dn;
+            let mut rng = StdRng::seed_from_u64(3);
+            let px: Vec<u16> = render_pixels(w, h, &spots, &opts, &mut rng);
+            let (s, c) = f64::sin_cos(angle);
+            let along = |x: f64, y: f64| x * c + y * s;
+            let corners = [(0.0, 0.0), (63.0, 0.0), (0.0, 47.0), (63.0, 47.0)];
+            let lo = corners
+                .iter()
+                .map(|p| along(p.0, p.1))
+                .fold(f64::INFINITY, f64::min);
+            let hi = corners
+                .iter()
+                .map(|p| along(p.0, p.1))
+                .fold(f64::NEG_INFINITY, f64::max);
+            let (mut chi2, mut count) = (0.0, 0.0);
+            for y in 0..h {
+                for x in 0..w {
+                    let (fx, fy) = (x as f64, y as f64);
+                    let ramp = 2000.0 * (along(fx, fy) - lo) / (hi - lo);
+                    let light = spots[0].electrons * pixel_fraction(&spots[0], fx, fy);
+                    let expect = flat + ramp + light / m.gain_e_per_dn;
+                    let v = f64::from(px[y * w + x]);
+                    if noise {
+                        // Shot noise of the ramp's light too.
+                        let charge = m.background_e + ramp * m.gain_e_per_dn + light;
+                        let var = (charge + m.read_noise_e * m.read_noise_e)
+                            / (m.gain_e_per_dn * m.gain_e_per_dn)
+                            + 1.0 / 12.0;
+                        chi2 += (v - expect) * (v - expect) / var;
+                        count += 1.0;
+                    } else {
+                        assert!(
+                            (v - expect).abs() <= 0.5 + 1e-6,
+                            "({x}, {y}): {v} vs {expect}"
+                        );
+                    }
+                }
+            }
+            if noise {
+                assert!(
+                    (chi2 / count - 1.0).abs() < 0.1,
+                    "angle {angle}: {}",
+                    chi2 / count
+                );
             }
         }
     }

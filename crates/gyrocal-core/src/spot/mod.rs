@@ -110,7 +110,8 @@
 //! # Simulation
 //!
 //! [`render_spots`] renders pixel-integrated elliptical Gaussian spots with shot, read and
-//! quantisation noise and saturation into a caller's buffer, and [`centroid_cramer_rao`] gives
+//! quantisation noise and saturation into a caller's buffer ([`render_spots_lit`] with the
+//! light of each pixel shaped by the caller: speckle, an uneven background), and [`centroid_cramer_rao`] gives
 //! the theoretical limit of the centroid (its formula is in its documentation).
 
 mod background;
@@ -124,7 +125,7 @@ pub use image::{ImageView, MAX_DIMENSION, PixelFormat};
 pub use label::Run;
 pub use sim::{
     NoiseDraw, SensorModel, SimPixel, SimSpot, centroid_cramer_rao, noiseless, pixel_fraction,
-    render_spots,
+    render_spots, render_spots_lit,
 };
 
 use background::{QUANTISATION_DN, Tiling};

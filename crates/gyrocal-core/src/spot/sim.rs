@@ -255,6 +255,50 @@ pub fn render_spots<T: SimPixel>(
     sensor: &SensorModel,
     noise: &mut impl FnMut(NoiseDraw) -> f64,
 ) -> Result<(), SpotError> {
+    render_impl(buf, width, height, stride, spots, sensor, None, noise)
+}
+
+/// [`render_spots`] with the light of each pixel shaped by the caller: `light(x, y, spot_e)`
+/// receives a pixel's column and row (in the buffer's frame) and the expected charge the spots
+/// put in it (electrons, pixel-integrated as in [`render_spots`]) and returns the expected
+/// charge of the light the pixel receives, to which the sensor's `background_e` is added before
+/// the noise is drawn. A speckle pattern multiplies `spot_e` by the pattern's intensity there;
+/// an uneven background adds its own charge. `|_, _, e| e` renders what [`render_spots`] does
+/// (to the rounding of sums of overlapping spots). A negative or NaN charge counts as 0.
+#[allow(clippy::too_many_arguments)]
+pub fn render_spots_lit<T: SimPixel>(
+    buf: &mut [T],
+    width: usize,
+    height: usize,
+    stride: usize,
+    spots: &[SimSpot],
+    sensor: &SensorModel,
+    light: &mut impl FnMut(usize, usize, f64) -> f64,
+    noise: &mut impl FnMut(NoiseDraw) -> f64,
+) -> Result<(), SpotError> {
+    render_impl(
+        buf,
+        width,
+        height,
+        stride,
+        spots,
+        sensor,
+        Some(light),
+        noise,
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn render_impl<T: SimPixel>(
+    buf: &mut [T],
+    width: usize,
+    height: usize,
+    stride: usize,
+    spots: &[SimSpot],
+    sensor: &SensorModel,
+    mut light: Option<&mut dyn FnMut(usize, usize, f64) -> f64>,
+    noise: &mut impl FnMut(NoiseDraw) -> f64,
+) -> Result<(), SpotError> {
     let needed = required_elements(width, height, stride)?;
     if buf.len() < needed {
         return Err(SpotError::BufferTooShort {
@@ -278,11 +322,18 @@ pub fn render_spots<T: SimPixel>(
         for x in 0..width {
             let fx = x as f64;
             let mut mean = sensor.background_e;
+            let mut spot_e = 0.0;
             for s in spots {
                 let r = s.reach();
                 if abs(fx - s.u) <= r && abs(fy - s.v) <= r {
-                    mean += s.electrons * fraction(s.u, s.v, s.covariance(), fx, fy);
+                    let e = s.electrons * fraction(s.u, s.v, s.covariance(), fx, fy);
+                    mean += e;
+                    spot_e += e;
                 }
+            }
+            if let Some(f) = light.as_mut() {
+                let lit = f(x, y, spot_e);
+                mean = sensor.background_e + if lit > 0.0 { lit } else { 0.0 };
             }
             let mut charge = noise(NoiseDraw::Poisson(mean));
             if sensor.read_noise_e > 0.0 {
