@@ -4,7 +4,8 @@
 //! (8-bit, 16-bit, or 16-bit as raw little- or big-endian bytes, any row stride), and writes
 //! each accepted spot into the caller's `&mut [Spot]` and each rejected candidate, with its
 //! reason, into `&mut [RejectedCandidate]`. Nothing is allocated: the working storage is the
-//! caller's `&mut [Run]` and fixed-size arrays on the stack (about 40 KiB at the deepest); the
+//! caller's `&mut [Run]` and fixed-size arrays on the stack (about 40 KiB at the deepest, some
+//! 50 KiB more while a speckled spot's excess noise is measured); the
 //! `spot_no_alloc` test proves it with a counting allocator. Nothing panics on any input (the
 //! `spot_image` test throws random images, strides and options at it).
 //!
@@ -73,6 +74,42 @@
 //! reports the estimate. A fit that fails to converge falls back to the moments
 //! ([`Spot::method`] says which was used; it never happened in the measurements below).
 //!
+//! **Excess noise (speckle).** A laser spot on a matte screen is grainy: its light is
+//! multiplied by a speckle pattern, noise proportional to the signal and correlated over a
+//! grain, far above the shot noise (at a contrast of 0.3 and a peak of 150 DN, about 45 DN
+//! against 1.4 DN). The fit's covariance, the inverse information of the shot-noise model, is
+//! then far too small. After the fit, when its chi-square exceeds its degrees of freedom by
+//! more than 6 of their standard deviations, the excess is measured as speckle of contrast `c`
+//! and grain `g` (from the chi-square and the products of neighbouring residuals, by their exact
+//! expectations under the fit's projection, which absorbs part of the speckle) and the
+//! covariance becomes the sandwich `H^-1 + c^2 H^-1 J^T W S W J H^-1` of that noise
+//! (`S_ij = s_i s_j exp(-d_ij^2 / (2 g^2))`); [`FitInfo::excess_noise`] says by how much it
+//! grew, [`FitInfo::speckle_contrast`] and [`FitInfo::speckle_grain_px`] what was measured.
+//! Without the gain, speckle that shows (neighbouring residuals correlated, or squared
+//! residuals growing as the square of the signal) is not taken for shot noise. Measured by
+//! `tests/spot_speckle.rs` (8-bit, peak 150 DN, grain 1 px, 300 spots per row; "error/std" the
+//! RMS error over the RMS reported standard deviation, 1 when honest; "grown" the spots whose
+//! covariance grew):
+//!
+//! ```text
+//! sigma px  contrast  gain given  error/std  NSE (2)  grown  measured contrast, grain px
+//!   2          0        yes        0.985      1.95       1
+//!   2          0        no         0.986      2.05       0
+//!   1.5        0        yes        1.001      2.01       0
+//!   2          0.3      yes        0.859      2.39     300    0.312, 1.00
+//!   2          0.3      no         0.917      2.40     292    0.310, 1.01
+//!   1.5        0.3      yes        0.954      2.74     300    0.296, 0.98
+//!   2          0.6      yes        1.085      3.38     300    0.533, 0.92
+//!   1.5        0.3      no         0.786      6.51     140    (not yet honest)
+//!   2          0.6      no         0.679    203        271    (10 fits failed: moments)
+//! ```
+//!
+//! Before (the fit's covariance alone), the reported standard deviation was 35 times too small
+//! at contrast 0.3 with the gain given (31 at sigma 1.5 px, 62 at contrast 0.6) and 1.9 to 2.2
+//! times without it; on clean spots the rows were 0.990, 0.983 and 1.001. Without the gain, small spots span few grains and often hide their speckle from both
+//! tests (their shot-noise estimate absorbs it), and a fit that fails falls back to the
+//! moments, whose covariance does not see the excess: those two are not solved yet.
+//!
 //! **Measured precision** (`tests/spot_precision.rs`, 400 simulated spots per case at random
 //! sub-pixel positions; 16-bit: gain 2 e-/DN, read noise 5 e-, background 100 e-; 8-bit: gain
 //! 8 e-/DN, read noise 4 e-, background 60 e-; RMS error per coordinate over the Cramér–Rao
@@ -129,7 +166,9 @@ pub use sim::{
 };
 
 use background::{QUANTISATION_DN, Tiling};
-use fit::{MAX_HALF, Window, axes, from_axes, gauss_fit, inverse_sym, shot_noise_estimate};
+use fit::{
+    MAX_HALF, Window, axes, excess_noise, from_axes, gauss_fit, inverse_sym, shot_noise_estimate,
+};
 use image::{Data, P8, P16, P16Be, P16Le, Pixels};
 use label::{Chain, NONE, first_run_at_row, gap, geometry, label};
 
@@ -372,10 +411,23 @@ pub struct FitInfo {
     pub amplitude: f64,
     /// The gain (electrons per DN) of the fit's shot-noise weights: the options' gain, or, when
     /// it is not given, the one estimated from this spot's residuals (infinite when they show
-    /// no shot noise). A rough estimate (tens of per cent from one spot).
+    /// no shot noise, or show speckle, which hides it). A rough estimate (tens of per cent from
+    /// one spot).
     pub gain_e_per_dn: f64,
     /// Pixels the fit used.
     pub pixels: u32,
+    /// The centroid's variance (trace of its covariance) over what the shot and background
+    /// noise alone give: 1 when the residuals show no noise beyond them (`chi2_per_dof`
+    /// within 6 of its standard deviations of 1), above 1 when they do (speckle, structure the
+    /// Gaussian does not model) and the covariance grew with it (see the module
+    /// documentation).
+    pub excess_noise: f64,
+    /// The excess noise's standard deviation relative to the spot's signal, as measured from
+    /// the residuals (the speckle's contrast); 0 without excess.
+    pub speckle_contrast: f64,
+    /// The excess noise's correlation length (px), from the residuals of neighbouring pixels;
+    /// 0 without excess.
+    pub speckle_grain_px: f64,
 }
 
 /// One detected spot.
@@ -1338,6 +1390,12 @@ impl<P: Pixels> FitJob<'_, P> {
         {
             return None;
         }
+        // Noise beyond the model (speckle, structure) grows the covariance.
+        let excess = excess_noise(win, &f.p, self.noise2, inv_gain);
+        let model_cov = Matrix2::new(f.cov[0][0], f.cov[0][1], f.cov[1][0], f.cov[1][1]);
+        let covariance = excess.map_or(model_cov, |e| {
+            Matrix2::new(e.cov[0][0], e.cov[0][1], e.cov[1][0], e.cov[1][1])
+        });
         let det = f.p[4] * f.p[6] - f.p[5] * f.p[5];
         let intensity = 2.0 * core::f64::consts::PI * amp / sqrt(det);
         // The spot's own covariance: the fitted one less the pixel's 1/12 px^2, when that
@@ -1350,7 +1408,7 @@ impl<P: Pixels> FitJob<'_, P> {
         };
         Some(FitOutput {
             centroid: Vector2::new(u, v),
-            covariance: Matrix2::new(f.cov[0][0], f.cov[0][1], f.cov[1][0], f.cov[1][1]),
+            covariance,
             intensity,
             background: b,
             shape: Shape {
@@ -1364,6 +1422,9 @@ impl<P: Pixels> FitJob<'_, P> {
                 amplitude: amp,
                 gain_e_per_dn: 1.0 / inv_gain,
                 pixels: (f.dof + 7) as u32,
+                excess_noise: excess.map_or(1.0, |_| covariance.trace() / model_cov.trace()),
+                speckle_contrast: excess.map_or(0.0, |e| e.contrast),
+                speckle_grain_px: excess.map_or(0.0, |e| e.grain_px),
             },
         })
     }

@@ -1,0 +1,231 @@
+//! Speckled laser spots: the centroid's reported covariance against the scatter of its errors.
+//!
+//! A laser spot on a matte screen is grainy: its light is multiplied by a speckle pattern
+//! (exponential intensity statistics averaged down to a contrast of 0.2 to 0.6, grains of about a
+//! pixel). The Gaussian fit's residuals then show noise well beyond the shot noise, and the
+//! reported covariance must grow with it, whether or not the gain is given; on clean spots it
+//! must stay what it was. Run with `--nocapture` for the table.
+
+use gyrocal_core::spot::{
+    DetectOptions, ImageView, NoiseDraw, Run, SensorModel, SimSpot, Spot, detect_spots,
+    render_spots_lit,
+};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Poisson, StandardNormal};
+
+const SIZE: usize = 40;
+/// Side of the speckled patch around the spot (px); outside it the light is negligible.
+const PATCH: usize = 24;
+
+/// An 8-bit camera like the rig's: gain 78 e-/DN, background about 13 DN.
+fn sensor() -> SensorModel {
+    SensorModel {
+        gain_e_per_dn: 20_000.0 / 255.0,
+        read_noise_e: 15.0,
+        background_e: 1000.0,
+        black_level_dn: 400.0 / (20_000.0 / 255.0),
+        full_scale_dn: 255,
+    }
+}
+
+/// Intensity of a speckle pattern over `n x n` pixels: mean 1, contrast `contrast` (the mean of
+/// `1 / contrast^2` fully developed patterns, each the squared modulus of complex white noise
+/// smoothed by a Gaussian of `grain` px).
+fn speckle(n: usize, contrast: f64, grain: f64, rng: &mut StdRng) -> Vec<f64> {
+    let looks = (1.0 / (contrast * contrast)).round().max(1.0) as usize;
+    let r = (3.0 * grain).ceil() as usize;
+    let taps: Vec<f64> = (0..=2 * r)
+        .map(|i| (-0.5 * (i as f64 - r as f64).powi(2) / (grain * grain)).exp())
+        .collect();
+    let norm = taps.iter().map(|t| t * t).sum::<f64>().sqrt();
+    let p = n + 2 * r;
+    let mut out = vec![0.0; n * n];
+    for _ in 0..looks {
+        let mut parts = [vec![0.0; n * n], vec![0.0; n * n]];
+        for part in &mut parts {
+            let white: Vec<f64> = (0..p * p)
+                .map(|_| rng.sample::<f64, _>(StandardNormal) * std::f64::consts::FRAC_1_SQRT_2)
+                .collect();
+            let mut rows = vec![0.0; n * p];
+            for y in 0..p {
+                for x in 0..n {
+                    rows[y * n + x] = (0..=2 * r).map(|i| taps[i] * white[y * p + x + i]).sum();
+                }
+            }
+            for y in 0..n {
+                for x in 0..n {
+                    part[y * n + x] = (0..=2 * r)
+                        .map(|j| taps[j] * rows[(y + j) * n + x])
+                        .sum::<f64>()
+                        / (norm * norm);
+                }
+            }
+        }
+        for (o, (a, b)) in out.iter_mut().zip(parts[0].iter().zip(&parts[1])) {
+            *o += (a * a + b * b) / looks as f64;
+        }
+    }
+    out
+}
+
+#[derive(Debug, Default, Clone)]
+struct Stats {
+    n: usize,
+    /// Sum of squared errors over both coordinates (px^2).
+    err2: f64,
+    /// Sum of the reported variances over both coordinates (px^2).
+    var: f64,
+    /// Sum of the normalised squared errors (2 expected each).
+    nse: f64,
+    /// Spots whose covariance was scaled up for excess noise.
+    scaled: usize,
+    /// Spots whose fit failed (moments centroid).
+    moments: usize,
+    excess: Vec<f64>,
+    contrast: f64,
+    grain: f64,
+}
+
+impl Stats {
+    /// Actual RMS error per coordinate over the RMS reported standard deviation.
+    fn ratio(&self) -> f64 {
+        (self.err2 / self.var).sqrt()
+    }
+}
+
+fn run(trials: usize, seed: u64, sigma: f64, contrast: f64, give_gain: bool) -> Stats {
+    let sensor = sensor();
+    // Peak about 150 DN above the background.
+    let electrons = 150.0 * sensor.gain_e_per_dn * 2.0 * std::f64::consts::PI * sigma * sigma;
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut buf = vec![0u8; SIZE * SIZE];
+    let mut runs = vec![Run::EMPTY; 1024];
+    let mut spots = [Spot::EMPTY; 4];
+    let options = DetectOptions {
+        gain_e_per_dn: give_gain.then_some(sensor.gain_e_per_dn),
+        ..Default::default()
+    };
+    let mut st = Stats::default();
+    let origin = (SIZE - PATCH) / 2;
+    for _ in 0..trials {
+        let spot = SimSpot {
+            u: 19.0 + rng.random::<f64>(),
+            v: 19.0 + rng.random::<f64>(),
+            sigma_major: sigma,
+            sigma_minor: sigma,
+            angle: 0.0,
+            electrons,
+        };
+        let pattern = if contrast > 0.0 {
+            speckle(PATCH, contrast, 1.0, &mut rng)
+        } else {
+            Vec::new()
+        };
+        let mut light = |x: usize, y: usize, e: f64| {
+            let (px, py) = (x.wrapping_sub(origin), y.wrapping_sub(origin));
+            if pattern.is_empty() || px >= PATCH || py >= PATCH {
+                e
+            } else {
+                e * pattern[py * PATCH + px]
+            }
+        };
+        let mut noise_rng = StdRng::seed_from_u64(rng.random());
+        let mut noise = |d: NoiseDraw| match d {
+            NoiseDraw::Poisson(m) if m > 0.0 => Poisson::new(m).unwrap().sample(&mut noise_rng),
+            NoiseDraw::Poisson(_) => 0.0,
+            NoiseDraw::StandardNormal => noise_rng.sample(StandardNormal),
+        };
+        render_spots_lit(
+            &mut buf,
+            SIZE,
+            SIZE,
+            SIZE,
+            &[spot],
+            &sensor,
+            &mut light,
+            &mut noise,
+        )
+        .unwrap();
+        let image = ImageView::new_u8(&buf, SIZE, SIZE, SIZE).unwrap();
+        let det = detect_spots(&image, &options, &mut runs, &mut spots, &mut []).unwrap();
+        if det.spots_found != 1 {
+            continue;
+        }
+        let s = &spots[0];
+        let e = s.centroid - nalgebra::Vector2::new(spot.u, spot.v);
+        st.n += 1;
+        st.err2 += e.norm_squared();
+        st.var += s.covariance.trace();
+        let z = (e.transpose() * s.covariance.try_inverse().unwrap() * e)[(0, 0)];
+        st.nse += z;
+        st.moments += usize::from(s.fit.is_none());
+        st.scaled += usize::from(s.fit.is_some_and(|f| f.excess_noise > 1.0));
+        if let Some(f) = s.fit {
+            st.excess.push(f.excess_noise);
+            st.contrast += f.speckle_contrast;
+            st.grain += f.speckle_grain_px;
+        }
+    }
+    st
+}
+
+#[test]
+fn speckled_spots_report_the_scatter_of_their_centroids() {
+    let trials = 300;
+    println!(
+        "sigma px  contrast  gain given  spots  error/std  NSE (2)  grown  fit failed  \
+         measured contrast, grain px"
+    );
+    // (sigma, contrast, gain given, whether the reported std must match the scatter): without
+    // the gain, the smaller spot and the stronger speckle do not yet (see the spot module's
+    // documentation).
+    let cases = [
+        (2.0, 0.0, true, true),
+        (2.0, 0.0, false, true),
+        (1.5, 0.0, true, true),
+        (2.0, 0.3, true, true),
+        (2.0, 0.3, false, true),
+        (1.5, 0.3, true, true),
+        (1.5, 0.3, false, false),
+        (2.0, 0.6, true, true),
+        (2.0, 0.6, false, false),
+    ];
+    let mut failures = Vec::new();
+    for (k, &(sigma, contrast, gain, must)) in cases.iter().enumerate() {
+        let st = run(trials, 100 + k as u64, sigma, contrast, gain);
+        let grown = st.scaled.max(1) as f64;
+        println!(
+            "{sigma:8.1}  {contrast:8.1}  {gain:10}  {:5}  {:9.3}  {:7.2}  {:5}  {:10}  {:.3}, {:.2}",
+            st.n,
+            st.ratio(),
+            st.nse / st.n as f64,
+            st.scaled,
+            st.moments,
+            st.contrast / grown,
+            st.grain / grown,
+        );
+        assert!(st.n >= trials * 95 / 100, "{} of {trials} found", st.n);
+        if contrast == 0.0 {
+            // Clean spots keep the fit's covariance: at most 1 % grown by chance.
+            if st.scaled * 100 > st.n {
+                failures.push(format!(
+                    "sigma {sigma}, clean, gain {gain}: {} grown",
+                    st.scaled
+                ));
+            }
+        } else if must && st.scaled * 100 < st.n * 95 {
+            failures.push(format!(
+                "sigma {sigma}, contrast {contrast}, gain {gain}: only {} grown",
+                st.scaled
+            ));
+        }
+        if must && (st.ratio() - 1.0).abs() > 0.2 {
+            failures.push(format!(
+                "sigma {sigma}, contrast {contrast}, gain {gain}: error / std {:.3}",
+                st.ratio()
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
