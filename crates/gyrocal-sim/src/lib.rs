@@ -44,7 +44,7 @@ mod render;
 pub mod spot_level;
 mod truth;
 
-pub use geometry::{Blob, ideal_pixel, image_spot, in_image, screen_blob};
+pub use geometry::{Blob, beam_blob, ideal_pixel, image_spot, in_image, screen_blob};
 pub use gyro::{
     GM_ALLAN_PEAK, GM_ALLAN_PEAK_TAU, GYRO_FRAME_ID, GyroGrade, GyroMagnitudes, GyroNoise,
     GyroOptions, GyroSample, GyroStream, RAD_S_PER_DEG_H, RAD_S_SQRT_S_PER_DEG_H_SQRT_H,

@@ -98,6 +98,10 @@ pub struct SimOptions {
     pub spot_sigma_mm: f64,
     /// Total signal of a spot in an image (electrons).
     pub spot_electrons: f64,
+    /// Spots as the beams' footprints: a beam of round cross-section (`spot_sigma_mm` across
+    /// it) meeting a screen obliquely draws an ellipse stretched by `1 / cos(incidence)` along
+    /// the beam. Default false: round spots of `spot_sigma_mm` on the screen.
+    pub beam_footprint: bool,
     /// Contrast of the laser spots' speckle in the images (standard deviation over mean of the
     /// pattern's intensity, in `[0, 1]`): 0 (the default) renders smooth spots, 1 fully
     /// developed speckle, 0.2 to 0.6 what a matte screen typically gives once the pattern is
@@ -145,6 +149,7 @@ impl Default for SimOptions {
             // the full well when binned: well sampled and unsaturated, as a user sets a rig up.
             spot_sigma_mm: 15.0,
             spot_electrons: 75_000.0,
+            beam_footprint: false,
             speckle_contrast: 0.0,
             speckle_grain_px: 1.0,
             background_ramp_dn: 0.0,

@@ -2,7 +2,7 @@
 //! spots, rendered frame after frame into every camera's image and written to an MCAP recording
 //! with the lit markers and the gyro's samples in log-time order, and the truth JSON beside it.
 
-use crate::geometry::{Blob, ideal_pixel, screen_blob};
+use crate::geometry::{Blob, ideal_pixel, spot_blob};
 use crate::gyro::{
     GM_ALLAN_PEAK_TAU, GYRO_FRAME_ID, GyroSample, GyroStream, gyro_noise_seed, gyro_samples,
 };
@@ -193,12 +193,7 @@ pub fn simulate(
                 let ax = axes[usize::from(rc.watches == ScreenId::Screen2)];
                 for s in rc.watches.spot_indices() {
                     if inside[s] {
-                        per_camera[i].push(screen_blob(
-                            spots[s],
-                            ax,
-                            options.spot_sigma_mm,
-                            options.spot_electrons,
-                        ));
+                        per_camera[i].push(spot_blob(options, &spots, s, ax));
                         px[s] = ideal_pixel(cam, &spots[s]).map(|p| [p.x, p.y]);
                     }
                 }

@@ -17,9 +17,10 @@
 //! A Monte Carlo of the gyro calibration over ten-minute recordings needs tens of thousands of
 //! frames per run: rendered, that is minutes per run; at the spot level, seconds.
 
+use crate::geometry::spot_blob;
 use crate::{
     GyroOptions, Motion, SimError, SimOptions, checked_true_cameras, gyro_samples, image_spot,
-    in_image, screen_blob,
+    in_image,
 };
 use gyrocal_core::association::PixelSpot;
 use gyrocal_core::attitude::BeamGeometry;
@@ -166,7 +167,7 @@ pub fn simulate_spot_level_measured(
                 if !inside[s] {
                     continue;
                 }
-                let blob = screen_blob(spots[s], ax, options.spot_sigma_mm, options.spot_electrons);
+                let blob = spot_blob(options, &spots, s, ax);
                 let Some(spot) = image_spot(cam, &blob) else {
                     continue;
                 };

@@ -111,3 +111,45 @@ fn speckled_spots_cost_precision_not_frames() {
         "gain given: mean rotation NSE {nse}"
     );
 }
+
+#[test]
+fn speckled_footprints_of_oblique_beams_stay_posed() {
+    // The beams' footprints stretched by their incidence, with speckle, the gain given. (With
+    // a background ramp of 40 DN across the images as well, `background_ramp_dn: 40.0`, only 14
+    // of 80 frames are posed: the background's noise estimate takes the ramp within a tile for
+    // noise; see docs/pipeline.md.)
+    let dir = tempfile::tempdir().unwrap();
+    let options = SimOptions {
+        seed: 19,
+        duration_s: 1.6,
+        rate_hz: 50.0,
+        frames_per_marker: 0,
+        beam_footprint: true,
+        speckle_contrast: 0.3,
+        speckle_grain_px: 1.0,
+        ..SimOptions::default()
+    };
+    let mut rig = Rig::paper_binned(2);
+    for c in &mut rig.cameras {
+        c.gain_e_per_dn = Some(options.sensor_model().gain_e_per_dn);
+    }
+    let rec = dir.path().join("oblique.mcap");
+    let truth = simulate(
+        &rig,
+        &options,
+        &rec,
+        &dir.path().join("oblique.truth.json"),
+        false,
+        &mut |_| {},
+    )
+    .unwrap();
+    let cams: Vec<Camera> = rig.cameras.iter().map(|c| c.model.unwrap()).collect();
+    let (posed, seen, nse) = attitude(&rig, &cams, &rec, &truth);
+    println!(
+        "footprints, speckle 0.3, gain given: {posed} of {seen} frames with every spot seen \
+         posed, mean rotation NSE {nse:.2}"
+    );
+    assert!(seen >= 60, "{seen} frames with every spot seen");
+    assert!(posed * 100 >= seen * 95, "{posed} of {seen} posed");
+    assert!((nse / 3.0 - 1.0).abs() < 0.3, "mean rotation NSE {nse}");
+}
