@@ -80,6 +80,8 @@ struct Stats {
     nse: f64,
     /// Spots whose covariance was scaled up for excess noise.
     scaled: usize,
+    /// Time spent detecting (s).
+    seconds: f64,
     /// Spots whose fit failed (moments centroid).
     moments: usize,
     excess: Vec<f64>,
@@ -148,7 +150,9 @@ fn run(trials: usize, seed: u64, sigma: f64, contrast: f64, give_gain: bool) -> 
         )
         .unwrap();
         let image = ImageView::new_u8(&buf, SIZE, SIZE, SIZE).unwrap();
+        let started = std::time::Instant::now();
         let det = detect_spots(&image, &options, &mut runs, &mut spots, &mut []).unwrap();
+        st.seconds += started.elapsed().as_secs_f64();
         if det.spots_found != 1 {
             continue;
         }
@@ -175,7 +179,7 @@ fn speckled_spots_report_the_scatter_of_their_centroids() {
     let trials = 300;
     println!(
         "sigma px  contrast  gain given  spots  error/std  NSE (2)  grown  fit failed  \
-         measured contrast, grain px"
+         measured contrast, grain px  us per image"
     );
     // (sigma, contrast, gain given, whether the reported std must match the scatter): without
     // the gain, the smaller spot and the stronger speckle do not yet (see the spot module's
@@ -196,7 +200,7 @@ fn speckled_spots_report_the_scatter_of_their_centroids() {
         let st = run(trials, 100 + k as u64, sigma, contrast, gain);
         let grown = st.scaled.max(1) as f64;
         println!(
-            "{sigma:8.1}  {contrast:8.1}  {gain:10}  {:5}  {:9.3}  {:7.2}  {:5}  {:10}  {:.3}, {:.2}",
+            "{sigma:8.1}  {contrast:8.1}  {gain:10}  {:5}  {:9.3}  {:7.2}  {:5}  {:10}  {:.3}, {:.2}  {:.0}",
             st.n,
             st.ratio(),
             st.nse / st.n as f64,
@@ -204,6 +208,7 @@ fn speckled_spots_report_the_scatter_of_their_centroids() {
             st.moments,
             st.contrast / grown,
             st.grain / grown,
+            st.seconds / trials as f64 * 1e6,
         );
         assert!(st.n >= trials * 95 / 100, "{} of {trials} found", st.n);
         if contrast == 0.0 {

@@ -42,7 +42,11 @@
 //! at the speed of a plain vectorised OR over the image (18 to 27 GB/s from cache, u8 and u16
 //! alike); the background estimate adds about 0.15 ms per 4 Mpx, the Gaussian fit about 50 µs
 //! per spot with the gain given and about twice that without (the shot-noise estimate and
-//! refit). [`Background::Fixed`] and [`CentroidMethod::Moments`] are the fastest path.
+//! refit). [`Background::Fixed`] and [`CentroidMethod::Moments`] are the fastest path. A
+//! speckled spot's excess noise (below) costs more: in `tests/spot_speckle.rs` (its last
+//! column; a loaded machine) the detection of a 40 x 40 image with one speckled spot took 5 to
+//! 8 times as long as with a clean one (the grain's search: eight sandwiches of seven convolved
+//! channels).
 //!
 //! # Centroids and their covariance
 //!
