@@ -6,7 +6,7 @@
 use gyrocal_core::spot::{
     CentroidMethod, DetectOptions, ImageView, NoiseDraw, PixelFormat, RejectedCandidate, Run,
     SensorModel, SimSpot, Spot, SpotError, centroid_cramer_rao, detect_spots, noiseless,
-    render_spots,
+    render_spots, render_spots_lit,
 };
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -63,6 +63,16 @@ fn spot_detection_makes_no_heap_allocation() {
     };
     let mut le = vec![0u8; 2 * W * H];
     let mut be = vec![0u8; 2 * W * H];
+    // Grainy light (the spots' light times 1 + 0.3 z, z drawn per 2 x 2 pixels), for the
+    // excess-noise path.
+    let blocks: Vec<f64> = (0..W * H / 4)
+        .map(|_| (1.0 + 0.3 * rng.sample::<f64, _>(StandardNormal)).max(0.0))
+        .collect();
+    let grain: Vec<f64> = (0..W * H)
+        .map(|k| blocks[(k / W / 2) * (W / 2) + (k % W) / 2])
+        .collect();
+    let mut grainy = vec![0u16; W * H];
+    let mut grown = [0.0f64; 2];
 
     let before = allocations();
     {
@@ -73,6 +83,26 @@ fn spot_detection_makes_no_heap_allocation() {
         };
         render_spots(&mut img, W, H, W, &truth, &sensor, &mut noise).unwrap();
         render_spots(&mut img8, W, H, W, &truth, &sensor, &mut noiseless).unwrap();
+        let mut light = |x: usize, y: usize, e: f64| e * grain[y * W + x];
+        render_spots_lit(
+            &mut grainy,
+            W,
+            H,
+            W,
+            &truth[..2],
+            &sensor,
+            &mut light,
+            &mut noise,
+        )
+        .unwrap();
+    }
+    let grainy_view = ImageView::new_u16(&grainy, W, H, W).unwrap();
+    for (g, options) in grown.iter_mut().zip([fit, DetectOptions::default()]) {
+        let d = detect_spots(&grainy_view, &options, &mut runs, &mut spots, &mut rejected).unwrap();
+        *g = spots[..d.spots_written]
+            .iter()
+            .filter_map(|s| s.fit.map(|f| f.excess_noise))
+            .fold(0.0, f64::max);
     }
     for (k, p) in img.iter().enumerate() {
         le[2 * k..2 * k + 2].copy_from_slice(&p.to_le_bytes());
@@ -120,6 +150,8 @@ fn spot_detection_makes_no_heap_allocation() {
     assert!(matches!(err, SpotError::TooManyRuns { capacity: 3, .. }));
     assert!(matches!(bad, SpotError::BufferTooShort { .. }));
     assert!(crb[(0, 0)] > 0.0);
+    // A grainy spot's covariance grew, with the gain given and without.
+    assert!(grown[0] > 2.0 && grown[1] > 2.0, "{grown:?}");
     // The counter works: a Vec allocates.
     let v: Vec<u8> = Vec::with_capacity(std::hint::black_box(3));
     assert!(allocations() > after && v.capacity() >= 3);
