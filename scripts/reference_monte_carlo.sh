@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The Monte Carlo of the uncertainty budget (docs/uncertainty.md): at each marker survey error,
 # RUNS runs of SECONDS of the paper's rig at 50 Hz with a tactical gyro, every error redrawn in
-# every run (survey, marker pixels, beam angles, attitude noise), the cameras calibrated afresh,
-# the gyro fitted and its budget made; prints the Markdown table of docs/uncertainty.md.
+# every run (survey, marker pixels, beam angles, attitude noise), the cameras calibrated afresh
+# (each on its own, and the rig self-calibrated, on the same runs), the gyro fitted and its budget
+# made; prints the Markdown tables of docs/uncertainty.md.
 #
 #   scripts/reference_monte_carlo.sh [RUNS] [SECONDS] [SURVEY_MM,...]
 set -euo pipefail

@@ -7,6 +7,7 @@ mod calibrate_gyro;
 mod calibrate_rig;
 mod demo;
 mod flags;
+mod gyro_design;
 mod inspect;
 mod report;
 mod run;

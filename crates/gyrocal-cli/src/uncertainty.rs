@@ -1,5 +1,6 @@
 //! `gyrocal uncertainty`: the paper's error analysis beside a full propagation, the
-//! Cramér-Rao bound and Monte Carlo, over a range of attitudes.
+//! Cramér-Rao bound and Monte Carlo, over a range of attitudes; with `--gyro GRADE`, a rig
+//! design's predicted gyro uncertainty and its budget ([`crate::gyro_design`]).
 
 use anyhow::{Context, Result, bail};
 use gyrocal_core::attitude::BeamGeometry;
@@ -58,6 +59,32 @@ pub struct Args {
     /// Write the whole map over the grid as CSV (arcsec).
     #[arg(long)]
     pub csv: Option<PathBuf>,
+    /// Predict a gyro calibration's uncertainty instead, for a gyro of this grade: a simulated
+    /// run of the design (the rig, its survey, the motion's ranges above, --seconds,
+    /// --rate-hz) with the uncertainty budget, each camera on its own and self-calibrated.
+    #[arg(long, value_parser = ["consumer", "tactical", "navigation"])]
+    pub gyro: Option<String>,
+    /// With --gyro: the rig file (its cameras' `calibration` files give their models); default
+    /// the paper's rig.
+    #[arg(long, requires = "gyro")]
+    pub rig: Option<PathBuf>,
+    /// With --gyro: the markers' survey standard deviation per coordinate (mm); default the rig
+    /// file's `marker_sigma_mm`.
+    #[arg(long, requires = "gyro")]
+    pub survey_mm: Option<f64>,
+    /// With --gyro: the marker centroids' pixel noise (px).
+    #[arg(long, default_value_t = 0.02, requires = "gyro")]
+    pub marker_pixel_px: f64,
+    /// With --gyro: the beam angles' measurement standard deviation (rad); default the rig
+    /// file's, else 2e-5.
+    #[arg(long, requires = "gyro")]
+    pub beam_sigma_rad: Option<f64>,
+    /// With --gyro: the record's length (s).
+    #[arg(long, default_value_t = 60.0, requires = "gyro")]
+    pub seconds: f64,
+    /// With --gyro: the cameras' frame rate (Hz).
+    #[arg(long, default_value_t = 50.0, requires = "gyro")]
+    pub rate_hz: f64,
     #[command(flatten)]
     pub replace: crate::flags::Force,
     #[command(flatten)]
@@ -93,6 +120,9 @@ fn columns(a: &PoseAnalysis) -> [Option<AngleStd>; 6] {
 }
 
 pub fn run(args: &Args) -> Result<()> {
+    if let Some(grade) = &args.gyro {
+        return predict_gyro(args, grade);
+    }
     for (name, v) in [
         ("--sigma-mm", args.sigma_mm),
         ("--screen-distance-mm", args.screen_distance_mm),
@@ -333,4 +363,51 @@ fn csv(grid: &[PoseAnalysis]) -> String {
         s.push('\n');
     }
     s
+}
+
+fn predict_gyro(args: &Args, grade: &str) -> Result<()> {
+    let grade = match grade {
+        "consumer" => gyrocal_sim::GyroGrade::Consumer,
+        "navigation" => gyrocal_sim::GyroGrade::Navigation,
+        _ => gyrocal_sim::GyroGrade::Tactical,
+    };
+    let rig = match &args.rig {
+        Some(p) => gyrocal_io::files::rig::Rig::read(p)?,
+        None => gyrocal_io::files::rig::Rig::paper(),
+    };
+    let survey = match args.survey_mm.or(rig.marker_sigma_mm) {
+        Some(s) if s.is_finite() && s >= 0.0 => s,
+        Some(s) => bail!("--survey-mm {s}: must be zero or positive"),
+        None => bail!(
+            "the rig gives no marker_sigma_mm: pass --survey-mm (the survey's standard deviation, mm)"
+        ),
+    };
+    let [sa, sb] = rig.beams.angle_sigmas();
+    let beam = args.beam_sigma_rad.unwrap_or(if sa > 0.0 || sb > 0.0 {
+        sa.max(sb)
+    } else {
+        2e-5
+    });
+    for (name, v) in [
+        ("--marker-pixel-px", args.marker_pixel_px),
+        ("--beam-sigma-rad", beam),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            bail!("{name} must be a positive number");
+        }
+    }
+    let design = crate::gyro_design::Design {
+        grade,
+        rig,
+        errors: gyrocal_sim::reference_run::ReferenceErrors {
+            survey_sigma_mm: survey,
+            marker_pixel_sigma_px: args.marker_pixel_px,
+            beam_sigma_rad: beam,
+        },
+        seconds: args.seconds,
+        rate_hz: args.rate_hz,
+        amplitudes_deg: [args.yaw_deg, args.pitch_deg, args.roll_deg],
+        seed: args.seed,
+    };
+    crate::gyro_design::predict(&design, args.print.json)
 }

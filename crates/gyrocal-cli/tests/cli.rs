@@ -743,3 +743,47 @@ fn calibrate_rig_names_a_marker_whose_survey_is_5_mm_off() {
         before
     );
 }
+
+#[test]
+fn uncertainty_predicts_a_designs_gyro_budget_both_ways() {
+    let out = gyrocal()
+        .arg("uncertainty")
+        .args(["--gyro", "tactical", "--survey-mm", "0.3", "--seconds", "6"])
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for cal in ["per_camera", "self_calibrated"] {
+        let sf = &v[cal]["scale factor (ppm)"];
+        let (stat, reference, total) = (
+            sf["statistical"].as_f64().unwrap(),
+            sf["reference"].as_f64().unwrap(),
+            sf["total"].as_f64().unwrap(),
+        );
+        // The total is the statistical and the reference's shares together.
+        assert!(
+            stat > 0.0 && reference > 0.0 && total > stat && total > reference,
+            "{cal}: {sf}"
+        );
+        assert!(
+            sf["sources"]["marker survey"].as_f64().unwrap() > 0.0,
+            "{cal}: {sf}"
+        );
+    }
+    assert!(v["self_calibrated"]["scale factor (ppm)"]["sources"]["spot frames"].is_number());
+    assert!(v["per_camera"]["scale factor (ppm)"]["sources"]["spot frames"].is_null());
+    // The paper's rig states no survey: the prediction needs one.
+    let out = gyrocal()
+        .arg("uncertainty")
+        .args(["--gyro", "tactical"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--survey-mm"), "{err}");
+}
