@@ -1470,6 +1470,28 @@ pub fn perturbed_camera(cam: &Camera, d: &[f64; N_PARAMS]) -> Camera {
     c
 }
 
+/// The move from `from` to `to` in the solver's 11 coordinates, the inverse of
+/// [`perturbed_camera`]: `perturbed_camera(from, &camera_offset(from, to))` is `to` (to first
+/// order in the rotation). A calibration's error against a true camera is
+/// `camera_offset(truth, estimate)`.
+pub fn camera_offset(from: &Camera, to: &Camera) -> [f64; N_PARAMS] {
+    let w = crate::rotation::log_so3(&(to.rotation * from.rotation.transpose()));
+    let t = to.translation - from.translation;
+    [
+        w.x,
+        w.y,
+        w.z,
+        t.x,
+        t.y,
+        t.z,
+        to.f - from.f,
+        to.kappa1 - from.kappa1,
+        to.cx - from.cx,
+        to.cy - from.cy,
+        to.sx - from.sx,
+    ]
+}
+
 /// Levenberg-Marquardt with Marquardt's diagonal damping.
 fn refine(
     start: Camera,

@@ -32,22 +32,10 @@ pub fn check_camera(truth: &Camera, file: &CameraFile) -> Option<CameraCheck> {
     if n != 11 || cal.covariance.iter().any(|r| r.len() != 11) {
         return None;
     }
-    let est = &file.camera;
-    let w = log_so3(&(est.rotation * truth.rotation.transpose()));
-    let t = est.translation - truth.translation;
-    let e = SVector::<f64, 11>::from_column_slice(&[
-        w.x,
-        w.y,
-        w.z,
-        t.x,
-        t.y,
-        t.z,
-        est.f - truth.f,
-        est.kappa1 - truth.kappa1,
-        est.cx - truth.cx,
-        est.cy - truth.cy,
-        est.sx - truth.sx,
-    ]);
+    let e = SVector::<f64, 11>::from_column_slice(&gyrocal_core::calibration::camera_offset(
+        truth,
+        &file.camera,
+    ));
     let mut c = [[0.0; 11]; 11];
     for i in 0..11 {
         for j in 0..11 {

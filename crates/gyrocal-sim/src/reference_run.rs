@@ -237,21 +237,7 @@ pub fn reference_run(
     let mut d_true = DVector::<f64>::zeros(n_ref);
     for (c, (cal, tru)) in reference.cameras.iter().zip(&truths).enumerate() {
         let b = gyrocal_core::calibration::N_PARAMS * c;
-        let w = gyrocal_core::rotation::log_so3(&(tru.rotation * cal.rotation.transpose()));
-        let dt = tru.translation - cal.translation;
-        let v = [
-            w.x,
-            w.y,
-            w.z,
-            dt.x,
-            dt.y,
-            dt.z,
-            tru.f - cal.f,
-            tru.kappa1 - cal.kappa1,
-            tru.cx - cal.cx,
-            tru.cy - cal.cy,
-            tru.sx - cal.sx,
-        ];
+        let v = gyrocal_core::calibration::camera_offset(cal, tru);
         for (k, x) in v.into_iter().enumerate() {
             d_true[b + k] = x;
         }

@@ -11,10 +11,10 @@ use gyrocal_sim::reference_run::{Calibration, ReferenceErrors, coverage, referen
 use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions};
 use rayon::prelude::*;
 
-#[test]
-fn the_total_uncertainty_covers_the_references_errors() {
-    let rig = Rig::paper();
-    let options = |seed: u64| SimOptions {
+/// Ten seconds of the paper's rig at 50 Hz with a tactical gyro, no calibration sequence (the
+/// markers are seen at the spot level).
+fn options(seed: u64) -> SimOptions {
+    SimOptions {
         seed,
         duration_s: 10.0,
         rate_hz: 50.0,
@@ -22,7 +22,12 @@ fn the_total_uncertainty_covers_the_references_errors() {
         compression: Compression::None,
         gyro: Some(GyroOptions::preset(GyroGrade::Tactical)),
         ..SimOptions::default()
-    };
+    }
+}
+
+#[test]
+fn the_total_uncertainty_covers_the_references_errors() {
+    let rig = Rig::paper();
     let errors = ReferenceErrors {
         survey_sigma_mm: 0.5,
         marker_pixel_sigma_px: 0.02,
@@ -71,15 +76,6 @@ fn the_total_uncertainty_covers_the_references_errors() {
 #[test]
 fn the_self_calibrated_reference_is_honest_and_better_than_its_markers() {
     let rig = Rig::paper();
-    let options = |seed: u64| SimOptions {
-        seed,
-        duration_s: 10.0,
-        rate_hz: 50.0,
-        frames_per_marker: 0,
-        compression: Compression::None,
-        gyro: Some(GyroOptions::preset(GyroGrade::Tactical)),
-        ..SimOptions::default()
-    };
     let errors = ReferenceErrors {
         survey_sigma_mm: 0.3,
         marker_pixel_sigma_px: 0.02,
