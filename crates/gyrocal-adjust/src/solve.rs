@@ -1,7 +1,9 @@
 //! The bundle adjustment: Levenberg-Marquardt on the reduced system of the rig's parameters.
 
 use crate::model::{PlaneParameters, PoseParameters, spot_on_screen};
-use crate::{AdjustError, AdjustOptions, CAMERA_PARAMS, MIN_MARKERS_PER_CAMERA, Problem};
+use crate::{
+    AdjustError, AdjustOptions, CAMERA_PARAMS, MIN_MARKERS_PER_CAMERA, Problem, SpotObservation,
+};
 use faer::Side;
 use faer::linalg::solvers::{DenseSolveCore, Solve};
 use gyrocal_core::attitude::BeamGeometry;
@@ -767,6 +769,29 @@ fn systems(
         .collect()
 }
 
+/// Where spot observation `obs` of frame `f` falls in its camera at `st`; `None` when its
+/// beam is parallel to its screen or the spot is behind the camera.
+fn predicted_pixel(
+    p: &Problem,
+    st: &State,
+    f: usize,
+    obs: &SpotObservation,
+) -> Option<Vector2<f64>> {
+    let pose = &st.poses[f];
+    let plane = &st.screens[p.frames[f].screens[obs.spot]];
+    spot_on_screen(
+        &pose.attitude,
+        &pose.origin,
+        &st.geometry,
+        st.separation,
+        obs.spot,
+        plane,
+    )
+    .and_then(|x| st.cameras[obs.camera].project(&x).ok())
+}
+
+/// The cost at `st` alone, without the derivatives: what a trial step needs. A spot the state
+/// cannot place fails the step, as in [`frame_system`].
 fn total_cost(
     p: &Problem,
     lay: &Layout,
@@ -775,8 +800,24 @@ fn total_cost(
     white: &[Vec<Matrix2<f64>>],
     active: &[Vec<bool>],
 ) -> Result<f64, AdjustError> {
-    let frames = systems(p, lay, st, white, active)?;
-    Ok(rig_system(p, lay, st, priors)?.cost + frames.iter().map(|f| f.cost).sum::<f64>())
+    let spots: Result<Vec<f64>, AdjustError> = (0..p.frames.len())
+        .into_par_iter()
+        .map(|f| {
+            let mut cost = 0.0;
+            for (o, obs) in p.frames[f].spots.iter().enumerate() {
+                if !active[f][o] {
+                    continue;
+                }
+                let px = predicted_pixel(p, st, f, obs).ok_or_else(|| AdjustError::Geometry {
+                    what: format!("{}, camera {}", frame_context(p, f), obs.camera),
+                    message: format!("spot {} cannot be placed", obs.spot),
+                })?;
+                cost += (white[f][o] * (px - obs.pixel)).norm_squared();
+            }
+            Ok(cost)
+        })
+        .collect();
+    Ok(rig_system(p, lay, st, priors)?.cost + spots?.iter().sum::<f64>())
 }
 
 /// Levenberg-Marquardt from `st`; returns the solution and the iterations taken.
@@ -881,18 +922,7 @@ pub fn adjust(p: &Problem, options: &AdjustOptions) -> Result<Adjustment, Adjust
     let mut outliers = 0;
     for (f, fr) in p.frames.iter().enumerate() {
         for (o, obs) in fr.spots.iter().enumerate() {
-            let pose = &st.poses[f];
-            let plane = &st.screens[fr.screens[obs.spot]];
-            let chi2 = spot_on_screen(
-                &pose.attitude,
-                &pose.origin,
-                &st.geometry,
-                st.separation,
-                obs.spot,
-                plane,
-            )
-            .and_then(|x| st.cameras[obs.camera].project(&x).ok())
-            .map_or(f64::INFINITY, |px| {
+            let chi2 = predicted_pixel(p, &st, f, obs).map_or(f64::INFINITY, |px| {
                 (white[f][o] * (px - obs.pixel)).norm_squared()
             });
             if chi2 > options.outlier_chi2 {
@@ -930,25 +960,14 @@ pub fn adjust(p: &Problem, options: &AdjustOptions) -> Result<Adjustment, Adjust
     let mut spot_sse = vec![(0.0, 0.0, 0usize); lay.cameras];
     for (f, fr) in p.frames.iter().enumerate() {
         for (o, obs) in fr.spots.iter().enumerate() {
-            if active[f][o] {
-                let pose = &st.poses[f];
-                let plane = &st.screens[fr.screens[obs.spot]];
-                if let Some(px) = spot_on_screen(
-                    &pose.attitude,
-                    &pose.origin,
-                    &st.geometry,
-                    st.separation,
-                    obs.spot,
-                    plane,
-                )
-                .and_then(|x| st.cameras[obs.camera].project(&x).ok())
-                {
-                    let r = px - obs.pixel;
-                    let e = &mut spot_sse[obs.camera];
-                    e.0 += r.norm_squared();
-                    e.1 += (white[f][o] * r).norm_squared();
-                    e.2 += 1;
-                }
+            if active[f][o]
+                && let Some(px) = predicted_pixel(p, &st, f, obs)
+            {
+                let r = px - obs.pixel;
+                let e = &mut spot_sse[obs.camera];
+                e.0 += r.norm_squared();
+                e.1 += (white[f][o] * r).norm_squared();
+                e.2 += 1;
             }
         }
     }

@@ -4,7 +4,9 @@
 mod common;
 
 use common::{grid_target, project_all, random_camera};
-use gyrocal_core::calibration::{CalibrationOptions, N_PARAMS, TsaiCalibration, calibrate_tsai};
+use gyrocal_core::calibration::{
+    CalibrationOptions, N_PARAMS, TsaiCalibration, calibrate_tsai, camera_offset,
+};
 use gyrocal_core::camera::Camera;
 use gyrocal_core::rotation::log_so3;
 use nalgebra::{SVector, Vector3};
@@ -13,21 +15,7 @@ use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 
 fn error_vector(est: &Camera, truth: &Camera) -> SVector<f64, N_PARAMS> {
-    let w = log_so3(&(est.rotation * truth.rotation.transpose()));
-    let t = est.translation - truth.translation;
-    SVector::from_column_slice(&[
-        w.x,
-        w.y,
-        w.z,
-        t.x,
-        t.y,
-        t.z,
-        est.f - truth.f,
-        est.kappa1 - truth.kappa1,
-        est.cx - truth.cx,
-        est.cy - truth.cy,
-        est.sx - truth.sx,
-    ])
+    SVector::from_column_slice(&camera_offset(truth, est))
 }
 
 /// Normalised squared error over the free parameters.

@@ -5,9 +5,10 @@
 mod common;
 
 use common::{grid_target, look_at, project_all, star_i};
-use gyrocal_core::calibration::{CalibrationOptions, N_PARAMS, calibrate_tsai, perturbed_camera};
+use gyrocal_core::calibration::{
+    CalibrationOptions, N_PARAMS, calibrate_tsai, camera_offset, perturbed_camera,
+};
 use gyrocal_core::camera::Camera;
-use gyrocal_core::rotation::log_so3;
 use gyrocal_core::survey::{PointSurvey, survey_sensitivity};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use rand::SeedableRng;
@@ -32,21 +33,7 @@ fn camera() -> Camera {
 
 /// `b - a` in the solver's 11 coordinates (rotation as the left rotation vector).
 fn difference(a: &Camera, b: &Camera) -> SVector<f64, N_PARAMS> {
-    let w = log_so3(&(b.rotation * a.rotation.transpose()));
-    let t = b.translation - a.translation;
-    SVector::<f64, N_PARAMS>::from_column_slice(&[
-        w.x,
-        w.y,
-        w.z,
-        t.x,
-        t.y,
-        t.z,
-        b.f - a.f,
-        b.kappa1 - a.kappa1,
-        b.cx - a.cx,
-        b.cy - a.cy,
-        b.sx - a.sx,
-    ])
+    SVector::from_column_slice(&camera_offset(a, b))
 }
 
 #[test]
