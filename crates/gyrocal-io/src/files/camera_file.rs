@@ -187,11 +187,22 @@ impl SurveyRecord {
 impl CalibrationRecord {
     /// The record of a calibration made from `world` and `image`.
     pub fn new(cal: &TsaiCalibration, world: &[[f64; 3]], image: &[[f64; 2]]) -> Self {
+        let mut res = vec![[0.0; 2]; world.len()];
+        residuals(&cal.camera, world, image, &mut res);
+        Self::from_residuals(cal, res, cal.rejected_indices(world, image))
+    }
+
+    /// The record of a calibration whose points are gone but whose residuals (projected minus
+    /// observed, px, input order) and rejected indices were kept (a calibrated camera saved
+    /// from the Python bindings).
+    pub fn from_residuals(
+        cal: &TsaiCalibration,
+        residuals_px: Vec<[f64; 2]>,
+        rejected: Vec<usize>,
+    ) -> Self {
         let std = cal.std();
         let (rx, ry, rz) = cal.camera.euler_angles();
         let deg = 180.0 / std::f64::consts::PI;
-        let mut res = vec![[0.0; 2]; world.len()];
-        residuals(&cal.camera, world, image, &mut res);
         let free = gyrocal_core::Param::ALL
             .into_iter()
             .filter(|p| cal.free.contains(*p))
@@ -201,7 +212,7 @@ impl CalibrationRecord {
             variant: cal.variant,
             free,
             n_points: cal.n_points,
-            rejected: cal.rejected_indices(world, image),
+            rejected,
             iterations: cal.iterations,
             sigma_px: cal.sigma_px,
             stats: cal.stats,
@@ -220,7 +231,7 @@ impl CalibrationRecord {
             covariance: (0..N_PARAMS)
                 .map(|i| (0..N_PARAMS).map(|j| cal.covariance[(i, j)]).collect())
                 .collect(),
-            residuals_px: res,
+            residuals_px,
             survey: None,
         }
     }
