@@ -527,6 +527,10 @@ rotations = st.tuples(angles, angles, angles).map(lambda a: gyrocal.rotation_fro
 
 
 def is_rotation(x):
+    """A (3, 3) rotation matrix, or an OpenCV rvec (3,), (3, 1), (1, 3) with a finite norm."""
+    if real_array(x, shape_is((3,), (3, 1), (1, 3))):
+        with np.errstate(over="ignore"):
+            return bool(np.isfinite(np.linalg.norm(np.asarray(x, dtype=float))))
     if not real_array(x, shape_is((3, 3))):
         return False
     r = np.asarray(x, dtype=float)
@@ -545,11 +549,11 @@ def camera_spec():
         "sx": (st.floats(0.9, 1.1).map(lambda v: (v, True)), pos),
         "rotation": (
             rotations.map(lambda r: (r, True)),
-            array_arg(rotations, shape_is((3, 3))).map(lambda a: (a[0], a[1] and is_rotation(a[0]))),
+            array_arg(rotations, shape_is((3, 3), (3,), (3, 1), (1, 3))).map(lambda a: (a[0], a[1] and is_rotation(a[0]))),
         ),
         "translation": (
             hnp.arrays(float, 3, elements=floats_finite).map(lambda t: (t, True)),
-            array_arg(hnp.arrays(float, 3, elements=floats_finite), shape_is((3,))),
+            array_arg(hnp.arrays(float, 3, elements=floats_finite), shape_is((3,), (3, 1), (1, 3))),
         ),
     }
 
@@ -598,7 +602,7 @@ pixel_points = hnp.arrays(
 
 
 @FUZZ
-@given(cam=fuzz_cameras, pts=array_arg(world_points, shape_is(("N", 3), (3,))))
+@given(cam=fuzz_cameras, pts=array_arg(world_points, shape_is(("N", 3), ("N", 1, 3), (3,))))
 def test_camera_project(cam, pts):
     value, ok = pts
 
@@ -611,7 +615,7 @@ def test_camera_project(cam, pts):
 
 
 @FUZZ
-@given(cam=fuzz_cameras, pts=array_arg(pixel_points, shape_is(("N", 2), (2,))))
+@given(cam=fuzz_cameras, pts=array_arg(pixel_points, shape_is(("N", 2), ("N", 1, 2), (2,))))
 def test_camera_undistort_and_back_project(cam, pts):
     value, ok = pts
     n = None if not ok else np.asarray(value).shape
@@ -659,14 +663,14 @@ def opencv_spec():
     return {
         "sensor": (st.just((SENSOR, True)), junk.map(lambda v: (v, False))),
         "camera_matrix": (k_valid.map(lambda k: (k, True)), array_arg(k_valid, shape_is((3, 3))).map(lambda a: (a[0], a[1] and k_ok(a[0])))),
-        "dist_coeffs": (dist_valid.map(lambda d: (d, True)), array_arg(dist_valid, shape_is(("N",)))),
+        "dist_coeffs": (dist_valid.map(lambda d: (d, True)), array_arg(dist_valid, shape_is(("N",), (1, "N"), ("N", 1)))),
         "rotation": (
             st.one_of(st.none(), rotations).map(lambda r: (r, True)),
-            array_arg(rotations, shape_is((3, 3))).map(lambda a: (a[0], a[1] and is_rotation(a[0]))),
+            array_arg(rotations, shape_is((3, 3), (3,), (3, 1), (1, 3))).map(lambda a: (a[0], a[1] and is_rotation(a[0]))),
         ),
         "translation": (
             st.just((None, True)),
-            array_arg(hnp.arrays(float, 3, elements=floats_finite), shape_is((3,))),
+            array_arg(hnp.arrays(float, 3, elements=floats_finite), shape_is((3,), (3, 1), (1, 3))),
         ),
     }
 
@@ -760,11 +764,11 @@ def tsai_spec(world, image):
     return {
         "world_points": (
             st.just((world, True)),
-            array_arg(st.just(world), shape_is(("N", 3))).map(lambda a: (a[0], a[1] and np.shape(a[0])[0] == n)),
+            array_arg(st.just(world), shape_is(("N", 3), ("N", 1, 3))).map(lambda a: (a[0], a[1] and np.shape(a[0])[0] == n)),
         ),
         "image_points": (
             st.just((image, True)),
-            array_arg(st.just(image), shape_is(("N", 2))).map(lambda a: (a[0], a[1] and np.shape(a[0])[0] == n)),
+            array_arg(st.just(image), shape_is(("N", 2), ("N", 1, 2))).map(lambda a: (a[0], a[1] and np.shape(a[0])[0] == n)),
         ),
         "sensor": (st.just((SENSOR, True)), junk.map(lambda v: (v, False))),
         "coplanar": (st.sampled_from([None, False]).map(lambda v: (v, True)), junk_scalars.map(lambda v: (v, v is None or isinstance(v, bool)))),
@@ -1032,11 +1036,12 @@ def euler_triplet(draw):
         else:
             out.append(draw(relayout(a)) if a.ndim else float(a))
     if not bad:
-        # Any shape will do, as long as the three agree.
-        shapes = {np.shape(x) for x in out}
+        # Any shape will do, as long as the arrays among the three agree (a scalar goes with
+        # them).
+        shapes = {np.shape(x) for x in out if np.ndim(x) > 0}
         if len(shapes) > 1:
             bad = {"yaw", "pitch", "roll"}
-        shape = np.shape(out[0])
+        shape = next(iter(shapes), ())
     return out, bad, shape
 
 

@@ -86,7 +86,7 @@ def test_quaternion_matches_matrix():
 
 def test_conversion_errors():
     with pytest.raises(ValueError, match="same shape"):
-        gyrocal.euler_to_matrix([0.1, 0.2], 0.0, 0.0)
+        gyrocal.euler_to_matrix([0.1, 0.2], [0.0], 0.0)
     with pytest.raises(ValueError, match="pitch.*not finite"):
         gyrocal.euler_to_matrix(0.0, math.nan, 0.0)
     with pytest.raises(ValueError, match="yaw.*real numbers"):

@@ -389,11 +389,11 @@ def spread_subset(world, image, n):
 @pytest.mark.parametrize(
     "world_shape, image_shape, match",
     [
-        ((300, 2), (300, 2), r"world_points must have shape \(N, 3\); got shape \(300, 2\)"),
-        ((300, 3), (300, 3), r"image_points must have shape \(N, 2\); got shape \(300, 3\)"),
-        ((900,), (300, 2), r"world_points must have shape \(N, 3\); got shape \(900,\)"),
-        ((3,), (2,), r"world_points must have shape \(N, 3\); got shape \(3,\)"),
-        ((300, 3, 1), (300, 2), r"world_points must have shape \(N, 3\); got shape \(300, 3, 1\)"),
+        ((300, 2), (300, 2), r"world_points must have shape \(N, 3\) or \(N, 1, 3\); got shape \(300, 2\) \(reshape to \(N, 3\)"),
+        ((300, 3), (300, 3), r"image_points must have shape \(N, 2\) or \(N, 1, 2\); got shape \(300, 3\) \(reshape to \(N, 2\)"),
+        ((900,), (300, 2), r"world_points must have shape \(N, 3\) or \(N, 1, 3\); got shape \(900,\)"),
+        ((3,), (2,), r"world_points must have shape \(N, 3\) or \(N, 1, 3\); got shape \(3,\)"),
+        ((300, 3, 1), (300, 2), r"world_points must have shape \(N, 3\) or \(N, 1, 3\); got shape \(300, 3, 1\) \(reshape to \(N, 3\)"),
     ],
 )
 def test_wrong_shapes(ncc, star_i, world_shape, image_shape, match):
@@ -457,7 +457,7 @@ def test_unknown_fix_name(ncc, star_i):
         calibrate_tsai(world, image, star_i, fix=3.5)
     with pytest.raises(ValueError, match=r"fix\[\"f\"\] must be a number"):
         calibrate_tsai(world, image, star_i, fix={"f": "seventy"})
-    with pytest.raises(ValueError, match=r"fix\[\"rotation\"\] must have shape \(3, 3\)"):
+    with pytest.raises(ValueError, match=r"fix\[\"rotation\"\] must be a \(3, 3\) rotation matrix or a rotation vector"):
         calibrate_tsai(world, image, star_i, fix={"rotation": np.eye(2)})
     with pytest.raises(ValueError, match="invalid option `rotation`: not a rotation matrix"):
         calibrate_tsai(world, image, star_i, fix={"rotation": 2 * np.eye(3)})
@@ -516,9 +516,9 @@ def test_project_errors(willson_cam):
         c.project(behind[2])
     with pytest.raises(ValueError, match=r"world_points\[1\] has a non-finite coordinate"):
         c.project([[1.0, 2.0, 3.0], [np.nan, 0.0, 0.0]])
-    with pytest.raises(ValueError, match=r"world_points must have shape \(N, 3\) or \(3,\); got shape \(2, 2\)"):
+    with pytest.raises(ValueError, match=r"world_points must have shape \(N, 3\), \(N, 1, 3\) or \(3,\); got shape \(2, 2\)"):
         c.project(np.zeros((2, 2)))
-    with pytest.raises(ValueError, match=r"pixels must have shape \(N, 2\) or \(2,\)"):
+    with pytest.raises(ValueError, match=r"pixels must have shape \(N, 2\), \(N, 1, 2\) or \(2,\)"):
         c.undistort(np.zeros((4, 3)))
     with pytest.raises(ValueError, match=r"pixels\[0\] has a non-finite"):
         c.back_project([[np.inf, 1.0]])
@@ -543,8 +543,8 @@ def test_constructor_errors(star_i, willson_cam):
         (5, 0.0, "camera parameter `sx` is invalid: must be positive"),
         (6, 2 * np.eye(3), "camera parameter `rotation` is invalid: not a rotation matrix"),
         (6, np.diag([1.0, 1.0, -1.0]), "not a rotation matrix"),
-        (6, np.eye(4), r"rotation must have shape \(3, 3\); got shape \(4, 4\)"),
-        (7, [1.0, 2.0], r"translation must have shape \(3,\); got shape \(2,\)"),
+        (6, np.eye(4), r"rotation must be a \(3, 3\) rotation matrix or a rotation vector \(OpenCV's rvec\) of shape \(3,\), \(3, 1\) or \(1, 3\); got shape \(4, 4\)"),
+        (7, [1.0, 2.0], r"translation must have shape \(3,\), \(3, 1\) or \(1, 3\); got shape \(2,\)"),
         (7, [1.0, np.nan, 2.0], "translation has a non-finite entry"),
     ]:
         with pytest.raises(ValueError, match=match):

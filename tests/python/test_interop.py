@@ -46,7 +46,7 @@ def test_scipy_quat_is_the_body_to_world_quaternion_scalar_last():
     w, x, y, z = gyrocal.euler_to_quaternion(*ANGLES[1])
     np.testing.assert_array_equal(gyrocal.euler_to_scipy_quat(*ANGLES[1]), [-x, -y, -z, w])
     with pytest.raises(ValueError, match="yaw, pitch and roll must have the same shape"):
-        gyrocal.euler_to_scipy_quat([0.1, 0.2], 0.0, 0.0)
+        gyrocal.euler_to_scipy_quat([0.1, 0.2], [0.0, 0.0, 0.0], 0.0)
     with pytest.raises(ValueError, match="roll is not finite"):
         gyrocal.euler_to_scipy_quat(0.1, 0.2, math.nan)
 

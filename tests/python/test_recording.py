@@ -53,11 +53,11 @@ def test_simulate_writes_the_files_and_returns_the_truth(sim):
     n = 400  # 4 s at 100 Hz
     assert sim["stamp_ns"].shape == (n,) and sim["stamp_ns"].dtype == np.int64
     assert np.all(np.diff(sim["stamp_ns"]) == 10_000_000)
-    for key, shape in [("t", (n,)), ("euler", (n, 3)), ("rate_body", (n, 3)), ("position", (n, 3)),
+    for key, shape in [("motion_t", (n,)), ("euler", (n, 3)), ("rate_body", (n, 3)), ("position", (n, 3)),
                        ("spots", (n, 4, 3)), ("on_screen", (n, 4))]:
         assert sim[key].shape == shape, key
     assert sim["on_screen"].dtype == bool and sim["on_screen"].all()
-    np.testing.assert_allclose(np.diff(sim["t"]), 0.01, rtol=1e-9)
+    np.testing.assert_allclose(np.diff(sim["motion_t"]), 0.01, rtol=1e-9)
     # The truth file says the same.
     truth = json.loads(Path(sim["truth_file"]).read_text())
     assert truth["seed"] == 3 and len(truth["frames"]) == n

@@ -154,6 +154,8 @@ def test_contract_signatures():
         ("euler_cov", "KEYWORD_ONLY", None),
         ("gravity", "KEYWORD_ONLY", 9.80665),
         ("terms", "KEYWORD_ONLY", None),
+        ("rate_noise_psd", "KEYWORD_ONLY", None),
+        ("progress", "KEYWORD_ONLY", None),
     ]
     assert shape(gyrocal.read_recording)[:5] == [
         ("path", "POSITIONAL_OR_KEYWORD", empty),

@@ -11,24 +11,40 @@ use pyo3::prelude::*;
 /// Largest accepted `max |M M^T - I|` of a matrix given to `matrix_to_euler`.
 const ORTHO_TOLERANCE: f64 = 1e-6;
 
-/// Reads `yaw`, `pitch`, `roll` (scalars or array-likes of one shape), returning the common
+/// Reads `yaw`, `pitch`, `roll` (array-likes of one shape, or scalars, which are repeated to
+/// it), returning the common
 /// shape and the three flattened arrays.
 fn angle_arrays(
     yaw: &Bound<'_, PyAny>,
     pitch: &Bound<'_, PyAny>,
     roll: &Bound<'_, PyAny>,
 ) -> PyResult<(Vec<usize>, [Vec<f64>; 3])> {
-    let (shape, y) = float_array(yaw, "yaw")?;
+    let (sy, y) = float_array(yaw, "yaw")?;
     let (sp, p) = float_array(pitch, "pitch")?;
     let (sr, r) = float_array(roll, "roll")?;
-    if sp != shape || sr != shape {
+    // A scalar goes with arrays (euler_to_matrix(yaw, 0.0, 0.0)); arrays must agree.
+    let arrays: Vec<&Vec<usize>> = [&sy, &sp, &sr]
+        .into_iter()
+        .filter(|s| !s.is_empty())
+        .collect();
+    let shape = arrays.first().map(|s| (*s).clone()).unwrap_or_default();
+    if arrays.iter().any(|s| **s != shape) {
         return Err(value_error(format!(
-            "yaw, pitch and roll must have the same shape; got {}, {} and {}",
-            shape_text(&shape),
+            "yaw, pitch and roll must have the same shape, or be scalars; got {}, {} and {}",
+            shape_text(&sy),
             shape_text(&sp),
             shape_text(&sr)
         )));
     }
+    let n: usize = shape.iter().product();
+    let spread = |v: Vec<f64>, s: &[usize]| {
+        if s.is_empty() && !shape.is_empty() {
+            vec![v[0]; n]
+        } else {
+            v
+        }
+    };
+    let (y, p, r) = (spread(y, &sy), spread(p, &sp), spread(r, &sr));
     for (name, v) in [("yaw", &y), ("pitch", &p), ("roll", &r)] {
         if let Some(i) = v.iter().position(|a| !a.is_finite()) {
             let at = if shape.is_empty() {
@@ -77,7 +93,8 @@ fn trailing(
 /// The world-to-body matrix B = D_B_W(yaw, pitch, roll) of the paper's eq. (2), D v = B W v.
 ///
 /// yaw (psi), pitch (theta), roll (gamma) in radians: floats, or array-likes of one shape
-/// (...,). Returns a new (3, 3) float64 array, or (..., 3, 3). B^T = Rz(yaw) Rx(pitch)
+/// (...,), a float going with arrays (euler_to_matrix(yaw, 0.0, 0.0)). Returns a new (3, 3)
+/// float64 array, or (..., 3, 3). B^T = Rz(yaw) Rx(pitch)
 /// Ry(-roll): yaw about z_w (up), pitch about x_d, roll about y_d (forward; positive roll
 /// raises x_d towards z_w). World frame: z up, x from screen 1 towards screen 2, y forward.
 ///
@@ -149,8 +166,8 @@ pub(crate) fn matrix_to_euler<'py>(
 /// matrix B = D_B_W(yaw, pitch, roll) of eq. (2): it rotates world into body coordinates,
 /// D v = q (W v) q*; its conjugate is the body-to-world orientation.
 ///
-/// yaw, pitch, roll in radians: floats, or array-likes of one shape (...,). Returns a new
-/// (4,) float64 array, or (..., 4).
+/// yaw, pitch, roll in radians: floats, or array-likes of one shape (...,), a float going
+/// with arrays. Returns a new (4,) float64 array, or (..., 4).
 ///
 /// scipy uses scalar-last [x, y, z, w]: the body-to-world Rotation is
 /// Rotation.from_quat([-x, -y, -z, w]) (the conjugate), or Rotation.from_quat([x, y, z, w])
@@ -228,8 +245,9 @@ fn push_matrix(out: &mut Vec<f64>, m: &Matrix3<f64>) {
 /// spots: (N, 4, 3) array-like, per frame the spots [A1, A2, B1, B2] in the world frame
 /// (mm; z up, x from screen 1 towards screen 2, y forward), with A2 - A1 and B2 - B1
 /// pointing along beams A and B (for a level model A1 and B1 are on screen 1, x < 0).
-/// alpha, beta: the angles of beams A and B from x_d in the body's x_d-y_d plane (radians):
-/// D l1 = [cos alpha, sin alpha, 0], D l2 = [cos beta, sin beta, 0].
+/// alpha, beta: the angles of beams A and B from x_d in the body's x_d-y_d plane (radians,
+/// within +-pi/2: a larger one is taken for degrees and refused): D l1 = [cos alpha,
+/// sin alpha, 0], D l2 = [cos beta, sin beta, 0].
 ///
 /// Keyword-only (exactly one of sigma and spot_cov is required, the covariance needs it):
 /// - method: "optimal" (default; maximum likelihood, every attitude) or "paper" (the
@@ -319,6 +337,16 @@ pub(crate) fn attitude<'py>(
                 .collect()
         }
     };
+    // Checked last, so that a malformed argument is named first.
+    for (name, v) in [("alpha", alpha), ("beta", beta)] {
+        if v.abs() > core::f64::consts::FRAC_PI_2 {
+            return Err(value_error(format!(
+                "{name} = {v} rad is more than pi/2 from x_d: degrees? give radians \
+                 (math.radians({v})); a beam that points backwards is the same line at \
+                 {name} -+ pi with its two spots swapped"
+            )));
+        }
+    }
     let frames: Vec<SpotFrame> = data
         .chunks_exact(12)
         .zip(covs)
@@ -362,8 +390,9 @@ pub(crate) fn attitude<'py>(
 /// is the conjugate of euler_to_quaternion's [w, x, y, z] (which represents the world-to-body
 /// matrix B), reordered: [-x, -y, -z, w], w >= 0. Needs no scipy.
 ///
-/// yaw, pitch, roll in radians: floats, or array-likes of one shape (...,). Returns a new (4,)
-/// float64 array, or (..., 4). Raises ValueError for non-finite angles or unequal shapes.
+/// yaw, pitch, roll in radians: floats, or array-likes of one shape (...,), a float going
+/// with arrays. Returns a new (4,) float64 array, or (..., 4). Raises ValueError for
+/// non-finite angles or unequal shapes.
 #[pyfunction]
 pub(crate) fn euler_to_scipy_quat<'py>(
     py: Python<'py>,

@@ -347,6 +347,70 @@ impl PyAttitude {
         self.euler.len()
     }
 
+    /// att[i] is attitude i's [yaw, pitch, roll] (rad), a new (3,) float64 array; att[a:b],
+    /// att[mask] and att[indices] are an Attitude of those attitudes, with their covariance
+    /// and times. Indices follow NumPy's rules (negative ones count from the end; IndexError
+    /// out of range).
+    fn __getitem__<'py>(&self, py: Python<'py>, key: &Bound<'py, PyAny>) -> PyResult<Py<PyAny>> {
+        // NumPy resolves the key (slices, negative indices, masks, index arrays) against
+        // arange(n); what is left is a list of indices.
+        let np = py.import("numpy")?;
+        let picked = np
+            .call_method1("arange", (self.euler.len(),))?
+            .get_item(key)?;
+        let ndim: usize = picked.getattr("ndim")?.extract()?;
+        if ndim == 0 {
+            let i: usize = picked.extract()?;
+            return Ok(crate::convert::vector_to_array(py, &self.euler[i]).unbind());
+        }
+        if ndim != 1 {
+            return Err(pyo3::exceptions::PyIndexError::new_err(format!(
+                "an Attitude is indexed along one axis; the index gives {ndim} dimensions"
+            )));
+        }
+        let idx: Vec<usize> = picked.extract()?;
+        let sub = PyAttitude {
+            euler: idx.iter().map(|&i| self.euler[i]).collect(),
+            cov: self.cov.as_ref().map(|c| {
+                idx.iter()
+                    .flat_map(|&i| c[9 * i..9 * i + 9].to_vec())
+                    .collect()
+            }),
+            t: self.t.as_ref().map(|t| idx.iter().map(|&i| t[i]).collect()),
+        };
+        Ok(Bound::new(py, sub)?.into_any().unbind())
+    }
+
+    /// Iterates over the attitudes' [yaw, pitch, roll] rows (rad, new (3,) float64 arrays):
+    /// for yaw, pitch, roll in att.
+    fn __iter__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.euler(py)?.try_iter().map(Bound::into_any)
+    }
+
+    /// The attitudes as a pandas DataFrame (pandas is imported here; it is not a dependency:
+    /// ImportError without it): t_s (when t is set), yaw_rad, pitch_rad, roll_rad and, when
+    /// cov is set, their standard deviations yaw_std_rad, pitch_std_rad, roll_std_rad.
+    fn to_dataframe<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let mut c = crate::tables::Columns::new(py);
+        if let Some(t) = &self.t {
+            c.floats("t_s", t)?;
+        }
+        for (k, name) in ["yaw_rad", "pitch_rad", "roll_rad"].into_iter().enumerate() {
+            let col: Vec<f64> = self.euler.iter().map(|e| e[k]).collect();
+            c.floats(name, &col)?;
+        }
+        if let Some(cov) = &self.cov {
+            let std = crate::tables::diagonal_std(cov);
+            for (k, name) in ["yaw_std_rad", "pitch_std_rad", "roll_std_rad"]
+                .into_iter()
+                .enumerate()
+            {
+                c.floats(name, &std[k])?;
+            }
+        }
+        c.frame("Attitude.to_dataframe", None)
+    }
+
     fn __repr__(&self) -> String {
         let deg = 180.0 / core::f64::consts::PI;
         let first = self

@@ -2,16 +2,13 @@
 //! `gyrocal_core::calibrate_tsai`.
 
 use crate::camera::{CalibrationInfo, PyCamera};
-use crate::convert::{
-    Finite, describe, int_i64, matrix, optional_real, points, real, value_error, vector,
-};
+use crate::convert::{Finite, describe, int_i64, optional_real, points, real, value_error, vector};
 use crate::sensor::PySensor;
 use gyrocal_core::calibration::residuals;
 use gyrocal_core::{
     CalibrationOptions, InitialValues, Param, ParamSet, RobustLoss, Variant,
     calibrate_tsai as core_calibrate,
 };
-use nalgebra::Matrix3;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
 
@@ -47,8 +44,7 @@ fn set_initial(
     };
     match p {
         Param::Rotation => {
-            let r: [[f64; 3]; 3] = matrix(value, &format!("fix[{key:?}]"), Finite::Required)?;
-            iv.rotation = Some(Matrix3::from_fn(|i, j| r[i][j]));
+            iv.rotation = Some(crate::convert::rotation(value, &format!("fix[{key:?}]"))?);
         }
         Param::Tx => iv.translation[0] = Some(number()?),
         Param::Ty => iv.translation[1] = Some(number()?),
@@ -272,6 +268,7 @@ pub(crate) fn calibrate_tsai(
                 result,
                 residuals: res,
                 rejected,
+                initial_known: true,
             }
         })
     });

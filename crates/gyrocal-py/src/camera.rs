@@ -3,11 +3,13 @@
 
 use crate::convert::{
     Finite, any_vector, from_value, int_usize, matrix, matrix_to_array, points, points_to_array,
-    py_to_value, real, to_py, to_py_dict, value_error, vector, vector_to_array,
+    py_to_value, real, to_py, to_py_dict, value_error, vector_to_array,
 };
 use crate::sensor::PySensor;
 use gyrocal_core::calibration::{N_PARAMS, ParameterStd, ResidualStats};
 use gyrocal_core::{Camera, Param, ParamSet, TsaiCalibration, Variant};
+use gyrocal_io::files::camera_file::{CAMERA_FORMAT, PARAMETER_ORDER};
+use gyrocal_io::{CalibrationRecord, CameraFile};
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
 use numpy::PyUntypedArrayMethods;
 use pyo3::prelude::*;
@@ -28,6 +30,9 @@ pub(crate) struct CalibrationInfo {
     pub(crate) residuals: Vec<[f64; 2]>,
     /// Indices of the points the robust stage rejected.
     pub(crate) rejected: Vec<usize>,
+    /// Whether `result.initial_camera` and `result.rejection` are known: camera files do not
+    /// store them (`Camera.load`), and then they read as None.
+    pub(crate) initial_known: bool,
 }
 
 /// A camera in Tsai's model (Willson's conventions).
@@ -65,10 +70,6 @@ pub struct PyCamera {
 
 fn rows3(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
     core::array::from_fn(|i| core::array::from_fn(|j| m[(i, j)]))
-}
-
-fn matrix3(r: &[[f64; 3]; 3]) -> Matrix3<f64> {
-    Matrix3::from_fn(|i, j| r[i][j])
 }
 
 /// The camera JSON (docs/camera-json.md) as Python built-ins.
@@ -179,7 +180,7 @@ struct CalibrationDict<'a> {
     iterations: u32,
     n_points: usize,
     n_rejected: usize,
-    initial_camera: &'a Camera,
+    initial_camera: Option<&'a Camera>,
     rejection: Option<RejectionDict<'a>>,
     residuals: &'a [[f64; 2]],
     rejected: &'a [usize],
@@ -203,7 +204,7 @@ impl CalibrationInfo {
                 iterations: r.iterations,
                 n_points: r.n_points,
                 n_rejected: r.n_rejected,
-                initial_camera: &r.initial_camera,
+                initial_camera: self.initial_known.then_some(&r.initial_camera),
                 rejection: r
                     .rejection
                     .as_ref()
@@ -277,10 +278,14 @@ impl CalibrationInfo {
             sse_px2: float_item(sd, "sse_px2", stats_what)?,
             rms_px: float_item(sd, "rms_px", stats_what)?,
         };
-        let initial_camera = camera_from_py(
-            &item(d, "initial_camera", what)?,
-            "camera dict['calibration']['initial_camera']",
-        )?;
+        // None: not known (a camera read from a camera file).
+        let initial_obj = item(d, "initial_camera", what)?;
+        let initial_known = !initial_obj.is_none();
+        let initial_camera = if initial_known {
+            camera_from_py(&initial_obj, "camera dict['calibration']['initial_camera']")?
+        } else {
+            camera
+        };
         let rej_obj = item(d, "rejection", what)?;
         let rejection = if rej_obj.is_none() {
             None
@@ -335,6 +340,51 @@ impl CalibrationInfo {
             result,
             residuals,
             rejected,
+            initial_known,
+        })
+    }
+
+    /// The calibration of a camera file's record (`Camera.load`); `file` names it in errors.
+    fn from_record(r: &CalibrationRecord, camera: Camera, file: &str) -> PyResult<Self> {
+        let field = |f: &str, problem: String| {
+            value_error(format!("camera file {file}: calibration.{f}: {problem}"))
+        };
+        let mut free = ParamSet::EMPTY;
+        for name in &r.free {
+            let p = Param::from_name(name)
+                .ok_or_else(|| field("free", format!("unknown parameter '{name}'")))?;
+            free = free.with(p);
+        }
+        if r.covariance.len() != N_PARAMS || r.covariance.iter().any(|row| row.len() != N_PARAMS) {
+            return Err(field(
+                "covariance",
+                format!("must be {N_PARAMS} rows of {N_PARAMS} numbers"),
+            ));
+        }
+        if r.parameter_order != PARAMETER_ORDER {
+            return Err(field(
+                "parameter_order",
+                format!("must be {PARAMETER_ORDER:?}; got {:?}", r.parameter_order),
+            ));
+        }
+        let result = TsaiCalibration {
+            camera,
+            initial_camera: camera,
+            variant: r.variant,
+            free,
+            covariance: SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| r.covariance[i][j]),
+            sigma_px: r.sigma_px,
+            stats: r.stats,
+            iterations: r.iterations,
+            n_points: r.n_points,
+            n_rejected: r.rejected.len(),
+            rejection: None,
+        };
+        Ok(CalibrationInfo {
+            result,
+            residuals: r.residuals_px.clone(),
+            rejected: r.rejected.clone(),
+            initial_known: false,
         })
     }
 }
@@ -374,8 +424,8 @@ impl PyCamera {
         rotation: &Bound<'_, PyAny>,
         translation: &Bound<'_, PyAny>,
     ) -> PyResult<Self> {
-        let r: [[f64; 3]; 3] = matrix(rotation, "rotation", Finite::Required)?;
-        let t: [f64; 3] = vector(translation, "translation", Finite::Required)?;
+        let r = crate::convert::rotation(rotation, "rotation")?;
+        let t = crate::convert::translation(translation, "translation")?;
         let camera = Camera {
             sensor: sensor.inner,
             f,
@@ -383,7 +433,7 @@ impl PyCamera {
             cx,
             cy,
             sx,
-            rotation: matrix3(&r),
+            rotation: r,
             translation: Vector3::from(t),
         };
         camera.validate().map_err(|e| value_error(e.to_string()))?;
@@ -546,10 +596,11 @@ impl PyCamera {
         self.calib().map(|c| c.result.n_rejected)
     }
 
-    /// The linear stage's camera (the refinement's starting point), uncalibrated, or None.
+    /// The linear stage's camera (the refinement's starting point), uncalibrated, or None (also
+    /// for a camera read from a camera file, which does not store it).
     #[getter]
     fn initial_camera(&self) -> Option<PyCamera> {
-        self.calib().map(|c| PyCamera {
+        self.calib().filter(|c| c.initial_known).map(|c| PyCamera {
             camera: c.result.initial_camera,
             calibration: None,
         })
@@ -688,32 +739,68 @@ impl PyCamera {
     ///
     /// camera_matrix: (3, 3) [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0;
     /// dist_coeffs: [k1, k2, p1, p2, k3, ...] with zero tangential and higher terms (4 or more
-    /// entries); rotation (3, 3) and translation (3,) world to camera (mm), defaulting to the
-    /// identity and zero. kappa1 is fitted to OpenCV's radial model over the image. Returns
-    /// (camera, max_error_px); raises ValueError for invalid intrinsics or a distortion that
-    /// Tsai's kappa1 cannot represent.
+    /// entries; shape (n,), or OpenCV's (1, n) or (n, 1)); rotation, world to camera: a (3, 3)
+    /// matrix or OpenCV's rvec (a Rodrigues vector, (3,), (3, 1) or (1, 3), converted), and
+    /// translation (mm, (3,), (3, 1) or (1, 3)), defaulting to the identity and zero. kappa1
+    /// is fitted to OpenCV's radial model over the image; a single kappa1 cannot follow a
+    /// strong polynomial distortion (k1 = -0.12 leaves tenths of a pixel to pixels, with the
+    /// field of view).
+    ///
+    /// Keyword-only:
+    /// - tolerance_px: the largest disagreement of the two models over the image accepted
+    ///   silently (px, default 0.1).
+    /// - strict: above the tolerance, raise ValueError (True) instead of warning (False, the
+    ///   default: a UserWarning naming the error and the tolerance).
+    ///
+    /// Returns (camera, max_error_px); raises ValueError for invalid intrinsics or a distortion
+    /// that Tsai's kappa1 cannot represent.
     #[classmethod]
-    #[pyo3(signature = (sensor, camera_matrix, dist_coeffs, rotation=None, translation=None))]
+    #[pyo3(signature = (sensor, camera_matrix, dist_coeffs, rotation=None, translation=None, *, tolerance_px=0.1, strict=false))]
+    #[allow(clippy::too_many_arguments)]
     fn from_opencv(
-        _cls: &Bound<'_, PyType>,
+        cls: &Bound<'_, PyType>,
         sensor: PyRef<'_, PySensor>,
         camera_matrix: &Bound<'_, PyAny>,
         dist_coeffs: &Bound<'_, PyAny>,
         rotation: Option<&Bound<'_, PyAny>>,
         translation: Option<&Bound<'_, PyAny>>,
+        #[pyo3(from_py_with = real)] tolerance_px: f64,
+        strict: bool,
     ) -> PyResult<(PyCamera, f64)> {
+        if !(tolerance_px.is_finite() && tolerance_px >= 0.0) {
+            return Err(value_error(format!(
+                "tolerance_px is {tolerance_px}; it must be finite and >= 0 (px)"
+            )));
+        }
         let k: [[f64; 3]; 3] = matrix(camera_matrix, "camera_matrix", Finite::Required)?;
         let dist = any_vector(dist_coeffs, "dist_coeffs")?;
         let r = match rotation {
-            Some(r) => matrix3(&matrix::<3, 3>(r, "rotation", Finite::Required)?),
+            Some(r) => crate::convert::rotation(r, "rotation")?,
             None => Matrix3::identity(),
         };
         let t = match translation {
-            Some(t) => Vector3::from(vector::<3>(t, "translation", Finite::Required)?),
+            Some(t) => Vector3::from(crate::convert::translation(t, "translation")?),
             None => Vector3::zeros(),
         };
         let (camera, err) = Camera::from_opencv(sensor.inner, &k, &dist, r, t)
             .map_err(|e| value_error(e.to_string()))?;
+        if err > tolerance_px {
+            let msg = format!(
+                "Camera.from_opencv: Tsai's kappa1 follows this OpenCV distortion only to \
+                 {err:.3} px over the image, above tolerance_px = {tolerance_px} px \
+                 (dist_coeffs {dist:?}); the camera projects that far from OpenCV's"
+            );
+            if strict {
+                return Err(value_error(msg));
+            }
+            let py = cls.py();
+            PyErr::warn(
+                py,
+                &py.get_type::<pyo3::exceptions::PyUserWarning>(),
+                &std::ffi::CString::new(msg).unwrap_or_default(),
+                1,
+            )?;
+        }
         Ok((
             PyCamera {
                 camera,
@@ -729,6 +816,67 @@ impl PyCamera {
     /// this camera, px; see `to_opencv`).
     fn to_camera_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         to_py(py, &self.camera.to_camera_info())
+    }
+
+    /// Reads a camera file (JSON: what gyrocal calibrate and simulate write,
+    /// docs/camera-json.md; a bare camera object is read too).
+    ///
+    /// path: str or os.PathLike. The calibration record, when the file has one, gives the
+    /// calibration's results (rms_px, std, covariance, residuals, ...; initial_camera is None:
+    /// files do not store it, nor the survey record of calibrate-cameras). Raises
+    /// FileNotFoundError for a missing file and ValueError naming the file and the field for a
+    /// malformed one.
+    #[classmethod]
+    fn load(_cls: &Bound<'_, PyType>, path: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let p = crate::recording::path_arg(path, "path")?;
+        crate::recording::must_exist(&p, "path")?;
+        let file = CameraFile::read(&p).map_err(|e| value_error(e.to_string()))?;
+        let name = p.display().to_string();
+        file.camera
+            .validate()
+            .map_err(|e| value_error(format!("camera file {name}: camera: {e}")))?;
+        let calibration = file
+            .calibration
+            .as_ref()
+            .map(|r| CalibrationInfo::from_record(r, file.camera, &name).map(Box::new))
+            .transpose()?;
+        Ok(PyCamera {
+            camera: file.camera,
+            calibration,
+        })
+    }
+
+    /// Writes the camera file that Camera.load and the gyrocal command line read (JSON,
+    /// docs/camera-json.md), with the calibration record when the camera is calibrated.
+    ///
+    /// path: str or os.PathLike. overwrite (keyword-only, default False): replace an existing
+    /// file; without it an existing file raises FileExistsError and is left untouched. The
+    /// file is written to a temporary file and renamed into place: it is never half written.
+    #[pyo3(signature = (path, *, overwrite = false))]
+    fn save(&self, path: &Bound<'_, PyAny>, overwrite: bool) -> PyResult<()> {
+        let p = crate::recording::path_arg(path, "path")?;
+        let file = CameraFile {
+            format: CAMERA_FORMAT.to_owned(),
+            camera: self.camera,
+            calibration: self.calib().map(|c| {
+                CalibrationRecord::from_residuals(
+                    &c.result,
+                    c.residuals.clone(),
+                    c.rejected.clone(),
+                )
+            }),
+        };
+        gyrocal_output::write::write_atomic(&p, file.to_json().as_bytes(), overwrite).map_err(|e| {
+            match e {
+                gyrocal_output::write::WriteError::Exists { path } => {
+                    pyo3::exceptions::PyFileExistsError::new_err(format!(
+                        "{} already exists; pass overwrite=True to replace it",
+                        path.display()
+                    ))
+                }
+                other => pyo3::exceptions::PyOSError::new_err(other.to_string()),
+            }
+        })
     }
 
     /// The camera as a dict of built-ins (json.dumps works on it).
@@ -754,6 +902,12 @@ impl PyCamera {
         let d = d
             .cast::<PyDict>()
             .map_err(|_| value_error("Camera.from_dict needs a dict"))?;
+        if d.contains("format")? && d.contains("camera")? {
+            return Err(value_error(
+                "camera dict: this is a camera file's content (format, camera, calibration); \
+                 read the file with Camera.load(path)",
+            ));
+        }
         let rest = d.copy()?;
         let calib = rest.get_item("calibration")?;
         if calib.is_some() {

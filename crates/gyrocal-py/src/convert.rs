@@ -221,17 +221,19 @@ pub(crate) fn points<const K: usize>(
 ) -> PyResult<(Vec<[f64; K]>, bool)> {
     let (shape, data) = as_float_array(obj, name)?;
     let single = match shape.as_slice() {
-        [_, k] if *k == K => false,
+        // (N, 1, K) is OpenCV's layout of N points (projectPoints, findChessboardCorners).
+        [_, k] | [_, 1, k] if *k == K => false,
         [k] if allow_single && *k == K => true,
         _ => {
             let want = if allow_single {
-                format!("(N, {K}) or ({K},)")
+                format!("(N, {K}), (N, 1, {K}) or ({K},)")
             } else {
-                format!("(N, {K})")
+                format!("(N, {K}) or (N, 1, {K})")
             };
             return Err(value_error(format!(
-                "{name} must have shape {want}; got shape {}",
-                shape_text(&shape)
+                "{name} must have shape {want}; got shape {}{}",
+                shape_text(&shape),
+                reshape_hint(&shape, K)
             )));
         }
     };
@@ -252,6 +254,78 @@ pub(crate) fn points<const K: usize>(
         )));
     }
     Ok((pts, single))
+}
+
+/// How to turn an array of `shape` into `(N, k)` points, for an error message: a transpose
+/// for `(k, N)`, a reshape when the size is a multiple of `k`; empty otherwise.
+fn reshape_hint(shape: &[usize], k: usize) -> String {
+    let size: usize = shape.iter().product();
+    match shape {
+        [a, n] if *a == k && *n != k => {
+            format!(" (points in columns? transpose it: .T gives ({n}, {k}))")
+        }
+        _ if shape.len() > 1 && size > 0 && size % k == 0 => {
+            format!(
+                " (reshape to (N, {k}): .reshape(-1, {k}) gives ({}, {k}))",
+                size / k
+            )
+        }
+        _ => String::new(),
+    }
+}
+
+/// A world-to-camera rotation: a (3, 3) matrix, or an OpenCV rvec (a Rodrigues rotation vector,
+/// radians) shaped (3,), (3, 1) or (1, 3), converted with the core's exponential map (what
+/// cv2.Rodrigues does).
+pub(crate) fn rotation(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<nalgebra::Matrix3<f64>> {
+    let (shape, data) = as_float_array(obj, name)?;
+    match shape.as_slice() {
+        [3, 3] => {
+            if !data.iter().all(|v| v.is_finite()) {
+                return Err(value_error(format!(
+                    "{name} has a non-finite entry (NaN or infinity)"
+                )));
+            }
+            Ok(nalgebra::Matrix3::from_row_slice(&data))
+        }
+        [3] | [3, 1] | [1, 3] => {
+            let r = nalgebra::Vector3::new(data[0], data[1], data[2]);
+            if !r.norm().is_finite() {
+                return Err(value_error(format!(
+                    "{name} (a rotation vector, rad) must be finite with a finite norm; got {}",
+                    describe(obj)
+                )));
+            }
+            Ok(gyrocal_core::rotation::exp_so3(&r))
+        }
+        _ => Err(value_error(format!(
+            "{name} must be a (3, 3) rotation matrix or a rotation vector (OpenCV's rvec) of \
+             shape (3,), (3, 1) or (1, 3); got shape {}",
+            shape_text(&shape)
+        ))),
+    }
+}
+
+/// A translation (or any 3-vector of a pose): (3,), or OpenCV's tvec shapes (3, 1) and (1, 3).
+pub(crate) fn translation(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; 3]> {
+    let (shape, data) = as_float_array(obj, name)?;
+    if !matches!(shape.as_slice(), [3] | [3, 1] | [1, 3]) {
+        return Err(value_error(format!(
+            "{name} must have shape (3,), (3, 1) or (1, 3); got shape {}{}",
+            shape_text(&shape),
+            if shape.iter().product::<usize>() == 3 {
+                " (reshape to (3,): .reshape(3))"
+            } else {
+                ""
+            }
+        )));
+    }
+    if !data.iter().all(|v| v.is_finite()) {
+        return Err(value_error(format!(
+            "{name} has a non-finite entry (NaN or infinity)"
+        )));
+    }
+    Ok([data[0], data[1], data[2]])
 }
 
 /// A fixed-shape `R x C` matrix (row-major) from an array-like.
@@ -298,12 +372,13 @@ pub(crate) fn vector<const N: usize>(
     Ok(core::array::from_fn(|i| data[i]))
 }
 
-/// A vector of any length (for `dist_coeffs`).
+/// A vector of any length (for `dist_coeffs`): (n,), or OpenCV's (1, n) and (n, 1).
 pub(crate) fn any_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
     let (shape, data) = as_float_array(obj, name)?;
-    if shape.len() != 1 {
+    if !matches!(shape.as_slice(), [_] | [1, _] | [_, 1]) {
         return Err(value_error(format!(
-            "{name} must be one-dimensional; got shape {}",
+            "{name} must have shape (n,), (1, n) or (n, 1); got shape {} (flatten it: \
+             .ravel())",
             shape_text(&shape)
         )));
     }

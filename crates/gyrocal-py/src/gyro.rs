@@ -57,6 +57,53 @@ fn times(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
     Ok(data)
 }
 
+/// Refuses a series whose typical spacing is longer than the fit's longest interval
+/// (`limit_s`): every interval would be left out ("0 attitude intervals covered"), and such
+/// spacings are nearly always times in ms, us or ns given as seconds. The error names the
+/// argument and the unit that gives a plausible rate.
+fn check_time_unit(t: &[f64], name: &str, limit_s: f64) -> PyResult<()> {
+    if t.len() < 2 {
+        return Ok(());
+    }
+    let mut steps: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    let mid = steps.len() / 2;
+    let (_, &mut step, _) = steps.select_nth_unstable_by(mid, f64::total_cmp);
+    if step <= limit_s {
+        return Ok(());
+    }
+    // The unit whose rate is at least 1 Hz, from the largest down to the smallest.
+    let (unit, scale) = [("ms", 1e3), ("us", 1e6), ("ns", 1e9)]
+        .into_iter()
+        .find(|&(_, scale)| step / scale <= 1.0)
+        .unwrap_or(("ns", 1e9));
+    Err(value_error(format!(
+        "{name}: its samples are {step} apart (median), {:.3e} Hz if these are seconds, and \
+         the fit leaves out every interval longer than {limit_s} s; as {unit} they are {:.1} \
+         Hz: give seconds ({name} / {scale:e})",
+        1.0 / step,
+        scale / step,
+    )))
+}
+
+/// Refuses Euler angles that look like degrees: a pitch beyond pi/2 in every row (eq. 2's
+/// pitch lies in [-pi/2, pi/2]) or beyond pi in any.
+pub(crate) fn check_euler_unit(rows: &[[f64; 3]], name: &str) -> PyResult<()> {
+    use core::f64::consts::{FRAC_PI_2, PI};
+    let beyond = |limit: f64| rows.iter().filter(|r| r[1].abs() > limit).count();
+    let wide = beyond(PI);
+    if rows.is_empty() || (beyond(FRAC_PI_2) < rows.len() && wide == 0) {
+        return Ok(());
+    }
+    let worst = rows.iter().map(|r| r[1].abs()).fold(0.0, f64::max);
+    Err(value_error(format!(
+        "{name}: the pitch (column 1) reaches {worst} rad, beyond pi/2 in {} of {} rows: \
+         degrees? give radians (np.radians({name})); eq. (2)'s pitch lies in [-pi/2, pi/2] \
+         (matrix_to_euler(euler_to_matrix(...)) wraps radians that are meant)",
+        beyond(FRAC_PI_2),
+        rows.len()
+    )))
+}
+
 /// Reads an `(n, 3)` array of finite rows, errors naming `name`; `n_from` names the argument
 /// fixing `n`.
 fn rows(obj: &Bound<'_, PyAny>, name: &str, n: usize, n_from: &str) -> PyResult<Vec<[f64; 3]>> {
@@ -530,17 +577,82 @@ impl PyGyroCalibration {
         Ok((from_dict, (slf.get().to_dict(slf.py())?,)))
     }
 
+    /// The coefficients as a pandas DataFrame (pandas is imported here; it is not a
+    /// dependency: ImportError without it), one row per parameter, indexed by
+    /// parameter_names: value, std, unit (raw/(rad/s) for K, raw for the bias, raw/(m/s^2)
+    /// for G, s for dt, raw/s and raw/s^2 for the drift; raw is the gyro's output unit) and
+    /// estimated (whether its term was fitted).
+    fn to_dataframe<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let f = &self.fit;
+        let values: Vec<f64> = f.model.to_vector().iter().copied().collect();
+        let std: Vec<f64> = f.std().to_vector().iter().copied().collect();
+        let t = &f.terms;
+        let (units, estimated): (Vec<&str>, Vec<bool>) = (0..N_PARAMS)
+            .map(|i| match i {
+                0..9 => ("raw/(rad/s)", t.k),
+                9..12 => ("raw", t.bias),
+                12..21 => ("raw/(m/s^2)", t.g_sensitivity),
+                21 => ("s", t.time_offset),
+                22..25 => ("raw/s", t.bias_rate),
+                _ => ("raw/s^2", t.bias_quadratic),
+            })
+            .unzip();
+        let mut c = crate::tables::Columns::new(py);
+        c.add("parameter", PARAMETER_NAMES.to_vec())?;
+        c.floats("value", &values)?;
+        c.floats("std", &std)?;
+        c.add("unit", units)?;
+        c.add("estimated", estimated)?;
+        c.frame("GyroCalibration.to_dataframe", Some("parameter"))
+    }
+
     fn __repr__(&self) -> String {
         let f = &self.fit;
+        let m = &f.model;
+        let s = f.std();
+        let pm = |v: f64, e: f64| format!("{} +- {}", sci(v, 6, true), sci(e, 1, false));
+        let rows = |v: &Matrix3<f64>, e: &Matrix3<f64>| -> String {
+            let row = |i: usize| {
+                let cells: Vec<String> = (0..3).map(|j| pm(v[(i, j)], e[(i, j)])).collect();
+                format!("[{}]", cells.join(", "))
+            };
+            format!("[{}, {}, {}]", row(0), row(1), row(2))
+        };
+        let vec3 = |v: &Vector3<f64>, e: &Vector3<f64>| -> String {
+            let cells: Vec<String> = (0..3).map(|i| pm(v[i], e[i])).collect();
+            format!("[{}]", cells.join(", "))
+        };
         format!(
-            "GyroCalibration(terms={:?}, time_offset={:?}, residual_rms={:.3e}, intervals={}, \
-             chi2/dof={:.3})",
+            "GyroCalibration(\n  K = {} raw/(rad/s),\n  bias = {} raw,\n  G = {} raw/(m/s^2),\n  \
+             time_offset = {} s,\n  terms={:?}, residual_rms={:.3e} rad, intervals={}, \
+             chi2/dof={:.3}, rate_noise={})",
+            rows(&m.k, &s.k),
+            vec3(&m.bias, &s.bias),
+            rows(&m.g_sensitivity, &s.g_sensitivity),
+            pm(m.time_offset_s, s.time_offset_s),
             term_names(&f.terms),
-            f.model.time_offset_s,
             f.residual_rms_rad,
             f.intervals,
-            f.chi2 / f.dof.max(1) as f64
+            f.chi2 / f.dof.max(1) as f64,
+            f.rate_noise.name()
         )
+    }
+}
+
+/// `v` in scientific notation as Python prints it (`+9.996249e-01`: a sign when `signed`, two
+/// exponent digits), for reprs read by Python users.
+fn sci(v: f64, digits: usize, signed: bool) -> String {
+    let text = if signed {
+        format!("{v:+.digits$e}")
+    } else {
+        format!("{v:.digits$e}")
+    };
+    match text.split_once('e') {
+        Some((mantissa, exp)) => {
+            let (sign, num) = exp.strip_prefix('-').map_or(("+", exp), |n| ("-", n));
+            format!("{mantissa}e{sign}{num:0>2}")
+        }
+        None => text, // NaN, inf
     }
 }
 
@@ -831,12 +943,23 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
 ///   recording, b(t) = bias + bias_rate (t - bias_epoch) + bias_quadratic (t - bias_epoch)^2,
 ///   the epoch mid-recording on the gyro clock); the others hold K = identity, bias = 0,
 ///   G = 0, time_offset = 0, no drift.
+/// - rate_noise_psd: None (estimated from the residuals) or the gyro's rate-noise power
+///   spectral density (rad^2/s, the angle random walk squared, e.g. from a datasheet); the
+///   result's rate_noise is then "given".
+/// - progress: None, a callable called as progress(done, total) with the passes done of 3
+///   (the fit; the attitude noise's estimate and the second fit; the Allan deviation), on the
+///   calling thread, or True for a tqdm bar (tqdm is optional: without it, a UserWarning and
+///   no bar).
 ///
 /// The clock offset is searched within +-0.5 s first. Attitude intervals longer than 0.1 s and
 /// gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for
 /// invalid input (naming the argument: wrong shapes, NaN, times that do not increase, unknown
 /// term names) and for a failed calibration (with the core's explanation: the streams do not
-/// overlap, a term is not excited by the motion, ...). Releases the GIL. Warns
+/// overlap, a term is not excited by the motion, ...), and names the likely unit for times
+/// that look like ms, us or ns (their median spacing longer than the longest interval the fit
+/// uses) or angles that look like degrees (a pitch beyond pi/2 in every row, or beyond pi).
+/// Runs on a worker thread without the GIL; Ctrl-C raises KeyboardInterrupt within about
+/// 50 ms (the abandoned fit finishes in the background and is dropped). Warns
 /// (RuntimeWarning) when the fit is outside its linear regime (see GyroCalibration.linearity):
 /// its standard deviations then do not describe its errors.
 #[pyfunction]
@@ -848,7 +971,9 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
     *,
     euler_cov = None,
     gravity = 9.80665,
-    terms = None
+    terms = None,
+    rate_noise_psd = None,
+    progress = None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn calibrate_gyro(
@@ -860,11 +985,26 @@ pub(crate) fn calibrate_gyro(
     euler_cov: Option<&Bound<'_, PyAny>>,
     #[pyo3(from_py_with = real)] gravity: f64,
     terms: Option<&Bound<'_, PyAny>>,
+    #[pyo3(from_py_with = crate::convert::optional_real)] rate_noise_psd: Option<f64>,
+    progress: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyGyroCalibration> {
+    let defaults = GyroFitOptions::default();
     let t_att = times(t_att, "t_att")?;
+    check_time_unit(&t_att, "t_att", defaults.max_interval_s)?;
     let angles = rows(euler, "euler", t_att.len(), "t_att")?;
+    check_euler_unit(&angles, "euler")?;
     let t_gyro = times(t_gyro, "t_gyro")?;
+    check_time_unit(&t_gyro, "t_gyro", defaults.max_gyro_gap_s)?;
     let raw = rows(gyro, "gyro", t_gyro.len(), "t_gyro")?;
+    if let Some(q) = rate_noise_psd
+        && !(q.is_finite() && q > 0.0)
+    {
+        return Err(value_error(format!(
+            "rate_noise_psd is {q}; it must be finite and positive (rad^2/s, the angle random \
+             walk squared), or None to estimate it"
+        )));
+    }
+    let reporter = crate::longcall::Reporter::from_arg(progress, "calibrate_gyro", "pass")?;
     let covs = euler_cov
         .filter(|c| !c.is_none())
         .map(|c| euler_covariances(c, t_att.len()))
@@ -906,14 +1046,20 @@ pub(crate) fn calibrate_gyro(
         })
         .collect();
     let given = covs.is_some();
-    let outcome = py.detach(move || -> Result<Outcome, String> {
+    // The fit has no stopping point: on Ctrl-C it is abandoned (it writes nothing).
+    let work = move |counter: &crate::longcall::Counter| -> Result<Outcome, String> {
         let err = |e: GyroError| gyro_error_message(&e);
         let mut options = GyroFitOptions {
             terms,
             gravity,
+            rate_noise_psd,
             ..GyroFitOptions::default()
         };
+        // Progress by pass: the fit, the attitude noise's estimate and second fit, the Allan
+        // deviation.
+        counter.set(0, 3);
         let mut fit = core_gyro::calibrate_gyro(&att, &samples, &options).map_err(err)?;
+        counter.set(1, 3);
         let mut attitude_variance = None;
         if !given {
             attitude_variance =
@@ -929,6 +1075,7 @@ pub(crate) fn calibrate_gyro(
                 fit = core_gyro::calibrate_gyro(&att, &samples, &options).map_err(err)?;
             }
         }
+        counter.set(2, 3);
         let allan = gyrocal_io::gyro::residual_allan(&att, &samples, &fit.model, &options)
             .map_err(|e| match e {
                 ResidualAllanError::Gyro(e) => gyro_error_message(&e),
@@ -940,7 +1087,8 @@ pub(crate) fn calibrate_gyro(
             allan_taus: allan.taus_s,
             allan_adev: allan.adev_rad_s,
         })
-    });
+    };
+    let outcome = crate::longcall::run(py, reporter, crate::longcall::Stop::Abandon, work)?;
     let o = outcome.map_err(value_error)?;
     if let Some(l) = o.fit.linearity.filter(|l| !l.holds()) {
         // The result stands (a caller may still want it), but its standard deviations do not

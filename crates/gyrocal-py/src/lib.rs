@@ -11,9 +11,11 @@ mod calibrate;
 mod camera;
 mod convert;
 mod gyro;
+mod longcall;
 mod recording;
 mod sensor;
 mod simulate;
+mod tables;
 mod triangulate;
 
 pub use attitude_series::PyAttitude;
@@ -64,7 +66,14 @@ fn _panic_for_test(py: Python<'_>, detached: bool) {
 /// y down; `Camera.rotation` and `Camera.translation` map world to camera.
 #[pymodule]
 fn _gyrocal(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // NumPy's C API is loaded on its first use, by importing a module; were that first use
+    // after a Ctrl-C, the import would raise KeyboardInterrupt and rust-numpy would panic
+    // ("Failed to access NumPy array API capsule"). Loading it here makes it happen once, at
+    // import, where a failure is an ImportError.
+    m.py().import("numpy")?;
+    let _ = numpy::PyArray1::<f64>::zeros(m.py(), 0, false);
     m.add_class::<PySensor>()?;
+    m.add("RecordingArrays", recording::recording_arrays_class(m)?)?;
     m.add_class::<PyCamera>()?;
     m.add_class::<PyGyroCalibration>()?;
     m.add_class::<PyAttitude>()?;

@@ -2,6 +2,7 @@
 //! `gyrocal_io::arrays::read_arrays`.
 
 use crate::convert::{describe, nd_array, optional_int_i64, value_error};
+use crate::longcall::{self, Reporter, Stop};
 use gyrocal_io::arrays::{ArrayRequest, ArraysError, RecordingArrays, read_arrays};
 use gyrocal_io::files::rig::Rig;
 use numpy::PyArray1;
@@ -105,12 +106,121 @@ fn flat<T: Copy, const K: usize>(rows: &[[T; K]]) -> Vec<T> {
     rows.iter().flatten().copied().collect()
 }
 
+/// The docstring of `RecordingArrays`.
+const RECORDING_ARRAYS_DOC: &str =
+    "What read_recording returns: a dict of NumPy arrays (see read_recording for its keys)
+that also gives them as pandas tables.
+
+It is a dict (rec[\"t\"], rec.keys(), ...; it pickles as one), with to_dataframe() for the
+frames' or the gyro's columns.";
+
+/// The docstring of `RecordingArrays.to_dataframe`.
+const TO_DATAFRAME_DOC: &str =
+    "The arrays as a pandas DataFrame (pandas is imported here; it is not a dependency:
+ImportError without it).
+
+stream: \"frames\" (default), one row per frame with a pose: t_s, stamp_ns, yaw_rad,
+pitch_rad, roll_rad, their standard deviations yaw_std_rad, pitch_std_rad, roll_std_rad
+(from euler_cov), qw, qx, qy, qz (quaternion), x_mm, y_mm, z_mm (position) and chi2; or
+\"gyro\", one row per gyro sample: t_s, stamp_ns, gyro_x_raw, gyro_y_raw, gyro_z_raw (the raw
+output, its own units) and invalid. t_s is the same time axis as t and gyro_t.";
+
+/// `gyrocal.RecordingArrays`, a dict subclass. pyo3 cannot subclass dict under abi3 before
+/// Python 3.12, so the class is defined in Python, here, and its method calls
+/// `recording_dataframe` (Rust) for the work.
+pub(crate) fn recording_arrays_class<'py>(m: &Bound<'py, PyModule>) -> PyResult<Bound<'py, PyAny>> {
+    let py = m.py();
+    let ns = PyDict::new(py);
+    ns.set_item("_to_dataframe", wrap_pyfunction!(recording_dataframe, m)?)?;
+    ns.set_item("_class_doc", RECORDING_ARRAYS_DOC)?;
+    ns.set_item("_method_doc", TO_DATAFRAME_DOC)?;
+    py.run(
+        c"class RecordingArrays(dict):
+    __slots__ = ()
+    __module__ = 'gyrocal'
+    __doc__ = _class_doc
+
+    def to_dataframe(self, stream='frames'):
+        return _to_dataframe(self, stream)
+
+    to_dataframe.__doc__ = _method_doc
+",
+        Some(&ns),
+        None,
+    )?;
+    ns.get_item("RecordingArrays")?
+        .ok_or_else(|| value_error("RecordingArrays was not defined"))
+}
+
+/// `RecordingArrays.to_dataframe` (documented there).
+#[pyfunction]
+fn recording_dataframe<'py>(rec: &Bound<'py, PyAny>, stream: &str) -> PyResult<Bound<'py, PyAny>> {
+    let py = rec.py();
+    let d = rec
+        .cast::<PyDict>()
+        .map_err(|_| value_error("to_dataframe needs read_recording's dict"))?;
+    let get = |k: &str| {
+        d.get_item(k)?
+            .ok_or_else(|| value_error(format!("the recording arrays have no key '{k}'")))
+    };
+    let mut c = crate::tables::Columns::new(py);
+    let caller = "RecordingArrays.to_dataframe";
+    match stream {
+        "frames" => {
+            let (_, t) = crate::tables::entry(d, "t", &[])?;
+            c.floats("t_s", &t)?;
+            c.add("stamp_ns", get("stamp_ns")?)?;
+            let (_, e) = crate::tables::entry(d, "euler", &[3])?;
+            for (k, name) in ["yaw_rad", "pitch_rad", "roll_rad"].into_iter().enumerate() {
+                c.floats(name, &crate::tables::column(&e, 3, k))?;
+            }
+            let (_, cov) = crate::tables::entry(d, "euler_cov", &[3, 3])?;
+            let std = crate::tables::diagonal_std(&cov);
+            for (k, name) in ["yaw_std_rad", "pitch_std_rad", "roll_std_rad"]
+                .into_iter()
+                .enumerate()
+            {
+                c.floats(name, &std[k])?;
+            }
+            let (_, q) = crate::tables::entry(d, "quaternion", &[4])?;
+            for (k, name) in ["qw", "qx", "qy", "qz"].into_iter().enumerate() {
+                c.floats(name, &crate::tables::column(&q, 4, k))?;
+            }
+            let (_, p) = crate::tables::entry(d, "position", &[3])?;
+            for (k, name) in ["x_mm", "y_mm", "z_mm"].into_iter().enumerate() {
+                c.floats(name, &crate::tables::column(&p, 3, k))?;
+            }
+            let (_, chi2) = crate::tables::entry(d, "chi2", &[])?;
+            c.floats("chi2", &chi2)?;
+        }
+        "gyro" => {
+            let (_, t) = crate::tables::entry(d, "gyro_t", &[])?;
+            c.floats("t_s", &t)?;
+            c.add("stamp_ns", get("gyro_stamp_ns")?)?;
+            let (_, g) = crate::tables::entry(d, "gyro", &[3])?;
+            for (k, name) in ["gyro_x_raw", "gyro_y_raw", "gyro_z_raw"]
+                .into_iter()
+                .enumerate()
+            {
+                c.floats(name, &crate::tables::column(&g, 3, k))?;
+            }
+            c.add("invalid", get("gyro_invalid")?)?;
+        }
+        other => {
+            return Err(value_error(format!(
+                "stream must be \"frames\" or \"gyro\"; got {other:?}"
+            )));
+        }
+    }
+    c.frame(caller, None)
+}
+
 /// The arrays as the dict `read_recording` returns.
 fn arrays_to_dict<'py>(
     py: Python<'py>,
     path: &std::path::Path,
     a: RecordingArrays,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<Bound<'py, PyAny>> {
     let d = PyDict::new(py);
     let f = a.frames;
     let n = f.stamp_ns.len();
@@ -161,7 +271,10 @@ fn arrays_to_dict<'py>(
     d.set_item("gyro", nd_array(py, &[m, 3], flat(&g.raw))?)?;
     d.set_item("gyro_invalid", bool_array(py, g.invalid))?;
     d.set_item("summary", crate::convert::to_py(py, &a.summary)?)?;
-    Ok(d)
+    // The module's RecordingArrays (set at import): a dict subclass built from the dict.
+    py.import("gyrocal._gyrocal")?
+        .getattr("RecordingArrays")?
+        .call1((d,))
 }
 
 /// Reads a recording of the rig, or an attitude result, into NumPy arrays.
@@ -187,9 +300,15 @@ fn arrays_to_dict<'py>(
 ///   Python, instead of the rig's calibration files.
 /// - epoch_ns: None or the epoch (int, ns) of the times in seconds; default the first frame's
 ///   stamp, else the first gyro sample's (read an attitude result and its recording with one
-///   epoch_ns to put their times on one axis).
+///   epoch_ns to put their times on one axis; with a simulation's sim["epoch_ns"], t is on
+///   the axis of its motion_t).
+/// - progress: None, a callable called as progress(done, total) with the share of the
+///   recording's log time processed in permille (total 1000; on the calling thread, about
+///   every 50 ms while the images are processed, and once at the end), or True for a tqdm
+///   bar (tqdm is optional: without it, a UserWarning and no bar).
 ///
-/// Returns a dict of new arrays. Per frame with a pose (N, in stamp order): stamp_ns (N,)
+/// Returns a RecordingArrays, a dict of new arrays (with to_dataframe()). Per frame with a
+/// pose (N, in stamp order): stamp_ns (N,)
 /// int64 header stamps (ns, camera clock), t (N,) float64 (s, stamp_ns - epoch_ns), spots
 /// (N, 4, 3) [A1, A2, B1, B2] in the world frame (mm), spot_cov (N, 4, 3, 3) (mm^2), euler
 /// (N, 3) [yaw, pitch, roll] (rad, eq. 2; see euler_to_matrix), euler_cov (N, 3, 3) (rad^2,
@@ -205,10 +324,11 @@ fn arrays_to_dict<'py>(
 ///
 /// t, euler, euler_cov, gyro_t and gyro go straight into calibrate_gyro. Raises
 /// FileNotFoundError for a missing file, ValueError for invalid arguments, an unreadable or
-/// malformed file (naming the file, topic and message) or a rig that does not fit. Releases
-/// the GIL (the pipeline runs on every core).
+/// malformed file (naming the file, topic and message) or a rig that does not fit. Runs on
+/// worker threads without the GIL (the pipeline runs on every core); Ctrl-C raises
+/// KeyboardInterrupt within about 50 ms of the frame in hand.
 #[pyfunction]
-#[pyo3(signature = (path, rig = None, topics = None, start = None, end = None, *, cameras = None, epoch_ns = None))]
+#[pyo3(signature = (path, rig = None, topics = None, start = None, end = None, *, cameras = None, epoch_ns = None, progress = None))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn read_recording<'py>(
     py: Python<'py>,
@@ -219,7 +339,8 @@ pub(crate) fn read_recording<'py>(
     end: Option<&Bound<'py, PyAny>>,
     cameras: Option<&Bound<'py, PyAny>>,
     #[pyo3(from_py_with = optional_int_i64)] epoch_ns: Option<i64>,
-) -> PyResult<Bound<'py, PyDict>> {
+    progress: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
     let path = path_arg(path, "path")?;
     must_exist(&path, "path")?;
     let rig = match rig.filter(|r| !r.is_none()) {
@@ -263,16 +384,22 @@ pub(crate) fn read_recording<'py>(
     let topics = topic_list(topics)?;
     let start = log_time(start, "start")?;
     let end = log_time(end, "end")?;
-    let request = ArrayRequest {
-        rig: rig.as_ref(),
-        cameras: cams.as_deref(),
-        topics: topics.as_deref(),
-        start_ns: start,
-        end_ns: end,
-        epoch_ns,
-        threads: 0,
-    };
-    let read = py.detach(|| read_arrays(&path, &request, &mut |_| {}));
+    let reporter = Reporter::from_arg(progress, "read_recording", "permille")?;
+    let worker_path = path.clone();
+    let read = longcall::run(py, reporter, Stop::Cooperative, move |counter| {
+        let request = ArrayRequest {
+            rig: rig.as_ref(),
+            cameras: cams.as_deref(),
+            topics: topics.as_deref(),
+            start_ns: start,
+            end_ns: end,
+            epoch_ns,
+            threads: 0,
+        };
+        read_arrays(&worker_path, &request, &mut |fraction| {
+            counter.set((fraction.clamp(0.0, 1.0) * 1000.0).round() as u64, 1000)
+        })
+    })?;
     let arrays = read.map_err(|e| {
         let text = e.to_string();
         let file = path.display().to_string();

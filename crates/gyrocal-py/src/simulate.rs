@@ -5,6 +5,7 @@ use crate::camera::PyCamera;
 use crate::convert::{
     int_u32, int_u64, matrix_to_array, nd_array, optional_real, real, value_error, vector_to_array,
 };
+use crate::longcall::{self, Reporter, Stop};
 use crate::recording::{must_exist, path_arg};
 use gyrocal_io::files::rig::Rig;
 use gyrocal_output::write::WriteError;
@@ -42,6 +43,7 @@ fn truth_to_dict<'py>(
     py: Python<'py>,
     truth: &Truth,
     files: &SimulationFiles,
+    epoch_ns: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let s = |p: &std::path::Path| p.display().to_string();
@@ -75,7 +77,14 @@ fn truth_to_dict<'py>(
         "stamp_ns",
         PyArray1::from_owned_array(py, Array1::from(stamps)),
     )?;
-    d.set_item("t", nd_array(py, &[n], f.iter().map(|x| x.t_s).collect())?)?;
+    // Not "t": read_recording's t counts from the first posed frame by default, this from the
+    // recording's first frame, calibration sequence included; one name for two clocks' zeros
+    // made the same frame 0.46 s apart.
+    d.set_item("epoch_ns", epoch_ns)?;
+    d.set_item(
+        "motion_t",
+        nd_array(py, &[n], f.iter().map(|x| x.t_s).collect())?,
+    )?;
     let rows = |get: &dyn Fn(&gyrocal_sim::SpotFrameTruth) -> [f64; 3]| -> Vec<f64> {
         f.iter().flat_map(get).collect()
     };
@@ -175,11 +184,17 @@ fn truth_to_dict<'py>(
 /// - frames_per_marker: frames each calibration marker stays lit (default 1; 0: no
 ///   calibration sequence).
 /// - overwrite: replace existing files (default False).
+/// - progress: None, a callable called as progress(done, total) with the frames written and
+///   the frames in all (on the calling thread, about every 50 ms while it runs, and once at
+///   the end), or True for a tqdm bar (tqdm is optional: without it, a UserWarning and no
+///   bar).
 ///
 /// Returns a dict. Files: recording, truth_file, rig, camera_files (str paths). The rig:
 /// seed, camera_ids (list of str), cameras (list of the true Camera), separation (the beams'
-/// separation, mm). Per spot frame (N): stamp_ns (N,) int64 header stamps (ns, camera clock),
-/// t (N,) motion time (s from the first frame), euler (N, 3) the true [yaw, pitch, roll]
+/// separation, mm), epoch_ns (int, the stamp of the recording's first frame, the calibration
+/// sequence's). Per spot frame (N): stamp_ns (N,) int64 header stamps (ns, camera clock),
+/// motion_t (N,) the motion's time (s, stamp_ns - epoch_ns: read_recording(...,
+/// epoch_ns=sim["epoch_ns"]) puts its t on this axis), euler (N, 3) the true [yaw, pitch, roll]
 /// (rad, eq. 2), rate_body (N, 3) the true body rate (rad/s, body axes), position (N, 3) the
 /// model's origin (mm), spots (N, 4, 3) the true [A1, A2, B1, B2] on the screens' planes (mm),
 /// on_screen (N, 4) bool. Per calibration frame (M): marker_stamp_ns (M,) int64, marker_id
@@ -193,7 +208,9 @@ fn truth_to_dict<'py>(
 ///
 /// Match frames with read_recording's by stamp_ns. Raises FileExistsError naming an existing
 /// file unless overwrite (before simulating), ValueError for invalid options (naming them).
-/// Releases the GIL.
+/// Runs on a worker thread without the GIL; Ctrl-C raises KeyboardInterrupt within about
+/// 50 ms of the frame being rendered, and the files not yet in place are not written (an
+/// interrupted run leaves no recording behind).
 #[pyfunction]
 #[pyo3(signature = (
     path,
@@ -208,7 +225,8 @@ fn truth_to_dict<'py>(
     rig = None,
     noise = true,
     frames_per_marker = 1,
-    overwrite = false
+    overwrite = false,
+    progress = None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn simulate<'py>(
@@ -225,6 +243,7 @@ pub(crate) fn simulate<'py>(
     noise: bool,
     #[pyo3(from_py_with = int_u32)] frames_per_marker: u32,
     overwrite: bool,
+    progress: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let path = path_arg(path, "path")?;
     let duration = positive(duration, "duration", "s")?;
@@ -286,18 +305,23 @@ pub(crate) fn simulate<'py>(
         ..SimOptions::default()
     };
     let files = SimulationFiles::new(&rig, &path, None);
-    let truth = py
-        .detach(|| simulate_to_files(&rig, &options, &files, overwrite, &mut |_| {}))
-        .map_err(|e| match e {
-            SimError::Write(WriteError::Exists { path }) => PyFileExistsError::new_err(format!(
-                "{} already exists; pass overwrite=True to replace it",
-                path.display()
-            )),
-            // The paper's rig binned too far has no pixels left: name the argument.
-            SimError::Rig(msg) if bin != 1 => {
-                value_error(format!("bin = {bin} does not fit the paper's rig: {msg}"))
-            }
-            other => value_error(other.to_string()),
-        })?;
-    truth_to_dict(py, &truth, &files)
+    let reporter = Reporter::from_arg(progress, "simulate", "frame")?;
+    let worker_files = files.clone();
+    let truth = longcall::run(py, reporter, Stop::Cooperative, move |counter| {
+        simulate_to_files(&rig, &options, &worker_files, overwrite, &mut |p| {
+            counter.set(p.frames_done, p.frames_total)
+        })
+    })?
+    .map_err(|e| match e {
+        SimError::Write(WriteError::Exists { path }) => PyFileExistsError::new_err(format!(
+            "{} already exists; pass overwrite=True to replace it",
+            path.display()
+        )),
+        // The paper's rig binned too far has no pixels left: name the argument.
+        SimError::Rig(msg) if bin != 1 => {
+            value_error(format!("bin = {bin} does not fit the paper's rig: {msg}"))
+        }
+        other => value_error(other.to_string()),
+    })?;
+    truth_to_dict(py, &truth, &files, options.start_time_ns)
 }

@@ -4,6 +4,7 @@ from ._gyrocal import COVARIANCE_PARAMETERS as COVARIANCE_PARAMETERS
 from ._gyrocal import Attitude as Attitude
 from ._gyrocal import Camera as Camera
 from ._gyrocal import GyroCalibration as GyroCalibration
+from ._gyrocal import RecordingArrays as RecordingArrays
 from ._gyrocal import Sensor as Sensor
 from ._gyrocal import __version__ as __version__
 from ._gyrocal import attitude as attitude
@@ -26,6 +27,7 @@ __all__ = [
     "Attitude",
     "Camera",
     "GyroCalibration",
+    "RecordingArrays",
     "Sensor",
     "__version__",
     "attitude",

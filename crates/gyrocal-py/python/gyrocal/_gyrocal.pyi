@@ -1,12 +1,28 @@
 # Type stubs of the native module gyrocal._gyrocal (built from crates/gyrocal-py/src).
 # The docstrings mirror the Rust doc comments exactly; tests/python/test_stubs.py checks it.
 import os
-from typing import Any, Final, Iterable, Mapping, Optional, Tuple, Union, final
+from typing import (
+    Any,
+    Callable,
+    Final,
+    Iterable,
+    Iterator,
+    Mapping,
+    Optional,
+    SupportsIndex,
+    Tuple,
+    Union,
+    final,
+    overload,
+)
 
 import numpy as np
 import numpy.typing as npt
 
 _Float64Array = npt.NDArray[np.float64]
+_PathLike = Union[str, "os.PathLike[str]"]
+# None or False: silent; True: a tqdm bar; a callable: called as progress(done, total).
+_Progress = Union[bool, Callable[[int, int], object], None]
 
 __all__ = [
     "Sensor",
@@ -25,6 +41,7 @@ __all__ = [
     "euler_to_scipy",
     "scipy_to_euler",
     "Attitude",
+    "RecordingArrays",
     "read_recording",
     "simulate",
     "_panic_for_test",
@@ -218,7 +235,9 @@ class Camera:
         """Number of points rejected by the robust stage, or None."""
     @property
     def initial_camera(self) -> Optional[Camera]:
-        """The linear stage's camera (the refinement's starting point), uncalibrated, or None."""
+        """The linear stage's camera (the refinement's starting point), uncalibrated, or None (also
+        for a camera read from a camera file, which does not store it).
+        """
     def project(self, world_points: npt.ArrayLike) -> _Float64Array:
         """Projects world points (mm) to pixels.
 
@@ -265,21 +284,54 @@ class Camera:
         dist_coeffs: npt.ArrayLike,
         rotation: Optional[npt.ArrayLike] = None,
         translation: Optional[npt.ArrayLike] = None,
+        *,
+        tolerance_px: float = 0.1,
+        strict: bool = False,
     ) -> Tuple[Camera, float]:
         """A camera from OpenCV intrinsics and a pose.
 
         camera_matrix: (3, 3) [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0;
         dist_coeffs: [k1, k2, p1, p2, k3, ...] with zero tangential and higher terms (4 or more
-        entries); rotation (3, 3) and translation (3,) world to camera (mm), defaulting to the
-        identity and zero. kappa1 is fitted to OpenCV's radial model over the image. Returns
-        (camera, max_error_px); raises ValueError for invalid intrinsics or a distortion that
-        Tsai's kappa1 cannot represent.
+        entries; shape (n,), or OpenCV's (1, n) or (n, 1)); rotation, world to camera: a (3, 3)
+        matrix or OpenCV's rvec (a Rodrigues vector, (3,), (3, 1) or (1, 3), converted), and
+        translation (mm, (3,), (3, 1) or (1, 3)), defaulting to the identity and zero. kappa1
+        is fitted to OpenCV's radial model over the image; a single kappa1 cannot follow a
+        strong polynomial distortion (k1 = -0.12 leaves tenths of a pixel to pixels, with the
+        field of view).
+
+        Keyword-only:
+        - tolerance_px: the largest disagreement of the two models over the image accepted
+          silently (px, default 0.1).
+        - strict: above the tolerance, raise ValueError (True) instead of warning (False, the
+          default: a UserWarning naming the error and the tolerance).
+
+        Returns (camera, max_error_px); raises ValueError for invalid intrinsics or a distortion
+        that Tsai's kappa1 cannot represent.
         """
     def to_camera_info(self) -> dict[str, Any]:
         """The ROS sensor_msgs/CameraInfo intrinsics as a dict: width, height,
         distortion_model ("plumb_bob"), d (5 floats), k (9, row-major), r (9, identity),
         p (12, row-major) and max_error_px (the plumb_bob model's largest disagreement with
         this camera, px; see `to_opencv`).
+        """
+    @classmethod
+    def load(cls, path: _PathLike) -> Camera:
+        """Reads a camera file (JSON: what gyrocal calibrate and simulate write,
+        docs/camera-json.md; a bare camera object is read too).
+
+        path: str or os.PathLike. The calibration record, when the file has one, gives the
+        calibration's results (rms_px, std, covariance, residuals, ...; initial_camera is None:
+        files do not store it, nor the survey record of calibrate-cameras). Raises
+        FileNotFoundError for a missing file and ValueError naming the file and the field for a
+        malformed one.
+        """
+    def save(self, path: _PathLike, *, overwrite: bool = False) -> None:
+        """Writes the camera file that Camera.load and the gyrocal command line read (JSON,
+        docs/camera-json.md), with the calibration record when the camera is calibrated.
+
+        path: str or os.PathLike. overwrite (keyword-only, default False): replace an existing
+        file; without it an existing file raises FileExistsError and is left untouched. The
+        file is written to a temporary file and renamed into place: it is never half written.
         """
     def to_dict(self) -> dict[str, Any]:
         """The camera as a dict of built-ins (json.dumps works on it).
@@ -402,8 +454,9 @@ def attitude(
     spots: (N, 4, 3) array-like, per frame the spots [A1, A2, B1, B2] in the world frame
     (mm; z up, x from screen 1 towards screen 2, y forward), with A2 - A1 and B2 - B1
     pointing along beams A and B (for a level model A1 and B1 are on screen 1, x < 0).
-    alpha, beta: the angles of beams A and B from x_d in the body's x_d-y_d plane (radians):
-    D l1 = [cos alpha, sin alpha, 0], D l2 = [cos beta, sin beta, 0].
+    alpha, beta: the angles of beams A and B from x_d in the body's x_d-y_d plane (radians,
+    within +-pi/2: a larger one is taken for degrees and refused): D l1 = [cos alpha,
+    sin alpha, 0], D l2 = [cos beta, sin beta, 0].
 
     Keyword-only (exactly one of sigma and spot_cov is required, the covariance needs it):
     - method: "optimal" (default; maximum likelihood, every attitude) or "paper" (the
@@ -422,7 +475,8 @@ def euler_to_matrix(yaw: _ArrayLike, pitch: _ArrayLike, roll: _ArrayLike) -> _Fl
     """The world-to-body matrix B = D_B_W(yaw, pitch, roll) of the paper's eq. (2), D v = B W v.
 
     yaw (psi), pitch (theta), roll (gamma) in radians: floats, or array-likes of one shape
-    (...,). Returns a new (3, 3) float64 array, or (..., 3, 3). B^T = Rz(yaw) Rx(pitch)
+    (...,), a float going with arrays (euler_to_matrix(yaw, 0.0, 0.0)). Returns a new (3, 3)
+    float64 array, or (..., 3, 3). B^T = Rz(yaw) Rx(pitch)
     Ry(-roll): yaw about z_w (up), pitch about x_d, roll about y_d (forward; positive roll
     raises x_d towards z_w). World frame: z up, x from screen 1 towards screen 2, y forward.
 
@@ -446,8 +500,8 @@ def euler_to_quaternion(yaw: _ArrayLike, pitch: _ArrayLike, roll: _ArrayLike) ->
     matrix B = D_B_W(yaw, pitch, roll) of eq. (2): it rotates world into body coordinates,
     D v = q (W v) q*; its conjugate is the body-to-world orientation.
 
-    yaw, pitch, roll in radians: floats, or array-likes of one shape (...,). Returns a new
-    (4,) float64 array, or (..., 4).
+    yaw, pitch, roll in radians: floats, or array-likes of one shape (...,), a float going
+    with arrays. Returns a new (4,) float64 array, or (..., 4).
 
     scipy uses scalar-last [x, y, z, w]: the body-to-world Rotation is
     Rotation.from_quat([-x, -y, -z, w]) (the conjugate), or Rotation.from_quat([x, y, z, w])
@@ -593,6 +647,13 @@ class GyroCalibration:
         only checked for presence). Raises ValueError naming the offending key for a missing,
         unknown or invalid entry.
         """
+    def to_dataframe(self) -> Any:
+        """The coefficients as a pandas DataFrame (pandas is imported here; it is not a
+        dependency: ImportError without it), one row per parameter, indexed by
+        parameter_names: value, std, unit (raw/(rad/s) for K, raw for the bias, raw/(m/s^2)
+        for G, s for dt, raw/s and raw/s^2 for the drift; raw is the gyro's output unit) and
+        estimated (whether its term was fitted).
+        """
     def __eq__(self, other: object, /) -> bool: ...
     def __reduce__(self) -> Tuple[Any, Tuple[dict[str, Any]]]: ...
 
@@ -605,6 +666,8 @@ def calibrate_gyro(
     euler_cov: Optional[npt.ArrayLike] = None,
     gravity: float = 9.80665,
     terms: Union[str, Iterable[str], None] = None,
+    rate_noise_psd: Optional[float] = None,
+    progress: _Progress = None,
 ) -> GyroCalibration:
     """Calibrates a gyro against the optical attitude: estimates K, bias, G and time_offset of
     gyro(t) = K w(t + time_offset) + bias + G f(t + time_offset) + noise (see GyroCalibration).
@@ -627,12 +690,23 @@ def calibrate_gyro(
       recording, b(t) = bias + bias_rate (t - bias_epoch) + bias_quadratic (t - bias_epoch)^2,
       the epoch mid-recording on the gyro clock); the others hold K = identity, bias = 0,
       G = 0, time_offset = 0, no drift.
+    - rate_noise_psd: None (estimated from the residuals) or the gyro's rate-noise power
+      spectral density (rad^2/s, the angle random walk squared, e.g. from a datasheet); the
+      result's rate_noise is then "given".
+    - progress: None, a callable called as progress(done, total) with the passes done of 3
+      (the fit; the attitude noise's estimate and the second fit; the Allan deviation), on the
+      calling thread, or True for a tqdm bar (tqdm is optional: without it, a UserWarning and
+      no bar).
 
     The clock offset is searched within +-0.5 s first. Attitude intervals longer than 0.1 s and
     gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for
     invalid input (naming the argument: wrong shapes, NaN, times that do not increase, unknown
     term names) and for a failed calibration (with the core's explanation: the streams do not
-    overlap, a term is not excited by the motion, ...). Releases the GIL. Warns
+    overlap, a term is not excited by the motion, ...), and names the likely unit for times
+    that look like ms, us or ns (their median spacing longer than the longest interval the fit
+    uses) or angles that look like degrees (a pitch beyond pi/2 in every row, or beyond pi).
+    Runs on a worker thread without the GIL; Ctrl-C raises KeyboardInterrupt within about
+    50 ms (the abandoned fit finishes in the background and is dropped). Warns
     (RuntimeWarning) when the fit is outside its linear regime (see GyroCalibration.linearity):
     its standard deviations then do not describe its errors.
     """
@@ -644,8 +718,9 @@ def euler_to_scipy_quat(yaw: _ArrayLike, pitch: _ArrayLike, roll: _ArrayLike) ->
     is the conjugate of euler_to_quaternion's [w, x, y, z] (which represents the world-to-body
     matrix B), reordered: [-x, -y, -z, w], w >= 0. Needs no scipy.
 
-    yaw, pitch, roll in radians: floats, or array-likes of one shape (...,). Returns a new (4,)
-    float64 array, or (..., 4). Raises ValueError for non-finite angles or unequal shapes.
+    yaw, pitch, roll in radians: floats, or array-likes of one shape (...,), a float going
+    with arrays. Returns a new (4,) float64 array, or (..., 4). Raises ValueError for
+    non-finite angles or unequal shapes.
     """
 
 def euler_to_scipy(yaw: _ArrayLike, pitch: _ArrayLike, roll: _ArrayLike) -> Any:
@@ -743,11 +818,38 @@ class Attitude:
         """The attitudes from a dict as returned by to_dict. Raises ValueError naming the
         offending key for a missing, unknown or invalid entry.
         """
+    def to_dataframe(self) -> Any:
+        """The attitudes as a pandas DataFrame (pandas is imported here; it is not a dependency:
+        ImportError without it): t_s (when t is set), yaw_rad, pitch_rad, roll_rad and, when
+        cov is set, their standard deviations yaw_std_rad, pitch_std_rad, roll_std_rad.
+        """
     def __eq__(self, other: object, /) -> bool: ...
     def __len__(self) -> int: ...
+    @overload
+    def __getitem__(self, key: SupportsIndex, /) -> _Float64Array: ...
+    @overload
+    def __getitem__(self, key: Union[slice, npt.ArrayLike], /) -> Attitude: ...
+    def __iter__(self) -> Iterator[_Float64Array]: ...
     def __reduce__(self) -> Tuple[Any, Tuple[dict[str, Any]]]: ...
 
-_PathLike = Union[str, "os.PathLike[str]"]
+class RecordingArrays(dict[str, Any]):
+    """What read_recording returns: a dict of NumPy arrays (see read_recording for its keys)
+    that also gives them as pandas tables.
+
+    It is a dict (rec["t"], rec.keys(), ...; it pickles as one), with to_dataframe() for the
+    frames' or the gyro's columns.
+    """
+
+    def to_dataframe(self, stream: str = "frames") -> Any:
+        """The arrays as a pandas DataFrame (pandas is imported here; it is not a dependency:
+        ImportError without it).
+
+        stream: "frames" (default), one row per frame with a pose: t_s, stamp_ns, yaw_rad,
+        pitch_rad, roll_rad, their standard deviations yaw_std_rad, pitch_std_rad, roll_std_rad
+        (from euler_cov), qw, qx, qy, qz (quaternion), x_mm, y_mm, z_mm (position) and chi2; or
+        "gyro", one row per gyro sample: t_s, stamp_ns, gyro_x_raw, gyro_y_raw, gyro_z_raw (the raw
+        output, its own units) and invalid. t_s is the same time axis as t and gyro_t.
+        """
 
 def read_recording(
     path: _PathLike,
@@ -758,7 +860,8 @@ def read_recording(
     *,
     cameras: Optional[Iterable[Camera]] = None,
     epoch_ns: Optional[int] = None,
-) -> dict[str, Any]:
+    progress: _Progress = None,
+) -> RecordingArrays:
     """Reads a recording of the rig, or an attitude result, into NumPy arrays.
 
     path: an MCAP file (str or os.PathLike), either
@@ -782,9 +885,15 @@ def read_recording(
       Python, instead of the rig's calibration files.
     - epoch_ns: None or the epoch (int, ns) of the times in seconds; default the first frame's
       stamp, else the first gyro sample's (read an attitude result and its recording with one
-      epoch_ns to put their times on one axis).
+      epoch_ns to put their times on one axis; with a simulation's sim["epoch_ns"], t is on
+      the axis of its motion_t).
+    - progress: None, a callable called as progress(done, total) with the share of the
+      recording's log time processed in permille (total 1000; on the calling thread, about
+      every 50 ms while the images are processed, and once at the end), or True for a tqdm
+      bar (tqdm is optional: without it, a UserWarning and no bar).
 
-    Returns a dict of new arrays. Per frame with a pose (N, in stamp order): stamp_ns (N,)
+    Returns a RecordingArrays, a dict of new arrays (with to_dataframe()). Per frame with a
+    pose (N, in stamp order): stamp_ns (N,)
     int64 header stamps (ns, camera clock), t (N,) float64 (s, stamp_ns - epoch_ns), spots
     (N, 4, 3) [A1, A2, B1, B2] in the world frame (mm), spot_cov (N, 4, 3, 3) (mm^2), euler
     (N, 3) [yaw, pitch, roll] (rad, eq. 2; see euler_to_matrix), euler_cov (N, 3, 3) (rad^2,
@@ -800,8 +909,9 @@ def read_recording(
 
     t, euler, euler_cov, gyro_t and gyro go straight into calibrate_gyro. Raises
     FileNotFoundError for a missing file, ValueError for invalid arguments, an unreadable or
-    malformed file (naming the file, topic and message) or a rig that does not fit. Releases
-    the GIL (the pipeline runs on every core).
+    malformed file (naming the file, topic and message) or a rig that does not fit. Runs on
+    worker threads without the GIL (the pipeline runs on every core); Ctrl-C raises
+    KeyboardInterrupt within about 50 ms of the frame in hand.
     """
 
 def simulate(
@@ -818,6 +928,7 @@ def simulate(
     noise: bool = True,
     frames_per_marker: int = 1,
     overwrite: bool = False,
+    progress: _Progress = None,
 ) -> dict[str, Any]:
     """Simulates the rig and writes a recording of it, returning the truth.
 
@@ -848,11 +959,17 @@ def simulate(
     - frames_per_marker: frames each calibration marker stays lit (default 1; 0: no
       calibration sequence).
     - overwrite: replace existing files (default False).
+    - progress: None, a callable called as progress(done, total) with the frames written and
+      the frames in all (on the calling thread, about every 50 ms while it runs, and once at
+      the end), or True for a tqdm bar (tqdm is optional: without it, a UserWarning and no
+      bar).
 
     Returns a dict. Files: recording, truth_file, rig, camera_files (str paths). The rig:
     seed, camera_ids (list of str), cameras (list of the true Camera), separation (the beams'
-    separation, mm). Per spot frame (N): stamp_ns (N,) int64 header stamps (ns, camera clock),
-    t (N,) motion time (s from the first frame), euler (N, 3) the true [yaw, pitch, roll]
+    separation, mm), epoch_ns (int, the stamp of the recording's first frame, the calibration
+    sequence's). Per spot frame (N): stamp_ns (N,) int64 header stamps (ns, camera clock),
+    motion_t (N,) the motion's time (s, stamp_ns - epoch_ns: read_recording(...,
+    epoch_ns=sim["epoch_ns"]) puts its t on this axis), euler (N, 3) the true [yaw, pitch, roll]
     (rad, eq. 2), rate_body (N, 3) the true body rate (rad/s, body axes), position (N, 3) the
     model's origin (mm), spots (N, 4, 3) the true [A1, A2, B1, B2] on the screens' planes (mm),
     on_screen (N, 4) bool. Per calibration frame (M): marker_stamp_ns (M,) int64, marker_id
@@ -866,7 +983,9 @@ def simulate(
 
     Match frames with read_recording's by stamp_ns. Raises FileExistsError naming an existing
     file unless overwrite (before simulating), ValueError for invalid options (naming them).
-    Releases the GIL.
+    Runs on a worker thread without the GIL; Ctrl-C raises KeyboardInterrupt within about
+    50 ms of the frame being rendered, and the files not yet in place are not written (an
+    interrupted run leaves no recording behind).
     """
 
 def _panic_for_test(detached: bool = False) -> None: ...
