@@ -334,7 +334,12 @@ def run_interrupted(tmp_path, call):
     time.sleep(1.5)  # well into the call
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    try:
+        out, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"Ctrl-C did not stop the call within 60 s: {out} {err}")
     return out, err, sent
 
 
@@ -383,6 +388,9 @@ def test_progress_callbacks(tmp_path, sim):
     calls.clear()
     rec = gyrocal.read_recording(sim["recording"], rig=sim["rig"], progress=lambda d, t: calls.append((d, t)))
     assert calls[-1] == (1000, 1000)
+    calls.clear()
+    gyrocal.read_recording(sim["recording"], topics=sim["gyro"]["topic"], progress=lambda d, t: calls.append((d, t)))
+    assert calls[-1] == (1000, 1000)  # no images: still one report at the end
     calls.clear()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)

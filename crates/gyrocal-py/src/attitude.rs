@@ -12,8 +12,7 @@ use pyo3::prelude::*;
 const ORTHO_TOLERANCE: f64 = 1e-6;
 
 /// Reads `yaw`, `pitch`, `roll` (array-likes of one shape, or scalars, which are repeated to
-/// it), returning the common
-/// shape and the three flattened arrays.
+/// it), returning the common shape and the three flattened arrays.
 fn angle_arrays(
     yaw: &Bound<'_, PyAny>,
     pitch: &Bound<'_, PyAny>,
@@ -44,10 +43,10 @@ fn angle_arrays(
             v
         }
     };
-    let (y, p, r) = (spread(y, &sy), spread(p, &sp), spread(r, &sr));
-    for (name, v) in [("yaw", &y), ("pitch", &p), ("roll", &r)] {
+    // Before the scalars are repeated: a NaN scalar with empty arrays is still an error.
+    for (name, v, s) in [("yaw", &y, &sy), ("pitch", &p, &sp), ("roll", &r, &sr)] {
         if let Some(i) = v.iter().position(|a| !a.is_finite()) {
-            let at = if shape.is_empty() {
+            let at = if s.is_empty() {
                 String::new()
             } else {
                 format!(" (flat index {i})")
@@ -57,7 +56,8 @@ fn angle_arrays(
             )));
         }
     }
-    Ok((shape, [y, p, r]))
+    let angles = [spread(y, &sy), spread(p, &sp), spread(r, &sr)];
+    Ok((shape, angles))
 }
 
 /// The index of the flat position `i` in an array of `shape` as text, `[2, 1]`.

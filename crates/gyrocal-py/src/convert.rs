@@ -264,7 +264,7 @@ fn reshape_hint(shape: &[usize], k: usize) -> String {
         [a, n] if *a == k && *n != k => {
             format!(" (points in columns? transpose it: .T gives ({n}, {k}))")
         }
-        _ if shape.len() > 1 && size > 0 && size % k == 0 => {
+        _ if shape.len() > 1 && size > 0 && size.is_multiple_of(k) => {
             format!(
                 " (reshape to (N, {k}): .reshape(-1, {k}) gives ({}, {k}))",
                 size / k

@@ -396,6 +396,9 @@ pub(crate) fn read_recording<'py>(
             epoch_ns,
             threads: 0,
         };
+        // Reported from the start, so that a read without images (no progress of its own)
+        // still ends with one report.
+        counter.set(0, 1000);
         read_arrays(&worker_path, &request, &mut |fraction| {
             counter.set((fraction.clamp(0.0, 1.0) * 1000.0).round() as u64, 1000)
         })
