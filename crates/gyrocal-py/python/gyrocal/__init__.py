@@ -18,10 +18,12 @@ From a recording to a gyro calibration::
 The functions and classes:
 
 - Recordings: ``read_recording`` (a recording of the rig or an attitude result as arrays:
-  stamps, spots, attitude with covariance, gyro samples), ``simulate`` (the simulator: writes a
-  recording and its rig, returns the truth).
-- Cameras: ``Sensor``, ``Camera`` (Tsai's model; OpenCV and ROS conversions), ``calibrate_tsai``,
-  ``rotation_from_euler``, ``COVARIANCE_PARAMETERS``.
+  stamps, spots, attitude with covariance, gyro samples, in a ``RecordingArrays``, a dict with
+  ``to_dataframe()``), ``simulate`` (the simulator: writes a recording and its rig, returns the
+  truth).
+- Cameras: ``Sensor``, ``Camera`` (Tsai's model; OpenCV and ROS conversions; camera files with
+  ``Camera.load`` and ``save``), ``calibrate_tsai``, ``rotation_from_euler``,
+  ``COVARIANCE_PARAMETERS``.
 - Spots and attitude: ``triangulate``, ``attitude``, ``Attitude`` (a series of attitudes),
   ``euler_to_matrix``, ``matrix_to_euler``, ``euler_to_quaternion``, ``quaternion_to_euler``,
   and for scipy ``euler_to_scipy``, ``euler_to_scipy_quat``, ``scipy_to_euler``.
@@ -29,8 +31,11 @@ The functions and classes:
 
 Results (``Camera``, ``Attitude``, ``GyroCalibration``) serialise with ``to_dict()`` /
 ``from_dict()`` (built-ins, json.dumps works) and pickle. Invalid input raises ValueError naming
-the argument; long calls release the GIL; a panic in Rust raises an exception. See
-docs/python.md for a walk-through.
+the argument (and the likely unit, for times in ms or ns and angles in degrees); long calls
+(``simulate``, ``read_recording``, ``calibrate_gyro``) release the GIL, stop on Ctrl-C with
+KeyboardInterrupt and take a ``progress`` callback (or ``progress=True`` for a tqdm bar); a
+panic in Rust raises an exception. ``to_dataframe()`` gives pandas tables (pandas is optional).
+See docs/python.md in gyrocal's source repository for a walk-through.
 
 Conventions: lengths in millimetres, angles in radians, times in seconds (stamps in
 nanoseconds), pixels with the origin at the top-left pixel's centre (u right, v down); the
