@@ -274,6 +274,10 @@ def test_times_in_ms_or_ns_are_named(rec):
 def test_degrees_are_named(rec):
     with pytest.raises(ValueError, match=r"euler: the pitch .* degrees\? give radians \(np\.radians\(euler\)\)"):
         gyrocal.calibrate_gyro(rec["t"], np.degrees(rec["euler"]), rec["gyro_t"], rec["gyro"])
+    with pytest.raises(ValueError, match=r"euler: the pitch .* degrees\?"):
+        gyrocal.Attitude(np.degrees(rec["euler"]))
+    with pytest.raises(ValueError, match=r"rec\['euler'\]: the pitch .* degrees\?"):
+        gyrocal.Attitude.from_recording({**rec, "euler": np.degrees(rec["euler"])})
     with pytest.raises(ValueError, match=r"alpha = 5(\.0)? rad is more than pi/2 from x_d: degrees\?"):
         gyrocal.attitude(rec["spots"][:3], 5.0, -5.0, sigma=0.1)
     with pytest.raises(ValueError, match=r"beta = -5(\.0)? rad"):

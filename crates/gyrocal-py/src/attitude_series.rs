@@ -22,7 +22,8 @@ use pyo3::types::{PyDict, PyType};
 /// quaternion their [w, x, y, z]; to_scipy() the scipy Rotation of the body-to-world
 /// orientation, scipy_quat() its [x, y, z, w] quaternion. Attitudes are immutable, compare
 /// equal when every number is equal (NaN equal to NaN), and pickle losslessly. Raises
-/// ValueError for wrong shapes or non-finite angles or times, naming the argument.
+/// ValueError for wrong shapes or non-finite angles or times, naming the argument, and for
+/// angles that look like degrees (a pitch beyond pi/2 in every row, or beyond pi).
 #[pyclass(module = "gyrocal", name = "Attitude", frozen)]
 #[derive(Debug, Clone)]
 pub struct PyAttitude {
@@ -142,6 +143,8 @@ impl PyAttitude {
                 Some(td)
             }
         };
+        // Last, so that a malformed cov or t is named first.
+        crate::gyro::check_euler_unit(&euler, &name("euler"))?;
         Ok(PyAttitude { euler, cov, t })
     }
 

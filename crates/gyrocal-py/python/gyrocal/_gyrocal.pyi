@@ -761,7 +761,8 @@ class Attitude:
     quaternion their [w, x, y, z]; to_scipy() the scipy Rotation of the body-to-world
     orientation, scipy_quat() its [x, y, z, w] quaternion. Attitudes are immutable, compare
     equal when every number is equal (NaN equal to NaN), and pickle losslessly. Raises
-    ValueError for wrong shapes or non-finite angles or times, naming the argument.
+    ValueError for wrong shapes or non-finite angles or times, naming the argument, and for
+    angles that look like degrees (a pitch beyond pi/2 in every row, or beyond pi).
     """
 
     def __new__(
