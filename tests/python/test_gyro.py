@@ -307,9 +307,13 @@ def test_bad_input_names_the_argument(small, change, name):
 
 
 def test_streams_that_do_not_overlap_fail_with_the_core_message(small):
+    # 100 s apart and the search bounded to +-0.5 s: they never overlap there (unbounded, the
+    # search would find them; test_gyro_outputs).
     t_att, euler, euler_cov, t_gyro, gyro = small
     with pytest.raises(ValueError, match="overlap"):
-        gyrocal.calibrate_gyro(t_att, euler, t_gyro + 100.0, gyro, euler_cov=euler_cov)
+        gyrocal.calibrate_gyro(
+            t_att, euler, t_gyro + 100.0, gyro, euler_cov=euler_cov, max_time_offset=0.5
+        )
 
 
 def test_the_fit_checks_its_linear_regime(fit):

@@ -361,14 +361,16 @@ def test_ctrl_c_stops_simulate_promptly_and_writes_nothing(tmp_path):
 def test_ctrl_c_stops_read_recording_and_calibrate_gyro(sim, tmp_path):
     rec_call = f'gyrocal.read_recording({sim["recording"]!r}, rig={sim["rig"]!r})'
     # A long fit: the recording's attitude over many seconds would take long to simulate, so
-    # a synthetic one (read_recording is interrupted on its own below).
+    # a synthetic one, the gyro given the Euler angles' rates (roughly the body rates: enough
+    # for the fit to start and run; read_recording is interrupted on its own below).
     fit_call = textwrap.dedent(
         """
         import numpy as np
         t = np.arange(1_200_000) / 200.0
         e = 0.3 * np.stack([np.sin(0.7 * t), 0.5 * np.sin(1.1 * t), np.sin(0.9 * t)], axis=-1)
         tg = np.arange(2_400_000) / 400.0
-        gyrocal.calibrate_gyro(t, e, tg, np.zeros((tg.size, 3)))
+        w = 0.3 * np.stack([0.7 * np.cos(0.7 * tg), 0.55 * np.cos(1.1 * tg), 0.9 * np.cos(0.9 * tg)], axis=-1)
+        gyrocal.calibrate_gyro(t, e, tg, w[:, ::-1].copy())
         """
     ).strip().replace("\n", "; ")
     out, err, sent = run_interrupted(tmp_path, fit_call)

@@ -201,11 +201,13 @@ def test_attitude_result_reads_back(sim, rec, tmp_path):
     np.testing.assert_allclose(res["chi2"], rec["chi2"], rtol=1e-12)
     np.testing.assert_array_equal(res["skipped_stamp_ns"], rec["skipped_stamp_ns"])
     # The result file and the recording's gyro on one time axis: calibrate from the two files
-    # (one second: the clock offset and the scale factors only).
+    # (one second: the clock offset and the scale factors only, the offset searched near 0, as
+    # one second of swing is too short to place it anywhere in the overlap).
     gyro = gyrocal.read_recording(sim["recording"], epoch_ns=int(res["epoch_ns"]))
     np.testing.assert_array_equal(gyro["gyro_t"], (gyro["gyro_stamp_ns"] - res["epoch_ns"]) * 1e-9)
     cal = gyrocal.calibrate_gyro(res["t"], res["euler"], gyro["gyro_t"], gyro["gyro"],
-                                 euler_cov=res["euler_cov"], terms=["K", "time_offset"])
+                                 euler_cov=res["euler_cov"], terms=["K", "time_offset"],
+                                 max_time_offset=0.5)
     assert abs(cal.time_offset - sim["gyro"]["time_offset"]) < 1e-3
 
 

@@ -155,6 +155,8 @@ def test_contract_signatures():
         ("gravity", "KEYWORD_ONLY", 9.80665),
         ("terms", "KEYWORD_ONLY", None),
         ("rate_noise_psd", "KEYWORD_ONLY", None),
+        ("time_offset", "KEYWORD_ONLY", 0.0),
+        ("max_time_offset", "KEYWORD_ONLY", None),
         ("progress", "KEYWORD_ONLY", None),
     ]
     assert shape(gyrocal.read_recording)[:5] == [

@@ -2,7 +2,7 @@
 //! computed from its images (or read from an attitude result).
 
 use anyhow::{Context, Result, bail};
-use gyrocal_core::gyro::{AttitudeSample, GyroFitOptions, Terms};
+use gyrocal_core::gyro::{AttitudeSample, GyroFitOptions, GyroModel, Terms};
 use gyrocal_io::budget::FrameBlobs;
 use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::{
@@ -31,9 +31,6 @@ pub struct Args {
     pub cameras: crate::flags::CamerasDir,
     #[command(flatten)]
     pub model: GyroModelArgs,
-    /// Search the clock offset within +- this (s).
-    #[arg(long, default_value_t = 0.5)]
-    pub max_time_offset_s: f64,
     /// Write the report (JSON) here.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
@@ -56,6 +53,16 @@ pub struct GyroModelArgs {
     /// the first four: the drift terms are for recordings long enough to show a drift).
     #[arg(long, value_delimiter = ',')]
     pub terms: Option<Vec<String>>,
+    /// The clock offset's initial value (s, added to the gyro's timestamps to put them on the
+    /// camera's clock): the centre of a bounded search, or the value if time_offset is not
+    /// estimated.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub time_offset_s: f64,
+    /// Search the clock offset only within +- this of its initial value (s); by default every
+    /// offset at which the gyro and the attitude overlap by a quarter of the shorter is
+    /// searched (bound it when a periodic motion makes the offset ambiguous).
+    #[arg(long, allow_hyphen_values = true)]
+    pub max_time_offset_s: Option<f64>,
     /// The gyro's angle random walk (deg/sqrt(h)) from its datasheet, instead of estimating
     /// the rate noise from the residuals: needed when the attitude's noise hides it (a
     /// navigation-grade gyro), or the reported uncertainties come out too small.
@@ -74,9 +81,25 @@ impl GyroModelArgs {
             Some(t) => parse_terms(t)?,
             None => Terms::STATIC,
         };
+        if !self.time_offset_s.is_finite() {
+            bail!(
+                "--time-offset-s is {}: it must be finite (s)",
+                self.time_offset_s
+            );
+        }
+        if let Some(m) = self.max_time_offset_s
+            && !(m.is_finite() && m >= 0.0)
+        {
+            bail!("--max-time-offset-s is {m}: it must be finite and >= 0 (s)");
+        }
         Ok(GyroFitOptions {
             terms,
             rate_noise_psd: rate_noise_psd(self.arw)?,
+            max_time_offset_s: self.max_time_offset_s,
+            initial: GyroModel {
+                time_offset_s: self.time_offset_s,
+                ..GyroModel::IDEAL
+            },
             ..GyroFitOptions::default()
         })
     }
@@ -207,10 +230,7 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(dir) = &args.plots {
         gyrocal_plot::check_plot_paths(dir, args.replace.force)?;
     }
-    let options = GyroFitOptions {
-        max_time_offset_s: args.max_time_offset_s,
-        ..args.model.fit_options()?
-    };
+    let options = args.model.fit_options()?;
     let files =
         crate::attitude::load_camera_files(&rig, Some(&args.rig), args.cameras.cameras.as_deref());
     let (att, t0, frames) = match &args.attitude {

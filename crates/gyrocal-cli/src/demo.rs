@@ -6,7 +6,7 @@
 //! estimate with the truth by its normalised squared error.
 
 use anyhow::{Context, Result, bail};
-use gyrocal_core::gyro::{GyroFitOptions, GyroModel};
+use gyrocal_core::gyro::GyroModel;
 use gyrocal_io::budget::{FrameBlobs, with_budget_of};
 use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::{attitude_sample, check_gyro, check_gyro_with, read_gyro};
@@ -48,6 +48,8 @@ pub struct Args {
     #[arg(long)]
     pub no_self_calibration: bool,
     #[command(flatten)]
+    pub model: crate::calibrate_gyro::GyroModelArgs,
+    #[command(flatten)]
     pub replace: crate::flags::Force,
     #[command(flatten)]
     pub print: crate::flags::Json,
@@ -83,6 +85,7 @@ pub fn run(args: &Args) -> Result<()> {
     if !(1..=8).contains(&args.bin) {
         bail!("--bin must be 1 to 8");
     }
+    let fit_options = args.model.fit_options()?;
     let temp;
     let dir: &Path = match &args.keep {
         Some(d) => {
@@ -264,13 +267,9 @@ pub fn run(args: &Args) -> Result<()> {
         ..GyroModel::IDEAL
     };
     let t0 = t0.context("no frame gave a pose")?;
-    let (gyro_samples, gyro_stats) = read_gyro(&recording, &rig.topics.gyro, t0, Some(g.range))?;
-    let gyro = gyrocal_io::gyro::fit_gyro(
-        &att_samples,
-        &gyro_samples,
-        gyro_stats,
-        &GyroFitOptions::default(),
-    )?;
+    let range = args.model.gyro_range.or(Some(g.range));
+    let (gyro_samples, gyro_stats) = read_gyro(&recording, &rig.topics.gyro, t0, range)?;
+    let gyro = gyrocal_io::gyro::fit_gyro(&att_samples, &gyro_samples, gyro_stats, &fit_options)?;
     let gyro = with_budget_of(
         gyro,
         &gyro_samples,
@@ -278,7 +277,7 @@ pub fn run(args: &Args) -> Result<()> {
         t0,
         &rig,
         &reference,
-        &GyroFitOptions::default(),
+        &fit_options,
     )
     .context("the uncertainty budget")?;
     let (gyro_nse, gyro_params) = check_gyro(&gyro.fit, &gyro_truth).unwrap_or((f64::NAN, 0));

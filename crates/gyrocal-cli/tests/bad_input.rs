@@ -281,4 +281,16 @@ fn calibrate_gyro_with_attitude_out_of_order_or_a_bad_option() {
         ],
         &["--arw NaN", "finite"],
     );
+    fails_saying(
+        &[
+            os("calibrate-gyro"),
+            os(&rig_path),
+            os(&rec),
+            os("--attitude"),
+            os(&att),
+            os("--max-time-offset-s"),
+            os("-2"),
+        ],
+        &["--max-time-offset-s is -2", "finite and >= 0"],
+    );
 }

@@ -45,10 +45,22 @@ fn snapshot(dir: &Path) -> BTreeMap<PathBuf, (u64, u64, std::time::SystemTime, u
     out
 }
 
+/// The gyro fit for one second of swing (this test is about files, not accuracy): too short to
+/// place the clock offset unambiguously anywhere in the overlap, or to separate the
+/// g-sensitivity from the scale factors, so the search is bounded and G left out.
+const NEAR_CLOCKS: [&str; 4] = [
+    "--max-time-offset-s",
+    "0.5",
+    "--terms",
+    "K,bias,time_offset",
+];
+
 /// A short simulated run kept on disk: recording, rig, true cameras, attitude.
 fn fixture(dir: &Path) {
     let out = gyrocal()
-        .args(["demo", "--duration-s", "1", "--quiet", "--keep"])
+        .args(["demo", "--duration-s", "1", "--quiet"])
+        .args(NEAR_CLOCKS)
+        .arg("--keep")
         .arg(dir)
         .output()
         .unwrap();
@@ -123,6 +135,10 @@ fn writing_commands(inp: &Path, out: &Path) -> Vec<(&'static str, Vec<String>)> 
                 p(out, "gyro.json"),
                 "--plots".into(),
                 p(out, "plots"),
+                NEAR_CLOCKS[0].into(),
+                NEAR_CLOCKS[1].into(),
+                NEAR_CLOCKS[2].into(),
+                NEAR_CLOCKS[3].into(),
             ],
         ),
         (
@@ -134,6 +150,10 @@ fn writing_commands(inp: &Path, out: &Path) -> Vec<(&'static str, Vec<String>)> 
                 "-o".into(),
                 p(out, "run"),
                 "--quiet".into(),
+                NEAR_CLOCKS[0].into(),
+                NEAR_CLOCKS[1].into(),
+                NEAR_CLOCKS[2].into(),
+                NEAR_CLOCKS[3].into(),
             ],
         ),
     ]

@@ -5,7 +5,9 @@ use gyrocal_core::gyro::{
     AttitudeSample, GyroError, GyroFitOptions, GyroModel, GyroSample, N_PARAMS, PARAMETER_NAMES,
     RateNoise, TIME_OFFSET_INDEX, Terms, calibrate_gyro,
 };
-use gyrocal_test_support::gyro::{nse, scenario, tactical, tactical_monte_carlo};
+use gyrocal_test_support::gyro::{
+    nse, periodic_motion_options, scenario, tactical, tactical_monte_carlo,
+};
 use nalgebra::{Matrix3, Vector3};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
@@ -72,7 +74,10 @@ fn the_linearity_check_flags_records_too_short_for_their_uncertainties() {
     for (seconds, seeds) in [(2.0, 1..4), (6.0, 1..4)] {
         for seed in seeds {
             let s = scenario(&truth, seconds, 5.0 / 3600.0 * DEG, arw, seed, 100.0, 400.0);
-            let fit = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
+            // Over two seconds this slow motion is nearly a straight line in the rates, which a
+            // K free to mix the axes fits nearly as well shifted by 0.8 s: the search over the
+            // whole overlap calls the offset ambiguous, so it is bounded here.
+            let fit = calibrate_gyro(&s.att, &s.gyro, &periodic_motion_options()).unwrap();
             let lin = fit.linearity.unwrap();
             let t = lin.time_offset.unwrap();
             assert!(t.iter().chain(&lin.least_determined).all(|r| r.is_finite()));
@@ -166,12 +171,13 @@ fn a_drifting_bias_is_recovered_with_the_drift_terms_and_shows_without_them() {
     let with = |terms| GyroFitOptions {
         terms,
         rate_noise_psd: Some(arw * arw),
-        ..GyroFitOptions::default()
+        ..periodic_motion_options()
     };
     let fit = calibrate_gyro(&s.att, &s.gyro, &with(Terms::ALL)).unwrap();
     assert_eq!(fit.terms.count(), N_PARAMS);
-    // The epoch is mid-recording (the camera clock less the initial clock offset, 0 here).
-    let mid = 0.5 * (seconds - 0.01);
+    // The epoch is mid-recording on the gyro clock (the camera's less the clock offset the
+    // search found).
+    let mid = 0.5 * (seconds - 0.01) - fit.coarse_time_offset_s.unwrap();
     assert!(
         (fit.model.bias_epoch_s - mid).abs() < 1e-9,
         "{}",
@@ -194,7 +200,7 @@ fn a_drifting_bias_is_recovered_with_the_drift_terms_and_shows_without_them() {
     let fixed = calibrate_gyro(&s.att, &s.gyro, &with(Terms::STATIC)).unwrap();
     let per_dof = fixed.chi2 / fixed.dof as f64;
     assert!(per_dof > 1.02, "static chi2/dof {per_dof}");
-    let free = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
+    let free = calibrate_gyro(&s.att, &s.gyro, &periodic_motion_options()).unwrap();
     assert!(
         free.rate_noise_psd > 1.5 * arw * arw,
         "{}",
@@ -256,7 +262,7 @@ fn a_motion_that_does_not_excite_a_term_is_reported() {
         })
         .collect();
     let opts = GyroFitOptions {
-        max_time_offset_s: 0.0,
+        max_time_offset_s: Some(0.0),
         ..GyroFitOptions::default()
     };
     match calibrate_gyro(&att, &gyro, &opts) {
@@ -305,7 +311,7 @@ fn bad_input_is_refused_with_its_index() {
             ..
         })
     ));
-    // Streams that do not overlap.
+    // Streams that do not overlap within the search's bound.
     let late: Vec<GyroSample> = s
         .gyro
         .iter()
@@ -314,9 +320,13 @@ fn bad_input_is_refused_with_its_index() {
             ..*g
         })
         .collect();
+    let bounded = GyroFitOptions {
+        max_time_offset_s: Some(0.5),
+        ..GyroFitOptions::default()
+    };
     assert!(matches!(
-        calibrate_gyro(&s.att, &late, &GyroFitOptions::default()),
-        Err(GyroError::TooFewIntervals { .. })
+        calibrate_gyro(&s.att, &late, &bounded),
+        Err(GyroError::NoOverlap { .. })
     ));
 }
 

@@ -685,7 +685,7 @@ fn gyro_fit(d: &mut Draw<'_>) {
     let options = GyroFitOptions {
         terms,
         rate_noise_psd: d.bool().then(|| d.f64_near(1e-6, 1e-6)),
-        max_time_offset_s: d.f64_near(0.05, 0.05),
+        max_time_offset_s: Some(d.f64_near(0.05, 0.05)),
         max_iterations: 1 + d.below(20) as u32,
         ..GyroFitOptions::default()
     };

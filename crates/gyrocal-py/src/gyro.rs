@@ -946,16 +946,25 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
 /// - rate_noise_psd: None (estimated from the residuals) or the gyro's rate-noise power
 ///   spectral density (rad^2/s, the angle random walk squared, e.g. from a datasheet); the
 ///   result's rate_noise is then "given".
+/// - time_offset: the clock offset's initial value (s, added to t_gyro to put it on the
+///   camera's clock; default 0): the centre of a bounded search, or the value when
+///   "time_offset" is not among the terms.
+/// - max_time_offset: None (search every clock offset at which the two streams overlap by a
+///   quarter of the shorter) or a bound (s) on the search around time_offset; bound it when a
+///   periodic or very short motion makes the offset ambiguous (the error says so).
 /// - progress: None, a callable called as progress(done, total) with the passes done of 3
 ///   (the fit; the attitude noise's estimate and the second fit; the Allan deviation), on the
 ///   calling thread, or True for a tqdm bar (tqdm is optional: without it, a UserWarning and
 ///   no bar).
 ///
-/// The clock offset is searched within +-0.5 s first. Attitude intervals longer than 0.1 s and
-/// gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for
-/// invalid input (naming the argument: wrong shapes, NaN, times that do not increase, unknown
-/// term names) and for a failed calibration (with the core's explanation: the streams do not
-/// overlap, a term is not excited by the motion, ...), and names the likely unit for times
+/// The gyro's output may be in any unit (counts, volts, deg/s), its axes in any order and sign:
+/// the fit starts from K, the bias and the clock offset found from the data (docs/gyro.md).
+/// Attitude intervals longer than 0.1 s and gyro gaps longer than 0.05 s are left out. Returns
+/// a GyroCalibration. Raises ValueError for invalid input (naming the argument: wrong shapes,
+/// NaN, times that do not increase, unknown term names) and for a failed calibration (with the
+/// core's explanation: the streams do not overlap, the output does not follow the motion, the
+/// clock offset is ambiguous, a term is not excited by the motion, ...), and names the likely
+/// unit for times
 /// that look like ms, us or ns (their median spacing longer than the longest interval the fit
 /// uses) or angles that look like degrees (a pitch beyond pi/2 in every row, or beyond pi).
 /// Runs on a worker thread without the GIL; Ctrl-C raises KeyboardInterrupt within about
@@ -973,6 +982,8 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
     gravity = 9.80665,
     terms = None,
     rate_noise_psd = None,
+    time_offset = 0.0,
+    max_time_offset = None,
     progress = None
 ))]
 #[allow(clippy::too_many_arguments)]
@@ -986,6 +997,8 @@ pub(crate) fn calibrate_gyro(
     #[pyo3(from_py_with = real)] gravity: f64,
     terms: Option<&Bound<'_, PyAny>>,
     #[pyo3(from_py_with = crate::convert::optional_real)] rate_noise_psd: Option<f64>,
+    #[pyo3(from_py_with = real)] time_offset: f64,
+    #[pyo3(from_py_with = crate::convert::optional_real)] max_time_offset: Option<f64>,
     progress: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyGyroCalibration> {
     let defaults = GyroFitOptions::default();
@@ -1002,6 +1015,19 @@ pub(crate) fn calibrate_gyro(
         return Err(value_error(format!(
             "rate_noise_psd is {q}; it must be finite and positive (rad^2/s, the angle random \
              walk squared), or None to estimate it"
+        )));
+    }
+    if !time_offset.is_finite() {
+        return Err(value_error(format!(
+            "time_offset is {time_offset}; it must be finite (s)"
+        )));
+    }
+    if let Some(m) = max_time_offset
+        && !(m.is_finite() && m >= 0.0)
+    {
+        return Err(value_error(format!(
+            "max_time_offset is {m}; it must be finite and >= 0 (s), or None to search the \
+             whole overlap"
         )));
     }
     let reporter = crate::longcall::Reporter::from_arg(progress, "calibrate_gyro", "pass")?;
@@ -1053,6 +1079,11 @@ pub(crate) fn calibrate_gyro(
             terms,
             gravity,
             rate_noise_psd,
+            initial: GyroModel {
+                time_offset_s: time_offset,
+                ..GyroModel::IDEAL
+            },
+            max_time_offset_s: max_time_offset,
             ..GyroFitOptions::default()
         };
         // Progress by pass: the fit, the attitude noise's estimate and second fit, the Allan
@@ -1071,7 +1102,8 @@ pub(crate) fn calibrate_gyro(
                 }
                 // Start from the first fit: no second search of the clock offset.
                 options.initial = fit.model;
-                options.max_time_offset_s = 0.0;
+                options.max_time_offset_s = Some(0.0);
+                options.linear_start = false;
                 fit = core_gyro::calibrate_gyro(&att, &samples, &options).map_err(err)?;
             }
         }

@@ -27,6 +27,17 @@ pub fn attitude(t: f64) -> Matrix3<f64> {
     euler_to_matrix(yaw, pitch, roll)
 }
 
+/// The fit's options for runs of [`attitude`] longer than its period: every frequency of the
+/// motion is a multiple of 0.01 Hz, so it repeats every 100 s, and on a longer run a clock
+/// offset of 100 s fits as well as the true one (the fit says so and stops). The search is
+/// bounded to +-0.5 s around 0, as a lab knowing its clocks to a second would.
+pub fn periodic_motion_options() -> GyroFitOptions {
+    GyroFitOptions {
+        max_time_offset_s: Some(0.5),
+        ..GyroFitOptions::default()
+    }
+}
+
 /// Body rate of [`attitude`]: `[w x] = -dB/dt B^T` (central difference, exact to about 1e-9
 /// rad/s).
 pub fn rate(t: f64) -> Vector3<f64> {
@@ -164,7 +175,7 @@ pub fn tactical_monte_carlo(runs: usize, seconds: f64) -> TacticalMonteCarlo {
             100.0,
             400.0,
         );
-        let fit = calibrate_gyro(&s.att, &s.gyro, &GyroFitOptions::default()).unwrap();
+        let fit = calibrate_gyro(&s.att, &s.gyro, &periodic_motion_options()).unwrap();
         let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
         let sd = fit.std().to_vector();
         for p in (0..N_PARAMS).filter(|&p| fit.terms.free(p)) {

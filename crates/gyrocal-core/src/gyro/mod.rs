@@ -51,8 +51,12 @@
 //! not covered by gyro samples within `max_gyro_gap_s` (gaps in the gyro, or samples flagged
 //! saturated) are left out, and the chain of correlations restarts after them.
 //!
-//! The clock offset starts from a coarse search: the correlation of the attitude's rate
-//! magnitude with the gyro's output magnitude over offsets within `+-max_time_offset_s`.
+//! The start comes from the data, whatever the output's unit, signs, axis order and clock
+//! (the `start` module): the clock offset by a regression of the output on the attitude's
+//! rates at every offset at which the streams overlap (FFT cross-correlations; its fit does not
+//! depend on `K`), `K` and the bias by that regression at the best offset, then the offset
+//! placed finely by the correlation of the rate magnitudes. No offset at which the output
+//! follows the rates, or two that fit almost equally well, is an error.
 //!
 //! # Speed
 //!
@@ -62,7 +66,13 @@
 //! the caller's [`Executor`] ([`calibrate_gyro_with`]; the core
 //! starts no threads), and on a long recording the first, roughly weighted fit runs on the first chunk only.
 
+// Without `alloc` the fit is not built (its start holds both streams on a grid), but the
+// model, its residuals and the passes it shares with them are: the solver's parts are then unused.
+#![cfg_attr(not(feature = "alloc"), allow(dead_code))]
+
 pub mod allan;
+#[cfg(feature = "alloc")]
+mod start;
 
 use crate::math::{abs, sqrt};
 #[cfg(feature = "alloc")]
@@ -76,6 +86,9 @@ pub const STANDARD_GRAVITY: f64 = 9.80665;
 /// Number of model parameters: `K` (9, row-major), `b` (3), `G` (9, row-major), `dt` (1), the
 /// bias drift's rate (3) and quadratic coefficient (3).
 pub const N_PARAMS: usize = 28;
+/// The margin by which the gyro's samples must reach beyond an attitude interval for it to be
+/// used, in mean gyro sample periods: the clock offset's steps within an iteration stay inside.
+const COVER_MARGIN_PERIODS: f64 = 4.0;
 /// Most gyro samples within one attitude interval.
 pub const MAX_SEGMENTS: usize = 64;
 
@@ -336,8 +349,15 @@ pub struct GyroFitOptions {
     pub gravity: f64,
     /// Rate-noise PSD `q` (rad^2/s) if known; `None`: estimated from the residuals.
     pub rate_noise_psd: Option<f64>,
-    /// Search the clock offset first within this range (s); 0: start from `initial`.
-    pub max_time_offset_s: f64,
+    /// Search the clock offset within this range of `initial`'s (s); `None`: over every offset
+    /// at which the two streams overlap by a quarter of the shorter or more; `Some(0.0)`: start
+    /// from `initial`'s.
+    pub max_time_offset_s: Option<f64>,
+    /// Start `K` and the bias (those estimated) from a linear least-squares fit of the gyro's
+    /// output on the attitude's rates, whatever the output's unit, signs and axis order;
+    /// `false`: from `initial` (a refit from an earlier result).
+    #[serde(default = "linear_start_default")]
+    pub linear_start: bool,
     /// Attitude intervals longer than this are gaps (s).
     pub max_interval_s: f64,
     /// Gyro samples further apart than this are a gap (s).
@@ -353,10 +373,32 @@ impl Default for GyroFitOptions {
             initial: GyroModel::IDEAL,
             gravity: STANDARD_GRAVITY,
             rate_noise_psd: None,
-            max_time_offset_s: 0.5,
+            max_time_offset_s: None,
+            linear_start: true,
             max_interval_s: 0.1,
             max_gyro_gap_s: 0.05,
             max_iterations: 200,
+        }
+    }
+}
+
+/// Below this mean squared canonical correlation the output does not follow the rates: a gyro
+/// whose noise hides its motion, a stream from another recording, or a motion that leaves an
+/// axis still.
+pub const MIN_CORRELATION: f64 = 0.5;
+
+fn linear_start_default() -> bool {
+    true
+}
+
+/// A search's bound in an error message: `" (within +-m s of the initial offset)"`, or nothing.
+struct Within(Option<f64>);
+
+impl core::fmt::Display for Within {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.0 {
+            Some(m) => write!(f, " (within +-{m} s of the initial offset)"),
+            None => Ok(()),
         }
     }
 }
@@ -405,6 +447,69 @@ pub enum GyroError {
         parameter: &'static str,
         /// Its relative information.
         relative: f64,
+    },
+    /// The streams do not overlap enough at any clock offset searched.
+    #[error(
+        "the gyro's samples (t = {:.3} to {:.3} s on its clock) and the attitude's ({:.3} to \
+         {:.3} s) overlap by less than a quarter of the shorter stream at every clock offset \
+         searched{}: check that they come from the same run",
+        gyro_s.0, gyro_s.1, attitude_s.0, attitude_s.1,
+        Within(*searched_s)
+    )]
+    NoOverlap {
+        /// The attitude's first and last times (s, camera clock).
+        attitude_s: (f64, f64),
+        /// The gyro's (s, gyro clock).
+        gyro_s: (f64, f64),
+        /// The search's bound (s), if the options set one.
+        searched_s: Option<f64>,
+    },
+    /// The gyro's output follows the attitude's rates at no clock offset.
+    #[error(
+        "the gyro's output does not follow the attitude's rates at any clock offset searched \
+         (best mean squared canonical correlation {correlation:.2}, at {offset_s:+.3} s; {min} \
+         needed): check that the gyro stream belongs to this recording and has three distinct \
+         axes, and that the motion turns the model about all three",
+        min = MIN_CORRELATION
+    )]
+    Uncorrelated {
+        /// The best correlation found.
+        correlation: f64,
+        /// Where (s).
+        offset_s: f64,
+    },
+    /// No clock offset stands out over the whole overlap.
+    #[error(
+        "no clock offset stands out: over the whole overlap the best one ({best_s:+.3} s) \
+         explains the gyro's output only {contrast:.1} times better than a typical offset; \
+         {attitude_span_s:.1} s of attitude is too short or too smooth a motion to search every \
+         offset: bound the search around the offset you expect (the maximum clock offset, with \
+         the offset's initial value) or record longer"
+    )]
+    IndistinctTimeOffset {
+        /// The best offset (s).
+        best_s: f64,
+        /// The typical offset's unexplained variance over the best's.
+        contrast: f64,
+        /// The attitude's length (s).
+        attitude_span_s: f64,
+    },
+    /// Two clock offsets fit almost equally well.
+    #[error(
+        "the clock offset is ambiguous: the gyro's output follows the attitude's rates almost \
+         as well at {second_s:+.3} s (unexplained variance {ratio:.2} times the best's) as at \
+         {best_s:+.3} s, as a periodic motion makes it; bound the search around the right one \
+         (the maximum clock offset, with the offset's initial value) or record a less regular \
+         motion"
+    )]
+    AmbiguousTimeOffset {
+        /// The best offset (s).
+        best_s: f64,
+        /// The rival (s).
+        second_s: f64,
+        /// The rival's unexplained variance over the best's (`1 - rho^2`, see the `start`
+        /// module).
+        ratio: f64,
     },
     /// The iteration did not converge.
     #[error("the gyro fit did not converge in {iterations} iterations (last step {step:.2e})")]
@@ -571,7 +676,9 @@ fn validate(
     {
         return bad("rate_noise_psd", "must be finite and >= 0 (rad^2/s)");
     }
-    if !(o.max_time_offset_s.is_finite() && o.max_time_offset_s >= 0.0) {
+    if let Some(m) = o.max_time_offset_s
+        && !(m.is_finite() && m >= 0.0)
+    {
         return bad("max_time_offset_s", "must be finite and >= 0 (s)");
     }
     if !(o.max_interval_s > 0.0 && o.max_gyro_gap_s > 0.0) {
@@ -663,9 +770,43 @@ struct Eval<'a> {
     /// The normal equations hold parameters `0..normal_params`: every free one (the drift
     /// terms, last, are fixed by default and then cost nothing).
     normal_params: usize,
+    /// The clock offset at which the intervals' coverage by gyro samples is decided, and the
+    /// margin (s) by which the samples must reach beyond each interval there. An iteration
+    /// holds the first fixed: were coverage decided at each trial's own offset, a step moving
+    /// the gyro's first sample past an attitude sample would drop an interval and be refused
+    /// for it, and the fit would stall short of the answer.
+    cover_dt: f64,
+    cover_margin: f64,
 }
 
-impl Eval<'_> {
+impl<'a> Eval<'a> {
+    /// The evaluation of `model`, its coverage decided at its own clock offset.
+    fn new(
+        att: &'a [AttitudeSample],
+        gyro: &'a [GyroSample],
+        model: GyroModel,
+        o: &GyroFitOptions,
+    ) -> Self {
+        let period = (gyro[gyro.len() - 1].t_s - gyro[0].t_s) / (gyro.len() - 1).max(1) as f64;
+        Eval {
+            att,
+            gyro,
+            model,
+            kinv: model.k.try_inverse().unwrap_or_else(Matrix3::identity),
+            gravity: o.gravity,
+            max_gap: o.max_gyro_gap_s,
+            normal_params: o.terms.normal_params(),
+            cover_dt: model.time_offset_s,
+            cover_margin: COVER_MARGIN_PERIODS * period,
+        }
+    }
+
+    /// The same, its coverage decided at `cover_dt`.
+    fn covered_at(mut self, cover_dt: f64) -> Self {
+        self.cover_dt = cover_dt;
+        self
+    }
+
     /// Specific force at camera time `t` from the attitude (the third column of `B` is world z
     /// in body axes; interpolated linearly and renormalised).
     fn force(&self, t: f64, hint: usize) -> Vector3<f64> {
@@ -764,12 +905,35 @@ fn interval<const JAC: bool>(
     e: &Eval<'_>,
     a: usize,
     cursor: &mut usize,
+    cover_cursor: &mut usize,
     cache: &mut RateCache,
     j: &mut SMatrix<f64, 3, N_PARAMS>,
 ) -> Option<Interval> {
     let (ta, tb) = (e.att[a].t_s, e.att[a + 1].t_s);
     let dt = e.model.time_offset_s;
     let g = e.gyro;
+    // Coverage: valid, gap-free samples reaching the margin beyond [ta, tb] at the coverage's
+    // offset (which holds for the model's offset while it stays within the margin of it).
+    let (va, vb) = (ta - e.cover_margin, tb + e.cover_margin);
+    while *cover_cursor < g.len() && g[*cover_cursor].t_s + e.cover_dt < va {
+        *cover_cursor += 1;
+    }
+    if *cover_cursor == 0 || *cover_cursor >= g.len() {
+        return None;
+    }
+    let vfirst = *cover_cursor - 1;
+    let mut vlast = *cover_cursor;
+    while vlast < g.len() && g[vlast].t_s + e.cover_dt < vb {
+        vlast += 1;
+    }
+    if vlast >= g.len() || vlast - vfirst > MAX_SEGMENTS + 2 * COVER_MARGIN_PERIODS as usize + 2 {
+        return None;
+    }
+    for k in vfirst..=vlast {
+        if g[k].invalid || (k > vfirst && g[k].t_s - g[k - 1].t_s > e.max_gap) {
+            return None;
+        }
+    }
     // The gyro samples bracketing [ta, tb] on the camera clock.
     while *cursor < g.len() && g[*cursor].t_s + dt < ta {
         *cursor += 1;
@@ -988,6 +1152,9 @@ fn pass_chunk<const JAC: bool>(
     let mut cache = RateCache::new();
     let (ta, dt) = (e.att[a0].t_s, e.model.time_offset_s);
     let mut cursor = e.gyro.partition_point(|g| g.t_s + dt < ta);
+    let mut cover_cursor = e
+        .gyro
+        .partition_point(|g| g.t_s + e.cover_dt < ta - e.cover_margin);
     // The previous interval in the chain: the inverse of its Cholesky block and its whitened
     // residual; its whitened Jacobian is `zj[1 - cur]` (with `JAC`). The Jacobians stay in
     // these buffers, written in place: moving 3 x 28 matrices around costs as much as the
@@ -1007,7 +1174,7 @@ fn pass_chunk<const JAC: bool>(
     for a in a0..a1 {
         let span = e.att[a + 1].t_s - e.att[a].t_s;
         let iv = if span <= max_interval {
-            interval::<JAC>(e, a, &mut cursor, &mut cache, &mut jz)
+            interval::<JAC>(e, a, &mut cursor, &mut cover_cursor, &mut cache, &mut jz)
         } else {
             None
         };
@@ -1088,49 +1255,28 @@ fn pass_chunk<const JAC: bool>(
     out
 }
 
-/// Coarse clock offset: the shift maximising the correlation of the attitude's rate magnitude
-/// with the gyro's output magnitude (bias removed by the mean).
-fn coarse_offset<J: Jobs>(
+/// The clock offset placed finely within `+-range` of the start's: the shift maximising the
+/// correlation of the attitude's rate magnitude with the corrected gyro's (`K` and the bias from
+/// the start), on a grid of half the finer stream's sample period.
+fn refine_offset<J: Jobs>(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
     model: &GyroModel,
-    max: f64,
+    range: f64,
     jobs: &J,
 ) -> f64 {
-    // Attitude rate magnitudes at interval midpoints against the gyro's.
     let n = att.len() - 1;
     let kinv = model.k.try_inverse().unwrap_or_else(Matrix3::identity);
     let period = (gyro[gyro.len() - 1].t_s - gyro[0].t_s) / (gyro.len() - 1) as f64;
     let cam = (att[n].t_s - att[0].t_s) / n as f64;
-    let fine = 0.5 * period.min(cam);
-    // Coarse to fine: the correlation peak is as wide as the motion's time scale, far wider
-    // than eight fine steps, so a grid of eight-step spacing finds it and the fine grid around
-    // the best node places it.
-    // Each grid node costs a pass over the intervals, so both grids are capped at
-    // `MAX_GRID_STEPS` nodes a side: for sampling far finer than the offset's range (or
-    // timestamps a few ulps apart) the nodes are spread instead of multiplied.
-    let mut coarse = 8.0 * fine;
-    let mut steps = libm::ceil(max / coarse);
+    // Each grid node costs a pass over the intervals, so the grid is capped at
+    // `MAX_GRID_STEPS` nodes a side: for sampling far finer than the range (or timestamps a
+    // few ulps apart) the nodes are spread instead of multiplied.
+    let mut fine = 0.5 * period.min(cam);
+    let mut steps = libm::ceil(range / fine);
     if !(steps <= MAX_GRID_STEPS) {
         steps = MAX_GRID_STEPS;
-        coarse = max / MAX_GRID_STEPS;
-    }
-    let best = best_correlation(
-        att,
-        gyro,
-        period,
-        &kinv,
-        model,
-        model.time_offset_s,
-        coarse,
-        steps as i64,
-        jobs,
-    );
-    let mut fine_steps = libm::ceil(coarse / fine);
-    let mut fine = fine;
-    if !(fine_steps <= MAX_GRID_STEPS) {
-        fine_steps = MAX_GRID_STEPS;
-        fine = coarse / MAX_GRID_STEPS;
+        fine = range / MAX_GRID_STEPS;
     }
     best_correlation(
         att,
@@ -1138,14 +1284,14 @@ fn coarse_offset<J: Jobs>(
         period,
         &kinv,
         model,
-        best,
+        model.time_offset_s,
         fine,
-        fine_steps as i64,
+        steps as i64,
         jobs,
     )
 }
 
-/// Most nodes on either side of the centre of the coarse clock-offset search's grids.
+/// Most nodes on either side of the centre of the fine clock-offset search's grid.
 const MAX_GRID_STEPS: f64 = 512.0;
 
 /// Most intervals the coarse clock-offset search correlates at one offset (a little under
@@ -1269,19 +1415,13 @@ fn solve<J: Jobs>(
     o: &GyroFitOptions,
     jobs: &J,
 ) -> Result<(GyroModel, Pass, u32), GyroError> {
-    let eval = |m: GyroModel| Eval {
-        att,
-        gyro,
-        model: m,
-        kinv: m.k.try_inverse().unwrap_or_else(Matrix3::identity),
-        gravity: o.gravity,
-        max_gap: o.max_gyro_gap_s,
-        normal_params: o.terms.normal_params(),
-    };
+    // Coverage decided at the start's offset until the estimate moves by half the margin.
+    let mut cover = model.time_offset_s;
+    let eval = |m: GyroModel, cover: f64| Eval::new(att, gyro, m, o).covered_at(cover);
     let need = o.terms.count().div_ceil(3) + 2;
     let mut lambda = 1e-6;
     let mut last_step = f64::INFINITY;
-    let mut cur = pass::<true, J>(&eval(model), q_psd, o.max_interval_s, jobs);
+    let mut cur = pass::<true, J>(&eval(model, cover), q_psd, o.max_interval_s, jobs);
     for it in 1..=o.max_iterations {
         if cur.intervals < need {
             return Err(GyroError::TooFewIntervals {
@@ -1319,9 +1459,9 @@ fn solve<J: Jobs>(
             let predicted = -(2.0 * gs.dot(&dxs) + dxs.dot(&(hs * dxs)));
             let last = predicted < CONVERGED_CHI2;
             let tp = if last {
-                pass::<false, J>(&eval(trial), q_psd, o.max_interval_s, jobs)
+                pass::<false, J>(&eval(trial, cover), q_psd, o.max_interval_s, jobs)
             } else {
-                pass::<true, J>(&eval(trial), q_psd, o.max_interval_s, jobs)
+                pass::<true, J>(&eval(trial, cover), q_psd, o.max_interval_s, jobs)
             };
             if tp.intervals >= cur.intervals && tp.chi2 <= cur.chi2 * (1.0 + 1e-12) {
                 model = trial;
@@ -1346,12 +1486,17 @@ fn solve<J: Jobs>(
                 g: cur.g,
                 ..tp
             },
-            (true, _) => pass::<true, J>(&eval(model), q_psd, o.max_interval_s, jobs),
+            (true, _) => pass::<true, J>(&eval(model, cover), q_psd, o.max_interval_s, jobs),
             (false, _) => tp,
         };
         if converged {
             // The last step moved the estimate by far less than its standard deviation.
             return Ok((model, cur, it));
+        }
+        let margin = eval(model, cover).cover_margin;
+        if abs(model.time_offset_s - cover) > 0.5 * margin {
+            cover = model.time_offset_s;
+            cur = pass::<true, J>(&eval(model, cover), q_psd, o.max_interval_s, jobs);
         }
     }
     Err(GyroError::NotConverged {
@@ -1440,15 +1585,7 @@ fn rate_noise<J: Jobs>(
     guess: Option<&RateNoiseSearch>,
     jobs: &J,
 ) -> RateNoiseSearch {
-    let e = Eval {
-        att,
-        gyro,
-        model: *model,
-        kinv: model.k.try_inverse().unwrap_or_else(Matrix3::identity),
-        gravity: o.gravity,
-        max_gap: o.max_gyro_gap_s,
-        normal_params: o.terms.normal_params(),
-    };
+    let e = Eval::new(att, gyro, *model, o);
     const LOWEST: f64 = -24.0;
     const HIGHEST: f64 = 0.0;
     let dof_of = |p: &Pass| (3 * p.intervals).saturating_sub(o.terms.count()).max(1) as f64;
@@ -1591,7 +1728,9 @@ fn rate_noise<J: Jobs>(
 }
 
 /// Calibrates the gyro against the attitude (see the module documentation), on the calling
-/// thread. Allocates nothing. The same bits as [`calibrate_gyro_with`] with any executor.
+/// thread. The same bits as [`calibrate_gyro_with`] with any executor. Needs `alloc`: the
+/// start's search over every clock offset holds both streams on a grid.
+#[cfg(feature = "alloc")]
 pub fn calibrate_gyro(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
@@ -1614,6 +1753,7 @@ pub fn calibrate_gyro_with(
     fit(att, gyro, options, &Mapped(executor))
 }
 
+#[cfg(feature = "alloc")]
 fn fit<J: Jobs>(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
@@ -1627,15 +1767,16 @@ fn fit<J: Jobs>(
             need: 2,
         });
     }
+    let searched = options.terms.time_offset && options.max_time_offset_s != Some(0.0);
+    let mut model = options.initial;
+    if searched || options.linear_start {
+        model = start::start(att, gyro, options, jobs)?;
+    }
+    let coarse = searched.then_some(model.time_offset_s);
     // The drift polynomial about mid-recording (gyro clock), where the bias and the drift rate
     // are uncorrelated.
-    let mid = 0.5 * (att[0].t_s + att[att.len() - 1].t_s) - options.initial.time_offset_s;
-    let mut model = options.initial.with_bias_epoch(mid);
-    let mut coarse = None;
-    if options.terms.time_offset && options.max_time_offset_s > 0.0 {
-        model.time_offset_s = coarse_offset(att, gyro, &model, options.max_time_offset_s, jobs);
-        coarse = Some(model.time_offset_s);
-    }
+    let mid = 0.5 * (att[0].t_s + att[att.len() - 1].t_s) - model.time_offset_s;
+    let model = model.with_bias_epoch(mid);
     // With the rate noise given, one fit. Otherwise a first fit with a negligible rate noise,
     // then the rate noise that makes the whitened chi-square equal its degrees of freedom, the
     // fit again with it, and so on until the rate noise settles. On a long recording the first
@@ -1755,15 +1896,8 @@ fn linearity<J: Jobs>(
         [-1.0, 1.0].map(|sign| {
             let m =
                 GyroModel::from_vector(&(fit.model.to_vector() + d * sign), fit.model.bias_epoch_s);
-            let e = Eval {
-                att,
-                gyro,
-                model: m,
-                kinv: m.k.try_inverse().unwrap_or_else(Matrix3::identity),
-                gravity: options.gravity,
-                max_gap: options.max_gyro_gap_s,
-                normal_params: options.terms.normal_params(),
-            };
+            // The intervals of the fit: its coverage, not the excursion's.
+            let e = Eval::new(att, gyro, m, options).covered_at(fit.model.time_offset_s);
             pass::<false, J>(&e, fit.rate_noise_psd, options.max_interval_s, jobs).chi2 - fit.chi2
         })
     };
@@ -1842,18 +1976,13 @@ fn checked_eval<'a>(
     options: &GyroFitOptions,
 ) -> Result<Eval<'a>, GyroError> {
     validate(att, gyro, options)?;
-    Ok(Eval {
-        att,
-        gyro,
-        model: *model,
-        kinv: model.k.try_inverse().ok_or(GyroError::InvalidOption {
+    if model.k.try_inverse().is_none() {
+        return Err(GyroError::InvalidOption {
             field: "model",
             reason: "K is singular",
-        })?,
-        gravity: options.gravity,
-        max_gap: options.max_gyro_gap_s,
-        normal_params: options.terms.normal_params(),
-    })
+        });
+    }
+    Ok(Eval::new(att, gyro, *model, options))
 }
 
 /// The attitude's noise variance per axis (rad^2), assumed isotropic and the same for every
@@ -1918,21 +2047,16 @@ mod tests {
                 }
             })
             .collect();
-        let gyro: std::vec::Vec<_> = (0..(4 * att.len() + 8))
+        let gyro: std::vec::Vec<_> = (0..(4 * att.len() + 24))
             .map(|k| GyroSample {
-                t_s: k as f64 * 0.0025 - 0.01,
+                t_s: k as f64 * 0.0025 - 0.02,
                 raw: w * 1.0001 + Vector3::new(1e-5, 0.0, -2e-5),
                 invalid: false,
             })
             .collect();
         let e = Eval {
-            att: &att,
-            gyro: &gyro,
-            model: GyroModel::IDEAL,
-            kinv: Matrix3::identity(),
-            gravity: STANDARD_GRAVITY,
-            max_gap: 0.05,
             normal_params: N_PARAMS,
+            ..Eval::new(&att, &gyro, GyroModel::IDEAL, &GyroFitOptions::default())
         };
         let one = pass::<true, _>(&e, 1e-12, 0.1, &Inline);
         let three = pass::<true, _>(&e, 1e-12, 0.1, &Reversed);

@@ -667,6 +667,8 @@ def calibrate_gyro(
     gravity: float = 9.80665,
     terms: Union[str, Iterable[str], None] = None,
     rate_noise_psd: Optional[float] = None,
+    time_offset: float = 0.0,
+    max_time_offset: Optional[float] = None,
     progress: _Progress = None,
 ) -> GyroCalibration:
     """Calibrates a gyro against the optical attitude: estimates K, bias, G and time_offset of
@@ -693,16 +695,25 @@ def calibrate_gyro(
     - rate_noise_psd: None (estimated from the residuals) or the gyro's rate-noise power
       spectral density (rad^2/s, the angle random walk squared, e.g. from a datasheet); the
       result's rate_noise is then "given".
+    - time_offset: the clock offset's initial value (s, added to t_gyro to put it on the
+      camera's clock; default 0): the centre of a bounded search, or the value when
+      "time_offset" is not among the terms.
+    - max_time_offset: None (search every clock offset at which the two streams overlap by a
+      quarter of the shorter) or a bound (s) on the search around time_offset; bound it when a
+      periodic or very short motion makes the offset ambiguous (the error says so).
     - progress: None, a callable called as progress(done, total) with the passes done of 3
       (the fit; the attitude noise's estimate and the second fit; the Allan deviation), on the
       calling thread, or True for a tqdm bar (tqdm is optional: without it, a UserWarning and
       no bar).
 
-    The clock offset is searched within +-0.5 s first. Attitude intervals longer than 0.1 s and
-    gyro gaps longer than 0.05 s are left out. Returns a GyroCalibration. Raises ValueError for
-    invalid input (naming the argument: wrong shapes, NaN, times that do not increase, unknown
-    term names) and for a failed calibration (with the core's explanation: the streams do not
-    overlap, a term is not excited by the motion, ...), and names the likely unit for times
+    The gyro's output may be in any unit (counts, volts, deg/s), its axes in any order and sign:
+    the fit starts from K, the bias and the clock offset found from the data (docs/gyro.md).
+    Attitude intervals longer than 0.1 s and gyro gaps longer than 0.05 s are left out. Returns
+    a GyroCalibration. Raises ValueError for invalid input (naming the argument: wrong shapes,
+    NaN, times that do not increase, unknown term names) and for a failed calibration (with the
+    core's explanation: the streams do not overlap, the output does not follow the motion, the
+    clock offset is ambiguous, a term is not excited by the motion, ...), and names the likely
+    unit for times
     that look like ms, us or ns (their median spacing longer than the longest interval the fit
     uses) or angles that look like degrees (a pitch beyond pi/2 in every row, or beyond pi).
     Runs on a worker thread without the GIL; Ctrl-C raises KeyboardInterrupt within about
