@@ -28,6 +28,12 @@ use alloc::vec::Vec;
 pub trait Executor: Sync {
     /// `[f(0), f(1), ..., f(n - 1)]`.
     fn map<T: Send, F: Fn(usize) -> T + Sync>(&self, n: usize, f: F) -> Vec<T>;
+
+    /// Whether the caller wants the work stopped (Ctrl-C): polled between the iterations of a
+    /// long computation, which then returns its "stopped" error. Never, by default.
+    fn stop_requested(&self) -> bool {
+        false
+    }
 }
 
 /// The jobs one after the other on the calling thread.
@@ -47,13 +53,22 @@ impl<E: Executor + ?Sized> Executor for &E {
     fn map<T: Send, F: Fn(usize) -> T + Sync>(&self, n: usize, f: F) -> Vec<T> {
         (**self).map(n, f)
     }
+
+    fn stop_requested(&self) -> bool {
+        (**self).stop_requested()
+    }
 }
 
 /// How the core's own code runs `n` jobs: their results handed to `sink` in index order. The
 /// serial form, [`Inline`], needs no allocator (every solver works without one); an [`Executor`]
 /// is reached through [`Mapped`].
-pub(crate) trait Jobs {
+pub(crate) trait Jobs: Sync {
     fn run<T: Send, F: Fn(usize) -> T + Sync>(&self, n: usize, f: F, sink: impl FnMut(T));
+
+    /// [`Executor::stop_requested`].
+    fn stop_requested(&self) -> bool {
+        false
+    }
 }
 
 /// The jobs in order on the calling thread, each result handed on as it comes: no allocation.
@@ -78,5 +93,9 @@ pub(crate) struct Mapped<'a, E: ?Sized>(pub(crate) &'a E);
 impl<E: Executor + ?Sized> Jobs for Mapped<'_, E> {
     fn run<T: Send, F: Fn(usize) -> T + Sync>(&self, n: usize, f: F, sink: impl FnMut(T)) {
         self.0.map(n, f).into_iter().for_each(sink);
+    }
+
+    fn stop_requested(&self) -> bool {
+        self.0.stop_requested()
     }
 }

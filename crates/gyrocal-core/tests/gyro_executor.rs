@@ -6,6 +6,7 @@ use gyrocal_core::gyro::{
     calibrate_gyro_with,
 };
 use gyrocal_core::parallel::{Executor, Serial};
+use gyrocal_test_support::gyro::periodic_motion_options;
 use nalgebra::Vector3;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
@@ -75,7 +76,8 @@ fn bits(fit: &GyroFit) -> Vec<u64> {
 fn the_fit_does_not_depend_on_the_executor() {
     // Over three chain chunks (16384 intervals each): the passes split.
     let (att, gyro) = scenario(200.0, 200.0, 400.0);
-    let options = GyroFitOptions::default();
+    // The scenario's motion repeats every 100 s: the clock offset is searched near 0.
+    let options = periodic_motion_options();
     let serial = calibrate_gyro_with(&att, &gyro, &options, &Serial).unwrap();
     assert!(serial.coarse_time_offset_s.is_some());
     assert!(serial.intervals > 2 * 16384, "{serial:?}");

@@ -19,6 +19,11 @@ impl Executor for Rayon {
         let f = &f;
         (0..n).into_par_iter().map(f).collect()
     }
+
+    /// A Ctrl-C (`gyrocal_output::interrupt`) stops the core's long computations too.
+    fn stop_requested(&self) -> bool {
+        gyrocal_output::interrupt::requested()
+    }
 }
 
 /// [`gyrocal_core::gyro::calibrate_gyro`] with its passes on rayon's pool.

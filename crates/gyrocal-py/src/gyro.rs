@@ -968,7 +968,7 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
 /// that look like ms, us or ns (their median spacing longer than the longest interval the fit
 /// uses) or angles that look like degrees (a pitch beyond pi/2 in every row, or beyond pi).
 /// Runs on a worker thread without the GIL; Ctrl-C raises KeyboardInterrupt within about
-/// 50 ms (the abandoned fit finishes in the background and is dropped). Warns
+/// 50 ms (the fit stops at its next iteration). Warns
 /// (RuntimeWarning) when the fit is outside its linear regime (see GyroCalibration.linearity):
 /// its standard deviations then do not describe its errors.
 #[pyfunction]
@@ -1072,7 +1072,7 @@ pub(crate) fn calibrate_gyro(
         })
         .collect();
     let given = covs.is_some();
-    // The fit has no stopping point: on Ctrl-C it is abandoned (it writes nothing).
+    // On Ctrl-C the fit stops at its next iteration (gyrocal_io's executor polls the flag).
     let work = move |counter: &crate::longcall::Counter| -> Result<Outcome, String> {
         let err = |e: GyroError| gyro_error_message(&e);
         let mut options = GyroFitOptions {
@@ -1089,7 +1089,8 @@ pub(crate) fn calibrate_gyro(
         // Progress by pass: the fit, the attitude noise's estimate and second fit, the Allan
         // deviation.
         counter.set(0, 3);
-        let mut fit = core_gyro::calibrate_gyro(&att, &samples, &options).map_err(err)?;
+        let mut fit =
+            gyrocal_io::parallel::calibrate_gyro(&att, &samples, &options).map_err(err)?;
         counter.set(1, 3);
         let mut attitude_variance = None;
         if !given {
@@ -1104,7 +1105,8 @@ pub(crate) fn calibrate_gyro(
                 options.initial = fit.model;
                 options.max_time_offset_s = Some(0.0);
                 options.linear_start = false;
-                fit = core_gyro::calibrate_gyro(&att, &samples, &options).map_err(err)?;
+                fit =
+                    gyrocal_io::parallel::calibrate_gyro(&att, &samples, &options).map_err(err)?;
             }
         }
         counter.set(2, 3);
@@ -1120,7 +1122,7 @@ pub(crate) fn calibrate_gyro(
             allan_adev: allan.adev_rad_s,
         })
     };
-    let outcome = crate::longcall::run(py, reporter, crate::longcall::Stop::Abandon, work)?;
+    let outcome = crate::longcall::run(py, reporter, work)?;
     let o = outcome.map_err(value_error)?;
     if let Some(l) = o.fit.linearity.filter(|l| !l.holds()) {
         // The result stands (a caller may still want it), but its standard deviations do not

@@ -4,10 +4,9 @@
 //! the work ends, and a progress callback runs on the caller's thread, never on the worker.
 //!
 //! On an interrupt the worker is asked to stop through `gyrocal_output::interrupt` (the flag the
-//! simulator's and the pipeline's loops poll between frames, and that every output checks
-//! before it is renamed into place), and the caller waits for it, so nothing is left half
-//! written. Work that has no stopping point (the gyro fit) is abandoned instead: its thread
-//! finishes on its own and its result is dropped.
+//! simulator's and the pipeline's loops poll between frames, the gyro fit between its
+//! iterations, and every output checks before it is renamed into place), and the caller waits
+//! for it, so nothing is left half written and nothing runs on.
 
 use crate::convert::value_error;
 use pyo3::exceptions::{PyTypeError, PyUserWarning};
@@ -134,15 +133,6 @@ impl Reporter {
     }
 }
 
-/// Whether the work stops when asked (`gyrocal_output::interrupt`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Stop {
-    /// It polls the flag: on an interrupt, ask it to stop and wait for it.
-    Cooperative,
-    /// It cannot stop: on an interrupt, leave it to finish on its own and drop its result.
-    Abandon,
-}
-
 /// Runs `work` on a worker thread, polling signals and reporting progress from the calling
 /// thread; returns its result, or the exception a signal handler (Ctrl-C: KeyboardInterrupt)
 /// or the progress callback raised. A panic of the worker is resumed on the calling thread,
@@ -150,7 +140,6 @@ pub(crate) enum Stop {
 pub(crate) fn run<T: Send + 'static>(
     py: Python<'_>,
     mut reporter: Reporter,
-    stop: Stop,
     work: impl FnOnce(&Counter) -> T + Send + 'static,
 ) -> PyResult<T> {
     let counter = Arc::new(Counter::default());
@@ -192,16 +181,14 @@ pub(crate) fn run<T: Send + 'static>(
             }
         });
         if let Err(e) = checked {
-            if stop == Stop::Cooperative {
-                let first = !gyrocal_output::interrupt::request();
-                // Waits for the worker to notice (between two frames), so that no output is
-                // left half written; its own "interrupted" error is dropped for the signal's.
-                py.detach(move || {
-                    let _ = rx.recv();
-                });
-                if first {
-                    gyrocal_output::interrupt::clear();
-                }
+            let first = !gyrocal_output::interrupt::request();
+            // Waits for the worker to notice (between two frames), so that no output is
+            // left half written; its own "interrupted" error is dropped for the signal's.
+            py.detach(move || {
+                let _ = rx.recv();
+            });
+            if first {
+                gyrocal_output::interrupt::clear();
             }
             reporter.close(py);
             return Err(e);

@@ -2,7 +2,7 @@
 //! `gyrocal_io::arrays::read_arrays`.
 
 use crate::convert::{describe, nd_array, optional_int_i64, value_error};
-use crate::longcall::{self, Reporter, Stop};
+use crate::longcall::{self, Reporter};
 use gyrocal_io::arrays::{ArrayRequest, ArraysError, RecordingArrays, read_arrays};
 use gyrocal_io::files::rig::Rig;
 use numpy::PyArray1;
@@ -386,7 +386,7 @@ pub(crate) fn read_recording<'py>(
     let end = log_time(end, "end")?;
     let reporter = Reporter::from_arg(progress, "read_recording", "permille")?;
     let worker_path = path.clone();
-    let read = longcall::run(py, reporter, Stop::Cooperative, move |counter| {
+    let read = longcall::run(py, reporter, move |counter| {
         let request = ArrayRequest {
             rig: rig.as_ref(),
             cameras: cams.as_deref(),

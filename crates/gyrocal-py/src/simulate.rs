@@ -5,7 +5,7 @@ use crate::camera::PyCamera;
 use crate::convert::{
     int_u32, int_u64, matrix_to_array, nd_array, optional_real, real, value_error, vector_to_array,
 };
-use crate::longcall::{self, Reporter, Stop};
+use crate::longcall::{self, Reporter};
 use crate::recording::{must_exist, path_arg};
 use gyrocal_io::files::rig::Rig;
 use gyrocal_output::write::WriteError;
@@ -307,7 +307,7 @@ pub(crate) fn simulate<'py>(
     let files = SimulationFiles::new(&rig, &path, None);
     let reporter = Reporter::from_arg(progress, "simulate", "frame")?;
     let worker_files = files.clone();
-    let truth = longcall::run(py, reporter, Stop::Cooperative, move |counter| {
+    let truth = longcall::run(py, reporter, move |counter| {
         simulate_to_files(&rig, &options, &worker_files, overwrite, &mut |p| {
             counter.set(p.frames_done, p.frames_total)
         })

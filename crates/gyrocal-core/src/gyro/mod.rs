@@ -511,6 +511,9 @@ pub enum GyroError {
         /// module).
         ratio: f64,
     },
+    /// The caller's executor asked the fit to stop (Ctrl-C).
+    #[error("the gyro fit was stopped on request before it finished")]
+    Stopped,
     /// The iteration did not converge.
     #[error("the gyro fit did not converge in {iterations} iterations (last step {step:.2e})")]
     NotConverged {
@@ -1122,6 +1125,10 @@ fn pass<const JAC: bool, J: Jobs>(e: &Eval<'_>, q_psd: f64, max_interval: f64, j
     let n = e.att.len().saturating_sub(1);
     let chunks = n.div_ceil(CHAIN_CHUNK).max(1);
     let chunk = |c: usize| {
+        // Stopped: the pass is cut short, and the fit returns its error before using it.
+        if jobs.stop_requested() {
+            return Pass::new();
+        }
         let a0 = c * CHAIN_CHUNK;
         pass_chunk::<JAC>(
             e,
@@ -1332,6 +1339,9 @@ fn best_correlation<J: Jobs>(
     let stride = n.div_ceil(CORRELATION_INTERVALS).max(1);
     // The correlation at offset `centre + s step`, if enough intervals overlap.
     let correlation = |s: i64| -> Option<f64> {
+        if jobs.stop_requested() {
+            return None;
+        }
         let off = centre + s as f64 * step;
         // Pearson correlation over the overlap.
         let (mut sx, mut sy, mut sxx, mut syy, mut sxy, mut cnt) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -1423,6 +1433,9 @@ fn solve<J: Jobs>(
     let mut last_step = f64::INFINITY;
     let mut cur = pass::<true, J>(&eval(model, cover), q_psd, o.max_interval_s, jobs);
     for it in 1..=o.max_iterations {
+        if jobs.stop_requested() {
+            return Err(GyroError::Stopped);
+        }
         if cur.intervals < need {
             return Err(GyroError::TooFewIntervals {
                 intervals: cur.intervals,
@@ -1818,7 +1831,7 @@ fn fit<J: Jobs>(
         }
         let mut fit = finish(m, &last, (q, search.kind), iterations, coarse, options)?;
         fit.linearity = Some(linearity(att, gyro, &fit, options, jobs));
-        return Ok(fit);
+        return stopped_or(fit, jobs);
     };
     let (m, last, iterations) = solve(att, gyro, model, q_given, options, jobs)?;
     let mut fit = finish(
@@ -1830,7 +1843,17 @@ fn fit<J: Jobs>(
         options,
     )?;
     fit.linearity = Some(linearity(att, gyro, &fit, options, jobs));
-    Ok(fit)
+    stopped_or(fit, jobs)
+}
+
+/// The fit, unless a stop was requested: then a pass may have been cut short.
+#[cfg(feature = "alloc")]
+fn stopped_or<J: Jobs>(fit: GyroFit, jobs: &J) -> Result<GyroFit, GyroError> {
+    if jobs.stop_requested() {
+        Err(GyroError::Stopped)
+    } else {
+        Ok(fit)
+    }
 }
 
 /// The fit's result from the last pass at the solution: the covariance is the inverse of its

@@ -340,6 +340,9 @@ pub(super) fn start<J: Jobs>(
     let integral = GyroIntegral::new(gyro, o.max_gyro_gap_s);
     let mut judged: Vec<(GyroModel, f64)> = Vec::with_capacity(peaks.len());
     for &(l, _) in &peaks {
+        if jobs.stop_requested() {
+            return Err(GyroError::Stopped);
+        }
         let mut m = model_at(l);
         m.time_offset_s = refine_offset(att, gyro, &m, range, jobs);
         // The gyro's mean over each rate's own window: aligned to the sample, not the cell.

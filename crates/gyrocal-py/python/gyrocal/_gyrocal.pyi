@@ -717,7 +717,7 @@ def calibrate_gyro(
     that look like ms, us or ns (their median spacing longer than the longest interval the fit
     uses) or angles that look like degrees (a pitch beyond pi/2 in every row, or beyond pi).
     Runs on a worker thread without the GIL; Ctrl-C raises KeyboardInterrupt within about
-    50 ms (the abandoned fit finishes in the background and is dropped). Warns
+    50 ms (the fit stops at its next iteration). Warns
     (RuntimeWarning) when the fit is outside its linear regime (see GyroCalibration.linearity):
     its standard deviations then do not describe its errors.
     """
