@@ -2,7 +2,7 @@
 //! and `calibrate_gyro`), or on 2, 3 and 7 threads each taking a contiguous block of the jobs.
 
 use gyrocal_core::gyro::{
-    AttitudeSample, GyroFit, GyroFitOptions, GyroModel, GyroSample, calibrate_gyro,
+    AttitudeSample, GyroError, GyroFit, GyroFitOptions, GyroModel, GyroSample, calibrate_gyro,
     calibrate_gyro_with,
 };
 use gyrocal_core::parallel::{Executor, Serial};
@@ -102,5 +102,49 @@ fn a_recording_of_one_chunk_does_not_depend_on_the_executor() {
     for threads in [2, 3, 7] {
         let fit = calibrate_gyro_with(&att, &gyro, &options, &Threads(threads)).unwrap();
         assert_eq!(bits(&fit), bits(&serial), "{threads} threads");
+    }
+}
+
+/// Runs the jobs serially and asks the work to stop from its `after`-th poll on.
+struct StopAfter {
+    polls: std::sync::atomic::AtomicUsize,
+    after: usize,
+}
+
+impl Executor for StopAfter {
+    fn map<T: Send, F: Fn(usize) -> T + Sync>(&self, n: usize, f: F) -> Vec<T> {
+        (0..n).map(f).collect()
+    }
+
+    fn stop_requested(&self) -> bool {
+        let n = self
+            .polls
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        n >= self.after
+    }
+}
+
+#[test]
+fn a_stop_request_ends_the_fit_with_its_error_at_any_moment() {
+    let (att, gyro) = scenario(30.0, 100.0, 400.0);
+    let options = GyroFitOptions::default();
+    // A poll early (the start), mid-way (the iterations) and late (the last passes): the fit
+    // ends with Stopped, never with a result built on a pass cut short.
+    let full = StopAfter {
+        polls: 0.into(),
+        after: usize::MAX,
+    };
+    calibrate_gyro_with(&att, &gyro, &options, &full).unwrap();
+    let polls = full.polls.into_inner();
+    assert!(polls > 20, "{polls} polls");
+    for after in [0, polls / 3, polls - 1] {
+        let e = StopAfter {
+            polls: 0.into(),
+            after,
+        };
+        match calibrate_gyro_with(&att, &gyro, &options, &e) {
+            Err(GyroError::Stopped) => {}
+            other => panic!("stop after {after} of {polls} polls: {other:?}"),
+        }
     }
 }
