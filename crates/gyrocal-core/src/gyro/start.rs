@@ -76,7 +76,8 @@ struct Grid {
 }
 
 impl Grid {
-    fn new(cells: usize, raw: &[Option<Vector3<f64>>]) -> Grid {
+    fn new(raw: &[Option<Vector3<f64>>]) -> Grid {
+        let cells = raw.len();
         let count = raw.iter().flatten().count();
         let n = count.max(1) as f64;
         let mean = raw.iter().flatten().sum::<Vector3<f64>>() / n;
@@ -198,7 +199,7 @@ pub(super) fn start<J: Jobs>(
             *window = (att[s].t_s, att[e].t_s);
         }
     }
-    let w = Grid::new(cells, &rates);
+    let w = Grid::new(&rates);
     let gyro_grid = |dt: f64| {
         // The gyro's mean valid output over each cell, its clock put on the camera's by `dt`.
         let mut sum = vec![(Vector3::zeros(), 0usize); cells];
@@ -214,7 +215,7 @@ pub(super) fn start<J: Jobs>(
             .iter()
             .map(|(s, k)| (*k > 0).then(|| s / *k as f64))
             .collect();
-        Grid::new(cells, &outputs)
+        Grid::new(&outputs)
     };
     let g = gyro_grid(dt0);
 
@@ -353,7 +354,7 @@ pub(super) fn start<J: Jobs>(
                 r.and_then(|_| integral.mean(ts - m.time_offset_s, te - m.time_offset_s))
             })
             .collect();
-        let gc = Grid::new(cells, &means);
+        let gc = Grid::new(&means);
         let sums = direct_sums(&w, &gc);
         let Some(r) = (sums.n >= min_overlap).then(|| sums.rho2()).flatten() else {
             continue;
