@@ -228,4 +228,8 @@ pub fn print_summary(s: &PipelineSummary) {
         s.pose_errors,
         s.calibration_images
     );
+    // The cameras whose gain the rig does not give: what the spots were fitted with.
+    for n in &s.noise {
+        println!("{}", n.summary());
+    }
 }

@@ -50,6 +50,19 @@ pub struct Args {
     /// Render without shot and read noise.
     #[arg(long)]
     pub no_noise: bool,
+    /// Speckle contrast of the laser spots (0: smooth; 0.2 to 0.6 on a matte screen); the
+    /// markers, lamps, do not speckle. See docs/simulator.md, "Speckle".
+    #[arg(long, default_value_t = 0.0)]
+    pub speckle_contrast: f64,
+    /// Speckle grain (px).
+    #[arg(long, default_value_t = 1.0)]
+    pub speckle_grain_px: f64,
+    /// Uneven lighting: a background rising this much (DN) across each image.
+    #[arg(long, default_value_t = 0.0)]
+    pub background_ramp_dn: f64,
+    /// Spots as the beams' footprints (stretched by the beams' incidence on the screens).
+    #[arg(long)]
+    pub beam_footprint: bool,
     /// Chunk compression: zstd, lz4 or none.
     #[arg(long, default_value = "zstd", value_parser = ["zstd", "lz4", "none"])]
     pub compression: String,
@@ -99,6 +112,10 @@ pub fn run(args: &Args) -> Result<()> {
         bit_depth: args.bit_depth,
         frames_per_marker: args.frames_per_marker,
         noise: !args.no_noise,
+        speckle_contrast: args.speckle_contrast,
+        speckle_grain_px: args.speckle_grain_px,
+        background_ramp_dn: args.background_ramp_dn,
+        beam_footprint: args.beam_footprint,
         compression: match args.compression.as_str() {
             "lz4" => Compression::Lz4,
             "none" => Compression::None,

@@ -233,14 +233,19 @@ pub enum AssociationError {
     },
     /// Fewer than two spots could be placed on a screen.
     #[error(
-        "screen {screen}: only {found} of its two spots found (a spot off the screen, hidden, \
-         or too faint)"
+        "screen {screen}: only {found} of its two spots found; {}",
+        MissingDetail(.blobs, .closest)
     )]
     MissingSpots {
         /// The screen.
         screen: u8,
         /// Spots placed.
         found: usize,
+        /// Blobs each of the screen's cameras saw (0 for a camera the screen does not have).
+        blobs: [u8; MAX_SCREEN_VIEWS],
+        /// With two cameras, the pair of their blobs, of those left over, nearest to passing
+        /// the stereo tests, and what it failed.
+        closest: Option<StereoMiss>,
     },
     /// A camera saw blobs that are not one of the screen's two spots.
     #[error(
@@ -303,6 +308,83 @@ pub enum AssociationError {
     /// The pose of the associated spots failed.
     #[error("pose: {0}")]
     Attitude(AttitudeError),
+}
+
+/// A pair of blobs from a screen's two cameras that failed to be one spot: the tests of
+/// association's first step and their values.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StereoMiss {
+    /// The blob of each camera.
+    pub blobs: [u8; 2],
+    /// The stereo fit's chi-square, or infinite when the rays could not be triangulated.
+    pub chi2: f64,
+    /// Its limit, [`AssociationOptions::max_stereo_chi2`].
+    pub max_chi2: f64,
+    /// Distance of the point from the screen's plane (mm).
+    pub plane_distance_mm: f64,
+    /// Its limit, [`AssociationOptions::max_plane_distance_mm`].
+    pub max_plane_distance_mm: f64,
+    /// How far outside the screen's extent the point is (mm; 0 inside).
+    pub outside_mm: f64,
+    /// Its limit, [`AssociationOptions::edge_margin_mm`].
+    pub edge_margin_mm: f64,
+}
+
+/// The rest of [`AssociationError::MissingSpots`]'s message: what the cameras saw and why
+/// their nearest pair is not a spot.
+struct MissingDetail<'a>(&'a [u8; MAX_SCREEN_VIEWS], &'a Option<StereoMiss>);
+
+impl core::fmt::Display for MissingDetail<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let [a, b] = *self.0;
+        match self.1 {
+            None if a == 0 && b == 0 => write!(
+                f,
+                "its cameras saw no blob (a spot off the screen, hidden, or too faint)"
+            ),
+            None => write!(
+                f,
+                "its cameras saw {a} and {b} blob(s) (a spot off the screen, hidden, or too \
+                 faint)"
+            ),
+            Some(m) => {
+                write!(
+                    f,
+                    "its cameras saw {a} and {b} blobs; the nearest pair (blob {} of its first \
+                     camera with blob {} of its second) failed ",
+                    m.blobs[0], m.blobs[1]
+                )?;
+                if !m.chi2.is_finite() {
+                    write!(
+                        f,
+                        "triangulation (the rays do not meet in front of both cameras)"
+                    )
+                } else if m.chi2 > m.max_chi2 {
+                    write!(
+                        f,
+                        "the stereo test: chi-square {:.1} above max_stereo_chi2 = {} (the \
+                         centroids' covariance is too small for their errors, or the cameras' \
+                         calibration is off)",
+                        m.chi2, m.max_chi2
+                    )
+                } else if abs(m.plane_distance_mm) > m.max_plane_distance_mm {
+                    write!(
+                        f,
+                        "the plane test: {:.1} mm from the screen's plane, more than \
+                         max_plane_distance_mm = {} (a reflection, or the screen's plane is off)",
+                        m.plane_distance_mm, m.max_plane_distance_mm
+                    )
+                } else {
+                    write!(
+                        f,
+                        "the extent test: {:.1} mm outside the screen, more than edge_margin_mm \
+                         = {}",
+                        m.outside_mm, m.edge_margin_mm
+                    )
+                }
+            }
+        }
+    }
 }
 
 /// Where one of the four spots came from.
@@ -426,6 +508,8 @@ fn place_screen(
     let mut out = [empty; 2];
     let mut found = 0;
     let mut used = [[false; MAX_VIEW_SPOTS]; MAX_SCREEN_VIEWS];
+    // The stereo pairs that failed, for the message of a screen left short.
+    let mut pairs = [[None::<StereoMiss>; MAX_VIEW_SPOTS]; MAX_VIEW_SPOTS];
     if views.len() == 2 {
         // Every stereo pair that passes the tests.
         let mut cands: [(u8, u8, Triangulated); MAX_CANDIDATES] = [(
@@ -450,16 +534,29 @@ fn place_screen(
                     Observation::new(views[0].camera, a.pixel).with_covariance(a.covariance),
                     Observation::new(views[1].camera, b.pixel).with_covariance(b.covariance),
                 ];
+                let miss = |chi2, d, out| StereoMiss {
+                    blobs: [i as u8, j as u8],
+                    chi2,
+                    max_chi2: options.max_stereo_chi2,
+                    plane_distance_mm: d,
+                    max_plane_distance_mm: options.max_plane_distance_mm,
+                    outside_mm: out,
+                    edge_margin_mm: options.edge_margin_mm,
+                };
                 let Ok(t) = triangulate_optimal(&obs, &free) else {
+                    pairs[i][j] = Some(miss(f64::INFINITY, 0.0, 0.0));
                     continue;
                 };
                 let d = sv.screen.plane().signed_distance(&t.point);
+                let out = sv.screen.outside_by(&t.point).max(0.0);
                 if t.chi2 <= options.max_stereo_chi2
                     && abs(d) <= options.max_plane_distance_mm
-                    && sv.screen.outside_by(&t.point) <= options.edge_margin_mm
+                    && out <= options.edge_margin_mm
                 {
                     cands[nc] = (i as u8, j as u8, t);
                     nc += 1;
+                } else {
+                    pairs[i][j] = Some(miss(t.chi2, d, out));
                 }
             }
         }
@@ -517,6 +614,29 @@ fn place_screen(
         left[v] = (0..view.spots.len()).filter(|&k| !used[v][k]).count();
     }
     let total_left: usize = left.iter().sum();
+    let missing =
+        |found: usize,
+         used: &[[bool; MAX_VIEW_SPOTS]; MAX_SCREEN_VIEWS],
+         pairs: &[[Option<StereoMiss>; MAX_VIEW_SPOTS]; MAX_VIEW_SPOTS]| {
+            let mut blobs = [0u8; MAX_SCREEN_VIEWS];
+            for (b, view) in blobs.iter_mut().zip(views) {
+                *b = view.spots.len() as u8;
+            }
+            // Of the pairs of blobs left over, the one failing by the least chi-square.
+            let closest = pairs
+                .iter()
+                .enumerate()
+                .flat_map(|(i, row)| row.iter().enumerate().map(move |(j, m)| (i, j, m)))
+                .filter(|(i, j, _)| !used[0][*i] && !used[1][*j])
+                .filter_map(|(_, _, m)| *m)
+                .min_by(|a, b| a.chi2.total_cmp(&b.chi2));
+            AssociationError::MissingSpots {
+                screen: screen_no,
+                found,
+                blobs,
+                closest,
+            }
+        };
     let need = 2 - found;
     let single_view = left.iter().filter(|&&n| n > 0).count() <= 1;
     if need > 0 && single_view && total_left > need {
@@ -536,12 +656,8 @@ fn place_screen(
                 if used[v][k] {
                     continue;
                 }
-                let p = mono_spot(screen_no, &sv.screen, v, view.camera, s, k, options).ok_or(
-                    AssociationError::MissingSpots {
-                        screen: screen_no,
-                        found,
-                    },
-                )?;
+                let p = mono_spot(screen_no, &sv.screen, v, view.camera, s, k, options)
+                    .ok_or_else(|| missing(found, &used, &pairs))?;
                 used[v][k] = true;
                 out[found] = p;
                 found += 1;
@@ -549,10 +665,7 @@ fn place_screen(
         }
     }
     if found < 2 {
-        return Err(AssociationError::MissingSpots {
-            screen: screen_no,
-            found,
-        });
+        return Err(missing(found, &used, &pairs));
     }
     for (v, view) in views.iter().enumerate() {
         let extra = (0..view.spots.len()).filter(|&k| !used[v][k]).count();

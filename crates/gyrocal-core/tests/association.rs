@@ -337,10 +337,10 @@ fn a_spot_missing_in_both_cameras_is_reported() {
         scene.drop_blob(spot, 0);
         scene.drop_blob(spot, 1);
         let screen = SCREEN_OF[spot] as u8 + 1;
-        assert_eq!(
-            scene.associate(&options, None).unwrap_err(),
-            AssociationError::MissingSpots { screen, found: 1 },
-            "spot {spot}"
+        let e = scene.associate(&options, None).unwrap_err();
+        assert!(
+            matches!(e, AssociationError::MissingSpots { screen: s, found: 1, blobs: [1, 1], .. } if s == screen),
+            "spot {spot}: {e:?}"
         );
     }
     // Both spots of screen 2 gone from one camera, and one of them from the other: the spot
@@ -349,12 +349,17 @@ fn a_spot_missing_in_both_cameras_is_reported() {
     scene.drop_blob(1, 0);
     scene.drop_blob(3, 0);
     scene.drop_blob(1, 1);
-    assert_eq!(
-        scene.associate(&options, None).unwrap_err(),
-        AssociationError::MissingSpots {
-            screen: 2,
-            found: 1
-        }
+    let e = scene.associate(&options, None).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            AssociationError::MissingSpots {
+                screen: 2,
+                found: 1,
+                ..
+            }
+        ),
+        "{e:?}"
     );
     // Nothing at all on screen 1.
     let mut scene = nominal();
@@ -362,13 +367,45 @@ fn a_spot_missing_in_both_cameras_is_reported() {
         scene.drop_blob(0, view);
         scene.drop_blob(2, view);
     }
+    let e = scene.associate(&options, None).unwrap_err();
     assert_eq!(
-        scene.associate(&options, None).unwrap_err(),
+        e,
         AssociationError::MissingSpots {
             screen: 1,
-            found: 0
+            found: 0,
+            blobs: [0, 0],
+            closest: None,
         }
     );
+    assert!(e.to_string().contains("its cameras saw no blob"), "{e}");
+}
+
+#[test]
+fn a_pair_that_fails_the_stereo_test_is_named_with_its_chi_square() {
+    // Both of screen 1's spots moved 40 px in one camera: the blobs are found, and none pairs
+    // with the other camera's; the message says which test the nearest pair failed, and by how
+    // much, not that a spot was too faint.
+    let options = AssociationOptions::default();
+    let mut scene = nominal();
+    let s = SCREEN_OF[0];
+    for b in scene.blobs[s][0].iter_mut() {
+        b.pixel.x += 40.0;
+    }
+    let e = scene.associate(&options, None).unwrap_err();
+    match e {
+        AssociationError::MissingSpots {
+            screen: 1,
+            blobs: [2, 2],
+            closest: Some(m),
+            ..
+        } => {
+            assert!(m.chi2 > options.max_stereo_chi2 || m.plane_distance_mm.abs() > 50.0);
+        }
+        other => panic!("{other:?}"),
+    }
+    let text = e.to_string();
+    assert!(text.contains("its cameras saw 2 and 2 blobs"), "{text}");
+    assert!(text.contains("failed the"), "{text}");
 }
 
 #[test]
@@ -461,12 +498,17 @@ fn a_screen_with_one_camera_uses_it_alone() {
 
     let mut scene = nominal();
     scene.drop_blob(3, 0);
-    assert_eq!(
-        scene.associate_views([2, 1], &options, None).unwrap_err(),
-        AssociationError::MissingSpots {
-            screen: 2,
-            found: 1
-        }
+    let e = scene.associate_views([2, 1], &options, None).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            AssociationError::MissingSpots {
+                screen: 2,
+                found: 1,
+                ..
+            }
+        ),
+        "{e:?}"
     );
 }
 

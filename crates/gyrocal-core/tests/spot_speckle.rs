@@ -7,7 +7,7 @@
 //! must stay what it was. Run with `--nocapture` for the table.
 
 use gyrocal_core::spot::{
-    DetectOptions, ImageView, NoiseDraw, Run, SensorModel, SimSpot, Spot, detect_spots,
+    DetectOptions, ImageView, NoiseDraw, NoiseSums, Run, SensorModel, SimSpot, Spot, detect_spots,
     render_spots_lit,
 };
 use rand::rngs::StdRng;
@@ -87,6 +87,8 @@ struct Stats {
     excess: Vec<f64>,
     contrast: f64,
     grain: f64,
+    /// The spots' residual sums, pooled as a camera's are.
+    sums: NoiseSums,
 }
 
 impl Stats {
@@ -169,6 +171,7 @@ fn run(trials: usize, seed: u64, sigma: f64, contrast: f64, give_gain: bool) -> 
             st.excess.push(f.excess_noise);
             st.contrast += f.speckle_contrast;
             st.grain += f.speckle_grain_px;
+            st.sums.add(&f.noise_sums);
         }
     }
     st
@@ -233,4 +236,41 @@ fn speckled_spots_report_the_scatter_of_their_centroids() {
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+fn a_cameras_pooled_spots_give_its_gain_and_show_its_speckle() {
+    // Without the gain, 200 spots' residual sums pooled, as the pipeline pools a camera's:
+    // the shot noise per DN within 10 % of the sensor's on clean spots, small and round alike;
+    // speckle either shows (neighbouring residuals correlated) or leaves the shot noise far
+    // above the sensor's, so that it is never taken for a clean camera's gain.
+    let truth = 1.0 / sensor().gain_e_per_dn;
+    for (k, &(sigma, contrast)) in [(1.0, 0.0), (2.0, 0.0), (1.0, 0.3), (2.0, 0.3)]
+        .iter()
+        .enumerate()
+    {
+        let st = run(200, 700 + k as u64, sigma, contrast, false);
+        let m = st.sums.noise_model().expect("a noise model");
+        println!(
+            "sigma {sigma} px, contrast {contrast}: 1/g {:.5} +- {:.5} (sensor {truth:.5}), \
+             neighbours z {:.1}, speckled {}, gain {:?}",
+            m.inv_gain,
+            m.inv_gain_std,
+            m.neighbour_z,
+            m.speckled(),
+            m.gain_e_per_dn()
+        );
+        if std::env::var_os("NO_ASSERT").is_some() {
+            continue;
+        }
+        if contrast == 0.0 {
+            assert!(!m.speckled(), "clean spots taken for speckled: {m:?}");
+            assert!(
+                (m.inv_gain / truth - 1.0).abs() < 0.1,
+                "{m:?} against {truth}"
+            );
+        } else {
+            assert!(m.speckled() || m.inv_gain > 10.0 * truth, "{m:?}");
+        }
+    }
 }

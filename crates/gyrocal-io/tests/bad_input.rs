@@ -1747,7 +1747,11 @@ fn frames_with_a_missing_spot_are_skipped_with_the_reason_never_posed() {
     assert_eq!(out.len(), 4, "every frame is reported");
     for (k, screen) in [(1usize, 1u8), (2, 2)] {
         match &out[k].result {
-            Err(FrameError::Association(AssociationError::MissingSpots { screen: s, found })) => {
+            Err(FrameError::Association(AssociationError::MissingSpots {
+                screen: s,
+                found,
+                ..
+            })) => {
                 assert_eq!(*s, screen, "frame {k}");
                 assert!(*found < 2);
                 let text = out[k].result.as_ref().unwrap_err().to_string();

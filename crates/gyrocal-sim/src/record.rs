@@ -213,6 +213,15 @@ pub fn simulate(
         }
         // Render the cameras in parallel; each image has its own noise stream, and the images
         // are collected in camera order, so the recording does not depend on the threads.
+        // The markers are lamps: incoherent light, no speckle.
+        let frame_options = if k < n_cal {
+            SimOptions {
+                speckle_contrast: 0.0,
+                ..*options
+            }
+        } else {
+            *options
+        };
         let images: Vec<Pixels> = cameras
             .par_iter()
             .zip(&per_camera)
@@ -221,7 +230,7 @@ pub fn simulate(
                 render_camera_image(
                     cam,
                     blobs,
-                    options,
+                    &frame_options,
                     &mut StdRng::seed_from_u64(frame_seed(options.seed, k, i)),
                 )
             })

@@ -5,14 +5,22 @@
 //! the labelling's block). In each tile a sparse grid of 4 rows x 16 columns of pixels is
 //! sampled (8 x 32 when the image has fewer than 9 tiles), the sampled rows read across the
 //! whole image so that memory is read sequentially (only 4 rows of a 128-row tile are
-//! touched). The sample's median and MAD start two
-//! rounds of clipping: mean and standard deviation of the samples within `max(3 sigma, 2 DN)`
-//! of the current centre. The tile's level is the final clipped mean; the noise, which varies
-//! slowly over an image, is pooled over the tile and its 8 neighbours (up to 576 samples, so
-//! about 3 % precision), corrected for the 3-sigma truncation (x 1/0.98658) and floored at
-//! `1/sqrt(12)` DN, the quantisation noise, so a noiseless synthetic image still gets a sensible
-//! threshold. A spot covering less than half a tile's samples does not move the median; the
-//! clip then removes it from the mean.
+//! touched). The background of a tile is a plane, not a constant: screens are lit unevenly,
+//! and a ramp of a few DN across a tile, taken for noise, would hide a speckled spot's excess
+//! noise (the fit's chi-square is judged against it) and, taken for level, put the threshold
+//! below the tile's brighter corner. The sample's median and MAD start three rounds of clipping:
+//! a least-squares plane through the samples within `max(3 sigma, 2 DN)` of the current plane,
+//! `sigma` the residuals' standard deviation. The tile's level is the plane at its centre, its
+//! slopes the plane's; the noise, which varies slowly over an image, is the residuals' standard
+//! deviation pooled over the tile and its 8 neighbours (up to 576 samples, so about 3 %
+//! precision), corrected for the 3-sigma truncation (x 1/0.98658) and floored at `1/sqrt(12)`
+//! DN, the quantisation noise, so a noiseless synthetic image still gets a sensible threshold.
+//! A spot covering less than half a tile's samples does not move the median; the clip then
+//! removes it from the plane.
+//!
+//! The threshold of a pixel is the tile's plane at its row, plus `k noise`, plus the plane's
+//! rise over half the tile's width (the labelling compares a whole block of a row with one
+//! value): exact along the columns, conservative along the rows by at most that rise.
 //!
 //! All scratch is fixed-size on the stack (about 20 KiB).
 
@@ -45,10 +53,16 @@ pub(crate) struct Tiling {
     /// Column bounds: tile column `k` holds `xb[k]..xb[k + 1]`.
     pub(crate) xb: [u32; MAX_TILES_PER_AXIS + 1],
     pub(crate) yb: [u32; MAX_TILES_PER_AXIS + 1],
+    /// The background plane's value at the tile's centre (DN).
     pub(crate) level: [f32; MAX_TILES],
+    /// The plane's slopes along x and y (DN per pixel).
+    pub(crate) gx: [f32; MAX_TILES],
+    pub(crate) gy: [f32; MAX_TILES],
     pub(crate) noise: [f32; MAX_TILES],
-    /// A pixel is above threshold when its value is `> thr`.
-    pub(crate) thr: [u16; MAX_TILES],
+    /// The threshold at the tile's centre row; a pixel of row `y` is above threshold when its
+    /// value is `> floor(thr + thr_gy (y - yc))` ([`Tiling::threshold_at`]).
+    pub(crate) thr: [f32; MAX_TILES],
+    pub(crate) thr_gy: [f32; MAX_TILES],
 }
 
 fn bounds(n: usize, tiles: usize) -> [u32; MAX_TILES_PER_AXIS + 1] {
@@ -68,8 +82,11 @@ impl Tiling {
             xb: bounds(width, 1),
             yb: bounds(height, 1),
             level: [0.0; MAX_TILES],
+            gx: [0.0; MAX_TILES],
+            gy: [0.0; MAX_TILES],
             noise: [0.0; MAX_TILES],
-            thr: [0; MAX_TILES],
+            thr: [0.0; MAX_TILES],
+            thr_gy: [0.0; MAX_TILES],
         };
         t.level[0] = level as f32;
         t.noise[0] = noise as f32;
@@ -100,8 +117,11 @@ impl Tiling {
             xb,
             yb: bounds(height, ty),
             level: [0.0; MAX_TILES],
+            gx: [0.0; MAX_TILES],
+            gy: [0.0; MAX_TILES],
             noise: [0.0; MAX_TILES],
-            thr: [0; MAX_TILES],
+            thr: [0.0; MAX_TILES],
+            thr_gy: [0.0; MAX_TILES],
         };
         // The samples of a whole row of tiles, gathered row by row so that memory is read
         // sequentially (sampled rows are read across the image, not tile by tile).
@@ -114,6 +134,7 @@ impl Tiling {
         let per_tile = srows * scols;
         let mut samples = [0u16; ROW_SAMPLES];
         let mut scratch = [0u16; MAX_SAMPLES];
+        let mut at = [(0f32, 0f32); MAX_SAMPLES];
         let mut count = [0usize; MAX_TILES_PER_AXIS];
         // Clipped sum of squared deviations and its degrees of freedom, per tile.
         let mut ss = [0f32; MAX_TILES];
@@ -141,12 +162,24 @@ impl Tiling {
             }
             for i in 0..tx {
                 let n = count[i];
+                let (x0, x1) = (t.xb[i] as usize, t.xb[i + 1] as usize);
+                let cols = (x1 - x0).min(scols);
+                // The samples' positions from the tile's centre, in the order gathered.
+                let (xc, yc) = centre(x0, x1, y0, y1);
+                for (k, p) in at[..n].iter_mut().enumerate() {
+                    let (r, c) = (k / cols.max(1), k % cols.max(1));
+                    let x = x0 + ((2 * c + 1) * (x1 - x0)) / (2 * cols);
+                    let y = y0 + ((2 * r + 1) * (y1 - y0)) / (2 * rows);
+                    *p = ((x as f64 - xc) as f32, (y as f64 - yc) as f32);
+                }
                 let tile = &mut samples[i * per_tile..i * per_tile + n];
-                let c = clipped_stats(tile, &mut scratch[..n]);
+                let c = clipped_plane(tile, &at[..n], &mut scratch[..n]);
                 let k = j * tx + i;
-                t.level[k] = c.mean as f32;
+                t.level[k] = c.level as f32;
+                t.gx[k] = c.gx as f32;
+                t.gy[k] = c.gy as f32;
                 ss[k] = c.sum_sq as f32;
-                dof[k] = c.count.saturating_sub(1) as u16;
+                dof[k] = c.dof as u16;
             }
         }
         for j in 0..ty {
@@ -169,16 +202,49 @@ impl Tiling {
         t
     }
 
-    /// Sets the integer thresholds from the levels and noises.
+    /// Sets the thresholds from the planes and noises.
     pub(crate) fn set_thresholds(&mut self, threshold: Threshold) {
-        for k in 0..self.tx * self.ty {
-            let t = match threshold {
-                Threshold::Sigma(k_sigma) => self.level[k] as f64 + k_sigma * self.noise[k] as f64,
-                Threshold::Absolute(dn) => dn,
-            };
-            // p > t  <=>  p > floor(t) for integer p.
-            self.thr[k] = libm::floor(t).clamp(0.0, u16::MAX as f64) as u16;
+        for j in 0..self.ty {
+            for i in 0..self.tx {
+                let k = j * self.tx + i;
+                let half_width = 0.5 * (self.xb[i + 1] - self.xb[i]) as f64;
+                (self.thr[k], self.thr_gy[k]) = match threshold {
+                    Threshold::Sigma(k_sigma) => (
+                        (self.level[k] as f64
+                            + k_sigma * self.noise[k] as f64
+                            + abs(self.gx[k] as f64) * half_width) as f32,
+                        self.gy[k],
+                    ),
+                    Threshold::Absolute(dn) => (dn as f32, 0.0),
+                };
+            }
         }
+    }
+
+    /// The integer threshold of row `y` in tile `(j, i)`: a pixel is above it when its value is
+    /// `>` it (`p > t  <=>  p > floor(t)` for integer `p`).
+    #[inline]
+    pub(crate) fn threshold_at(&self, j: usize, i: usize, y: usize) -> u16 {
+        let k = j * self.tx + i;
+        let yc = 0.5 * (self.yb[j] + self.yb[j + 1]) as f32 - 0.5;
+        let t = self.thr[k] + self.thr_gy[k] * (y as f32 - yc);
+        libm::floorf(t).clamp(0.0, u16::MAX as f32) as u16
+    }
+
+    /// The background at pixel `(x, y)` (DN), from its tile's plane.
+    pub(crate) fn level_at(&self, x: f64, y: f64) -> f64 {
+        let (i, j) = (
+            self.col_of(x.max(0.0) as usize),
+            self.row_of(y.max(0.0) as usize),
+        );
+        let k = j * self.tx + i;
+        let (xc, yc) = centre(
+            self.xb[i] as usize,
+            self.xb[i + 1] as usize,
+            self.yb[j] as usize,
+            self.yb[j + 1] as usize,
+        );
+        self.level[k] as f64 + self.gx[k] as f64 * (x - xc) + self.gy[k] as f64 * (y - yc)
     }
 
     /// Tile column of column `x`.
@@ -219,62 +285,125 @@ fn median_f32(a: &mut [f32]) -> f64 {
     *m as f64
 }
 
-/// Result of [`clipped_stats`].
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Clipped {
-    /// Clipped mean.
-    pub(crate) mean: f64,
-    /// Sum of squared deviations from it of the samples kept.
-    pub(crate) sum_sq: f64,
-    /// Samples kept.
-    pub(crate) count: usize,
+/// The centre of the tile `[x0, x1) x [y0, y1)` in pixel coordinates.
+fn centre(x0: usize, x1: usize, y0: usize, y1: usize) -> (f64, f64) {
+    (0.5 * (x0 + x1) as f64 - 0.5, 0.5 * (y0 + y1) as f64 - 0.5)
 }
 
-/// Clipped mean of integer samples, starting from the median and MAD (see the module
-/// documentation). `scratch` is the same length as `samples`.
-pub(crate) fn clipped_stats(samples: &mut [u16], scratch: &mut [u16]) -> Clipped {
+/// Result of [`clipped_plane`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ClippedPlane {
+    /// The plane's value at the samples' origin.
+    pub(crate) level: f64,
+    /// Its slopes.
+    pub(crate) gx: f64,
+    pub(crate) gy: f64,
+    /// Sum of squared residuals of the samples kept.
+    pub(crate) sum_sq: f64,
+    /// Its degrees of freedom: samples kept less the plane's parameters.
+    pub(crate) dof: usize,
+}
+
+/// A clipped least-squares plane through integer samples at positions `at` (from the tile's
+/// centre), started from the median and MAD (see the module documentation). `scratch` is the
+/// same length as `samples`.
+pub(crate) fn clipped_plane(
+    samples: &mut [u16],
+    at: &[(f32, f32)],
+    scratch: &mut [u16],
+) -> ClippedPlane {
     let n = samples.len();
+    let mut out = ClippedPlane {
+        level: 0.0,
+        gx: 0.0,
+        gy: 0.0,
+        sum_sq: 0.0,
+        dof: 0,
+    };
     if n == 0 {
-        return Clipped {
-            mean: 0.0,
-            sum_sq: 0.0,
-            count: 0,
-        };
+        return out;
     }
     let mid = n / 2;
-    let med = *samples.select_nth_unstable(mid).1;
+    scratch.copy_from_slice(samples);
+    let med = *scratch.select_nth_unstable(mid).1;
     for (d, &s) in scratch.iter_mut().zip(samples.iter()) {
         *d = s.abs_diff(med);
     }
     let mad = *scratch.select_nth_unstable(mid).1;
-    let mut out = Clipped {
-        mean: med as f64,
-        sum_sq: 0.0,
-        count: n,
-    };
+    out.level = med as f64;
+    out.dof = n.saturating_sub(1);
     let mut sigma = 1.4826 * mad as f64;
-    for _ in 0..2 {
+    // The first round's clip is as wide as the ramp makes the MAD; two more settle it.
+    for _ in 0..3 {
         let half = (3.0 * sigma).max(2.0);
-        let centre = out.mean;
-        let (mut cnt, mut sum, mut sum2) = (0usize, 0.0f64, 0.0f64);
-        for &s in samples.iter() {
-            let d = s as f64 - centre;
-            if abs(d) <= half {
+        // Normal equations of (level, gx, gy) over the samples kept, about the current plane.
+        let mut a = [[0.0f64; 3]; 3];
+        let mut b = [0.0f64; 3];
+        let mut cnt = 0usize;
+        for (&s, &(x, y)) in samples.iter().zip(at) {
+            let (x, y) = (x as f64, y as f64);
+            let r = s as f64 - (out.level + out.gx * x + out.gy * y);
+            if abs(r) <= half {
+                let v = [1.0, x, y];
+                for p in 0..3 {
+                    b[p] += v[p] * r;
+                    for q in 0..3 {
+                        a[p][q] += v[p] * v[q];
+                    }
+                }
                 cnt += 1;
-                sum += d;
-                sum2 += d * d;
             }
         }
-        if cnt < 2 {
+        let Some((d, params)) = solve_plane(a, b, cnt) else {
+            break;
+        };
+        let (level, gx, gy) = (out.level + d[0], out.gx + d[1], out.gy + d[2]);
+        // Residuals of the samples kept, about the new plane (the set as clipped above).
+        let mut ss = 0.0;
+        for (&s, &(x, y)) in samples.iter().zip(at) {
+            let (x, y) = (x as f64, y as f64);
+            let r_old = s as f64 - (out.level + out.gx * x + out.gy * y);
+            if abs(r_old) <= half {
+                let r = s as f64 - (level + gx * x + gy * y);
+                ss += r * r;
+            }
+        }
+        out = ClippedPlane {
+            level,
+            gx,
+            gy,
+            sum_sq: ss,
+            dof: cnt.saturating_sub(params),
+        };
+        if out.dof == 0 {
             break;
         }
-        let mean = sum / cnt as f64;
-        out = Clipped {
-            mean: centre + mean,
-            sum_sq: (sum2 - sum * mean).max(0.0),
-            count: cnt,
-        };
-        sigma = sqrt(out.sum_sq / (cnt - 1) as f64);
+        sigma = sqrt(ss / out.dof as f64);
     }
     out
+}
+
+/// The plane's correction from its normal equations; the constant alone when the samples kept
+/// span too little to give a slope (a tile one sample wide or tall, say), with the number of
+/// parameters fitted. `None` with fewer than 2 samples.
+fn solve_plane(a: [[f64; 3]; 3], b: [f64; 3], cnt: usize) -> Option<([f64; 3], usize)> {
+    if cnt < 2 {
+        return None;
+    }
+    let n = a[0][0];
+    // Centred second moments: the slopes' information.
+    let sxx = a[1][1] - a[0][1] * a[0][1] / n;
+    let syy = a[2][2] - a[0][2] * a[0][2] / n;
+    let sxy = a[1][2] - a[0][1] * a[0][2] / n;
+    let det = sxx * syy - sxy * sxy;
+    if cnt >= 4 && sxx > 0.0 && syy > 0.0 && det > 1e-6 * sxx * syy {
+        let bx = b[1] - a[0][1] * b[0] / n;
+        let by = b[2] - a[0][2] * b[0] / n;
+        let gx = (syy * bx - sxy * by) / det;
+        let gy = (sxx * by - sxy * bx) / det;
+        let level = (b[0] - gx * a[0][1] - gy * a[0][2]) / n;
+        Some(([level, gx, gy], 3))
+    } else {
+        Some(([b[0] / n, 0.0, 0.0], 1))
+    }
 }

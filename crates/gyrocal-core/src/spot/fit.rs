@@ -18,6 +18,7 @@
 //! unbiased (censored pixels simply drop out).
 
 // math's SPD solves kept: a per-spot hot path, and nalgebra's round and refuse differently.
+use super::NoiseSums;
 use crate::math::{abs, atan2, invert_spd, solve_spd, sqrt};
 
 /// Largest half-width of the fit window (pixels): windows are at most 41 x 41.
@@ -34,6 +35,9 @@ pub(crate) struct Window {
     pub(crate) nx: usize,
     pub(crate) ny: usize,
     pub(crate) vals: [f32; MAX_PIX],
+    /// The model is integrated over each pixel's area ([`row_model`]), not sampled at its
+    /// centre: for undersampled spots, whose pixels a sampled Gaussian does not describe.
+    pub(crate) integrate: bool,
 }
 
 impl Window {
@@ -44,6 +48,69 @@ impl Window {
             nx: 0,
             ny: 0,
             vals: [f32::NAN; MAX_PIX],
+            integrate: false,
+        }
+    }
+}
+
+/// Gauss-Legendre nodes and weights of 3 points on `[-1/2, 1/2]`: a pixel's integral of the
+/// model, exact for polynomials of degree 5 in each direction (a Gaussian of 0.5 px to about
+/// 1e-3).
+const GAUSS_LEGENDRE_3: [(f64, f64); 3] = [
+    (-0.387_298_334_620_741_7, 5.0 / 18.0),
+    (0.0, 8.0 / 18.0),
+    (0.387_298_334_620_741_7, 5.0 / 18.0),
+];
+
+/// The model's signal `s_i = A e_i` (and, with `jac`, its Jacobian) at the pixels of window row
+/// `j`: at each pixel's centre, or, in a window marked [`Window::integrate`], averaged over the
+/// pixel's area.
+#[inline]
+fn row_model(
+    win: &Window,
+    j: usize,
+    p: &[f64; NP],
+    hf: f64,
+    s: &mut [f64; MAX_W],
+    mut jac: Option<&mut [[f64; NP]; MAX_W]>,
+) {
+    let [x0, y0, amp, _, a, b, c] = *p;
+    let nx = win.nx;
+    let mut ex = [0.0; MAX_W];
+    if !win.integrate {
+        row_exps(win, j, p, hf, &mut ex);
+        let dy = win.y0 + j as f64 - y0;
+        for i in 0..nx {
+            s[i] = amp * ex[i];
+            if let Some(jc) = jac.as_deref_mut() {
+                let dx = win.x0 + i as f64 - x0;
+                jc[i] = jacobian(s[i], ex[i], dx, dy, a, b, c);
+            }
+        }
+        return;
+    }
+    s[..nx].fill(0.0);
+    if let Some(jc) = jac.as_deref_mut() {
+        jc[..nx].fill([0.0; NP]);
+    }
+    for &(oy, wy) in &GAUSS_LEGENDRE_3 {
+        for &(ox, wx) in &GAUSS_LEGENDRE_3 {
+            // The pixels' points `(x + ox, y + oy)` are the spot moved by `(-ox, -oy)`.
+            let q = [x0 - ox, y0 - oy, amp, p[3], a, b, c];
+            row_exps(win, j, &q, hf, &mut ex);
+            let w = wx * wy;
+            let dy = win.y0 + j as f64 + oy - y0;
+            for i in 0..nx {
+                let si = amp * ex[i];
+                s[i] += w * si;
+                if let Some(jc) = jac.as_deref_mut() {
+                    let dx = win.x0 + i as f64 + ox - x0;
+                    let d = jacobian(si, ex[i], dx, dy, a, b, c);
+                    for u in 0..NP {
+                        jc[i][u] += w * d[u];
+                    }
+                }
+            }
         }
     }
 }
@@ -145,25 +212,23 @@ fn normal_equations(
     let mut g = [0.0; NP];
     let mut cost = 0.0;
     let mut n = 0;
-    let [x0, y0, amp, bg, a, b, c] = *p;
-    let hf = libm::exp(-a);
-    let mut ex = [0.0; MAX_W];
+    let bg = p[3];
+    let hf = libm::exp(-p[4]);
+    let mut srow = [0.0; MAX_W];
+    let mut jrow = [[0.0; NP]; MAX_W];
     for j in 0..win.ny {
-        let dy = win.y0 + j as f64 - y0;
-        row_exps(win, j, p, hf, &mut ex);
+        row_model(win, j, p, hf, &mut srow, Some(&mut jrow));
         for i in 0..win.nx {
             let k = j * win.nx + i;
             let d = win.vals[k];
             if d.is_nan() {
                 continue;
             }
-            let dx = win.x0 + i as f64 - x0;
-            let e = ex[i];
-            let s = amp * e;
+            let s = srow[i];
             let wk = 1.0 / (noise2 + s.max(0.0) * inv_gain);
             w[k] = wk as f32;
             let r = d as f64 - (bg + s);
-            let jac = jacobian(s, e, dx, dy, a, b, c);
+            let jac = jrow[i];
             // The full square (fixed bounds unroll and vectorise better than the triangle).
             for u in 0..NP {
                 let wj = wk * jac[u];
@@ -180,20 +245,19 @@ fn normal_equations(
 }
 
 fn cost_with(win: &Window, p: &[f64; NP], w: &[f32; MAX_PIX]) -> f64 {
-    let amp = p[2];
     let bg = p[3];
     let hf = libm::exp(-p[4]);
-    let mut ex = [0.0; MAX_W];
+    let mut srow = [0.0; MAX_W];
     let mut cost = 0.0;
     for j in 0..win.ny {
-        row_exps(win, j, p, hf, &mut ex);
+        row_model(win, j, p, hf, &mut srow, None);
         for i in 0..win.nx {
             let k = j * win.nx + i;
             let d = win.vals[k];
             if d.is_nan() {
                 continue;
             }
-            let r = d as f64 - (bg + amp * ex[i]);
+            let r = d as f64 - (bg + srow[i]);
             cost += w[k] as f64 * r * r;
         }
     }
@@ -277,11 +341,12 @@ pub(crate) fn gauss_fit(
 
 /// Estimates `1 / g` (DN per electron: the spot's shot-noise variance per DN of signal) from
 /// the residuals of a fit at `p` made with uniform weights: the regression through the origin
-/// of `r_i^2 / (1 - h_i) - sigma_bg^2` on the model's signal `s_i = A e_i`,
-/// `sum s_i (r_i^2 / (1 - h_i) - sigma_bg^2) / sum s_i^2`, clamped at 0. `h_i` is the
-/// leverage of pixel `i` (the diagonal of the fit's hat matrix `W J H^-1 J^T`): a fit of 7
-/// parameters to a small spot absorbs much of the noise of its central pixels, and
-/// `E r_i^2 = (1 - h_i) var_i`. Used when the caller does not give the gain.
+/// of `e_i = r_i^2 - sigma_bg^2 (1 - h_i)` on `z_i = sum_j (I - H)_ij^2 s_j`, clamped at 0,
+/// `H` the fit's hat matrix, `h_i` its diagonal (the leverage of pixel `i`) and `s_i = A e_i`
+/// the model's signal: a fit of 7 parameters to a small spot absorbs much of the noise of its
+/// central pixels, and under independent noise of variance `sigma_bg^2 + s_i / g`,
+/// `E r_i^2 = sigma_bg^2 (1 - h_i) + z_i / g` exactly (to first order in the fit). Used when
+/// the caller does not give the gain.
 ///
 /// Speckle adds noise proportional to the signal itself (variance `c^2 s_i^2`, correlated
 /// over a grain), which a regression on `s_i` would take for shot noise, hiding it from the
@@ -289,67 +354,126 @@ pub(crate) fn gauss_fit(
 /// correlated ([`correlated`]) or their squares grow as `s_i^2` ([`speckle_resolved`]), the
 /// estimate is 0: no shot noise is resolved beside the speckle, and [`excess_noise`] models the
 /// whole signal-dependent noise.
-pub(crate) fn shot_noise_estimate(win: &Window, p: &[f64; NP], noise2: f64) -> f64 {
+///
+/// The unbiased regression's sums leave out the pixels whose model exceeds `clip_dn` (the
+/// clipping near full scale takes their noise).
+///
+/// Also returns the sums of the regression of the excess squared residuals on `s` and `s^2`
+/// ([`NoiseSums`]), which a caller pools over a camera's spots to resolve the camera's shot
+/// noise beside speckle where one spot is too small to.
+pub(crate) fn shot_noise_estimate(
+    win: &Window,
+    p: &[f64; NP],
+    noise2: f64,
+    clip_dn: f64,
+) -> (f64, NoiseSums) {
     let mut w = [0f32; MAX_PIX];
     let (h, _, _, _) = normal_equations(win, p, noise2, 0.0, &mut w);
     let Some(hinv) = invert_spd(&h) else {
-        return 0.0;
+        return (0.0, NoiseSums::default());
     };
-    let [x0, y0, amp, bg, a, b, c] = *p;
-    let hf = libm::exp(-a);
-    let mut ex = [0.0; MAX_W];
+    let bg = p[3];
+    let hf = libm::exp(-p[4]);
+    let mut srow = [0.0; MAX_W];
+    let mut jrow = [[0.0; NP]; MAX_W];
+    // The hat matrix's rows weighted by the signal: E r_i^2 = sigma_bg^2 (1 - h_i) +
+    // (1/g) z_i with z_i = sum_j (I - H)_ij^2 s_j = s_i (1 - 2 h_i) + sum_j H_ij^2 s_j, and
+    // sum_j H_ij^2 s_j = j_i^T G j_i with G = M K M, M = (J^T J)^-1 = hinv / noise2,
+    // K = sum_j s_j j_j j_j^T. Exact for independent noise, where `r_i^2 / (1 - h_i)` is
+    // biased wherever the noise varies over the window (it does, with the signal).
+    let mut k = [[0.0f64; NP]; NP];
+    for j in 0..win.ny {
+        row_model(win, j, p, hf, &mut srow, Some(&mut jrow));
+        for i in 0..win.nx {
+            if win.vals[j * win.nx + i].is_nan() {
+                continue;
+            }
+            let (sig, jac) = (srow[i], jrow[i]);
+            for u in 0..NP {
+                for v in 0..NP {
+                    k[u][v] += sig.max(0.0) * jac[u] * jac[v];
+                }
+            }
+        }
+    }
+    let mut g = [[0.0f64; NP]; NP];
+    for u in 0..NP {
+        for v in 0..NP {
+            let mut t = 0.0;
+            for q in 0..NP {
+                for r in 0..NP {
+                    t += hinv[u][q] * k[q][r] * hinv[r][v];
+                }
+            }
+            g[u][v] = t / (noise2 * noise2);
+        }
+    }
     let (mut num, mut den) = (0.0, 0.0);
     // Each pixel's signal and excess squared residual, for the joint regression.
     let mut sigs = [0f32; MAX_PIX];
     let mut ys = [0f32; MAX_PIX];
+    let mut unbiased = [[0f32; 3]; MAX_PIX];
     let mut res = [0f32; MAX_PIX];
     let mut m = 0;
     for j in 0..win.ny {
-        let dy = win.y0 + j as f64 - y0;
-        row_exps(win, j, p, hf, &mut ex);
+        row_model(win, j, p, hf, &mut srow, Some(&mut jrow));
         for i in 0..win.nx {
             let d = win.vals[j * win.nx + i];
             if d.is_nan() {
                 continue;
             }
-            let dx = win.x0 + i as f64 - x0;
-            let sig = amp * ex[i];
-            let jac = jacobian(sig, ex[i], dx, dy, a, b, c);
-            let mut lev = 0.0;
+            let (sig, jac) = (srow[i], jrow[i]);
+            let (mut lev, mut q) = (0.0, 0.0);
             for u in 0..NP {
-                let mut t = 0.0;
+                let (mut t, mut tg) = (0.0, 0.0);
                 for v in 0..NP {
                     t += hinv[u][v] * jac[v];
+                    tg += g[u][v] * jac[v];
                 }
                 lev += jac[u] * t;
+                q += jac[u] * tg;
             }
-            let lev = (lev / noise2).clamp(0.0, 0.95);
+            let lev_exact = lev / noise2;
+            let lev = lev_exact.clamp(0.0, 0.95);
             let r = d as f64 - (bg + sig);
             let y = r * r / (1.0 - lev) - noise2;
             res[j * win.nx + i] = r as f32;
-            num += sig * y;
-            den += sig * sig;
+            // The unbiased pair: E e = z / g.
+            let z = sig.max(0.0) * (1.0 - 2.0 * lev_exact) + q;
+            let e = r * r - noise2 * (1.0 - lev_exact);
+            num += z * e;
+            den += z * z;
             sigs[m] = sig as f32;
             ys[m] = y as f32;
+            // Pixels whose mean nears full scale are clipped, their noise with them (by the
+            // model's value, not the pixel's, which would select on the noise).
+            unbiased[m] = if bg + sig < clip_dn {
+                [(1.0 - lev_exact) as f32, z as f32, e as f32]
+            } else {
+                [0.0; 3]
+            };
             m += 1;
         }
     }
     let shot_alone = if den > 0.0 { (num / den).max(0.0) } else { 0.0 };
-    if correlated(win, &res) || speckle_resolved(&sigs[..m], &ys[..m], noise2, shot_alone) {
-        return 0.0;
+    let mut sums = NoiseSums::of(&sigs[..m], &ys[..m], noise2, shot_alone);
+    sums.add_shot(&unbiased[..m]);
+    sums.neighbours = neighbour_products(win, &res);
+    if sums.neighbour_z() > 2.0 || sums.speckle_resolved() {
+        return (0.0, sums);
     }
     if den > 0.0 && num > 0.0 && (num / den).is_finite() {
-        num / den
+        (num / den, sums)
     } else {
-        0.0
+        (0.0, sums)
     }
 }
 
-/// Whether neighbouring residuals `res` of the window (0 for excluded pixels) are correlated,
-/// as a speckle grain makes them and shot noise does not: the sum of their products over its
-/// standard deviation were they independent, `sum r_i r_j / sqrt(sum r_i^2 r_j^2)` over the
-/// pairs of neighbours along rows and columns, above 2.
-fn correlated(win: &Window, res: &[f32; MAX_PIX]) -> bool {
+/// The products of neighbouring residuals `res` of the window (0 for excluded pixels) along
+/// rows and columns, `[sum r_i r_j, sum r_i^2 r_j^2]`: their ratio `sum / sqrt(sum of squares)`
+/// is the correlation in standard deviations of its value were they independent; above 2 a
+/// speckle grain correlates them, as shot noise does not.
+fn neighbour_products(win: &Window, res: &[f32; MAX_PIX]) -> [f64; 2] {
     let (nx, ny) = (win.nx, win.ny);
     let (mut sum, mut var) = (0.0, 0.0);
     for j in 0..ny {
@@ -368,33 +492,7 @@ fn correlated(win: &Window, res: &[f32; MAX_PIX]) -> bool {
             }
         }
     }
-    var > 0.0 && sum > 2.0 * sqrt(var)
-}
-
-/// Whether the pixels' excess squared residuals `ys` show noise growing as the square of
-/// their signals `sigs` (speckle) beside the shot noise `shot` estimated as if there were none:
-/// the score test of the regression on `s` and `s^2`, weighted by the inverse of each one's
-/// variance under shot noise alone, `2 (noise2 + shot s)^2`, the `s^2` term positive by more
-/// than 2 of its standard deviations.
-fn speckle_resolved(sigs: &[f32], ys: &[f32], noise2: f64, shot: f64) -> bool {
-    let (mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for (&s, &y) in sigs.iter().zip(ys) {
-        let (s, y) = (s as f64, y as f64);
-        let v = noise2 + shot * s;
-        let q = 1.0 / (v * v);
-        a11 += q * s * s;
-        a12 += q * s * s * s;
-        a22 += q * s * s * s * s;
-        b1 += q * s * y;
-        b2 += q * s * s * y;
-    }
-    let det = a11 * a22 - a12 * a12;
-    if !(det > 1e-12 * a11 * a22) {
-        return false;
-    }
-    let speckle = (a11 * b2 - a12 * b1) / det;
-    // The estimate's variance: 2 (X^T Q X)^-1, its speckle entry.
-    speckle / sqrt(2.0 * a11 / det) > 2.0
+    [sum, var]
 }
 
 /// Covariance matrix `Sigma` from its inverse `[[a, b], [b, c]]`, as `(sxx, sxy, syy)`.
@@ -462,20 +560,17 @@ struct Sandwich<'a> {
 impl Sandwich<'_> {
     /// Calls `f(k, s, jac)` for every fitted pixel `k` with its signal and Jacobian.
     fn each(&self, mut f: impl FnMut(usize, f64, &[f64; NP])) {
-        let [x0, y0, amp, _, a, b, c] = *self.p;
-        let hf = libm::exp(-a);
-        let mut ex = [0.0; MAX_W];
+        let hf = libm::exp(-self.p[4]);
+        let mut srow = [0.0; MAX_W];
+        let mut jrow = [[0.0; NP]; MAX_W];
         for j in 0..self.win.ny {
-            let dy = self.win.y0 + j as f64 - y0;
-            row_exps(self.win, j, self.p, hf, &mut ex);
+            row_model(self.win, j, self.p, hf, &mut srow, Some(&mut jrow));
             for i in 0..self.win.nx {
                 let k = j * self.win.nx + i;
                 if self.win.vals[k].is_nan() {
                     continue;
                 }
-                let dx = self.win.x0 + i as f64 - x0;
-                let s = amp * ex[i];
-                f(k, s, &jacobian(s, ex[i], dx, dy, a, b, c));
+                f(k, srow[i], &jrow[i]);
             }
         }
     }
@@ -710,4 +805,53 @@ pub(crate) fn excess_noise(
         contrast: sqrt(c2),
         grain_px: grain,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, StandardNormal};
+
+    /// Pooled over spots drawn from the fit's own model with Gaussian noise of variance
+    /// `sigma_bg^2 + s / g`, the shot-noise regression recovers `1 / g` (unweighted: with
+    /// weights from each spot's own estimate it came out a third low at sigma 1 px).
+    #[test]
+    fn the_pooled_shot_noise_regression_is_unbiased_on_the_model() {
+        let mut rng = StdRng::seed_from_u64(3);
+        for sigma in [1.0f64, 2.0] {
+            let (noise2, inv_gain, amp, bg) = (0.2f64, 0.0128f64, 150.0f64, 13.0f64);
+            let mut pooled = NoiseSums::default();
+            for _ in 0..200 {
+                let half = (3.5 * sigma + 1.0).ceil() as usize;
+                let n = 2 * half + 1;
+                let mut win = Window::new();
+                win.nx = n;
+                win.ny = n;
+                win.x0 = -(half as f64);
+                win.y0 = -(half as f64);
+                let (u, v) = (rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5);
+                let a = 1.0 / (sigma * sigma);
+                for j in 0..n {
+                    for i in 0..n {
+                        let (dx, dy) = (win.x0 + i as f64 - u, win.y0 + j as f64 - v);
+                        let s = amp * (-0.5 * a * (dx * dx + dy * dy)).exp();
+                        let z: f64 = StandardNormal.sample(&mut rng);
+                        win.vals[j * n + i] = (bg + s + z * (noise2 + inv_gain * s).sqrt()) as f32;
+                    }
+                }
+                let f = gauss_fit(&win, [u, v, amp, bg, a, 0.0, a], noise2, 0.0, 30).unwrap();
+                let (_, sums) = shot_noise_estimate(&win, &f.p, noise2, f64::INFINITY);
+                pooled.add(&sums);
+            }
+            let m = pooled.noise_model().unwrap();
+            std::println!("sigma {sigma}: {m:?}");
+            // Within 5 %: first order in the fit, the estimate leaves a few per cent.
+            assert!(
+                (m.inv_gain / inv_gain - 1.0).abs() < 0.05,
+                "sigma {sigma}: {m:?}"
+            );
+        }
+    }
 }

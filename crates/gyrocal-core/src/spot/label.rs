@@ -112,7 +112,7 @@ pub(crate) fn label<P: Pixels>(
         let mut in_run = false;
         let mut start = 0usize;
         for tc in 0..tiles.tx {
-            let thr = tiles.thr[tile_row * tiles.tx + tc];
+            let thr = tiles.threshold_at(tile_row, tc, y);
             let (s, e) = (tiles.xb[tc] as usize, tiles.xb[tc + 1] as usize);
             let mut x = s;
             while x < e {

@@ -12,14 +12,16 @@
 //! # Steps
 //!
 //! 1. **Background.** With [`Background::Estimate`] (the default) the image is split into tiles
-//!    (default 128 px, at most 32 x 32 tiles, widths multiples of 64 px); each tile's level is
-//!    a clipped mean of a sparse sample of 4 x 16 of its pixels (8 x 32 in images of fewer than
-//!    9 tiles), started from the sample's median and MAD, and its noise the clipped standard
-//!    deviation pooled over the tile and its neighbours. Only the sampled rows are read (4 of
-//!    128). [`Background::Fixed`] gives level and noise instead, with no sampling pass.
-//! 2. **Threshold.** Per tile, `level + k noise` ([`Threshold::Sigma`], default `k = 5`) or an
-//!    absolute value ([`Threshold::Absolute`]); a pixel is a candidate pixel when its value is
-//!    strictly above it.
+//!    (default 128 px, at most 32 x 32 tiles, widths multiples of 64 px); each tile's background
+//!    is a plane (screens are lit unevenly) fitted to a sparse sample of 4 x 16 of its pixels
+//!    (8 x 32 in images of fewer than 9 tiles) with clipping, started from the sample's median
+//!    and MAD, and its noise the residuals' standard deviation pooled over the tile and its
+//!    neighbours. Only the sampled rows are read (4 of 128). [`Background::Fixed`] gives level
+//!    and noise instead, with no sampling pass.
+//! 2. **Threshold.** Per tile and row, `plane + k noise` ([`Threshold::Sigma`], default
+//!    `k = 5`; along a row the plane's highest value over half the tile, so a block of the row
+//!    is compared with one value) or an absolute value ([`Threshold::Absolute`]); a pixel is a
+//!    candidate pixel when its value is strictly above it.
 //! 3. **Labelling.** One pass over the pixels: each row is scanned in blocks of 64 pixels; a
 //!    block with no pixel above the threshold costs a few vectorised saturating subtractions and
 //!    ORs and one branch. Runs of candidate pixels are stored in the caller's [`Run`] slice and
@@ -67,15 +69,22 @@
 //! under the Poisson + read noise model). Saturated pixels, pixels outside the image and the
 //! pixels of other components (other than this one's fragments) get no weight, so a saturated
 //! spot is fitted on its wings without bias. The window is recentred and enlarged (at most
-//! twice) when the fit shows it too small. The fit's covariance is the `(x0, y0)` block of the
+//! twice) when the fit shows it too small. A spot whose fitted minor axis is below 0.8 px is
+//! undersampled: its pixels are the Gaussian's integrals over their areas, which the sampled
+//! Gaussian (of variance `sigma^2 + 1/12`) does not describe, and it is fitted again with the
+//! model integrated over each pixel (3 x 3 Gauss–Legendre points). The fit's covariance is the `(x0, y0)` block of the
 //! inverse of the information `J^T W J` at the solution (the Cramér–Rao bound of the model
 //! evaluated at the estimate, with the shape estimated too); `fit.chi2_per_dof` near 1
 //! confirms the noise model. When the gain is not given, the first fit weighs all pixels by the
 //! background noise alone; the spot's shot noise per DN of signal, `1/g`, is then estimated
-//! from that fit's residuals (regression of `r_i^2 / (1 - h_i) - sigma_bg^2` on the model's
-//! signal, `h_i` the pixel's leverage, since a 7-parameter fit of a small spot absorbs much of
-//! its central pixels' noise), and the fit is repeated with those weights; `fit.gain_e_per_dn`
-//! reports the estimate. A fit that fails to converge falls back to the moments
+//! from that fit's residuals (the regression of `r_i^2 - sigma_bg^2 (1 - h_i)` on
+//! `sum_j (I - H)_ij^2 s_j`, `H` the fit's hat matrix and `h_i` its diagonal, the pixel's
+//! leverage: exact under independent noise, since a 7-parameter fit of a small spot absorbs
+//! much of its central pixels' noise), and the fit is repeated with those weights;
+//! `fit.gain_e_per_dn` reports the estimate. One spot's estimate is rough; the regression's
+//! sums ([`FitInfo::noise_sums`], [`NoiseSums`]) pooled over a camera's spots give the
+//! camera's gain to a few per cent, which is what the pipeline does when the rig does not give
+//! it (`gyrocal_io::pipeline::noise_survey`). A fit that fails to converge falls back to the moments
 //! ([`Spot::method`] says which was used; it never happened in the measurements below).
 //!
 //! **Excess noise (speckle).** A laser spot on a matte screen is grainy: its light is
@@ -243,6 +252,11 @@ pub struct DetectOptions {
     pub threshold: Threshold,
     /// Centroid method. Default [`CentroidMethod::GaussianFit`].
     pub centroid: CentroidMethod,
+    /// The spots are speckled (a camera's pooled residuals show it, [`NoiseModel::speckled`]):
+    /// without the gain, the fit does not estimate a shot noise, which on a small spot would
+    /// absorb the speckle and hide it, and measures the signal's noise as excess noise
+    /// instead. Default false.
+    pub speckled: bool,
     /// Camera gain (electrons per DN), for the spot's shot noise in the fit's weights and in
     /// the covariances. `None` (the default): the fit estimates the shot noise of each spot
     /// from its own residuals and refits with it (see the module documentation); giving the
@@ -277,6 +291,7 @@ impl Default for DetectOptions {
             background: Background::default(),
             threshold: Threshold::default(),
             centroid: CentroidMethod::default(),
+            speckled: false,
             gain_e_per_dn: None,
             saturation_dn: None,
             min_area_px: 3,
@@ -432,6 +447,182 @@ pub struct FitInfo {
     /// The excess noise's correlation length (px), from the residuals of neighbouring pixels;
     /// 0 without excess.
     pub speckle_grain_px: f64,
+    /// Without the gain given: the sums of the regression of this spot's squared residuals on
+    /// its signal and the signal's square, for pooling over a camera's spots
+    /// ([`NoiseSums::add`], [`NoiseSums::noise_model`]); zero with the gain given.
+    #[serde(default)]
+    pub noise_sums: NoiseSums,
+}
+
+/// What a spot fit's residuals say of the signal's noise, as sums a caller pools over a
+/// camera's spots: the weighted regression of the pixels' excess squared residuals
+/// `y_i = r_i^2 / (1 - h_i) - sigma_bg^2` on their signals `s_i` and `s_i^2` (shot noise
+/// `s_i / g`, `g` the gain in e-/DN, beside noise growing as `s_i^2`), weighted by the inverse
+/// squared variances under shot noise alone, `1 / (sigma_bg^2 + s_i / g_0)^2` (`g_0` the spot's
+/// own shot-noise-only estimate); and the products of neighbouring residuals, which shot noise
+/// leaves uncorrelated (slightly negative, through the fit) and speckle makes positive. One
+/// spot of a few dozen pixels rarely resolves either; a camera's spots over many frames do,
+/// since the gain and the speckle are the camera's and the screen's.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct NoiseSums {
+    /// `sum w s^2`, `sum w s^3`, `sum w s^4`.
+    pub a: [f64; 3],
+    /// `sum w s y`, `sum w s^2 y`.
+    pub b: [f64; 2],
+    /// `sum r_i r_j` and `sum r_i^2 r_j^2` over the pairs of neighbours along rows and columns.
+    pub neighbours: [f64; 2],
+    /// The unbiased shot-noise regression of `e_i = r_i^2 - sigma_bg^2 (1 - h_i)` on
+    /// `u_i = 1 - h_i` and `z_i = sum_j (I - H)_ij^2 s_j` (`H` the fit's hat matrix, `h_i` its
+    /// diagonal): `E e_i = d u_i + z_i / g` under shot and background noise alone, `d` the
+    /// error of the background's variance (the tile's estimate, a few per cent off, would
+    /// otherwise bias the faint pixels' shot noise). `[sum w u^2, sum w u z, sum w z^2,
+    /// sum w u e, sum w z e]`, unweighted (`w = 1`).
+    pub shot: [f64; 5],
+    /// `sum e^2`, for the regression's residual variance.
+    pub shot_ee: f64,
+    /// Pixels in the shot-noise regression (those not near full scale).
+    pub shot_pixels: u64,
+    /// Pixels summed.
+    pub pixels: u64,
+}
+
+/// A camera's signal-dependent noise, from pooled [`NoiseSums`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NoiseModel {
+    /// Shot noise per DN of signal, `1 / g` (DN).
+    pub inv_gain: f64,
+    /// Its standard deviation under shot noise alone.
+    pub inv_gain_std: f64,
+    /// The neighbouring residuals' correlation in standard deviations of its value were they
+    /// independent, `sum r_i r_j / sqrt(sum r_i^2 r_j^2)`: a few units negative for shot noise,
+    /// large and positive for speckle.
+    pub neighbour_z: f64,
+    /// Pixels pooled.
+    pub pixels: u64,
+}
+
+/// The neighbouring residuals' correlation, in standard deviations, above which a camera's
+/// spots are taken for speckled ([`NoiseModel::speckled`]).
+pub const SPECKLE_Z: f64 = 5.0;
+
+impl NoiseModel {
+    /// Whether the spots are speckled: their neighbouring residuals correlated beyond
+    /// [`SPECKLE_Z`]. Their fits should then not estimate a shot noise, which would absorb the
+    /// speckle ([`DetectOptions::speckled`]).
+    pub fn speckled(&self) -> bool {
+        self.neighbour_z > SPECKLE_Z
+    }
+
+    /// The gain (e-/DN) the camera's spots should be fitted with when they are not speckled
+    /// and the shot noise is resolved (positive by more than 5 standard deviations, a 20 %
+    /// estimate or better); `None` otherwise.
+    pub fn gain_e_per_dn(&self) -> Option<f64> {
+        let g = 1.0 / self.inv_gain;
+        (!self.speckled() && self.inv_gain > 5.0 * self.inv_gain_std && g.is_finite()).then_some(g)
+    }
+}
+
+impl NoiseSums {
+    /// The regression sums of pixels with signals `sigs` and excess squared residuals `ys`,
+    /// weighted for background noise `noise2` and shot noise `shot` per DN.
+    pub(crate) fn of(sigs: &[f32], ys: &[f32], noise2: f64, shot: f64) -> Self {
+        let mut n = NoiseSums::default();
+        for (&s, &y) in sigs.iter().zip(ys) {
+            let (s, y) = (s as f64, y as f64);
+            let v = noise2 + shot * s;
+            let q = 1.0 / (v * v);
+            n.a[0] += q * s * s;
+            n.a[1] += q * s * s * s;
+            n.a[2] += q * s * s * s * s;
+            n.b[0] += q * s * y;
+            n.b[1] += q * s * s * y;
+        }
+        n.pixels = sigs.len() as u64;
+        n
+    }
+
+    /// Adds the unbiased shot-noise regression's sums of pixels `[u_i, z_i, e_i]` (all zero:
+    /// left out), unweighted:
+    /// weights from the spot's own shot-noise estimate would follow its residuals, and a spot
+    /// whose noise happened high would count for less, biasing the pooled estimate low (by a
+    /// third on spots of 1 px).
+    pub(crate) fn add_shot(&mut self, pixels: &[[f32; 3]]) {
+        for &[u, z, e] in pixels {
+            if u == 0.0 && z == 0.0 {
+                continue;
+            }
+            self.shot_pixels += 1;
+            let (u, z, e) = (u as f64, z as f64, e as f64);
+            for (k, t) in [u * u, u * z, z * z, u * e, z * e].into_iter().enumerate() {
+                self.shot[k] += t;
+            }
+            self.shot_ee += e * e;
+        }
+    }
+
+    /// Adds another spot's sums.
+    pub fn add(&mut self, o: &NoiseSums) {
+        for k in 0..3 {
+            self.a[k] += o.a[k];
+        }
+        for k in 0..2 {
+            self.b[k] += o.b[k];
+            self.neighbours[k] += o.neighbours[k];
+        }
+        for k in 0..5 {
+            self.shot[k] += o.shot[k];
+        }
+        self.shot_ee += o.shot_ee;
+        self.shot_pixels += o.shot_pixels;
+        self.pixels += o.pixels;
+    }
+
+    /// The neighbouring residuals' correlation in standard deviations (0 without pairs).
+    pub(crate) fn neighbour_z(&self) -> f64 {
+        let [sum, var] = self.neighbours;
+        if var > 0.0 { sum / sqrt(var) } else { 0.0 }
+    }
+
+    /// The pooled noise model (`None` when the pixels do not separate the shot noise from the
+    /// background's): the shot noise from the unbiased regression, its standard deviation from
+    /// the regression's residuals.
+    pub fn noise_model(&self) -> Option<NoiseModel> {
+        let [uu, uz, zz, ue, ze] = self.shot;
+        let det = uu * zz - uz * uz;
+        if !(det > 1e-9 * uu * zz) || !det.is_finite() {
+            return None;
+        }
+        Some(NoiseModel {
+            inv_gain: (uu * ze - uz * ue) / det,
+            inv_gain_std: sqrt(self.shot_residual_variance() * uu / det),
+            neighbour_z: self.neighbour_z(),
+            pixels: self.pixels,
+        })
+    }
+
+    /// The shot regression's residual variance per pixel, `(sum e^2 - b^T X^T e) / (n - 2)`.
+    fn shot_residual_variance(&self) -> f64 {
+        let [uu, uz, zz, ue, ze] = self.shot;
+        let det = uu * zz - uz * uz;
+        let d = (zz * ue - uz * ze) / det;
+        let a = (uu * ze - uz * ue) / det;
+        let n = self.shot_pixels.saturating_sub(2).max(1) as f64;
+        ((self.shot_ee - d * ue - a * ze) / n).max(0.0)
+    }
+
+    /// Whether one spot's sums resolve speckle beside the shot noise: the score test of the
+    /// `s^2` term of the regression on `s` and `s^2`, positive by more than 2 of its standard
+    /// deviations, `sqrt(2 (X^T W X)^-1)`.
+    pub(crate) fn speckle_resolved(&self) -> bool {
+        let [a11, a12, a22] = self.a;
+        let det = a11 * a22 - a12 * a12;
+        if !(det > 1e-12 * a11 * a22) {
+            return false;
+        }
+        let [b1, b2] = self.b;
+        let speckle = (a11 * b2 - a12 * b1) / det;
+        speckle / sqrt(2.0 * a11 / det) > 2.0
+    }
 }
 
 /// One detected spot.
@@ -961,7 +1152,7 @@ fn measure<P: Pixels>(
 
     // One read of the component's pixels.
     let tile = tiles.tile_of(centre.x as usize, centre.y as usize);
-    let bg = tiles.level[tile] as f64;
+    let bg = tiles.level_at(centre.x, centre.y);
     let noise = (tiles.noise[tile] as f64).max(QUANTISATION_DN);
     let noise2 = noise * noise;
     let inv_gain = o.gain_e_per_dn.map_or(0.0, |g| 1.0 / g);
@@ -1142,6 +1333,7 @@ fn measure<P: Pixels>(
             area,
             noise2,
             inv_gain,
+            speckled: o.speckled,
             max_iterations: o.max_fit_iterations,
         };
         // A fit whose centre left the candidate's pixels diverged: keep the moments.
@@ -1235,6 +1427,10 @@ fn host_of(runs: &[Run], root: usize, area: u32, b: &[u32; 4]) -> Option<(u32, u
     None
 }
 
+/// Spots whose fitted minor axis is below this (px) are fitted again with the model integrated
+/// over the pixels' areas.
+const INTEGRATE_BELOW_PX: f64 = 0.8;
+
 struct FitJob<'a, P> {
     px: P,
     geo: Geometry,
@@ -1243,6 +1439,8 @@ struct FitJob<'a, P> {
     area: u32,
     noise2: f64,
     inv_gain: f64,
+    /// [`DetectOptions::speckled`].
+    speckled: bool,
     max_iterations: u32,
 }
 
@@ -1333,6 +1531,7 @@ impl<P: Pixels> FitJob<'_, P> {
         bg: f64,
         init: (f64, f64, f64),
     ) -> Option<FitOutput> {
+        win.integrate = false;
         let (mut sxx, mut sxy, mut syy) = (init.0 + 1.0 / 12.0, init.1, init.2 + 1.0 / 12.0);
         let mut rx = libm::round(moments.x) as i64;
         let mut ry = libm::round(moments.y) as i64;
@@ -1370,11 +1569,41 @@ impl<P: Pixels> FitJob<'_, P> {
             ry = nry;
         }
         let mut f = last?;
+        // An undersampled spot: its pixels are the Gaussian's integrals over their areas, which
+        // a sampled Gaussian of variance sigma^2 + 1/12 px^2 approximates only for sigma of
+        // about a pixel and more. Refit with the integrated model.
+        win.integrate = false;
+        let (_, minor, _) = axes(sxx - 1.0 / 12.0, sxy, syy - 1.0 / 12.0);
+        if minor < INTEGRATE_BELOW_PX
+            && let Some((a, bb, c)) = inverse_sym(
+                (sxx - 1.0 / 12.0).max(0.01),
+                sxy,
+                (syy - 1.0 / 12.0).max(0.01),
+            )
+        {
+            win.integrate = true;
+            let p0 = [f.p[0], f.p[1], f.p[2], f.p[3], a, bb, c];
+            match gauss_fit(win, p0, self.noise2, self.inv_gain, self.max_iterations) {
+                Some(g) => {
+                    f = g;
+                    u = rx as f64 + f.p[0];
+                    v = ry as f64 + f.p[1];
+                    amp = f.p[2];
+                    b = f.p[3];
+                    (sxx, sxy, syy) = inverse_sym(f.p[4], f.p[5], f.p[6])?;
+                }
+                None => win.integrate = false,
+            }
+        }
         // Without the gain, estimate the spot's shot noise from the residuals and refit once
         // with the weights it gives (from the converged solution: one or two iterations).
         let mut inv_gain = self.inv_gain;
-        if inv_gain == 0.0 {
-            inv_gain = shot_noise_estimate(win, &f.p, self.noise2);
+        let mut noise_sums = NoiseSums::default();
+        if inv_gain == 0.0 && !self.speckled {
+            let clip = 0.8 * f64::from(self.geo.saturation);
+            let (shot, sums) = shot_noise_estimate(win, &f.p, self.noise2, clip);
+            inv_gain = shot;
+            noise_sums = sums;
             if inv_gain > 0.0
                 && let Some(g) = gauss_fit(win, f.p, self.noise2, inv_gain, self.max_iterations)
             {
@@ -1402,9 +1631,10 @@ impl<P: Pixels> FitJob<'_, P> {
         });
         let det = f.p[4] * f.p[6] - f.p[5] * f.p[5];
         let intensity = 2.0 * core::f64::consts::PI * amp / sqrt(det);
-        // The spot's own covariance: the fitted one less the pixel's 1/12 px^2, when that
-        // stays positive definite.
-        let (qxx, qyy) = (sxx - 1.0 / 12.0, syy - 1.0 / 12.0);
+        // The spot's own covariance: the fitted one (integrated over the pixels), or less the
+        // pixel's 1/12 px^2 when that stays positive definite.
+        let pixel = if win.integrate { 0.0 } else { 1.0 / 12.0 };
+        let (qxx, qyy) = (sxx - pixel, syy - pixel);
         let (ax_maj, ax_min, angle) = if qxx > 0.0 && qyy > 0.0 && qxx * qyy > sxy * sxy {
             axes(qxx, sxy, qyy)
         } else {
@@ -1429,6 +1659,7 @@ impl<P: Pixels> FitJob<'_, P> {
                 excess_noise: excess.map_or(1.0, |_| covariance.trace() / model_cov.trace()),
                 speckle_contrast: excess.map_or(0.0, |e| e.contrast),
                 speckle_grain_px: excess.map_or(0.0, |e| e.grain_px),
+                noise_sums,
             },
         })
     }

@@ -14,6 +14,7 @@
 //! a pose, so that the poses are always in stamp order.
 
 pub mod markers;
+pub mod noise_survey;
 pub mod output;
 pub mod views;
 
@@ -193,7 +194,7 @@ pub struct PipelineProgress {
 }
 
 /// Totals of a run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize)]
 pub struct PipelineSummary {
     /// Frames seen.
     pub frames: u64,
@@ -212,6 +213,9 @@ pub struct PipelineSummary {
     /// For a cut recording, the offset where reading stopped (the frames before it were
     /// read; see [`gyrocal_mcap::Messages::truncated_at`]).
     pub truncated_at: Option<u64>,
+    /// The cameras whose gain the rig does not give: what their first images' spots say of
+    /// their noise, and the gain their spots were fitted with ([`noise_survey`]).
+    pub noise: Vec<noise_survey::CameraNoise>,
 }
 
 /// One frame's images, gathered.
@@ -257,6 +261,10 @@ struct Setup<'a> {
     options: &'a PipelineOptions,
     limits: DecodeLimits,
     views: RigViews,
+    /// Each camera's gain for its spots' fits: the rig's, the options', or the noise survey's.
+    gains: Vec<Option<f64>>,
+    /// The cameras whose spots the noise survey found speckled.
+    speckled: Vec<bool>,
 }
 
 fn detect(
@@ -293,9 +301,8 @@ fn detect(
         message: e.to_string(),
     })?;
     let options = DetectOptions {
-        gain_e_per_dn: setup.rig.cameras[cam]
-            .gain_e_per_dn
-            .or(setup.options.detect.gain_e_per_dn),
+        gain_e_per_dn: setup.gains[cam],
+        speckled: setup.speckled[cam],
         ..setup.options.detect
     };
     let det = detect_spots(
@@ -480,12 +487,18 @@ pub fn process_recording(
             rig.cameras.len()
         )));
     }
-    let setup = Setup {
+    let mut setup = Setup {
         rig,
         cameras,
         options,
         limits: DecodeLimits::default(),
         views: RigViews::new(rig).map_err(PipelineError::Rig)?,
+        gains: rig
+            .cameras
+            .iter()
+            .map(|c| c.gain_e_per_dn.or(options.detect.gain_e_per_dn))
+            .collect(),
+        speckled: vec![options.detect.speckled; rig.cameras.len()],
     };
     let rec = Recording::open(recording).map_err(Box::new)?;
     let mut filter = MessageFilter::all().topics(rig.cameras.iter().map(|c| c.topic.clone()));
@@ -514,6 +527,14 @@ pub fn process_recording(
             };
         }
     }
+    let noise = noise_survey::survey(rig, options, &rec, &filter, &calibration, &setup.gains)?;
+    for n in &noise {
+        if let Some(c) = rig.cameras.iter().position(|rc| rc.id == n.camera) {
+            setup.gains[c] = n.gain_e_per_dn;
+            setup.speckled[c] |= n.speckled;
+        }
+    }
+    let setup = setup;
     let chunks = rec.chunks_for(&filter);
     let span = (
         chunks.iter().map(|c| c.message_start_time).min(),
@@ -542,7 +563,10 @@ pub fn process_recording(
     let pool = own_pool.as_ref();
     let threads = pool.map_or_else(rayon::current_num_threads, |p| p.current_num_threads());
     let batch_len = threads * options.frames_per_worker.max(1);
-    let mut summary = PipelineSummary::default();
+    let mut summary = PipelineSummary {
+        noise,
+        ..PipelineSummary::default()
+    };
     let mut pending: Vec<Pending> = Vec::new();
     let mut ready: Vec<Pending> = Vec::with_capacity(batch_len);
     let mut previous: Option<Matrix3<f64>> = None;

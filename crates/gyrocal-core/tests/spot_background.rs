@@ -1,0 +1,70 @@
+//! The background under uneven lighting: a ramp of 40 DN across a 640 x 512 image (the binned
+//! paper camera's) with 0.5 DN of noise. Each tile's background is a plane, so the noise
+//! estimate is the pixels' noise, not the ramp's spread within a tile (3.7 DN of it before),
+//! no pixel of the bright corners passes the threshold, and a spot's measured background is the
+//! ramp's value beneath it.
+
+use gyrocal_core::spot::{DetectOptions, ImageView, RejectedCandidate, Run, Spot, detect_spots};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand_distr::{Distribution, Normal};
+
+const W: usize = 640;
+const H: usize = 512;
+
+/// The ramp's value at `(x, y)`: 10 DN at the top-left corner, 50 DN at the bottom-right.
+fn ramp(x: f64, y: f64) -> f64 {
+    10.0 + 40.0 * (x + y) / (W + H - 2) as f64
+}
+
+#[test]
+fn a_ramp_is_background_not_noise() {
+    let mut rng = StdRng::seed_from_u64(5);
+    let noise = Normal::new(0.0, 0.5).unwrap();
+    let spot = (401.3, 170.7, 1.2, 120.0);
+    let mut buf = vec![0u8; W * H];
+    for y in 0..H {
+        for x in 0..W {
+            let (dx, dy) = (x as f64 - spot.0, y as f64 - spot.1);
+            let s = spot.3 * (-(dx * dx + dy * dy) / (2.0 * spot.2 * spot.2)).exp();
+            let v = ramp(x as f64, y as f64) + s + noise.sample(&mut rng);
+            buf[y * W + x] = v.round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    let image = ImageView::new_u8(&buf, W, H, W).unwrap();
+    let mut runs = vec![Run::EMPTY; 1 << 14];
+    let mut spots = [Spot::EMPTY; 8];
+    let mut rejected = [RejectedCandidate::EMPTY; 8];
+    let det = detect_spots(
+        &image,
+        &DetectOptions::default(),
+        &mut runs,
+        &mut spots,
+        &mut rejected,
+    )
+    .unwrap();
+    // The pixels' noise: 0.5 DN, and the rounding's 1/12 DN^2.
+    let truth = (0.25f64 + 1.0 / 12.0).sqrt();
+    println!(
+        "noise {:.3} DN (pixels {truth:.3}), {} components, {} spots",
+        det.noise_dn, det.components, det.spots_found
+    );
+    assert!(
+        (det.noise_dn / truth - 1.0).abs() < 0.1,
+        "noise {} DN where the pixels have {truth}",
+        det.noise_dn
+    );
+    assert_eq!(
+        det.components, 1,
+        "the ramp's bright corners passed the threshold"
+    );
+    assert_eq!(det.spots_found, 1);
+    let s = &spots[0];
+    let below = ramp(s.centroid.x, s.centroid.y);
+    assert!(
+        (s.background - below).abs() < 0.3,
+        "background {} DN where the ramp is {below}",
+        s.background
+    );
+    assert!((s.centroid.x - spot.0).abs() < 0.1 && (s.centroid.y - spot.1).abs() < 0.1);
+}

@@ -1,0 +1,210 @@
+//! The rendered pipeline on spots with real-world effects (speckle, footprints, background
+//! ramps, saturation): a simulated recording of the binned paper rig, its attitude from the
+//! images with the true cameras, and how it compares with the truth. Shared by the speckle
+//! tests and the `spot_effects` study (`docs/pipeline.md`, "Speckle").
+
+use gyrocal_core::attitude::euler_to_matrix;
+use gyrocal_core::camera::Camera;
+use gyrocal_core::rotation::log_so3;
+use gyrocal_io::files::rig::Rig;
+use gyrocal_io::pipeline::noise_survey::CameraNoise;
+use gyrocal_io::pipeline::{FrameError, PipelineOptions, process_recording};
+use gyrocal_sim::{SimOptions, simulate};
+use std::collections::BTreeMap;
+
+/// What to render, beyond the simulator's defaults.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpotEffects {
+    /// Binning of the paper rig's cameras.
+    pub bin: u32,
+    /// Frames of the spot sequence (at 50 Hz).
+    pub frames: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Speckle contrast (0: smooth spots).
+    pub speckle_contrast: f64,
+    /// Speckle grain (px).
+    pub speckle_grain_px: f64,
+    /// Background ramp across each image (DN).
+    pub background_ramp_dn: f64,
+    /// Spots as the beams' oblique footprints.
+    pub beam_footprint: bool,
+    /// The rig file gives the cameras' gain.
+    pub gain_given: bool,
+    /// A spot's signal (electrons; `None`: the simulator's default).
+    pub spot_electrons: Option<f64>,
+    /// The recording has the calibration sequence (one frame per marker) before the spots.
+    pub markers: bool,
+}
+
+impl Default for SpotEffects {
+    fn default() -> Self {
+        SpotEffects {
+            bin: 2,
+            frames: 80,
+            seed: 18,
+            speckle_contrast: 0.0,
+            speckle_grain_px: 1.0,
+            background_ramp_dn: 0.0,
+            beam_footprint: false,
+            gain_given: true,
+            spot_electrons: None,
+            markers: true,
+        }
+    }
+}
+
+/// The attitude of a rendered recording against its truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderedAttitude {
+    /// Frames of the recording.
+    pub frames: usize,
+    /// Frames with all four spots on their screens and seen by a camera.
+    pub seen: usize,
+    /// Of those, the frames posed.
+    pub posed: usize,
+    /// Mean rotation NSE of the posed frames (3 expected).
+    pub nse: f64,
+    /// RMS attitude error per axis (yaw, pitch, roll; arcsec) of the posed frames.
+    pub rms_error_arcsec: [f64; 3],
+    /// RMS reported standard deviation per axis (arcsec).
+    pub rms_std_arcsec: [f64; 3],
+    /// Why the frames with every spot seen were not posed: count per reason (the error's
+    /// message up to its first number, so that like failures group).
+    pub failures: BTreeMap<String, usize>,
+    /// The first such failure in full.
+    pub first_failure: Option<String>,
+    /// The noise survey of the cameras without a gain (empty with the gain given).
+    pub noise: Vec<CameraNoise>,
+}
+
+impl RenderedAttitude {
+    /// Fraction of the frames with every spot seen that were posed.
+    pub fn posed_fraction(&self) -> f64 {
+        self.posed as f64 / self.seen.max(1) as f64
+    }
+}
+
+/// The simulator's options for `e`.
+pub fn sim_options(e: &SpotEffects) -> SimOptions {
+    let d = SimOptions::default();
+    SimOptions {
+        seed: e.seed,
+        duration_s: e.frames as f64 / 50.0,
+        rate_hz: 50.0,
+        frames_per_marker: u32::from(e.markers),
+        speckle_contrast: e.speckle_contrast,
+        speckle_grain_px: e.speckle_grain_px,
+        background_ramp_dn: e.background_ramp_dn,
+        beam_footprint: e.beam_footprint,
+        spot_electrons: e.spot_electrons.unwrap_or(d.spot_electrons),
+        ..d
+    }
+}
+
+/// A failure's group: its message with every number written `#`, cut at 90 characters.
+fn failure_group(e: &FrameError) -> String {
+    let mut out = String::new();
+    let mut in_number = false;
+    for ch in e.to_string().chars() {
+        let digit = ch.is_ascii_digit() || (in_number && matches!(ch, '.' | 'e' | '-'));
+        if digit && !in_number {
+            out.push('#');
+        } else if !digit {
+            out.push(ch);
+        }
+        in_number = digit;
+    }
+    out.chars().take(90).collect()
+}
+
+/// Renders `e` into a temporary directory and measures the attitude from its images.
+pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let options = sim_options(e);
+    let mut rig = Rig::paper_binned(e.bin);
+    let rec = dir.path().join("effects.mcap");
+    let truth = simulate(
+        &rig,
+        &options,
+        &rec,
+        &dir.path().join("effects.truth.json"),
+        false,
+        &mut |_| {},
+    )
+    .expect("the simulation");
+    if e.gain_given {
+        for c in &mut rig.cameras {
+            c.gain_e_per_dn = Some(options.sensor_model().gain_e_per_dn);
+        }
+    }
+    let cams: Vec<Camera> = rig
+        .cameras
+        .iter()
+        .map(|c| c.model.expect("the paper rig's true cameras"))
+        .collect();
+    let mut records = Vec::new();
+    let summary = process_recording(
+        &rig,
+        &cams,
+        &rec,
+        &PipelineOptions::for_rig(&rig),
+        &mut |r| {
+            records.push(r.clone());
+            Ok(())
+        },
+        &mut |_| {},
+    )
+    .expect("the pipeline");
+    assert_eq!(records.len(), truth.frames.len(), "one record per frame");
+    let mut out = RenderedAttitude {
+        frames: records.len(),
+        seen: 0,
+        posed: 0,
+        nse: 0.0,
+        rms_error_arcsec: [0.0; 3],
+        rms_std_arcsec: [0.0; 3],
+        failures: BTreeMap::new(),
+        first_failure: None,
+        noise: summary.noise,
+    };
+    let arcsec = 180.0 / std::f64::consts::PI * 3600.0;
+    let mut n = 0usize;
+    for (r, t) in records.iter().zip(&truth.frames) {
+        let all_seen =
+            (0..4).all(|s| t.on_screen[s] && t.pixels.values().any(|px| px[s].is_some()));
+        out.seen += usize::from(all_seen);
+        let a = match &r.result {
+            Ok(a) => a,
+            Err(err) => {
+                if all_seen {
+                    *out.failures.entry(failure_group(err)).or_default() += 1;
+                    out.first_failure
+                        .get_or_insert_with(|| format!("frame {}: {err}", r.index));
+                }
+                continue;
+            }
+        };
+        out.posed += usize::from(all_seen);
+        let [y, p, q] = t.angles_rad;
+        let c = a.pose.attitude.rotation_covariance;
+        let e = log_so3(&(a.pose.attitude.matrix.transpose() * euler_to_matrix(y, p, q)));
+        out.nse += e.dot(&(c.try_inverse().expect("a covariance") * e));
+        let at = &a.pose.attitude;
+        let err = [at.yaw - y, at.pitch - p, at.roll - q];
+        // Near gimbal lock the Euler covariance is undefined: the rotation's then.
+        let cov = at.euler_covariance.unwrap_or(c);
+        for k in 0..3 {
+            out.rms_error_arcsec[k] += (err[k] * arcsec).powi(2);
+            out.rms_std_arcsec[k] += cov[(k, k)] * arcsec * arcsec;
+        }
+        n += 1;
+    }
+    let n = n.max(1) as f64;
+    out.nse /= n;
+    for k in 0..3 {
+        out.rms_error_arcsec[k] = (out.rms_error_arcsec[k] / n).sqrt();
+        out.rms_std_arcsec[k] = (out.rms_std_arcsec[k] / n).sqrt();
+    }
+    out
+}
