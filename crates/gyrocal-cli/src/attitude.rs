@@ -4,8 +4,7 @@ use anyhow::{Context, Result, bail};
 use gyrocal_core::camera::Camera;
 use gyrocal_io::CameraFile;
 use gyrocal_io::files::rig::Rig;
-use gyrocal_io::pipeline::output::AttitudeWriter;
-use gyrocal_io::pipeline::{OnError, PipelineOptions, PipelineSummary, process_recording};
+use gyrocal_io::pipeline::{OnError, PipelineOptions, PipelineProgress, PipelineSummary};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -102,19 +101,8 @@ pub fn load_camera_files(
         .collect()
 }
 
-/// Runs the pipeline into the two outputs; returns the summary.
-pub fn run_attitude(
-    rig: &Rig,
-    cameras: &[Camera],
-    recording: &Path,
-    output: &Path,
-    csv: &Path,
-    options: &PipelineOptions,
-    force: bool,
-    quiet: bool,
-) -> Result<PipelineSummary> {
-    let ids = rig.cameras.iter().map(|c| c.id.clone()).collect();
-    let mut writer = AttitudeWriter::create(output, csv, ids, force)?;
+/// The attitude's progress bar (hidden when `quiet`).
+pub fn attitude_bar(quiet: bool) -> ProgressBar {
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -126,20 +114,39 @@ pub fn run_attitude(
         )
         .expect("a valid template"),
     );
-    let summary = process_recording(
+    bar
+}
+
+/// Shows the pipeline's progress on `bar`.
+pub fn show_progress(bar: &ProgressBar, p: &PipelineProgress) {
+    bar.set_position((p.fraction * 1000.0) as u64);
+    bar.set_message(format!("{} frames, {} posed", p.frames, p.posed));
+}
+
+/// Runs the pipeline into the two outputs (`gyrocal_io::run::write_attitude`) with a progress
+/// bar; returns the summary.
+pub fn run_attitude(
+    rig: &Rig,
+    cameras: &[Camera],
+    recording: &Path,
+    output: &Path,
+    csv: &Path,
+    options: &PipelineOptions,
+    force: bool,
+    quiet: bool,
+) -> Result<PipelineSummary> {
+    let bar = attitude_bar(quiet);
+    let summary = gyrocal_io::run::write_attitude(
         rig,
         cameras,
         recording,
+        output,
+        csv,
         options,
-        &mut |r| writer.write(r).map_err(|e| e.to_string()),
-        &mut |p| {
-            bar.set_position((p.fraction * 1000.0) as u64);
-            bar.set_message(format!("{} frames, {} posed", p.frames, p.posed));
-        },
-    )
-    .with_context(|| format!("processing {}", recording.display()))?;
+        force,
+        &mut |p| show_progress(&bar, p),
+    )?;
     bar.finish_and_clear();
-    writer.finish()?;
     Ok(summary)
 }
 

@@ -2,8 +2,6 @@
 //! the spot frames together (docs/uncertainty.md).
 
 use anyhow::{Context, Result, bail};
-use gyrocal_io::CameraFile;
-use gyrocal_io::files::camera_file::CAMERA_FORMAT;
 use gyrocal_io::files::rig::Rig;
 use gyrocal_io::pipeline::PipelineOptions;
 use gyrocal_io::pipeline::markers::calibrate_cameras;
@@ -11,8 +9,7 @@ use gyrocal_io::self_calibration::{SelfCalibration, self_calibrate, to_json};
 use gyrocal_output::write_atomic;
 use std::path::{Path, PathBuf};
 
-/// The adjustment's file in the output directory.
-pub const ADJUSTMENT_FILE: &str = "rig-adjustment.json";
+pub use gyrocal_io::self_calibration::{ADJUSTMENT_FILE, camera_files};
 
 /// Options of `calibrate-rig`.
 #[derive(Debug, clap::Args)]
@@ -38,20 +35,6 @@ pub fn self_calibrate_recording(rig: &Rig, recording: &Path) -> Result<SelfCalib
         .with_context(|| format!("reading the marker sequence of {}", recording.display()))?;
     self_calibrate(rig, recording, calibrated, &PipelineOptions::for_rig(rig))
         .with_context(|| format!("self-calibrating the rig from {}", recording.display()))
-}
-
-/// The adjusted cameras as camera files: the camera alone (its covariance, joint with the other
-/// cameras', is in `rig-adjustment.json`).
-pub fn camera_files(sc: &SelfCalibration) -> Vec<CameraFile> {
-    sc.adjustment
-        .cameras
-        .iter()
-        .map(|c| CameraFile {
-            format: CAMERA_FORMAT.to_owned(),
-            camera: *c,
-            calibration: None,
-        })
-        .collect()
 }
 
 pub fn run(args: &Args) -> Result<()> {

@@ -11,6 +11,10 @@
 //!   attitude, the report and the residuals' Allan deviation.
 //! - [`budget`]: the uncertainty budget: the optical reference's sources (camera calibration,
 //!   marker survey, beam angles) and their propagation into the gyro's parameters.
+//! - [`self_calibration`]: the rig's self-calibration from a recording (its marker sequence and
+//!   spot frames together), its file and the budget's reference from it.
+//! - [`run`]: the whole chain on a recording, cameras to the gyro's budget, into one directory
+//!   (what `gyrocal run` and `gyrocal.run` do).
 //! - [`parallel`]: rayon's pool driving the core's parallel work (one mechanism everywhere).
 //! - [`arrays`]: recordings and results as flat arrays (what the Python package hands out).
 //!
@@ -23,6 +27,7 @@ pub mod files;
 pub mod gyro;
 pub mod parallel;
 pub mod pipeline;
+pub mod run;
 pub mod self_calibration;
 
 pub use files::camera_file::{CalibrationRecord, CameraFile};

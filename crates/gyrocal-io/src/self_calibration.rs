@@ -41,6 +41,26 @@ pub enum SelfCalibrationError {
     Adjust(String),
 }
 
+/// The self-calibration's file in an output directory.
+pub const ADJUSTMENT_FILE: &str = "rig-adjustment.json";
+
+/// The `format` of [`ADJUSTMENT_FILE`].
+pub const ADJUSTMENT_FORMAT: &str = "gyrocal-rig-adjustment-1";
+
+/// The adjusted cameras as camera files: the camera alone (its covariance, joint with the other
+/// cameras', is in [`ADJUSTMENT_FILE`]).
+pub fn camera_files(sc: &SelfCalibration) -> Vec<CameraFile> {
+    sc.adjustment
+        .cameras
+        .iter()
+        .map(|c| CameraFile {
+            format: crate::files::camera_file::CAMERA_FORMAT.to_owned(),
+            camera: *c,
+            calibration: None,
+        })
+        .collect()
+}
+
 /// How loosely the rig file's screen planes are taken: a weak prior that only keeps a screen no
 /// camera pair triangulates determined.
 const SCREEN_OFFSET_SIGMA_MM: f64 = 100.0;
@@ -432,7 +452,7 @@ pub fn to_json(sc: &SelfCalibration, rig: &Rig) -> serde_json::Value {
         .map(|i| adj.covariance.row(i).iter().copied().collect())
         .collect();
     json!({
-        "format": "gyrocal-rig-adjustment-1",
+        "format": ADJUSTMENT_FORMAT,
         "frames": sc.frames,
         "outlier_spots": adj.outliers,
         "iterations": adj.iterations,
@@ -455,3 +475,4 @@ pub fn to_json(sc: &SelfCalibration, rig: &Rig) -> serde_json::Value {
         "covariance": cov,
     })
 }
+
