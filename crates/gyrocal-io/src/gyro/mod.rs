@@ -6,6 +6,7 @@
 //! attitude stamp), so that f64 keeps sub-microsecond resolution; the gyro's header stamps are
 //! on its own clock and the attitude's on the cameras' (the fit finds the offset).
 
+pub mod file;
 pub mod rates;
 pub mod report;
 
@@ -572,6 +573,11 @@ impl GyroResult {
                 "residual_rms_fit_arcsec": a,
                 "residual_rms_holdout_arcsec": b,
             })),
+            // The fit in the model's own units with its covariance, and the budget's standard
+            // deviations of those parameters, so that the report reads back exactly
+            // (`file::read_gyro_file`).
+            "fit": r.fit,
+            "budget_std": r.budget.as_ref().map(file::BudgetStd::new),
         })
     }
 }

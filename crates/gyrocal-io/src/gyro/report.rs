@@ -7,7 +7,7 @@ use gyrocal_core::gyro::{GyroFit, N_PARAMS, PARAMETER_NAMES, STANDARD_GRAVITY};
 use nalgebra::{Matrix3, SMatrix};
 
 /// A number with its standard deviation.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Value {
     /// The estimate.
     pub value: f64,
@@ -45,7 +45,7 @@ impl Value {
 
 /// A value's standard deviation by source (`docs/uncertainty.md`); a source without a
 /// covariance (taken as exact) is absent.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct SourceShares {
     /// The fit's statistical share: the attitude's frame-to-frame noise (with the screens'
     /// flatness for spots seen by one camera) and the gyro's own noise, with the clock offset
@@ -67,7 +67,7 @@ pub struct SourceShares {
 }
 
 /// What the budget covered.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BudgetSummary {
     /// The reference's sources with a covariance.
     pub sources: Vec<String>,
