@@ -9,6 +9,7 @@ use gyrocal_io::gyro::{
     GyroResult, attitude_sample, fit_gyro, read_attitude, read_frame_blobs, read_gyro,
 };
 use gyrocal_io::pipeline::{PipelineOptions, process_recording};
+use gyrocal_io::self_calibration::{ADJUSTMENT_FILE, read_adjustment_reference};
 use gyrocal_output::write_atomic;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -132,12 +133,13 @@ pub fn parse_terms(names: &[String]) -> Result<Terms> {
     Ok(t)
 }
 
-/// The attitude samples of a recording, computed by the pipeline with `cameras`; the epoch is
-/// the first posed frame's stamp.
+/// The attitude samples of a recording, computed by the pipeline with `cameras` and the
+/// pipeline's `options`; the epoch is the first posed frame's stamp.
 pub fn attitude_from_recording(
     rig: &Rig,
     cameras: &[gyrocal_core::camera::Camera],
     recording: &Path,
+    options: &PipelineOptions,
     quiet: bool,
 ) -> Result<(Vec<AttitudeSample>, i128, Vec<FrameBlobs>)> {
     let bar = if quiet {
@@ -156,7 +158,7 @@ pub fn attitude_from_recording(
         rig,
         cameras,
         recording,
-        &PipelineOptions::for_rig(rig),
+        options,
         &mut |r| {
             if r.result.is_ok() {
                 let t = *t0.get_or_insert(r.stamp_ns);
@@ -233,6 +235,33 @@ pub fn run(args: &Args) -> Result<()> {
     let options = args.model.fit_options()?;
     let files =
         crate::attitude::load_camera_files(&rig, Some(&args.rig), args.cameras.cameras.as_deref());
+    // Cameras from `calibrate-rig` or `run`: their self-calibration's joint covariance is the
+    // budget's reference, and its adjusted beams measure the attitude, as in that run.
+    let adjusted = match (&args.cameras.cameras, &files) {
+        (Some(dir), Ok(files)) if dir.join(ADJUSTMENT_FILE).is_file() => {
+            let path = dir.join(ADJUSTMENT_FILE);
+            let reference = read_adjustment_reference(&path, &rig)?;
+            for ((rc, file), camera) in rig.cameras.iter().zip(files).zip(&reference.cameras) {
+                // Both files hold the camera's numbers exactly (JSON round trips f64).
+                if file.camera != *camera {
+                    bail!(
+                        "camera {}: {} is not the camera of {}: they come from different runs \
+                         (give --cameras a directory written by one `gyrocal calibrate-rig` \
+                         or `gyrocal run`)",
+                        rc.id,
+                        dir.join(format!("{}.json", rc.id)).display(),
+                        path.display()
+                    );
+                }
+            }
+            Some(reference)
+        }
+        _ => None,
+    };
+    let mut pipeline = PipelineOptions::for_rig(&rig);
+    if let Some(r) = &adjusted {
+        pipeline.association.attitude.geometry = r.beams;
+    }
     let (att, t0, frames) = match &args.attitude {
         Some(p) => {
             let (att, t0) = read_attitude(p).with_context(|| format!("reading {}", p.display()))?;
@@ -249,6 +278,7 @@ pub fn run(args: &Args) -> Result<()> {
                 &rig,
                 &cameras,
                 &args.recording,
+                &pipeline,
                 args.progress.quiet || args.print.json,
             )?
         }
@@ -257,12 +287,16 @@ pub fn run(args: &Args) -> Result<()> {
         .with_context(|| format!("reading the gyro of {}", args.recording.display()))?;
     let result = fit_gyro(&att, &gyro, stats, &options).context("calibrating the gyro")?;
     // The reference's errors, when its cameras' files are at hand.
-    let result = match &files {
-        Ok(files) => gyrocal_io::budget::with_reference_budget(
+    let result = match (&files, &adjusted) {
+        (Ok(_), Some(reference)) => gyrocal_io::budget::with_budget_of(
+            result, &gyro, &frames, t0, &rig, reference, &options,
+        )
+        .context("the uncertainty budget")?,
+        (Ok(files), None) => gyrocal_io::budget::with_reference_budget(
             result, &gyro, &frames, t0, &rig, files, &options,
         )
         .context("the uncertainty budget")?,
-        Err(e) => {
+        (Err(e), _) => {
             if !args.print.json {
                 eprintln!(
                     "note: the reference's errors are not in the uncertainty ({e:#}); give \

@@ -473,6 +473,162 @@ pub fn to_json(sc: &SelfCalibration, rig: &Rig) -> serde_json::Value {
         "parameters": names,
         "std_by_source": shares,
         "covariance": cov,
+        "budget_reference": budget_reference_json(&Reference::from_adjustment(adj, rig), rig),
     })
 }
 
+/// The budget's reference of a self-calibrated rig (`Reference::from_adjustment`) as JSON: its
+/// parameters' names, each source's covariance over them and the sources taken as exact, so
+/// that `calibrate-gyro --cameras DIR` makes the same budget as the run that wrote DIR (the
+/// joint covariance alone does not split by source).
+fn budget_reference_json(reference: &Reference, rig: &Rig) -> serde_json::Value {
+    let mut names: Vec<String> = rig
+        .cameras
+        .iter()
+        .flat_map(|rc| {
+            crate::files::camera_file::PARAMETER_ORDER
+                .iter()
+                .map(move |p| format!("{}.{p}", rc.id))
+        })
+        .collect();
+    names.push("beams.alpha_rad".into());
+    names.push("beams.beta_rad".into());
+    let sources: Vec<_> = reference
+        .sources
+        .iter()
+        .map(|s| {
+            let rows: Vec<Vec<f64>> = (0..s.covariance.nrows())
+                .map(|i| s.covariance.row(i).iter().copied().collect())
+                .collect();
+            serde_json::json!({ "name": s.name, "covariance": rows })
+        })
+        .collect();
+    serde_json::json!({
+        "parameters": names,
+        "beams": reference.beams,
+        "sources": sources,
+        "exact": reference.exact,
+    })
+}
+
+/// Why `rig-adjustment.json` cannot give the budget's reference.
+#[derive(Debug, thiserror::Error)]
+pub enum AdjustmentFileError {
+    /// The file could not be read.
+    #[error("reading {}", path.display())]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not a rig adjustment, or not one for this rig.
+    #[error("{}: {message}", path.display())]
+    Invalid {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+#[derive(serde::Deserialize)]
+struct AdjustmentFileCamera {
+    id: String,
+    camera: Camera,
+}
+
+#[derive(serde::Deserialize)]
+struct BudgetReferenceSource {
+    name: String,
+    covariance: Vec<Vec<f64>>,
+}
+
+#[derive(serde::Deserialize)]
+struct BudgetReferenceJson {
+    parameters: Vec<String>,
+    beams: gyrocal_core::attitude::BeamGeometry,
+    sources: Vec<BudgetReferenceSource>,
+    exact: Vec<String>,
+}
+
+#[derive(serde::Deserialize)]
+struct AdjustmentFile {
+    format: String,
+    cameras: Vec<AdjustmentFileCamera>,
+    budget_reference: Option<BudgetReferenceJson>,
+}
+
+/// The budget's reference of the self-calibration in `path` (a `rig-adjustment.json` written
+/// by `gyrocal calibrate-rig` or `gyrocal run`) for `rig`: the adjusted cameras and beams with
+/// each source's covariance, as [`Reference::from_adjustment`] made it.
+pub fn read_adjustment_reference(path: &Path, rig: &Rig) -> Result<Reference, AdjustmentFileError> {
+    let invalid = |message: String| AdjustmentFileError::Invalid {
+        path: path.to_owned(),
+        message,
+    };
+    let bytes = std::fs::read(path).map_err(|source| AdjustmentFileError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let file: AdjustmentFile = serde_json::from_slice(&bytes)
+        .map_err(|e| invalid(format!("not a rig adjustment ({e})")))?;
+    if file.format != ADJUSTMENT_FORMAT {
+        return Err(invalid(format!(
+            "format {:?}, not {ADJUSTMENT_FORMAT:?}",
+            file.format
+        )));
+    }
+    let ids: Vec<&str> = file.cameras.iter().map(|c| c.id.as_str()).collect();
+    let rig_ids: Vec<&str> = rig.cameras.iter().map(|c| c.id.as_str()).collect();
+    if ids != rig_ids {
+        return Err(invalid(format!(
+            "its cameras are {ids:?}, the rig's {rig_ids:?}: it is another rig's"
+        )));
+    }
+    let Some(b) = file.budget_reference else {
+        return Err(invalid(
+            "it has no budget_reference (written by an older gyrocal): run `gyrocal \
+             calibrate-rig` again"
+                .into(),
+        ));
+    };
+    let n = CAMERA_PARAMS * rig.cameras.len() + 2;
+    if b.parameters.len() != n {
+        return Err(invalid(format!(
+            "budget_reference has {} parameters, {n} expected for {} cameras",
+            b.parameters.len(),
+            rig.cameras.len()
+        )));
+    }
+    let mut sources = Vec::with_capacity(b.sources.len());
+    for s in b.sources {
+        let Some(name) = REFERENCE_SOURCES.iter().find(|n| **n == s.name) else {
+            return Err(invalid(format!(
+                "budget_reference: unknown source {:?} (the sources are {})",
+                s.name,
+                REFERENCE_SOURCES.join(", ")
+            )));
+        };
+        if s.covariance.len() != n || s.covariance.iter().any(|r| r.len() != n) {
+            return Err(invalid(format!(
+                "budget_reference: the covariance of {name} is not {n} x {n}"
+            )));
+        }
+        let covariance = DMatrix::from_fn(n, n, |i, j| s.covariance[i][j]);
+        if covariance.iter().any(|v| !v.is_finite()) {
+            return Err(invalid(format!(
+                "budget_reference: the covariance of {name} is not finite"
+            )));
+        }
+        sources.push(ReferenceSource { name, covariance });
+    }
+    Ok(Reference {
+        cameras: file.cameras.into_iter().map(|c| c.camera).collect(),
+        beams: b.beams,
+        sources,
+        exact: b.exact,
+        survey_exceeds_residuals: Vec::new(),
+    })
+}
