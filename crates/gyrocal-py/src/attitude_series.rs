@@ -440,3 +440,15 @@ impl PyAttitude {
         )
     }
 }
+
+impl PyAttitude {
+    /// An attitude series from numbers already checked (a run's attitude result as read back):
+    /// `cov` flat, 9 per row.
+    pub(crate) fn from_parts(
+        euler: Vec<[f64; 3]>,
+        cov: Option<Vec<f64>>,
+        t: Option<Vec<f64>>,
+    ) -> Self {
+        PyAttitude { euler, cov, t }
+    }
+}

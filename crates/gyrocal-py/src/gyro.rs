@@ -11,7 +11,8 @@ use gyrocal_core::gyro::{
     self as core_gyro, AttitudeSample, GyroError, GyroFit, GyroFitOptions, GyroModel, GyroSample,
     Linearity, N_PARAMS, PARAMETER_NAMES, RateNoise, Terms,
 };
-use gyrocal_io::gyro::ResidualAllanError;
+use gyrocal_io::gyro::file::BudgetStd;
+use gyrocal_io::gyro::{GyroResult, ResidualAllanError};
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use pyo3::exceptions::PyRuntimeWarning;
 use pyo3::prelude::*;
@@ -153,7 +154,7 @@ fn euler_covariances(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<Matrix3<f
 }
 
 /// The estimated terms from `terms` (None: all; a name; or an iterable of names).
-fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
+pub(crate) fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
     let Some(obj) = terms.filter(|t| !t.is_none()) else {
         return Ok(Terms::STATIC);
     };
@@ -255,6 +256,11 @@ struct Outcome {
 /// deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it),
 /// GyroCalibration.from_dict() restores it exactly; results compare equal when every number
 /// is equal, and pickle losslessly.
+///
+/// A result of run (or GyroCalibration.load of a gyro.json written by `gyrocal run` or
+/// `gyrocal calibrate-gyro`) also carries the optical reference's uncertainty budget:
+/// std_reference, std_total, budget (each source's share), budget_sources and exact_sources
+/// (docs/uncertainty.md); they are None (or empty) for calibrate_gyro's results.
 #[pyclass(module = "gyrocal", name = "GyroCalibration", frozen, eq)]
 #[derive(Debug, Clone, PartialEq)]
 pub struct PyGyroCalibration {
@@ -262,6 +268,7 @@ pub struct PyGyroCalibration {
     attitude_variance: Option<f64>,
     allan_taus: Vec<f64>,
     allan_adev: Vec<[f64; 3]>,
+    budget: Option<BudgetStd>,
 }
 
 fn rows3(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
@@ -275,14 +282,55 @@ fn covariance_rows(c: &SMatrix<f64, N_PARAMS, N_PARAMS>) -> Vec<Vec<f64>> {
 }
 
 impl PyGyroCalibration {
+    /// A run's gyro result: its fit, its Allan deviation (empty when the record was too short
+    /// for the report's) and its budget. The same numbers as `GyroCalibration.load` of the
+    /// gyro.json the run wrote.
+    pub(crate) fn from_result(r: &GyroResult) -> Self {
+        let (allan_taus, allan_adev) = r
+            .allan
+            .as_ref()
+            .map(|a| (a.taus_s.clone(), a.adev_rad_s.clone()))
+            .unwrap_or_default();
+        PyGyroCalibration {
+            fit: r.fit,
+            attitude_variance: None,
+            allan_taus,
+            allan_adev,
+            budget: r.budget.as_ref().map(BudgetStd::new),
+        }
+    }
+
+    /// The fit's worst chi-square rise when it is outside its linear regime (its standard
+    /// deviations then do not describe its errors), `None` when it is inside.
+    pub(crate) fn outside_linear_regime(&self) -> Option<f64> {
+        self.fit.linearity.filter(|l| !l.holds()).map(|l| l.worst())
+    }
+
+    /// How many reference sources the budget has (0 without one).
+    pub(crate) fn budget_source_count(&self) -> usize {
+        self.budget.as_ref().map_or(0, |b| b.sources.len())
+    }
+
     /// The standard deviations, with the keys and shapes of the estimate.
     fn std_dict(&self) -> StdDict {
         let s = self.fit.std();
-        StdDict {
-            k: rows3(&s.k),
-            bias: s.bias.into(),
-            g: rows3(&s.g_sensitivity),
-            time_offset: s.time_offset_s,
+        StdDict::of(&s)
+    }
+
+    /// Standard deviations in the parameter vector's order as a `std`-like dict.
+    fn std_dict_of(&self, v: &[f64]) -> StdDict {
+        let sd = SMatrix::<f64, N_PARAMS, 1>::from_fn(|i, _| v.get(i).copied().unwrap_or(0.0));
+        StdDict::of(&GyroModel::from_vector(&sd, self.fit.model.bias_epoch_s))
+    }
+
+    /// `std_reference` and `std_total`.
+    fn budget_std_dicts(&self) -> (Option<StdDict>, Option<StdDict>) {
+        match &self.budget {
+            None => (None, None),
+            Some(b) => (
+                Some(self.std_dict_of(&b.std_reference)),
+                Some(self.std_dict_of(&b.std_total)),
+            ),
         }
     }
 
@@ -290,6 +338,7 @@ impl PyGyroCalibration {
     fn dict(&self) -> GyroDict<'_> {
         let f = &self.fit;
         let m = &f.model;
+        let (std_reference, std_total) = self.budget_std_dicts();
         GyroDict {
             k: rows3(&m.k),
             bias: m.bias.into(),
@@ -317,6 +366,9 @@ impl PyGyroCalibration {
             bias_rate: m.bias_rate.into(),
             bias_quadratic: m.bias_quadratic.into(),
             bias_epoch: m.bias_epoch_s,
+            std_reference,
+            std_total,
+            budget_std: self.budget.as_ref(),
         }
     }
 }
@@ -330,6 +382,27 @@ struct StdDict {
     #[serde(rename = "G")]
     g: [[f64; 3]; 3],
     time_offset: f64,
+}
+
+impl StdDict {
+    /// The dict of standard deviations held in a model's shape.
+    fn of(s: &GyroModel) -> Self {
+        StdDict {
+            k: rows3(&s.k),
+            bias: s.bias.into(),
+            g: rows3(&s.g_sensitivity),
+            time_offset: s.time_offset_s,
+        }
+    }
+
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        d.set_item("K", matrix_to_array(py, &self.k))?;
+        d.set_item("bias", vector_to_array(py, &self.bias))?;
+        d.set_item("G", matrix_to_array(py, &self.g))?;
+        d.set_item("time_offset", self.time_offset)?;
+        Ok(d)
+    }
 }
 
 /// `GyroCalibration.linearity`.
@@ -387,6 +460,12 @@ struct GyroDict<'a> {
     bias_rate: [f64; 3],
     bias_quadratic: [f64; 3],
     bias_epoch: f64,
+    // The budget (None without one): std_reference and std_total in std's shapes, derived
+    // from budget_std, which holds every parameter's standard deviation by source (the
+    // budget_std of gyro.json).
+    std_reference: Option<StdDict>,
+    std_total: Option<StdDict>,
+    budget_std: Option<&'a BudgetStd>,
 }
 
 #[pymethods]
@@ -422,13 +501,86 @@ impl PyGyroCalibration {
     /// estimated.
     #[getter]
     fn std<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let s = self.std_dict();
+        self.std_dict().to_py(py)
+    }
+
+    /// The optical reference's standard deviations (all its sources together: camera
+    /// calibration, marker survey, beam angles, spot frames; docs/uncertainty.md), a dict
+    /// like std; None without a budget (calibrate_gyro's results).
+    #[getter]
+    fn std_reference<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.budget_std_dicts().0.map(|s| s.to_py(py)).transpose()
+    }
+
+    /// The total standard deviations, statistical and reference together (the two are
+    /// independent), a dict like std; None without a budget. Never below std.
+    #[getter]
+    fn std_total<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.budget_std_dicts().1.map(|s| s.to_py(py)).transpose()
+    }
+
+    /// Each reference source's share: a dict from the source's name (those of
+    /// budget_sources) to a dict like std of the standard deviations that source alone gives;
+    /// None without a budget. The statistical share is std.
+    #[getter]
+    fn budget<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(b) = &self.budget else {
+            return Ok(None);
+        };
         let d = PyDict::new(py);
-        d.set_item("K", matrix_to_array(py, &s.k))?;
-        d.set_item("bias", vector_to_array(py, &s.bias))?;
-        d.set_item("G", matrix_to_array(py, &s.g))?;
-        d.set_item("time_offset", s.time_offset)?;
-        Ok(d)
+        for s in &b.sources {
+            d.set_item(&s.name, self.std_dict_of(&s.std).to_py(py)?)?;
+        }
+        Ok(Some(d))
+    }
+
+    /// The reference's sources the budget has a covariance for (tuple of str, among "camera
+    /// calibration", "marker survey", "beam angles", "spot frames"); empty without a budget.
+    #[getter]
+    fn budget_sources<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let names: Vec<&str> = self
+            .budget
+            .iter()
+            .flat_map(|b| b.sources.iter().map(|s| s.name.as_str()))
+            .collect();
+        PyTuple::new(py, names)
+    }
+
+    /// The sources taken as exact, each with why (tuple of str, e.g. "marker survey (the rig
+    /// file gives no marker uncertainty)"); empty without a budget.
+    #[getter]
+    fn exact_sources<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let why: Vec<&str> = self
+            .budget
+            .iter()
+            .flat_map(|b| b.exact.iter().map(String::as_str))
+            .collect();
+        PyTuple::new(py, why)
+    }
+
+    /// The gyro result of a gyro report (gyro.json) written by `gyrocal run` or `gyrocal
+    /// calibrate-gyro -o`, with its budget: equal to what run returns for the same recording.
+    /// Raises FileNotFoundError for a missing file and ValueError, naming the file and what
+    /// is wrong, for a file that is not such a report (or one written by a gyrocal too old to
+    /// hold the fit).
+    #[classmethod]
+    fn load(_cls: &Bound<'_, PyType>, py: Python<'_>, path: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let path = crate::recording::path_arg(path, "path")?;
+        crate::recording::must_exist(&path, "GyroCalibration.load")?;
+        let file = py
+            .detach(|| gyrocal_io::gyro::file::read_gyro_file(&path))
+            .map_err(|e| value_error(crate::run::chain(&e)))?;
+        let (allan_taus, allan_adev) = file
+            .allan
+            .map(|a| (a.taus_s, a.adev_rad_s))
+            .unwrap_or_default();
+        Ok(PyGyroCalibration {
+            fit: file.fit,
+            attitude_variance: None,
+            allan_taus,
+            allan_adev,
+            budget: file.budget,
+        })
     }
 
     /// Covariance of the 28 parameters, a new (28, 28) float64 array in the order of
@@ -554,7 +706,11 @@ impl PyGyroCalibration {
     /// intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
     /// coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
     /// bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
-    /// bias_epoch (s, gyro clock). Floats are exact: GyroCalibration.from_dict(c.to_dict()) == c.
+    /// bias_epoch (s, gyro clock); the budget: std_reference and std_total (like std, or
+    /// None) and budget_std (None, or every parameter's standard deviation by source in
+    /// parameter_names order: parameter_names, sources (name, std), std_reference, std_total,
+    /// exact, frames, frames_held; gyro.json's budget_std). Floats are exact:
+    /// GyroCalibration.from_dict(c.to_dict()) == c.
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         to_py_dict(py, &self.dict())
     }
@@ -579,9 +735,10 @@ impl PyGyroCalibration {
 
     /// The coefficients as a pandas DataFrame (pandas is imported here; it is not a
     /// dependency: ImportError without it), one row per parameter, indexed by
-    /// parameter_names: value, std, unit (raw/(rad/s) for K, raw for the bias, raw/(m/s^2)
-    /// for G, s for dt, raw/s and raw/s^2 for the drift; raw is the gyro's output unit) and
-    /// estimated (whether its term was fitted).
+    /// parameter_names: value, std, with a budget std_reference, std_total and one column
+    /// per source ("std camera calibration", ...), unit (raw/(rad/s) for K, raw for the bias,
+    /// raw/(m/s^2) for G, s for dt, raw/s and raw/s^2 for the drift; raw is the gyro's output
+    /// unit) and estimated (whether its term was fitted).
     fn to_dataframe<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let f = &self.fit;
         let values: Vec<f64> = f.model.to_vector().iter().copied().collect();
@@ -601,6 +758,13 @@ impl PyGyroCalibration {
         c.add("parameter", PARAMETER_NAMES.to_vec())?;
         c.floats("value", &values)?;
         c.floats("std", &std)?;
+        if let Some(b) = &self.budget {
+            c.floats("std_reference", &b.std_reference)?;
+            c.floats("std_total", &b.std_total)?;
+            for s in &b.sources {
+                c.floats(&format!("std {}", s.name), &s.std)?;
+            }
+        }
         c.add("unit", units)?;
         c.add("estimated", estimated)?;
         c.frame("GyroCalibration.to_dataframe", Some("parameter"))
@@ -609,7 +773,14 @@ impl PyGyroCalibration {
     fn __repr__(&self) -> String {
         let f = &self.fit;
         let m = &f.model;
-        let s = f.std();
+        // With a budget the values are shown with their total standard deviation.
+        let s = match &self.budget {
+            Some(b) => GyroModel::from_vector(
+                &SMatrix::<f64, N_PARAMS, 1>::from_fn(|i, _| b.std_total[i]),
+                m.bias_epoch_s,
+            ),
+            None => f.std(),
+        };
         let pm = |v: f64, e: f64| format!("{} +- {}", sci(v, 6, true), sci(e, 1, false));
         let rows = |v: &Matrix3<f64>, e: &Matrix3<f64>| -> String {
             let row = |i: usize| {
@@ -625,7 +796,7 @@ impl PyGyroCalibration {
         format!(
             "GyroCalibration(\n  K = {} raw/(rad/s),\n  bias = {} raw,\n  G = {} raw/(m/s^2),\n  \
              time_offset = {} s,\n  terms={:?}, residual_rms={:.3e} rad, intervals={}, \
-             chi2/dof={:.3}, rate_noise={})",
+             chi2/dof={:.3}, rate_noise={}{})",
             rows(&m.k, &s.k),
             vec3(&m.bias, &s.bias),
             rows(&m.g_sensitivity, &s.g_sensitivity),
@@ -634,7 +805,18 @@ impl PyGyroCalibration {
             f.residual_rms_rad,
             f.intervals,
             f.chi2 / f.dof.max(1) as f64,
-            f.rate_noise.name()
+            f.rate_noise.name(),
+            match &self.budget {
+                Some(b) => format!(
+                    ",\n  +- is std_total (statistical and reference: {})",
+                    b.sources
+                        .iter()
+                        .map(|s| s.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+                None => String::new(),
+            }
         )
     }
 }
@@ -705,7 +887,7 @@ fn linearity_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Linearity> {
 }
 
 /// The keys of `GyroCalibration.to_dict()`.
-const DICT_KEYS: [&str; 23] = [
+const DICT_KEYS: [&str; 26] = [
     "K",
     "bias",
     "G",
@@ -729,6 +911,9 @@ const DICT_KEYS: [&str; 23] = [
     "bias_rate",
     "bias_quadratic",
     "bias_epoch",
+    "std_reference",
+    "std_total",
+    "budget_std",
 ];
 
 /// `GyroCalibration.from_dict`.
@@ -914,11 +1099,26 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
             Some(v) => Some(linearity_from(&v, &name("linearity"))?),
         },
     };
+    // Absent from dicts written before the budget existed, None without one; std_reference
+    // and std_total are derived from it.
+    let budget = match d.get_item("budget_std")? {
+        None => None,
+        Some(v) if v.is_none() => None,
+        Some(v) => {
+            let what_b = format!("{what}['budget_std']");
+            let b: BudgetStd =
+                crate::convert::from_value(crate::convert::py_to_value(&v, &what_b)?, &what_b)?;
+            b.check()
+                .map_err(|e| value_error(format!("{what_b}: {e}")))?;
+            Some(b)
+        }
+    };
     Ok(PyGyroCalibration {
         fit,
         attitude_variance: optional_float("attitude_variance")?,
         allan_taus,
         allan_adev,
+        budget,
     })
 }
 
@@ -1147,6 +1347,7 @@ pub(crate) fn calibrate_gyro(
         attitude_variance: o.attitude_variance,
         allan_taus: o.allan_taus,
         allan_adev: o.allan_adev,
+        budget: None,
     })
 }
 

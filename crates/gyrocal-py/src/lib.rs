@@ -13,6 +13,7 @@ mod convert;
 mod gyro;
 mod longcall;
 mod recording;
+mod run;
 mod sensor;
 mod simulate;
 mod tables;
@@ -77,6 +78,7 @@ fn _gyrocal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCamera>()?;
     m.add_class::<PyGyroCalibration>()?;
     m.add_class::<PyAttitude>()?;
+    m.add_class::<run::PyRunResult>()?;
     m.add_function(wrap_pyfunction!(calibrate::calibrate_tsai, m)?)?;
     m.add_function(wrap_pyfunction!(rotation_from_euler, m)?)?;
     m.add_function(wrap_pyfunction!(triangulate::triangulate, m)?)?;
@@ -90,6 +92,7 @@ fn _gyrocal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(attitude::scipy_to_euler, m)?)?;
     m.add_function(wrap_pyfunction!(gyro::calibrate_gyro, m)?)?;
     m.add_function(wrap_pyfunction!(recording::read_recording, m)?)?;
+    m.add_function(wrap_pyfunction!(run::run, m)?)?;
     m.add_function(wrap_pyfunction!(simulate::simulate, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
     m.add(

@@ -27,12 +27,17 @@ The functions and classes:
 - Spots and attitude: ``triangulate``, ``attitude``, ``Attitude`` (a series of attitudes),
   ``euler_to_matrix``, ``matrix_to_euler``, ``euler_to_quaternion``, ``quaternion_to_euler``,
   and for scipy ``euler_to_scipy``, ``euler_to_scipy_quat``, ``scipy_to_euler``.
-- Gyro: ``calibrate_gyro`` returning a ``GyroCalibration``.
+- Gyro: ``calibrate_gyro`` returning a ``GyroCalibration``; ``GyroCalibration.load`` reads a
+  ``gyro.json`` written by ``gyrocal run`` or ``gyrocal calibrate-gyro``.
+- The whole chain: ``run`` (cameras from the marker sequence, the rig's self-calibration, the
+  attitude, the gyro and the optical reference's uncertainty budget, as ``gyrocal run``)
+  returning a ``RunResult``; its ``GyroCalibration`` carries ``std_reference``, ``std_total``,
+  ``budget``, ``budget_sources`` and ``exact_sources``.
 
 Results (``Camera``, ``Attitude``, ``GyroCalibration``) serialise with ``to_dict()`` /
 ``from_dict()`` (built-ins, json.dumps works) and pickle. Invalid input raises ValueError naming
 the argument (and the likely unit, for times in ms or ns and angles in degrees); long calls
-(``simulate``, ``read_recording``, ``calibrate_gyro``) release the GIL, stop on Ctrl-C with
+(``simulate``, ``read_recording``, ``calibrate_gyro``, ``run``) release the GIL, stop on Ctrl-C with
 KeyboardInterrupt and take a ``progress`` callback (or ``progress=True`` for a tqdm bar); a
 panic in Rust raises an exception. ``to_dataframe()`` gives pandas tables (pandas is optional).
 See docs/python.md in gyrocal's source repository for a walk-through.
@@ -55,6 +60,7 @@ from ._gyrocal import (
     Camera,
     GyroCalibration,
     RecordingArrays,
+    RunResult,
     Sensor,
     __version__,
     attitude,
@@ -68,6 +74,7 @@ from ._gyrocal import (
     quaternion_to_euler,
     read_recording,
     rotation_from_euler,
+    run,
     scipy_to_euler,
     simulate,
     triangulate,
@@ -79,6 +86,7 @@ __all__ = [
     "Camera",
     "GyroCalibration",
     "RecordingArrays",
+    "RunResult",
     "Sensor",
     "__version__",
     "attitude",
@@ -92,6 +100,7 @@ __all__ = [
     "quaternion_to_euler",
     "read_recording",
     "rotation_from_euler",
+    "run",
     "scipy_to_euler",
     "simulate",
     "triangulate",

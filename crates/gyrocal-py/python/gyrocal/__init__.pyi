@@ -5,6 +5,7 @@ from ._gyrocal import Attitude as Attitude
 from ._gyrocal import Camera as Camera
 from ._gyrocal import GyroCalibration as GyroCalibration
 from ._gyrocal import RecordingArrays as RecordingArrays
+from ._gyrocal import RunResult as RunResult
 from ._gyrocal import Sensor as Sensor
 from ._gyrocal import __version__ as __version__
 from ._gyrocal import attitude as attitude
@@ -18,6 +19,7 @@ from ._gyrocal import matrix_to_euler as matrix_to_euler
 from ._gyrocal import quaternion_to_euler as quaternion_to_euler
 from ._gyrocal import read_recording as read_recording
 from ._gyrocal import rotation_from_euler as rotation_from_euler
+from ._gyrocal import run as run
 from ._gyrocal import scipy_to_euler as scipy_to_euler
 from ._gyrocal import simulate as simulate
 from ._gyrocal import triangulate as triangulate
@@ -28,6 +30,7 @@ __all__ = [
     "Camera",
     "GyroCalibration",
     "RecordingArrays",
+    "RunResult",
     "Sensor",
     "__version__",
     "attitude",
@@ -41,6 +44,7 @@ __all__ = [
     "quaternion_to_euler",
     "read_recording",
     "rotation_from_euler",
+    "run",
     "scipy_to_euler",
     "simulate",
     "triangulate",

@@ -37,6 +37,8 @@ __all__ = [
     "quaternion_to_euler",
     "GyroCalibration",
     "calibrate_gyro",
+    "RunResult",
+    "run",
     "euler_to_scipy_quat",
     "euler_to_scipy",
     "scipy_to_euler",
@@ -530,6 +532,11 @@ class GyroCalibration:
     deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it),
     GyroCalibration.from_dict() restores it exactly; results compare equal when every number
     is equal, and pickle losslessly.
+
+    A result of run (or GyroCalibration.load of a gyro.json written by `gyrocal run` or
+    `gyrocal calibrate-gyro`) also carries the optical reference's uncertainty budget:
+    std_reference, std_total, budget (each source's share), budget_sources and exact_sources
+    (docs/uncertainty.md); they are None (or empty) for calibrate_gyro's results.
     """
 
     @property
@@ -632,6 +639,41 @@ class GyroCalibration:
         euler_cov was None; None when euler_cov was given, or when it could not be estimated
         (then the nominal (1e-5 rad)^2 was used).
         """
+    @property
+    def std_reference(self) -> Optional[dict[str, Union[_Float64Array, float]]]:
+        """The optical reference's standard deviations (all its sources together: camera
+        calibration, marker survey, beam angles, spot frames; docs/uncertainty.md), a dict
+        like std; None without a budget (calibrate_gyro's results).
+        """
+    @property
+    def std_total(self) -> Optional[dict[str, Union[_Float64Array, float]]]:
+        """The total standard deviations, statistical and reference together (the two are
+        independent), a dict like std; None without a budget. Never below std.
+        """
+    @property
+    def budget(self) -> Optional[dict[str, dict[str, Union[_Float64Array, float]]]]:
+        """Each reference source's share: a dict from the source's name (those of
+        budget_sources) to a dict like std of the standard deviations that source alone gives;
+        None without a budget. The statistical share is std.
+        """
+    @property
+    def budget_sources(self) -> Tuple[str, ...]:
+        """The reference's sources the budget has a covariance for (tuple of str, among "camera
+        calibration", "marker survey", "beam angles", "spot frames"); empty without a budget.
+        """
+    @property
+    def exact_sources(self) -> Tuple[str, ...]:
+        """The sources taken as exact, each with why (tuple of str, e.g. "marker survey (the rig
+        file gives no marker uncertainty)"); empty without a budget.
+        """
+    @classmethod
+    def load(cls, path: _PathLike) -> GyroCalibration:
+        """The gyro result of a gyro report (gyro.json) written by `gyrocal run` or `gyrocal
+        calibrate-gyro -o`, with its budget: equal to what run returns for the same recording.
+        Raises FileNotFoundError for a missing file and ValueError, naming the file and what
+        is wrong, for a file that is not such a report (or one written by a gyrocal too old to
+        hold the fit).
+        """
     def to_dict(self) -> dict[str, Any]:
         """The result as a dict of built-ins (lists, floats, ints, str, None; json.dumps works on
         it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (one row
@@ -639,7 +681,11 @@ class GyroCalibration:
         intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
         coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
         bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
-        bias_epoch (s, gyro clock). Floats are exact: GyroCalibration.from_dict(c.to_dict()) == c.
+        bias_epoch (s, gyro clock); the budget: std_reference and std_total (like std, or
+        None) and budget_std (None, or every parameter's standard deviation by source in
+        parameter_names order: parameter_names, sources (name, std), std_reference, std_total,
+        exact, frames, frames_held; gyro.json's budget_std). Floats are exact:
+        GyroCalibration.from_dict(c.to_dict()) == c.
         """
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> GyroCalibration:
@@ -650,12 +696,106 @@ class GyroCalibration:
     def to_dataframe(self) -> Any:
         """The coefficients as a pandas DataFrame (pandas is imported here; it is not a
         dependency: ImportError without it), one row per parameter, indexed by
-        parameter_names: value, std, unit (raw/(rad/s) for K, raw for the bias, raw/(m/s^2)
-        for G, s for dt, raw/s and raw/s^2 for the drift; raw is the gyro's output unit) and
-        estimated (whether its term was fitted).
+        parameter_names: value, std, with a budget std_reference, std_total and one column
+        per source ("std camera calibration", ...), unit (raw/(rad/s) for K, raw for the bias,
+        raw/(m/s^2) for G, s for dt, raw/s and raw/s^2 for the drift; raw is the gyro's output
+        unit) and estimated (whether its term was fitted).
         """
     def __eq__(self, other: object, /) -> bool: ...
     def __reduce__(self) -> Tuple[Any, Tuple[dict[str, Any]]]: ...
+
+@final
+class RunResult:
+    """The result of run: the attitude of every posed frame, the gyro's calibration with the
+    reference's uncertainty budget, the cameras measured with, the pipeline's counts and the
+    files written.
+
+    - attitude: Attitude (euler, cov and t, s from the first posed frame: the gyro fit's
+      epoch).
+    - gyro: GyroCalibration, with std_reference, std_total, budget, budget_sources and
+      exact_sources.
+    - cameras: dict from camera id to Camera (self-calibrated, or each calibrated on its own
+      with self_calibration=False), the rig's order.
+    - summary: dict of the pipeline's counts (frames, posed, incomplete, decode_errors,
+      unassociated, pose_errors, calibration_images).
+    - self_calibrated: whether the rig was self-calibrated.
+    - files: dict from role ("cameras", a list; "adjustment", None without self-calibration;
+      "attitude_mcap", "attitude_csv", "gyro") to the paths written, or None when run had no
+      output_dir.
+    """
+
+    @property
+    def attitude(self) -> Attitude:
+        """The attitude of every posed frame (Attitude: euler, cov, t in s from the first posed
+        frame).
+        """
+    @property
+    def gyro(self) -> GyroCalibration:
+        """The gyro's calibration with the reference's uncertainty budget (GyroCalibration)."""
+    @property
+    def cameras(self) -> dict[str, Camera]:
+        """The cameras measured with: a dict from camera id to Camera, the rig's order."""
+    @property
+    def summary(self) -> dict[str, int]:
+        """The pipeline's counts (dict): frames, posed, incomplete, decode_errors, unassociated,
+        pose_errors, calibration_images.
+        """
+    @property
+    def self_calibrated(self) -> bool:
+        """Whether the rig was self-calibrated."""
+    @property
+    def files(self) -> Optional[dict[str, Any]]:
+        """The files written (dict: cameras, adjustment, attitude_mcap, attitude_csv, gyro), or
+        None when run had no output_dir.
+        """
+
+def run(
+    rig: _PathLike,
+    recording: _PathLike,
+    output_dir: Optional[_PathLike] = None,
+    *,
+    self_calibration: bool = True,
+    terms: Union[str, Iterable[str], None] = None,
+    rate_noise_psd: Optional[float] = None,
+    time_offset: float = 0.0,
+    max_time_offset: Optional[float] = None,
+    gyro_range: Optional[float] = None,
+    force: bool = False,
+    progress: _Progress = None,
+) -> RunResult:
+    """Runs the whole chain on a recording, as `gyrocal run` does (docs/uncertainty.md): the
+    cameras calibrated from its marker sequence and, by default, the rig self-calibrated from
+    the marker sequence and the spot frames together; the attitude of every frame; the gyro
+    fitted against it; and the optical reference's errors carried into the gyro's parameters
+    (GyroCalibration's std_reference, std_total and budget).
+
+    rig: the rig file (TOML, docs/rig.md; str or os.PathLike), with the markers' survey and
+    beam-angle uncertainties the budget uses.
+    recording: the recording (MCAP) with the marker sequence, the spot images and the gyro.
+    output_dir: None (the results are made in a temporary directory, removed before run
+    returns) or a directory (created if missing) that receives the files `gyrocal run` writes
+    except its plots: <camera id>.json, rig-adjustment.json (with self-calibration),
+    attitude.mcap, attitude.csv and gyro.json (which GyroCalibration.load reads back).
+
+    Keyword-only:
+    - self_calibration: True (default) self-calibrates the rig; False calibrates each camera
+      from its own markers only.
+    - terms, rate_noise_psd, time_offset, max_time_offset: the gyro fit's, as calibrate_gyro
+      takes them.
+    - gyro_range: None or the magnitude (raw units) at which a gyro component is saturated.
+    - force: replace existing files in output_dir (default False: FileExistsError, before any
+      work for gyro.json, and nothing is replaced).
+    - progress: None, a callable called as progress(done, 100) with the percent of the run
+      done, on the calling thread, or True for a tqdm bar.
+
+    Returns a RunResult. Raises FileNotFoundError for a missing rig or recording,
+    FileExistsError for an existing output without force=True, and ValueError naming the step
+    and the file for the rest (a rig file that does not parse, a recording without a marker
+    sequence or gyro topic, a calibration or fit that fails). Warns (RuntimeWarning) when the
+    gyro fit is outside its linear regime, as calibrate_gyro does. Runs on a worker thread
+    without the GIL; Ctrl-C raises KeyboardInterrupt within a frame, leaving every output
+    either as it was or complete.
+    """
 
 def calibrate_gyro(
     t_att: npt.ArrayLike,
