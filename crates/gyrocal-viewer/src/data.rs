@@ -15,6 +15,7 @@ use gyrocal_core::camera::Camera;
 use gyrocal_core::gyro::{AttitudeSample, GyroFitOptions, GyroSample, residuals};
 use gyrocal_io::CameraFile;
 use gyrocal_io::files::rig::Rig;
+use gyrocal_io::gyro::file::{ReportRecord, read_gyro_report};
 use gyrocal_io::gyro::rates::reference_rates;
 use gyrocal_io::gyro::{AllanReport, GyroResult, fit_gyro, read_attitude, read_gyro};
 use gyrocal_io::pipeline::markers::{CameraMarkers, marker_observations};
@@ -448,6 +449,25 @@ impl FitTrack {
     }
 }
 
+/// The gyro report beside the attitude result (`gyro.json` of `gyrocal run`, or
+/// `<name>.gyro.json`), with its uncertainty budget when the reference's was made.
+#[derive(Debug, Clone)]
+pub struct ReportTrack {
+    /// The file.
+    pub path: PathBuf,
+    /// Its report.
+    pub report: ReportRecord,
+}
+
+/// The gyro report beside `attitude`: `gyro.json` in its directory, else a `*.gyro.json`
+/// (those sharing its name's prefix first).
+pub fn gyro_report_beside(attitude: &Path) -> Option<PathBuf> {
+    let dir = dir_of(attitude);
+    Some(dir.join("gyro.json"))
+        .filter(|p| p.is_file())
+        .or_else(|| candidates(&dir, ".gyro.json", attitude).into_iter().next())
+}
+
 /// A stage of loading finished (or failed), as sent by [`spawn_loader`].
 #[derive(Debug)]
 pub enum LoadEvent {
@@ -466,6 +486,8 @@ pub enum LoadEvent {
     Gyro(Box<GyroTrack>),
     /// The gyro fit.
     Fit(Box<FitTrack>),
+    /// The gyro report written beside the attitude result.
+    Report(Box<ReportTrack>),
     /// The cameras' calibration observations (marker centroids), rig order.
     Calibration(Vec<CameraMarkers>),
     /// Something that could not be loaded (the rest goes on).
@@ -577,6 +599,21 @@ fn load(inputs: &Inputs, send: &dyn Fn(LoadEvent) -> bool) {
     };
     if !send(LoadEvent::Opened(Box::new(opened))) {
         return;
+    }
+
+    // The report a run wrote (its budget is what the viewer's own fit cannot make: it needs
+    // the cameras' covariance).
+    if let Some(path) = sources.attitude.as_deref().and_then(gyro_report_beside) {
+        match read_gyro_report(&path) {
+            Ok(report) => {
+                if !send(LoadEvent::Report(Box::new(ReportTrack { path, report }))) {
+                    return;
+                }
+            }
+            Err(e) => {
+                send(LoadEvent::Problem(e.to_string()));
+            }
+        }
     }
 
     let mut att_samples: Option<Vec<AttitudeSample>> = None;

@@ -9,6 +9,7 @@
 //! The UI lives here (rather than in `main.rs`) so that it can be tested headlessly with
 //! `egui_kittest`; `main.rs` only parses the command line.
 
+pub mod budget;
 pub mod calibration_view;
 pub mod data;
 pub mod decimate;
@@ -20,7 +21,7 @@ pub mod timeline;
 pub mod view3d;
 
 use calibration_view::{CalibrationDrawn, CalibrationView};
-use data::{AttitudeTrack, FitTrack, GyroTrack, Inputs, LoadEvent, Opened, PoseAt};
+use data::{AttitudeTrack, FitTrack, GyroTrack, Inputs, LoadEvent, Opened, PoseAt, ReportTrack};
 use frames::{FrameRequest, FrameSpots, FrameWorker};
 use gyrocal_io::pipeline::markers::CameraMarkers;
 use image_view::{ImageDrawn, ImageView};
@@ -159,6 +160,8 @@ pub struct FrameSummary {
     pub calibration: CalibrationDrawn,
     /// The pose shown.
     pub pose: Option<PoseAt>,
+    /// The gyro report's budget table (when the residuals' tab shows one).
+    pub budget: budget::BudgetDrawn,
 }
 
 /// Everything loaded so far.
@@ -170,6 +173,7 @@ struct Loaded {
     attitude: Option<AttitudeTrack>,
     gyro: Option<GyroTrack>,
     fit: Option<FitTrack>,
+    report: Option<ReportTrack>,
     calibration: Option<Vec<CameraMarkers>>,
     problems: Vec<String>,
     failed: Option<String>,
@@ -294,6 +298,11 @@ impl ViewerApp {
         self.loaded.fit.as_ref()
     }
 
+    /// The gyro report found beside the attitude result (a run's `gyro.json`), if any.
+    pub fn report(&self) -> Option<&ReportTrack> {
+        self.loaded.report.as_ref()
+    }
+
     /// The files and scene, once open.
     pub fn opened(&self) -> Option<&Opened> {
         self.loaded.opened.as_ref()
@@ -341,6 +350,7 @@ impl ViewerApp {
                 LoadEvent::Attitude(a) => self.loaded.attitude = Some(*a),
                 LoadEvent::Gyro(g) => self.loaded.gyro = Some(*g),
                 LoadEvent::Fit(f) => self.loaded.fit = Some(*f),
+                LoadEvent::Report(r) => self.loaded.report = Some(*r),
                 LoadEvent::Calibration(c) => self.loaded.calibration = Some(c),
                 LoadEvent::Problem(p) => self.loaded.problems.push(p),
                 LoadEvent::Failed(e) => self.loaded.failed = Some(e),
@@ -486,10 +496,18 @@ impl ViewerApp {
                 Some(g) => return plots::gyro_plots(ui, g, cursor, span, &mut summary.plots),
                 None => waiting(ui, "gyro samples"),
             },
-            Tab::Residuals => match &l.fit {
-                Some(f) => return plots::residual_plot(ui, f, cursor, span, &mut summary.plots),
-                None => waiting(ui, "gyro fit"),
-            },
+            Tab::Residuals => {
+                // The run's own result with its budget, above the viewer's fit of the same data.
+                if let Some(r) = &l.report {
+                    summary.budget = budget::budget_table(ui, r);
+                }
+                match &l.fit {
+                    Some(f) => {
+                        return plots::residual_plot(ui, f, cursor, span, &mut summary.plots);
+                    }
+                    None => waiting(ui, "gyro fit"),
+                }
+            }
             Tab::Allan => match &l.fit {
                 Some(f) => plots::allan_plot(ui, f, &mut summary.plots),
                 None => waiting(ui, "gyro fit"),

@@ -224,3 +224,57 @@ fn a_file_that_is_not_mcap_is_reported_by_name() {
     drop(h);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_runs_gyro_report_shows_its_budget_by_source() {
+    use gyrocal_io::run::{RunOptions, run};
+    // `gyrocal run` on the fixture's recording: its directory holds attitude.mcap beside
+    // gyro.json, whose report carries the budget.
+    let fixture = common::fixture();
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("viewer-run");
+    let _ = std::fs::remove_dir_all(&dir);
+    let rig_path = fixture.join("demo.rig.toml");
+    let rig = gyrocal_io::files::rig::Rig::read(&rig_path).unwrap();
+    let options = RunOptions {
+        output_dir: dir.clone(),
+        self_calibration: true,
+        fit: gyrocal_core::gyro::GyroFitOptions::default(),
+        gyro_range: None,
+        force: true,
+    };
+    let r = run(&rig, &fixture.join("demo.mcap"), &options, &mut ()).unwrap();
+    let budget = r.result.report.budget.as_ref().expect("a budget");
+    let inputs = gyrocal_viewer::data::Inputs {
+        file: r.files.attitude_mcap.clone(),
+        rig: Some(rig_path),
+        recording: Some(fixture.join("demo.mcap")),
+        attitude: None,
+    };
+    let mut h = harness(ViewerApp::with_inputs(Some(inputs)));
+    settle(&mut h);
+    assert!(h.state().report().is_some(), "{:?}", h.state().problems());
+    h.state_mut().tab = Tab::Residuals;
+    settle(&mut h);
+    let drawn = h.state().summary().budget;
+    // Scale factors, misalignments, biases and the clock offset, as the command line's table.
+    assert_eq!(drawn.rows, 13, "{drawn:?}");
+    assert_eq!(drawn.sources, budget.sources.len());
+    assert_eq!(drawn.exact, budget.exact.len());
+    h.get_by_label_contains("uncertainty budget (gyro.json)");
+    for column in ["statistical", "spot frames", "reference", "total"] {
+        h.get_by_label(column);
+    }
+    h.get_by_label("scale factor x (ppm)");
+    // The total of the first scale factor as the report gives it.
+    let total = r.result.report.scale_factor_error_ppm[0].std_total.unwrap();
+    assert!(
+        h.query_all_by_label(&format!("{total:.2}")).count() >= 1,
+        "total {total:.2} not shown"
+    );
+    assert_eq!(
+        h.query_all_by_label_contains("taken as exact:").count(),
+        budget.exact.len()
+    );
+    // The residuals' plot is still drawn below it.
+    assert_eq!(h.state().summary().plots.plots, 1);
+}
