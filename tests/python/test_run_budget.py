@@ -208,3 +208,20 @@ def test_load_names_a_file_that_is_not_a_gyro_report(result, tmp_path):
     d["budget_std"]["sources"][0]["name"] = "the weather"
     with pytest.raises(ValueError, match=r"budget_std.*the weather"):
         gyrocal.GyroCalibration.from_dict(d)
+
+
+def test_an_interrupted_run_leaves_no_report_and_the_next_one_runs(sim, tmp_path):
+    def stop(done, total):
+        raise KeyboardInterrupt  # as Ctrl-C at the first progress report
+
+    d = tmp_path / "stopped"
+    with pytest.raises(KeyboardInterrupt):
+        gyrocal.run(sim["rig"], sim["recording"], d, progress=stop, **FIT)
+    # Each output is absent or complete: no report, no temporary file.
+    expected = {"cam1.json", "cam2.json", "cam3.json", "cam4.json", "rig-adjustment.json",
+                "attitude.mcap", "attitude.csv"}
+    assert not (d / "gyro.json").exists()
+    assert {p.name for p in d.iterdir()} <= expected
+    # The stop request was withdrawn: the same call runs to its end.
+    r = gyrocal.run(sim["rig"], sim["recording"], d, force=True, **FIT)
+    assert (d / "gyro.json").is_file() and r.gyro.budget_sources

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, clap::Args)]
 #[command(mut_arg("force", |a| a.help("Replace an existing report (and plots)")))]
 #[command(mut_arg("json", |a| a.help("Print the report as JSON")))]
-#[command(mut_arg("cameras", |a| a.help("Directory of camera files `<camera id>.json`; default the rig's calibration files")))]
+#[command(mut_arg("cameras", |a| a.help("Directory of camera files `<camera id>.json` (one written by `calibrate-rig` or `run` also holds rig-adjustment.json: the budget is then the self-calibration's); default the rig's calibration files")))]
 pub struct Args {
     /// Rig file (TOML, docs/rig.md): cameras, topics (`topics.gyro`).
     pub rig: PathBuf,

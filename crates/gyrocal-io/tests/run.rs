@@ -173,6 +173,29 @@ fn a_per_camera_run_and_bad_inputs() {
         .map(|s| s.name.as_str())
         .collect();
     assert!(names.contains(&"camera calibration") && !names.contains(&"spot frames"));
+    // A stop requested as the attitude begins (the hook is polled between stages; the
+    // pipeline polls the process's request itself): the run ends before the gyro, the
+    // cameras written are complete and there is no report.
+    struct StopAt(Stage, bool);
+    impl gyrocal_io::run::RunHook for StopAt {
+        fn stage(&mut self, stage: Stage) {
+            self.1 |= stage == self.0;
+        }
+        fn stop_requested(&self) -> bool {
+            self.1
+        }
+    }
+    let stopped = dir.path().join("stopped");
+    let e = run(
+        &rig,
+        &dir.path().join("sim.mcap"),
+        &options(&stopped, false),
+        &mut StopAt(Stage::Attitude, false),
+    )
+    .unwrap_err();
+    assert!(matches!(e, RunError::Interrupted(_)), "{e}");
+    assert!(stopped.join("cam1.json").is_file());
+    assert!(!stopped.join("gyro.json").exists());
     // A recording that is not there: the step and the file are named.
     let missing = dir.path().join("missing.mcap");
     let e = run(
