@@ -192,4 +192,21 @@ fn a_broken_or_foreign_adjustment_is_named() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(err.contains("no budget_reference"), "{err}");
+    // The demo's own adjustment with a camera file from elsewhere (moved by a micrometre).
+    std::fs::copy(
+        d.join("rig-adjustment.json"),
+        cams.join("rig-adjustment.json"),
+    )
+    .unwrap();
+    let mut cam2 = json(&cams.join("cam2.json"));
+    let f = cam2["camera"]["f_mm"].as_f64().unwrap();
+    cam2["camera"]["f_mm"] = serde_json::json!(f + 1e-3);
+    std::fs::write(cams.join("cam2.json"), cam2.to_string()).unwrap();
+    let out = calibrate();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("camera cam2") && err.contains("different runs"),
+        "{err}"
+    );
 }
