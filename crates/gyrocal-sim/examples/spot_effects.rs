@@ -48,9 +48,6 @@ fn main() {
     println!("|---|---|---|---|---|---|---|---|---|");
     for &c in &contrasts {
         for (footprint, ramp_dn) in [(false, 0.0), (true, ramp)] {
-            if footprint && ramp_dn == 0.0 {
-                continue;
-            }
             for gain in [true, false] {
                 let e = SpotEffects {
                     speckle_contrast: c,

@@ -1334,6 +1334,7 @@ fn measure<P: Pixels>(
             noise2,
             inv_gain,
             speckled: o.speckled,
+            tilt: (tiles.gx[tile] as f64, tiles.gy[tile] as f64),
             max_iterations: o.max_fit_iterations,
         };
         // A fit whose centre left the candidate's pixels diverged: keep the moments.
@@ -1441,6 +1442,9 @@ struct FitJob<'a, P> {
     inv_gain: f64,
     /// [`DetectOptions::speckled`].
     speckled: bool,
+    /// The slopes of the background's plane under the spot (DN per px), taken out of the
+    /// window's pixels.
+    tilt: (f64, f64),
     max_iterations: u32,
 }
 
@@ -1509,13 +1513,16 @@ impl<P: Pixels> FitJob<'_, P> {
                 }
             }
             let base = y * self.geo.stride;
+            // The background's tilt taken out: the model's background is a constant.
+            let (gx, gy) = self.tilt;
+            let row_tilt = gy * (y as f64 - ry as f64);
             for (i, x) in (xa..=xb).enumerate() {
                 let p = self.px.at(base + x);
                 win.vals[j * win.nx + i] =
                     if p >= self.geo.saturation || excluded & (1u64 << i) != 0 {
                         f32::NAN
                     } else {
-                        p as f32
+                        (p as f64 - row_tilt - gx * (x as f64 - rx as f64)) as f32
                     };
             }
         }
