@@ -241,9 +241,9 @@ fn speckled_spots_report_the_scatter_of_their_centroids() {
 #[test]
 fn a_cameras_pooled_spots_give_its_gain_and_show_its_speckle() {
     // Without the gain, 200 spots' residual sums pooled, as the pipeline pools a camera's:
-    // the shot noise per DN within 10 % of the sensor's on clean spots, small and round alike;
-    // speckle either shows (neighbouring residuals correlated) or leaves the shot noise far
-    // above the sensor's, so that it is never taken for a clean camera's gain.
+    // the shot noise per DN within 10 % of the sensor's on clean spots, small and large alike;
+    // speckled spots' residuals give a shot noise far above the sensor's (which is why the
+    // pipeline takes the gain from the markers first), never a clean camera's gain.
     let truth = 1.0 / sensor().gain_e_per_dn;
     for (k, &(sigma, contrast)) in [(1.0, 0.0), (2.0, 0.0), (1.0, 0.3), (2.0, 0.3)]
         .iter()
@@ -253,24 +253,22 @@ fn a_cameras_pooled_spots_give_its_gain_and_show_its_speckle() {
         let m = st.sums.noise_model().expect("a noise model");
         println!(
             "sigma {sigma} px, contrast {contrast}: 1/g {:.5} +- {:.5} (sensor {truth:.5}), \
-             neighbours z {:.1}, speckled {}, gain {:?}",
+             neighbours z {:.1}, gain {:?}",
             m.inv_gain,
             m.inv_gain_std,
             m.neighbour_z,
-            m.speckled(),
             m.gain_e_per_dn()
         );
         if std::env::var_os("NO_ASSERT").is_some() {
             continue;
         }
         if contrast == 0.0 {
-            assert!(!m.speckled(), "clean spots taken for speckled: {m:?}");
             assert!(
                 (m.inv_gain / truth - 1.0).abs() < 0.1,
                 "{m:?} against {truth}"
             );
         } else {
-            assert!(m.speckled() || m.inv_gain > 10.0 * truth, "{m:?}");
+            assert!(m.inv_gain > 10.0 * truth, "{m:?}");
         }
     }
 }

@@ -285,8 +285,8 @@ pub(crate) fn run(
             force,
         };
         let mut hook = Progress { counter };
-        let r =
-            gyrocal_io::run::run(&rig, &recording, &options, &mut hook).map_err(Failure::Run)?;
+        let r = gyrocal_io::run::run(&rig, &recording, &options, &mut hook)
+            .map_err(|e| Failure::Run(Box::new(e)))?;
         let arrays = read_arrays(
             &r.files.attitude_mcap,
             &ArrayRequest {
@@ -319,7 +319,7 @@ pub(crate) fn run(
         })
     };
     let o = longcall::run(py, reporter, work)?.map_err(|e| match e {
-        Failure::Run(e) => run_error(e),
+        Failure::Run(e) => run_error(*e),
         Failure::Message(m) => value_error(m),
     })?;
     if let Some(worst) = o.gyro.outside_linear_regime() {
@@ -375,7 +375,7 @@ pub(crate) fn run(
 
 /// Why the worker failed.
 enum Failure {
-    Run(RunError),
+    Run(Box<RunError>),
     Message(String),
 }
 

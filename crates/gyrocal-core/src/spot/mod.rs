@@ -252,11 +252,6 @@ pub struct DetectOptions {
     pub threshold: Threshold,
     /// Centroid method. Default [`CentroidMethod::GaussianFit`].
     pub centroid: CentroidMethod,
-    /// The spots are speckled (a camera's pooled residuals show it, [`NoiseModel::speckled`]):
-    /// without the gain, the fit does not estimate a shot noise, which on a small spot would
-    /// absorb the speckle and hide it, and measures the signal's noise as excess noise
-    /// instead. Default false.
-    pub speckled: bool,
     /// Camera gain (electrons per DN), for the spot's shot noise in the fit's weights and in
     /// the covariances. `None` (the default): the fit estimates the shot noise of each spot
     /// from its own residuals and refits with it (see the module documentation); giving the
@@ -291,7 +286,6 @@ impl Default for DetectOptions {
             background: Background::default(),
             threshold: Threshold::default(),
             centroid: CentroidMethod::default(),
-            speckled: false,
             gain_e_per_dn: None,
             saturation_dn: None,
             min_area_px: 3,
@@ -495,30 +489,20 @@ pub struct NoiseModel {
     pub inv_gain_std: f64,
     /// The neighbouring residuals' correlation in standard deviations of its value were they
     /// independent, `sum r_i r_j / sqrt(sum r_i^2 r_j^2)`: a few units negative for shot noise,
-    /// large and positive for speckle.
+    /// large and positive for speckle on spots of 2 px and more; but any misfit of the model
+    /// correlates them too, pooled over many spots, so it is reported, not acted on.
     pub neighbour_z: f64,
     /// Pixels pooled.
     pub pixels: u64,
 }
 
-/// The neighbouring residuals' correlation, in standard deviations, above which a camera's
-/// spots are taken for speckled ([`NoiseModel::speckled`]).
-pub const SPECKLE_Z: f64 = 5.0;
-
 impl NoiseModel {
-    /// Whether the spots are speckled: their neighbouring residuals correlated beyond
-    /// [`SPECKLE_Z`]. Their fits should then not estimate a shot noise, which would absorb the
-    /// speckle ([`DetectOptions::speckled`]).
-    pub fn speckled(&self) -> bool {
-        self.neighbour_z > SPECKLE_Z
-    }
-
-    /// The gain (e-/DN) the camera's spots should be fitted with when they are not speckled
-    /// and the shot noise is resolved (positive by more than 5 standard deviations, a 20 %
-    /// estimate or better); `None` otherwise.
+    /// The gain (e-/DN) the camera's spots should be fitted with when the shot noise is
+    /// resolved (positive by more than 5 standard deviations, a 20 % estimate or better);
+    /// `None` otherwise.
     pub fn gain_e_per_dn(&self) -> Option<f64> {
         let g = 1.0 / self.inv_gain;
-        (!self.speckled() && self.inv_gain > 5.0 * self.inv_gain_std && g.is_finite()).then_some(g)
+        (self.inv_gain > 5.0 * self.inv_gain_std && g.is_finite()).then_some(g)
     }
 }
 
@@ -1333,7 +1317,6 @@ fn measure<P: Pixels>(
             area,
             noise2,
             inv_gain,
-            speckled: o.speckled,
             tilt: (tiles.gx[tile] as f64, tiles.gy[tile] as f64),
             max_iterations: o.max_fit_iterations,
         };
@@ -1440,8 +1423,6 @@ struct FitJob<'a, P> {
     area: u32,
     noise2: f64,
     inv_gain: f64,
-    /// [`DetectOptions::speckled`].
-    speckled: bool,
     /// The slopes of the background's plane under the spot (DN per px), taken out of the
     /// window's pixels.
     tilt: (f64, f64),
@@ -1606,7 +1587,7 @@ impl<P: Pixels> FitJob<'_, P> {
         // with the weights it gives (from the converged solution: one or two iterations).
         let mut inv_gain = self.inv_gain;
         let mut noise_sums = NoiseSums::default();
-        if inv_gain == 0.0 && !self.speckled {
+        if inv_gain == 0.0 {
             let clip = 0.8 * f64::from(self.geo.saturation);
             let (shot, sums) = shot_noise_estimate(win, &f.p, self.noise2, clip);
             inv_gain = shot;

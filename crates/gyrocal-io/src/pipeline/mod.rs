@@ -263,8 +263,6 @@ struct Setup<'a> {
     views: RigViews,
     /// Each camera's gain for its spots' fits: the rig's, the options', or the noise survey's.
     gains: Vec<Option<f64>>,
-    /// The cameras whose spots the noise survey found speckled.
-    speckled: Vec<bool>,
 }
 
 fn detect(
@@ -302,7 +300,6 @@ fn detect(
     })?;
     let options = DetectOptions {
         gain_e_per_dn: setup.gains[cam],
-        speckled: setup.speckled[cam],
         ..setup.options.detect
     };
     let det = detect_spots(
@@ -498,7 +495,6 @@ pub fn process_recording(
             .iter()
             .map(|c| c.gain_e_per_dn.or(options.detect.gain_e_per_dn))
             .collect(),
-        speckled: vec![options.detect.speckled; rig.cameras.len()],
     };
     let rec = Recording::open(recording).map_err(Box::new)?;
     let mut filter = MessageFilter::all().topics(rig.cameras.iter().map(|c| c.topic.clone()));
@@ -531,7 +527,6 @@ pub fn process_recording(
     for n in &noise {
         if let Some(c) = rig.cameras.iter().position(|rc| rc.id == n.camera) {
             setup.gains[c] = n.gain_e_per_dn;
-            setup.speckled[c] |= n.speckled;
         }
     }
     let setup = setup;

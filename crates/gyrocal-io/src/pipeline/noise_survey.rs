@@ -14,13 +14,11 @@
 //! whose incoherent light does not speckle, so their spots give the gain clean. The spot
 //! frames come next, for a camera whose markers do not resolve it (or a recording without a
 //! calibration sequence); a laser spot's pooled residuals give the gain when the spots do not
-//! speckle, and show speckle when their neighbouring residuals are correlated
-//! ([`NoiseModel::speckled`]), but small spots can hide it, which [`CameraNoise::source`] says.
+//! speckle, but speckle on spots of about a pixel passes for shot noise, which
+//! [`CameraNoise::source`] says.
 //!
 //! The camera's spots are then fitted with that gain, as if the rig gave it, and each spot's
-//! speckle shows as excess noise in its fit; a camera found speckled without a gain has its
-//! spots fitted without a shot noise of their own
-//! ([`gyrocal_core::spot::DetectOptions::speckled`]), to the same end.
+//! speckle shows as excess noise in its fit.
 
 use super::PipelineOptions;
 use crate::files::rig::Rig;
@@ -44,6 +42,10 @@ pub const SURVEY_MAX_IMAGES: usize = 400;
 /// or carry no spot, ends the survey there).
 const MAX_MESSAGES: usize = 8000;
 
+/// The laser spots' pooled neighbouring-residual correlation (in its standard deviations) above
+/// which they do not give the gain ([`NoiseModel::neighbour_z`]).
+pub const MAX_NEIGHBOUR_Z: f64 = 5.0;
+
 /// Where a camera's gain came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -53,7 +55,8 @@ pub enum NoiseSource {
     /// The laser spots themselves: right when they do not speckle; speckle on spots of about a
     /// pixel can pass for shot noise, so give the gain in the rig file when the screens speckle.
     Spots,
-    /// Neither resolved the shot noise: each spot estimates its own.
+    /// Neither resolved the shot noise (or the laser spots' residuals are correlated, as
+    /// speckle makes them on spots of 2 px and more): each spot estimates its own.
     Unresolved,
 }
 
@@ -68,13 +71,10 @@ pub struct CameraNoise {
     pub spots: [usize; 2],
     /// The markers' pooled noise model and the laser spots' (`None`: too few pixels).
     pub models: [Option<NoiseModel>; 2],
-    /// The gain the camera's spots are fitted with (`None`: each spot estimates its own, or,
-    /// speckled, none).
+    /// The gain the camera's spots are fitted with (`None`: each spot estimates its own).
     pub gain_e_per_dn: Option<f64>,
     /// Where the gain came from.
     pub source: NoiseSource,
-    /// The laser spots are speckled: fitted with their signal's noise measured as speckle.
-    pub speckled: bool,
 }
 
 impl CameraNoise {
@@ -91,16 +91,17 @@ impl CameraNoise {
                 self.spots[1]
             ),
             NoiseSource::Unresolved => format!(
-                "not resolved by {} marker and {} laser spots: each spot estimates its own",
-                self.spots[0], self.spots[1]
+                "not resolved by {} marker and {} laser spots{}: each spot estimates its own",
+                self.spots[0],
+                self.spots[1],
+                if self.models[1].is_some_and(|m| m.neighbour_z > MAX_NEIGHBOUR_Z) {
+                    " (their residuals are correlated: speckle, or a shape the model misses)"
+                } else {
+                    ""
+                }
             ),
         };
-        let speckle = if self.speckled {
-            "; the laser spots speckle"
-        } else {
-            ""
-        };
-        format!("camera {}: gain {gain} {what}{speckle}", self.camera)
+        format!("camera {}: gain {gain} {what}", self.camera)
     }
 }
 
@@ -157,11 +158,9 @@ pub(crate) fn survey(
             }
         }
     }
-    // Enough: the markers give the gain, or the spots give it to 10 % (or show speckle).
+    // Enough: the markers give the gain, or the spots give it to 10 %.
     let settled = |c: usize, images: &[[usize; 2]], sums: &[[NoiseSums; 2]]| {
-        let precise = |m: Option<NoiseModel>| {
-            m.is_some_and(|m| m.speckled() || m.inv_gain > 10.0 * m.inv_gain_std)
-        };
+        let precise = |m: Option<NoiseModel>| m.is_some_and(|m| m.inv_gain > 10.0 * m.inv_gain_std);
         sums[c][0]
             .noise_model()
             .and_then(|m| m.gain_e_per_dn())
@@ -191,15 +190,18 @@ pub(crate) fn survey(
         .values()
         .map(|&c| {
             let models = [sums[c][0].noise_model(), sums[c][1].noise_model()];
-            let speckled = models[1].is_some_and(|m| m.speckled());
-            let (gain_e_per_dn, source) = match (
-                models[0].and_then(|m| m.gain_e_per_dn()),
-                models[1].and_then(|m| m.gain_e_per_dn()),
-            ) {
-                (Some(g), _) => (Some(g), NoiseSource::Markers),
-                (None, Some(g)) => (Some(g), NoiseSource::Spots),
-                (None, None) => (None, NoiseSource::Unresolved),
-            };
+            // Laser spots whose neighbouring residuals are correlated speckle visibly (or misfit):
+            // a gain from them would take the speckle for shot noise, where each spot's own
+            // estimate sees it and leaves it to the excess noise.
+            let from_spots = models[1]
+                .filter(|m| m.neighbour_z <= MAX_NEIGHBOUR_Z)
+                .and_then(|m| m.gain_e_per_dn());
+            let (gain_e_per_dn, source) =
+                match (models[0].and_then(|m| m.gain_e_per_dn()), from_spots) {
+                    (Some(g), _) => (Some(g), NoiseSource::Markers),
+                    (None, Some(g)) => (Some(g), NoiseSource::Spots),
+                    (None, None) => (None, NoiseSource::Unresolved),
+                };
             CameraNoise {
                 camera: rig.cameras[c].id.clone(),
                 images: images[c],
@@ -207,7 +209,6 @@ pub(crate) fn survey(
                 models,
                 gain_e_per_dn,
                 source,
-                speckled,
             }
         })
         .collect();
@@ -238,7 +239,6 @@ impl Scratch {
             rejected: [RejectedCandidate::EMPTY; 16],
             options: DetectOptions {
                 gain_e_per_dn: None,
-                speckled: false,
                 centroid: CentroidMethod::GaussianFit,
                 ..pipeline.detect
             },
