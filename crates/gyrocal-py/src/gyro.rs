@@ -153,6 +153,36 @@ fn euler_covariances(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<Matrix3<f
     Ok(out)
 }
 
+/// Checks the fit's scalar arguments, as `calibrate_gyro` and `run` take them.
+pub(crate) fn check_fit_args(
+    rate_noise_psd: Option<f64>,
+    time_offset: f64,
+    max_time_offset: Option<f64>,
+) -> PyResult<()> {
+    if let Some(q) = rate_noise_psd
+        && !(q.is_finite() && q > 0.0)
+    {
+        return Err(value_error(format!(
+            "rate_noise_psd is {q}; it must be finite and positive (rad^2/s, the angle random \
+             walk squared), or None to estimate it"
+        )));
+    }
+    if !time_offset.is_finite() {
+        return Err(value_error(format!(
+            "time_offset is {time_offset}; it must be finite (s)"
+        )));
+    }
+    if let Some(m) = max_time_offset
+        && !(m.is_finite() && m >= 0.0)
+    {
+        return Err(value_error(format!(
+            "max_time_offset is {m}; it must be finite and >= 0 (s), or None to search the \
+             whole overlap"
+        )));
+    }
+    Ok(())
+}
+
 /// The estimated terms from `terms` (None: all; a name; or an iterable of names).
 pub(crate) fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
     let Some(obj) = terms.filter(|t| !t.is_none()) else {
@@ -1209,27 +1239,7 @@ pub(crate) fn calibrate_gyro(
     let t_gyro = times(t_gyro, "t_gyro")?;
     check_time_unit(&t_gyro, "t_gyro", defaults.max_gyro_gap_s)?;
     let raw = rows(gyro, "gyro", t_gyro.len(), "t_gyro")?;
-    if let Some(q) = rate_noise_psd
-        && !(q.is_finite() && q > 0.0)
-    {
-        return Err(value_error(format!(
-            "rate_noise_psd is {q}; it must be finite and positive (rad^2/s, the angle random \
-             walk squared), or None to estimate it"
-        )));
-    }
-    if !time_offset.is_finite() {
-        return Err(value_error(format!(
-            "time_offset is {time_offset}; it must be finite (s)"
-        )));
-    }
-    if let Some(m) = max_time_offset
-        && !(m.is_finite() && m >= 0.0)
-    {
-        return Err(value_error(format!(
-            "max_time_offset is {m}; it must be finite and >= 0 (s), or None to search the \
-             whole overlap"
-        )));
-    }
+    check_fit_args(rate_noise_psd, time_offset, max_time_offset)?;
     let reporter = crate::longcall::Reporter::from_arg(progress, "calibrate_gyro", "pass")?;
     let covs = euler_cov
         .filter(|c| !c.is_none())

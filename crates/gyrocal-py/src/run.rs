@@ -219,27 +219,7 @@ pub(crate) fn run(
         .filter(|o| !o.is_none())
         .map(|o| path_arg(o, "output_dir"))
         .transpose()?;
-    if let Some(q) = rate_noise_psd
-        && !(q.is_finite() && q > 0.0)
-    {
-        return Err(value_error(format!(
-            "rate_noise_psd is {q}; it must be finite and positive (rad^2/s, the angle random \
-             walk squared), or None to estimate it"
-        )));
-    }
-    if !time_offset.is_finite() {
-        return Err(value_error(format!(
-            "time_offset is {time_offset}; it must be finite (s)"
-        )));
-    }
-    if let Some(m) = max_time_offset
-        && !(m.is_finite() && m >= 0.0)
-    {
-        return Err(value_error(format!(
-            "max_time_offset is {m}; it must be finite and >= 0 (s), or None to search the \
-             whole overlap"
-        )));
-    }
+    crate::gyro::check_fit_args(rate_noise_psd, time_offset, max_time_offset)?;
     if let Some(r) = gyro_range
         && !(r.is_finite() && r > 0.0)
     {

@@ -1572,14 +1572,7 @@ impl<P: Pixels> FitJob<'_, P> {
             win.integrate = true;
             let p0 = [f.p[0], f.p[1], f.p[2], f.p[3], a, bb, c];
             match gauss_fit(win, p0, self.noise2, self.inv_gain, self.max_iterations) {
-                Some(g) => {
-                    f = g;
-                    u = rx as f64 + f.p[0];
-                    v = ry as f64 + f.p[1];
-                    amp = f.p[2];
-                    b = f.p[3];
-                    (sxx, sxy, syy) = inverse_sym(f.p[4], f.p[5], f.p[6])?;
-                }
+                Some(g) => f = g,
                 None => win.integrate = false,
             }
         }
@@ -1596,13 +1589,14 @@ impl<P: Pixels> FitJob<'_, P> {
                 && let Some(g) = gauss_fit(win, f.p, self.noise2, inv_gain, self.max_iterations)
             {
                 f = g;
-                u = rx as f64 + f.p[0];
-                v = ry as f64 + f.p[1];
-                amp = f.p[2];
-                b = f.p[3];
-                (sxx, sxy, syy) = inverse_sym(f.p[4], f.p[5], f.p[6])?;
             }
         }
+        // The solution, from the last of the refits.
+        u = rx as f64 + f.p[0];
+        v = ry as f64 + f.p[1];
+        amp = f.p[2];
+        b = f.p[3];
+        (sxx, sxy, syy) = inverse_sym(f.p[4], f.p[5], f.p[6])?;
         // The fitted centre must lie within the image.
         if !(u >= -0.5
             && v >= -0.5
