@@ -304,7 +304,10 @@ def test_rate_noise_psd_is_a_keyword(rec, cal):
         given = gyrocal.calibrate_gyro(rec["t"], rec["euler"], rec["gyro_t"], rec["gyro"],
                                        euler_cov=rec["euler_cov"], rate_noise_psd=4 * cal.rate_noise_psd)
     assert given.rate_noise == "given" and given.rate_noise_psd == 4 * cal.rate_noise_psd
-    np.testing.assert_allclose(given.std["time_offset"], 2 * cal.std["time_offset"], rtol=0.2)
+    # The clock offset's variance is the attitude noise's share plus the rate noise's: four
+    # times the rate noise at most doubles its std (were the rate noise alone), and raises it.
+    ratio = given.std["time_offset"] / cal.std["time_offset"]
+    assert 1.2 < ratio < 2.1, ratio
     with pytest.raises(ValueError, match=r"rate_noise_psd is -1(\.0)?;"):
         gyrocal.calibrate_gyro(rec["t"], rec["euler"], rec["gyro_t"], rec["gyro"], rate_noise_psd=-1.0)
 
@@ -362,7 +365,9 @@ def test_ctrl_c_stops_read_recording_and_calibrate_gyro(sim, tmp_path):
     rec_call = f'gyrocal.read_recording({sim["recording"]!r}, rig={sim["rig"]!r})'
     # A long fit: the recording's attitude over many seconds would take long to simulate, so
     # a synthetic one, the gyro given the Euler angles' rates (roughly the body rates: enough
-    # for the fit to start and run; read_recording is interrupted on its own below).
+    # for the fit to start and run; read_recording is interrupted on its own below). The motion
+    # is periodic, so the clock offset's search is bounded: unbounded it is ambiguous, an error
+    # that a fast start raises before the signal arrives.
     fit_call = textwrap.dedent(
         """
         import numpy as np
@@ -370,7 +375,7 @@ def test_ctrl_c_stops_read_recording_and_calibrate_gyro(sim, tmp_path):
         e = 0.3 * np.stack([np.sin(0.7 * t), 0.5 * np.sin(1.1 * t), np.sin(0.9 * t)], axis=-1)
         tg = np.arange(2_400_000) / 400.0
         w = 0.3 * np.stack([0.7 * np.cos(0.7 * tg), 0.55 * np.cos(1.1 * tg), 0.9 * np.cos(0.9 * tg)], axis=-1)
-        gyrocal.calibrate_gyro(t, e, tg, w[:, ::-1].copy())
+        gyrocal.calibrate_gyro(t, e, tg, w[:, ::-1].copy(), max_time_offset=0.05)
         """
     ).strip().replace("\n", "; ")
     out, err, sent = run_interrupted(tmp_path, fit_call)

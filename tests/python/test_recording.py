@@ -207,7 +207,7 @@ def test_attitude_result_reads_back(sim, rec, tmp_path):
     np.testing.assert_array_equal(gyro["gyro_t"], (gyro["gyro_stamp_ns"] - res["epoch_ns"]) * 1e-9)
     cal = gyrocal.calibrate_gyro(res["t"], res["euler"], gyro["gyro_t"], gyro["gyro"],
                                  euler_cov=res["euler_cov"], terms=["K", "time_offset"],
-                                 max_time_offset=0.5)
+                                 max_time_offset=0.1)
     assert abs(cal.time_offset - sim["gyro"]["time_offset"]) < 1e-3
 
 

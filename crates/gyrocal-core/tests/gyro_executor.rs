@@ -128,8 +128,10 @@ impl Executor for StopAfter {
 fn a_stop_request_ends_the_fit_with_its_error_at_any_moment() {
     let (att, gyro) = scenario(30.0, 100.0, 400.0);
     let options = GyroFitOptions::default();
-    // A poll early (the start), mid-way (the iterations) and late (the last passes): the fit
-    // ends with Stopped, never with a result built on a pass cut short.
+    // A stop at any of 60 polls spread over the fit (the start, the iterations, the rate
+    // noise's search, the last passes): the fit ends with Stopped, never with a result built on
+    // a pass cut short, and never runs on (the rate noise's search, fed cut passes, once
+    // searched forever).
     let full = StopAfter {
         polls: 0.into(),
         after: usize::MAX,
@@ -137,7 +139,7 @@ fn a_stop_request_ends_the_fit_with_its_error_at_any_moment() {
     calibrate_gyro_with(&att, &gyro, &options, &full).unwrap();
     let polls = full.polls.into_inner();
     assert!(polls > 20, "{polls} polls");
-    for after in [0, polls / 3, polls - 1] {
+    for after in (0..polls).step_by((polls / 60).max(1)).chain([polls - 1]) {
         let e = StopAfter {
             polls: 0.into(),
             after,

@@ -1685,6 +1685,10 @@ fn rate_noise<J: Jobs>(
     let (mut x, mut fx) = (x0, f0);
     let mut stride = if fx > 0.0 { step } else { -step };
     loop {
+        // Stopped, the passes are cut short and `f` means nothing: the fit returns its error.
+        if jobs.stop_requested() || !fx.is_finite() {
+            return done(None, kind, chi2_0_dof);
+        }
         let xn = (x + stride).clamp(LOWEST, HIGHEST);
         let fxn = if xn == LOWEST { f_lowest } else { f(xn) };
         if abs(fxn) < TOLERANCE {
@@ -1715,6 +1719,9 @@ fn rate_noise<J: Jobs>(
     }
     let mut side = 0;
     for _ in 0..60 {
+        if jobs.stop_requested() {
+            return done(None, kind, chi2_0_dof);
+        }
         let x = (lo * fhi - hi * flo) / (fhi - flo);
         let fx = f(x);
         // A bracket of 1e-4 decades is 0.023 % in q.
