@@ -25,24 +25,30 @@ const NEAR_CLOCKS: [&str; 4] = [
     "K,bias,time_offset",
 ];
 
+/// A one-second demo's recording, rig and results, kept in a temporary directory.
+fn kept_demo() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    ok(
+        &gyrocal()
+            .args(["demo", "--duration-s", "1", "--quiet"])
+            .args(NEAR_CLOCKS)
+            .arg("--keep")
+            .arg(dir.path())
+            .output()
+            .unwrap(),
+        "demo",
+    );
+    dir
+}
+
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
 }
 
 #[test]
 fn calibrate_gyro_with_a_self_calibrated_directory_makes_the_runs_budget() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = kept_demo();
     let d = dir.path();
-    ok(
-        &gyrocal()
-            .args(["demo", "--duration-s", "1", "--quiet"])
-            .args(NEAR_CLOCKS)
-            .arg("--keep")
-            .arg(d)
-            .output()
-            .unwrap(),
-        "demo",
-    );
     let rig = d.join("demo.rig.toml");
     let rec = d.join("demo.mcap");
     ok(
@@ -131,18 +137,8 @@ fn calibrate_gyro_with_a_self_calibrated_directory_makes_the_runs_budget() {
 
 #[test]
 fn a_broken_or_foreign_adjustment_is_named() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = kept_demo();
     let d = dir.path();
-    ok(
-        &gyrocal()
-            .args(["demo", "--duration-s", "1", "--quiet"])
-            .args(NEAR_CLOCKS)
-            .arg("--keep")
-            .arg(d)
-            .output()
-            .unwrap(),
-        "demo",
-    );
     // A directory of camera files with a rig-adjustment.json that is not one.
     let cams = d.join("cams");
     std::fs::create_dir(&cams).unwrap();

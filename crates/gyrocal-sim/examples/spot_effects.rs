@@ -77,9 +77,6 @@ fn main() {
                 );
                 for n in &r.noise {
                     eprintln!("  {}", n.summary());
-                    if std::env::var_os("SPOT_EFFECTS_DEBUG").is_some() {
-                        eprintln!("    {:?}", n.models);
-                    }
                 }
                 if let Some(first) = &r.first_failure {
                     eprintln!("  first lost: {first}");
