@@ -5,6 +5,7 @@ use gyrocal_core::camera::Camera;
 use gyrocal_io::CameraFile;
 use gyrocal_io::files::rig::Rig;
 use gyrocal_io::pipeline::{OnError, PipelineOptions, PipelineProgress, PipelineSummary};
+use gyrocal_io::run::AttitudeOutput;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -39,6 +40,8 @@ pub struct Args {
     /// Worker threads (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    #[command(flatten)]
+    pub live: crate::flags::Live,
     #[command(flatten)]
     pub replace: crate::flags::Force,
     #[command(flatten)]
@@ -129,23 +132,15 @@ pub fn run_attitude(
     rig: &Rig,
     cameras: &[Camera],
     recording: &Path,
-    output: &Path,
-    csv: &Path,
+    output: AttitudeOutput<'_>,
     options: &PipelineOptions,
-    force: bool,
     quiet: bool,
 ) -> Result<PipelineSummary> {
     let bar = attitude_bar(quiet);
-    let summary = gyrocal_io::run::write_attitude(
-        rig,
-        cameras,
-        recording,
-        output,
-        csv,
-        options,
-        force,
-        &mut |p| show_progress(&bar, p),
-    )?;
+    let summary =
+        gyrocal_io::run::write_attitude(rig, cameras, recording, output, options, &mut |p| {
+            show_progress(&bar, p)
+        })?;
     bar.finish_and_clear();
     Ok(summary)
 }
@@ -172,15 +167,19 @@ pub fn run(args: &Args) -> Result<()> {
         threads: args.threads,
         ..PipelineOptions::for_rig(&rig)
     };
+    let live = args.live.start()?;
     let started = Instant::now();
     let summary = run_attitude(
         &rig,
         &cameras,
         &args.recording,
-        &args.output,
-        &csv,
+        AttitudeOutput {
+            mcap: &args.output,
+            csv: &csv,
+            force: args.replace.force,
+            live: live.as_ref().map(|l| l.context()),
+        },
         &options,
-        args.replace.force,
         args.progress.quiet || args.print.json,
     )?;
     let seconds = started.elapsed().as_secs_f64();

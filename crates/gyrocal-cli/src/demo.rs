@@ -214,10 +214,9 @@ pub fn run(args: &Args) -> Result<()> {
         .iter()
         .map(|c| (c.id.clone(), c.watches.spot_indices()))
         .collect();
-    let ids = rig.cameras.iter().map(|c| c.id.clone()).collect();
     let out = dir.join("demo.attitude.mcap");
     let csv = dir.join("demo.attitude.csv");
-    let mut writer = AttitudeWriter::create(&out, &csv, ids, args.replace.force)?;
+    let mut writer = AttitudeWriter::create(&out, &csv, &rig, &cameras, args.replace.force)?;
     let mut check = AttitudeCheck::default();
     let mut att_samples = Vec::new();
     let mut frames = Vec::new();

@@ -16,6 +16,46 @@ pub struct Force {
     pub force: bool,
 }
 
+/// `--live [ADDR]`: serve the attitude output's channels to Foxglove while they are written.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Live {
+    /// Stream the attitude output live over the Foxglove WebSocket protocol while the run goes
+    /// (open the printed ws:// URL in Foxglove: Open connection, Foxglove WebSocket). ADDR is
+    /// HOST:PORT, loopback by default (127.0.0.1:8765); port 0 picks a free one.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = gyrocal_mcap::live::DEFAULT_ADDRESS)]
+    pub live: Option<String>,
+    /// With --live, wait up to this long (s) for a viewer to connect before the run starts,
+    /// so that it sees the run from its first frame.
+    #[arg(long, value_name = "S", default_value_t = 0.0, requires = "live")]
+    pub live_wait_s: f64,
+}
+
+impl Live {
+    /// Starts the server if asked, printing its URL on stderr (stdout stays the result's).
+    pub fn start(&self) -> Result<Option<gyrocal_mcap::live::LiveServer>> {
+        let Some(addr) = &self.live else {
+            return Ok(None);
+        };
+        let server = gyrocal_mcap::live::LiveServer::start(addr)?;
+        eprintln!(
+            "live view: {} (Foxglove: Open connection, Foxglove WebSocket)",
+            server.url()
+        );
+        if self.live_wait_s > 0.0 {
+            let wait = std::time::Duration::try_from_secs_f64(self.live_wait_s)
+                .map_err(|e| anyhow::anyhow!("--live-wait-s {}: {e}", self.live_wait_s))?;
+            if !server.wait_for_viewer(wait) {
+                eprintln!(
+                    "live view: no viewer after {} s; going on",
+                    self.live_wait_s
+                );
+            }
+        }
+        Ok(Some(server))
+    }
+}
+
 /// `--json`: print machine-readable JSON instead of text.
 #[derive(Debug, Clone, Copy, clap::Args)]
 pub struct Json {

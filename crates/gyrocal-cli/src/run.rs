@@ -31,6 +31,8 @@ pub struct Args {
     #[command(flatten)]
     pub model: crate::calibrate_gyro::GyroModelArgs,
     #[command(flatten)]
+    pub live: crate::flags::Live,
+    #[command(flatten)]
     pub replace: crate::flags::Force,
     #[command(flatten)]
     pub print: crate::flags::Json,
@@ -131,12 +133,14 @@ pub fn run(args: &Args) -> Result<()> {
         );
     }
     gyrocal_plot::check_plot_paths(dir, args.replace.force)?;
+    let live = args.live.start()?;
     let options = RunOptions {
         output_dir: dir.clone(),
         self_calibration: !args.no_self_calibration,
         fit: args.model.fit_options()?,
         gyro_range: args.model.gyro_range,
         force: args.replace.force,
+        live: live.as_ref().map(|l| l.context()),
     };
     let mut printer = Printer {
         rig: &rig,

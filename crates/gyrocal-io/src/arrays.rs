@@ -22,6 +22,7 @@ use gyrocal_core::attitude::{
     matrix_to_euler, matrix_to_quaternion, quaternion_to_matrix, rotation_vector_jacobian,
 };
 use gyrocal_core::camera::Camera;
+use gyrocal_mcap::results::{self, ResultMessage};
 use gyrocal_mcap::{
     Decoded, MessageFilter, PoseWithCovarianceStamped, Recording, RecordingError, Ros2Message,
     decode,
@@ -488,27 +489,23 @@ struct ResultFrame {
 }
 
 /// The spots of a `gyrocal.Spots` message.
-fn parse_spots(v: &serde_json::Value) -> Result<Spots, String> {
-    let spots = v["spots"]
-        .as_array()
-        .filter(|s| s.len() == 4)
-        .ok_or("`spots` is not a list of four spots")?;
-    let num = |x: &serde_json::Value, what: &str| {
-        x.as_f64().ok_or_else(|| format!("{what} is not a number"))
-    };
+fn parse_spots(m: &results::Spots) -> Result<Spots, String> {
+    if m.spots.len() != 4 {
+        return Err(format!("{} spots where four are expected", m.spots.len()));
+    }
     let mut pos = [[0.0; 3]; 4];
     let mut cov = [[[0.0; 3]; 3]; 4];
-    for (s, spot) in spots.iter().enumerate() {
+    for (s, spot) in m.spots.iter().enumerate() {
+        pos[s] = [spot.x_mm, spot.y_mm, spot.z_mm];
+        if spot.covariance_mm2.len() != 9 {
+            return Err(format!(
+                "spots[{s}].covariance_mm2 has {} numbers where 9 are expected",
+                spot.covariance_mm2.len()
+            ));
+        }
         for i in 0..3 {
-            pos[s][i] = num(
-                &spot["position_mm"][i],
-                &format!("spots[{s}].position_mm[{i}]"),
-            )?;
             for j in 0..3 {
-                cov[s][i][j] = num(
-                    &spot["covariance_mm2"][i][j],
-                    &format!("spots[{s}].covariance_mm2[{i}][{j}]"),
-                )?;
+                cov[s][i][j] = spot.covariance_mm2[3 * i + j];
             }
         }
     }
@@ -543,9 +540,6 @@ fn read_result(
             index: msg.index,
             message,
         };
-        let json = || -> Result<serde_json::Value, ArraysError> {
-            serde_json::from_slice(&msg.data).map_err(|e| bad(format!("not JSON: {e}")))
-        };
         match msg.topic() {
             POSE_COVARIANCE_TOPIC => {
                 let p = PoseWithCovarianceStamped::from_cdr(&msg.data)
@@ -553,20 +547,18 @@ fn read_result(
                 by_time.entry(msg.log_time).or_default().pose = Some((msg.index, p));
             }
             SPOTS_TOPIC => {
-                let s = parse_spots(&json()?).map_err(bad)?;
+                let m = results::Spots::decode_message(&msg.data).map_err(&bad)?;
+                let s = parse_spots(&m).map_err(bad)?;
                 by_time.entry(msg.log_time).or_default().spots = Some(s);
             }
             ATTITUDE_TOPIC => {
-                // Left out of the message when not finite.
-                let c = json()?["chi2"].as_f64();
-                by_time.entry(msg.log_time).or_default().chi2 = c;
+                let a = results::Attitude::decode_message(&msg.data).map_err(bad)?;
+                by_time.entry(msg.log_time).or_default().chi2 = Some(a.chi2);
             }
             _ => {
-                let v = json()?;
-                let sec = v["timestamp"]["sec"].as_i64().unwrap_or(0);
-                let nsec = v["timestamp"]["nsec"].as_i64().unwrap_or(0);
-                let reason = v["reason"].as_str().unwrap_or("").to_owned();
-                skipped.push((sec * 1_000_000_000 + nsec, reason));
+                let m = results::SkippedFrame::decode_message(&msg.data).map_err(bad)?;
+                let t = results::stamp_ns(m.timestamp.as_ref());
+                skipped.push((stamp_i64(t), m.reason));
             }
         }
     }

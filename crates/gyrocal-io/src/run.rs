@@ -48,6 +48,9 @@ pub struct RunOptions {
     pub gyro_range: Option<f64>,
     /// Replace existing results.
     pub force: bool,
+    /// Stream the attitude output's channels to this Foxglove SDK context too while it is
+    /// written (the live view: `gyrocal run --live`).
+    pub live: Option<std::sync::Arc<foxglove::Context>>,
 }
 
 /// The run's stages, in order (for progress).
@@ -264,19 +267,33 @@ fn pretty(json: &serde_json::Value) -> Vec<u8> {
     serde_json::to_vec_pretty(json).unwrap_or_default()
 }
 
+/// Where [`write_attitude`] writes.
+#[derive(Debug, Clone)]
+pub struct AttitudeOutput<'a> {
+    /// The MCAP file.
+    pub mcap: &'a Path,
+    /// The CSV table.
+    pub csv: &'a Path,
+    /// Replace existing files.
+    pub force: bool,
+    /// Stream the MCAP's channels to this context too (the live view).
+    pub live: Option<std::sync::Arc<foxglove::Context>>,
+}
+
 /// Runs the pipeline into the attitude's two outputs; returns the summary. `progress` hears the
 /// pipeline's progress.
 pub fn write_attitude(
     rig: &Rig,
     cameras: &[Camera],
     recording: &Path,
-    mcap: &Path,
-    csv: &Path,
+    output: AttitudeOutput<'_>,
     options: &PipelineOptions,
-    force: bool,
     progress: &mut dyn FnMut(&PipelineProgress),
 ) -> Result<PipelineSummary, RunError> {
-    let mut writer = AttitudeWriter::create(mcap, csv, rig.camera_ids(), force)?;
+    let mut writer = AttitudeWriter::create(output.mcap, output.csv, rig, cameras, output.force)?;
+    if let Some(live) = output.live {
+        writer.tee(live);
+    }
     let summary = process_recording(
         rig,
         cameras,
@@ -374,10 +391,13 @@ pub fn run(
         rig,
         &measured,
         recording,
-        &files.attitude_mcap,
-        &files.attitude_csv,
+        AttitudeOutput {
+            mcap: &files.attitude_mcap,
+            csv: &files.attitude_csv,
+            force,
+            live: options.live.clone(),
+        },
         &pipeline,
-        force,
         &mut |p| hook.attitude_progress(p),
     )?;
     hook.attitude_done(&summary);

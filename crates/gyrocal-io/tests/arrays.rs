@@ -110,9 +110,9 @@ fn recording_and_attitude_result_read_as_the_same_columns() {
 
     // The same frames through the attitude writer, read back.
     let cams: Vec<_> = rig.cameras.iter().map(|c| c.model.unwrap()).collect();
-    let ids = rig.cameras.iter().map(|c| c.id.clone()).collect();
     let out = dir.path().join("att.mcap");
-    let mut w = AttitudeWriter::create(&out, &dir.path().join("att.csv"), ids, false).unwrap();
+    let mut w =
+        AttitudeWriter::create(&out, &dir.path().join("att.csv"), &rig, &cams, false).unwrap();
     process_recording(
         &rig,
         &cams,

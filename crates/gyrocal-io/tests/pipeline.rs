@@ -189,3 +189,54 @@ fn wrong_camera_count_and_sensor_are_clear_errors() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn lit_markers_announced_in_json_are_read_as_in_cdr() {
+    use gyrocal_io::pipeline::markers::marker_observations;
+    use gyrocal_mcap::schemas::{LIT_MARKER_JSON_SCHEMA, LIT_MARKER_SCHEMA, LitMarker};
+    let dir = tempfile::tempdir().unwrap();
+    let rig = Rig::paper_binned(8);
+    let options = SimOptions {
+        duration_s: 0.02,
+        rate_hz: 50.0,
+        ..SimOptions::default()
+    };
+    let cdr = dir.path().join("cdr.mcap");
+    simulate(
+        &rig,
+        &options,
+        &cdr,
+        &dir.path().join("t.json"),
+        false,
+        &mut |_| {},
+    )
+    .unwrap();
+    // The same recording with the announcements as a lab's own recorder might write them.
+    let json = dir.path().join("json.mcap");
+    let rec = Recording::open(&cdr).unwrap();
+    let mut w = RecordingWriter::create(&json, WriterOptions::default()).unwrap();
+    let mut announced = 0;
+    for m in rec.messages(&MessageFilter::all()).unwrap() {
+        let m = m.unwrap();
+        if m.topic() == rig.topics.marker {
+            let lit = LitMarker::decode(&m).unwrap();
+            w.write_json(
+                m.topic(),
+                LIT_MARKER_SCHEMA,
+                LIT_MARKER_JSON_SCHEMA,
+                m.log_time,
+                m.log_time,
+                &lit,
+            )
+            .unwrap();
+            announced += 1;
+        } else if let Decoded::Image(i) = decode(&m).unwrap() {
+            w.write_ros2(m.topic(), m.log_time, m.log_time, &i).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    assert!(announced > 20);
+    let a = marker_observations(&rig, &cdr).unwrap();
+    assert!(a.iter().all(|c| c.ids.len() > 10), "{a:?}");
+    assert_eq!(marker_observations(&rig, &json).unwrap(), a);
+}

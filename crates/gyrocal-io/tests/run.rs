@@ -54,6 +54,7 @@ fn options(dir: &Path, self_calibration: bool) -> RunOptions {
         },
         gyro_range: None,
         force: false,
+        live: None,
     }
 }
 

@@ -111,6 +111,14 @@ pub enum RecordingError {
         /// Schema name and message encoding asked for.
         requested: String,
     },
+    /// The live view refused a channel.
+    #[error("live view: topic {topic}: {reason}")]
+    Live {
+        /// The topic.
+        topic: String,
+        /// What the Foxglove SDK said.
+        reason: String,
+    },
     /// Creating or renaming the output failed, or it exists and may not be replaced.
     #[error(transparent)]
     Write(#[from] WriteError),

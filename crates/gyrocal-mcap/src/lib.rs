@@ -8,17 +8,21 @@
 //! - [`decode`] turns a message into a [`Decoded`] value (ROS 2 `sensor_msgs` Image,
 //!   CompressedImage, Imu and CameraInfo in CDR; Foxglove RawImage and CompressedImage in
 //!   protobuf or JSON), [`decode_grey`] an image message into a [`GreyImage`].
-//! - [`RecordingWriter`] writes ROS 2 messages and Foxglove JSON results into a compressed,
-//!   indexed MCAP file, atomically.
+//! - [`RecordingWriter`] writes ROS 2 messages (CDR), Foxglove schemas and gyrocal's own
+//!   [`results`] (protobuf) into a compressed, indexed MCAP file, atomically, and optionally
+//!   streams the same channels live ([`RecordingWriter::tee`]).
 //!
 //! The format, clocks and units are described in `docs/recording-format.md`.
 
 mod cdr;
 mod decode;
 mod error;
+#[cfg(feature = "live")]
+pub mod live;
 mod pixels;
 mod protobuf;
 mod reader;
+pub mod results;
 pub mod schemas;
 mod stats;
 mod types;
@@ -39,4 +43,4 @@ pub use types::{
     CameraInfo, CompressedImage, Decoded, Header, Image, Imu, PoseWithCovarianceStamped,
     Quaternion, RegionOfInterest, Ros2Message, Time, Vector3,
 };
-pub use writer::{ChunkCompression, RecordingWriter, Validate, WriterOptions};
+pub use writer::{ChunkCompression, ROS2_PROFILE, RecordingWriter, Validate, WriterOptions};

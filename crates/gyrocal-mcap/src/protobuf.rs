@@ -7,7 +7,8 @@
 //! fixed32 height = 3; string encoding = 4; fixed32 step = 5; bytes data = 6; }`,
 //! `CompressedImage { Timestamp timestamp = 1; string frame_id = 4; bytes data = 2;
 //! string format = 3; }`, `google.protobuf.Timestamp { int64 seconds = 1; int32 nanos = 2; }`.
-//! Unknown fields are skipped; integer fields are accepted as fixed32 or varint.
+//! Unknown fields are skipped; integer fields are accepted as fixed32 or varint. The writer
+//! encodes these messages with the Foxglove SDK's own types (`to_foxglove_raw_image`, ...).
 
 use crate::error::{DecodeError, SchemaError};
 use crate::types::{CompressedImage, Image, Time};
@@ -203,8 +204,6 @@ pub(crate) fn decode_compressed_image(bytes: &[u8]) -> Result<CompressedImage, D
 }
 
 // FieldDescriptorProto.Type values used below.
-const TYPE_INT64: u64 = 3;
-const TYPE_INT32: u64 = 5;
 const TYPE_FIXED32: u64 = 7;
 const TYPE_STRING: u64 = 9;
 const TYPE_MESSAGE: u64 = 11;
@@ -354,128 +353,80 @@ pub(crate) fn check_descriptor(schema_name: &str, schema_data: &[u8]) -> Result<
     Ok(())
 }
 
-/// A minimal protobuf writer, for tests and for the Foxglove image encoders.
-#[derive(Debug, Default)]
-pub(crate) struct PbWriter {
-    pub(crate) out: Vec<u8>,
+/// The Foxglove SDK's time of a ROS time (clamped to what it holds, 1970 to 2106).
+fn fox_time(t: &Time) -> foxglove::schemas::Timestamp {
+    let sec = u32::try_from(t.sec.max(0)).unwrap_or(u32::MAX);
+    foxglove::schemas::Timestamp::new(sec, t.nanosec.min(999_999_999))
 }
 
-impl PbWriter {
-    fn varint(&mut self, mut v: u64) {
-        while v >= 0x80 {
-            self.out.push((v as u8) | 0x80);
-            v >>= 7;
-        }
-        self.out.push(v as u8);
-    }
-
-    pub(crate) fn uint(&mut self, field: u32, v: u64) {
-        self.varint(u64::from(field) << 3);
-        self.varint(v);
-    }
-
-    pub(crate) fn fixed32(&mut self, field: u32, v: u32) {
-        self.varint((u64::from(field) << 3) | 5);
-        self.out.extend_from_slice(&v.to_le_bytes());
-    }
-
-    pub(crate) fn bytes(&mut self, field: u32, b: &[u8]) {
-        self.varint((u64::from(field) << 3) | 2);
-        self.varint(b.len() as u64);
-        self.out.extend_from_slice(b);
+/// A raw image as the Foxglove SDK's `foxglove.RawImage` (what the writer encodes).
+pub(crate) fn to_foxglove_raw_image(img: &Image) -> foxglove::schemas::RawImage {
+    foxglove::schemas::RawImage {
+        timestamp: Some(fox_time(&img.header.stamp)),
+        frame_id: img.header.frame_id.clone(),
+        width: img.width,
+        height: img.height,
+        encoding: img.encoding.clone(),
+        step: img.step,
+        data: img.data.clone().into(),
     }
 }
 
-fn timestamp_bytes(t: &Time) -> Vec<u8> {
-    let mut w = PbWriter::default();
-    if t.sec != 0 {
-        w.uint(1, t.sec as u64);
+/// A compressed image as the Foxglove SDK's `foxglove.CompressedImage`.
+pub(crate) fn to_foxglove_compressed_image(
+    img: &CompressedImage,
+) -> foxglove::schemas::CompressedImage {
+    foxglove::schemas::CompressedImage {
+        timestamp: Some(fox_time(&img.header.stamp)),
+        frame_id: img.header.frame_id.clone(),
+        data: img.data.clone().into(),
+        format: img.format.clone(),
     }
-    if t.nanosec != 0 {
-        w.uint(2, u64::from(t.nanosec));
-    }
-    w.out
-}
-
-/// Encodes a `foxglove.RawImage` (protobuf).
-pub(crate) fn encode_raw_image(img: &Image) -> Vec<u8> {
-    let mut w = PbWriter::default();
-    w.bytes(1, &timestamp_bytes(&img.header.stamp));
-    w.fixed32(2, img.width);
-    w.fixed32(3, img.height);
-    w.bytes(4, img.encoding.as_bytes());
-    w.fixed32(5, img.step);
-    w.bytes(6, &img.data);
-    w.bytes(7, img.header.frame_id.as_bytes());
-    w.out
-}
-
-/// Encodes a `foxglove.CompressedImage` (protobuf).
-pub(crate) fn encode_compressed_image(img: &CompressedImage) -> Vec<u8> {
-    let mut w = PbWriter::default();
-    w.bytes(1, &timestamp_bytes(&img.header.stamp));
-    w.bytes(2, &img.data);
-    w.bytes(3, img.format.as_bytes());
-    w.bytes(4, img.header.frame_id.as_bytes());
-    w.out
-}
-
-fn field_descriptor(name: &str, number: u32, ty: u64, type_name: Option<&str>) -> Vec<u8> {
-    let mut w = PbWriter::default();
-    w.bytes(1, name.as_bytes());
-    w.uint(3, u64::from(number));
-    w.uint(4, 1); // LABEL_OPTIONAL
-    w.uint(5, ty);
-    if let Some(t) = type_name {
-        w.bytes(6, t.as_bytes());
-    }
-    w.out
-}
-
-/// A `FileDescriptorSet` declaring `google.protobuf.Timestamp` and the Foxglove message
-/// `schema_name` (`foxglove.RawImage` or `foxglove.CompressedImage`) with the SDK's numbers.
-pub(crate) fn foxglove_descriptor_set(schema_name: &str) -> Vec<u8> {
-    let mut ts = PbWriter::default();
-    ts.bytes(1, b"Timestamp");
-    ts.bytes(2, &field_descriptor("seconds", 1, TYPE_INT64, None));
-    ts.bytes(2, &field_descriptor("nanos", 2, TYPE_INT32, None));
-    let mut ts_file = PbWriter::default();
-    ts_file.bytes(1, b"google/protobuf/timestamp.proto");
-    ts_file.bytes(2, b"google.protobuf");
-    ts_file.bytes(4, &ts.out);
-    ts_file.bytes(12, b"proto3");
-
-    let (file_name, msg_name, fields): (&str, &str, Expected) = match schema_name {
-        "foxglove.CompressedImage" => (
-            "foxglove/CompressedImage.proto",
-            "CompressedImage",
-            COMPRESSED_IMAGE_FIELDS,
-        ),
-        _ => ("foxglove/RawImage.proto", "RawImage", RAW_IMAGE_FIELDS),
-    };
-    let mut msg = PbWriter::default();
-    msg.bytes(1, msg_name.as_bytes());
-    for &(name, number, types, _) in fields {
-        let type_name = (types[0] == TYPE_MESSAGE).then_some(".google.protobuf.Timestamp");
-        msg.bytes(2, &field_descriptor(name, number, types[0], type_name));
-    }
-    let mut file = PbWriter::default();
-    file.bytes(1, file_name.as_bytes());
-    file.bytes(2, b"foxglove");
-    file.bytes(3, b"google/protobuf/timestamp.proto");
-    file.bytes(4, &msg.out);
-    file.bytes(12, b"proto3");
-
-    let mut set = PbWriter::default();
-    set.bytes(1, &ts_file.out);
-    set.bytes(1, &file.out);
-    set.out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::types::Header;
+
+    /// A minimal protobuf writer, for malformed messages and descriptors.
+    #[derive(Debug, Default)]
+    struct PbWriter {
+        out: Vec<u8>,
+    }
+
+    impl PbWriter {
+        fn varint(&mut self, mut v: u64) {
+            while v >= 0x80 {
+                self.out.push((v as u8) | 0x80);
+                v >>= 7;
+            }
+            self.out.push(v as u8);
+        }
+
+        fn uint(&mut self, field: u32, v: u64) {
+            self.varint(u64::from(field) << 3);
+            self.varint(v);
+        }
+
+        fn bytes(&mut self, field: u32, b: &[u8]) {
+            self.varint((u64::from(field) << 3) | 2);
+            self.varint(b.len() as u64);
+            self.out.extend_from_slice(b);
+        }
+    }
+
+    fn field_descriptor(name: &str, number: u32, ty: u64, type_name: Option<&str>) -> Vec<u8> {
+        let mut w = PbWriter::default();
+        w.bytes(1, name.as_bytes());
+        w.uint(3, u64::from(number));
+        w.uint(4, 1); // LABEL_OPTIONAL
+        w.uint(5, ty);
+        if let Some(t) = type_name {
+            w.bytes(6, t.as_bytes());
+        }
+        w.out
+    }
 
     fn image() -> Image {
         Image {
@@ -492,8 +443,22 @@ mod tests {
         }
     }
 
+    fn sdk_encoded<T: foxglove::Encode>(m: &T) -> Vec<u8> {
+        let mut out = Vec::new();
+        m.encode(&mut out).unwrap();
+        out
+    }
+
+    fn sdk_schema<T: foxglove::Encode>() -> Vec<u8> {
+        T::get_schema().unwrap().data.into_owned()
+    }
+
+    fn encode_raw_image(img: &Image) -> Vec<u8> {
+        sdk_encoded(&to_foxglove_raw_image(img))
+    }
+
     #[test]
-    fn raw_and_compressed_round_trip() {
+    fn what_the_foxglove_sdk_encodes_decodes() {
         let img = image();
         assert_eq!(decode_raw_image(&encode_raw_image(&img)).unwrap(), img);
         let c = CompressedImage {
@@ -502,7 +467,7 @@ mod tests {
             data: vec![5; 3],
         };
         assert_eq!(
-            decode_compressed_image(&encode_compressed_image(&c)).unwrap(),
+            decode_compressed_image(&sdk_encoded(&to_foxglove_compressed_image(&c))).unwrap(),
             c
         );
     }
@@ -525,15 +490,13 @@ mod tests {
 
     #[test]
     fn descriptors_are_checked() {
-        for name in ["foxglove.RawImage", "foxglove.CompressedImage"] {
-            check_descriptor(name, &foxglove_descriptor_set(name)).unwrap();
-        }
+        // The Foxglove SDK's own descriptors pass.
+        let raw = sdk_schema::<foxglove::schemas::RawImage>();
+        check_descriptor("foxglove.RawImage", &raw).unwrap();
+        let compressed = sdk_schema::<foxglove::schemas::CompressedImage>();
+        check_descriptor("foxglove.CompressedImage", &compressed).unwrap();
         // A RawImage descriptor does not declare CompressedImage.
-        let e = check_descriptor(
-            "foxglove.CompressedImage",
-            &foxglove_descriptor_set("foxglove.RawImage"),
-        )
-        .unwrap_err();
+        let e = check_descriptor("foxglove.CompressedImage", &raw).unwrap_err();
         assert!(e.to_string().contains("does not declare"), "{e}");
         // A RawImage whose data is field 8.
         let mut msg = PbWriter::default();

@@ -1,6 +1,7 @@
 //! Schema texts the writer registers: ROS 2 message definitions (`ros2msg` encoding, dependent
-//! types appended after a line of 80 `=` and `MSG: package/Type`, as rosbag2 writes them) and
-//! the JSON Schemas of the Foxglove result types.
+//! types appended after a line of 80 `=` and `MSG: package/Type`, as rosbag2 writes them), and
+//! the lit-marker message in both its encodings. The Foxglove schemas come with the Foxglove
+//! SDK's types, gyrocal's results with [`crate::results`].
 
 macro_rules! ros_def {
     ($top:expr $(, $name:literal => $body:expr)* $(,)?) => {
@@ -50,39 +51,17 @@ pub const POSE_WITH_COVARIANCE_STAMPED_MSG: &str = ros_def!(
     "geometry_msgs/Quaternion" => "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
 );
 
-/// Schema name of [`FRAME_TRANSFORM_JSON_SCHEMA`].
-pub const FRAME_TRANSFORM: &str = "foxglove.FrameTransform";
-/// JSON Schema of `foxglove.FrameTransform` (from the Foxglove SDK's `schemas/jsonschema`).
-pub const FRAME_TRANSFORM_JSON_SCHEMA: &str = include_str!("schemas/foxglove.FrameTransform.json");
-/// Schema name of [`POSE_IN_FRAME_JSON_SCHEMA`].
-pub const POSE_IN_FRAME: &str = "foxglove.PoseInFrame";
-/// JSON Schema of `foxglove.PoseInFrame` (from the Foxglove SDK's `schemas/jsonschema`).
-pub const POSE_IN_FRAME_JSON_SCHEMA: &str = include_str!("schemas/foxglove.PoseInFrame.json");
+/// `gyrocal_msgs/msg/LitMarker`: the calibration marker lit in one camera frame, the ROS 2
+/// message the simulator writes (CDR).
+pub const LIT_MARKER_MSG: &str = ros_def!(
+    "# The calibration marker lit in one camera frame.\n# Frame time on the camera clock.\nbuiltin_interfaces/Time stamp\n# Id of the lit marker in the rig file.\nuint32 marker_id\n",
+    "builtin_interfaces/Time" => "int32 sec\nuint32 nanosec\n",
+);
 
-/// A JSON Schema for a plain plottable result: a flat object of named numbers with a time
-/// stamp, e.g. `{"timestamp": {"sec": 1, "nsec": 0}, "bias_x": 1e-5, "bias_y": ...}`. Register
-/// it under a schema name of your own (e.g. `gyrocal.Scalars`).
-pub const SCALARS_JSON_SCHEMA: &str = r#"{
-  "title": "gyrocal.Scalars",
-  "description": "Named scalar results at one time, for plotting",
-  "type": "object",
-  "properties": {
-    "timestamp": {
-      "type": "object",
-      "title": "time",
-      "properties": {
-        "sec": { "type": "integer", "minimum": 0 },
-        "nsec": { "type": "integer", "minimum": 0, "maximum": 999999999 }
-      }
-    }
-  },
-  "additionalProperties": { "type": "number" }
-}
-"#;
-
-/// Schema name of the lit-marker messages.
+/// Schema name of the lit-marker messages in JSON (as earlier versions wrote them, and as a
+/// lab's own recorder may: still read).
 pub const LIT_MARKER_SCHEMA: &str = "gyrocal.LitMarker";
-/// JSON Schema of the lit-marker messages.
+/// JSON Schema of the lit-marker messages in JSON.
 pub const LIT_MARKER_JSON_SCHEMA: &str = r#"{
   "$schema": "https://json-schema.org/draft/2020-12/schema",
   "title": "gyrocal.LitMarker",
@@ -96,7 +75,8 @@ pub const LIT_MARKER_JSON_SCHEMA: &str = r#"{
   "additionalProperties": false
 }"#;
 
-/// The message on the rig's marker topic (`gyrocal.LitMarker`, JSON) in each calibration frame.
+/// The message on the rig's marker topic in each calibration frame: `gyrocal_msgs/msg/LitMarker`
+/// in CDR, or `gyrocal.LitMarker` in JSON.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LitMarker {
@@ -104,6 +84,20 @@ pub struct LitMarker {
     pub stamp_ns: u64,
     /// The lit marker.
     pub marker_id: u32,
+}
+
+impl LitMarker {
+    /// Decodes a message of either encoding (by the channel's message encoding).
+    pub fn decode(msg: &crate::RawMessage) -> Result<Self, String> {
+        match msg.channel.message_encoding.as_str() {
+            "cdr" => <Self as crate::Ros2Message>::from_cdr(&msg.data).map_err(|e| e.to_string()),
+            "json" => serde_json::from_slice(&msg.data).map_err(|e| e.to_string()),
+            other => Err(format!(
+                "message encoding `{other}`: a lit marker is `gyrocal_msgs/msg/LitMarker` (cdr) \
+                 or `gyrocal.LitMarker` (json)"
+            )),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -123,14 +117,8 @@ mod tests {
         )));
         assert_eq!(IMAGE_MSG.matches(SEP).count(), 2);
         assert_eq!(CAMERA_INFO_MSG.matches(SEP).count(), 3);
-        for s in [
-            FRAME_TRANSFORM_JSON_SCHEMA,
-            POSE_IN_FRAME_JSON_SCHEMA,
-            SCALARS_JSON_SCHEMA,
-        ] {
-            let v: serde_json::Value = serde_json::from_str(s).unwrap();
-            assert_eq!(v["type"], "object");
-        }
-        assert!(FRAME_TRANSFORM_JSON_SCHEMA.contains("\"title\": \"foxglove.FrameTransform\""));
+        assert_eq!(LIT_MARKER_MSG.matches(SEP).count(), 1);
+        let v: serde_json::Value = serde_json::from_str(LIT_MARKER_JSON_SCHEMA).unwrap();
+        assert_eq!(v["type"], "object");
     }
 }

@@ -221,14 +221,19 @@ pub trait Ros2Message: Sized {
     fn to_cdr(&self) -> Result<Vec<u8>, DecodeError>;
 }
 
-fn read_header(r: &mut CdrReader<'_>) -> Result<Header, DecodeError> {
-    let sec = r.i32("header.stamp.sec")?;
-    let nanosec = r.u32("header.stamp.nanosec")?;
-    let stamp = Time {
+/// A `builtin_interfaces/Time` whose fields are named `field.sec`, `field.nanosec`.
+fn read_time(r: &mut CdrReader<'_>, field: &str) -> Result<Time, DecodeError> {
+    let sec = r.i32(&format!("{field}.sec"))?;
+    let nanosec = r.u32(&format!("{field}.nanosec"))?;
+    Time {
         sec: i64::from(sec),
         nanosec,
     }
-    .check("header.stamp.nanosec")?;
+    .check(&format!("{field}.nanosec"))
+}
+
+fn read_header(r: &mut CdrReader<'_>) -> Result<Header, DecodeError> {
+    let stamp = read_time(r, "header.stamp")?;
     let frame_id = r.string("header.frame_id")?;
     Ok(Header { stamp, frame_id })
 }
@@ -408,6 +413,37 @@ impl Ros2Message for Imu {
         w.f64_array(&self.angular_velocity_covariance);
         write_vector3(&mut w, &self.linear_acceleration);
         w.f64_array(&self.linear_acceleration_covariance);
+        Ok(w.finish())
+    }
+}
+
+impl Ros2Message for crate::schemas::LitMarker {
+    const TYPE_NAME: &'static str = "gyrocal_msgs/msg/LitMarker";
+    const DEFINITION: &'static str = crate::schemas::LIT_MARKER_MSG;
+
+    fn from_cdr(bytes: &[u8]) -> Result<Self, DecodeError> {
+        let mut r = CdrReader::new(bytes)?;
+        let stamp = read_time(&mut r, "stamp")?;
+        let stamp_ns = u64::try_from(stamp.as_nanos()).map_err(|_| DecodeError::Invalid {
+            field: "stamp.sec".into(),
+            reason: format!("{} s is before the epoch", stamp.sec),
+        })?;
+        Ok(Self {
+            stamp_ns,
+            marker_id: r.u32("marker_id")?,
+        })
+    }
+
+    fn to_cdr(&self) -> Result<Vec<u8>, DecodeError> {
+        let mut w = CdrWriter::with_capacity(16);
+        let t = Time::from_nanos(self.stamp_ns);
+        let sec = i32::try_from(t.sec).map_err(|_| DecodeError::Invalid {
+            field: "stamp.sec".into(),
+            reason: format!("{} s does not fit a ROS 2 time (int32 seconds)", t.sec),
+        })?;
+        w.i32(sec);
+        w.u32(t.nanosec);
+        w.u32(self.marker_id);
         Ok(w.finish())
     }
 }

@@ -12,6 +12,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use gyrocal_output::write::WriteError;
 
@@ -37,18 +38,27 @@ pub struct WriterOptions {
     pub chunk_size: u64,
     /// Replace an existing file.
     pub force: bool,
-    /// Header profile (`ros2` for ROS 2 messages, `""` for none).
+    /// Header profile: [`ROS2_PROFILE`] for a file of ROS 2 messages only (every channel `cdr`
+    /// with a `ros2msg` schema and the `offered_qos_profiles` metadata rosbag2 writes; any
+    /// other channel is then refused), `""` for none.
     pub profile: String,
 }
 
+/// The MCAP `ros2` profile.
+pub const ROS2_PROFILE: &str = "ros2";
+
+/// The QoS profile a `ros2` file's channels declare (`offered_qos_profiles`, as rosbag2 writes
+/// it): keep last 10, reliable, volatile, no deadline, lifespan or liveliness lease.
+const OFFERED_QOS_PROFILES: &str = "- history: 1\n  depth: 10\n  reliability: 1\n  durability: 2\n  deadline:\n    sec: 0\n    nsec: 0\n  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: 1\n  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n  avoid_ros_namespace_conventions: false";
+
 impl Default for WriterOptions {
-    /// zstd, 4 MiB chunks, no overwrite, profile `ros2`.
+    /// zstd, 4 MiB chunks, no overwrite, no profile.
     fn default() -> Self {
         Self {
             compression: Some(ChunkCompression::Zstd),
             chunk_size: 4 << 20,
             force: false,
-            profile: "ros2".into(),
+            profile: String::new(),
         }
     }
 }
@@ -67,9 +77,18 @@ struct ChannelEntry {
 pub struct RecordingWriter {
     path: PathBuf,
     force: bool,
+    ros2: bool,
     mcap: Option<mcap::Writer<BufWriter<File>>>,
     temp: Option<tempfile::TempPath>,
     channels: HashMap<String, ChannelEntry>,
+    live: Option<Live>,
+}
+
+/// The live copy of a writer's channels: a Foxglove SDK context (whose sink, the live view's
+/// WebSocket server, streams them) and the channel of each topic in it.
+struct Live {
+    context: Arc<foxglove::Context>,
+    channels: HashMap<String, Arc<foxglove::RawChannel>>,
 }
 
 impl std::fmt::Debug for RecordingWriter {
@@ -126,10 +145,31 @@ impl RecordingWriter {
         Ok(Self {
             path,
             force: options.force,
+            ros2: options.profile == ROS2_PROFILE,
             mcap: Some(mcap),
             temp: Some(temp),
             channels: HashMap::new(),
+            live: None,
         })
+    }
+
+    /// Streams every channel and message written from now on to `context` as well (the live
+    /// view: its sinks, such as a Foxglove WebSocket server, get the same schemas, encodings
+    /// and bytes as the file, at the same log times).
+    pub fn tee(&mut self, context: Arc<foxglove::Context>) {
+        self.live = Some(Live {
+            context,
+            channels: HashMap::new(),
+        });
+    }
+
+    /// Logs `data` on `topic` to the live copy only (not the file): for messages a viewer that
+    /// connects late would otherwise miss, such as the rig's static transforms. Does nothing
+    /// without [`RecordingWriter::tee`] or before the topic's first message.
+    pub fn log_live(&self, topic: &str, log_time: u64, data: &[u8]) {
+        if let Some(c) = self.live.as_ref().and_then(|l| l.channels.get(topic)) {
+            c.log_with_meta(data, foxglove::PartialMetadata::with_log_time(log_time));
+        }
     }
 
     /// The destination.
@@ -176,13 +216,40 @@ impl RecordingWriter {
                 requested,
             });
         }
+        let mut metadata = BTreeMap::new();
+        if self.ros2 {
+            if message_encoding != "cdr" || schema_encoding != "ros2msg" {
+                return Err(RecordingError::TopicConflict {
+                    path: self.path.clone(),
+                    topic: topic.to_owned(),
+                    existing: "the file's `ros2` profile (ROS 2 messages in CDR only)".into(),
+                    requested: format!("{schema_name} ({message_encoding})"),
+                });
+            }
+            metadata.insert(
+                "offered_qos_profiles".to_owned(),
+                OFFERED_QOS_PROFILES.to_owned(),
+            );
+        }
         let mcap = self.mcap.as_mut().expect("writer is open until finish");
         let ids = mcap
             .add_schema(schema_name, schema_encoding, schema_data)
-            .and_then(|schema_id| {
-                mcap.add_channel(schema_id, topic, message_encoding, &BTreeMap::new())
-            });
+            .and_then(|schema_id| mcap.add_channel(schema_id, topic, message_encoding, &metadata));
         let id = ids.map_err(|e| self.mcap_err(format!("registering topic {topic}"), e))?;
+        if let Some(live) = &mut self.live {
+            let schema = foxglove::Schema::new(schema_name, schema_encoding, schema_data.to_vec());
+            let channel = live
+                .context
+                .channel_builder(topic)
+                .message_encoding(message_encoding)
+                .schema(schema)
+                .build_raw()
+                .map_err(|e| RecordingError::Live {
+                    topic: topic.to_owned(),
+                    reason: e.to_string(),
+                })?;
+            live.channels.insert(topic.to_owned(), channel);
+        }
         self.channels.insert(
             topic.to_owned(),
             ChannelEntry {
@@ -219,7 +286,9 @@ impl RecordingWriter {
                 format!("writing a message on {topic} at log time {log_time} ns"),
                 e,
             )
-        })
+        })?;
+        self.log_live(topic, log_time, data);
+        Ok(())
     }
 
     fn invalid(&self, topic: &str, source: DecodeError) -> RecordingError {
@@ -256,8 +325,8 @@ impl RecordingWriter {
 
     /// Writes a JSON message on `topic`, registering schema `schema_name` with the JSON
     /// Schema text `json_schema` (schema encoding `jsonschema`, message encoding `json`) on
-    /// first use; e.g. [`crate::schemas::FRAME_TRANSFORM`] with
-    /// [`crate::schemas::FRAME_TRANSFORM_JSON_SCHEMA`].
+    /// first use (what other tools write; gyrocal's own results are protobuf,
+    /// [`RecordingWriter::write_encoded`]).
     pub fn write_json<T: serde::Serialize + ?Sized>(
         &mut self,
         topic: &str,
@@ -286,7 +355,46 @@ impl RecordingWriter {
         self.write_bytes(topic, id, log_time, publish_time, &bytes)
     }
 
-    /// Writes a `foxglove.RawImage` in protobuf (schema: a `FileDescriptorSet`).
+    /// Writes a message of a type the Foxglove SDK can encode: the Foxglove schemas
+    /// (`foxglove::schemas::FrameTransform`, `CameraCalibration`, `SceneUpdate`, ...) and
+    /// gyrocal's own [`crate::results`], protobuf with their descriptors as the schema.
+    pub fn write_encoded<T: foxglove::Encode>(
+        &mut self,
+        topic: &str,
+        log_time: u64,
+        publish_time: u64,
+        msg: &T,
+    ) -> Result<(), RecordingError> {
+        let schema = T::get_schema().ok_or_else(|| {
+            self.invalid(
+                topic,
+                DecodeError::Invalid {
+                    field: "schema".into(),
+                    reason: "the message type has no schema".into(),
+                },
+            )
+        })?;
+        let mut bytes = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
+        msg.encode(&mut bytes).map_err(|e| {
+            self.invalid(
+                topic,
+                DecodeError::Invalid {
+                    field: schema.name.clone(),
+                    reason: e.to_string(),
+                },
+            )
+        })?;
+        let id = self.channel(
+            topic,
+            &schema.name,
+            &schema.encoding,
+            &schema.data,
+            &T::get_message_encoding(),
+        )?;
+        self.write_bytes(topic, id, log_time, publish_time, &bytes)
+    }
+
+    /// Writes a `foxglove.RawImage` in protobuf (the Foxglove SDK's schema and encoding).
     pub fn write_foxglove_raw_image(
         &mut self,
         topic: &str,
@@ -296,18 +404,11 @@ impl RecordingWriter {
     ) -> Result<(), RecordingError> {
         img.validate_for_write()
             .map_err(|e| self.invalid(topic, e))?;
-        let schema = protobuf::foxglove_descriptor_set("foxglove.RawImage");
-        let id = self.channel(topic, "foxglove.RawImage", "protobuf", &schema, "protobuf")?;
-        self.write_bytes(
-            topic,
-            id,
-            log_time,
-            publish_time,
-            &protobuf::encode_raw_image(img),
-        )
+        let msg = protobuf::to_foxglove_raw_image(img);
+        self.write_encoded(topic, log_time, publish_time, &msg)
     }
 
-    /// Writes a `foxglove.CompressedImage` in protobuf (schema: a `FileDescriptorSet`).
+    /// Writes a `foxglove.CompressedImage` in protobuf (the Foxglove SDK's schema and encoding).
     pub fn write_foxglove_compressed_image(
         &mut self,
         topic: &str,
@@ -315,21 +416,8 @@ impl RecordingWriter {
         publish_time: u64,
         img: &CompressedImage,
     ) -> Result<(), RecordingError> {
-        let schema = protobuf::foxglove_descriptor_set("foxglove.CompressedImage");
-        let id = self.channel(
-            topic,
-            "foxglove.CompressedImage",
-            "protobuf",
-            &schema,
-            "protobuf",
-        )?;
-        self.write_bytes(
-            topic,
-            id,
-            log_time,
-            publish_time,
-            &protobuf::encode_compressed_image(img),
-        )
+        let msg = protobuf::to_foxglove_compressed_image(img);
+        self.write_encoded(topic, log_time, publish_time, &msg)
     }
 
     /// Writes the summary, flushes to disk and renames the file into place (not over an
@@ -386,6 +474,7 @@ impl Validate for Image {
 }
 
 impl Validate for CompressedImage {}
+impl Validate for crate::schemas::LitMarker {}
 impl Validate for crate::types::Imu {}
 impl Validate for crate::types::CameraInfo {}
 impl Validate for crate::types::PoseWithCovarianceStamped {}

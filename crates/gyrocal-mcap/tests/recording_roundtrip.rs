@@ -6,11 +6,13 @@ use gyrocal_mcap::{
     Access, ChunkCompression, CompressedImage, DecodeLimits, Decoded, GreyImage, Header, Image,
     Imu, MessageFilter, Quaternion, RawMessage, Recording, RecordingError, RecordingWriter, Time,
     Vector3, WriterOptions, compressed_image_to_foxglove_json, decode, decode_grey,
-    raw_image_to_foxglove_json, schemas,
+    raw_image_to_foxglove_json,
 };
 use gyrocal_output::write::WriteError;
 
 const MS: u64 = 1_000_000;
+/// The JSON Schema of the JSON results these tests write, as another tool might.
+const JSON_OBJECT: &str = r#"{"type": "object"}"#;
 /// Log times start here (1.7e9 s after the epoch, as a recorder's wall clock would).
 const T0: u64 = 1_700_000_000_000_000_000;
 
@@ -132,8 +134,8 @@ fn write_rig(path: &Path, options: WriterOptions) -> Vec<Entry> {
             });
             w.write_json(
                 "/results/pose",
-                schemas::POSE_IN_FRAME,
-                schemas::POSE_IN_FRAME_JSON_SCHEMA,
+                "foxglove.PoseInFrame",
+                JSON_OBJECT,
                 t,
                 t,
                 &pose,
@@ -153,8 +155,8 @@ fn write_rig(path: &Path, options: WriterOptions) -> Vec<Entry> {
             });
             w.write_json(
                 "/results/tf",
-                schemas::FRAME_TRANSFORM,
-                schemas::FRAME_TRANSFORM_JSON_SCHEMA,
+                "foxglove.FrameTransform",
+                JSON_OBJECT,
                 t,
                 t,
                 &tf,
@@ -167,15 +169,8 @@ fn write_rig(path: &Path, options: WriterOptions) -> Vec<Entry> {
                 value: Written::Json(tf),
             });
             let bias = serde_json::json!({ "bias_x": 1e-5 * i as f64, "bias_y": -2e-5 });
-            w.write_json(
-                "/results/bias",
-                "gyrocal.Scalars",
-                schemas::SCALARS_JSON_SCHEMA,
-                t,
-                t,
-                &bias,
-            )
-            .unwrap();
+            w.write_json("/results/bias", "gyrocal.Scalars", JSON_OBJECT, t, t, &bias)
+                .unwrap();
             out.push(Entry {
                 topic: "/results/bias".into(),
                 log_time: t,
@@ -472,8 +467,48 @@ fn summary_statistics() {
         ("foxglove.PoseInFrame", "jsonschema", "json")
     );
     assert!(pose.decodable.is_none(), "results are listed, not decoded");
-    assert_eq!(s.profile, "ros2");
+    // ROS 2 messages beside JSON ones: no profile claimed.
+    assert_eq!(s.profile, "");
     assert!(s.library.starts_with("gyrocal-io"));
+}
+
+#[test]
+fn a_ros2_profile_file_holds_cdr_channels_with_their_qos_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ros2.mcap");
+    let mut w = RecordingWriter::create(
+        &path,
+        WriterOptions {
+            profile: gyrocal_mcap::ROS2_PROFILE.into(),
+            ..WriterOptions::default()
+        },
+    )
+    .unwrap();
+    w.write_ros2("/imu", T0, T0, &imu(T0, 0)).unwrap();
+    let e = w
+        .write_json(
+            "/results/x",
+            "gyrocal.X",
+            "{}",
+            T0,
+            T0,
+            &serde_json::json!({}),
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("/results/x") && e.contains("ros2"), "{e}");
+    w.finish().unwrap();
+    let rec = Recording::open(&path).unwrap();
+    let s = rec.summary().unwrap();
+    assert_eq!(s.profile, "ros2");
+    assert_eq!(s.topics.len(), 1);
+    let channels = rec.channels().expect("a summary");
+    let channel = channels.iter().find(|c| c.topic == "/imu").unwrap();
+    let qos = &channel.metadata["offered_qos_profiles"];
+    assert!(
+        qos.starts_with("- history: 1\n") && qos.contains("reliability: 1"),
+        "{qos}"
+    );
 }
 
 #[test]

@@ -263,6 +263,7 @@ pub(crate) fn run(
             fit,
             gyro_range,
             force,
+            live: None,
         };
         let mut hook = Progress { counter };
         let r = gyrocal_io::run::run(&rig, &recording, &options, &mut hook)

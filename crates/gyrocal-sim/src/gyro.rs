@@ -457,7 +457,8 @@ impl GyroOptions {
 
     /// How many samples have stamps in `[stamp_ns(start_time_ns, 0), end_ns)`.
     pub fn sample_count(&self, start_time_ns: u64, end_ns: u64) -> u64 {
-        let span = (end_ns as f64 - start_time_ns as f64) * 1e-9 - self.start_delay_s;
+        let span =
+            (i128::from(end_ns) - i128::from(start_time_ns)) as f64 * 1e-9 - self.start_delay_s;
         let estimate = (span * self.rate_hz).ceil().max(0.0) as u64;
         let mut n = estimate.saturating_sub(2);
         while self.stamp_ns(start_time_ns, n) < end_ns {

@@ -78,7 +78,8 @@ pub struct SimOptions {
     pub duration_s: f64,
     /// Camera frame rate (Hz); all cameras are synchronous.
     pub rate_hz: f64,
-    /// Camera-clock time of the first frame (ns).
+    /// Camera-clock time of the first frame (ns since the Unix epoch); by default
+    /// [`DEFAULT_START_TIME_NS`].
     pub start_time_ns: u64,
     /// Frames each marker stays lit in the calibration sequence (0: no calibration sequence).
     pub frames_per_marker: u32,
@@ -131,13 +132,17 @@ pub struct SimOptions {
     pub gyro: Option<GyroOptions>,
 }
 
+/// The first frame of a simulated recording by default: 2026-01-01T00:00:00 UTC, a fixed date
+/// (so that files are reproducible) on a real epoch (so that every timeline reads a real date).
+pub const DEFAULT_START_TIME_NS: u64 = 1_767_225_600_000_000_000;
+
 impl Default for SimOptions {
     fn default() -> Self {
         SimOptions {
             seed: 1,
             duration_s: 10.0,
             rate_hz: 200.0,
-            start_time_ns: 1_000_000_000,
+            start_time_ns: DEFAULT_START_TIME_NS,
             frames_per_marker: 1,
             bit_depth: 8,
             noise: true,

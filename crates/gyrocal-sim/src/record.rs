@@ -13,7 +13,7 @@ use crate::truth::{GyroTruth, MarkerFrameTruth, SpotFrameTruth, TRUTH_FORMAT, Tr
 use gyrocal_core::camera::Camera;
 use gyrocal_io::files::camera_file::{CAMERA_FORMAT, CameraFile};
 use gyrocal_io::files::rig::{Rig, ScreenId};
-use gyrocal_mcap::schemas::{LIT_MARKER_JSON_SCHEMA, LIT_MARKER_SCHEMA, LitMarker};
+use gyrocal_mcap::schemas::LitMarker;
 use gyrocal_mcap::{
     ChunkCompression, Header, Image, Imu, Quaternion, RecordingWriter, Time, Vector3 as RosVector3,
     WriterOptions,
@@ -111,6 +111,8 @@ pub fn simulate(
                 Compression::None => None,
             },
             force,
+            // Images, IMU and lit markers, all ROS 2 messages in CDR.
+            profile: gyrocal_mcap::ROS2_PROFILE.into(),
             ..WriterOptions::default()
         },
     )?;
@@ -248,10 +250,8 @@ pub fn simulate(
             writer.write_ros2(&rc.topic, ns, ns, &img)?;
         }
         if let Some(id) = lit {
-            writer.write_json(
+            writer.write_ros2(
                 &rig.topics.marker,
-                LIT_MARKER_SCHEMA,
-                LIT_MARKER_JSON_SCHEMA,
                 ns,
                 ns,
                 &LitMarker {

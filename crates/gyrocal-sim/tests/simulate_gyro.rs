@@ -570,6 +570,7 @@ fn options_are_validated_by_name() {
     }
     // A first sample before the clock's zero, or after the recording.
     let early = SimOptions {
+        start_time_ns: 1_000_000_000,
         gyro: Some(GyroOptions {
             start_delay_s: -2.0,
             ..ok

@@ -127,7 +127,7 @@ fn recording_reads_back_with_expected_topics_and_truth() {
         .map(Result::unwrap)
         .collect();
     for (m, t) in msgs.iter().zip(&truth.calibration_frames) {
-        let lit: LitMarker = serde_json::from_slice(&m.data).unwrap();
+        let lit = LitMarker::decode(m).unwrap();
         assert_eq!(
             (lit.stamp_ns, lit.marker_id, m.log_time),
             (t.stamp_ns, t.marker_id, t.stamp_ns)

@@ -137,10 +137,10 @@ fn run(a: &Args) -> Result<(), String> {
     let sigma_mm = 0.05;
     let noise = Normal::new(0.0, sigma_mm).map_err(|e| err(&e))?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(7);
-    let ids: Vec<String> = rig.cameras.iter().map(|c| c.id.clone()).collect();
     let mcap = a.out.join("long.attitude.mcap");
     let csv = a.out.join("long.attitude.csv");
-    let mut writer = AttitudeWriter::create(&mcap, &csv, ids, true).map_err(|e| err(&e))?;
+    let mut writer =
+        AttitudeWriter::create(&mcap, &csv, &rig, &cameras, true).map_err(|e| err(&e))?;
     let mut posed = 0u64;
     for i in 0..frames {
         let stamp = start_ns + (i as f64 * 1e9 / a.rate_hz).round() as u64;
@@ -197,6 +197,7 @@ fn run(a: &Args) -> Result<(), String> {
         writer
             .write(&FrameRecord {
                 index: i,
+                frame: i,
                 stamp_ns: i128::from(stamp),
                 log_time: stamp,
                 blobs,

@@ -20,6 +20,7 @@ use gyrocal_io::gyro::rates::reference_rates;
 use gyrocal_io::gyro::{AllanReport, GyroResult, fit_gyro, read_attitude, read_gyro};
 use gyrocal_io::pipeline::markers::{CameraMarkers, marker_observations};
 use gyrocal_io::pipeline::output::{ATTITUDE_TOPIC, POSE_COVARIANCE_TOPIC, SKIPPED_TOPIC};
+use gyrocal_mcap::results::{Attitude, ResultMessage};
 use gyrocal_mcap::{MessageFilter, Recording};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, channel};
@@ -310,20 +311,6 @@ impl AttitudeTrack {
     }
 }
 
-#[derive(serde::Deserialize)]
-struct AttitudeJson {
-    yaw_deg: f64,
-    pitch_deg: f64,
-    roll_deg: f64,
-    yaw_std_arcsec: Option<f64>,
-    pitch_std_arcsec: Option<f64>,
-    roll_std_arcsec: Option<f64>,
-    x_mm: f64,
-    y_mm: f64,
-    z_mm: f64,
-    separation_mm: Option<f64>,
-}
-
 /// Reads the attitude track; `progress` gets the fraction of the file's time span read.
 pub fn read_attitude_track(
     path: &Path,
@@ -365,7 +352,7 @@ pub fn read_attitude_track(
             skipped.push(sec(msg.log_time));
             continue;
         }
-        let a: AttitudeJson = serde_json::from_slice(&msg.data).map_err(|e| {
+        let a = Attitude::decode_message(&msg.data).map_err(|e| {
             format!(
                 "{}: {ATTITUDE_TOPIC} message {} (log time {} ns): {e}",
                 path.display(),
@@ -386,7 +373,7 @@ pub fn read_attitude_track(
         for (k, v) in [a.x_mm, a.y_mm, a.z_mm].into_iter().enumerate() {
             channels[ch::POSITION[k]].push(v as f32);
         }
-        channels[ch::SEPARATION].push(a.separation_mm.unwrap_or(f64::NAN) as f32);
+        channels[ch::SEPARATION].push(a.separation_mm as f32);
     }
     if times.is_empty() {
         return Err(format!(
@@ -410,7 +397,7 @@ pub fn read_first_pose(path: &Path) -> Result<(i128, PoseAt), String> {
         .next()
         .ok_or_else(|| format!("{}: no {ATTITUDE_TOPIC} messages", path.display()))?
         .map_err(|e| e.to_string())?;
-    let a: AttitudeJson = serde_json::from_slice(&first.data)
+    let a = Attitude::decode_message(&first.data)
         .map_err(|e| format!("{}: {ATTITUDE_TOPIC} message 0: {e}", path.display()))?;
     Ok((
         i128::from(first.log_time),
@@ -418,7 +405,7 @@ pub fn read_first_pose(path: &Path) -> Result<(i128, PoseAt), String> {
             t: 0.0,
             angles: [a.yaw_deg, a.pitch_deg, a.roll_deg].map(f64::to_radians),
             origin: [a.x_mm, a.y_mm, a.z_mm],
-            separation_mm: a.separation_mm.unwrap_or(f64::NAN),
+            separation_mm: a.separation_mm,
         },
     ))
 }

@@ -5,6 +5,7 @@
 //! overtaken while it was busy. Only the frame on screen is held in memory.
 
 use gyrocal_io::pipeline::output::SPOTS_TOPIC;
+use gyrocal_mcap::results::{ResultMessage, Spots};
 use gyrocal_mcap::{DecodeLimits, GreyImage, MessageFilter, Recording, decode_grey};
 use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, Sender, TryRecvError, channel};
@@ -227,40 +228,26 @@ fn read_spots(rec: &Recording, t_ns: i128, start: u64, end: u64) -> Result<Frame
             m.log_time
         )
     };
-    let v: serde_json::Value = serde_json::from_slice(&m.data).map_err(|e| bad(&e.to_string()))?;
-    let num = |v: &serde_json::Value| v.as_f64().ok_or_else(|| bad("a number is not a number"));
-    let mut spots = Vec::new();
-    for s in v["spots"]
-        .as_array()
-        .ok_or_else(|| bad("no `spots` array"))?
-    {
-        let p = s["position_mm"]
-            .as_array()
-            .filter(|p| p.len() == 3)
-            .ok_or_else(|| bad("a spot has no `position_mm` [x, y, z]"))?;
-        spots.push(FrameSpot {
-            name: s["name"].as_str().unwrap_or("?").to_owned(),
-            screen: s["screen"].as_u64().unwrap_or(0) as u8,
-            position_mm: [num(&p[0])?, num(&p[1])?, num(&p[2])?],
-        });
-    }
-    let mut blobs = Vec::new();
-    if let Some(map) = v["blobs"].as_object() {
-        for (id, list) in map {
-            let mut px = Vec::new();
-            for b in list
-                .as_array()
-                .ok_or_else(|| bad("`blobs` of a camera is not a list"))?
-            {
-                let p = b["pixel"]
-                    .as_array()
-                    .filter(|p| p.len() == 2)
-                    .ok_or_else(|| bad("a blob has no `pixel` [u, v]"))?;
-                px.push([num(&p[0])?, num(&p[1])?]);
-            }
-            blobs.push((id.clone(), px));
-        }
-    }
+    let v = Spots::decode_message(&m.data).map_err(|e| bad(&e))?;
+    let spots = v
+        .spots
+        .iter()
+        .map(|s| FrameSpot {
+            name: s.name.clone(),
+            screen: u8::try_from(s.screen).unwrap_or(0),
+            position_mm: [s.x_mm, s.y_mm, s.z_mm],
+        })
+        .collect();
+    let blobs = v
+        .cameras
+        .iter()
+        .map(|c| {
+            (
+                c.camera.clone(),
+                c.blobs.iter().map(|b| [b.u_px, b.v_px]).collect(),
+            )
+        })
+        .collect();
     Ok(FrameSpots {
         t_ns: i128::from(m.log_time),
         spots,

@@ -241,6 +241,7 @@ fn a_runs_gyro_report_shows_its_budget_by_source() {
         fit: gyrocal_core::gyro::GyroFitOptions::default(),
         gyro_range: None,
         force: true,
+        live: None,
     };
     let r = run(&rig, &fixture.join("demo.mcap"), &options, &mut ()).unwrap();
     let budget = r.result.report.budget.as_ref().expect("a budget");

@@ -21,6 +21,7 @@ use gyrocal_core::attitude::quaternion_to_matrix;
 use gyrocal_core::gyro::{
     AttitudeSample, GyroFit, GyroFitOptions, GyroModel, GyroSample, N_PARAMS, residuals,
 };
+use gyrocal_mcap::results::{self, ResultMessage, Spots};
 use gyrocal_mcap::{
     Decoded, MessageFilter, PoseWithCovarianceStamped, Recording, RecordingError, Ros2Message,
     decode,
@@ -219,45 +220,32 @@ pub fn read_frame_blobs(
             index: msg.index,
             message,
         };
-        #[derive(serde::Deserialize)]
-        struct Time {
-            sec: i64,
-            nsec: i64,
-        }
-        #[derive(serde::Deserialize)]
-        struct Blob {
-            pixel: [f64; 2],
-            covariance_px2: [[f64; 2]; 2],
-        }
-        #[derive(serde::Deserialize)]
-        struct Spots {
-            timestamp: Time,
-            blobs: std::collections::BTreeMap<String, Vec<Blob>>,
-        }
-        let m: Spots = serde_json::from_slice(&msg.data).map_err(|e| bad(e.to_string()))?;
+        let m = Spots::decode_message(&msg.data).map_err(&bad)?;
         let mut blobs = Vec::with_capacity(camera_ids.len());
         for id in camera_ids {
-            let b = m.blobs.get(id).ok_or_else(|| {
+            let b = m.cameras.iter().find(|c| &c.camera == id).ok_or_else(|| {
                 bad(format!(
                     "no blobs of camera `{id}` (is it this rig's result?)"
                 ))
             })?;
-            blobs.push(
-                b.iter()
-                    .map(|b| PixelSpot {
-                        pixel: Vector2::from(b.pixel),
-                        covariance: Matrix2::new(
-                            b.covariance_px2[0][0],
-                            b.covariance_px2[0][1],
-                            b.covariance_px2[1][0],
-                            b.covariance_px2[1][1],
-                        ),
-                    })
-                    .collect(),
-            );
+            let mut spots = Vec::with_capacity(b.blobs.len());
+            for (k, b) in b.blobs.iter().enumerate() {
+                let c = &b.covariance_px2;
+                if c.len() != 4 {
+                    return Err(bad(format!(
+                        "camera `{id}` blob {k}: covariance_px2 has {} numbers where 4 are expected",
+                        c.len()
+                    )));
+                }
+                spots.push(PixelSpot {
+                    pixel: Vector2::new(b.u_px, b.v_px),
+                    covariance: Matrix2::new(c[0], c[1], c[2], c[3]),
+                });
+            }
+            blobs.push(spots);
         }
         out.push(FrameBlobs {
-            stamp_ns: i128::from(m.timestamp.sec) * 1_000_000_000 + i128::from(m.timestamp.nsec),
+            stamp_ns: results::stamp_ns(m.timestamp.as_ref()),
             blobs,
         });
     }

@@ -88,12 +88,11 @@ pub fn marker_observations(rig: &Rig, recording: &Path) -> Result<Vec<CameraMark
         .map_err(Box::new)?
     {
         let msg = msg.map_err(Box::new)?;
-        let a: LitMarker =
-            serde_json::from_slice(&msg.data).map_err(|e| MarkerError::Announcement {
-                topic: topic.clone(),
-                index: msg.index,
-                message: e.to_string(),
-            })?;
+        let a = LitMarker::decode(&msg).map_err(|message| MarkerError::Announcement {
+            topic: topic.clone(),
+            index: msg.index,
+            message,
+        })?;
         if !markers.contains_key(&a.marker_id) {
             return Err(MarkerError::UnknownMarker {
                 topic: topic.clone(),

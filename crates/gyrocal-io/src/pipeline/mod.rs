@@ -172,6 +172,11 @@ pub enum FrameError {
 pub struct FrameRecord {
     /// Position among the frames of the run (0-based).
     pub index: u64,
+    /// The frame's number in the recording: the largest index of its images among their
+    /// cameras' images read (from the start of the recording, or of the options' `start_ns`),
+    /// as the simulator's truth numbers frames; calibration frames count. `index` when no image
+    /// of the frame could be read.
+    pub frame: u64,
     /// Header stamp (ns).
     pub stamp_ns: i128,
     /// Earliest log time of its images (ns).
@@ -419,8 +424,15 @@ fn process_frame(
     let n = setup.cameras.len();
     let mut blobs = vec![Vec::new(); n];
     let result = frame_result(setup, frame, buffers, &mut blobs);
+    let number = frame
+        .images
+        .iter()
+        .filter_map(|i| i.as_ref()?.as_ref().ok())
+        .map(|a| a.index)
+        .max();
     FrameRecord {
         index,
+        frame: number.unwrap_or(index),
         stamp_ns: frame.stamp_ns,
         log_time: frame.log_time,
         blobs,

@@ -76,11 +76,11 @@ fn make(dir: &Path) -> PathBuf {
         .expect("camera file");
         cameras.push(file.camera);
     }
-    let ids = rig.cameras.iter().map(|c| c.id.clone()).collect();
     let mut writer = AttitudeWriter::create(
         &dir.join("demo.attitude.mcap"),
         &dir.join("demo.attitude.csv"),
-        ids,
+        &rig,
+        &cameras,
         true,
     )
     .expect("attitude writer");
