@@ -18,8 +18,11 @@ use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::file::{ReportRecord, read_gyro_report};
 use gyrocal_io::gyro::rates::reference_rates;
 use gyrocal_io::gyro::{AllanReport, GyroResult, fit_gyro, read_attitude, read_gyro};
-use gyrocal_io::pipeline::markers::{CameraMarkers, marker_observations};
-use gyrocal_io::pipeline::output::{ATTITUDE_TOPIC, POSE_COVARIANCE_TOPIC, SKIPPED_TOPIC};
+use gyrocal_io::pipeline::markers::{CameraMarkers, calibrate_cameras, marker_observations};
+use gyrocal_io::pipeline::output::{
+    ATTITUDE_TOPIC, AttitudeWriter, POSE_COVARIANCE_TOPIC, SKIPPED_TOPIC, attitude_message,
+};
+use gyrocal_io::pipeline::{PipelineOptions, process_recording};
 use gyrocal_mcap::results::{Attitude, ResultMessage};
 use gyrocal_mcap::{MessageFilter, Recording};
 use std::path::{Path, PathBuf};
@@ -311,6 +314,24 @@ impl AttitudeTrack {
     }
 }
 
+/// Appends one frame's `gyrocal.Attitude` at time `t` (s) to the attitude track's series.
+fn push_attitude(times: &mut Vec<f64>, channels: &mut [Vec<f32>], t: f64, a: &Attitude) {
+    times.push(t);
+    let deg = 1.0 / 3600.0;
+    let stds = [a.yaw_std_arcsec, a.pitch_std_arcsec, a.roll_std_arcsec];
+    let angles = [a.yaw_deg, a.pitch_deg, a.roll_deg];
+    for k in 0..3 {
+        channels[ch::ANGLES[k]].push(angles[k] as f32);
+        let s = stds[k].map_or(f64::NAN, |s| s * deg);
+        channels[ch::LOWER[k]].push((angles[k] - s) as f32);
+        channels[ch::UPPER[k]].push((angles[k] + s) as f32);
+    }
+    for (k, v) in [a.x_mm, a.y_mm, a.z_mm].into_iter().enumerate() {
+        channels[ch::POSITION[k]].push(v as f32);
+    }
+    channels[ch::SEPARATION].push(a.separation_mm as f32);
+}
+
 /// Reads the attitude track; `progress` gets the fraction of the file's time span read.
 pub fn read_attitude_track(
     path: &Path,
@@ -360,20 +381,7 @@ pub fn read_attitude_track(
                 msg.log_time
             )
         })?;
-        times.push(sec(msg.log_time));
-        let deg = 1.0 / 3600.0;
-        let stds = [a.yaw_std_arcsec, a.pitch_std_arcsec, a.roll_std_arcsec];
-        let angles = [a.yaw_deg, a.pitch_deg, a.roll_deg];
-        for k in 0..3 {
-            channels[ch::ANGLES[k]].push(angles[k] as f32);
-            let s = stds[k].map_or(f64::NAN, |s| s * deg);
-            channels[ch::LOWER[k]].push((angles[k] - s) as f32);
-            channels[ch::UPPER[k]].push((angles[k] + s) as f32);
-        }
-        for (k, v) in [a.x_mm, a.y_mm, a.z_mm].into_iter().enumerate() {
-            channels[ch::POSITION[k]].push(v as f32);
-        }
-        channels[ch::SEPARATION].push(a.separation_mm as f32);
+        push_attitude(&mut times, &mut channels, sec(msg.log_time), &a);
     }
     if times.is_empty() {
         return Err(format!(
@@ -477,6 +485,14 @@ pub enum LoadEvent {
     Report(Box<ReportTrack>),
     /// The cameras' calibration observations (marker centroids), rig order.
     Calibration(Vec<CameraMarkers>),
+    /// The attitude measured from the recording by the viewer itself (no result beside it):
+    /// the file, in a temporary directory that lives as long as its handle.
+    Measured {
+        /// The attitude result written.
+        attitude: PathBuf,
+        /// Its directory, removed when the last handle goes.
+        dir: std::sync::Arc<tempfile::TempDir>,
+    },
     /// Something that could not be loaded (the rest goes on).
     Problem(String),
     /// The file itself could not be opened: nothing to show.
@@ -525,6 +541,105 @@ fn span_of(path: &Path) -> Result<(u64, u64), String> {
     let rec = Recording::open(path).map_err(|e| e.to_string())?;
     let s = rec.summary().map_err(|e| e.to_string())?;
     Ok((s.start_time.unwrap_or(0), s.end_time.unwrap_or(0)))
+}
+
+/// How often the attitude measured so far is sent while the pipeline runs.
+const MEASURE_UPDATE: std::time::Duration = std::time::Duration::from_millis(300);
+
+/// Runs the pipeline on `recording` with the scene's cameras (those of `<camera>.json` beside
+/// the files or the rig's; calibrated from the recording's marker sequence when a camera has
+/// none) into a temporary attitude result, sending the attitude measured so far as it grows.
+/// `Ok(None)`: the viewer went away.
+fn measure_attitude(
+    recording: &Path,
+    scene: &Scene,
+    t0_ns: i128,
+    send: &dyn Fn(LoadEvent) -> bool,
+) -> Result<Option<(tempfile::TempDir, PathBuf)>, String> {
+    let rig = &scene.rig;
+    let known: Option<Vec<Camera>> = scene.cameras.iter().map(|c| c.model).collect();
+    let cameras = match known {
+        Some(c) => c,
+        None => {
+            send(LoadEvent::Progress {
+                stage: "calibrating the cameras",
+                fraction: 0.0,
+            });
+            calibrate_cameras(rig, recording)
+                .map_err(|e| format!("calibrating the cameras from {}: {e}", recording.display()))?
+                .into_iter()
+                .zip(&rig.cameras)
+                .map(|(c, rc)| {
+                    c.result
+                        .map(|f| f.camera)
+                        .map_err(|e| format!("camera {}: {e}", rc.id))
+                })
+                .collect::<Result<_, _>>()?
+        }
+    };
+    let dir = tempfile::Builder::new()
+        .prefix("gyrocal-viewer-")
+        .tempdir()
+        .map_err(|e| format!("a temporary directory for the attitude: {e}"))?;
+    let mcap = dir.path().join("attitude.mcap");
+    let mut writer = AttitudeWriter::create(
+        &mcap,
+        &dir.path().join("attitude.csv"),
+        rig,
+        &cameras,
+        false,
+    )
+    .map_err(|e| e.to_string())?;
+    let mut times = Vec::new();
+    let mut channels: Vec<Vec<f32>> = vec![Vec::new(); ch::COUNT];
+    let mut skipped = Vec::new();
+    let mut sent = std::time::Instant::now();
+    let mut gone = false;
+    let sec = |ns: i128| (ns - t0_ns) as f64 * 1e-9;
+    let run = process_recording(
+        rig,
+        &cameras,
+        recording,
+        &PipelineOptions::for_rig(rig),
+        &mut |r| {
+            writer.write(r).map_err(|e| e.to_string())?;
+            match attitude_message(r) {
+                Some(a) => push_attitude(&mut times, &mut channels, sec(r.stamp_ns), &a),
+                None => skipped.push(sec(r.stamp_ns)),
+            }
+            if sent.elapsed() >= MEASURE_UPDATE && !times.is_empty() {
+                sent = std::time::Instant::now();
+                let track = AttitudeTrack {
+                    series: Series::new(times.clone(), channels.clone()),
+                    skipped: skipped.clone(),
+                };
+                if !send(LoadEvent::Attitude(Box::new(track))) {
+                    gone = true;
+                    return Err("the viewer was closed".into());
+                }
+            }
+            Ok(())
+        },
+        &mut |p| {
+            send(LoadEvent::Progress {
+                stage: "measuring the attitude",
+                fraction: p.fraction as f32,
+            });
+        },
+    );
+    if gone {
+        return Ok(None);
+    }
+    let summary = run.map_err(|e| format!("{}: {e}", recording.display()))?;
+    writer.finish().map_err(|e| e.to_string())?;
+    if summary.posed == 0 {
+        return Err(format!(
+            "{}: no frame has a pose ({} frames measured with the rig's cameras)",
+            recording.display(),
+            summary.frames
+        ));
+    }
+    Ok(Some((dir, mcap)))
 }
 
 fn load(inputs: &Inputs, send: &dyn Fn(LoadEvent) -> bool) {
@@ -586,6 +701,27 @@ fn load(inputs: &Inputs, send: &dyn Fn(LoadEvent) -> bool) {
     };
     if !send(LoadEvent::Opened(Box::new(opened))) {
         return;
+    }
+    let mut sources = sources;
+    // A recording without its result: measure the attitude here, as `gyrocal attitude` would,
+    // showing the frames as they come; the rest then loads from what was written.
+    if let (None, Some(rec), Some(scene)) = (&sources.attitude, &sources.recording, &scene) {
+        match measure_attitude(rec, scene, t0_ns, send) {
+            Ok(Some((dir, path))) => {
+                sources.attitude = Some(path.clone());
+                let dir = std::sync::Arc::new(dir);
+                if !send(LoadEvent::Measured {
+                    attitude: path,
+                    dir,
+                }) {
+                    return;
+                }
+            }
+            Ok(None) => return,
+            Err(e) => {
+                send(LoadEvent::Problem(e));
+            }
+        }
     }
 
     // The report a run wrote (its budget is what the viewer's own fit cannot make: it needs

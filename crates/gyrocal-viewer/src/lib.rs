@@ -177,6 +177,8 @@ struct Loaded {
     calibration: Option<Vec<CameraMarkers>>,
     problems: Vec<String>,
     failed: Option<String>,
+    /// The directory of the attitude the viewer measured itself, kept while it is shown.
+    measured: Option<std::sync::Arc<tempfile::TempDir>>,
     done: bool,
     started: Option<Instant>,
     finished_after_s: Option<f64>,
@@ -348,6 +350,18 @@ impl ViewerApp {
                     self.loaded.opened = Some(*o);
                 }
                 LoadEvent::Attitude(a) => self.loaded.attitude = Some(*a),
+                LoadEvent::Measured { attitude, dir } => {
+                    if let Some(o) = &mut self.loaded.opened {
+                        o.sources.attitude = Some(attitude.clone());
+                        let repaint = ctx.clone();
+                        self.frames = Some(FrameWorker::spawn(
+                            Some(attitude),
+                            o.sources.recording.clone(),
+                            move || repaint.request_repaint(),
+                        ));
+                    }
+                    self.loaded.measured = Some(dir);
+                }
                 LoadEvent::Gyro(g) => self.loaded.gyro = Some(*g),
                 LoadEvent::Fit(f) => self.loaded.fit = Some(*f),
                 LoadEvent::Report(r) => self.loaded.report = Some(*r),

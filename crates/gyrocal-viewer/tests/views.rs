@@ -211,6 +211,58 @@ fn the_recording_opens_with_its_attitude_result() {
 }
 
 #[test]
+fn a_bare_recording_is_measured_in_the_background_and_nothing_is_written_beside_it() {
+    // The fixture's recording with its rig and cameras, but no attitude result.
+    let dir = tempfile::tempdir().unwrap();
+    for name in [
+        "demo.mcap",
+        "demo.rig.toml",
+        "cam1.json",
+        "cam2.json",
+        "cam3.json",
+        "cam4.json",
+    ] {
+        std::fs::copy(common::fixture().join(name), dir.path().join(name)).unwrap();
+    }
+    let before: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    let mut h = harness(ViewerApp::new(Some(dir.path().join("demo.mcap"))));
+    // While it measures, the frames posed so far show (the track grows, never shrinks).
+    let start = Instant::now();
+    let mut seen = Vec::new();
+    while !h.state().is_idle() {
+        h.step();
+        if let Some(a) = h.state().attitude() {
+            if seen.last() != Some(&a.series.len()) {
+                seen.push(a.series.len());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "{:?}",
+            h.state().problems()
+        );
+    }
+    settle(&mut h);
+    let app = h.state();
+    assert_eq!(app.load_error(), None);
+    assert!(app.problems().is_empty(), "{:?}", app.problems());
+    let measured = app.attitude().expect("the attitude, measured").series.len();
+    // As many posed frames as the result `gyrocal attitude` wrote for the same recording.
+    let reference = open_fixture();
+    let written = reference.state().attitude().unwrap().series.len();
+    assert_eq!(measured, written);
+    assert!(seen.windows(2).all(|w| w[0] < w[1]), "{seen:?}");
+    // Its result is a temporary file, not one beside the user's recording.
+    let o = app.opened().unwrap();
+    let att = o.sources.attitude.as_ref().expect("the measured result");
+    assert!(!att.starts_with(dir.path()));
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), before.len());
+    // The measured result drives the spots of a frame as a written one does.
+    assert!(app.gyro().is_some() && app.fit().is_some());
+}
+
+#[test]
 fn a_file_that_is_not_mcap_is_reported_by_name() {
     let dir = std::env::temp_dir().join(format!("gyrocal-viewer-bad-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -29,6 +29,7 @@ use crate::pipeline::FrameRecord;
 use crate::pipeline::views::RigViews;
 use foxglove::Encode;
 use foxglove::schemas::{FrameTransform, Pose as FxPose, PoseInFrame, Timestamp};
+use gyrocal_core::association::AssociatedFrame;
 use gyrocal_core::attitude::SPOT_NAMES;
 use gyrocal_core::camera::Camera;
 use gyrocal_mcap::results::{
@@ -154,6 +155,44 @@ fn encoded<T: Encode>(m: &T) -> Vec<u8> {
     // Protobuf encoding into a growing vector does not fail.
     let _ = m.encode(&mut out);
     out
+}
+
+/// The `gyrocal.Attitude` message of a posed frame (`None` without a pose): what the file's
+/// `/gyrocal/attitude` carries, for a viewer that follows a run as it goes.
+pub fn attitude_message(r: &FrameRecord) -> Option<Attitude> {
+    r.result.as_ref().ok().map(|a| attitude_of(r, a))
+}
+
+fn attitude_of(r: &FrameRecord, a: &AssociatedFrame) -> Attitude {
+    let att = &a.pose.attitude;
+    let pos = &a.pose.position;
+    let deg = |v: f64| v.to_degrees();
+    let arcsec = |v: f64| v.to_degrees() * 3600.0;
+    let std = att.std();
+    let pstd = [0, 1, 2].map(|i| pos.origin_covariance[(i, i)].max(0.0).sqrt());
+    Attitude {
+        timestamp: Some(results::timestamp(r.stamp_ns)),
+        frame: r.frame,
+        yaw_deg: deg(att.yaw),
+        pitch_deg: deg(att.pitch),
+        roll_deg: deg(att.roll),
+        yaw_std_arcsec: std.map(|s| arcsec(s[0])),
+        pitch_std_arcsec: std.map(|s| arcsec(s[1])),
+        roll_std_arcsec: std.map(|s| arcsec(s[2])),
+        x_mm: pos.origin.x,
+        y_mm: pos.origin.y,
+        z_mm: pos.origin.z,
+        x_std_mm: pstd[0],
+        y_std_mm: pstd[1],
+        z_std_mm: pstd[2],
+        separation_mm: pos.separation,
+        chi2: att.chi2,
+        chi2_dof: if pos.separation_variance.is_some() {
+            1
+        } else {
+            2
+        },
+    }
 }
 
 impl AttitudeWriter {
@@ -404,29 +443,7 @@ impl AttitudeWriter {
         let arcsec = |v: f64| v.to_degrees() * 3600.0;
         let std = att.std();
         let pstd = [0, 1, 2].map(|i| pos.origin_covariance[(i, i)].max(0.0).sqrt());
-        let attitude = Attitude {
-            timestamp: Some(results::timestamp(r.stamp_ns)),
-            frame: r.frame,
-            yaw_deg: deg(att.yaw),
-            pitch_deg: deg(att.pitch),
-            roll_deg: deg(att.roll),
-            yaw_std_arcsec: std.map(|s| arcsec(s[0])),
-            pitch_std_arcsec: std.map(|s| arcsec(s[1])),
-            roll_std_arcsec: std.map(|s| arcsec(s[2])),
-            x_mm: pos.origin.x,
-            y_mm: pos.origin.y,
-            z_mm: pos.origin.z,
-            x_std_mm: pstd[0],
-            y_std_mm: pstd[1],
-            z_std_mm: pstd[2],
-            separation_mm: pos.separation,
-            chi2: att.chi2,
-            chi2_dof: if pos.separation_variance.is_some() {
-                1
-            } else {
-                2
-            },
-        };
+        let attitude = attitude_of(r, a);
         self.put(ATTITUDE_TOPIC, log, &attitude)?;
         let spots = (0..4)
             .map(|s| {
