@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs every test: the Rust workspace (core, io, CLI, viewer's headless UI tests, bindings),
 # the core's no_std builds, a headless screenshot of the viewer under Xvfb (installing xvfb and
-# Mesa's software Vulkan driver with apt-get when missing and run as root), then the Python
+# Mesa's software Vulkan driver with apt-get when missing and run as root; likewise Chromium and
+# poppler-utils for the certificate's browser tests), then the Python
 # package built as a wheel into a local venv and tested with pytest, along with the CLI's
 # outputs (debug build, passed as GYROCAL_BIN), and the wheel alone in a fresh venv running the
 # docs/python.md walk-through. Needs cargo and python3 (3.9 or later) with venv; fetches crates
@@ -65,6 +66,23 @@ assert len(colours) > 50, f"only {len(colours)} colours: an empty window?"
 print(f"screenshot {w}x{h}, {len(data)} bytes, {len(colours)}+ colours")
 PY
 rm -rf "$viewer_dir"
+
+step "Browser and PDF tools for the certificate's tests"
+# tests/python/test_certificate.py opens a certificate in headless Chromium and reads its PDF
+# with poppler's pdftotext and pdfinfo. Installed here when missing, as the viewer's X server is.
+browser_pkgs=()
+command -v chromium >/dev/null || command -v chromium-browser >/dev/null || browser_pkgs+=(chromium)
+command -v pdftotext >/dev/null && command -v pdfinfo >/dev/null || browser_pkgs+=(poppler-utils)
+if [ "${#browser_pkgs[@]}" -gt 0 ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get install -y --no-install-recommends "${browser_pkgs[@]}" >/dev/null \
+            || { apt-get update >/dev/null && apt-get install -y --no-install-recommends "${browser_pkgs[@]}" >/dev/null; }
+    else
+        echo "the certificate's browser tests need ${browser_pkgs[*]}: install them (apt-get install ${browser_pkgs[*]})" >&2
+        exit 1
+    fi
+fi
 
 step "Python wheel in a fresh virtual environment"
 venv=target/venv-test

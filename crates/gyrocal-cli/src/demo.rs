@@ -44,6 +44,12 @@ pub struct Args {
     /// temporary directory removed at the end.
     #[arg(long)]
     pub keep: Option<PathBuf>,
+    /// Keep the files in this directory (as --keep) with the run's gyro report (gyro.json), its
+    /// plots and the calibration certificate of the simulated unit (certificate.html).
+    #[arg(long, value_name = "DIR", conflicts_with = "keep")]
+    pub certificate: Option<PathBuf>,
+    #[command(flatten)]
+    pub certificate_args: crate::certificate::CertificateArgs,
     /// Calibrate each camera from its own markers only, without the rig's self-calibration.
     #[arg(long)]
     pub no_self_calibration: bool,
@@ -87,7 +93,14 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let fit_options = args.model.fit_options()?;
     let temp;
-    let dir: &Path = match &args.keep {
+    let keep = args.keep.as_ref().or(args.certificate.as_ref());
+    if let Some(d) = &args.certificate {
+        let html = d.join(crate::certificate::CERTIFICATE_HTML);
+        args.certificate_args
+            .check_before(&html, args.replace.force)?;
+        gyrocal_plot::check_plot_paths(d, args.replace.force)?;
+    }
+    let dir: &Path = match keep {
         Some(d) => {
             std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
             d
@@ -279,6 +292,35 @@ pub fn run(args: &Args) -> Result<()> {
         &fit_options,
     )
     .context("the uncertainty budget")?;
+    let certificate = match &args.certificate {
+        Some(d) => {
+            write_atomic(
+                &d.join(gyrocal_io::run::GYRO_FILE),
+                serde_json::to_string_pretty(&gyro.to_json())?.as_bytes(),
+                args.replace.force,
+            )?;
+            gyrocal_plot::write_gyro_plots(
+                d,
+                &att_samples,
+                &gyro_samples,
+                &fit_options,
+                &gyro,
+                args.replace.force,
+            )?;
+            let html = d.join(crate::certificate::CERTIFICATE_HTML);
+            let cert = crate::certificate::write(
+                d,
+                Some(&out),
+                Some(&recording),
+                Some(&d.join("demo.rig.toml")),
+                &args.certificate_args,
+                &html,
+                args.replace.force,
+            )?;
+            Some((cert, html))
+        }
+        None => None,
+    };
     let (gyro_nse, gyro_params) = check_gyro(&gyro.fit, &gyro_truth).unwrap_or((f64::NAN, 0));
     let gyro_nse_total = gyro
         .budget
@@ -418,11 +460,19 @@ pub fn run(args: &Args) -> Result<()> {
     println!(
         "  with the reference's budget (total covariance): NSE {gyro_nse_total:.2} over {gyro_params} parameters"
     );
-    match &args.keep {
+    if let Some((cert, html)) = &certificate {
+        crate::certificate::print_summary(cert, html, args.certificate_args.pdf.as_deref());
+    }
+    match keep {
         Some(d) => println!(
             "\nFiles in {}: demo.mcap (recording), demo.truth.json, demo.rig.toml, <camera>.json, \
-             demo.attitude.mcap and .csv.",
-            d.display()
+             demo.attitude.mcap and .csv{}.",
+            d.display(),
+            if certificate.is_some() {
+                ", gyro.json, the plots and certificate.html"
+            } else {
+                ""
+            }
         ),
         None => println!("\n(--keep DIR keeps the recording, the truth and the results.)"),
     }

@@ -5,6 +5,7 @@ mod calibrate_camera;
 mod calibrate_cameras;
 mod calibrate_gyro;
 mod calibrate_rig;
+mod certificate;
 mod demo;
 mod flags;
 mod gyro_design;
@@ -33,6 +34,9 @@ enum Command {
     /// The model's attitude trajectory from a recording: spots, their 3D positions, the pose
     /// and its covariance, written as MCAP and CSV.
     Attitude(attitude::Args),
+    /// The calibration certificate of a run's results: every coefficient with its expanded
+    /// uncertainty and budget, a specification's verdict, the evidence (HTML; PDF with --pdf).
+    Certificate(certificate::Args),
     /// Calibrate one camera (Tsai's method) from a point file of `xw yw zw u v` lines.
     CalibrateCamera(calibrate_camera::Args),
     /// Calibrate every camera of a rig from the marker sequence of a recording.
@@ -79,6 +83,7 @@ fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Attitude(args) => attitude::run(&args),
+        Command::Certificate(args) => certificate::run(&args),
         Command::CalibrateCamera(args) => calibrate_camera::run(&args),
         Command::CalibrateCameras(args) => calibrate_cameras::run(&args),
         Command::CalibrateGyro(args) => calibrate_gyro::run(&args),

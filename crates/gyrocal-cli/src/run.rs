@@ -30,6 +30,12 @@ pub struct Args {
     pub no_self_calibration: bool,
     #[command(flatten)]
     pub model: crate::calibrate_gyro::GyroModelArgs,
+    /// Also write the calibration certificate, `certificate.html` in the output directory (the
+    /// unit, specification and PDF flags below; `gyrocal certificate` makes one later).
+    #[arg(long)]
+    pub certificate: bool,
+    #[command(flatten)]
+    pub certificate_args: crate::certificate::CertificateArgs,
     #[command(flatten)]
     pub live: crate::flags::Live,
     #[command(flatten)]
@@ -133,6 +139,11 @@ pub fn run(args: &Args) -> Result<()> {
         );
     }
     gyrocal_plot::check_plot_paths(dir, args.replace.force)?;
+    if args.certificate {
+        let html = dir.join(crate::certificate::CERTIFICATE_HTML);
+        args.certificate_args
+            .check_before(&html, args.replace.force)?;
+    }
     let live = args.live.start()?;
     let options = RunOptions {
         output_dir: dir.clone(),
@@ -162,11 +173,29 @@ pub fn run(args: &Args) -> Result<()> {
         result,
         args.replace.force,
     )?;
+    let certificate = if args.certificate {
+        let html = dir.join(crate::certificate::CERTIFICATE_HTML);
+        let cert = crate::certificate::write(
+            dir,
+            None,
+            Some(&args.recording),
+            Some(&args.rig),
+            &args.certificate_args,
+            &html,
+            args.replace.force,
+        )?;
+        Some((cert, html))
+    } else {
+        None
+    };
     if args.print.json {
         println!("{}", serde_json::to_string_pretty(&result.to_json())?);
     } else {
         crate::calibrate_gyro::print_result(result);
         crate::calibrate_gyro::print_plots(&plots);
+        if let Some((cert, html)) = &certificate {
+            crate::certificate::print_summary(cert, html, args.certificate_args.pdf.as_deref());
+        }
         println!(
             "wrote the cameras, {}, {} and {}",
             run.files.attitude_mcap.display(),

@@ -33,6 +33,10 @@ pub const GYRO_FILE: &str = "gyro.json";
 pub const ATTITUDE_MCAP: &str = "attitude.mcap";
 /// The attitude as CSV in the output directory.
 pub const ATTITUDE_CSV: &str = "attitude.csv";
+/// The Allan deviation plot (PNG) the command line draws in the output directory.
+pub const ALLAN_PNG: &str = "allan.png";
+/// The residuals plot (PNG) the command line draws in the output directory.
+pub const RESIDUALS_PNG: &str = "residuals.png";
 
 /// What a run does.
 #[derive(Debug, Clone)]

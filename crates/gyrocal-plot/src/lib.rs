@@ -20,9 +20,9 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 /// File name of the Allan deviation plot in an output directory.
-pub const ALLAN_PNG: &str = "allan.png";
+pub use gyrocal_io::run::ALLAN_PNG;
 /// File name of the residuals plot in an output directory.
-pub const RESIDUALS_PNG: &str = "residuals.png";
+pub use gyrocal_io::run::RESIDUALS_PNG;
 /// Size (pixels) of the Allan deviation plot.
 pub const ALLAN_SIZE: (u32, u32) = (1000, 700);
 /// Size (pixels) of the residuals plot.

@@ -231,10 +231,10 @@ fn a_bare_recording_is_measured_in_the_background_and_nothing_is_written_beside_
     let mut seen = Vec::new();
     while !h.state().is_idle() {
         h.step();
-        if let Some(a) = h.state().attitude() {
-            if seen.last() != Some(&a.series.len()) {
-                seen.push(a.series.len());
-            }
+        if let Some(a) = h.state().attitude()
+            && seen.last() != Some(&a.series.len())
+        {
+            seen.push(a.series.len());
         }
         std::thread::sleep(Duration::from_millis(5));
         assert!(
