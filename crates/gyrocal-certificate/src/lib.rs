@@ -575,14 +575,99 @@ pub fn gather(inputs: &Inputs) -> Result<Certificate, CertificateError> {
     })
 }
 
+/// What a certificate concluded, for machines: written beside the HTML as `<name>.json`
+/// ([`summary_path`]), printed by `gyrocal certificate --json`, read by the viewer.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Summary {
+    /// The unit's verdict (`None`: not judged).
+    pub verdict: Option<Verdict>,
+    /// The specification's name (or file), when one was given.
+    pub spec: Option<String>,
+    /// Every coefficient.
+    pub coefficients: Vec<SummaryRow>,
+    /// The certificate's warnings.
+    pub warnings: Vec<String>,
+}
+
+/// One coefficient of a [`Summary`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SummaryRow {
+    /// Its name in specifications.
+    pub name: String,
+    /// Its value.
+    pub value: f64,
+    /// Its combined standard uncertainty.
+    pub standard_uncertainty: f64,
+    /// Its expanded uncertainty (k = [`COVERAGE_K`]).
+    pub expanded_uncertainty: f64,
+    /// Its unit.
+    pub unit: String,
+    /// The specification's limit, as written for a reader.
+    pub limit: Option<String>,
+    /// Its verdict.
+    pub verdict: Option<Verdict>,
+}
+
+/// The summary's file beside a certificate: `certificate.html` -> `certificate.json`.
+pub fn summary_path(html: &Path) -> PathBuf {
+    html.with_extension("json")
+}
+
+/// Reads a certificate's summary (`certificate.json`).
+pub fn read_summary(path: &Path) -> Result<Summary, CertificateError> {
+    serde_json::from_value(read_json(path)?).map_err(|e| CertificateError::Invalid {
+        path: path.to_owned(),
+        message: format!("not a certificate summary: {e}"),
+    })
+}
+
 impl Certificate {
     /// The certificate as one self-contained HTML document.
     pub fn html(&self) -> String {
         html::render(self)
     }
 
-    /// Writes [`Certificate::html`] to `path` (atomically; an existing file only with `force`).
+    /// What it concluded.
+    pub fn summary(&self) -> Summary {
+        Summary {
+            verdict: self.verdict,
+            spec: self
+                .spec
+                .as_ref()
+                .map(|(n, p)| n.clone().unwrap_or_else(|| p.display().to_string())),
+            coefficients: self
+                .coefficients
+                .iter()
+                .map(|c| SummaryRow {
+                    name: c.name.clone(),
+                    value: c.value.value,
+                    standard_uncertainty: c.standard,
+                    expanded_uncertainty: c.expanded(),
+                    unit: c.unit.into(),
+                    limit: c.judged.map(|(l, _)| l.describe()),
+                    verdict: c.judged.map(|(_, v)| v),
+                })
+                .collect(),
+            warnings: self.warnings.clone(),
+        }
+    }
+
+    /// Writes [`Certificate::html`] to `path` and its [`Summary`] beside it
+    /// ([`summary_path`]), atomically; existing files are replaced only with `force`, and
+    /// neither is written if either exists without it.
     pub fn write_html(&self, path: &Path, force: bool) -> Result<(), CertificateError> {
+        let json = summary_path(path);
+        if !force {
+            for p in [path, json.as_path()] {
+                if p.exists() {
+                    return Err(
+                        gyrocal_output::write::WriteError::Exists { path: p.to_owned() }.into(),
+                    );
+                }
+            }
+        }
+        let summary = serde_json::to_vec_pretty(&self.summary()).unwrap_or_default();
+        gyrocal_output::write::write_atomic(&json, &summary, force)?;
         gyrocal_output::write::write_atomic(path, self.html().as_bytes(), force)?;
         Ok(())
     }

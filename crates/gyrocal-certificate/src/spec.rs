@@ -84,7 +84,9 @@ impl Limit {
 }
 
 /// The verdict on one coefficient, or on the unit.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Verdict {
     /// Inside the limits by at least the expanded uncertainty.

@@ -59,7 +59,11 @@ impl CertificateArgs {
             gyrocal_certificate::read_spec(p)?;
         }
         if !force {
-            for p in std::iter::once(html).chain(self.pdf.as_deref()) {
+            let json = gyrocal_certificate::summary_path(html);
+            for p in [html, json.as_path()]
+                .into_iter()
+                .chain(self.pdf.as_deref())
+            {
                 if p.exists() {
                     anyhow::bail!("{} already exists; pass --force to replace it", p.display());
                 }
@@ -172,31 +176,10 @@ pub fn run(args: &Args) -> Result<()> {
         args.replace.force,
     )?;
     if args.print.json {
-        let rows: Vec<_> = cert
-            .coefficients
-            .iter()
-            .map(|c| {
-                serde_json::json!({
-                    "name": c.name,
-                    "value": c.value.value,
-                    "standard_uncertainty": c.standard,
-                    "expanded_uncertainty": c.expanded(),
-                    "unit": c.unit,
-                    "limit": c.judged.map(|(l, _)| l.describe()),
-                    "verdict": c.judged.map(|(_, v)| v),
-                })
-            })
-            .collect();
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::json!({
-                "certificate": args.output,
-                "pdf": args.certificate.pdf,
-                "verdict": cert.verdict,
-                "coefficients": rows,
-                "warnings": cert.warnings,
-            }))?
-        );
+        let mut json = serde_json::to_value(cert.summary())?;
+        json["certificate"] = serde_json::json!(args.output);
+        json["pdf"] = serde_json::json!(args.certificate.pdf);
+        println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         print_summary(&cert, &args.output, args.certificate.pdf.as_deref());
     }

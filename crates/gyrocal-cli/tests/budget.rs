@@ -60,11 +60,30 @@ fn calibrate_gyro_with_a_self_calibrated_directory_makes_the_runs_budget() {
             .arg(d.join("run"))
             .arg("--quiet")
             .args(NEAR_CLOCKS)
+            .args(["--certificate", "--unit-serial", "SN 7"])
             .output()
             .unwrap(),
         "run",
     );
     let run = json(&d.join("run/gyro.json"));
+    // The run's certificate names the recording and the rig by their hashes.
+    let html = std::fs::read_to_string(d.join("run/certificate.html")).unwrap();
+    for needle in [
+        "SN 7",
+        "demo.mcap",
+        "demo.rig.toml",
+        "SHA-256",
+        "spot frames",
+    ] {
+        assert!(
+            html.contains(needle),
+            "the run's certificate lacks {needle}"
+        );
+    }
+    assert_eq!(
+        json(&d.join("run/certificate.json"))["verdict"],
+        serde_json::Value::Null
+    );
     let sources = &run["report"]["budget"]["sources"];
     assert!(
         sources

@@ -15,6 +15,8 @@ pub struct BudgetDrawn {
     pub sources: usize,
     /// Sources taken as exact.
     pub exact: usize,
+    /// Rows with a certificate's verdict.
+    pub judged: usize,
 }
 
 /// The columns by source, as the command line's table names them.
@@ -57,13 +59,15 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
         .id_salt("budget")
         .default_open(true)
         .show(ui, |ui| {
-            let mut rows: Vec<(String, &Value, usize)> = Vec::new();
+            // Label, value, decimals, and the coefficient's name in a certificate.
+            let mut rows: Vec<(String, &Value, usize, String)> = Vec::new();
             let axes = ["x", "y", "z"];
             for (i, a) in axes.iter().enumerate() {
                 rows.push((
                     format!("scale factor {a} (ppm)"),
                     &r.scale_factor_error_ppm[i],
                     2,
+                    format!("scale_factor_error_ppm.{a}"),
                 ));
             }
             for i in 0..3 {
@@ -73,17 +77,47 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
                             format!("misalignment {}{} (\")", axes[i], axes[j]),
                             &r.misalignment_arcsec[i][j],
                             3,
+                            format!("misalignment_arcsec.{}{}", axes[i], axes[j]),
                         ));
                     }
                 }
             }
             for (i, a) in axes.iter().enumerate() {
-                rows.push((format!("bias {a} (deg/h)"), &r.bias_deg_h[i], 4));
+                rows.push((
+                    format!("bias {a} (deg/h)"),
+                    &r.bias_deg_h[i],
+                    4,
+                    format!("bias_deg_h.{a}"),
+                ));
             }
-            rows.push(("clock offset (us)".into(), &r.time_offset_us, 3));
+            rows.push((
+                "clock offset (us)".into(),
+                &r.time_offset_us,
+                3,
+                "time_offset_us".into(),
+            ));
+            let cert = track.certificate.as_ref();
+            if let Some(c) = cert {
+                let verdict = c.verdict.map_or("NOT JUDGED", |v| v.word());
+                let against = c
+                    .spec
+                    .as_ref()
+                    .map_or_else(|| "no specification".to_owned(), |s| format!("against {s}"));
+                let colour = match c.verdict {
+                    Some(gyrocal_certificate::spec::Verdict::Pass) => {
+                        egui::Color32::from_rgb(30, 140, 60)
+                    }
+                    Some(gyrocal_certificate::spec::Verdict::Fail) => ui.visuals().error_fg_color,
+                    Some(gyrocal_certificate::spec::Verdict::Indeterminate) => {
+                        ui.visuals().warn_fg_color
+                    }
+                    None => ui.visuals().text_color(),
+                };
+                ui.colored_label(colour, format!("certificate: {verdict} ({against})"));
+            }
             egui::Grid::new("budget grid")
                 .striped(true)
-                .num_columns(4 + SOURCES.len())
+                .num_columns(4 + SOURCES.len() + if cert.is_some() { 2 } else { 0 })
                 .show(ui, |ui| {
                     ui.label("");
                     ui.label("value");
@@ -93,8 +127,12 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
                     }
                     ui.label("reference");
                     ui.label("total");
+                    if cert.is_some() {
+                        ui.label("U (k = 2)");
+                        ui.label("verdict");
+                    }
                     ui.end_row();
-                    for (label, v, d) in &rows {
+                    for (label, v, d, name) in &rows {
                         let d = *d;
                         ui.label(label.as_str());
                         ui.label(format!("{:+.d$}", v.value));
@@ -112,6 +150,13 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
                         };
                         ui.label(opt(v.std_reference));
                         ui.label(opt(v.std_total));
+                        if let Some(c) = cert {
+                            let row = c.coefficients.iter().find(|k| &k.name == name);
+                            ui.label(opt(row.map(|k| k.expanded_uncertainty)));
+                            let verdict = row.and_then(|k| k.verdict);
+                            ui.label(verdict.map_or("-", |v| v.word()));
+                            drawn.judged += usize::from(verdict.is_some());
+                        }
                         ui.end_row();
                         drawn.rows += 1;
                     }

@@ -452,6 +452,8 @@ pub struct ReportTrack {
     pub path: PathBuf,
     /// Its report.
     pub report: ReportRecord,
+    /// The calibration certificate's conclusions beside it (`certificate.json`), if any.
+    pub certificate: Option<gyrocal_certificate::Summary>,
 }
 
 /// The gyro report beside `attitude`: `gyro.json` in its directory, else a `*.gyro.json`
@@ -729,7 +731,24 @@ fn load(inputs: &Inputs, send: &dyn Fn(LoadEvent) -> bool) {
     if let Some(path) = sources.attitude.as_deref().and_then(gyro_report_beside) {
         match read_gyro_report(&path) {
             Ok(report) => {
-                if !send(LoadEvent::Report(Box::new(ReportTrack { path, report }))) {
+                let summary = dir_of(&path).join("certificate.json");
+                let certificate = match summary
+                    .is_file()
+                    .then(|| gyrocal_certificate::read_summary(&summary))
+                {
+                    Some(Ok(c)) => Some(c),
+                    Some(Err(e)) => {
+                        send(LoadEvent::Problem(e.to_string()));
+                        None
+                    }
+                    None => None,
+                };
+                let track = ReportTrack {
+                    path,
+                    report,
+                    certificate,
+                };
+                if !send(LoadEvent::Report(Box::new(track))) {
                     return;
                 }
             }

@@ -297,6 +297,21 @@ fn a_runs_gyro_report_shows_its_budget_by_source() {
     };
     let r = run(&rig, &fixture.join("demo.mcap"), &options, &mut ()).unwrap();
     let budget = r.result.report.budget.as_ref().expect("a budget");
+    // Its certificate against a specification that limits the scale factors only.
+    let spec = dir.join("spec.toml");
+    std::fs::write(
+        &spec,
+        "name = \"sheet\"\n[limits]\nscale_factor_error_ppm = { max_abs = 1e9 }\n",
+    )
+    .unwrap();
+    let cert = gyrocal_certificate::gather(&gyrocal_certificate::Inputs {
+        results_dir: dir.clone(),
+        spec: Some(spec),
+        ..gyrocal_certificate::Inputs::default()
+    })
+    .unwrap();
+    cert.write_html(&dir.join("certificate.html"), true)
+        .unwrap();
     let inputs = gyrocal_viewer::data::Inputs {
         file: r.files.attitude_mcap.clone(),
         rig: Some(rig_path),
@@ -313,6 +328,11 @@ fn a_runs_gyro_report_shows_its_budget_by_source() {
     assert_eq!(drawn.rows, 13, "{drawn:?}");
     assert_eq!(drawn.sources, budget.sources.len());
     assert_eq!(drawn.exact, budget.exact.len());
+    // The certificate's verdict and each limited coefficient's, beside the budget.
+    assert_eq!(drawn.judged, 3, "{drawn:?}");
+    h.get_by_label("certificate: PASS (against sheet)");
+    h.get_by_label("U (k = 2)");
+    assert_eq!(h.query_all_by_label("PASS").count(), 3);
     h.get_by_label_contains("uncertainty budget (gyro.json)");
     for column in ["statistical", "spot frames", "reference", "total"] {
         h.get_by_label(column);
