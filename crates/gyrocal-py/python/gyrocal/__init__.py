@@ -34,6 +34,9 @@ The functions and classes:
   returning a ``RunResult``; its ``GyroCalibration`` carries ``std_reference``, ``std_total``,
   ``budget``, ``budget_sources`` and ``exact_sources``.
 
+- Many recordings on a Dask cluster: the submodule ``gyrocal.distributed`` (``Job``,
+  ``run_many``, ``write_table``, ``repeatability``; Dask optional, ``pip install "gyrocal[dask]"``).
+
 Results (``Camera``, ``Attitude``, ``GyroCalibration``) serialise with ``to_dict()`` /
 ``from_dict()`` (built-ins, json.dumps works) and pickle. Invalid input raises ValueError naming
 the argument (and the likely unit, for times in ms or ns and angles in degrees); long calls
