@@ -2,7 +2,8 @@
 recordings run as independent tasks gives the single-process results, one row per run; a worker
 killed mid-run has its task run again with the same result; a recording that fails has its
 error in its row while the others complete; the table goes to CSV and Parquet; repeatability
-compares the runs' spread with their reported uncertainty.
+compares the runs' spread with their reported uncertainty; and one recording split by time
+into windows gives the poses and the gyro calibration of a single process, bit for bit.
 
 Small recordings (1.5 s at 100 Hz, binned 4 x 4, a tactical gyro), seconds each.
 """
@@ -109,3 +110,38 @@ def test_the_table_goes_to_csv_and_parquet_and_shows_repeatability(local_rows, t
     k11 = next(r for r in rep if r["parameter"] == "K11")
     assert k11["runs"] == 2 and k11["spread"] >= 0 and k11["reported_std"] > 0
     assert math.isfinite(k11["ratio"])
+
+
+# One long recording split by time.
+
+LONG = dict(duration=4.0, rate=100.0, gyro="tactical", bin=4, seed=5)
+
+
+@pytest.fixture(scope="module")
+def long_run(tmp_path_factory):
+    sim = gyrocal.simulate(tmp_path_factory.mktemp("long") / "long.mcap", **LONG)
+    return sim, list(sim["cameras"])
+
+
+def test_windows_give_the_single_process_poses_and_gyro_bit_for_bit(client, long_run):
+    import numpy as np
+
+    sim, cams = long_run
+    whole = gyrocal.read_recording(sim["recording"], sim["rig"], cameras=cams)
+    ok = ~whole["gyro_invalid"]
+    single = gyrocal.calibrate_gyro(whole["t"], whole["euler"], whole["gyro_t"][ok],
+                                    whole["gyro"][ok], euler_cov=whole["euler_cov"], **FIT)
+    cal, split = gd.calibrate_by_time(client, sim["rig"], sim["recording"], windows=5,
+                                      margin_s=0.5, cameras=cams, **FIT)
+    assert len(split["windows"]) == 5
+    # Every frame once, in stamp order, with the same pose to the last bit.
+    np.testing.assert_array_equal(split["stamp_ns"], whole["stamp_ns"])
+    for k in ["euler", "euler_cov", "spots", "spot_cov", "position", "chi2"]:
+        np.testing.assert_array_equal(split[k], np.asarray(whole[k]), err_msg=k)
+    np.testing.assert_array_equal(split["skipped_stamp_ns"], whole["skipped_stamp_ns"])
+    assert split["epoch_ns"] == whole["epoch_ns"]
+    np.testing.assert_array_equal(split["gyro_stamp_ns"], whole["gyro_stamp_ns"])
+    # The same gyro calibration.
+    np.testing.assert_array_equal(cal.K, single.K)
+    np.testing.assert_array_equal(cal.bias, single.bias)
+    assert cal.time_offset == single.time_offset

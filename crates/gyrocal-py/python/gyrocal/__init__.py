@@ -34,8 +34,9 @@ The functions and classes:
   returning a ``RunResult``; its ``GyroCalibration`` carries ``std_reference``, ``std_total``,
   ``budget``, ``budget_sources`` and ``exact_sources``.
 
-- Many recordings on a Dask cluster: the submodule ``gyrocal.distributed`` (``Job``,
-  ``run_many``, ``write_table``, ``repeatability``; Dask optional, ``pip install "gyrocal[dask]"``).
+- Dask clusters: the submodule ``gyrocal.distributed`` (many recordings: ``Job``, ``run_many``,
+  ``write_table``, ``repeatability``; one recording split by time: ``attitude_by_time``,
+  ``calibrate_by_time``; Dask optional, ``pip install "gyrocal[dask]"``).
 
 Results (``Camera``, ``Attitude``, ``GyroCalibration``) serialise with ``to_dict()`` /
 ``from_dict()`` (built-ins, json.dumps works) and pickle. Invalid input raises ValueError naming

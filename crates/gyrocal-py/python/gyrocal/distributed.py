@@ -22,6 +22,12 @@ machine, or a cluster whose workers share the recordings' file system)::
     gd.write_table(rows, "results.csv")           # or .parquet (pyarrow)
     print(gd.repeatability(rows))                 # per unit: spread of runs / reported std
 
+One long recording split by time is the other shape: ``attitude_by_time`` gives each worker a
+window of the recording (read through its index, with a margin either side so that every frame
+of the window is whole and its labels' continuity established), gathers the frames in stamp
+order, and ``calibrate_by_time`` fits the gyro once; the poses are those of one process, bit for
+bit, and so is the gyro's calibration.
+
 docs/scaling.md describes the cluster's set-up and what was measured here.
 """
 
@@ -34,7 +40,10 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
-__all__ = ["Job", "run_one", "run_many", "to_dataframe", "write_table", "repeatability"]
+__all__ = [
+    "Job", "run_one", "run_many", "to_dataframe", "write_table", "repeatability",
+    "attitude_window", "attitude_by_time", "calibrate_by_time",
+]
 
 
 @dataclass(frozen=True)
@@ -190,3 +199,100 @@ def repeatability(rows: Sequence[Mapping[str, Any]]) -> list:
                 "ratio": spread / reported if reported > 0 else math.inf,
             })
     return out
+
+
+# The per-frame arrays of read_recording that a window contributes.
+_FRAME_KEYS = ["stamp_ns", "spots", "spot_cov", "euler", "euler_cov", "quaternion",
+               "rotation_cov", "position", "position_cov", "chi2"]
+
+
+def attitude_window(rig, recording, start_ns: int, end_ns: int, margin_ns: int,
+                    cameras=None) -> dict:
+    """The frames of ``recording`` whose stamps lie in ``[start_ns, end_ns)`` (ns), measured from
+    the log times ``[start_ns - margin_ns, end_ns + margin_ns]``: the margin gives the window's
+    first frames all their images and the association's continuity from the frames before.
+    Returns the per-frame arrays of ``read_recording`` and the skipped frames of the window."""
+    import gyrocal
+    import numpy as np
+
+    rec = gyrocal.read_recording(
+        recording, rig, start=max(0, int(start_ns) - int(margin_ns)),
+        end=int(end_ns) + int(margin_ns), cameras=cameras,
+    )
+    keep = (rec["stamp_ns"] >= start_ns) & (rec["stamp_ns"] < end_ns)
+    out: dict[str, Any] = {k: np.asarray(rec[k])[keep] for k in _FRAME_KEYS}
+    sk = np.asarray(rec["skipped_stamp_ns"])
+    sk_keep = (sk >= start_ns) & (sk < end_ns)
+    out["skipped_stamp_ns"] = sk[sk_keep]
+    out["skipped_reason"] = [r for r, k in zip(rec["skipped_reason"], sk_keep) if k]
+    return out
+
+
+def attitude_by_time(client, rig, recording, *, windows: int = 0, margin_s: float = 1.0,
+                     cameras=None, span_ns=None, retries: int = 2) -> dict:
+    """The attitude of every frame of one recording, measured in time windows on the Dask
+    ``client``'s workers (each reads only its window's chunks through the MCAP index) and
+    gathered in stamp order: the arrays ``read_recording`` gives for the frames (stamp_ns,
+    spots, euler, euler_cov, ...), with ``t`` from the first frame's stamp (``epoch_ns``), the
+    skipped frames, and the gyro (read once, on one worker).
+
+    windows: how many (default: two per worker); margin_s: how much before and after a window
+    is read (s; at least a few frame periods); span_ns: (first, last) log time to cover
+    (default: the gyro's first and last stamps). Frames are assigned to windows by their
+    header stamp, so none is lost or counted twice."""
+    import numpy as np
+    import gyrocal
+
+    gyro = client.submit(gyrocal.read_recording, recording, None, pure=False,
+                         retries=retries).result()
+    if span_ns is None:
+        g = np.asarray(gyro["gyro_stamp_ns"])
+        if g.size == 0:
+            raise ValueError(f"{recording}: no gyro samples to take the span from: give span_ns")
+        span_ns = (int(g[0]), int(g[-1]))
+    first, last = int(span_ns[0]), int(span_ns[1]) + 1
+    n = windows or 2 * max(1, len(client.scheduler_info().get("workers", {})))
+    edges = [first + (last - first) * k // n for k in range(n + 1)]
+    # The first window also takes what lies before the span, the last what lies after it.
+    edges[0], edges[-1] = 0, 2**62
+    margin = int(round(margin_s * 1e9))
+    futures = [
+        client.submit(attitude_window, rig, recording, a, b, margin, cameras, pure=False,
+                      retries=retries)
+        for a, b in zip(edges[:-1], edges[1:])
+    ]
+    parts = client.gather(futures)
+    out: dict[str, Any] = {k: np.concatenate([p[k] for p in parts]) for k in _FRAME_KEYS}
+    order = np.argsort(out["stamp_ns"], kind="stable")
+    out = {k: v[order] for k, v in out.items()}
+    if out["stamp_ns"].size == 0:
+        raise ValueError(f"{recording}: no frame has a pose")
+    epoch = int(out["stamp_ns"][0])
+    out["epoch_ns"] = epoch
+    out["t"] = (out["stamp_ns"] - epoch) * 1e-9
+    sk = np.concatenate([p["skipped_stamp_ns"] for p in parts])
+    reasons = [r for p in parts for r in p["skipped_reason"]]
+    sk_order = np.argsort(sk, kind="stable")
+    out["skipped_stamp_ns"] = sk[sk_order]
+    out["skipped_reason"] = [reasons[i] for i in sk_order]
+    out["gyro_stamp_ns"] = np.asarray(gyro["gyro_stamp_ns"])
+    out["gyro_t"] = (out["gyro_stamp_ns"] - epoch) * 1e-9
+    out["gyro"] = np.asarray(gyro["gyro"])
+    out["gyro_invalid"] = np.asarray(gyro["gyro_invalid"])
+    out["windows"] = list(zip(edges[:-1], edges[1:]))
+    return out
+
+
+def calibrate_by_time(client, rig, recording, *, windows: int = 0, margin_s: float = 1.0,
+                      cameras=None, span_ns=None, **fit):
+    """``attitude_by_time``, then the gyro fitted once against the whole attitude
+    (``gyrocal.calibrate_gyro`` with ``fit``'s keywords, e.g. ``terms``, ``max_time_offset``).
+    Returns (GyroCalibration, the gathered arrays)."""
+    import gyrocal
+
+    a = attitude_by_time(client, rig, recording, windows=windows, margin_s=margin_s,
+                         cameras=cameras, span_ns=span_ns)
+    ok = ~a["gyro_invalid"]
+    cal = gyrocal.calibrate_gyro(a["t"], a["euler"], a["gyro_t"][ok], a["gyro"][ok],
+                                 euler_cov=a["euler_cov"], **fit)
+    return cal, a
