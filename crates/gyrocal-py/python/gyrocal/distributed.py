@@ -34,6 +34,7 @@ docs/scaling.md describes the cluster's set-up and what was measured here.
 from __future__ import annotations
 
 import csv
+import importlib
 import math
 import os
 import traceback
@@ -140,8 +141,8 @@ def _columns(rows: Sequence[Mapping[str, Any]]) -> list:
 
 def to_dataframe(rows: Sequence[Mapping[str, Any]]):
     """The rows as a pandas DataFrame (pandas is optional: ImportError without it)."""
-    import pandas as pd
-
+    # Imported by name: pandas is optional and has no type information of its own.
+    pd = importlib.import_module("pandas")
     return pd.DataFrame(list(rows), columns=_columns(rows))
 
 
