@@ -50,19 +50,68 @@ pub fn run(args: &Args) -> Result<()> {
             }
         }
     }
+    // What reading costs: a sample of each compression's chunks timed on one core.
+    let cost = rec
+        .decompression_sample(COST_CHUNKS)
+        .map_err(|e| anyhow!("{e}"))?;
     if args.print.json {
         let mut v = serde_json::to_value(&summary)?;
+        v["reading_cost"] = serde_json::to_value(
+            cost.iter()
+                .map(|c| {
+                    let mut j = serde_json::to_value(c).unwrap_or_default();
+                    j["records_bytes_per_s"] = c.rate().into();
+                    j
+                })
+                .collect::<Vec<_>>(),
+        )?;
         if let Some(d) = &decoded {
             v["decoded"] = Value::Array(d.iter().map(TopicDecode::to_json).collect());
         }
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print_text(&summary);
+        print_cost(&summary, &cost);
         if let Some(d) = &decoded {
             print_decoded(d, args.decode.unwrap_or(0));
         }
     }
     Ok(())
+}
+
+/// Chunks of each compression timed by `inspect`.
+const COST_CHUNKS: usize = 8;
+
+/// One line per compression: the sample's rate and what the whole file's records of that
+/// compression would take on one core at it.
+fn print_cost(s: &RecordingSummary, cost: &[gyrocal_mcap::DecompressionSample]) {
+    for (i, c) in cost.iter().enumerate() {
+        let label = if i == 0 { "reading:  " } else { "          " };
+        let name = if c.compression.is_empty() {
+            "uncompressed"
+        } else {
+            c.compression.as_str()
+        };
+        let total = s
+            .compression
+            .get(&c.compression)
+            .map_or(c.records_bytes, |t| t.uncompressed_bytes);
+        println!(
+            "{label} {name}: {} of {} chunks timed, {} of records at {:.0} MB/s on one core \
+             (read, {}checked): the file's {} take {:.2} s on one core",
+            c.chunks,
+            c.of_chunks,
+            bytes(c.records_bytes),
+            c.rate() / 1e6,
+            if c.compression.is_empty() {
+                ""
+            } else {
+                "decompressed, "
+            },
+            bytes(total),
+            total as f64 / c.rate()
+        );
+    }
 }
 
 fn seconds(ns: u64) -> String {

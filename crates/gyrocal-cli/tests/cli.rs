@@ -541,6 +541,20 @@ fn simulate_writes_a_recording_that_inspect_reads_and_never_clobbers() {
         text.contains("/cam1/image") && text.contains("/calibration/marker"),
         "{text}"
     );
+    // What reading costs: the file's zstd chunks, a sample timed, a positive rate.
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let cost = &v["reading_cost"][0];
+    assert_eq!(cost["compression"], "zstd", "{v}");
+    assert!(cost["chunks"].as_u64().unwrap() >= 1);
+    assert!(cost["chunks"].as_u64() <= cost["of_chunks"].as_u64());
+    assert!(cost["records_bytes"].as_u64().unwrap() > 0);
+    assert!(cost["records_bytes_per_s"].as_f64().unwrap() > 0.0);
+    let plain = gyrocal().arg("inspect").arg(&out).output().unwrap();
+    let plain = String::from_utf8_lossy(&plain.stdout);
+    assert!(
+        plain.contains("reading:   zstd:") && plain.contains("MB/s on one core"),
+        "{plain}"
+    );
     let before = std::fs::read(&out).unwrap();
     let second = run();
     assert!(

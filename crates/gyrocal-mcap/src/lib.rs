@@ -35,8 +35,8 @@ pub use decode::{
 pub use error::{DecodeError, ImageError, RecordingError, SchemaError};
 pub use pixels::{DecodeLimits, GreyImage, bytes_per_pixel};
 pub use reader::{
-    Access, ChannelInfo, ChunkInfo, MessageFilter, Messages, RawMessage, ReadOptions, Recording,
-    SchemaInfo,
+    Access, ChannelInfo, ChunkInfo, DecompressionSample, MessageFilter, Messages, RawMessage,
+    ReadOptions, Recording, SchemaInfo,
 };
 pub use stats::{CompressionSummary, MEDIAN_WINDOW, RecordingSummary, TopicSummary};
 pub use types::{

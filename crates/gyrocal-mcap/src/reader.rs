@@ -112,6 +112,31 @@ impl ChannelInfo {
     }
 }
 
+/// What reading a sample of a recording's chunks of one compression cost
+/// ([`Recording::decompression_sample`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DecompressionSample {
+    /// The chunks' compression (`zstd`, `lz4`, `""` for none).
+    pub compression: String,
+    /// Chunks timed.
+    pub chunks: usize,
+    /// Chunks of this compression in the file.
+    pub of_chunks: usize,
+    /// Their stored size (bytes).
+    pub stored_bytes: u64,
+    /// Their records' size (bytes, decompressed).
+    pub records_bytes: u64,
+    /// Time to read, decompress and check them on one thread (s).
+    pub seconds: f64,
+}
+
+impl DecompressionSample {
+    /// Records per second on one core (bytes/s).
+    pub fn rate(&self) -> f64 {
+        self.records_bytes as f64 / self.seconds.max(1e-9)
+    }
+}
+
 /// One message as stored: its channel, times and undecoded bytes.
 #[derive(Debug, Clone)]
 pub struct RawMessage {
@@ -361,6 +386,50 @@ impl Recording {
                 .map(chunk_info)
                 .collect()
         })
+    }
+
+    /// Measures what reading costs, per chunk compression of the file: up to `max_chunks` of
+    /// its chunks (spread over the file) read, decompressed and checked on this thread, as
+    /// the readers do each chunk. Empty for a file read by a linear scan (no chunk index).
+    /// The rates are those of one core with the file in the page cache once read; a second
+    /// call measures the cached file.
+    pub fn decompression_sample(
+        &self,
+        max_chunks: usize,
+    ) -> Result<Vec<DecompressionSample>, RecordingError> {
+        let Some(ix) = &self.index else {
+            return Ok(Vec::new());
+        };
+        let mut by_codec: BTreeMap<&str, Vec<&records::ChunkIndex>> = BTreeMap::new();
+        for c in &ix.chunks {
+            by_codec.entry(c.compression.as_str()).or_default().push(c);
+        }
+        let mut out = Vec::new();
+        for (codec, chunks) in by_codec {
+            let step = chunks.len().div_ceil(max_chunks.max(1)).max(1);
+            let sample: Vec<records::ChunkIndex> =
+                chunks.iter().step_by(step).map(|c| (*c).clone()).collect();
+            let file = File::open(&self.path).map_err(|source| RecordingError::Io {
+                path: self.path.to_path_buf(),
+                source,
+            })?;
+            let (stored, records, took) = indexed::time_chunks(
+                self.path.clone(),
+                file,
+                self.file_len,
+                self.options.max_record_bytes,
+                &sample,
+            )?;
+            out.push(DecompressionSample {
+                compression: codec.to_owned(),
+                chunks: sample.len(),
+                of_chunks: chunks.len(),
+                stored_bytes: stored,
+                records_bytes: records,
+                seconds: took.as_secs_f64(),
+            });
+        }
+        Ok(out)
     }
 
     /// The channels listed in the summary (`None` for a linear scan: use [`Self::summary`]).

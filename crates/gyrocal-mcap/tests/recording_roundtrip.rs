@@ -302,6 +302,54 @@ fn strip_summary(src: &Path, dst: &Path) {
 }
 
 #[test]
+fn a_sample_of_each_compressions_chunks_is_timed() {
+    let dir = tempfile::tempdir().unwrap();
+    for (k, compression) in [
+        Some(ChunkCompression::Zstd),
+        Some(ChunkCompression::Lz4),
+        None,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let path = dir.path().join(format!("c{k}.mcap"));
+        write_rig(
+            &path,
+            WriterOptions {
+                compression,
+                chunk_size: 8 << 10,
+                ..Default::default()
+            },
+        );
+        let rec = Recording::open(&path).unwrap();
+        let summary = rec.summary().unwrap();
+        let sample = rec.decompression_sample(3).unwrap();
+        let name = ["zstd", "lz4", ""][k];
+        assert_eq!(sample.len(), 1, "{sample:?}");
+        let s = &sample[0];
+        let total = &summary.compression[name];
+        assert_eq!(s.compression, name);
+        assert_eq!(s.of_chunks as u64, total.chunks);
+        assert!(
+            s.chunks >= 1 && s.chunks <= 3 && s.chunks <= s.of_chunks,
+            "{s:?}"
+        );
+        assert!(s.records_bytes > 0 && s.records_bytes <= total.uncompressed_bytes);
+        assert!(s.rate() > 0.0);
+        // A file read by a linear scan has no chunk index to sample.
+        let flat = dir.path().join(format!("flat{k}.mcap"));
+        strip_summary(&path, &flat);
+        assert!(
+            Recording::open(&flat)
+                .unwrap()
+                .decompression_sample(3)
+                .unwrap()
+                .is_empty()
+        );
+    }
+}
+
+#[test]
 fn round_trip_indexed_and_linear_with_filters() {
     let dir = tempfile::tempdir().unwrap();
     let options = [

@@ -293,6 +293,41 @@ impl Loader {
     }
 }
 
+/// Reads, decompresses and checks (CRC) `chunks` on this thread, one after the other, as the
+/// readers do; returns the bytes stored, the bytes of records, and the time it took.
+pub(super) fn time_chunks(
+    path: Arc<Path>,
+    file: File,
+    file_len: u64,
+    limit: usize,
+    chunks: &[ChunkIndex],
+) -> Result<(u64, u64, std::time::Duration), RecordingError> {
+    let mut loader = Loader {
+        path,
+        file,
+        file_len,
+        limit,
+        // Nothing kept: the cost is the chunk's, not its messages'.
+        selection: Selection {
+            channels: Some(BTreeSet::new()),
+            filter: MessageFilter::all(),
+        },
+        zstd: None,
+        head: Vec::new(),
+        compressed: Vec::new(),
+    };
+    let (mut stored, mut records) = (0u64, 0u64);
+    let mut buf = Vec::new();
+    let start = std::time::Instant::now();
+    for c in chunks {
+        let chunk = loader.load(c, buf)?;
+        stored += c.compressed_size;
+        records += chunk.records.len() as u64;
+        buf = chunk.records;
+    }
+    Ok((stored, records, start.elapsed()))
+}
+
 /// Decompresses the LZ4 frames of `src` into `out`: `size` bytes exactly. Input after them is
 /// ignored, as the mcap crate's readers do.
 fn unlz4(src: &[u8], out: &mut Vec<u8>, size: usize) -> Result<(), McapError> {
