@@ -351,40 +351,71 @@ fn describe(msg: &RawMessage) -> Result<String, String> {
     })
 }
 
+/// Decodes the first `n` messages of every decodable topic in one pass over the file (each
+/// chunk read and decompressed once, whatever the number of topics), stopping as soon as every
+/// topic has its `n`.
 fn decode_first(rec: &Recording, s: &RecordingSummary, n: usize) -> Vec<TopicDecode> {
-    let mut out = Vec::new();
-    for t in s
+    let topics: Vec<&TopicSummary> = s
         .topics
         .iter()
         .filter(|t| t.decodable.is_some() && t.message_count > 0)
-    {
-        let mut td = TopicDecode {
+        .collect();
+    let mut out: Vec<TopicDecode> = topics
+        .iter()
+        .map(|t| TopicDecode {
             topic: t.topic.clone(),
             messages: Vec::new(),
             read_error: None,
-        };
-        match rec.messages(&MessageFilter::all().topic(t.topic.as_str())) {
-            Err(e) => td.read_error = Some(e.to_string()),
-            Ok(it) => {
-                // Several channels may share a topic: keep to this one.
-                for m in it {
-                    match m {
-                        Ok(m) if m.channel.id == t.channel_id => {
+        })
+        .collect();
+    if topics.is_empty() {
+        return out;
+    }
+    // Several channels may share a topic: each entry keeps to its own channel.
+    let slot: std::collections::HashMap<u16, usize> = topics
+        .iter()
+        .enumerate()
+        .map(|(i, t)| (t.channel_id, i))
+        .collect();
+    let filter = MessageFilter::all().topics(topics.iter().map(|t| t.topic.clone()));
+    let mut unfinished = out.len();
+    match rec.messages(&filter) {
+        Err(e) => {
+            for td in &mut out {
+                td.read_error = Some(e.to_string());
+            }
+        }
+        Ok(it) => {
+            for m in it {
+                match m {
+                    Ok(m) => {
+                        let Some(&i) = slot.get(&m.channel.id) else {
+                            continue;
+                        };
+                        let td = &mut out[i];
+                        if td.messages.len() < n {
                             td.messages.push((m.index, m.log_time, describe(&m)));
-                            if td.messages.len() >= n {
-                                break;
+                            if td.messages.len() == n {
+                                unfinished -= 1;
+                                if unfinished == 0 {
+                                    break;
+                                }
                             }
                         }
-                        Ok(_) => {}
-                        Err(e) => {
-                            td.read_error = Some(e.to_string());
-                            break;
+                    }
+                    Err(e) => {
+                        // Reading stopped: for every topic that still wanted messages.
+                        for (td, t) in out.iter_mut().zip(&topics) {
+                            if td.messages.len() < n && (td.messages.len() as u64) < t.message_count
+                            {
+                                td.read_error = Some(e.to_string());
+                            }
                         }
+                        break;
                     }
                 }
             }
         }
-        out.push(td);
     }
     out
 }
