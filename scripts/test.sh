@@ -12,6 +12,21 @@ cd "$(dirname "$0")/.."
 
 step() { printf '\n==> %s\n' "$*"; }
 
+# need WHAT PKG...: installs the Debian packages PKG... with apt-get when run as root (as CI
+# does), else says what WHAT needs and stops.
+need() {
+    local what="$1"; shift
+    [ "$#" -gt 0 ] || return 0
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get install -y --no-install-recommends "$@" >/dev/null \
+            || { apt-get update >/dev/null && apt-get install -y --no-install-recommends "$@" >/dev/null; }
+    else
+        echo "$what needs $*: install them (apt-get install $*)" >&2
+        exit 1
+    fi
+}
+
 step "Rust tests (all crates)"
 cargo test --workspace --locked
 
@@ -27,16 +42,7 @@ command -v xvfb-run >/dev/null || viewer_pkgs+=(xvfb)
 [ -e /usr/share/vulkan/icd.d/lvp_icd.x86_64.json ] || [ -e /usr/share/vulkan/icd.d/lvp_icd.json ] \
     || viewer_pkgs+=(mesa-vulkan-drivers)
 ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1' || viewer_pkgs+=(libvulkan1)
-if [ "${#viewer_pkgs[@]}" -gt 0 ]; then
-    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-        export DEBIAN_FRONTEND=noninteractive
-        apt-get install -y --no-install-recommends "${viewer_pkgs[@]}" >/dev/null \
-            || { apt-get update >/dev/null && apt-get install -y --no-install-recommends "${viewer_pkgs[@]}" >/dev/null; }
-    else
-        echo "the viewer's screenshot test needs ${viewer_pkgs[*]}: install them (apt-get install ${viewer_pkgs[*]})" >&2
-        exit 1
-    fi
-fi
+need "the viewer's screenshot test" "${viewer_pkgs[@]}"
 cargo build --locked -p gyrocal-viewer --bin gyrocal-viewer --example long_run
 viewer_bin="${CARGO_TARGET_DIR:-target}/debug"
 viewer_dir="$(mktemp -d)"
@@ -45,26 +51,7 @@ xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer_bin/gyrocal-viewer" \
     --screenshot "$viewer_dir/shot.png" --time 10 --tab gyro --size 1200x760 --timeout-s 300 \
     "$viewer_dir/long.attitude.mcap"
 # Non-trivial: a PNG of the window's size whose pixels are not one flat colour.
-python3 - "$viewer_dir/shot.png" <<'PY'
-import struct, sys, zlib
-data = open(sys.argv[1], "rb").read()
-assert data[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
-pos, idat, size = 8, b"", None
-while pos < len(data):
-    n, kind = struct.unpack(">I4s", data[pos:pos + 8])
-    body = data[pos + 8:pos + 8 + n]
-    if kind == b"IHDR":
-        size = struct.unpack(">II", body[:8])
-    elif kind == b"IDAT":
-        idat += body
-    pos += 12 + n
-w, h = size
-assert w >= 1000 and h >= 600, f"screenshot is {w}x{h}"
-pixels = zlib.decompress(idat)
-colours = {pixels[i:i + 3] for i in range(1, min(len(pixels), 3 * w * h), 7)}
-assert len(colours) > 50, f"only {len(colours)} colours: an empty window?"
-print(f"screenshot {w}x{h}, {len(data)} bytes, {len(colours)}+ colours")
-PY
+python3 tests/python/png_check.py "$viewer_dir/shot.png" 1000 600 50
 rm -rf "$viewer_dir"
 
 step "Browser and PDF tools for the certificate's tests"
@@ -73,16 +60,7 @@ step "Browser and PDF tools for the certificate's tests"
 browser_pkgs=()
 command -v chromium >/dev/null || command -v chromium-browser >/dev/null || browser_pkgs+=(chromium)
 command -v pdftotext >/dev/null && command -v pdfinfo >/dev/null || browser_pkgs+=(poppler-utils)
-if [ "${#browser_pkgs[@]}" -gt 0 ]; then
-    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-        export DEBIAN_FRONTEND=noninteractive
-        apt-get install -y --no-install-recommends "${browser_pkgs[@]}" >/dev/null \
-            || { apt-get update >/dev/null && apt-get install -y --no-install-recommends "${browser_pkgs[@]}" >/dev/null; }
-    else
-        echo "the certificate's browser tests need ${browser_pkgs[*]}: install them (apt-get install ${browser_pkgs[*]})" >&2
-        exit 1
-    fi
-fi
+need "the certificate's browser tests" "${browser_pkgs[@]}"
 
 step "Python wheel in a fresh virtual environment"
 venv=target/venv-test

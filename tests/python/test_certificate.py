@@ -11,14 +11,13 @@ import base64
 import json
 import re
 import shutil
-import struct
 import subprocess
 import urllib.request
-import zlib
 
 import pytest
 from websockets.asyncio.client import connect
 
+from png_check import png_colours
 from test_attitude_output import gyrocal_bin
 
 NEAR_CLOCKS = ["--max-time-offset-s", "0.5", "--terms", "K,bias,time_offset"]
@@ -44,22 +43,6 @@ def cert(tmp_path_factory):
     )
     assert result.returncode == 0, result.stderr
     return d
-
-
-def png_colours(png):
-    """Width, height and a sample of distinct RGB colours of an 8-bit RGB(A) PNG."""
-    assert png[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
-    pos, idat, size = 8, b"", None
-    while pos < len(png):
-        n, kind = struct.unpack(">I4s", png[pos:pos + 8])
-        body = png[pos + 8:pos + 8 + n]
-        if kind == b"IHDR":
-            size = struct.unpack(">II", body[:8])
-        elif kind == b"IDAT":
-            idat += body
-        pos += 12 + n
-    pixels = zlib.decompress(idat)
-    return size, {pixels[i:i + 3] for i in range(1, len(pixels), 97)}
 
 
 async def visit(browser_ws, url):
@@ -128,7 +111,7 @@ def test_the_certificate_opens_in_chromium_without_errors_or_requests(cert, tmp_
               or (e.get("method") == "Log.entryAdded"
                   and e["params"]["entry"]["level"] in ("error", "warning"))]
     assert not errors, f"console: {errors}"
-    (w, h), colours = png_colours(shot)
+    (w, h), colours = png_colours(shot, step=97)
     assert w >= 800 and h >= 600, (w, h)
     assert len(colours) > 20, f"only {len(colours)} colours: a blank page?"
 

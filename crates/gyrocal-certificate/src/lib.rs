@@ -13,8 +13,10 @@ pub mod unit;
 
 mod html;
 
+use gyrocal_core::gyro::Terms;
 use gyrocal_io::files::rig::Rig;
-use gyrocal_io::gyro::file::{GyroFile, read_gyro_file};
+use gyrocal_io::gyro::file::ReportRecord;
+use gyrocal_io::gyro::file::{GyroFile, parse_gyro_file};
 use gyrocal_io::gyro::report::Value;
 use sha2::{Digest, Sha256};
 use spec::{Spec, Verdict};
@@ -176,9 +178,6 @@ pub struct Certificate {
 /// Why a certificate cannot be made.
 #[derive(Debug, thiserror::Error)]
 pub enum CertificateError {
-    /// The results directory has no gyro report, or it cannot be read.
-    #[error(transparent)]
-    Report(#[from] gyrocal_io::gyro::file::GyroFileError),
     /// The specification is malformed.
     #[error(transparent)]
     Spec(#[from] spec::SpecError),
@@ -254,92 +253,112 @@ pub fn identify(path: &Path) -> Result<FileId, CertificateError> {
 
 const AXES: [&str; 3] = ["x", "y", "z"];
 
-/// The report's coefficients with their specification names, labels and units; terms the fit
-/// did not estimate (a zero value with a zero uncertainty) are left out.
+/// Where a coefficient is in a gyro report, and its name in specifications and certificates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Slot {
+    /// Scale-factor error of an axis (ppm): `scale_factor_error_ppm.x`.
+    ScaleFactor(usize),
+    /// Misalignment of axis `i` towards `j` (arcsec, `i != j`): `misalignment_arcsec.xy`.
+    Misalignment(usize, usize),
+    /// Bias of an axis (deg/h): `bias_deg_h.x`.
+    Bias(usize),
+    /// g-sensitivity of rate `i` to specific force `j` (deg/h/g): `g_sensitivity_deg_h_g.xy`.
+    GSensitivity(usize, usize),
+    /// Clock offset (us): `time_offset_us`.
+    TimeOffset,
+}
+
+impl Slot {
+    /// Every coefficient a calibration may have, in the report's order.
+    pub fn all() -> Vec<Slot> {
+        let mut out: Vec<Slot> = (0..3).map(Slot::ScaleFactor).collect();
+        for i in 0..3 {
+            for j in (0..3).filter(|&j| j != i) {
+                out.push(Slot::Misalignment(i, j));
+            }
+        }
+        out.extend((0..3).map(Slot::Bias));
+        for i in 0..3 {
+            out.extend((0..3).map(|j| Slot::GSensitivity(i, j)));
+        }
+        out.push(Slot::TimeOffset);
+        out
+    }
+
+    /// Its name in specifications.
+    pub fn name(self) -> String {
+        match self {
+            Slot::ScaleFactor(i) => format!("scale_factor_error_ppm.{}", AXES[i]),
+            Slot::Misalignment(i, j) => format!("misalignment_arcsec.{}{}", AXES[i], AXES[j]),
+            Slot::Bias(i) => format!("bias_deg_h.{}", AXES[i]),
+            Slot::GSensitivity(i, j) => format!("g_sensitivity_deg_h_g.{}{}", AXES[i], AXES[j]),
+            Slot::TimeOffset => "time_offset_us".into(),
+        }
+    }
+
+    /// What it is, for a reader.
+    pub fn label(self) -> String {
+        match self {
+            Slot::ScaleFactor(i) => format!("scale-factor error, {}", AXES[i]),
+            Slot::Misalignment(i, j) => {
+                format!("misalignment, {} axis towards {}", AXES[i], AXES[j])
+            }
+            Slot::Bias(i) => format!("bias, {}", AXES[i]),
+            Slot::GSensitivity(i, j) => format!(
+                "g-sensitivity, {} rate per {} specific force",
+                AXES[i], AXES[j]
+            ),
+            Slot::TimeOffset => "clock offset (gyro to cameras)".into(),
+        }
+    }
+
+    /// Its unit.
+    pub fn unit(self) -> &'static str {
+        match self {
+            Slot::ScaleFactor(_) => "ppm",
+            Slot::Misalignment(..) => "arcsec",
+            Slot::Bias(_) => "deg/h",
+            Slot::GSensitivity(..) => "deg/h/g",
+            Slot::TimeOffset => "us",
+        }
+    }
+
+    /// Its value in a report.
+    pub fn value(self, r: &ReportRecord) -> Value {
+        match self {
+            Slot::ScaleFactor(i) => r.scale_factor_error_ppm[i],
+            Slot::Misalignment(i, j) => r.misalignment_arcsec[i][j],
+            Slot::Bias(i) => r.bias_deg_h[i],
+            Slot::GSensitivity(i, j) => r.g_sensitivity_deg_h_g[i][j],
+            Slot::TimeOffset => r.time_offset_us,
+        }
+    }
+
+    /// Whether a fit with these terms estimates it.
+    pub fn estimated(self, t: &Terms) -> bool {
+        match self {
+            Slot::ScaleFactor(_) | Slot::Misalignment(..) => t.k,
+            Slot::Bias(_) => t.bias,
+            Slot::GSensitivity(..) => t.g_sensitivity,
+            Slot::TimeOffset => t.time_offset,
+        }
+    }
+}
+
+/// The report's coefficients the fit estimated.
 fn coefficients(g: &GyroFile) -> Vec<(String, String, &'static str, Value)> {
-    let r = &g.report;
-    let mut out = Vec::new();
-    let t = &g.fit.terms;
-    if t.k {
-        for (i, a) in AXES.iter().enumerate() {
-            out.push((
-                format!("scale_factor_error_ppm.{a}"),
-                format!("scale-factor error, {a}"),
-                "ppm",
-                r.scale_factor_error_ppm[i],
-            ));
-        }
-        for (i, a) in AXES.iter().enumerate() {
-            for (j, b) in AXES.iter().enumerate() {
-                if i != j {
-                    out.push((
-                        format!("misalignment_arcsec.{a}{b}"),
-                        format!("misalignment, {a} axis towards {b}"),
-                        "arcsec",
-                        r.misalignment_arcsec[i][j],
-                    ));
-                }
-            }
-        }
-    }
-    if t.bias {
-        for (i, a) in AXES.iter().enumerate() {
-            out.push((
-                format!("bias_deg_h.{a}"),
-                format!("bias, {a}"),
-                "deg/h",
-                r.bias_deg_h[i],
-            ));
-        }
-    }
-    if t.g_sensitivity {
-        for (i, a) in AXES.iter().enumerate() {
-            for (j, b) in AXES.iter().enumerate() {
-                out.push((
-                    format!("g_sensitivity_deg_h_g.{a}{b}"),
-                    format!("g-sensitivity, {a} rate per {b} specific force"),
-                    "deg/h/g",
-                    r.g_sensitivity_deg_h_g[i][j],
-                ));
-            }
-        }
-    }
-    if t.time_offset {
-        out.push((
-            "time_offset_us".into(),
-            "clock offset (gyro to cameras)".into(),
-            "us",
-            r.time_offset_us,
-        ));
-    }
-    out
+    Slot::all()
+        .into_iter()
+        .filter(|s| s.estimated(&g.fit.terms))
+        .map(|s| (s.name(), s.label(), s.unit(), s.value(&g.report)))
+        .collect()
 }
 
 /// The names of every coefficient a calibration may have (what a specification may limit):
 /// `scale_factor_error_ppm.x`, `misalignment_arcsec.xy`, `bias_deg_h.x`,
 /// `g_sensitivity_deg_h_g.xy`, `time_offset_us`, ...
 pub fn coefficient_names() -> Vec<String> {
-    let mut out = Vec::new();
-    for a in AXES {
-        out.push(format!("scale_factor_error_ppm.{a}"));
-    }
-    for a in AXES {
-        for b in AXES {
-            if a != b {
-                out.push(format!("misalignment_arcsec.{a}{b}"));
-            }
-        }
-    }
-    for a in AXES {
-        out.push(format!("bias_deg_h.{a}"));
-    }
-    for a in AXES {
-        for b in AXES {
-            out.push(format!("g_sensitivity_deg_h_g.{a}{b}"));
-        }
-    }
-    out.push("time_offset_us".into());
-    out
+    Slot::all().into_iter().map(Slot::name).collect()
 }
 
 /// Reads a specification and checks it names coefficients a calibration can have.
@@ -385,8 +404,18 @@ fn attitude_in(dir: &Path) -> PathBuf {
 pub fn gather(inputs: &Inputs) -> Result<Certificate, CertificateError> {
     let dir = &inputs.results_dir;
     let gyro_path = dir.join(gyrocal_io::run::GYRO_FILE);
-    let gyro = read_gyro_file(&gyro_path)?;
-    let raw = read_json(&gyro_path)?;
+    // Read once: the typed report, and the fields only its JSON has (hold-out, Allan).
+    let bytes = std::fs::read(&gyro_path).map_err(|source| CertificateError::Io {
+        path: gyro_path.clone(),
+        source,
+    })?;
+    let invalid = |message: String| CertificateError::Invalid {
+        path: gyro_path.clone(),
+        message,
+    };
+    let gyro = parse_gyro_file(&bytes).map_err(invalid)?;
+    let raw: serde_json::Value =
+        serde_json::from_slice(&bytes).map_err(|e| invalid(format!("not JSON: {e}")))?;
     let mut warnings = Vec::new();
 
     let spec = match &inputs.spec {
@@ -746,17 +775,6 @@ pub fn print_pdf(html: &Path, pdf: &Path, force: bool) -> Result<(), Certificate
             ),
         });
     }
-    if force {
-        temp.persist(pdf).map_err(|e| CertificateError::Io {
-            path: pdf.to_owned(),
-            source: e.error,
-        })?;
-    } else {
-        temp.persist_noclobber(pdf)
-            .map_err(|e| CertificateError::Io {
-                path: pdf.to_owned(),
-                source: e.error,
-            })?;
-    }
+    gyrocal_output::write::persist(temp.into_temp_path(), pdf, force)?;
     Ok(())
 }

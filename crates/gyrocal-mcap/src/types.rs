@@ -221,19 +221,24 @@ pub trait Ros2Message: Sized {
     fn to_cdr(&self) -> Result<Vec<u8>, DecodeError>;
 }
 
-/// A `builtin_interfaces/Time` whose fields are named `field.sec`, `field.nanosec`.
-fn read_time(r: &mut CdrReader<'_>, field: &str) -> Result<Time, DecodeError> {
-    let sec = r.i32(&format!("{field}.sec"))?;
-    let nanosec = r.u32(&format!("{field}.nanosec"))?;
+/// A `builtin_interfaces/Time` with its fields' names (for errors; given whole, so that no
+/// name is built for the many messages that decode).
+fn read_time(
+    r: &mut CdrReader<'_>,
+    sec_field: &str,
+    nsec_field: &str,
+) -> Result<Time, DecodeError> {
+    let sec = r.i32(sec_field)?;
+    let nanosec = r.u32(nsec_field)?;
     Time {
         sec: i64::from(sec),
         nanosec,
     }
-    .check(&format!("{field}.nanosec"))
+    .check(nsec_field)
 }
 
 fn read_header(r: &mut CdrReader<'_>) -> Result<Header, DecodeError> {
-    let stamp = read_time(r, "header.stamp")?;
+    let stamp = read_time(r, "header.stamp.sec", "header.stamp.nanosec")?;
     let frame_id = r.string("header.frame_id")?;
     Ok(Header { stamp, frame_id })
 }
@@ -423,7 +428,7 @@ impl Ros2Message for crate::schemas::LitMarker {
 
     fn from_cdr(bytes: &[u8]) -> Result<Self, DecodeError> {
         let mut r = CdrReader::new(bytes)?;
-        let stamp = read_time(&mut r, "stamp")?;
+        let stamp = read_time(&mut r, "stamp.sec", "stamp.nanosec")?;
         let stamp_ns = u64::try_from(stamp.as_nanos()).map_err(|_| DecodeError::Invalid {
             field: "stamp.sec".into(),
             reason: format!("{} s is before the epoch", stamp.sec),

@@ -439,21 +439,7 @@ impl RecordingWriter {
         file.sync_all().map_err(io)?;
         drop(file);
         let temp = self.temp.take().expect("temporary file until finish");
-        // The last moment to abandon the recording (the temporary file is deleted on return).
-        if gyrocal_output::interrupt::requested() {
-            return Err(WriteError::Interrupted { path }.into());
-        }
-        if self.force {
-            temp.persist(&path).map_err(|e| io(e.error))?;
-        } else {
-            temp.persist_noclobber(&path).map_err(|e| {
-                if e.error.kind() == std::io::ErrorKind::AlreadyExists {
-                    RecordingError::from(WriteError::Exists { path: path.clone() })
-                } else {
-                    io(e.error)
-                }
-            })?;
-        }
+        gyrocal_output::write::persist(temp, &path, self.force)?;
         Ok(path)
     }
 }

@@ -76,17 +76,27 @@ pub fn write_atomic(path: &Path, bytes: &[u8], force: bool) -> Result<(), WriteE
         .map_err(io)?;
     tmp.write_all(bytes).map_err(io)?;
     tmp.as_file().sync_all().map_err(io)?;
-    // The last moment to abandon the output: after the rename it is complete.
+    persist(tmp.into_temp_path(), path, force)
+}
+
+/// Moves a complete temporary output (flushed to disk by the caller) to `path`, replacing an
+/// existing file only with `force`; unless a stop was requested, the last moment to abandon
+/// the output (the temporary file is then deleted).
+pub fn persist(temp: tempfile::TempPath, path: &Path, force: bool) -> Result<(), WriteError> {
     if crate::interrupt::requested() {
         return Err(WriteError::Interrupted {
             path: path.to_owned(),
         });
     }
+    let io = |source| WriteError::Io {
+        path: path.to_owned(),
+        source,
+    };
     if force {
-        tmp.persist(path).map_err(|e| io(e.error))?;
+        temp.persist(path).map_err(|e| io(e.error))
     } else {
-        // persist_noclobber closes the race between the check above and the rename.
-        tmp.persist_noclobber(path).map_err(|e| {
+        // persist_noclobber closes the race between an earlier check and the rename.
+        temp.persist_noclobber(path).map_err(|e| {
             if e.error.kind() == std::io::ErrorKind::AlreadyExists {
                 WriteError::Exists {
                     path: path.to_owned(),
@@ -94,9 +104,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8], force: bool) -> Result<(), WriteE
             } else {
                 io(e.error)
             }
-        })?;
+        })
     }
-    Ok(())
 }
 
 #[cfg(test)]

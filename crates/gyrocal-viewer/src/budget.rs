@@ -4,6 +4,7 @@
 
 use crate::data::ReportTrack;
 use egui::Ui;
+use gyrocal_certificate::Slot;
 use gyrocal_io::gyro::Value;
 
 /// What the table drew, for tests.
@@ -67,7 +68,7 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
                     format!("scale factor {a} (ppm)"),
                     &r.scale_factor_error_ppm[i],
                     2,
-                    format!("scale_factor_error_ppm.{a}"),
+                    Slot::ScaleFactor(i).name(),
                 ));
             }
             for i in 0..3 {
@@ -77,7 +78,7 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
                             format!("misalignment {}{} (\")", axes[i], axes[j]),
                             &r.misalignment_arcsec[i][j],
                             3,
-                            format!("misalignment_arcsec.{}{}", axes[i], axes[j]),
+                            Slot::Misalignment(i, j).name(),
                         ));
                     }
                 }
@@ -87,14 +88,14 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
                     format!("bias {a} (deg/h)"),
                     &r.bias_deg_h[i],
                     4,
-                    format!("bias_deg_h.{a}"),
+                    Slot::Bias(i).name(),
                 ));
             }
             rows.push((
                 "clock offset (us)".into(),
                 &r.time_offset_us,
                 3,
-                "time_offset_us".into(),
+                Slot::TimeOffset.name(),
             ));
             let cert = track.certificate.as_ref();
             if let Some(c) = cert {

@@ -545,7 +545,7 @@ fn span_of(path: &Path) -> Result<(u64, u64), String> {
     Ok((s.start_time.unwrap_or(0), s.end_time.unwrap_or(0)))
 }
 
-/// How often the attitude measured so far is sent while the pipeline runs.
+/// How often the attitude measured so far is sent while the pipeline runs (at first).
 const MEASURE_UPDATE: std::time::Duration = std::time::Duration::from_millis(300);
 
 /// Runs the pipeline on `recording` with the scene's cameras (those of `<camera>.json` beside
@@ -609,7 +609,10 @@ fn measure_attitude(
                 Some(a) => push_attitude(&mut times, &mut channels, sec(r.stamp_ns), &a),
                 None => skipped.push(sec(r.stamp_ns)),
             }
-            if sent.elapsed() >= MEASURE_UPDATE && !times.is_empty() {
+            // Each update copies the track so far: a long run's updates come rarer as it
+            // grows (every 20 000 frames one more interval), so the copies stay linear.
+            let every = MEASURE_UPDATE * (1 + (times.len() / 20_000) as u32);
+            if sent.elapsed() >= every && !times.is_empty() {
                 sent = std::time::Instant::now();
                 let track = AttitudeTrack {
                     series: Series::new(times.clone(), channels.clone()),

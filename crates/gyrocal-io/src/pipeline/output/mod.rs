@@ -528,20 +528,7 @@ impl AttitudeWriter {
         };
         let temp = self.csv.into_inner().map_err(|e| io(e.into_error()))?;
         temp.as_file().sync_all().map_err(io)?;
-        if gyrocal_output::interrupt::requested() {
-            return Err(WriteError::Interrupted { path }.into());
-        }
-        if self.force {
-            temp.persist(&path).map_err(|e| io(e.error))?;
-        } else {
-            temp.persist_noclobber(&path).map_err(|e| {
-                if e.error.kind() == std::io::ErrorKind::AlreadyExists {
-                    WriteError::Exists { path: path.clone() }
-                } else {
-                    io(e.error)
-                }
-            })?;
-        }
+        gyrocal_output::write::persist(temp.into_temp_path(), &path, self.force)?;
         Ok((mcap, path))
     }
 }
