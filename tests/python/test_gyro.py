@@ -133,7 +133,9 @@ def test_estimates_within_their_uncertainty(fit):
 
 def test_std_covariance_and_names(fit):
     std = fit.std
-    assert set(std) == {"K", "bias", "G", "time_offset"}
+    further = {"asymmetry", "nonlinearity_quadratic", "nonlinearity_cubic", "G2"}
+    assert set(std) == {"K", "bias", "G", "time_offset"} | further
+    assert all(np.all(std[k] == 0.0) for k in further)
     assert std["K"].shape == (3, 3) and std["G"].shape == (3, 3)
     assert std["bias"].shape == (3,) and isinstance(std["time_offset"], float)
     assert fit.K.shape == (3, 3) and fit.G.shape == (3, 3) and fit.bias.shape == (3,)

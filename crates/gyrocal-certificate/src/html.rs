@@ -316,6 +316,32 @@ pub(crate) fn render(c: &Certificate) -> String {
             num(b, 3)
         );
     }
+    if let Some(r) = &ch.motion_range {
+        let axes = ["x", "y", "z"];
+        let span = |a: &[[f64; 2]; 3], scale: f64, d: usize| {
+            (0..3)
+                .map(|i| {
+                    format!(
+                        "{} {} to {}",
+                        axes[i],
+                        num(a[i][0] * scale, d),
+                        num(a[i][1] * scale, d)
+                    )
+                })
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let _ = writeln!(
+            o,
+            "<tr><th>Range covered</th><td>body rate {} deg/s; specific force {} g: the coefficients hold over this range</td></tr>",
+            esc(&span(&r.rate_rad_s, 180.0 / std::f64::consts::PI, 3)),
+            esc(&span(
+                &r.force_m_s2,
+                1.0 / gyrocal_core::gyro::STANDARD_GRAVITY,
+                3
+            ))
+        );
+    }
     if let Some((w, holds)) = ch.linearity {
         let _ = writeln!(
             o,

@@ -13,7 +13,7 @@ pub mod unit;
 
 mod html;
 
-use gyrocal_core::gyro::Terms;
+use gyrocal_core::gyro::{G2_PRODUCT_NAMES, G2_PRODUCTS, Terms};
 use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::file::ReportRecord;
 use gyrocal_io::gyro::file::{GyroFile, parse_gyro_file};
@@ -146,6 +146,8 @@ pub struct Checks {
     pub arw_deg_sqrt_h: Option<[Option<f64>; 3]>,
     /// How the rate noise was found (`estimated`, `upper_bound`, `given`).
     pub rate_noise: String,
+    /// The rates and specific forces the motion covered, over which the calibration holds.
+    pub motion_range: Option<gyrocal_core::gyro::MotionRange>,
 }
 
 /// Everything a certificate states.
@@ -266,6 +268,17 @@ pub enum Slot {
     GSensitivity(usize, usize),
     /// Clock offset (us): `time_offset_us`.
     TimeOffset,
+    /// Scale-factor asymmetry of an axis (ppm): `scale_factor_asymmetry_ppm.x`.
+    Asymmetry(usize),
+    /// Quadratic scale-factor nonlinearity of an axis (ppm per deg/s):
+    /// `nonlinearity_quadratic_ppm_per_deg_s.x`.
+    NonlinearityQuadratic(usize),
+    /// Cubic scale-factor nonlinearity of an axis (ppm per (deg/s)^2):
+    /// `nonlinearity_cubic_ppm_per_deg_s2.x`.
+    NonlinearityCubic(usize),
+    /// g-squared sensitivity of rate `i` to product `p` of the specific force (deg/h/g^2,
+    /// products `xx, yy, xy, xz, yz`): `g_squared_deg_h_g2.x_xy`.
+    GSquared(usize, usize),
 }
 
 impl Slot {
@@ -282,6 +295,12 @@ impl Slot {
             out.extend((0..3).map(|j| Slot::GSensitivity(i, j)));
         }
         out.push(Slot::TimeOffset);
+        out.extend((0..3).map(Slot::Asymmetry));
+        out.extend((0..3).map(Slot::NonlinearityQuadratic));
+        out.extend((0..3).map(Slot::NonlinearityCubic));
+        for i in 0..3 {
+            out.extend((0..G2_PRODUCTS).map(|p| Slot::GSquared(i, p)));
+        }
         out
     }
 
@@ -293,6 +312,16 @@ impl Slot {
             Slot::Bias(i) => format!("bias_deg_h.{}", AXES[i]),
             Slot::GSensitivity(i, j) => format!("g_sensitivity_deg_h_g.{}{}", AXES[i], AXES[j]),
             Slot::TimeOffset => "time_offset_us".into(),
+            Slot::Asymmetry(i) => format!("scale_factor_asymmetry_ppm.{}", AXES[i]),
+            Slot::NonlinearityQuadratic(i) => {
+                format!("nonlinearity_quadratic_ppm_per_deg_s.{}", AXES[i])
+            }
+            Slot::NonlinearityCubic(i) => {
+                format!("nonlinearity_cubic_ppm_per_deg_s2.{}", AXES[i])
+            }
+            Slot::GSquared(i, p) => {
+                format!("g_squared_deg_h_g2.{}_{}", AXES[i], G2_PRODUCT_NAMES[p])
+            }
         }
     }
 
@@ -309,6 +338,19 @@ impl Slot {
                 AXES[i], AXES[j]
             ),
             Slot::TimeOffset => "clock offset (gyro to cameras)".into(),
+            Slot::Asymmetry(i) => format!("scale-factor asymmetry, {}", AXES[i]),
+            Slot::NonlinearityQuadratic(i) => {
+                format!("scale-factor nonlinearity, quadratic, {}", AXES[i])
+            }
+            Slot::NonlinearityCubic(i) => format!("scale-factor nonlinearity, cubic, {}", AXES[i]),
+            Slot::GSquared(i, p) => {
+                let product = match G2_PRODUCT_NAMES[p].as_bytes() {
+                    [a, b] if a == b => format!("f_{}^2", *a as char),
+                    [a, b] => format!("f_{} f_{}", *a as char, *b as char),
+                    _ => G2_PRODUCT_NAMES[p].to_owned(),
+                };
+                format!("g-squared, {} rate per {product}", AXES[i])
+            }
         }
     }
 
@@ -320,17 +362,26 @@ impl Slot {
             Slot::Bias(_) => "deg/h",
             Slot::GSensitivity(..) => "deg/h/g",
             Slot::TimeOffset => "us",
+            Slot::Asymmetry(_) => "ppm",
+            Slot::NonlinearityQuadratic(_) => "ppm/(deg/s)",
+            Slot::NonlinearityCubic(_) => "ppm/(deg/s)^2",
+            Slot::GSquared(..) => "deg/h/g^2",
         }
     }
 
-    /// Its value in a report.
-    pub fn value(self, r: &ReportRecord) -> Value {
+    /// Its value in a report (`None` for a further term the report does not hold).
+    pub fn value(self, r: &ReportRecord) -> Option<Value> {
+        let n = r.scale_factor_nonlinearity.as_ref();
         match self {
-            Slot::ScaleFactor(i) => r.scale_factor_error_ppm[i],
-            Slot::Misalignment(i, j) => r.misalignment_arcsec[i][j],
-            Slot::Bias(i) => r.bias_deg_h[i],
-            Slot::GSensitivity(i, j) => r.g_sensitivity_deg_h_g[i][j],
-            Slot::TimeOffset => r.time_offset_us,
+            Slot::ScaleFactor(i) => Some(r.scale_factor_error_ppm[i]),
+            Slot::Misalignment(i, j) => Some(r.misalignment_arcsec[i][j]),
+            Slot::Bias(i) => Some(r.bias_deg_h[i]),
+            Slot::GSensitivity(i, j) => Some(r.g_sensitivity_deg_h_g[i][j]),
+            Slot::TimeOffset => Some(r.time_offset_us),
+            Slot::Asymmetry(i) => r.scale_factor_asymmetry_ppm.map(|a| a[i]),
+            Slot::NonlinearityQuadratic(i) => n.map(|n| n.quadratic_ppm_per_deg_s[i]),
+            Slot::NonlinearityCubic(i) => n.map(|n| n.cubic_ppm_per_deg_s2[i]),
+            Slot::GSquared(i, p) => r.g_squared_deg_h_g2.map(|d| d[i][p]),
         }
     }
 
@@ -341,16 +392,25 @@ impl Slot {
             Slot::Bias(_) => t.bias,
             Slot::GSensitivity(..) => t.g_sensitivity,
             Slot::TimeOffset => t.time_offset,
+            Slot::Asymmetry(_) => t.asymmetry,
+            Slot::NonlinearityQuadratic(_) | Slot::NonlinearityCubic(_) => t.nonlinearity,
+            Slot::GSquared(..) => t.g_squared,
         }
     }
 }
 
-/// The report's coefficients the fit estimated.
-fn coefficients(g: &GyroFile) -> Vec<(String, String, &'static str, Value)> {
+/// The report's coefficients the fit estimated; the error names one the report lacks.
+fn coefficients(g: &GyroFile) -> Result<Vec<(String, String, &'static str, Value)>, String> {
     Slot::all()
         .into_iter()
         .filter(|s| s.estimated(&g.fit.terms))
-        .map(|s| (s.name(), s.label(), s.unit(), s.value(&g.report)))
+        .map(|s| match s.value(&g.report) {
+            Some(v) => Ok((s.name(), s.label(), s.unit(), v)),
+            None => Err(format!(
+                "its fit estimates {} but its report has no value for it",
+                s.name()
+            )),
+        })
         .collect()
 }
 
@@ -423,7 +483,7 @@ pub fn gather(inputs: &Inputs) -> Result<Certificate, CertificateError> {
         None => None,
     };
     let mut coefficients_out = Vec::new();
-    for (name, label, unit, value) in coefficients(&gyro) {
+    for (name, label, unit, value) in coefficients(&gyro).map_err(invalid)? {
         let (standard, covers_reference) = match value.std_total {
             Some(t) => (t, true),
             None => (value.std, false),
@@ -530,8 +590,34 @@ pub fn gather(inputs: &Inputs) -> Result<Certificate, CertificateError> {
             .ok()
             .and_then(|v| v.as_str().map(str::to_owned))
             .unwrap_or_default(),
+        motion_range: fit.range,
         ..Checks::default()
     };
+    if !(fit.terms.asymmetry && fit.terms.nonlinearity) {
+        warnings.push(
+            "the scale factors' asymmetry and nonlinearity were not estimated: on a free swing \
+             a gyro's asymmetry (5 ppm for a navigation gyro, 50 ppm for a tactical one) moves \
+             the bias and the g-sensitivity to f_z by many times their uncertainties \
+             (docs/rate-model-monte-carlo.md); estimate them (--terms \
+             K,bias,G,time_offset,asymmetry,nonlinearity)"
+                .into(),
+        );
+    }
+    for (p, share) in fit.poorly_separated() {
+        let name = gyrocal_core::gyro::PARAMETER_NAMES[p];
+        let partner = match fit.most_correlated(p) {
+            Some((q, rho)) => format!(
+                ", mimicked by {} (correlation {rho:+.4})",
+                gyrocal_core::gyro::PARAMETER_NAMES[q]
+            ),
+            None => String::new(),
+        };
+        warnings.push(format!(
+            "parameter {name} is poorly separated by the motion (the others leave it {share:.1e} \
+             of its information{partner}): its value rests on what the motion barely shows, \
+             and its uncertainty is large for it"
+        ));
+    }
     if let (Some(a), Some(b)) = (
         num(&raw["holdout"]["residual_rms_fit_arcsec"]),
         num(&raw["holdout"]["residual_rms_holdout_arcsec"]),

@@ -50,8 +50,10 @@ pub struct Args {
 /// The gyro model's options, shared by `calibrate-gyro` and `run`.
 #[derive(Debug, clap::Args)]
 pub struct GyroModelArgs {
-    /// Terms to estimate, among K, bias, G, time_offset, bias_rate, bias_quadratic (default
-    /// the first four: the drift terms are for recordings long enough to show a drift).
+    /// Terms to estimate, among K, bias, G, time_offset, bias_rate, bias_quadratic,
+    /// asymmetry, nonlinearity, G2 (default the first four: the drift terms are for recordings
+    /// long enough to show a drift; asymmetry, nonlinearity and G2 are the IEEE rate model's
+    /// further terms, docs/gyro.md says which a free swing resolves).
     #[arg(long, value_delimiter = ',')]
     pub terms: Option<Vec<String>>,
     /// The clock offset's initial value (s, added to the gyro's timestamps to put them on the

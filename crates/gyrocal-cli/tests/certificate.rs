@@ -226,3 +226,76 @@ fn a_demo_certificate_is_judged_against_a_specification_by_its_guard_band() {
     );
     assert!(!d.join("y.pdf").exists() && !d.join("y.html").exists());
 }
+
+#[test]
+fn the_rate_models_further_terms_are_certified_with_the_range_they_hold_over() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("demo");
+    ok(
+        &gyrocal()
+            .args(["demo", "--duration-s", "2", "--quiet"])
+            .args([
+                "--max-time-offset-s",
+                "0.5",
+                "--terms",
+                "K,bias,time_offset,asymmetry,nonlinearity",
+            ])
+            .arg("--certificate")
+            .arg(&d)
+            .output()
+            .unwrap(),
+        "demo --certificate with the further terms",
+    );
+    let spec = tmp.path().join("spec.toml");
+    std::fs::write(
+        &spec,
+        "[limits]\n\"scale_factor_asymmetry_ppm\" = { max_abs = 1e9 }\n\
+         \"nonlinearity_cubic_ppm_per_deg_s2.z\" = { max_abs = 1e-12 }\n",
+    )
+    .unwrap();
+    let out = d.join("further.html");
+    let json: serde_json::Value = serde_json::from_str(&ok(
+        &certificate(&d, &out, &["--json", "--spec", spec.to_str().unwrap()]),
+        "certificate",
+    ))
+    .unwrap();
+    let rows = json["coefficients"].as_array().unwrap();
+    let row = |name: &str| {
+        rows.iter()
+            .find(|r| r["name"] == name)
+            .unwrap_or_else(|| panic!("no {name} in {json}"))
+    };
+    for axis in ["x", "y", "z"] {
+        for name in [
+            "scale_factor_asymmetry_ppm",
+            "nonlinearity_quadratic_ppm_per_deg_s",
+            "nonlinearity_cubic_ppm_per_deg_s2",
+        ] {
+            let r = row(&format!("{name}.{axis}"));
+            assert!(r["expanded_uncertainty"].as_f64().unwrap() > 0.0, "{r}");
+        }
+        // A limit no calibration can miss passes; a limit of zero none can pass (its value
+        // and U are not within it), whether it fails or is indeterminate.
+        assert_eq!(
+            row(&format!("scale_factor_asymmetry_ppm.{axis}"))["verdict"],
+            "pass"
+        );
+    }
+    let zero = &row("nonlinearity_cubic_ppm_per_deg_s2.z")["verdict"];
+    assert!(zero == "fail" || zero == "indeterminate", "{zero}");
+    assert_ne!(json["verdict"], "pass");
+    assert!(
+        !rows
+            .iter()
+            .any(|r| r["name"].as_str().unwrap().starts_with("g_squared"))
+    );
+    let html = std::fs::read_to_string(&out).unwrap();
+    for needle in [
+        "scale-factor asymmetry, x",
+        "ppm/(deg/s)^2",
+        "Range covered",
+        "deg/s",
+    ] {
+        assert!(html.contains(needle), "the certificate lacks {needle}");
+    }
+}

@@ -173,8 +173,8 @@ fn a_drifting_bias_is_recovered_with_the_drift_terms_and_shows_without_them() {
         rate_noise_psd: Some(arw * arw),
         ..periodic_motion_options()
     };
-    let fit = calibrate_gyro(&s.att, &s.gyro, &with(Terms::ALL)).unwrap();
-    assert_eq!(fit.terms.count(), N_PARAMS);
+    let fit = calibrate_gyro(&s.att, &s.gyro, &with(Terms::QUADRATIC_DRIFT)).unwrap();
+    assert_eq!(fit.terms.count(), 28);
     // The epoch is mid-recording on the gyro clock (the camera's less the clock offset the
     // search found).
     let mid = 0.5 * (seconds - 0.01) - fit.coarse_time_offset_s.unwrap();
@@ -185,7 +185,7 @@ fn a_drifting_bias_is_recovered_with_the_drift_terms_and_shows_without_them() {
     );
     let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
     let sd = fit.std().to_vector();
-    for p in 0..N_PARAMS {
+    for p in (0..N_PARAMS).filter(|&p| fit.terms.free(p)) {
         let z = e[p] / sd[p];
         assert!(z.abs() < 4.5, "{} at {z:.2} sigma", PARAMETER_NAMES[p]);
     }

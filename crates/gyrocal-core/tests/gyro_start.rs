@@ -36,6 +36,8 @@ fn model_through(m: &GyroModel, a: &Matrix3<f64>, c: &Vector3<f64>, shift: f64) 
         bias_rate: a * m.bias_rate,
         bias_quadratic: a * m.bias_quadratic,
         bias_epoch_s: m.bias_epoch_s + shift,
+        // Models without the rate terms, which `A` would mix across the axes.
+        ..GyroModel::IDEAL
     }
 }
 

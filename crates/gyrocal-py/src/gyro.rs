@@ -8,8 +8,8 @@ use crate::convert::{
 };
 use gyrocal_core::attitude::{euler_to_matrix, rotation_vector_jacobian};
 use gyrocal_core::gyro::{
-    self as core_gyro, AttitudeSample, GyroError, GyroFit, GyroFitOptions, GyroModel, GyroSample,
-    Linearity, N_PARAMS, PARAMETER_NAMES, RateNoise, Terms,
+    self as core_gyro, AttitudeSample, G2_PRODUCTS, GyroError, GyroFit, GyroFitOptions, GyroModel,
+    GyroSample, Linearity, MotionRange, N_PARAMS, PARAMETER_NAMES, RateNoise, Terms,
 };
 use gyrocal_io::gyro::file::BudgetStd;
 use gyrocal_io::gyro::{GyroResult, ResidualAllanError};
@@ -19,7 +19,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyString, PyTuple, PyType};
 
 /// The Python names of the terms, in the parameter vector's order.
-pub(crate) const TERM_NAMES: [&str; 6] = Terms::NAMES;
+pub(crate) const TERM_NAMES: [&str; 9] = Terms::NAMES;
 
 /// Standard deviation of the nominal isotropic attitude error of the first pass when no
 /// `euler_cov` is given (rad).
@@ -243,6 +243,9 @@ fn term_names(t: &Terms) -> Vec<&'static str> {
         t.time_offset,
         t.bias_rate,
         t.bias_quadratic,
+        t.asymmetry,
+        t.nonlinearity,
+        t.g_squared,
     ]
     .into_iter()
     .zip(TERM_NAMES)
@@ -281,9 +284,11 @@ struct Outcome {
 ///
 /// t is the gyro's clock and t + time_offset the camera's (the attitude's); w the body rate
 /// (rad/s, body axes); f = B [0, 0, gravity] the specific force in body axes (m/s^2). K, bias
-/// and G are in the gyro's raw units (per rad/s, -, per m/s^2). Terms that were not estimated
-/// hold their fixed values (K = identity, bias = 0, G = 0, time_offset = 0) with standard
-/// deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it),
+/// and G are in the gyro's raw units (per rad/s, -, per m/s^2). The further terms, when
+/// estimated, add asymmetry |w| + nonlinearity_quadratic w^2 + nonlinearity_cubic w^3 (per
+/// axis) and G2 @ [fx^2, fy^2, fx fy, fx fz, fy fz]. Terms that were not estimated hold their
+/// fixed values (K = identity, bias = 0, G = 0, time_offset = 0, the further terms 0) with
+/// standard deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it),
 /// GyroCalibration.from_dict() restores it exactly; results compare equal when every number
 /// is equal, and pickle losslessly.
 ///
@@ -302,6 +307,10 @@ pub struct PyGyroCalibration {
 }
 
 fn rows3(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
+    core::array::from_fn(|i| core::array::from_fn(|j| m[(i, j)]))
+}
+
+fn rows3x5(m: &SMatrix<f64, 3, G2_PRODUCTS>) -> [[f64; G2_PRODUCTS]; 3] {
     core::array::from_fn(|i| core::array::from_fn(|j| m[(i, j)]))
 }
 
@@ -376,7 +385,7 @@ impl PyGyroCalibration {
             time_offset: m.time_offset_s,
             std: self.std_dict(),
             covariance: covariance_rows(&f.covariance),
-            parameter_names: PARAMETER_NAMES,
+            parameter_names: &PARAMETER_NAMES,
             terms: term_names(&f.terms),
             residual_rms: f.residual_rms_rad,
             rate_noise_psd: f.rate_noise_psd,
@@ -396,6 +405,12 @@ impl PyGyroCalibration {
             bias_rate: m.bias_rate.into(),
             bias_quadratic: m.bias_quadratic.into(),
             bias_epoch: m.bias_epoch_s,
+            asymmetry: m.asymmetry.into(),
+            nonlinearity_quadratic: m.nonlinearity_quadratic.into(),
+            nonlinearity_cubic: m.nonlinearity_cubic.into(),
+            g2: rows3x5(&m.g_squared),
+            separation: f.separation.map(|s| s.iter().copied().collect()),
+            motion_range: f.range,
             std_reference,
             std_total,
             budget_std: self.budget.as_ref(),
@@ -412,6 +427,11 @@ struct StdDict {
     #[serde(rename = "G")]
     g: [[f64; 3]; 3],
     time_offset: f64,
+    asymmetry: [f64; 3],
+    nonlinearity_quadratic: [f64; 3],
+    nonlinearity_cubic: [f64; 3],
+    #[serde(rename = "G2")]
+    g2: [[f64; G2_PRODUCTS]; 3],
 }
 
 impl StdDict {
@@ -422,6 +442,10 @@ impl StdDict {
             bias: s.bias.into(),
             g: rows3(&s.g_sensitivity),
             time_offset: s.time_offset_s,
+            asymmetry: s.asymmetry.into(),
+            nonlinearity_quadratic: s.nonlinearity_quadratic.into(),
+            nonlinearity_cubic: s.nonlinearity_cubic.into(),
+            g2: rows3x5(&s.g_squared),
         }
     }
 
@@ -431,6 +455,19 @@ impl StdDict {
         d.set_item("bias", vector_to_array(py, &self.bias))?;
         d.set_item("G", matrix_to_array(py, &self.g))?;
         d.set_item("time_offset", self.time_offset)?;
+        d.set_item("asymmetry", vector_to_array(py, &self.asymmetry))?;
+        d.set_item(
+            "nonlinearity_quadratic",
+            vector_to_array(py, &self.nonlinearity_quadratic),
+        )?;
+        d.set_item(
+            "nonlinearity_cubic",
+            vector_to_array(py, &self.nonlinearity_cubic),
+        )?;
+        d.set_item(
+            "G2",
+            crate::convert::nd_array(py, &[3, G2_PRODUCTS], self.g2.concat())?,
+        )?;
         Ok(d)
     }
 }
@@ -471,7 +508,7 @@ struct GyroDict<'a> {
     time_offset: f64,
     std: StdDict,
     covariance: Vec<Vec<f64>>,
-    parameter_names: [&'static str; N_PARAMS],
+    parameter_names: &'static [&'static str],
     terms: Vec<&'static str>,
     residual_rms: f64,
     rate_noise_psd: f64,
@@ -490,6 +527,15 @@ struct GyroDict<'a> {
     bias_rate: [f64; 3],
     bias_quadratic: [f64; 3],
     bias_epoch: f64,
+    // The rate model's further terms (zero unless estimated), each parameter's separation
+    // and the motion's range.
+    asymmetry: [f64; 3],
+    nonlinearity_quadratic: [f64; 3],
+    nonlinearity_cubic: [f64; 3],
+    #[serde(rename = "G2")]
+    g2: [[f64; G2_PRODUCTS]; 3],
+    separation: Option<Vec<f64>>,
+    motion_range: Option<MotionRange>,
     // The budget (None without one): std_reference and std_total in std's shapes, derived
     // from budget_std, which holds every parameter's standard deviation by source (the
     // budget_std of gyro.json).
@@ -526,9 +572,92 @@ impl PyGyroCalibration {
         self.fit.model.time_offset_s
     }
 
+    /// Scale-factor asymmetry A, a new (3,) float64 array (raw units per rad/s): output i gains
+    /// A[i] |w_i|, its slope K_ii + A_i for positive rates and K_ii - A_i for negative ones;
+    /// zero unless the term "asymmetry" was estimated.
+    #[getter]
+    fn asymmetry<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_to_array(py, self.fit.model.asymmetry.as_slice())
+    }
+
+    /// Quadratic scale-factor nonlinearity, a new (3,) float64 array (raw units per
+    /// (rad/s)^2): output i gains N2[i] w_i^2; zero unless "nonlinearity" was estimated.
+    #[getter]
+    fn nonlinearity_quadratic<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_to_array(py, self.fit.model.nonlinearity_quadratic.as_slice())
+    }
+
+    /// Cubic scale-factor nonlinearity, a new (3,) float64 array (raw units per (rad/s)^3):
+    /// output i gains N3[i] w_i^3; zero unless "nonlinearity" was estimated.
+    #[getter]
+    fn nonlinearity_cubic<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_to_array(py, self.fit.model.nonlinearity_cubic.as_slice())
+    }
+
+    /// g-squared sensitivity, a new (3, 5) float64 array (raw units per (m/s^2)^2): the
+    /// output gains G2 @ [fx^2, fy^2, fx fy, fx fz, fy fz]. In a 1-g field fz^2 is not
+    /// separable: the squares' coefficients are less fz^2's, whose g^2 times is in the bias.
+    /// Zero unless "G2" was estimated.
+    #[getter(G2)]
+    fn g2<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        crate::convert::nd_array(
+            py,
+            &[3, G2_PRODUCTS],
+            rows3x5(&self.fit.model.g_squared).concat(),
+        )
+    }
+
+    /// Each parameter's separation, a new (len(parameter_names),) float64 array: the share of
+    /// its information the other estimated parameters leave it (1: the motion separates it
+    /// from them; below 0.01: poorly separated, its std over ten times what it would be
+    /// alone); 0 for the terms not estimated. None for a result rebuilt from a dict or
+    /// gyro.json without it.
+    #[getter]
+    fn separation<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyAny>> {
+        self.fit
+            .separation
+            .map(|s| vector_to_array(py, s.as_slice()))
+    }
+
+    /// The estimated parameters the motion separates poorly (separation below 0.01), a tuple
+    /// of (name, separation, most correlated parameter, correlation).
+    #[getter]
+    fn poorly_separated<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let rows: Vec<(&str, f64, Option<&str>, f64)> = self
+            .fit
+            .poorly_separated()
+            .map(|(p, share)| {
+                let partner = self.fit.most_correlated(p);
+                (
+                    PARAMETER_NAMES[p],
+                    share,
+                    partner.map(|(q, _)| PARAMETER_NAMES[q]),
+                    partner.map_or(0.0, |(_, rho)| rho),
+                )
+            })
+            .collect();
+        PyTuple::new(py, rows)
+    }
+
+    /// The rates and specific forces the motion covered, per body axis, the range over which
+    /// the calibration holds: a dict with rate (3 rows of [lowest, highest], rad/s) and force
+    /// (m/s^2), or None for a result rebuilt from a dict without it.
+    #[getter]
+    fn motion_range<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.fit
+            .range
+            .map(|r| {
+                let d = PyDict::new(py);
+                d.set_item("rate", matrix_to_array(py, &r.rate_rad_s))?;
+                d.set_item("force", matrix_to_array(py, &r.force_m_s2))?;
+                Ok(d)
+            })
+            .transpose()
+    }
+
     /// Standard deviations, a dict with the keys and shapes of the estimate: K (3, 3), bias
-    /// (3,), G (3, 3) as new float64 arrays and time_offset (float); 0 for the terms not
-    /// estimated.
+    /// (3,), G (3, 3), asymmetry, nonlinearity_quadratic, nonlinearity_cubic (3,) and G2
+    /// (3, 5) as new float64 arrays and time_offset (float); 0 for the terms not estimated.
     #[getter]
     fn std<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         self.std_dict().to_py(py)
@@ -613,10 +742,12 @@ impl PyGyroCalibration {
         })
     }
 
-    /// Covariance of the 28 parameters, a new (28, 28) float64 array in the order of
+    /// Covariance of the 52 parameters, a new (52, 52) float64 array in the order of
     /// parameter_names: K row-major (K11, K12, ..., K33), bias (b1, b2, b3), G row-major
     /// (G11, ..., G33), time_offset (dt), the bias drift's rate (br1, br2, br3; raw units per
-    /// s) and quadratic coefficient (bq1, bq2, bq3; raw units per s^2). Rows and columns of the
+    /// s) and quadratic coefficient (bq1, bq2, bq3; raw units per s^2), the asymmetry (A1, A2,
+    /// A3), the quadratic and cubic nonlinearity (N2_1 ... N2_3, N3_1 ... N3_3) and G2
+    /// row-major (D1xx, D1yy, D1xy, D1xz, D1yz, D2xx, ..., D3yz). Rows and columns of the
     /// terms not estimated are zero.
     #[getter]
     fn covariance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
@@ -624,15 +755,16 @@ impl PyGyroCalibration {
         crate::convert::nd_array(py, &[N_PARAMS, N_PARAMS], flat)
     }
 
-    /// Names of the rows and columns of covariance (tuple of 28 str): "K11" ... "K33", "b1",
-    /// "b2", "b3", "G11" ... "G33", "dt", "br1", "br2", "br3", "bq1", "bq2", "bq3".
+    /// Names of the rows and columns of covariance (tuple of 52 str): "K11" ... "K33", "b1",
+    /// "b2", "b3", "G11" ... "G33", "dt", "br1", "br2", "br3", "bq1", "bq2", "bq3", "A1", "A2",
+    /// "A3", "N2_1", "N2_2", "N2_3", "N3_1", "N3_2", "N3_3", "D1xx" ... "D3yz".
     #[getter]
     fn parameter_names<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
         PyTuple::new(py, PARAMETER_NAMES)
     }
 
     /// Names of the terms that were estimated (tuple of str, among "K", "bias", "G",
-    /// "time_offset", "bias_rate", "bias_quadratic").
+    /// "time_offset", "bias_rate", "bias_quadratic", "asymmetry", "nonlinearity", "G2").
     #[getter]
     fn terms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
         PyTuple::new(py, term_names(&self.fit.terms))
@@ -734,9 +866,11 @@ impl PyGyroCalibration {
     /// it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (one row
     /// per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, rate_noise, linearity, chi2, dof,
     /// intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
-    /// coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
+    /// coarse_time_offset (s, the clock-offset search's result, or None), iterations, the
     /// bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
-    /// bias_epoch (s, gyro clock); the budget: std_reference and std_total (like std, or
+    /// bias_epoch (s, gyro clock), the further terms asymmetry, nonlinearity_quadratic,
+    /// nonlinearity_cubic and G2, separation (one per parameter, or None) and motion_range
+    /// (rate and force, or None); the budget: std_reference and std_total (like std, or
     /// None) and budget_std (None, or every parameter's standard deviation by source in
     /// parameter_names order: parameter_names, sources (name, std), std_reference, std_total,
     /// exact, frames, frames_held; gyro.json's budget_std). Floats are exact:
@@ -767,8 +901,9 @@ impl PyGyroCalibration {
     /// dependency: ImportError without it), one row per parameter, indexed by
     /// parameter_names: value, std, with a budget std_reference, std_total and one column
     /// per source ("std camera calibration", ...), unit (raw/(rad/s) for K, raw for the bias,
-    /// raw/(m/s^2) for G, s for dt, raw/s and raw/s^2 for the drift; raw is the gyro's output
-    /// unit) and estimated (whether its term was fitted).
+    /// raw/(m/s^2) for G, s for dt, raw/s and raw/s^2 for the drift, raw/(rad/s),
+    /// raw/(rad/s)^2 and raw/(rad/s)^3 for the asymmetry and nonlinearity, raw/(m/s^2)^2 for
+    /// G2; raw is the gyro's output unit) and estimated (whether its term was fitted).
     fn to_dataframe<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let f = &self.fit;
         let values: Vec<f64> = f.model.to_vector().iter().copied().collect();
@@ -781,7 +916,11 @@ impl PyGyroCalibration {
                 12..21 => ("raw/(m/s^2)", t.g_sensitivity),
                 21 => ("s", t.time_offset),
                 22..25 => ("raw/s", t.bias_rate),
-                _ => ("raw/s^2", t.bias_quadratic),
+                25..28 => ("raw/s^2", t.bias_quadratic),
+                28..31 => ("raw/(rad/s)", t.asymmetry),
+                31..34 => ("raw/(rad/s)^2", t.nonlinearity),
+                34..37 => ("raw/(rad/s)^3", t.nonlinearity),
+                _ => ("raw/(m/s^2)^2", t.g_squared),
             })
             .unzip();
         let mut c = crate::tables::Columns::new(py);
@@ -823,9 +962,39 @@ impl PyGyroCalibration {
             let cells: Vec<String> = (0..3).map(|i| pm(v[i], e[i])).collect();
             format!("[{}]", cells.join(", "))
         };
+        // The further terms only when estimated.
+        let mut further = String::new();
+        if f.terms.asymmetry {
+            further += &format!(
+                "\n  asymmetry = {} raw/(rad/s),",
+                vec3(&m.asymmetry, &s.asymmetry)
+            );
+        }
+        if f.terms.nonlinearity {
+            further += &format!(
+                "\n  nonlinearity_quadratic = {} raw/(rad/s)^2,\n  nonlinearity_cubic = {} \
+                 raw/(rad/s)^3,",
+                vec3(&m.nonlinearity_quadratic, &s.nonlinearity_quadratic),
+                vec3(&m.nonlinearity_cubic, &s.nonlinearity_cubic)
+            );
+        }
+        if f.terms.g_squared {
+            let row = |i: usize| {
+                let cells: Vec<String> = (0..G2_PRODUCTS)
+                    .map(|j| pm(m.g_squared[(i, j)], s.g_squared[(i, j)]))
+                    .collect();
+                format!("[{}]", cells.join(", "))
+            };
+            further += &format!(
+                "\n  G2 = [{}, {}, {}] raw/(m/s^2)^2,",
+                row(0),
+                row(1),
+                row(2)
+            );
+        }
         format!(
             "GyroCalibration(\n  K = {} raw/(rad/s),\n  bias = {} raw,\n  G = {} raw/(m/s^2),\n  \
-             time_offset = {} s,\n  terms={:?}, residual_rms={:.3e} rad, intervals={}, \
+             time_offset = {} s,{further}\n  terms={:?}, residual_rms={:.3e} rad, intervals={}, \
              chi2/dof={:.3}, rate_noise={}{})",
             rows(&m.k, &s.k),
             vec3(&m.bias, &s.bias),
@@ -916,8 +1085,27 @@ fn linearity_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Linearity> {
     })
 }
 
+/// The covariance of a dict: `N_PARAMS` rows, or the 28 of a dict written before the rate
+/// model's further terms existed (those terms then fixed, with zero rows).
+fn covariance_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<SMatrix<f64, N_PARAMS, N_PARAMS>> {
+    const BEFORE_RATE_TERMS: usize = 28;
+    let (shape, _) = float_array(v, name)?;
+    if shape.as_slice() == [BEFORE_RATE_TERMS, BEFORE_RATE_TERMS] {
+        let c: [[f64; BEFORE_RATE_TERMS]; BEFORE_RATE_TERMS] = matrix(v, name, Finite::Optional)?;
+        return Ok(SMatrix::from_fn(|i, j| {
+            if i < BEFORE_RATE_TERMS && j < BEFORE_RATE_TERMS {
+                c[i][j]
+            } else {
+                0.0
+            }
+        }));
+    }
+    let c: [[f64; N_PARAMS]; N_PARAMS] = matrix(v, name, Finite::Optional)?;
+    Ok(SMatrix::from_fn(|i, j| c[i][j]))
+}
+
 /// The keys of `GyroCalibration.to_dict()`.
-const DICT_KEYS: [&str; 26] = [
+const DICT_KEYS: [&str; 32] = [
     "K",
     "bias",
     "G",
@@ -941,6 +1129,12 @@ const DICT_KEYS: [&str; 26] = [
     "bias_rate",
     "bias_quadratic",
     "bias_epoch",
+    "asymmetry",
+    "nonlinearity_quadratic",
+    "nonlinearity_cubic",
+    "G2",
+    "separation",
+    "motion_range",
     "std_reference",
     "std_total",
     "budget_std",
@@ -1030,9 +1224,18 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
             }
             v => v.unwrap_or(0.0),
         },
+        asymmetry: optional_vector("asymmetry")?,
+        nonlinearity_quadratic: optional_vector("nonlinearity_quadratic")?,
+        nonlinearity_cubic: optional_vector("nonlinearity_cubic")?,
+        g_squared: match d.get_item("G2")? {
+            None => SMatrix::zeros(),
+            Some(v) => {
+                let m: [[f64; G2_PRODUCTS]; 3] = matrix(&v, &name("G2"), Finite::Required)?;
+                SMatrix::<f64, 3, G2_PRODUCTS>::from_fn(|i, j| m[i][j])
+            }
+        },
     };
-    let cov: [[f64; N_PARAMS]; N_PARAMS] =
-        matrix(&item("covariance")?, &name("covariance"), Finite::Optional)?;
+    let cov = covariance_from(&item("covariance")?, &name("covariance"))?;
     let terms_obj = item("terms")?;
     let terms = parse_terms(Some(&terms_obj))
         .map_err(|e| value_error(format!("{}: {e}", name("terms"))))?;
@@ -1109,9 +1312,31 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
             })?
         }
     };
+    // Absent from dicts written before they existed.
+    let separation = match d.get_item("separation")? {
+        None => None,
+        Some(v) if v.is_none() => None,
+        Some(v) => {
+            let s: [f64; N_PARAMS] = vector(&v, &name("separation"), Finite::Required)?;
+            Some(SMatrix::<f64, N_PARAMS, 1>::from(s))
+        }
+    };
+    let range = match d.get_item("motion_range")? {
+        None => None,
+        Some(v) if v.is_none() => None,
+        Some(v) => {
+            let what_r = name("motion_range");
+            Some(crate::convert::from_value::<MotionRange>(
+                crate::convert::py_to_value(&v, &what_r)?,
+                &what_r,
+            )?)
+        }
+    };
     let fit = GyroFit {
         model,
-        covariance: SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| cov[i][j]),
+        covariance: cov,
+        separation,
+        range,
         terms,
         rate_noise_psd: float("rate_noise_psd")?,
         rate_noise,
@@ -1171,8 +1396,11 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
 /// - terms: None (the static model: "K", "bias", "G", "time_offset") or a list of the terms
 ///   to estimate among those and "bias_rate", "bias_quadratic" (the bias drifting over the
 ///   recording, b(t) = bias + bias_rate (t - bias_epoch) + bias_quadratic (t - bias_epoch)^2,
-///   the epoch mid-recording on the gyro clock); the others hold K = identity, bias = 0,
-///   G = 0, time_offset = 0, no drift.
+///   the epoch mid-recording on the gyro clock), "asymmetry" (+ A |w| per axis),
+///   "nonlinearity" (+ N2 w^2 + N3 w^3 per axis) and "G2" (+ G2 @ [fx^2, fy^2, fx fy, fx fz,
+///   fy fz]), IEEE Std 952's and 1431's further terms (docs/gyro.md says which a free swing
+///   resolves); the others hold K = identity, bias = 0, G = 0, time_offset = 0, no drift and
+///   no further term.
 /// - rate_noise_psd: None (estimated from the residuals) or the gyro's rate-noise power
 ///   spectral density (rad^2/s, the angle random walk squared, e.g. from a datasheet); the
 ///   result's rate_noise is then "given".

@@ -20,15 +20,7 @@ const USAGE: &str = "usage: pipeline_monte_carlo [--runs N (2)] [--seconds S (30
 
 fn main() {
     let args = StudyArgs::from_env(USAGE, &["runs", "seconds", "grade", "rate-noise"]);
-    let grade = match args.get("grade", "tactical".to_string()).as_str() {
-        "consumer" => GyroGrade::Consumer,
-        "navigation" => GyroGrade::Navigation,
-        "tactical" => GyroGrade::Tactical,
-        other => {
-            eprintln!("error: --grade: unknown grade {other}\n{USAGE}");
-            std::process::exit(2);
-        }
-    };
+    let grade = args.grade(GyroGrade::Tactical);
     let known = match args.get("rate-noise", "estimated".to_string()).as_str() {
         "known" => true,
         "estimated" => false,

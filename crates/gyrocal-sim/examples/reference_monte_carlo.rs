@@ -236,7 +236,7 @@ fn main() -> ExitCode {
                         rate_hz: a.rate_hz,
                         frames_per_marker: 0,
                         compression: Compression::None,
-                        gyro: Some(GyroOptions::preset_drawn(a.grade, seed)),
+                        gyro: Some(GyroOptions::preset_drawn(a.grade, seed).without_rate_terms()),
                         ..SimOptions::default()
                     };
                     reference_run(

@@ -7,7 +7,7 @@
 use crate::motion::{Motion, MotionState, arr};
 use crate::options::SimError;
 use crate::render::frame_seed;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -85,6 +85,17 @@ pub struct GyroMagnitudes {
     pub bias_rad_s: f64,
     /// g-sensitivity (rad/s per m/s^2).
     pub g_sensitivity: f64,
+    /// Scale-factor asymmetry, `(SF+ - SF-) / SF` (dimensionless): axis `i`'s asymmetry
+    /// coefficient is `0.5 asymmetry K_ii`.
+    pub asymmetry: f64,
+    /// Quadratic scale-factor nonlinearity, the relative scale-factor error per rad/s of rate
+    /// (per rad/s): `N2_i = nonlinearity_quadratic K_ii`.
+    pub nonlinearity_quadratic: f64,
+    /// Cubic scale-factor nonlinearity, the relative scale-factor error per (rad/s)^2 of rate
+    /// (per (rad/s)^2): `N3_i = nonlinearity_cubic K_ii`.
+    pub nonlinearity_cubic: f64,
+    /// g-squared (anisoelastic) sensitivity (rad/s per (m/s^2)^2).
+    pub g_squared: f64,
     /// Angle random walk (rad/sqrt(s)).
     pub arw_rad_sqrt_s: f64,
     /// Bias instability: the Allan floor (rad/s).
@@ -104,12 +115,21 @@ impl GyroGrade {
     pub fn magnitudes(self) -> GyroMagnitudes {
         let deg_s = std::f64::consts::PI / 180.0;
         let per_g = RAD_S_PER_DEG_H / STANDARD_GRAVITY;
+        let per_g2 = per_g / STANDARD_GRAVITY;
+        // The nonlinearities are quoted per deg/s and per (deg/s)^2.
+        let (ppm_deg_s, ppm_deg_s2) = (1e-6 / deg_s, 1e-6 / (deg_s * deg_s));
         match self {
             GyroGrade::Consumer => GyroMagnitudes {
                 scale: 1e-2,
                 misalignment_rad: 1e-2,
                 bias_rad_s: 1e-2,
                 g_sensitivity: 1e-4,
+                asymmetry: 1000e-6,
+                // 0.1 % of the 500 deg/s full scale from each.
+                nonlinearity_quadratic: 2.0 * ppm_deg_s,
+                nonlinearity_cubic: 0.004 * ppm_deg_s2,
+                // 0.01 deg/s/g^2.
+                g_squared: 36.0 * per_g2,
                 arw_rad_sqrt_s: 0.3 * RAD_SQRT_S_PER_DEG_SQRT_H,
                 bias_instability_rad_s: 10.0 * RAD_S_PER_DEG_H,
                 bias_correlation_s: 100.0,
@@ -123,6 +143,11 @@ impl GyroGrade {
                 misalignment_rad: 1e-3,
                 bias_rad_s: RAD_S_PER_DEG_H,
                 g_sensitivity: per_g,
+                asymmetry: 50e-6,
+                // 300 ppm of the 1000 deg/s full scale from each.
+                nonlinearity_quadratic: 0.3 * ppm_deg_s,
+                nonlinearity_cubic: 3e-4 * ppm_deg_s2,
+                g_squared: 0.1 * per_g2,
                 arw_rad_sqrt_s: 0.05 * RAD_SQRT_S_PER_DEG_SQRT_H,
                 bias_instability_rad_s: 0.5 * RAD_S_PER_DEG_H,
                 bias_correlation_s: 300.0,
@@ -135,6 +160,11 @@ impl GyroGrade {
                 misalignment_rad: 20e-6,
                 bias_rad_s: 0.01 * RAD_S_PER_DEG_H,
                 g_sensitivity: 0.01 * per_g,
+                asymmetry: 5e-6,
+                // 10 ppm of the 500 deg/s full scale from each.
+                nonlinearity_quadratic: 0.02 * ppm_deg_s,
+                nonlinearity_cubic: 4e-5 * ppm_deg_s2,
+                g_squared: 0.001 * per_g2,
                 arw_rad_sqrt_s: 0.002 * RAD_SQRT_S_PER_DEG_SQRT_H,
                 bias_instability_rad_s: 0.003 * RAD_S_PER_DEG_H,
                 bias_correlation_s: 1000.0,
@@ -157,11 +187,13 @@ impl GyroGrade {
 
 /// The gyro in the model and its error model (`docs/simulator.md`, "Gyro"):
 ///
-/// `gyro(t) = K w(t + dt) + b + G f(t + dt) + n(t)`
+/// `gyro(t) = K w(t + dt) + A |w| + N2 w^2 + N3 w^3 + b + G f(t + dt) + D p(f) + n(t)`
 ///
 /// with `t` the gyro's own timestamp, `t + dt` the same instant on the camera clock
 /// (`dt` = [`GyroOptions::clock_offset_s`]), `w` the body rate ([`MotionState::rate_body`]),
-/// `f = B [0, 0, gravity]` the specific force of gravity in body axes, and `n` the noise:
+/// the asymmetry and nonlinearity terms per axis (output `i` from body rate `i`),
+/// `f = B [0, 0, gravity]` the specific force of gravity in body axes, `p(f)` its six
+/// products `[fx^2, fy^2, fz^2, fx fy, fx fz, fy fz]`, and `n` the noise:
 /// white rate noise (angle random walk), a first-order Gauss-Markov bias (bias instability), a
 /// random-walk bias (rate random walk); then quantisation to `lsb` and saturation at
 /// `+-range`. Matrices are row-major: `k[i][j]` is `K_ij`, output axis `i`, body axis `j`.
@@ -180,6 +212,20 @@ pub struct GyroOptions {
     pub bias: [f64; 3],
     /// `G`, the g-sensitivity (raw units per m/s^2).
     pub g_sensitivity: [[f64; 3]; 3],
+    /// `A`, the scale factors' asymmetry (raw units per rad/s): output `i` gains `A_i |w_i|`,
+    /// its slope `K_ii + A_i` for positive rates and `K_ii - A_i` for negative ones.
+    pub asymmetry: [f64; 3],
+    /// `N2`, the quadratic scale-factor nonlinearity (raw units per (rad/s)^2): output `i`
+    /// gains `N2_i w_i^2`.
+    pub nonlinearity_quadratic: [f64; 3],
+    /// `N3`, the cubic scale-factor nonlinearity (raw units per (rad/s)^3): output `i` gains
+    /// `N3_i w_i^3`.
+    pub nonlinearity_cubic: [f64; 3],
+    /// `D`, the g-squared (anisoelastic) sensitivity (raw units per (m/s^2)^2), the physical
+    /// matrix over all six products `[fx^2, fy^2, fz^2, fx fy, fx fz, fy fz]` (row: output
+    /// axis). In a 1-g field its `fz^2` column is not separable from the bias and the squares'
+    /// columns: `gyrocal_core`'s model folds it (`spot_level::gyro_truth`).
+    pub g_squared: [[f64; 6]; 3],
     /// Angle random walk `N` (rad/sqrt(s)): white rate noise of PSD `N^2`.
     pub arw_rad_sqrt_s: f64,
     /// Bias instability `B` (rad/s): the peak of the Gauss-Markov bias's Allan deviation.
@@ -197,7 +243,8 @@ pub struct GyroOptions {
 }
 
 impl Default for GyroOptions {
-    /// An ideal gyro (`K = I`, no bias, g-sensitivity or noise, no quantisation) at 400 Hz,
+    /// An ideal gyro (`K = I`, no bias, g-sensitivity, asymmetry, nonlinearity, g-squared
+    /// sensitivity or noise, no quantisation) at 400 Hz,
     /// `dt = 0.0123 s`, range +-2000 deg/s.
     fn default() -> Self {
         GyroOptions {
@@ -208,6 +255,10 @@ impl Default for GyroOptions {
             k: IDENTITY3,
             bias: [0.0; 3],
             g_sensitivity: [[0.0; 3]; 3],
+            asymmetry: [0.0; 3],
+            nonlinearity_quadratic: [0.0; 3],
+            nonlinearity_cubic: [0.0; 3],
+            g_squared: [[0.0; 6]; 3],
             arw_rad_sqrt_s: 0.0,
             bias_instability_rad_s: 0.0,
             bias_correlation_s: 100.0,
@@ -225,6 +276,14 @@ const SCALE_PATTERN: [f64; 3] = [0.8, -0.5, 1.0];
 const MISALIGNMENT_PATTERN: [[f64; 3]; 3] = [[0.0, 0.7, -0.4], [-0.9, 0.0, 0.6], [0.3, -1.0, 0.0]];
 const BIAS_PATTERN: [f64; 3] = [0.6, -1.0, 0.8];
 const G_PATTERN: [[f64; 3]; 3] = [[1.0, -0.3, 0.5], [0.4, -0.8, 0.2], [-0.6, 0.1, 0.9]];
+const ASYMMETRY_PATTERN: [f64; 3] = [-0.7, 1.0, 0.4];
+const NONLINEARITY_QUADRATIC_PATTERN: [f64; 3] = [1.0, 0.5, -0.8];
+const NONLINEARITY_CUBIC_PATTERN: [f64; 3] = [-0.6, -1.0, 0.9];
+const G_SQUARED_PATTERN: [[f64; 6]; 3] = [
+    [0.8, -0.4, 1.0, 0.3, -0.6, 0.2],
+    [-0.5, 0.9, -0.7, 0.4, 0.1, -1.0],
+    [0.3, -0.2, 0.6, -0.9, 1.0, 0.5],
+];
 /// Stream tags of [`stream_seed`].
 const GYRO_NOISE_STREAM: u64 = 0x6779_726F_6E6F_6973;
 const GYRO_ERRORS_STREAM: u64 = 0x6779_726F_6572_7273;
@@ -244,12 +303,34 @@ fn mat3(m: &[[f64; 3]; 3]) -> Matrix3<f64> {
     Matrix3::from_fn(|i, j| m[i][j])
 }
 
+/// A per-axis rate term, `K_ii size(i)` for axis `i`: its magnitudes are fractions of the
+/// axis's scale factor.
+fn per_axis(k: &[[f64; 3]; 3], mut size: impl FnMut(usize) -> f64) -> [f64; 3] {
+    [0, 1, 2].map(|i| k[i][i] * size(i))
+}
+
+/// `[fx^2, fy^2, fz^2, fx fy, fx fz, fy fz]`, the products of the specific force that the
+/// g-squared matrix [`GyroOptions::g_squared`] multiplies.
+fn g_squared_products(f: &Vector3<f64>) -> SVector<f64, 6> {
+    SVector::<f64, 6>::from([
+        f.x * f.x,
+        f.y * f.y,
+        f.z * f.z,
+        f.x * f.y,
+        f.x * f.z,
+        f.y * f.z,
+    ])
+}
+
 impl GyroOptions {
     /// The grade's typical gyro with fixed errors: `K = I + diag(s [0.8, -0.5, 1.0]) + m M`,
     /// `M = [[0, 0.7, -0.4], [-0.9, 0, 0.6], [0.3, -1, 0]]`, `b = b0 [0.6, -1, 0.8]`,
-    /// `G = g0 [[1, -0.3, 0.5], [0.4, -0.8, 0.2], [-0.6, 0.1, 0.9]]` with the grade's
-    /// magnitudes `s`, `m`, `b0`, `g0` ([`GyroGrade::magnitudes`]), its noise, quantisation
-    /// and range, at 400 Hz with the default clock offset.
+    /// `G = g0 [[1, -0.3, 0.5], [0.4, -0.8, 0.2], [-0.6, 0.1, 0.9]]`,
+    /// `A_i = 0.5 a K_ii [-0.7, 1, 0.4]_i`, `N2_i = n2 K_ii [1, 0.5, -0.8]_i`,
+    /// `N3_i = n3 K_ii [-0.6, -1, 0.9]_i`, `D = d [[0.8, -0.4, 1, 0.3, -0.6, 0.2],
+    /// [-0.5, 0.9, -0.7, 0.4, 0.1, -1], [0.3, -0.2, 0.6, -0.9, 1, 0.5]]` with the grade's
+    /// magnitudes `s`, `m`, `b0`, `g0`, `a`, `n2`, `n3`, `d` ([`GyroGrade::magnitudes`]), its
+    /// noise, quantisation and range, at 400 Hz with the default clock offset.
     pub fn preset(grade: GyroGrade) -> GyroOptions {
         let m = grade.magnitudes();
         let mut k = IDENTITY3;
@@ -266,6 +347,14 @@ impl GyroOptions {
             k,
             bias: BIAS_PATTERN.map(|v| v * m.bias_rad_s),
             g_sensitivity: G_PATTERN.map(|row| row.map(|v| v * m.g_sensitivity)),
+            asymmetry: per_axis(&k, |i| 0.5 * m.asymmetry * ASYMMETRY_PATTERN[i]),
+            nonlinearity_quadratic: per_axis(&k, |i| {
+                m.nonlinearity_quadratic * NONLINEARITY_QUADRATIC_PATTERN[i]
+            }),
+            nonlinearity_cubic: per_axis(&k, |i| {
+                m.nonlinearity_cubic * NONLINEARITY_CUBIC_PATTERN[i]
+            }),
+            g_squared: G_SQUARED_PATTERN.map(|row| row.map(|v| v * m.g_squared)),
             arw_rad_sqrt_s: m.arw_rad_sqrt_s,
             bias_instability_rad_s: m.bias_instability_rad_s,
             bias_correlation_s: m.bias_correlation_s,
@@ -277,9 +366,10 @@ impl GyroOptions {
     }
 
     /// The grade's typical gyro with errors drawn for `seed`: every scale error, misalignment,
-    /// bias and g-sensitivity element is its magnitude times a standard normal variate, from a
-    /// stream of its own (neither the motion's nor any noise's). Noise, quantisation and range
-    /// as [`GyroOptions::preset`].
+    /// bias, g-sensitivity, asymmetry, nonlinearity and g-squared element is its magnitude
+    /// times a standard normal variate (the per-axis terms in units of `K_ii` as in
+    /// [`GyroOptions::preset`]), from a stream of its own (neither the motion's nor any
+    /// noise's). Noise, quantisation and range as [`GyroOptions::preset`].
     pub fn preset_drawn(grade: GyroGrade, seed: u64) -> GyroOptions {
         let m = grade.magnitudes();
         let mut rng = StdRng::seed_from_u64(stream_seed(seed, GYRO_ERRORS_STREAM));
@@ -293,10 +383,20 @@ impl GyroOptions {
         }
         let bias = [(); 3].map(|_| m.bias_rad_s * normal());
         let g_sensitivity = [(); 3].map(|_| [(); 3].map(|_| m.g_sensitivity * normal()));
+        // After the terms above, so that a seed's K, b and G are what they were before these
+        // terms existed.
+        let asymmetry = per_axis(&k, |_| 0.5 * m.asymmetry * normal());
+        let nonlinearity_quadratic = per_axis(&k, |_| m.nonlinearity_quadratic * normal());
+        let nonlinearity_cubic = per_axis(&k, |_| m.nonlinearity_cubic * normal());
+        let g_squared = [(); 3].map(|_| [(); 6].map(|_| m.g_squared * normal()));
         GyroOptions {
             k,
             bias,
             g_sensitivity,
+            asymmetry,
+            nonlinearity_quadratic,
+            nonlinearity_cubic,
+            g_squared,
             ..GyroOptions::preset(grade)
         }
     }
@@ -308,6 +408,20 @@ impl GyroOptions {
             arw_rad_sqrt_s: 0.0,
             bias_instability_rad_s: 0.0,
             rrw_rad_s_sqrt_s: 0.0,
+            ..*self
+        }
+    }
+
+    /// The same gyro without the rate model's further terms (asymmetry, nonlinearity,
+    /// g-squared zero): the gyro the static model describes exactly, for the studies of that
+    /// model's own estimator (`docs/gyro-monte-carlo.md`, the reference's budget); what the
+    /// further terms do to a static fit is `docs/rate-model-monte-carlo.md`'s.
+    pub fn without_rate_terms(&self) -> GyroOptions {
+        GyroOptions {
+            asymmetry: [0.0; 3],
+            nonlinearity_quadratic: [0.0; 3],
+            nonlinearity_cubic: [0.0; 3],
+            g_squared: [[0.0; 6]; 3],
             ..*self
         }
     }
@@ -366,9 +480,26 @@ impl GyroOptions {
                 }
             }
         }
-        for (i, v) in self.bias.iter().enumerate() {
-            if !v.is_finite() {
-                return bad("bias", format!("element [{i}] = {v} is not finite"));
+        for (i, row) in self.g_squared.iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
+                if !v.is_finite() {
+                    return bad(
+                        "g_squared",
+                        format!("element [{i}][{j}] = {v} is not finite"),
+                    );
+                }
+            }
+        }
+        for (f, a) in [
+            ("bias", &self.bias),
+            ("asymmetry", &self.asymmetry),
+            ("nonlinearity_quadratic", &self.nonlinearity_quadratic),
+            ("nonlinearity_cubic", &self.nonlinearity_cubic),
+        ] {
+            for (i, v) in a.iter().enumerate() {
+                if !v.is_finite() {
+                    return bad(f, format!("element [{i}] = {v} is not finite"));
+                }
             }
         }
         let det = mat3(&self.k).determinant();
@@ -386,6 +517,11 @@ impl GyroOptions {
     /// `G` as a matrix.
     pub fn g_matrix(&self) -> Matrix3<f64> {
         mat3(&self.g_sensitivity)
+    }
+
+    /// `D`, the physical g-squared matrix, as a matrix (3 x 6).
+    pub fn g_squared_matrix(&self) -> SMatrix<f64, 3, 6> {
+        SMatrix::<f64, 3, 6>::from_fn(|i, p| self.g_squared[i][p])
     }
 
     /// The sample interval `h = 1 / rate_hz` (s).
@@ -431,11 +567,20 @@ impl GyroOptions {
         state.matrix * Vector3::new(0.0, 0.0, self.gravity)
     }
 
-    /// The noise-free output in `state`: `K w + b + G f` (raw units).
+    /// The noise-free output in `state`: `K w + A |w| + N2 w^2 + N3 w^3 + b + G f + D p(f)`
+    /// (raw units; the asymmetry and nonlinearity per axis).
     pub fn ideal_output(&self, state: &MotionState) -> Vector3<f64> {
-        self.k_matrix() * state.rate_body
+        let w = &state.rate_body;
+        let f = self.specific_force(state);
+        let rate_terms = Vector3::from_fn(|i, _| {
+            self.asymmetry[i] * w[i].abs()
+                + w[i] * w[i] * (self.nonlinearity_quadratic[i] + self.nonlinearity_cubic[i] * w[i])
+        });
+        self.k_matrix() * w
+            + rate_terms
             + Vector3::from(self.bias)
-            + self.g_matrix() * self.specific_force(state)
+            + self.g_matrix() * f
+            + self.g_squared_matrix() * g_squared_products(&f)
     }
 
     /// Quantises one output (`round(x / lsb) lsb`, unless `lsb` is 0) and clamps it to
@@ -555,7 +700,7 @@ pub struct GyroSample {
     pub t_s: f64,
     /// The true body rate `w(t + dt)` (rad/s).
     pub rate_body: [f64; 3],
-    /// The noise-free output `K w + b + G f` (raw units).
+    /// The noise-free output ([`GyroOptions::ideal_output`], raw units).
     pub ideal: [f64; 3],
     /// The output: noise added, quantised and clamped (raw units).
     pub raw: [f64; 3],

@@ -15,7 +15,8 @@
 //!     screens.
 //!   - [`render_camera_image`] (module `render`): what one camera sees (perspective-stretched
 //!     Gaussian blobs with background, shot and read noise, quantisation and saturation).
-//!   - [`GyroOptions`] (module `gyro`): the gyro in the model (`K w + b + G f + n`, quantised
+//!   - [`GyroOptions`] (module `gyro`): the gyro in the model (`K w + b + G f + n` with the
+//!     scale factors' asymmetry and nonlinearity and the g-squared term, quantised
 //!     and saturated, on a clock of its own); [`GyroNoise`] its noise, [`gyro_samples`] its
 //!     samples.
 //!   - [`Truth`] (module `truth`): the truth file, [`read_truth`].

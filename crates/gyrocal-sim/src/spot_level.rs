@@ -25,12 +25,12 @@ use crate::{
 use gyrocal_core::association::PixelSpot;
 use gyrocal_core::attitude::BeamGeometry;
 use gyrocal_core::camera::Camera;
-use gyrocal_core::gyro::{AttitudeSample, GyroModel, GyroSample};
+use gyrocal_core::gyro::{AttitudeSample, G2_PRODUCTS, GyroModel, GyroSample};
 use gyrocal_core::spot::centroid_cramer_rao;
 use gyrocal_io::budget::FrameBlobs;
 use gyrocal_io::files::rig::{Rig, ScreenId};
 use gyrocal_io::pipeline::{PipelineOptions, RigViews};
-use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -68,13 +68,27 @@ pub struct SpotLevelRun {
     pub frame_blobs: Vec<FrameBlobs>,
 }
 
-/// The true error model of a simulated gyro, as `gyrocal_core::gyro` parametrises it.
+/// The true error model of a simulated gyro, as `gyrocal_core::gyro` parametrises it. The
+/// core's g-squared term has five products, not the simulator's six: gravity's specific force
+/// has `fx^2 + fy^2 + fz^2 = g^2` at every attitude, so the physical `fz^2` column `D_zz` is
+/// folded into the squares' (`D_xx - D_zz`, `D_yy - D_zz`) and into the bias (`D_zz g^2`),
+/// which gives the same output at every attitude.
 pub fn gyro_truth(g: &GyroOptions) -> GyroModel {
+    let d = &g.g_squared;
+    let g2 = g.gravity * g.gravity;
     GyroModel {
         k: g.k_matrix(),
-        bias: Vector3::from(g.bias),
+        bias: Vector3::from_fn(|i, _| g.bias[i] + d[i][2] * g2),
         g_sensitivity: g.g_matrix(),
         time_offset_s: g.clock_offset_s,
+        asymmetry: Vector3::from(g.asymmetry),
+        nonlinearity_quadratic: Vector3::from(g.nonlinearity_quadratic),
+        nonlinearity_cubic: Vector3::from(g.nonlinearity_cubic),
+        // The core's products [xx, yy, xy, xz, yz] from the physical [xx, yy, zz, xy, xz, yz].
+        g_squared: SMatrix::<f64, 3, G2_PRODUCTS>::from_fn(|i, p| match p {
+            0 | 1 => d[i][p] - d[i][2],
+            _ => d[i][p + 1],
+        }),
         ..GyroModel::IDEAL
     }
 }

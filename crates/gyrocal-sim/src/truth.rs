@@ -139,8 +139,9 @@ pub struct GyroTruth {
     pub saturated: [u64; 3],
 }
 
-/// The noise-free gyro output `K w(t + dt) + b + G f(t + dt)` of a simulation's gyro at the
-/// gyro-clock stamp `stamp_ns`, recomputed from its truth (`None` without a gyro).
+/// The noise-free gyro output (`GyroOptions::ideal_output`: `K w + b + G f` and the further
+/// terms, at `t + dt`) of a simulation's gyro at the gyro-clock stamp `stamp_ns`, recomputed
+/// from its truth (`None` without a gyro).
 pub fn gyro_truth_rate(truth: &Truth, stamp_ns: u64) -> Option<Vector3<f64>> {
     let g = truth.gyro.as_ref()?;
     let t = g

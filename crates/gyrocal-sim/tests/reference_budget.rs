@@ -20,7 +20,8 @@ fn options(seed: u64) -> SimOptions {
         rate_hz: 50.0,
         frames_per_marker: 0,
         compression: Compression::None,
-        gyro: Some(GyroOptions::preset(GyroGrade::Tactical)),
+        // The reference's errors alone: a gyro the static fit describes exactly.
+        gyro: Some(GyroOptions::preset(GyroGrade::Tactical).without_rate_terms()),
         ..SimOptions::default()
     }
 }

@@ -95,7 +95,7 @@ fn noise_only(arw: f64, bi: f64, tau_c: f64, rrw: f64) -> GyroOptions {
 }
 
 #[test]
-fn noise_free_gyro_is_k_w_plus_b_plus_g_f_at_the_camera_time() {
+fn noise_free_gyro_is_its_rate_model_at_the_camera_time() {
     let dir = tempfile::tempdir().unwrap();
     let rig = Rig::paper_binned(8);
     let gyro = GyroOptions {
@@ -119,8 +119,14 @@ fn noise_free_gyro_is_k_w_plus_b_plus_g_f_at_the_camera_time() {
     assert_eq!(msgs.len() as u64, expect);
     assert_eq!(gt.samples, expect);
 
-    // K, G and B by hand, no nalgebra.
+    // K, G and B, the asymmetry, nonlinearity and g-squared terms by hand, no nalgebra.
     let (k, g, b) = (gyro.k, gyro.g_sensitivity, gyro.bias);
+    let (a, n2, n3, d) = (
+        gyro.asymmetry,
+        gyro.nonlinearity_quadratic,
+        gyro.nonlinearity_cubic,
+        gyro.g_squared,
+    );
     let start = opts.start_time_ns;
     let mut worst: f64 = 0.0;
     for (i, (log_time, imu)) in msgs.iter().enumerate() {
@@ -159,10 +165,21 @@ fn noise_free_gyro_is_k_w_plus_b_plus_g_f_at_the_camera_time() {
             imu.angular_velocity.z,
         ];
         let recomputed = gyro_truth_rate(&truth, stamp).unwrap();
+        let p = [
+            f[0] * f[0],
+            f[1] * f[1],
+            f[2] * f[2],
+            f[0] * f[1],
+            f[0] * f[2],
+            f[1] * f[2],
+        ];
         for r in 0..3 {
-            let mut want = b[r];
+            let mut want = b[r] + a[r] * w[r].abs() + n2[r] * w[r] * w[r] + n3[r] * w[r].powi(3);
             for c in 0..3 {
                 want += k[r][c] * w[c] + g[r][c] * f[c];
+            }
+            for (dc, pc) in d[r].iter().zip(p) {
+                want += dc * pc;
             }
             worst = worst.max((got[r] - want).abs());
             assert!((got[r] - want).abs() < 1e-12, "sample {i} axis {r}");

@@ -41,6 +41,11 @@ pub fn periodic_motion_options() -> GyroFitOptions {
 /// Body rate of [`attitude`]: `[w x] = -dB/dt B^T` (central difference, exact to about 1e-9
 /// rad/s).
 pub fn rate(t: f64) -> Vector3<f64> {
+    rate_along(&attitude, t)
+}
+
+/// Body rate at time `t` of a motion given by its world-to-body matrix, as [`rate`].
+pub fn rate_along(attitude: &dyn Fn(f64) -> Matrix3<f64>, t: f64) -> Vector3<f64> {
     let e = 1e-5;
     let d = (attitude(t + e) - attitude(t - e)) / (2.0 * e);
     let m = -d * attitude(t).transpose();
@@ -94,6 +99,23 @@ pub fn scenario(
     att_hz: f64,
     gyro_hz: f64,
 ) -> Scenario {
+    scenario_along(
+        &attitude, truth, seconds, att_sigma, arw, seed, att_hz, gyro_hz,
+    )
+}
+
+/// [`scenario`] along another motion, given by its world-to-body matrix at time `t` (s).
+#[allow(clippy::too_many_arguments)]
+pub fn scenario_along(
+    attitude: &dyn Fn(f64) -> Matrix3<f64>,
+    truth: &GyroModel,
+    seconds: f64,
+    att_sigma: f64,
+    arw: f64,
+    seed: u64,
+    att_hz: f64,
+    gyro_hz: f64,
+) -> Scenario {
     let mut rng = StdRng::seed_from_u64(seed);
     let n01 = Normal::new(0.0, 1.0).unwrap();
     let att = (0..(seconds * att_hz) as usize)
@@ -118,7 +140,7 @@ pub fn scenario(
             let n = Vector3::from_fn(|_, _| sd * n01.sample(&mut rng));
             GyroSample {
                 t_s: tg,
-                raw: truth.output_at(tg, &rate(tc), &f) + n,
+                raw: truth.output_at(tg, &rate_along(attitude, tc), &f) + n,
                 invalid: false,
             }
         })

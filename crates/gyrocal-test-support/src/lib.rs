@@ -1,13 +1,16 @@
 //! Fixtures the gyrocal tests, benchmarks and studies share: the test data directory, Willson's
 //! Star-I sensor, the analytic tactical-gyro scenario and its Monte Carlo, and (feature `sim`)
-//! the Monte Carlo with the image pipeline's noise and the rendered pipeline on spots with
-//! real-world effects.
+//! the Monte Carlo with the image pipeline's noise, the study of what the free swing resolves
+//! of the rate model's further terms, and the rendered pipeline on spots with real-world
+//! effects.
 //!
 //! A dev-dependency only: production code does not depend on this crate.
 
 pub mod gyro;
 #[cfg(feature = "sim")]
 pub mod pipeline;
+#[cfg(feature = "sim")]
+pub mod rate_model;
 #[cfg(feature = "sim")]
 pub mod rendered;
 pub mod study;

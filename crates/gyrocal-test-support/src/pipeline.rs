@@ -105,7 +105,9 @@ impl Stats {
 }
 
 fn one_run(grade: GyroGrade, known: bool, seed: u64, seconds: f64, s: &mut Stats) {
-    let gyro = GyroOptions::preset_drawn(grade, seed);
+    // The static model's own estimator under the pipeline's noise: a gyro it describes exactly
+    // (the further terms' effect on it is the rate-model study's).
+    let gyro = GyroOptions::preset_drawn(grade, seed).without_rate_terms();
     let run: SpotLevelRun = simulate_spot_level(&rig(), &options(seed, seconds, gyro)).unwrap();
     let truth: GyroModel = run.effective_gyro_truth().unwrap();
     // The rate noise from the data, or the datasheet's (the simulated one) when asked: a
@@ -182,48 +184,26 @@ pub fn pipeline_monte_carlo(
     grade: GyroGrade,
     known_rate_noise: bool,
 ) -> PipelineMonteCarlo {
-    // Runs in parallel, one per core (each is sequential but for the fit's own passes), and
-    // their statistics gathered in seed order.
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let mut results: Vec<(usize, Stats)> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..threads.min(runs.max(1)))
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let r = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        if r >= runs {
-                            break mine;
-                        }
-                        let mut one = Stats::default();
-                        one_run(grade, known_rate_noise, 2000 + r as u64, seconds, &mut one);
-                        // One line per run as it ends: a long study stopped part way still
-                        // tells what its finished runs showed.
-                        eprintln!(
-                            "run {r}: within 3 sigma {} of {}, NSE {:.2}, scale-factor \
-                             error / std {:.3} {:.3} {:.3}, clock offset error {:.3} us, \
-                             ARW error {:.1} %",
-                            one.within3,
-                            one.total,
-                            one.nse,
-                            one.sf_z[0],
-                            one.sf_z[1],
-                            one.sf_z[2],
-                            one.dt_worst * 1e6,
-                            one.arw_worst * 100.0
-                        );
-                        mine.push((r, one));
-                    }
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap())
-            .collect()
+    // One run per core; each is sequential but for the fit's own passes.
+    let results: Vec<(usize, Stats)> = crate::study::in_parallel(runs, |r| {
+        let mut one = Stats::default();
+        one_run(grade, known_rate_noise, 2000 + r as u64, seconds, &mut one);
+        // One line per run as it ends: a long study stopped part way still tells what its
+        // finished runs showed.
+        eprintln!(
+            "run {r}: within 3 sigma {} of {}, NSE {:.2}, scale-factor error / std {:.3} {:.3} \
+             {:.3}, clock offset error {:.3} us, ARW error {:.1} %",
+            one.within3,
+            one.total,
+            one.nse,
+            one.sf_z[0],
+            one.sf_z[1],
+            one.sf_z[2],
+            one.dt_worst * 1e6,
+            one.arw_worst * 100.0
+        );
+        (r, one)
     });
-    results.sort_by_key(|(r, _)| *r);
     let mut s = Stats::default();
     for (_, one) in &results {
         s.merge(one);

@@ -62,6 +62,34 @@ impl StudyArgs {
     }
 }
 
+/// `f(r)` for every run `r` in `0..runs`, on the cores' pool, in run order whoever ran them
+/// (each run seeds itself from `r`, so the results do not depend on the threads).
+pub fn in_parallel<T: Send>(runs: usize, f: impl Fn(usize) -> T + Sync + Send) -> Vec<T> {
+    use rayon::prelude::*;
+    (0..runs).into_par_iter().map(f).collect()
+}
+
+#[cfg(feature = "sim")]
+impl StudyArgs {
+    /// The gyro grade of `--grade` (`default` when absent). Exits with the usage for an
+    /// unknown one.
+    pub fn grade(&self, default: gyrocal_sim::GyroGrade) -> gyrocal_sim::GyroGrade {
+        use gyrocal_sim::GyroGrade;
+        let name = self.get("grade", default.name().to_string());
+        [
+            GyroGrade::Consumer,
+            GyroGrade::Tactical,
+            GyroGrade::Navigation,
+        ]
+        .into_iter()
+        .find(|g| g.name() == name)
+        .unwrap_or_else(|| {
+            eprintln!("error: --grade: unknown grade {name}\n{}", self.usage);
+            std::process::exit(2);
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::StudyArgs;

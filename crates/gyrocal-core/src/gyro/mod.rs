@@ -8,7 +8,23 @@
 //! ```
 //!
 //! with optionally a bias drifting over the recording, `b(t) = b + b_r (t - t0) + b_q (t - t0)^2`
-//! (`t0` mid-recording on the gyro clock; the terms `bias_rate` and `bias_quadratic`).
+//! (`t0` mid-recording on the gyro clock; the terms `bias_rate` and `bias_quadratic`), and the
+//! further terms of the rate models of IEEE Std 952 and 1431, each opt-in:
+//!
+//! ```text
+//! + A |w| + N2 w^2 + N3 w^3      (per axis: output i from body rate i)
+//! + D q(f),  q = [fx^2, fy^2, fx fy, fx fz, fy fz]
+//! ```
+//!
+//! the scale factor's asymmetry (`A_i`: the slope differs by `2 A_i` between positive and
+//! negative rates; the term `asymmetry`), its nonlinearity (second and third order; the term
+//! `nonlinearity`) and the g-squared, anisoelastic sensitivity (the term `G2`). In a 1-g field
+//! `fx^2 + fy^2 + fz^2 = g^2` whatever the attitude, so `fz^2` is not separable from the bias
+//! and the squares' coefficients: `D`'s are those less `fz^2`'s (`D_xx - D_zz`, `D_yy - D_zz`)
+//! and the bias holds `D_zz g^2`. These terms make the output nonlinear in `w`; the corrected
+//! rate is the root of the model by fixed-point iteration from `K^-1 (...)` (they are ppm of
+//! `K`), and their derivatives are taken at it, `K`'s own slope unchanged (a ppm-level
+//! approximation of the Jacobian, not of the residual).
 //!
 //! `t` is the gyro's timestamp and `t + dt` the same instant on the camera clock; `w` the body
 //! rate (rad/s, body axes; `dB/dt = -[w x] B` for the world-to-body matrix `B` of eq. 2);
@@ -84,8 +100,26 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 /// Standard gravity (m/s^2).
 pub const STANDARD_GRAVITY: f64 = 9.80665;
 /// Number of model parameters: `K` (9, row-major), `b` (3), `G` (9, row-major), `dt` (1), the
-/// bias drift's rate (3) and quadratic coefficient (3).
-pub const N_PARAMS: usize = 28;
+/// bias drift's rate (3) and quadratic coefficient (3), the scale factors' asymmetry (3),
+/// quadratic (3) and cubic (3) nonlinearity, and the g-squared sensitivity (15: 5 products of
+/// the specific force per axis, row-major).
+pub const N_PARAMS: usize = 52;
+/// Products of the specific force in the g-squared term, `q(f)`: the separable ones in a 1-g
+/// field (see the module documentation).
+pub const G2_PRODUCTS: usize = 5;
+/// The products' names, in `q(f)`'s order.
+pub const G2_PRODUCT_NAMES: [&str; G2_PRODUCTS] = ["xx", "yy", "xy", "xz", "yz"];
+
+/// `q(f) = [fx^2, fy^2, fx fy, fx fz, fy fz]`, the g-squared term's products.
+pub fn g2_products(f: &Vector3<f64>) -> SVector<f64, G2_PRODUCTS> {
+    SVector::<f64, G2_PRODUCTS>::new(
+        f[0] * f[0],
+        f[1] * f[1],
+        f[0] * f[1],
+        f[0] * f[2],
+        f[1] * f[2],
+    )
+}
 /// The margin by which the gyro's samples must reach beyond an attitude interval for it to be
 /// used, in mean gyro sample periods: the clock offset's steps within an iteration stay inside.
 const COVER_MARGIN_PERIODS: f64 = 4.0;
@@ -114,6 +148,22 @@ pub const fn bias_rate_index(i: usize) -> usize {
 pub const fn bias_quadratic_index(i: usize) -> usize {
     25 + i
 }
+/// Index of axis `i`'s scale-factor asymmetry `A_i`.
+pub const fn asymmetry_index(i: usize) -> usize {
+    28 + i
+}
+/// Index of axis `i`'s quadratic nonlinearity `N2_i`.
+pub const fn nonlinearity_quadratic_index(i: usize) -> usize {
+    31 + i
+}
+/// Index of axis `i`'s cubic nonlinearity `N3_i`.
+pub const fn nonlinearity_cubic_index(i: usize) -> usize {
+    34 + i
+}
+/// Index of `D[(i, p)]`, output `i`'s g-squared sensitivity to product `p` of `q(f)`.
+pub const fn g2_index(i: usize, p: usize) -> usize {
+    37 + G2_PRODUCTS * i + p
+}
 
 /// The gyro's error model (see the module documentation).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -135,6 +185,30 @@ pub struct GyroModel {
     /// Not a parameter; [`calibrate_gyro`] places it mid-recording, where the bias and its
     /// drift rate are uncorrelated.
     pub bias_epoch_s: f64,
+    /// Scale-factor asymmetry `A` (raw units per rad/s): output `i` gains `A_i |w_i|`, so its
+    /// slope is `K_ii + A_i` for positive rates and `K_ii - A_i` for negative ones.
+    #[serde(default = "zero3")]
+    pub asymmetry: Vector3<f64>,
+    /// Quadratic scale-factor nonlinearity `N2` (raw units per (rad/s)^2): output `i` gains
+    /// `N2_i w_i^2`.
+    #[serde(default = "zero3")]
+    pub nonlinearity_quadratic: Vector3<f64>,
+    /// Cubic scale-factor nonlinearity `N3` (raw units per (rad/s)^3): output `i` gains
+    /// `N3_i w_i^3`.
+    #[serde(default = "zero3")]
+    pub nonlinearity_cubic: Vector3<f64>,
+    /// g-squared (anisoelastic) sensitivity `D` (raw units per (m/s^2)^2): the output gains
+    /// `D q(f)` ([`g2_products`]).
+    #[serde(default = "zero3x5")]
+    pub g_squared: SMatrix<f64, 3, G2_PRODUCTS>,
+}
+
+fn zero3() -> Vector3<f64> {
+    Vector3::zeros()
+}
+
+fn zero3x5() -> SMatrix<f64, 3, G2_PRODUCTS> {
+    SMatrix::zeros()
 }
 
 impl GyroModel {
@@ -147,17 +221,59 @@ impl GyroModel {
         bias_rate: Vector3::new(0.0, 0.0, 0.0),
         bias_quadratic: Vector3::new(0.0, 0.0, 0.0),
         bias_epoch_s: 0.0,
+        asymmetry: Vector3::new(0.0, 0.0, 0.0),
+        nonlinearity_quadratic: Vector3::new(0.0, 0.0, 0.0),
+        nonlinearity_cubic: Vector3::new(0.0, 0.0, 0.0),
+        g_squared: SMatrix::<f64, 3, G2_PRODUCTS>::new(
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        ),
     };
 
     /// The noise-free output for body rate `w` (rad/s) and specific force `f` (m/s^2) with the
     /// bias at the epoch (no drift).
     pub fn output(&self, w: &Vector3<f64>, f: &Vector3<f64>) -> Vector3<f64> {
-        self.k * w + self.bias + self.g_sensitivity * f
+        self.k * w
+            + self.rate_nonlinearity(w)
+            + self.bias
+            + self.g_sensitivity * f
+            + self.g_squared * g2_products(f)
     }
 
     /// The noise-free output at gyro time `t` (s), the bias drift included.
     pub fn output_at(&self, t: f64, w: &Vector3<f64>, f: &Vector3<f64>) -> Vector3<f64> {
-        self.k * w + self.bias_at(t) + self.g_sensitivity * f
+        self.output(w, f) + (self.bias_at(t) - self.bias)
+    }
+
+    /// The scale factors' asymmetry and nonlinearity at rate `w`: `A |w| + N2 w^2 + N3 w^3`
+    /// per axis (raw units).
+    pub fn rate_nonlinearity(&self, w: &Vector3<f64>) -> Vector3<f64> {
+        Vector3::from_fn(|i, _| {
+            let x = w[i];
+            self.asymmetry[i] * abs(x)
+                + x * x * (self.nonlinearity_quadratic[i] + self.nonlinearity_cubic[i] * x)
+        })
+    }
+
+    /// Whether the model has an asymmetry or nonlinearity: its rate is then found by
+    /// iteration.
+    fn nonlinear(&self) -> bool {
+        self.asymmetry != Vector3::zeros()
+            || self.nonlinearity_quadratic != Vector3::zeros()
+            || self.nonlinearity_cubic != Vector3::zeros()
+    }
+
+    /// The body rate (rad/s) that gives output `u` once the bias, g-sensitivity and g-squared
+    /// terms are taken off it: `K w + A |w| + N2 w^2 + N3 w^3 = u`, with `kinv = K^-1`. The
+    /// terms beyond `K` are ppm of it, so each fixed-point step gains that factor; four steps
+    /// reach rounding for a nonlinearity of 1e-3 at the rate.
+    pub fn rate_from(&self, kinv: &Matrix3<f64>, u: &Vector3<f64>) -> Vector3<f64> {
+        let mut w = kinv * u;
+        if self.nonlinear() {
+            for _ in 0..4 {
+                w = kinv * (u - self.rate_nonlinearity(&w));
+            }
+        }
+        w
     }
 
     /// The bias at gyro time `t` (s).
@@ -189,6 +305,12 @@ impl GyroModel {
             v[bias_index(i)] = self.bias[i];
             v[bias_rate_index(i)] = self.bias_rate[i];
             v[bias_quadratic_index(i)] = self.bias_quadratic[i];
+            v[asymmetry_index(i)] = self.asymmetry[i];
+            v[nonlinearity_quadratic_index(i)] = self.nonlinearity_quadratic[i];
+            v[nonlinearity_cubic_index(i)] = self.nonlinearity_cubic[i];
+            for p in 0..G2_PRODUCTS {
+                v[g2_index(i, p)] = self.g_squared[(i, p)];
+            }
         }
         v[TIME_OFFSET_INDEX] = self.time_offset_s;
         v
@@ -208,6 +330,12 @@ impl GyroModel {
             m.bias[i] = v[bias_index(i)];
             m.bias_rate[i] = v[bias_rate_index(i)];
             m.bias_quadratic[i] = v[bias_quadratic_index(i)];
+            m.asymmetry[i] = v[asymmetry_index(i)];
+            m.nonlinearity_quadratic[i] = v[nonlinearity_quadratic_index(i)];
+            m.nonlinearity_cubic[i] = v[nonlinearity_cubic_index(i)];
+            for p in 0..G2_PRODUCTS {
+                m.g_squared[(i, p)] = v[g2_index(i, p)];
+            }
         }
         m.time_offset_s = v[TIME_OFFSET_INDEX];
         m
@@ -231,6 +359,15 @@ pub struct Terms {
     /// The bias's quadratic drift over the recording.
     #[serde(default)]
     pub bias_quadratic: bool,
+    /// The scale factors' asymmetry.
+    #[serde(default)]
+    pub asymmetry: bool,
+    /// The scale factors' quadratic and cubic nonlinearity.
+    #[serde(default)]
+    pub nonlinearity: bool,
+    /// The g-squared sensitivity.
+    #[serde(default)]
+    pub g_squared: bool,
 }
 
 impl Terms {
@@ -250,26 +387,46 @@ impl Terms {
         time_offset: true,
         bias_rate: false,
         bias_quadratic: false,
+        asymmetry: false,
+        nonlinearity: false,
+        g_squared: false,
     };
     /// The static model with a bias drifting linearly over the recording.
     pub const LINEAR_DRIFT: Terms = Terms {
         bias_rate: true,
         ..Terms::STATIC
     };
-    /// Every term: the static model with a bias drifting quadratically.
-    pub const ALL: Terms = Terms {
+    /// The static model with a bias drifting quadratically.
+    pub const QUADRATIC_DRIFT: Terms = Terms {
         bias_rate: true,
         bias_quadratic: true,
         ..Terms::STATIC
     };
+    /// The static model with the scale factors' asymmetry and nonlinearity and the g-squared
+    /// sensitivity (IEEE Std 952 and 1431's rate model), the bias constant.
+    pub const RATE_MODEL: Terms = Terms {
+        asymmetry: true,
+        nonlinearity: true,
+        g_squared: true,
+        ..Terms::STATIC
+    };
+    /// Every term.
+    pub const ALL: Terms = Terms {
+        bias_rate: true,
+        bias_quadratic: true,
+        ..Terms::RATE_MODEL
+    };
     /// The names of the terms, as the command line and the Python package spell them.
-    pub const NAMES: [&'static str; 6] = [
+    pub const NAMES: [&'static str; 9] = [
         "K",
         "bias",
         "G",
         "time_offset",
         "bias_rate",
         "bias_quadratic",
+        "asymmetry",
+        "nonlinearity",
+        "G2",
     ];
 
     /// No term (the start of a list of names).
@@ -280,6 +437,9 @@ impl Terms {
         time_offset: false,
         bias_rate: false,
         bias_quadratic: false,
+        asymmetry: false,
+        nonlinearity: false,
+        g_squared: false,
     };
 
     /// Turns on the term called `name` (one of [`Terms::NAMES`]); `false` if there is none.
@@ -291,6 +451,9 @@ impl Terms {
             "time_offset" => self.time_offset = true,
             "bias_rate" => self.bias_rate = true,
             "bias_quadratic" => self.bias_quadratic = true,
+            "asymmetry" => self.asymmetry = true,
+            "nonlinearity" => self.nonlinearity = true,
+            "G2" => self.g_squared = true,
             _ => return false,
         }
         true
@@ -304,7 +467,10 @@ impl Terms {
             12..=20 => self.g_sensitivity,
             21 => self.time_offset,
             22..=24 => self.bias_rate,
-            _ => self.bias_quadratic,
+            25..=27 => self.bias_quadratic,
+            28..=30 => self.asymmetry,
+            31..=36 => self.nonlinearity,
+            _ => self.g_squared,
         }
     }
 
@@ -528,7 +694,9 @@ pub enum GyroError {
 pub const PARAMETER_NAMES: [&str; N_PARAMS] = [
     "K11", "K12", "K13", "K21", "K22", "K23", "K31", "K32", "K33", "b1", "b2", "b3", "G11", "G12",
     "G13", "G21", "G22", "G23", "G31", "G32", "G33", "dt", "br1", "br2", "br3", "bq1", "bq2",
-    "bq3",
+    "bq3", "A1", "A2", "A3", "N2_1", "N2_2", "N2_3", "N3_1", "N3_2", "N3_3", "D1xx", "D1yy",
+    "D1xy", "D1xz", "D1yz", "D2xx", "D2yy", "D2xy", "D2xz", "D2yz", "D3xx", "D3yy", "D3xy", "D3xz",
+    "D3yz",
 ];
 
 /// Where a fit's rate-noise PSD came from.
@@ -601,6 +769,61 @@ pub struct GyroFit {
     /// The check of the fit's linear regime (`None` only for a fit rebuilt from a record
     /// written before the check existed).
     pub linearity: Option<Linearity>,
+    /// For each parameter, the share of its information that the others leave it: 1 when the
+    /// motion separates it from every other, near 0 when a combination of the others mimics
+    /// it (its variance is then `1 / share` times what it would be were they known); 0 for
+    /// the terms not estimated (`None` only for a fit rebuilt from a record written before
+    /// it existed). See [`GyroFit::poorly_separated`].
+    #[serde(default)]
+    pub separation: Option<SVector<f64, N_PARAMS>>,
+    /// The rates and specific forces the motion covered: the calibration holds over them
+    /// (`None` only for a fit rebuilt from a record written before it existed).
+    #[serde(default)]
+    pub range: Option<MotionRange>,
+}
+
+/// The ranges of body rate and specific force a fit's gyro samples covered (over the
+/// attitude's span), per body axis: a rate model's nonlinearity and a g-squared term are known
+/// over these ranges only.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MotionRange {
+    /// Lowest and highest body rate per axis (rad/s, the model's corrected rate).
+    pub rate_rad_s: [[f64; 2]; 3],
+    /// Lowest and highest specific force per axis (m/s^2).
+    pub force_m_s2: [[f64; 2]; 3],
+}
+
+/// The ranges of rate and specific force that `model` sees in the gyro's valid samples within
+/// the attitude's span.
+fn motion_range(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    model: &GyroModel,
+    o: &GyroFitOptions,
+) -> MotionRange {
+    let e = Eval::new(att, gyro, *model, o);
+    let (t0, t1) = (att[0].t_s, att[att.len() - 1].t_s);
+    let mut rate = [[f64::INFINITY, f64::NEG_INFINITY]; 3];
+    let mut force = rate;
+    let mut hint = 0;
+    for (k, g) in gyro.iter().enumerate() {
+        let t = g.t_s + model.time_offset_s;
+        if g.invalid || t < t0 || t > t1 {
+            continue;
+        }
+        while hint + 2 < att.len() && att[hint + 1].t_s < t {
+            hint += 1;
+        }
+        let r = e.rate(k, hint);
+        for i in 0..3 {
+            rate[i] = [rate[i][0].min(r.w[i]), rate[i][1].max(r.w[i])];
+            force[i] = [force[i][0].min(r.f[i]), force[i][1].max(r.f[i])];
+        }
+    }
+    MotionRange {
+        rate_rad_s: rate,
+        force_m_s2: force,
+    }
 }
 
 /// The fit's check of its own linear regime, on which its covariance rests: the rise of the
@@ -648,6 +871,30 @@ impl Linearity {
 }
 
 impl GyroFit {
+    /// Below this share of its information ([`GyroFit::separation`]) a parameter is poorly
+    /// separated by the motion: its standard deviation is over ten times what it would be
+    /// alone, and the value rests on what the motion barely shows (the swing's small range of
+    /// rates and tilts).
+    pub const POOR_SEPARATION: f64 = 0.01;
+
+    /// The estimated parameters the motion separates poorly from the others (share below
+    /// [`GyroFit::POOR_SEPARATION`]): index and share, in the parameters' order.
+    pub fn poorly_separated(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let share = self.separation;
+        (0..N_PARAMS)
+            .filter(move |&p| share.is_some() && self.terms.free(p))
+            .map(move |p| (p, share.map_or(1.0, |s| s[p])))
+            .filter(|&(_, s)| s < Self::POOR_SEPARATION)
+    }
+
+    /// The estimated parameter most correlated with `p`, and the correlation.
+    pub fn most_correlated(&self, p: usize) -> Option<(usize, f64)> {
+        (0..N_PARAMS)
+            .filter(|&q| q != p && self.terms.free(q))
+            .map(|q| (q, self.correlation(p, q)))
+            .max_by(|a, b| abs(a.1).total_cmp(&abs(b.1)))
+    }
+
     /// Standard deviations, shaped as a model.
     pub fn std(&self) -> GyroModel {
         let v = SVector::<f64, N_PARAMS>::from_fn(|i, _| sqrt(self.covariance[(i, i)].max(0.0)));
@@ -780,6 +1027,8 @@ struct Eval<'a> {
     /// for it, and the fit would stall short of the answer.
     cover_dt: f64,
     cover_margin: f64,
+    /// The model has a g-squared term (the others' corrections are the model's own).
+    g_squared: bool,
 }
 
 impl<'a> Eval<'a> {
@@ -801,6 +1050,7 @@ impl<'a> Eval<'a> {
             normal_params: o.terms.normal_params(),
             cover_dt: model.time_offset_s,
             cover_margin: COVER_MARGIN_PERIODS * period,
+            g_squared: model.g_squared.iter().any(|v| *v != 0.0),
         }
     }
 
@@ -842,9 +1092,13 @@ impl<'a> Eval<'a> {
         let m = &self.model;
         let tau = g.t_s - m.bias_epoch_s;
         let tau2 = tau * tau;
-        let u = g.raw - m.bias - m.bias_rate * tau - m.bias_quadratic * tau2 - m.g_sensitivity * f;
+        let mut u =
+            g.raw - m.bias - m.bias_rate * tau - m.bias_quadratic * tau2 - m.g_sensitivity * f;
+        if self.g_squared {
+            u -= m.g_squared * g2_products(&f);
+        }
         Rate {
-            w: self.kinv * u,
+            w: m.rate_from(&self.kinv, &u),
             f,
             tau,
             tau2,
@@ -1017,6 +1271,13 @@ fn interval<const JAC: bool>(
                 // when the drift is estimated.
                 let c = quaternion_matrix(&pq).transpose() * e.kinv * (-h);
                 let drift = e.normal_params > bias_rate_index(0);
+                let rate_terms = e.normal_params > asymmetry_index(0);
+                let g2 = e.normal_params > g2_index(0, 0);
+                let q = if g2 {
+                    g2_products(&mid.f)
+                } else {
+                    SVector::zeros()
+                };
                 let a = acc.as_mut_slice();
                 let mut add = |col: usize, cm: &[f64], x: f64| {
                     for (v, c) in a[3 * col..3 * col + 3].iter_mut().zip(cm) {
@@ -1033,6 +1294,18 @@ fn interval<const JAC: bool>(
                     if drift {
                         add(bias_rate_index(m), cm, mid.tau);
                         add(bias_quadratic_index(m), cm, mid.tau2);
+                    }
+                    // The output's terms in body rate `m` alone: `|w_m|`, `w_m^2`, `w_m^3`.
+                    if rate_terms {
+                        let x = mid.w[m];
+                        add(asymmetry_index(m), cm, abs(x));
+                        add(nonlinearity_quadratic_index(m), cm, x * x);
+                        add(nonlinearity_cubic_index(m), cm, x * x * x);
+                    }
+                    if g2 {
+                        for (p, qp) in q.iter().enumerate() {
+                            add(g2_index(m, p), cm, *qp);
+                        }
                     }
                 }
             }
@@ -1549,7 +1822,13 @@ fn jacobi_scaled(
 /// others: the motion does not excite it.
 fn check_observable(h: &SMatrix<f64, N_PARAMS, N_PARAMS>, terms: &Terms) -> Result<(), GyroError> {
     let (_, hs) = jacobi_scaled(h);
-    let Some(inv) = hs.cholesky().map(|c| c.inverse()) else {
+    // Exactly collinear columns (a rate of one sign makes the asymmetry the scale factor) fail
+    // the factorisation; a ridge far below the threshold then tells which parameters share
+    // the degeneracy.
+    let inv = hs
+        .cholesky()
+        .or_else(|| (hs + SMatrix::<f64, N_PARAMS, N_PARAMS>::identity() * 1e-14).cholesky());
+    let Some(inv) = inv.map(|c| c.inverse()) else {
         let p = (0..N_PARAMS)
             .filter(|&p| terms.free(p))
             .min_by(|&a, &b| h[(a, a)].total_cmp(&h[(b, b)]))
@@ -1559,8 +1838,10 @@ fn check_observable(h: &SMatrix<f64, N_PARAMS, N_PARAMS>, terms: &Terms) -> Resu
             relative: 0.0,
         });
     };
-    // 1 / inv_ii is the fraction of a parameter's information left after the others.
-    for p in (0..N_PARAMS).filter(|&p| terms.free(p)) {
+    // 1 / inv_ii is the fraction of a parameter's information left after the others. The
+    // last such parameter is named: the opt-in terms come last, and leaving one out is the
+    // likelier cure than leaving out K or the bias.
+    for p in (0..N_PARAMS).rev().filter(|&p| terms.free(p)) {
         let rel = 1.0 / inv[(p, p)];
         if !(rel > 1e-12) {
             return Err(GyroError::NotObservable {
@@ -1838,6 +2119,7 @@ fn fit<J: Jobs>(
         }
         let mut fit = finish(m, &last, (q, search.kind), iterations, coarse, options)?;
         fit.linearity = Some(linearity(att, gyro, &fit, options, jobs));
+        fit.range = Some(motion_range(att, gyro, &fit.model, options));
         return stopped_or(fit, jobs);
     };
     let (m, last, iterations) = solve(att, gyro, model, q_given, options, jobs)?;
@@ -1850,6 +2132,7 @@ fn fit<J: Jobs>(
         options,
     )?;
     fit.linearity = Some(linearity(att, gyro, &fit, options, jobs));
+    fit.range = Some(motion_range(att, gyro, &fit.model, options));
     stopped_or(fit, jobs)
 }
 
@@ -1892,6 +2175,14 @@ fn finish(
         }
     }
     let dof = (3 * last.intervals).saturating_sub(options.terms.count());
+    // With Jacobi scaling the information alone is 1, and 1 / inv_pp what the others leave.
+    let separation = SVector::<f64, N_PARAMS>::from_fn(|p, _| {
+        if options.terms.free(p) {
+            1.0 / inv[(p, p)]
+        } else {
+            0.0
+        }
+    });
     Ok(GyroFit {
         model: m,
         covariance: (cov + cov.transpose()) * 0.5,
@@ -1906,6 +2197,8 @@ fn finish(
         coarse_time_offset_s: coarse,
         iterations,
         linearity: None,
+        separation: Some(separation),
+        range: None,
     })
 }
 

@@ -109,6 +109,15 @@ pub struct ReportRecord {
     pub g_sensitivity_deg_h_g: [[Value; 3]; 3],
     /// Clock offset (us).
     pub time_offset_us: Value,
+    /// Scale-factor asymmetry (ppm), when estimated.
+    #[serde(default)]
+    pub scale_factor_asymmetry_ppm: Option<[Value; 3]>,
+    /// Scale-factor nonlinearity, when estimated.
+    #[serde(default)]
+    pub scale_factor_nonlinearity: Option<super::report::ScaleFactorNonlinearity>,
+    /// g-squared sensitivity (deg/h/g^2), when estimated.
+    #[serde(default)]
+    pub g_squared_deg_h_g2: Option<[[Value; gyrocal_core::gyro::G2_PRODUCTS]; 3]>,
     /// What the budget covered, when it was made.
     #[serde(default)]
     pub budget: Option<BudgetSummary>,
@@ -205,13 +214,63 @@ pub fn read_gyro_report(path: &Path) -> Result<ReportRecord, GyroFileError> {
 const NOT_A_REPORT: &str =
     "not a gyro report (gyro.json from `gyrocal run` or `gyrocal calibrate-gyro -o`)";
 
+/// Parameters of the model before the rate model's further terms (asymmetry, nonlinearity,
+/// g-squared) were added after them.
+const PARAMS_BEFORE_RATE_TERMS: usize = 28;
+
+/// Brings a report written with the 28 parameters of earlier versions to today's: the
+/// covariance (flat, column-major) and the budget's standard deviations padded with the
+/// further terms, not estimated.
+fn upgrade(v: &mut serde_json::Value) {
+    let old = PARAMS_BEFORE_RATE_TERMS;
+    if let Some(c) = v.pointer_mut("/fit/covariance")
+        && let Some(flat) = c.as_array()
+        && flat.len() == old * old
+    {
+        let mut padded = vec![serde_json::Value::from(0.0); N_PARAMS * N_PARAMS];
+        for j in 0..old {
+            for i in 0..old {
+                padded[j * N_PARAMS + i] = flat[j * old + i].clone();
+            }
+        }
+        *c = serde_json::Value::Array(padded);
+    }
+    let Some(b) = v.get_mut("budget_std") else {
+        return;
+    };
+    if b.pointer("/parameter_names")
+        .and_then(|n| n.as_array())
+        .is_none_or(|n| n.len() != old)
+    {
+        return;
+    }
+    b["parameter_names"] = serde_json::json!(PARAMETER_NAMES.as_slice());
+    let pad = |x: &mut serde_json::Value| {
+        if let Some(a) = x.as_array_mut()
+            && a.len() == old
+        {
+            a.resize(N_PARAMS, serde_json::Value::from(0.0));
+        }
+    };
+    pad(&mut b["std_reference"]);
+    pad(&mut b["std_total"]);
+    if let Some(sources) = b.get_mut("sources").and_then(|s| s.as_array_mut()) {
+        for s in sources {
+            pad(&mut s["std"]);
+        }
+    }
+}
+
 /// [`read_gyro_file`] of bytes already read; the error says what is wrong.
 pub fn parse_gyro_file(bytes: &[u8]) -> Result<GyroFile, String> {
-    let raw: Raw = serde_json::from_slice(bytes).map_err(|e| {
+    let not_a_report = |e: serde_json::Error| {
         format!(
             "not a gyro report (gyro.json from `gyrocal run` or `gyrocal calibrate-gyro -o`): {e}"
         )
-    })?;
+    };
+    let mut value: serde_json::Value = serde_json::from_slice(bytes).map_err(not_a_report)?;
+    upgrade(&mut value);
+    let raw: Raw = serde_json::from_value(value).map_err(not_a_report)?;
     let Some(report) = raw.report else {
         return Err(
             "not a gyro report (gyro.json from `gyrocal run` or `gyrocal calibrate-gyro -o`): \
@@ -238,4 +297,30 @@ pub fn parse_gyro_file(bytes: &[u8]) -> Result<GyroFile, String> {
         report,
         allan: raw.allan,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A report of an earlier version (28 parameters, with its budget) reads back, the
+    /// further terms not estimated.
+    #[test]
+    fn a_report_written_before_the_rate_terms_reads_back() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../tests/data/gyro-reports/before-rate-terms.json");
+        let file = read_gyro_file(&path).unwrap();
+        let fit = &file.fit;
+        assert!(!fit.terms.asymmetry && !fit.terms.nonlinearity && !fit.terms.g_squared);
+        assert_eq!(fit.terms.count(), 22);
+        assert_eq!(fit.covariance.nrows(), N_PARAMS);
+        for p in 0..N_PARAMS {
+            assert_eq!(fit.covariance[(p, p)] > 0.0, fit.terms.free(p), "{p}");
+        }
+        let b = file.budget.unwrap();
+        b.check().unwrap();
+        assert_eq!(b.std_total[PARAMS_BEFORE_RATE_TERMS], 0.0);
+        assert!(b.std_total[0] > 0.0);
+        assert!(file.report.scale_factor_asymmetry_ppm.is_none());
+    }
 }

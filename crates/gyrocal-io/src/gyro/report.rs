@@ -3,7 +3,10 @@
 //! ([`crate::budget`]), the reference's, the total and the share of each source.
 
 use crate::budget::GyroBudget;
-use gyrocal_core::gyro::{GyroFit, N_PARAMS, PARAMETER_NAMES, STANDARD_GRAVITY};
+use gyrocal_core::gyro::{
+    G2_PRODUCTS, GyroFit, N_PARAMS, PARAMETER_NAMES, STANDARD_GRAVITY, asymmetry_index, g2_index,
+    nonlinearity_cubic_index, nonlinearity_quadratic_index,
+};
 use nalgebra::{Matrix3, SMatrix};
 
 /// A number with its standard deviation.
@@ -126,12 +129,63 @@ pub struct GyroReport {
     pub residual_rms_arcsec: f64,
     /// The bias drift, when estimated.
     pub bias_drift: Option<BiasDrift>,
+    /// The scale factors' asymmetry `(SF+ - SF-) / SF = 2 A_i / K_ii` (ppm; IEEE Std 952's
+    /// definition), when estimated.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scale_factor_asymmetry_ppm: Option<[Value; 3]>,
+    /// The scale factors' nonlinearity, when estimated.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scale_factor_nonlinearity: Option<ScaleFactorNonlinearity>,
+    /// The g-squared sensitivity as a rate per g^2 (deg/h/g^2), rows the output axes, columns
+    /// the products `fx^2, fy^2, fx fy, fx fz, fy fz` (the squares less `fz^2`'s coefficient,
+    /// which a 1-g field cannot separate from the bias), when estimated.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub g_squared_deg_h_g2: Option<[[Value; G2_PRODUCTS]; 3]>,
+    /// The estimated parameters the motion separates poorly from the others (share of their
+    /// information below 0.01, `gyrocal_core::gyro::GyroFit::POOR_SEPARATION`): their values
+    /// rest on what the motion barely shows, and their uncertainties are large for it.
+    pub poorly_separated: Vec<Separation>,
+    /// The rates and specific forces the motion covered, over which the calibration holds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub motion_range: Option<MotionRangeReport>,
     /// The fit's check of its linear regime, on which the standard deviations rest.
     pub linearity: Option<LinearityReport>,
     /// The uncertainty budget, when the reference's was made: every value then carries
     /// `std_reference`, `std_total` and its `budget` by source.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub budget: Option<BudgetSummary>,
+}
+
+/// The scale factors' nonlinearity: the relative change of axis `i`'s scale factor at rate
+/// `w_i` is `quadratic w_i + cubic w_i^2` (`N2_i / K_ii` and `N3_i / K_ii`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ScaleFactorNonlinearity {
+    /// ppm per deg/s.
+    pub quadratic_ppm_per_deg_s: [Value; 3],
+    /// ppm per (deg/s)^2.
+    pub cubic_ppm_per_deg_s2: [Value; 3],
+}
+
+/// A parameter the motion separates poorly.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Separation {
+    /// The parameter.
+    pub parameter: &'static str,
+    /// The share of its information the others leave it.
+    pub share: f64,
+    /// The estimated parameter most correlated with it.
+    pub partner: Option<&'static str>,
+    /// Their correlation.
+    pub rho: f64,
+}
+
+/// The motion's range in a gyro engineer's units.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MotionRangeReport {
+    /// Lowest and highest body rate per axis (deg/s).
+    pub rate_deg_s: [[f64; 2]; 3],
+    /// Lowest and highest specific force per axis (g).
+    pub force_g: [[f64; 2]; 3],
 }
 
 /// The chi-square's rise one standard deviation either side of the solution (1 expected when
@@ -230,6 +284,12 @@ impl GyroReport {
             out.extend(&d.rate_deg_h_per_h);
             out.extend(&d.quadratic_deg_h_per_h2);
         }
+        out.extend(self.scale_factor_asymmetry_ppm.iter().flatten());
+        if let Some(n) = &self.scale_factor_nonlinearity {
+            out.extend(&n.quadratic_ppm_per_deg_s);
+            out.extend(&n.cubic_ppm_per_deg_s2);
+        }
+        out.extend(self.g_squared_deg_h_g2.iter().flatten().flatten());
         out
     }
 
@@ -246,6 +306,12 @@ impl GyroReport {
             out.extend(&mut d.rate_deg_h_per_h);
             out.extend(&mut d.quadratic_deg_h_per_h2);
         }
+        out.extend(self.scale_factor_asymmetry_ppm.iter_mut().flatten());
+        if let Some(n) = &mut self.scale_factor_nonlinearity {
+            out.extend(&mut n.quadratic_ppm_per_deg_s);
+            out.extend(&mut n.cubic_ppm_per_deg_s2);
+        }
+        out.extend(self.g_squared_deg_h_g2.iter_mut().flatten().flatten());
         out
     }
 
@@ -322,6 +388,52 @@ impl GyroReport {
                 formula,
             }
         });
+        // Relative to the scale factor: the diagonal of K (its own uncertainty is second order).
+        let relative = |index: fn(usize) -> usize, scale: f64| -> [Value; 3] {
+            std::array::from_fn(|i| {
+                let k = m.k[(i, i)];
+                let p = index(i);
+                v(
+                    m.to_vector()[p] / k * scale,
+                    cov[(p, p)].max(0.0).sqrt() / k.abs() * scale,
+                )
+            })
+        };
+        let scale_factor_asymmetry_ppm =
+            fit.terms.asymmetry.then(|| relative(asymmetry_index, 2e6));
+        let deg = std::f64::consts::PI / 180.0;
+        let scale_factor_nonlinearity = fit.terms.nonlinearity.then(|| ScaleFactorNonlinearity {
+            quadratic_ppm_per_deg_s: relative(nonlinearity_quadratic_index, 1e6 * deg),
+            cubic_ppm_per_deg_s2: relative(nonlinearity_cubic_index, 1e6 * deg * deg),
+        });
+        // As the g-sensitivity: each product's column through K^-1.
+        let g_squared_deg_h_g2 = fit.terms.g_squared.then(|| {
+            let per_g2 = STANDARD_GRAVITY * STANDARD_GRAVITY / DEG_H;
+            let d = kinv * m.g_squared;
+            std::array::from_fn(|i| {
+                std::array::from_fn(|p| {
+                    let block = Matrix3::from_fn(|a, b| cov[(g2_index(a, p), g2_index(b, p))]);
+                    let cp = kinv * block * kinv.transpose();
+                    v(d[(i, p)] * per_g2, cp[(i, i)].max(0.0).sqrt() * per_g2)
+                })
+            })
+        });
+        let poorly_separated = fit
+            .poorly_separated()
+            .map(|(p, share)| {
+                let partner = fit.most_correlated(p);
+                Separation {
+                    parameter: PARAMETER_NAMES[p],
+                    share,
+                    partner: partner.map(|(q, _)| PARAMETER_NAMES[q]),
+                    rho: partner.map_or(0.0, |(_, rho)| rho),
+                }
+            })
+            .collect();
+        let motion_range = fit.range.map(|r| MotionRangeReport {
+            rate_deg_s: r.rate_rad_s.map(|a| a.map(f64::to_degrees)),
+            force_g: r.force_m_s2.map(|a| a.map(|f| f / STANDARD_GRAVITY)),
+        });
         let mut correlations = Vec::new();
         for a in 0..N_PARAMS {
             for b in a + 1..N_PARAMS {
@@ -350,6 +462,11 @@ impl GyroReport {
             chi2_per_dof: fit.chi2 / fit.dof.max(1) as f64,
             residual_rms_arcsec: fit.residual_rms_rad / ARCSEC,
             bias_drift,
+            scale_factor_asymmetry_ppm,
+            scale_factor_nonlinearity,
+            g_squared_deg_h_g2,
+            poorly_separated,
+            motion_range,
             linearity: fit.linearity.map(|l| LinearityReport {
                 least_determined: l.least_determined,
                 time_offset: l.time_offset,
@@ -431,11 +548,64 @@ impl GyroReport {
                 .collect();
             let _ = writeln!(s, "    {}", row.join(" "));
         }
+        if let Some(a) = &self.scale_factor_asymmetry_ppm {
+            let _ = writeln!(
+                s,
+                "  scale-factor asymmetry (ppm)  x {}   y {}   z {}",
+                pm(&a[0], 1),
+                pm(&a[1], 1),
+                pm(&a[2], 1)
+            );
+        }
+        if let Some(n) = &self.scale_factor_nonlinearity {
+            let q = &n.quadratic_ppm_per_deg_s;
+            let c = &n.cubic_ppm_per_deg_s2;
+            let _ = writeln!(
+                s,
+                "  scale-factor nonlinearity, quadratic (ppm per deg/s)  x {}   y {}   z {}",
+                pm(&q[0], 3),
+                pm(&q[1], 3),
+                pm(&q[2], 3)
+            );
+            let _ = writeln!(
+                s,
+                "  scale-factor nonlinearity, cubic (ppm per (deg/s)^2)  x {}   y {}   z {}",
+                pm(&c[0], 5),
+                pm(&c[1], 5),
+                pm(&c[2], 5)
+            );
+        }
+        if let Some(d) = &self.g_squared_deg_h_g2 {
+            let _ = writeln!(
+                s,
+                "  g-squared (deg/h/g^2), rows x y z, columns fx^2 fy^2 fx.fy fx.fz fy.fz \
+                 (the squares less fz^2's, which is in the bias):"
+            );
+            for row in d {
+                let cells: Vec<String> = row.iter().map(|v| format!("{:>20}", pm(v, 3))).collect();
+                let _ = writeln!(s, "    {}", cells.join(" "));
+            }
+        }
         let _ = writeln!(
             s,
             "  clock offset (us)         {}",
             pm(&self.time_offset_us, 2)
         );
+        if let Some(r) = &self.motion_range {
+            let span = |a: &[[f64; 2]; 3], d: usize| {
+                let axes = ["x", "y", "z"];
+                (0..3)
+                    .map(|i| format!("{} {:+.d$} to {:+.d$}", axes[i], a[i][0], a[i][1]))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            let _ = writeln!(
+                s,
+                "  valid over the motion's range: rate (deg/s) {}; specific force (g) {}",
+                span(&r.rate_deg_s, 1),
+                span(&r.force_g, 3)
+            );
+        }
         let arw = self.angle_random_walk_deg_sqrt_h;
         let _ = match self.rate_noise {
             "upper_bound" => writeln!(
@@ -491,6 +661,27 @@ impl GyroReport {
             let _ = writeln!(
                 s,
                 "  strongly correlated (the motion barely separates them): {}",
+                list.join(", ")
+            );
+        }
+        if !self.poorly_separated.is_empty() {
+            let list: Vec<String> = self
+                .poorly_separated
+                .iter()
+                .map(|p| match p.partner {
+                    Some(q) => format!(
+                        "{} ({:.1e}, mimicked by {q} at {:+.4})",
+                        p.parameter, p.share, p.rho
+                    ),
+                    None => format!("{} ({:.1e})", p.parameter, p.share),
+                })
+                .collect();
+            let _ = writeln!(
+                s,
+                "  WARNING: poorly separated by this motion (share of their information the \
+                 others leave them, below 0.01; their uncertainties are large for it: fix them \
+                 from a data sheet, leave their term out, or record a motion with a wider range \
+                 of rates and tilts): {}",
                 list.join(", ")
             );
         }

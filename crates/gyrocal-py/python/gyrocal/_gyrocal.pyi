@@ -527,9 +527,11 @@ class GyroCalibration:
 
     t is the gyro's clock and t + time_offset the camera's (the attitude's); w the body rate
     (rad/s, body axes); f = B [0, 0, gravity] the specific force in body axes (m/s^2). K, bias
-    and G are in the gyro's raw units (per rad/s, -, per m/s^2). Terms that were not estimated
-    hold their fixed values (K = identity, bias = 0, G = 0, time_offset = 0) with standard
-    deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it),
+    and G are in the gyro's raw units (per rad/s, -, per m/s^2). The further terms, when
+    estimated, add asymmetry |w| + nonlinearity_quadratic w^2 + nonlinearity_cubic w^3 (per
+    axis) and G2 @ [fx^2, fy^2, fx fy, fx fz, fy fz]. Terms that were not estimated hold their
+    fixed values (K = identity, bias = 0, G = 0, time_offset = 0, the further terms 0) with
+    standard deviation 0. to_dict() gives the whole result as built-ins (json.dumps works on it),
     GyroCalibration.from_dict() restores it exactly; results compare equal when every number
     is equal, and pickle losslessly.
 
@@ -556,28 +558,73 @@ class GyroCalibration:
     def time_offset(self) -> float:
         """Offset added to the gyro's timestamps to put them on the camera clock (s)."""
     @property
+    def asymmetry(self) -> _Float64Array:
+        """Scale-factor asymmetry A, a new (3,) float64 array (raw units per rad/s): output i gains
+        A[i] |w_i|, its slope K_ii + A_i for positive rates and K_ii - A_i for negative ones;
+        zero unless the term "asymmetry" was estimated.
+        """
+    @property
+    def nonlinearity_quadratic(self) -> _Float64Array:
+        """Quadratic scale-factor nonlinearity, a new (3,) float64 array (raw units per
+        (rad/s)^2): output i gains N2[i] w_i^2; zero unless "nonlinearity" was estimated.
+        """
+    @property
+    def nonlinearity_cubic(self) -> _Float64Array:
+        """Cubic scale-factor nonlinearity, a new (3,) float64 array (raw units per (rad/s)^3):
+        output i gains N3[i] w_i^3; zero unless "nonlinearity" was estimated.
+        """
+    @property
+    def G2(self) -> _Float64Array:
+        """g-squared sensitivity, a new (3, 5) float64 array (raw units per (m/s^2)^2): the
+        output gains G2 @ [fx^2, fy^2, fx fy, fx fz, fy fz]. In a 1-g field fz^2 is not
+        separable: the squares' coefficients are less fz^2's, whose g^2 times is in the bias.
+        Zero unless "G2" was estimated.
+        """
+    @property
+    def separation(self) -> Optional[_Float64Array]:
+        """Each parameter's separation, a new (len(parameter_names),) float64 array: the share of
+        its information the other estimated parameters leave it (1: the motion separates it
+        from them; below 0.01: poorly separated, its std over ten times what it would be
+        alone); 0 for the terms not estimated. None for a result rebuilt from a dict or
+        gyro.json without it.
+        """
+    @property
+    def poorly_separated(self) -> Tuple[Tuple[str, float, Optional[str], float], ...]:
+        """The estimated parameters the motion separates poorly (separation below 0.01), a tuple
+        of (name, separation, most correlated parameter, correlation).
+        """
+    @property
+    def motion_range(self) -> Optional[dict[str, _Float64Array]]:
+        """The rates and specific forces the motion covered, per body axis, the range over which
+        the calibration holds: a dict with rate (3 rows of [lowest, highest], rad/s) and force
+        (m/s^2), or None for a result rebuilt from a dict without it.
+        """
+    @property
     def std(self) -> dict[str, Union[_Float64Array, float]]:
         """Standard deviations, a dict with the keys and shapes of the estimate: K (3, 3), bias
-        (3,), G (3, 3) as new float64 arrays and time_offset (float); 0 for the terms not
-        estimated.
+        (3,), G (3, 3), asymmetry, nonlinearity_quadratic, nonlinearity_cubic (3,) and G2
+        (3, 5) as new float64 arrays and time_offset (float); 0 for the terms not estimated.
         """
     @property
     def covariance(self) -> _Float64Array:
-        """Covariance of the 28 parameters, a new (28, 28) float64 array in the order of
+        """Covariance of the 52 parameters, a new (52, 52) float64 array in the order of
         parameter_names: K row-major (K11, K12, ..., K33), bias (b1, b2, b3), G row-major
         (G11, ..., G33), time_offset (dt), the bias drift's rate (br1, br2, br3; raw units per
-        s) and quadratic coefficient (bq1, bq2, bq3; raw units per s^2). Rows and columns of the
+        s) and quadratic coefficient (bq1, bq2, bq3; raw units per s^2), the asymmetry (A1, A2,
+        A3), the quadratic and cubic nonlinearity (N2_1 ... N2_3, N3_1 ... N3_3) and G2
+        row-major (D1xx, D1yy, D1xy, D1xz, D1yz, D2xx, ..., D3yz). Rows and columns of the
         terms not estimated are zero.
         """
     @property
     def parameter_names(self) -> Tuple[str, ...]:
-        """Names of the rows and columns of covariance (tuple of 28 str): "K11" ... "K33", "b1",
-        "b2", "b3", "G11" ... "G33", "dt", "br1", "br2", "br3", "bq1", "bq2", "bq3".
+        """Names of the rows and columns of covariance (tuple of 52 str): "K11" ... "K33", "b1",
+        "b2", "b3", "G11" ... "G33", "dt", "br1", "br2", "br3", "bq1", "bq2", "bq3", "A1", "A2",
+        "A3", "N2_1", "N2_2", "N2_3", "N3_1", "N3_2", "N3_3", "D1xx" ... "D3yz".
         """
     @property
     def terms(self) -> Tuple[str, ...]:
         """Names of the terms that were estimated (tuple of str, among "K", "bias", "G",
-        "time_offset", "bias_rate", "bias_quadratic").
+        "time_offset", "bias_rate", "bias_quadratic", "asymmetry", "nonlinearity", "G2").
         """
     @property
     def residual_rms(self) -> float:
@@ -679,9 +726,11 @@ class GyroCalibration:
         it). Keys: K, bias, G, time_offset, std (K, bias, G, time_offset), covariance (one row
         per parameter name), parameter_names, terms, residual_rms, rate_noise_psd, rate_noise, linearity, chi2, dof,
         intervals, intervals_skipped, attitude_variance, allan (taus, adev: n rows of 3),
-        coarse_time_offset (s, the clock-offset search's result, or None), iterations, and the
+        coarse_time_offset (s, the clock-offset search's result, or None), iterations, the
         bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
-        bias_epoch (s, gyro clock); the budget: std_reference and std_total (like std, or
+        bias_epoch (s, gyro clock), the further terms asymmetry, nonlinearity_quadratic,
+        nonlinearity_cubic and G2, separation (one per parameter, or None) and motion_range
+        (rate and force, or None); the budget: std_reference and std_total (like std, or
         None) and budget_std (None, or every parameter's standard deviation by source in
         parameter_names order: parameter_names, sources (name, std), std_reference, std_total,
         exact, frames, frames_held; gyro.json's budget_std). Floats are exact:
@@ -698,8 +747,9 @@ class GyroCalibration:
         dependency: ImportError without it), one row per parameter, indexed by
         parameter_names: value, std, with a budget std_reference, std_total and one column
         per source ("std camera calibration", ...), unit (raw/(rad/s) for K, raw for the bias,
-        raw/(m/s^2) for G, s for dt, raw/s and raw/s^2 for the drift; raw is the gyro's output
-        unit) and estimated (whether its term was fitted).
+        raw/(m/s^2) for G, s for dt, raw/s and raw/s^2 for the drift, raw/(rad/s),
+        raw/(rad/s)^2 and raw/(rad/s)^3 for the asymmetry and nonlinearity, raw/(m/s^2)^2 for
+        G2; raw is the gyro's output unit) and estimated (whether its term was fitted).
         """
     def __eq__(self, other: object, /) -> bool: ...
     def __reduce__(self) -> Tuple[Any, Tuple[dict[str, Any]]]: ...
@@ -830,8 +880,11 @@ def calibrate_gyro(
     - terms: None (the static model: "K", "bias", "G", "time_offset") or a list of the terms
       to estimate among those and "bias_rate", "bias_quadratic" (the bias drifting over the
       recording, b(t) = bias + bias_rate (t - bias_epoch) + bias_quadratic (t - bias_epoch)^2,
-      the epoch mid-recording on the gyro clock); the others hold K = identity, bias = 0,
-      G = 0, time_offset = 0, no drift.
+      the epoch mid-recording on the gyro clock), "asymmetry" (+ A |w| per axis),
+      "nonlinearity" (+ N2 w^2 + N3 w^3 per axis) and "G2" (+ G2 @ [fx^2, fy^2, fx fy, fx fz,
+      fy fz]), IEEE Std 952's and 1431's further terms (docs/gyro.md says which a free swing
+      resolves); the others hold K = identity, bias = 0, G = 0, time_offset = 0, no drift and
+      no further term.
     - rate_noise_psd: None (estimated from the residuals) or the gyro's rate-noise power
       spectral density (rad^2/s, the angle random walk squared, e.g. from a datasheet); the
       result's rate_noise is then "given".
