@@ -1,6 +1,7 @@
 //! The gyro report's uncertainty budget (a run's `gyro.json`): each main coefficient's value
-//! with its statistical, reference and total standard deviation and the share of each source
-//! (docs/uncertainty.md), and the sources taken as exact.
+//! (and the rate model's further terms, when estimated) with its statistical, reference and
+//! total standard deviation and the share of each source (docs/uncertainty.md), and the
+//! sources taken as exact.
 
 use crate::data::ReportTrack;
 use egui::Ui;
@@ -61,12 +62,12 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
         .default_open(true)
         .show(ui, |ui| {
             // Label, value, decimals, and the coefficient's name in a certificate.
-            let mut rows: Vec<(String, &Value, usize, String)> = Vec::new();
+            let mut rows: Vec<(String, Value, usize, String)> = Vec::new();
             let axes = ["x", "y", "z"];
             for (i, a) in axes.iter().enumerate() {
                 rows.push((
                     format!("scale factor {a} (ppm)"),
-                    &r.scale_factor_error_ppm[i],
+                    r.scale_factor_error_ppm[i],
                     2,
                     Slot::ScaleFactor(i).name(),
                 ));
@@ -76,7 +77,7 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
                     if i != j {
                         rows.push((
                             format!("misalignment {}{} (\")", axes[i], axes[j]),
-                            &r.misalignment_arcsec[i][j],
+                            r.misalignment_arcsec[i][j],
                             3,
                             Slot::Misalignment(i, j).name(),
                         ));
@@ -86,17 +87,34 @@ pub fn budget_table(ui: &mut Ui, track: &ReportTrack) -> BudgetDrawn {
             for (i, a) in axes.iter().enumerate() {
                 rows.push((
                     format!("bias {a} (deg/h)"),
-                    &r.bias_deg_h[i],
+                    r.bias_deg_h[i],
                     4,
                     Slot::Bias(i).name(),
                 ));
             }
             rows.push((
                 "clock offset (us)".into(),
-                &r.time_offset_us,
+                r.time_offset_us,
                 3,
                 Slot::TimeOffset.name(),
             ));
+            // The further terms the report holds (absent when not estimated).
+            for slot in Slot::all() {
+                let digits = match slot {
+                    Slot::Asymmetry(_) => 1,
+                    Slot::NonlinearityQuadratic(_) | Slot::GSquared(..) => 3,
+                    Slot::NonlinearityCubic(_) => 5,
+                    _ => continue,
+                };
+                if let Some(v) = slot.value(r) {
+                    rows.push((
+                        format!("{} ({})", slot.label(), slot.unit()),
+                        v,
+                        digits,
+                        slot.name(),
+                    ));
+                }
+            }
             let cert = track.certificate.as_ref();
             if let Some(c) = cert {
                 let verdict = c.verdict.map_or("NOT JUDGED", |v| v.word());

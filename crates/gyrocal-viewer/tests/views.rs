@@ -290,7 +290,14 @@ fn a_runs_gyro_report_shows_its_budget_by_source() {
     let options = RunOptions {
         output_dir: dir.clone(),
         self_calibration: true,
-        fit: gyrocal_core::gyro::GyroFitOptions::default(),
+        // With the scale factors' asymmetry, a further term the table shows when estimated.
+        fit: gyrocal_core::gyro::GyroFitOptions {
+            terms: gyrocal_core::gyro::Terms {
+                asymmetry: true,
+                ..gyrocal_core::gyro::Terms::STATIC
+            },
+            ..gyrocal_core::gyro::GyroFitOptions::default()
+        },
         gyro_range: None,
         force: true,
         live: None,
@@ -301,7 +308,8 @@ fn a_runs_gyro_report_shows_its_budget_by_source() {
     let spec = dir.join("spec.toml");
     std::fs::write(
         &spec,
-        "name = \"sheet\"\n[limits]\nscale_factor_error_ppm = { max_abs = 1e9 }\n",
+        "name = \"sheet\"\n[limits]\nscale_factor_error_ppm = { max_abs = 1e9 }\n\
+         scale_factor_asymmetry_ppm = { max_abs = 1e9 }\n",
     )
     .unwrap();
     let cert = gyrocal_certificate::gather(&gyrocal_certificate::Inputs {
@@ -324,15 +332,17 @@ fn a_runs_gyro_report_shows_its_budget_by_source() {
     h.state_mut().tab = Tab::Residuals;
     settle(&mut h);
     let drawn = h.state().summary().budget;
-    // Scale factors, misalignments, biases and the clock offset, as the command line's table.
-    assert_eq!(drawn.rows, 13, "{drawn:?}");
+    // Scale factors, misalignments, biases and the clock offset, as the command line's table,
+    // and the asymmetries.
+    assert_eq!(drawn.rows, 16, "{drawn:?}");
     assert_eq!(drawn.sources, budget.sources.len());
     assert_eq!(drawn.exact, budget.exact.len());
     // The certificate's verdict and each limited coefficient's, beside the budget.
-    assert_eq!(drawn.judged, 3, "{drawn:?}");
+    assert_eq!(drawn.judged, 6, "{drawn:?}");
     h.get_by_label("certificate: PASS (against sheet)");
     h.get_by_label("U (k = 2)");
-    assert_eq!(h.query_all_by_label("PASS").count(), 3);
+    assert_eq!(h.query_all_by_label("PASS").count(), 6);
+    h.get_by_label("scale-factor asymmetry, x (ppm)");
     h.get_by_label_contains("uncertainty budget (gyro.json)");
     for column in ["statistical", "spot frames", "reference", "total"] {
         h.get_by_label(column);
