@@ -594,14 +594,7 @@ pub fn gather(inputs: &Inputs) -> Result<Certificate, CertificateError> {
         ..Checks::default()
     };
     if !(fit.terms.asymmetry && fit.terms.nonlinearity) {
-        warnings.push(
-            "the scale factors' asymmetry and nonlinearity were not estimated: on a free swing \
-             a gyro's asymmetry (5 ppm for a navigation gyro, 50 ppm for a tactical one) moves \
-             the bias and the g-sensitivity to f_z by many times their uncertainties \
-             (docs/rate-model-monte-carlo.md); estimate them (--terms \
-             K,bias,G,time_offset,asymmetry,nonlinearity)"
-                .into(),
-        );
+        warnings.push(gyrocal_io::gyro::report::RATE_TERMS_LEFT_OUT.into());
     }
     for (p, share) in fit.poorly_separated() {
         let name = gyrocal_core::gyro::PARAMETER_NAMES[p];

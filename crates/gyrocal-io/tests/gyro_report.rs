@@ -96,6 +96,7 @@ fn the_further_terms_are_reported_in_a_gyro_engineers_units() {
     ] {
         assert!(text.contains(line), "{line:?} not in\n{text}");
     }
+    assert!(!text.contains("were not estimated"), "{text}");
     // What the certificate reads back.
     let json = serde_json::to_value(&r).unwrap();
     let back: ReportRecord = serde_json::from_value(json).unwrap();
@@ -110,5 +111,9 @@ fn the_further_terms_are_reported_in_a_gyro_engineers_units() {
     let fit = calibrate_gyro(&s.att, &s.gyro, &periodic_motion_options()).unwrap();
     let r = GyroReport::new(&fit);
     assert!(r.scale_factor_asymmetry_ppm.is_none() && r.g_squared_deg_h_g2.is_none());
-    assert!(!r.text().contains("asymmetry"));
+    assert!(!r.text().contains("scale-factor asymmetry (ppm)"));
+    assert!(
+        r.text()
+            .contains(gyrocal_io::gyro::report::RATE_TERMS_LEFT_OUT)
+    );
 }

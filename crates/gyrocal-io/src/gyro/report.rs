@@ -216,6 +216,14 @@ pub struct BiasDrift {
     pub formula: [String; 3],
 }
 
+/// What a fit without the scale factors' asymmetry and nonlinearity must say (the report and
+/// the certificate): measured in docs/rate-model-monte-carlo.md.
+pub const RATE_TERMS_LEFT_OUT: &str = "the scale factors' asymmetry and nonlinearity were not \
+    estimated: on a free swing a gyro's asymmetry (5 ppm for a navigation gyro, 50 ppm for a \
+    tactical one) moves the bias and the g-sensitivity to f_z by many times their uncertainties \
+    (docs/rate-model-monte-carlo.md); estimate them (--terms \
+    K,bias,G,time_offset,asymmetry,nonlinearity)";
+
 const DEG_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
 const ARCSEC: f64 = std::f64::consts::PI / 180.0 / 3600.0;
 
@@ -663,6 +671,9 @@ impl GyroReport {
                 "  strongly correlated (the motion barely separates them): {}",
                 list.join(", ")
             );
+        }
+        if self.scale_factor_asymmetry_ppm.is_none() || self.scale_factor_nonlinearity.is_none() {
+            let _ = writeln!(s, "  note: {RATE_TERMS_LEFT_OUT}");
         }
         if !self.poorly_separated.is_empty() {
             let list: Vec<String> = self
