@@ -1269,10 +1269,23 @@ def test_calibrate_gyro_on_absurd_data(gyro_data, scale, which, cut):
 @given(data=st.data())
 def test_gyro_calibration_from_dict(gyro_cal, data):
     d, path, kind = mutate_dict(data.draw, gyro_cal.to_dict())
-    optional = path[-1] in ("bias_rate", "bias_quadratic", "bias_epoch", "iterations", "coarse_time_offset", "attitude_variance", "rate_noise", "linearity") and kind == "delete"
-    # std and parameter_names are derived: only checked for presence (documented).
-    derived = path[0] in ("std", "parameter_names") and (len(path) > 1 or kind == "replace")
-    nullable = kind == "replace" and path[-1] in ("coarse_time_offset", "attitude_variance", "bias_epoch") and d_get(d, path) is None
+    # Absent from dicts written before they existed.
+    further = ("asymmetry", "nonlinearity_quadratic", "nonlinearity_cubic", "G2", "separation", "motion_range", "budget_std")
+    optional = (
+        path[-1] in ("bias_rate", "bias_quadratic", "bias_epoch", "iterations", "coarse_time_offset", "attitude_variance", "rate_noise", "linearity", *further)
+        and kind == "delete"
+        and len(path) == 1
+    )
+    # std and parameter_names are derived: only checked for presence (documented);
+    # std_reference and std_total are derived from budget_std, absent without a budget.
+    derived = (path[0] in ("std", "parameter_names") and (len(path) > 1 or kind == "replace")) or (
+        path[0] in ("std_reference", "std_total") and kind != "unknown"
+    )
+    nullable = (
+        kind == "replace"
+        and path[-1] in ("coarse_time_offset", "attitude_variance", "bias_epoch", "separation", "motion_range")
+        and d_get(d, path) is None
+    )
     bad = set() if optional or derived or nullable or kind == "huge" else {path[-1]}
 
     def ok(c):

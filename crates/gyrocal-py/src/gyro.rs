@@ -1085,6 +1085,33 @@ fn linearity_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Linearity> {
     })
 }
 
+/// `motion_range` from its dict (both keys, each 3 rows of [lowest, highest]); errors name the
+/// key under `name`.
+fn motion_range_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<MotionRange> {
+    let d = v
+        .cast::<PyDict>()
+        .map_err(|_| value_error(format!("{name} must be a dict or None")))?;
+    const KEYS: [&str; 2] = ["rate_rad_s", "force_m_s2"];
+    for (k, _) in d.iter() {
+        let k: String = k
+            .extract()
+            .map_err(|_| value_error(format!("{name}: keys must be strings")))?;
+        if !KEYS.contains(&k.as_str()) {
+            return Err(value_error(format!("{name} has an unknown key '{k}'")));
+        }
+    }
+    let rows = |key: &str| -> PyResult<[[f64; 2]; 3]> {
+        let item = d
+            .get_item(key)?
+            .ok_or_else(|| value_error(format!("{name} has no key '{key}'")))?;
+        matrix(&item, &format!("{name}['{key}']"), Finite::Required)
+    };
+    Ok(MotionRange {
+        rate_rad_s: rows(KEYS[0])?,
+        force_m_s2: rows(KEYS[1])?,
+    })
+}
+
 /// The covariance of a dict: `N_PARAMS` rows, or the 28 of a dict written before the rate
 /// model's further terms existed (those terms then fixed, with zero rows).
 fn covariance_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<SMatrix<f64, N_PARAMS, N_PARAMS>> {
@@ -1324,13 +1351,7 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
     let range = match d.get_item("motion_range")? {
         None => None,
         Some(v) if v.is_none() => None,
-        Some(v) => {
-            let what_r = name("motion_range");
-            Some(crate::convert::from_value::<MotionRange>(
-                crate::convert::py_to_value(&v, &what_r)?,
-                &what_r,
-            )?)
-        }
+        Some(v) => Some(motion_range_from(&v, &name("motion_range"))?),
     };
     let fit = GyroFit {
         model,
