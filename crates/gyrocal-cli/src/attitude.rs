@@ -177,7 +177,7 @@ pub fn run(args: &Args) -> Result<()> {
             mcap: &args.output,
             csv: &csv,
             force: args.replace.force,
-            live: live.as_ref().map(|l| l.context()),
+            live: live.as_ref().map(|l| l.sink()),
         },
         &options,
         args.progress.quiet || args.print.json,

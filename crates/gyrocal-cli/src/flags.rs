@@ -37,7 +37,7 @@ impl Live {
         let Some(addr) = &self.live else {
             return Ok(None);
         };
-        let server = gyrocal_mcap::live::LiveServer::start(addr)?;
+        let mut server = gyrocal_mcap::live::LiveServer::start(addr)?;
         eprintln!(
             "live view: {} (Foxglove: Open connection, Foxglove WebSocket)",
             server.url()

@@ -151,7 +151,7 @@ pub fn run(args: &Args) -> Result<()> {
         fit: args.model.fit_options()?,
         gyro_range: args.model.gyro_range,
         force: args.replace.force,
-        live: live.as_ref().map(|l| l.context()),
+        live: live.as_ref().map(|l| l.sink()),
     };
     let mut printer = Printer {
         rig: &rig,

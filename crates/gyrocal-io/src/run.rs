@@ -54,7 +54,7 @@ pub struct RunOptions {
     pub force: bool,
     /// Stream the attitude output's channels to this Foxglove SDK context too while it is
     /// written (the live view: `gyrocal run --live`).
-    pub live: Option<std::sync::Arc<foxglove::Context>>,
+    pub live: Option<gyrocal_mcap::LiveSink>,
 }
 
 /// The run's stages, in order (for progress).
@@ -281,7 +281,7 @@ pub struct AttitudeOutput<'a> {
     /// Replace existing files.
     pub force: bool,
     /// Stream the MCAP's channels to this context too (the live view).
-    pub live: Option<std::sync::Arc<foxglove::Context>>,
+    pub live: Option<gyrocal_mcap::LiveSink>,
 }
 
 /// Runs the pipeline into the attitude's two outputs; returns the summary. `progress` hears the

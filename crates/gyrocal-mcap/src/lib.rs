@@ -43,4 +43,6 @@ pub use types::{
     CameraInfo, CompressedImage, Decoded, Header, Image, Imu, PoseWithCovarianceStamped,
     Quaternion, RegionOfInterest, Ros2Message, Time, Vector3,
 };
-pub use writer::{ChunkCompression, ROS2_PROFILE, RecordingWriter, Validate, WriterOptions};
+pub use writer::{
+    ChunkCompression, LiveSink, ROS2_PROFILE, RecordingWriter, Validate, WriterOptions,
+};

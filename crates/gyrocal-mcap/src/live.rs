@@ -35,7 +35,13 @@ pub struct LiveServer {
     context: Arc<foxglove::Context>,
     handle: Option<foxglove::WebSocketServerHandle>,
     address: SocketAddr,
+    subscribe_wait: std::time::Duration,
 }
+
+/// Longest a new channel waits for a connected viewer's subscription ([`LiveServer::sink`]): a
+/// viewer subscribes within milliseconds to what it shows; the Foxglove app does not subscribe
+/// to channels no panel shows, and each of those then costs this once.
+pub const SUBSCRIBE_WAIT: std::time::Duration = std::time::Duration::from_millis(500);
 
 impl LiveServer {
     /// Serves the Foxglove WebSocket protocol on `address` (`HOST:PORT`; port 0 picks a free
@@ -59,6 +65,7 @@ impl LiveServer {
             context,
             handle: Some(handle),
             address,
+            subscribe_wait: std::time::Duration::ZERO,
         })
     }
 
@@ -68,6 +75,16 @@ impl LiveServer {
         self.context.clone()
     }
 
+    /// The writers' live copy ([`crate::RecordingWriter::tee`]): the context, and once
+    /// [`LiveServer::wait_for_viewer`] has seen a viewer, [`SUBSCRIBE_WAIT`] for each new
+    /// channel's subscription, so that the viewer gets every channel's first messages.
+    pub fn sink(&self) -> crate::LiveSink {
+        crate::LiveSink {
+            context: self.context.clone(),
+            subscribe_wait: self.subscribe_wait,
+        }
+    }
+
     /// Where it listens.
     pub fn address(&self) -> SocketAddr {
         self.address
@@ -75,7 +92,7 @@ impl LiveServer {
 
     /// Waits until a viewer has connected, or `timeout` has passed, or a stop is requested
     /// (Ctrl-C); returns whether one is connected.
-    pub fn wait_for_viewer(&self, timeout: std::time::Duration) -> bool {
+    pub fn wait_for_viewer(&mut self, timeout: std::time::Duration) -> bool {
         let until = std::time::Instant::now() + timeout;
         let connected = || self.handle.as_ref().is_some_and(|h| h.client_count() > 0);
         while !connected()
@@ -84,7 +101,11 @@ impl LiveServer {
         {
             std::thread::sleep(std::time::Duration::from_millis(20));
         }
-        connected()
+        let seen = connected();
+        if seen {
+            self.subscribe_wait = SUBSCRIBE_WAIT;
+        }
+        seen
     }
 
     /// The `ws://` URL to open in Foxglove.

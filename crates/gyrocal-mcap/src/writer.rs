@@ -87,8 +87,21 @@ pub struct RecordingWriter {
 /// The live copy of a writer's channels: a Foxglove SDK context (whose sink, the live view's
 /// WebSocket server, streams them) and the channel of each topic in it.
 struct Live {
-    context: Arc<foxglove::Context>,
+    sink: LiveSink,
     channels: HashMap<String, Arc<foxglove::RawChannel>>,
+}
+
+/// Where a writer's live copy goes ([`RecordingWriter::tee`]): a context whose sinks (a Foxglove
+/// WebSocket server) get every channel and message, and how long a new channel waits for a
+/// viewer to subscribe to it before its first message is logged (zero: not at all). A viewer
+/// subscribes to a channel only once it is advertised, and a run faster than that round trip
+/// would otherwise log a channel's messages before anyone listens.
+#[derive(Debug, Clone)]
+pub struct LiveSink {
+    /// The context.
+    pub context: Arc<foxglove::Context>,
+    /// The wait for a subscription per new channel.
+    pub subscribe_wait: std::time::Duration,
 }
 
 impl std::fmt::Debug for RecordingWriter {
@@ -156,9 +169,9 @@ impl RecordingWriter {
     /// Streams every channel and message written from now on to `context` as well (the live
     /// view: its sinks, such as a Foxglove WebSocket server, get the same schemas, encodings
     /// and bytes as the file, at the same log times).
-    pub fn tee(&mut self, context: Arc<foxglove::Context>) {
+    pub fn tee(&mut self, sink: LiveSink) {
         self.live = Some(Live {
-            context,
+            sink,
             channels: HashMap::new(),
         });
     }
@@ -239,6 +252,7 @@ impl RecordingWriter {
         if let Some(live) = &mut self.live {
             let schema = foxglove::Schema::new(schema_name, schema_encoding, schema_data.to_vec());
             let channel = live
+                .sink
                 .context
                 .channel_builder(topic)
                 .message_encoding(message_encoding)
@@ -248,6 +262,10 @@ impl RecordingWriter {
                     topic: topic.to_owned(),
                     reason: e.to_string(),
                 })?;
+            let until = std::time::Instant::now() + live.sink.subscribe_wait;
+            while !channel.has_sinks() && std::time::Instant::now() < until {
+                std::thread::sleep(std::time::Duration::from_millis(2));
+            }
             live.channels.insert(topic.to_owned(), channel);
         }
         self.channels.insert(

@@ -43,7 +43,6 @@ use gyrocal_output::write::{WriteError, output_tempfile_builder};
 use scene::{MODEL_FRAME, WORLD_FRAME, fox_time};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 /// `foxglove.FrameTransform`, `world` to `model`.
 pub const TRANSFORM_TOPIC: &str = "/gyrocal/model/transform";
@@ -255,8 +254,8 @@ impl AttitudeWriter {
     }
 
     /// Streams every channel written from now on to `context` as well (the live view).
-    pub fn tee(&mut self, context: Arc<foxglove::Context>) {
-        self.mcap.tee(context);
+    pub fn tee(&mut self, sink: gyrocal_mcap::LiveSink) {
+        self.mcap.tee(sink);
     }
 
     fn put<T: Encode>(&mut self, topic: &str, log: u64, msg: &T) -> Result<(), OutputError> {
