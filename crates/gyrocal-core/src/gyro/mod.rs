@@ -1027,8 +1027,10 @@ struct Eval<'a> {
     /// for it, and the fit would stall short of the answer.
     cover_dt: f64,
     cover_margin: f64,
-    /// The model has a g-squared term (the others' corrections are the model's own).
+    /// The model has a g-squared term, and an asymmetry or nonlinearity (its rate is then
+    /// iterated): decided once per evaluation, not per sample.
     g_squared: bool,
+    nonlinear: bool,
 }
 
 impl<'a> Eval<'a> {
@@ -1051,6 +1053,7 @@ impl<'a> Eval<'a> {
             cover_dt: model.time_offset_s,
             cover_margin: COVER_MARGIN_PERIODS * period,
             g_squared: model.g_squared.iter().any(|v| *v != 0.0),
+            nonlinear: model.nonlinear(),
         }
     }
 
@@ -1098,7 +1101,11 @@ impl<'a> Eval<'a> {
             u -= m.g_squared * g2_products(&f);
         }
         Rate {
-            w: m.rate_from(&self.kinv, &u),
+            w: if self.nonlinear {
+                m.rate_from(&self.kinv, &u)
+            } else {
+                self.kinv * u
+            },
             f,
             tau,
             tau2,

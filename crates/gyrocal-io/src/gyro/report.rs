@@ -397,12 +397,13 @@ impl GyroReport {
             }
         });
         // Relative to the scale factor: the diagonal of K (its own uncertainty is second order).
+        let values = m.to_vector();
         let relative = |index: fn(usize) -> usize, scale: f64| -> [Value; 3] {
             std::array::from_fn(|i| {
                 let k = m.k[(i, i)];
                 let p = index(i);
                 v(
-                    m.to_vector()[p] / k * scale,
+                    values[p] / k * scale,
                     cov[(p, p)].max(0.0).sqrt() / k.abs() * scale,
                 )
             })
@@ -489,6 +490,15 @@ impl GyroReport {
         use std::fmt::Write;
         let mut s = String::new();
         let pm = |x: &Value, d: usize| format!("{:+.*} +- {:.*}", d, x.value, d, x.uncertainty());
+        // One line's three axes.
+        let xyz = |v: &[Value; 3], d: usize| {
+            format!(
+                "x {}   y {}   z {}",
+                pm(&v[0], d),
+                pm(&v[1], d),
+                pm(&v[2], d)
+            )
+        };
         if self.budget.is_some() {
             let _ = writeln!(
                 s,
@@ -502,10 +512,8 @@ impl GyroReport {
         }
         let _ = writeln!(
             s,
-            "  scale-factor error (ppm)  x {}   y {}   z {}",
-            pm(&self.scale_factor_error_ppm[0], 1),
-            pm(&self.scale_factor_error_ppm[1], 1),
-            pm(&self.scale_factor_error_ppm[2], 1)
+            "  scale-factor error (ppm)  {}",
+            xyz(&self.scale_factor_error_ppm, 1)
         );
         let _ = writeln!(s, "  misalignment (arcsec), K_ij / K_jj:");
         for i in 0..3 {
@@ -522,25 +530,19 @@ impl GyroReport {
         }
         let _ = writeln!(
             s,
-            "  bias (deg/h)              x {}   y {}   z {}",
-            pm(&self.bias_deg_h[0], 4),
-            pm(&self.bias_deg_h[1], 4),
-            pm(&self.bias_deg_h[2], 4)
+            "  bias (deg/h)              {}",
+            xyz(&self.bias_deg_h, 4)
         );
         if let Some(d) = &self.bias_drift {
             let _ = writeln!(
                 s,
-                "  bias drift rate (deg/h/h)  x {}   y {}   z {}",
-                pm(&d.rate_deg_h_per_h[0], 4),
-                pm(&d.rate_deg_h_per_h[1], 4),
-                pm(&d.rate_deg_h_per_h[2], 4)
+                "  bias drift rate (deg/h/h)  {}",
+                xyz(&d.rate_deg_h_per_h, 4)
             );
             let _ = writeln!(
                 s,
-                "  bias drift quadratic (deg/h/h^2)  x {}   y {}   z {}",
-                pm(&d.quadratic_deg_h_per_h2[0], 4),
-                pm(&d.quadratic_deg_h_per_h2[1], 4),
-                pm(&d.quadratic_deg_h_per_h2[2], 4)
+                "  bias drift quadratic (deg/h/h^2)  {}",
+                xyz(&d.quadratic_deg_h_per_h2, 4)
             );
             for f in &d.formula {
                 let _ = writeln!(s, "    {f}");
@@ -557,30 +559,20 @@ impl GyroReport {
             let _ = writeln!(s, "    {}", row.join(" "));
         }
         if let Some(a) = &self.scale_factor_asymmetry_ppm {
-            let _ = writeln!(
-                s,
-                "  scale-factor asymmetry (ppm)  x {}   y {}   z {}",
-                pm(&a[0], 1),
-                pm(&a[1], 1),
-                pm(&a[2], 1)
-            );
+            let _ = writeln!(s, "  scale-factor asymmetry (ppm)  {}", xyz(a, 1));
         }
         if let Some(n) = &self.scale_factor_nonlinearity {
             let q = &n.quadratic_ppm_per_deg_s;
             let c = &n.cubic_ppm_per_deg_s2;
             let _ = writeln!(
                 s,
-                "  scale-factor nonlinearity, quadratic (ppm per deg/s)  x {}   y {}   z {}",
-                pm(&q[0], 3),
-                pm(&q[1], 3),
-                pm(&q[2], 3)
+                "  scale-factor nonlinearity, quadratic (ppm per deg/s)  {}",
+                xyz(q, 3)
             );
             let _ = writeln!(
                 s,
-                "  scale-factor nonlinearity, cubic (ppm per (deg/s)^2)  x {}   y {}   z {}",
-                pm(&c[0], 5),
-                pm(&c[1], 5),
-                pm(&c[2], 5)
+                "  scale-factor nonlinearity, cubic (ppm per (deg/s)^2)  {}",
+                xyz(c, 5)
             );
         }
         if let Some(d) = &self.g_squared_deg_h_g2 {
