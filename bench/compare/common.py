@@ -88,3 +88,11 @@ def machine():
         "load": [round(x, 2) for x in load] if load else None,
         "date_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
+
+
+def warm(path):
+    """Reads the file once, untimed, so that whatever reads it next finds it in the page cache
+    (whichever ran first would otherwise pay for the disk)."""
+    with open(path, "rb") as f:
+        while f.read(16 << 20):
+            pass

@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
 
-from common import best_time, run_json
+from common import best_time, run_json, warm
 
 
 def copy_topic(src, dst, topic):
@@ -50,14 +50,6 @@ def python_read(path, topics):
         for _schema, _channel, _message, decoded in reader.iter_decoded_messages(topics=topics):
             n += 1
         return n
-
-
-def warm(path):
-    """Reads the file once, untimed, so that both readers find it in the page cache (whichever
-    ran first would otherwise pay for the disk)."""
-    with open(path, "rb") as f:
-        while f.read(16 << 20):
-            pass
 
 
 def compare(peers, path, topics, repeat):

@@ -178,7 +178,9 @@ pub fn recording(data: &[u8]) {
 }
 
 fn payload(what: Decodable, bytes: &[u8]) {
-    let Ok(decoded) = gyrocal_mcap::decode_bytes(what, bytes) else {
+    let Ok(decoded) =
+        gyrocal_mcap::decode_bytes(what, &gyrocal_mcap::Bytes::copy_from_slice(bytes))
+    else {
         return;
     };
     check_decoded(&decoded);

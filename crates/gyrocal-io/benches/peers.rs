@@ -1,6 +1,7 @@
 //! The Rust side of the comparisons with other tools (`bench/compare`, `docs/benchmarks.md`):
-//! reading recordings, spot detection on exported images and the memory read bandwidth that
-//! bounds a one-pass detector. Built and driven by `bench/compare/run.sh`; each subcommand
+//! reading recordings, spot detection on exported images, the memory read bandwidth that
+//! bounds a one-pass detector, and the codecs alone on a recording's chunks (the floor of
+//! reading a compressed recording). Built and driven by `bench/compare/run.sh`; each subcommand
 //! prints one JSON object on stdout. Run by hand with
 //!
 //! ```text
@@ -8,6 +9,7 @@
 //! cargo bench -p gyrocal-io --bench peers -- export-images RIG.toml REC.mcap CAMERA N OUT.npy
 //! cargo bench -p gyrocal-io --bench peers -- detect STACK.npy [--gain E_PER_DN] [--repeat N]
 //! cargo bench -p gyrocal-io --bench peers -- bandwidth [--mib 256] [--repeat N]
+//! cargo bench -p gyrocal-io --bench peers -- decompress REC.mcap [--threads N] [--repeat N]
 //! ```
 //!
 //! Every timing is the best of `--repeat` runs (default 3): on a shared machine the fastest run
@@ -26,7 +28,8 @@ use gyrocal_core::spot::{
 };
 use gyrocal_io::files::rig::Rig;
 use gyrocal_mcap::{
-    DecodeLimits, Decoded, GreyImage, MessageFilter, Recording, decode, decode_grey,
+    ChunkDecompressor, DecodeLimits, Decoded, GreyImage, MessageFilter, Recording, decode,
+    decode_grey,
 };
 use serde_json::json;
 
@@ -47,6 +50,7 @@ fn main() -> ExitCode {
         "export-images" => export_images(rest),
         "detect" => detect(rest),
         "bandwidth" => bandwidth(rest),
+        "decompress" => decompress(rest),
         other => Err(format!("unknown subcommand `{other}`\n{USAGE}")),
     };
     match result {
@@ -65,6 +69,7 @@ const USAGE: &str = "usage: peers read REC.mcap [--topic T]... [--repeat N]
        peers export-images RIG.toml REC.mcap CAMERA_ID N OUT.npy
        peers detect STACK.npy [--gain E_PER_DN] [--repeat N]
        peers bandwidth [--mib M] [--repeat N]
+       peers decompress REC.mcap [--threads N] [--repeat N]
 (driven by bench/compare/run.sh; each prints one JSON object)";
 
 /// Positional arguments and `--name value` options.
@@ -464,5 +469,73 @@ fn bandwidth(args: &[String]) -> Fallible<serde_json::Value> {
         "mib": mib,
         "seconds": seconds,
         "gb_per_s": (words * 8) as f64 / seconds / 1e9,
+    }))
+}
+
+/// The floor of reading a compressed recording: every chunk's records decompressed by the codec
+/// (libzstd, liblz4) and nothing else, the chunks dealt round-robin to `--threads` threads
+/// (default: every core), each decompressing into one buffer it reuses. The compressed bytes
+/// are read into memory first and not timed (the file is in the page cache for the pipeline it
+/// is compared with, whose reading is timed).
+fn decompress(args: &[String]) -> Fallible<serde_json::Value> {
+    let a = parse(args, &["threads", "repeat"])?;
+    let path = PathBuf::from(&a.exactly(1, "the recording")?[0]);
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let threads: usize = a.number("threads", cores)?;
+    let repeat = a.number("repeat", 3)?;
+    let rec = Recording::open(&path).map_err(|e| e.to_string())?;
+    let mut file = std::fs::File::open(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut chunks = Vec::new();
+    for c in rec.chunks() {
+        // The records are the last `compressed_size` bytes of the chunk record (whose length
+        // counts its opcode and length prefix).
+        let end = c.offset + c.length;
+        let mut data = vec![0u8; c.compressed_size as usize];
+        std::io::Seek::seek(&mut file, std::io::SeekFrom::Start(end - c.compressed_size))
+            .and_then(|_| file.read_exact(&mut data))
+            .map_err(|e| format!("{}: chunk at {}: {e}", path.display(), c.offset))?;
+        chunks.push((c, data));
+    }
+    let compression: std::collections::BTreeSet<&str> =
+        chunks.iter().map(|(c, _)| c.compression.as_str()).collect();
+    if chunks.is_empty() || compression.contains("") {
+        return Err(format!(
+            "{}: needs a recording with compressed chunks (found {compression:?})",
+            path.display()
+        ));
+    }
+    let records: u64 = chunks.iter().map(|(c, _)| c.uncompressed_size).sum();
+    let (seconds, ()) = best_of(repeat, || {
+        std::thread::scope(|s| {
+            let workers: Vec<_> = (0..threads.max(1))
+                .map(|k| {
+                    let chunks = &chunks;
+                    s.spawn(move || -> Fallible<()> {
+                        let mut codec = ChunkDecompressor::default();
+                        let mut out = Vec::new();
+                        for (c, data) in chunks.iter().skip(k).step_by(threads.max(1)) {
+                            out.resize(c.uncompressed_size as usize, 0);
+                            codec
+                                .decompress(&c.compression, data, &mut out, false)
+                                .map_err(|e| format!("chunk at {}: {e}", c.offset))?;
+                            black_box(&out);
+                        }
+                        Ok(())
+                    })
+                })
+                .collect();
+            workers
+                .into_iter()
+                .try_for_each(|w| w.join().map_err(|_| "a thread panicked".to_owned())?)
+        })
+    })?;
+    Ok(json!({
+        "file": path.display().to_string(),
+        "compression": compression.into_iter().collect::<Vec<_>>(),
+        "chunks": chunks.len(),
+        "threads": threads,
+        "records_bytes": records,
+        "seconds": seconds,
+        "gb_per_s": records as f64 / seconds / 1e9,
     }))
 }

@@ -128,7 +128,7 @@ impl From<&RawMessage> for Written {
         Written {
             topic: m.topic().to_owned(),
             log_time: m.log_time,
-            data: m.data.clone(),
+            data: m.data.to_vec(),
         }
     }
 }
@@ -791,7 +791,7 @@ fn image_cdr(width: u32, height: u32, step: u32, encoding: &str, data: Vec<u8>) 
         encoding: encoding.into(),
         is_bigendian: false,
         step,
-        data,
+        data: data.into(),
     }
     .to_cdr()
     .unwrap()
@@ -958,7 +958,7 @@ fn absurd_image_dimensions_are_an_error_without_a_large_allocation() {
     let compressed = gyrocal_mcap::CompressedImage {
         header: header(T0, "cam1"),
         format: "png".into(),
-        data: png_header_only(big - 1, big - 1),
+        data: (png_header_only(big - 1, big - 1)).into(),
     }
     .to_cdr()
     .unwrap();
@@ -970,7 +970,7 @@ fn absurd_image_dimensions_are_an_error_without_a_large_allocation() {
         encoding: "mono8".into(),
         is_bigendian: false,
         step: big,
-        data: vec![0; 64],
+        data: vec![0; 64].into(),
     };
     let fox_json = serde_json::to_vec(&raw_image_to_foxglove_json(&huge)).unwrap();
     write_raw(
@@ -1718,10 +1718,10 @@ fn frames_with_a_missing_spot_are_skipped_with_the_reason_never_posed() {
         };
         if blank(k, m.topic()) {
             // The background level everywhere: the image of a spot that is off the screen.
-            let mut sorted = img.data.clone();
+            let mut sorted = img.data.to_vec();
             sorted.sort_unstable();
             let median = sorted[sorted.len() / 2];
-            img.data.fill(median);
+            img.data = vec![median; sorted.len()].into();
         }
         w.write_ros2(m.topic(), m.log_time, m.log_time, &img)
             .unwrap();

@@ -17,6 +17,7 @@
 //! encodings is [`SchemaError::Mismatch`].
 
 use base64::Engine as _;
+use bytes::Bytes;
 
 use crate::error::{DecodeError, RecordingError, SchemaError};
 use crate::pixels::{DecodeLimits, GreyImage};
@@ -238,13 +239,14 @@ fn json_header(t: Option<JsonTime>, frame_id: String) -> Result<Header, DecodeEr
     Ok(Header { stamp, frame_id })
 }
 
-fn base64_field(s: &str) -> Result<Vec<u8>, DecodeError> {
+fn base64_field(s: &str) -> Result<Bytes, DecodeError> {
     base64::engine::general_purpose::STANDARD
         .decode(s)
         .map_err(|e| DecodeError::Invalid {
             field: "data".into(),
             reason: format!("not base64: {e}"),
         })
+        .map(Bytes::from)
 }
 
 fn json_error(e: serde_json::Error) -> DecodeError {
@@ -254,14 +256,15 @@ fn json_error(e: serde_json::Error) -> DecodeError {
     }
 }
 
-/// Decodes one message's bytes as `what`. Images are validated ([`Image::validate`]).
-pub fn decode_bytes(what: Decodable, bytes: &[u8]) -> Result<Decoded, DecodeError> {
+/// Decodes one message's bytes as `what`. Images are validated ([`Image::validate`]); their
+/// pixels (or compressed bytes) are shared with `bytes`, not copied.
+pub fn decode_bytes(what: Decodable, bytes: &Bytes) -> Result<Decoded, DecodeError> {
     use MessageType as T;
     use WireFormat as W;
     let decoded = match (what.message_type, what.wire) {
-        (T::Image, W::Ros2Cdr) => Decoded::Image(Image::from_cdr(bytes)?),
+        (T::Image, W::Ros2Cdr) => Decoded::Image(Image::from_cdr_shared(bytes)?),
         (T::CompressedImage, W::Ros2Cdr) => {
-            Decoded::CompressedImage(CompressedImage::from_cdr(bytes)?)
+            Decoded::CompressedImage(CompressedImage::from_cdr_shared(bytes)?)
         }
         (T::Imu, W::Ros2Cdr) => Decoded::Imu(Imu::from_cdr(bytes)?),
         (T::CameraInfo, W::Ros2Cdr) => Decoded::CameraInfo(CameraInfo::from_cdr(bytes)?),

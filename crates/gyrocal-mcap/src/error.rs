@@ -265,4 +265,10 @@ pub enum ImageError {
     /// Encoding an image (for writing) failed.
     #[error("cannot encode image: {0}")]
     Encode(String),
+    /// The message is not an image (its type named).
+    #[error("a {0} message is not an image")]
+    NotAnImage(&'static str),
+    /// The spot detector cannot view the image as it is (its dimensions).
+    #[error("image cannot be measured: {0}")]
+    Unmeasurable(String),
 }

@@ -15,6 +15,7 @@
 //! The format, clocks and units are described in `docs/recording-format.md`.
 
 mod cdr;
+mod codec;
 mod decode;
 mod error;
 #[cfg(feature = "live")]
@@ -28,6 +29,9 @@ mod stats;
 mod types;
 mod writer;
 
+/// The shared byte buffer of messages and images ([`RawMessage::data`], [`Image::data`]).
+pub use bytes::Bytes;
+pub use codec::ChunkDecompressor;
 pub use decode::{
     Decodable, MessageType, WireFormat, classify, compressed_image_to_foxglove_json, decode,
     decode_bytes, decode_grey, raw_image_to_foxglove_json,

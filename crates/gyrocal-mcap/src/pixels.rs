@@ -12,7 +12,7 @@
 use std::io::Cursor;
 
 use crate::error::ImageError;
-use crate::types::{CompressedImage, Header, Image};
+use crate::types::{CompressedImage, Decoded, Header, Image};
 
 /// Limits on the images that are decompressed, so that a corrupt or hostile header cannot make
 /// the decoder allocate without bound.
@@ -106,6 +106,31 @@ impl GreyImage {
     }
 }
 
+impl Decoded {
+    /// An image message's pixels as the spot detector reads them: a grey raw image in place
+    /// (its pixels where the message holds them, no copy; [`Image::view`]), any other image
+    /// converted to grey into `converted`, which the view then borrows.
+    pub fn spot_view<'a>(
+        &'a self,
+        limits: &DecodeLimits,
+        converted: &'a mut Option<GreyImage>,
+    ) -> Result<gyrocal_core::spot::ImageView<'a>, ImageError> {
+        let grey = match self {
+            Decoded::Image(img) => match img.view()? {
+                Some(view) => return Ok(view),
+                None => img.to_grey()?,
+            },
+            Decoded::CompressedImage(img) => img.to_grey(limits)?,
+            Decoded::Imu(_) => return Err(ImageError::NotAnImage("Imu")),
+            Decoded::CameraInfo(_) => return Err(ImageError::NotAnImage("CameraInfo")),
+        };
+        converted
+            .insert(grey)
+            .view()
+            .map_err(|e| ImageError::Unmeasurable(e.to_string()))
+    }
+}
+
 /// Bytes per pixel of the pixel encodings this module knows (ROS `sensor_msgs/image_encodings`
 /// and Foxglove names), `None` for the others.
 pub fn bytes_per_pixel(encoding: &str) -> Option<u32> {
@@ -166,7 +191,7 @@ impl Image {
             encoding: "mono8".into(),
             is_bigendian: false,
             step: width,
-            data: pixels,
+            data: pixels.into(),
         };
         img.validate_exact()?;
         Ok(img)
@@ -192,7 +217,11 @@ impl Image {
             encoding: "mono16".into(),
             is_bigendian: false,
             step,
-            data: pixels.iter().flat_map(|p| p.to_le_bytes()).collect(),
+            data: pixels
+                .iter()
+                .flat_map(|p| p.to_le_bytes())
+                .collect::<Vec<u8>>()
+                .into(),
         };
         img.validate_exact()?;
         Ok(img)
@@ -227,6 +256,40 @@ impl Image {
             )));
         }
         Ok(())
+    }
+
+    /// The image as the core's borrowed view, for spot detection in place (no copy of its
+    /// pixels), when the detector reads its encoding as it is: `mono8`/`8UC1`, and
+    /// `mono16`/`16UC1` in either byte order with rows a whole number of pixels apart. `None`
+    /// for the others, which [`Image::to_grey`] converts.
+    pub fn view(&self) -> Result<Option<gyrocal_core::spot::ImageView<'_>>, ImageError> {
+        use gyrocal_core::spot::{ImageView, PixelFormat};
+        self.validate()?;
+        if self.width == 0 || self.height == 0 {
+            return Err(ImageError::Empty {
+                width: self.width,
+                height: self.height,
+            });
+        }
+        let (w, h, step) = (
+            self.width as usize,
+            self.height as usize,
+            self.step as usize,
+        );
+        let view = match self.encoding.as_str() {
+            "mono8" | "8UC1" => ImageView::new_u8(&self.data, w, h, step),
+            "mono16" | "16UC1" if step % 2 == 0 => {
+                let format = if self.is_bigendian {
+                    PixelFormat::U16Be
+                } else {
+                    PixelFormat::U16Le
+                };
+                ImageView::new_u16_bytes(&self.data, format, w, h, step / 2)
+            }
+            _ => return Ok(None),
+        };
+        view.map(Some)
+            .map_err(|e| ImageError::Unmeasurable(e.to_string()))
     }
 
     /// Converts to a grey image (see the module documentation for the encodings).
@@ -448,13 +511,69 @@ impl CompressedImage {
         Ok(CompressedImage {
             header,
             format: "png".into(),
-            data: out,
+            data: out.into(),
         })
     }
 }
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn grey_raw_images_are_viewed_in_place_with_their_step_and_byte_order() {
+        let header = Header::default();
+        // mono8 with 2 bytes of padding per row; mono16 big-endian with padding; rgb8 is
+        // converted instead.
+        let mono8 = Image {
+            header: header.clone(),
+            height: 2,
+            width: 3,
+            encoding: "mono8".into(),
+            is_bigendian: false,
+            step: 5,
+            data: vec![1, 2, 3, 0xee, 0xee, 4, 5, 6, 0xee, 0xee].into(),
+        };
+        let mono16 = Image {
+            header: header.clone(),
+            height: 2,
+            width: 2,
+            encoding: "16UC1".into(),
+            is_bigendian: true,
+            step: 6,
+            data: vec![1, 0, 0, 2, 0xee, 0xee, 0, 3, 4, 0, 0xee, 0xee].into(),
+        };
+        for img in [&mono8, &mono16] {
+            let view = img.view().unwrap().expect("viewed in place");
+            let grey = img.to_grey().unwrap();
+            for y in 0..img.height {
+                for x in 0..img.width {
+                    assert_eq!(view.get(x as usize, y as usize), grey.get(x, y), "{img:?}");
+                }
+            }
+        }
+        assert_eq!(mono16.view().unwrap().unwrap().get(1, 1), Some(0x0400));
+        let rgb = Image {
+            encoding: "rgb8".into(),
+            step: 9,
+            data: vec![9; 18].into(),
+            ..mono8.clone()
+        };
+        assert!(rgb.view().unwrap().is_none());
+        // An odd step of 16-bit pixels is not a whole number of pixels: converted.
+        let odd = Image {
+            step: 5,
+            data: vec![0; 10].into(),
+            is_bigendian: false,
+            ..mono16.clone()
+        };
+        assert!(odd.view().unwrap().is_none());
+        let short = Image {
+            data: vec![1, 2].into(),
+            ..mono8
+        };
+        assert!(matches!(short.view(), Err(ImageError::DataTooShort { .. })));
+    }
+
     use super::*;
 
     #[test]
@@ -473,7 +592,7 @@ mod tests {
             width: 1,
             height: 2,
             step: 3,
-            data: vec![0x01, 0x02, 0xee, 0x03, 0x04, 0xee],
+            data: vec![0x01, 0x02, 0xee, 0x03, 0x04, 0xee].into(),
             ..Default::default()
         };
         assert_eq!(
@@ -489,7 +608,7 @@ mod tests {
             width: 2,
             height: 1,
             step: 6,
-            data: vec![0, 0, 255, 255, 255, 255],
+            data: vec![0, 0, 255, 255, 255, 255].into(),
             ..Default::default()
         };
         assert_eq!(
@@ -505,7 +624,7 @@ mod tests {
             width: 1,
             height: 1,
             step: 1,
-            data: vec![0],
+            data: vec![0].into(),
             ..Default::default()
         };
         assert!(matches!(
@@ -521,7 +640,7 @@ mod tests {
             width: 640,
             height: 480,
             step: 1920,
-            data: vec![0; 30],
+            data: vec![0; 30].into(),
             ..Default::default()
         };
         assert!(matches!(
@@ -533,7 +652,7 @@ mod tests {
             width: 10,
             height: 1,
             step: 10,
-            data: vec![0; 10],
+            data: vec![0; 10].into(),
             ..Default::default()
         };
         assert!(matches!(
@@ -546,7 +665,7 @@ mod tests {
             width: u32::MAX,
             height: u32::MAX,
             step: u32::MAX,
-            data: vec![],
+            data: vec![].into(),
             ..Default::default()
         };
         assert!(img.to_grey().is_err());
@@ -580,7 +699,7 @@ mod tests {
         ));
         let bad = CompressedImage {
             format: "jpeg".into(),
-            data: b"jpegjpegjp".to_vec(),
+            data: b"jpegjpegjp".to_vec().into(),
             ..Default::default()
         };
         assert!(matches!(
@@ -589,7 +708,7 @@ mod tests {
         ));
         let webp = CompressedImage {
             format: "webp".into(),
-            data: vec![],
+            data: vec![].into(),
             ..Default::default()
         };
         assert!(matches!(
@@ -597,12 +716,12 @@ mod tests {
             Err(ImageError::UnsupportedFormat(_))
         ));
         // A PNG header claiming 100000 x 100000 pixels.
-        let mut png = c8.data.clone();
+        let mut png = c8.data.to_vec();
         png[16..20].copy_from_slice(&100_000u32.to_be_bytes());
         png[20..24].copy_from_slice(&100_000u32.to_be_bytes());
         let huge = CompressedImage {
             format: "png".into(),
-            data: png,
+            data: png.into(),
             ..Default::default()
         };
         assert!(huge.to_grey(&DecodeLimits::default()).is_err());

@@ -10,6 +10,8 @@
 //! Unknown fields are skipped; integer fields are accepted as fixed32 or varint. The writer
 //! encodes these messages with the Foxglove SDK's own types (`to_foxglove_raw_image`, ...).
 
+use bytes::Bytes;
+
 use crate::error::{DecodeError, SchemaError};
 use crate::types::{CompressedImage, Image, Time};
 
@@ -168,8 +170,8 @@ fn timestamp(v: Value<'_>) -> Result<Time, DecodeError> {
     })
 }
 
-/// Decodes a protobuf `foxglove.RawImage`.
-pub(crate) fn decode_raw_image(bytes: &[u8]) -> Result<Image, DecodeError> {
+/// Decodes a protobuf `foxglove.RawImage`, its pixels shared with `bytes`.
+pub(crate) fn decode_raw_image(bytes: &Bytes) -> Result<Image, DecodeError> {
     let mut f = Fields::new(bytes, "foxglove.RawImage");
     let mut img = Image::default();
     while let Some((n, v)) = f.next_field()? {
@@ -180,22 +182,22 @@ pub(crate) fn decode_raw_image(bytes: &[u8]) -> Result<Image, DecodeError> {
             3 => img.height = u32_field(v, "height")?,
             4 => img.encoding = string_field(v, "encoding")?,
             5 => img.step = u32_field(v, "step")?,
-            6 => img.data = bytes_field(v, "data")?.to_vec(),
+            6 => img.data = bytes.slice_ref(bytes_field(v, "data")?),
             _ => {}
         }
     }
     Ok(img)
 }
 
-/// Decodes a protobuf `foxglove.CompressedImage`.
-pub(crate) fn decode_compressed_image(bytes: &[u8]) -> Result<CompressedImage, DecodeError> {
+/// Decodes a protobuf `foxglove.CompressedImage`, its data shared with `bytes`.
+pub(crate) fn decode_compressed_image(bytes: &Bytes) -> Result<CompressedImage, DecodeError> {
     let mut f = Fields::new(bytes, "foxglove.CompressedImage");
     let mut img = CompressedImage::default();
     while let Some((n, v)) = f.next_field()? {
         match n {
             1 => img.header.stamp = timestamp(v)?,
             4 => img.header.frame_id = string_field(v, "frame_id")?,
-            2 => img.data = bytes_field(v, "data")?.to_vec(),
+            2 => img.data = bytes.slice_ref(bytes_field(v, "data")?),
             3 => img.format = string_field(v, "format")?,
             _ => {}
         }
@@ -368,7 +370,7 @@ pub(crate) fn to_foxglove_raw_image(img: &Image) -> foxglove::schemas::RawImage 
         height: img.height,
         encoding: img.encoding.clone(),
         step: img.step,
-        data: img.data.clone().into(),
+        data: img.data.clone(),
     }
 }
 
@@ -379,7 +381,7 @@ pub(crate) fn to_foxglove_compressed_image(
     foxglove::schemas::CompressedImage {
         timestamp: Some(fox_time(&img.header.stamp)),
         frame_id: img.header.frame_id.clone(),
-        data: img.data.clone().into(),
+        data: img.data.clone(),
         format: img.format.clone(),
     }
 }
@@ -439,7 +441,7 @@ mod tests {
             encoding: "mono8".into(),
             is_bigendian: false,
             step: 2,
-            data: vec![1, 2, 3, 4],
+            data: vec![1, 2, 3, 4].into(),
         }
     }
 
@@ -460,14 +462,18 @@ mod tests {
     #[test]
     fn what_the_foxglove_sdk_encodes_decodes() {
         let img = image();
-        assert_eq!(decode_raw_image(&encode_raw_image(&img)).unwrap(), img);
+        assert_eq!(
+            decode_raw_image(&Bytes::copy_from_slice(&encode_raw_image(&img))).unwrap(),
+            img
+        );
         let c = CompressedImage {
             header: img.header.clone(),
             format: "png".into(),
-            data: vec![5; 3],
+            data: vec![5; 3].into(),
         };
         assert_eq!(
-            decode_compressed_image(&sdk_encoded(&to_foxglove_compressed_image(&c))).unwrap(),
+            decode_compressed_image(&sdk_encoded(&to_foxglove_compressed_image(&c)).into())
+                .unwrap(),
             c
         );
     }
@@ -477,15 +483,24 @@ mod tests {
         let b = encode_raw_image(&image());
         for n in 1..b.len() {
             // Either an error or a (partial) image, never a panic; cutting inside a field errs.
-            let _ = decode_raw_image(&b[..n]);
+            let _ = decode_raw_image(&Bytes::copy_from_slice(&b[..n]));
         }
-        assert!(decode_raw_image(&b[..b.len() - 1]).is_err());
-        assert!(decode_raw_image(&[0x0b]).is_err(), "group wire type");
+        assert!(decode_raw_image(&Bytes::copy_from_slice(&b[..b.len() - 1])).is_err());
         assert!(
-            decode_raw_image(&[0x32, 0xff, 0xff, 0xff, 0xff, 0x0f]).is_err(),
+            decode_raw_image(&Bytes::copy_from_slice(&[0x0b])).is_err(),
+            "group wire type"
+        );
+        assert!(
+            decode_raw_image(&Bytes::copy_from_slice(&[
+                0x32, 0xff, 0xff, 0xff, 0xff, 0x0f
+            ]))
+            .is_err(),
             "huge length"
         );
-        assert!(decode_raw_image(&[0x08; 12]).is_err(), "overlong varint");
+        assert!(
+            decode_raw_image(&Bytes::copy_from_slice(&[0x08; 12])).is_err(),
+            "overlong varint"
+        );
     }
 
     #[test]

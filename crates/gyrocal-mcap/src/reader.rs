@@ -17,6 +17,7 @@ use std::io::{BufReader, ErrorKind, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
+use bytes::Bytes;
 use mcap::McapError;
 use mcap::read::ChannelAccumulator;
 use mcap::records::{self, MessageHeader, Record, op};
@@ -152,8 +153,9 @@ pub struct RawMessage {
     pub log_time: u64,
     /// When the message was published (ns), as given by the recorder.
     pub publish_time: u64,
-    /// The encoded message.
-    pub data: Vec<u8>,
+    /// The encoded message. An indexed read shares it with the decompressed chunk (no copy);
+    /// the chunk's buffer is reused once every message of it has been dropped.
+    pub data: Bytes,
 }
 
 impl RawMessage {
@@ -965,7 +967,7 @@ impl std::fmt::Debug for Scanner {
     }
 }
 
-type Scanned = (Arc<ChannelInfo>, MessageHeader, Vec<u8>);
+type Scanned = (Arc<ChannelInfo>, MessageHeader, Bytes);
 
 enum Step {
     /// A message for the caller.
@@ -1020,12 +1022,13 @@ impl Scanner {
     fn record(
         &mut self,
         opcode: u8,
-        data: &[u8],
+        record: &Bytes,
         filter: &MessageFilter,
         copy: bool,
         where_: &str,
     ) -> Result<Step, RecordingError> {
         let parse = |opcode, data| mcap::parse_record(opcode, data);
+        let data: &[u8] = record;
         match opcode {
             op::SCHEMA => match parse(opcode, data) {
                 Ok(Record::Schema { header, data }) => self
@@ -1063,7 +1066,12 @@ impl Scanner {
                     };
                     if filter.topic_matches(&channel.topic) && filter.time_matches(header.log_time)
                     {
-                        let bytes = if copy { data.into_owned() } else { Vec::new() };
+                        let bytes = match data {
+                            _ if !copy => Bytes::new(),
+                            // The parser borrows the message's bytes from the record.
+                            std::borrow::Cow::Borrowed(d) => record.slice_ref(d),
+                            std::borrow::Cow::Owned(d) => Bytes::from(d),
+                        };
                         return Ok(Step::Message((channel, header, bytes)));
                     }
                 }
@@ -1122,8 +1130,9 @@ impl Scanner {
                 Some(Err(e)) => return Err(self.err(what(), e)),
                 Some(Ok(LinearReadEvent::ReadRequest(_))) => inner.notify_read(0),
                 Some(Ok(LinearReadEvent::Record { opcode, data })) => {
-                    // Copy out of the inner reader's buffer so that `self` is free.
-                    let data = data.to_vec();
+                    // Copied out of the inner reader's buffer so that `self` is free (the
+                    // one copy of a linear scan; a message borrows from it).
+                    let data = Bytes::copy_from_slice(data);
                     return self.record(opcode, &data, filter, copy, &format!("in {}", what()));
                 }
             }
@@ -1190,7 +1199,7 @@ impl Scanner {
                         Ok(Step::Continue)
                     }
                     _ => {
-                        let data = data.to_vec();
+                        let data = Bytes::copy_from_slice(data);
                         self.record(opcode, &data, filter, copy, &format!("at offset {offset}"))
                     }
                 }

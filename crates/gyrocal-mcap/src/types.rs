@@ -3,6 +3,8 @@
 //! Field names and units follow the ROS 2 messages: angular velocity in rad/s, linear
 //! acceleration in m/s^2, orientation as a unit quaternion (x, y, z, w), covariances row-major.
 
+use bytes::Bytes;
+
 use crate::cdr::{CdrReader, CdrWriter};
 use crate::error::DecodeError;
 
@@ -117,9 +119,10 @@ pub struct Image {
     pub is_bigendian: bool,
     /// Bytes per row.
     pub step: u32,
-    /// `step * height` bytes of pixels (more are tolerated and ignored).
+    /// `step * height` bytes of pixels (more are tolerated and ignored). Decoded from a
+    /// recording, they are shared with the message (no copy).
     #[serde(skip)]
-    pub data: Vec<u8>,
+    pub data: Bytes,
 }
 
 /// A compressed image: `sensor_msgs/msg/CompressedImage` or `foxglove.CompressedImage`.
@@ -129,9 +132,9 @@ pub struct CompressedImage {
     pub header: Header,
     /// `png`, `jpeg`, or a ROS image_transport string such as `mono16; png compressed`.
     pub format: String,
-    /// The compressed bytes.
+    /// The compressed bytes (shared with the message when decoded from a recording).
     #[serde(skip)]
-    pub data: Vec<u8>,
+    pub data: Bytes,
 }
 
 /// `sensor_msgs/msg/Imu`.
@@ -268,11 +271,14 @@ fn write_vector3(w: &mut CdrWriter, v: &Vector3) {
     w.f64(v.z);
 }
 
-impl Ros2Message for Image {
-    const TYPE_NAME: &'static str = "sensor_msgs/msg/Image";
-    const DEFINITION: &'static str = crate::schemas::IMAGE_MSG;
+impl Image {
+    /// Decodes a CDR message whose pixels are shared with `bytes` (no copy).
+    pub fn from_cdr_shared(bytes: &Bytes) -> Result<Self, DecodeError> {
+        Self::from_cdr_with(bytes, |d| bytes.slice_ref(d))
+    }
 
-    fn from_cdr(bytes: &[u8]) -> Result<Self, DecodeError> {
+    /// Decodes a CDR message, the pixels kept by `keep` (a copy or a shared slice).
+    fn from_cdr_with(bytes: &[u8], keep: impl FnOnce(&[u8]) -> Bytes) -> Result<Self, DecodeError> {
         let mut r = CdrReader::new(bytes)?;
         let header = read_header(&mut r)?;
         let height = r.u32("height")?;
@@ -280,7 +286,7 @@ impl Ros2Message for Image {
         let encoding = r.string("encoding")?;
         let is_bigendian = r.u8("is_bigendian")? != 0;
         let step = r.u32("step")?;
-        let data = r.bytes("data")?.to_vec();
+        let data = keep(r.bytes("data")?);
         Ok(Image {
             header,
             height,
@@ -290,6 +296,34 @@ impl Ros2Message for Image {
             step,
             data,
         })
+    }
+}
+
+impl CompressedImage {
+    /// Decodes a CDR message whose compressed bytes are shared with `bytes` (no copy).
+    pub fn from_cdr_shared(bytes: &Bytes) -> Result<Self, DecodeError> {
+        Self::from_cdr_with(bytes, |d| bytes.slice_ref(d))
+    }
+
+    fn from_cdr_with(bytes: &[u8], keep: impl FnOnce(&[u8]) -> Bytes) -> Result<Self, DecodeError> {
+        let mut r = CdrReader::new(bytes)?;
+        let header = read_header(&mut r)?;
+        let format = r.string("format")?;
+        let data = keep(r.bytes("data")?);
+        Ok(CompressedImage {
+            header,
+            format,
+            data,
+        })
+    }
+}
+
+impl Ros2Message for Image {
+    const TYPE_NAME: &'static str = "sensor_msgs/msg/Image";
+    const DEFINITION: &'static str = crate::schemas::IMAGE_MSG;
+
+    fn from_cdr(bytes: &[u8]) -> Result<Self, DecodeError> {
+        Self::from_cdr_with(bytes, Bytes::copy_from_slice)
     }
 
     fn to_cdr(&self) -> Result<Vec<u8>, DecodeError> {
@@ -310,15 +344,7 @@ impl Ros2Message for CompressedImage {
     const DEFINITION: &'static str = crate::schemas::COMPRESSED_IMAGE_MSG;
 
     fn from_cdr(bytes: &[u8]) -> Result<Self, DecodeError> {
-        let mut r = CdrReader::new(bytes)?;
-        let header = read_header(&mut r)?;
-        let format = r.string("format")?;
-        let data = r.bytes("data")?.to_vec();
-        Ok(CompressedImage {
-            header,
-            format,
-            data,
-        })
+        Self::from_cdr_with(bytes, Bytes::copy_from_slice)
     }
 
     fn to_cdr(&self) -> Result<Vec<u8>, DecodeError> {
@@ -535,13 +561,13 @@ mod tests {
             encoding: "mono8".into(),
             is_bigendian: false,
             step: 3,
-            data: vec![1, 2, 3, 4, 5, 6],
+            data: vec![1, 2, 3, 4, 5, 6].into(),
         };
         assert_eq!(Image::from_cdr(&img.to_cdr().unwrap()).unwrap(), img);
         let c = CompressedImage {
             header: header(),
             format: "png".into(),
-            data: vec![9; 5],
+            data: vec![9; 5].into(),
         };
         assert_eq!(CompressedImage::from_cdr(&c.to_cdr().unwrap()).unwrap(), c);
         let imu = Imu {

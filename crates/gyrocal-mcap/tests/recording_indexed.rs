@@ -37,7 +37,7 @@ impl From<&RawMessage> for Msg {
             log_time: m.log_time,
             publish_time: m.publish_time,
             sequence: m.sequence,
-            data: m.data.clone(),
+            data: m.data.to_vec(),
         }
     }
 }
@@ -130,11 +130,22 @@ fn write_chunks(path: &Path, compression: Option<mcap::Compression>, chunks: &[&
     w.finish().unwrap();
 }
 
-/// Image-sized messages in many chunks: 48 messages of 64 KiB, three to a chunk.
+/// Image-sized messages in many chunks: 48 messages of 64 KiB, three to a chunk, zstd.
 fn write_many_chunks(path: &Path) {
+    write_many_chunks_with(path, Some(mcap::Compression::Zstd));
+}
+
+/// Message `i` of [`write_many_chunks`].
+fn many_chunks_message(i: u64) -> Vec<u8> {
+    (0..64u32 << 10)
+        .map(|k| (k.wrapping_mul(2654435761) >> 13) as u8 ^ i as u8)
+        .collect()
+}
+
+fn write_many_chunks_with(path: &Path, compression: Option<mcap::Compression>) {
     let file = std::fs::File::create(path).unwrap();
     let mut w = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
+        .compression(compression)
         .chunk_size(Some(150 << 10))
         .create(BufWriter::new(file))
         .unwrap();
@@ -148,10 +159,8 @@ fn write_many_chunks(path: &Path) {
             log_time: 1000 + i,
             publish_time: 1000 + i,
         };
-        let data: Vec<u8> = (0..64u32 << 10)
-            .map(|k| (k.wrapping_mul(2654435761) >> 13) as u8 ^ i as u8)
-            .collect();
-        w.write_to_known_channel(&header, &data).unwrap();
+        w.write_to_known_channel(&header, &many_chunks_message(i))
+            .unwrap();
     }
     w.finish().unwrap();
 }
@@ -296,6 +305,43 @@ fn chunks_overlapping_in_time_read_in_the_order_of_a_sorted_linear_scan() {
             let mut it = rec.messages(f).unwrap();
             it.by_ref().for_each(|m| drop(m.unwrap()));
             assert_eq!(it.chunks_read(), rec.chunks_for(f).len(), "{name} {f:?}");
+        }
+    }
+}
+
+#[test]
+fn messages_the_caller_keeps_keep_their_bytes_while_the_chunks_are_reused() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    for compression in COMPRESSIONS {
+        let name = compression_name(compression);
+        let path = dir.path().join(format!("many-{name}.mcap"));
+        write_many_chunks_with(&path, compression);
+        let rec = Recording::open(&path).unwrap();
+        assert_eq!(rec.access(), &Access::Indexed, "{name}");
+        assert!(
+            rec.chunks().len() >= 12,
+            "{name}: {} chunks",
+            rec.chunks().len()
+        );
+        // Every third message kept to the end (its chunk's buffer cannot be reused), the
+        // others dropped at once (theirs can): the kept bytes must stay those of their
+        // message while later chunks are decompressed into the buffers given back.
+        let mut kept = Vec::new();
+        for (i, m) in rec.messages(&MessageFilter::all()).unwrap().enumerate() {
+            let m = m.unwrap();
+            assert_eq!(m.data, many_chunks_message(i as u64), "{name} message {i}");
+            if i % 3 == 0 {
+                kept.push((i, m));
+            }
+        }
+        assert_eq!(kept.len(), 16, "{name}");
+        for (i, m) in &kept {
+            assert_eq!(
+                m.data,
+                many_chunks_message(*i as u64),
+                "{name} kept message {i}"
+            );
         }
     }
 }

@@ -466,6 +466,29 @@ fn decoded_images_convert_to_grey() {
             "/fox/png_pb" | "/fox/png_json" => assert_eq!(g, grey16(9)),
             _ => assert_eq!((g.width(), g.bit_depth(), g.get(2, 0)), (32, 8, Some(6))),
         }
+        // What the spot detector reads: the same pixels, raw images in place in the message.
+        let decoded = decode(&m).unwrap();
+        let mut converted = None;
+        let view = decoded.spot_view(&limits, &mut converted).unwrap();
+        for y in 0..g.height() {
+            for x in 0..g.width() {
+                assert_eq!(
+                    view.get(x as usize, y as usize),
+                    g.get(x, y),
+                    "{topic} ({x}, {y})"
+                );
+            }
+        }
+        if let Decoded::Image(img) = &decoded
+            && topic != "/fox/raw_json"
+        {
+            let within = m.data.as_ptr_range();
+            assert!(
+                within.contains(&img.data.as_ptr()),
+                "{topic}: pixels copied"
+            );
+            assert!(converted.is_none(), "{topic}: converted");
+        }
     }
     let imu = rec
         .messages(&MessageFilter::all().topic("/gyro/imu"))

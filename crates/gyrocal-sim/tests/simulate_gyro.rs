@@ -251,7 +251,7 @@ fn adding_a_gyro_leaves_the_images_byte_identical() {
         .chain([rig.topics.marker.clone()])
         .collect();
     for topic in &topics {
-        let read = |r: &Recording| -> Vec<(u64, u64, Vec<u8>)> {
+        let read = |r: &Recording| -> Vec<(u64, u64, gyrocal_mcap::Bytes)> {
             r.messages(&MessageFilter::all().topic(topic.clone()))
                 .unwrap()
                 .map(|m| {

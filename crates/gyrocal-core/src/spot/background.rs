@@ -132,6 +132,22 @@ impl Tiling {
             (SAMPLE_ROWS, SAMPLE_COLS)
         };
         let per_tile = srows * scols;
+        // Sampled columns of each tile column, and their offsets from its centre: the same
+        // for every row of tiles, so computed once (they cost integer divisions).
+        let mut col_x = [[0u32; DENSE_COLS]; MAX_TILES_PER_AXIS];
+        let mut col_dx = [[0f32; DENSE_COLS]; MAX_TILES_PER_AXIS];
+        let mut ncols = [0usize; MAX_TILES_PER_AXIS];
+        for i in 0..tx {
+            let (x0, x1) = (t.xb[i] as usize, t.xb[i + 1] as usize);
+            let cols = (x1 - x0).min(scols);
+            let (xc, _) = centre(x0, x1, 0, 0);
+            for c in 0..cols {
+                let x = x0 + ((2 * c + 1) * (x1 - x0)) / (2 * cols);
+                col_x[i][c] = x as u32;
+                col_dx[i][c] = (x as f64 - xc) as f32;
+            }
+            ncols[i] = cols;
+        }
         let mut samples = [0u16; ROW_SAMPLES];
         let mut scratch = [0u16; MAX_SAMPLES];
         let mut at = [(0f32, 0f32); MAX_SAMPLES];
@@ -142,35 +158,30 @@ impl Tiling {
         for j in 0..ty {
             let (y0, y1) = (t.yb[j] as usize, t.yb[j + 1] as usize);
             let rows = (y1 - y0).min(srows);
+            let (_, yc) = centre(0, 0, y0, y1);
+            // Rows and columns at the centres of equal strips of the tile.
+            let mut row_dy = [0f32; DENSE_ROWS];
             count[..tx].fill(0);
             for r in 0..rows {
-                // Rows and columns at the centres of equal strips of the tile.
                 let y = y0 + ((2 * r + 1) * (y1 - y0)) / (2 * rows);
+                row_dy[r] = (y as f64 - yc) as f32;
                 let base = y * stride;
                 for i in 0..tx {
-                    let (x0, x1) = (t.xb[i] as usize, t.xb[i + 1] as usize);
-                    let cols = (x1 - x0).min(scols);
                     let Some(tile) = samples.get_mut(i * per_tile..(i + 1) * per_tile) else {
                         continue;
                     };
-                    for c in 0..cols {
-                        let x = x0 + ((2 * c + 1) * (x1 - x0)) / (2 * cols);
-                        tile[count[i]] = px.at(base + x);
+                    for &x in &col_x[i][..ncols[i]] {
+                        tile[count[i]] = px.at(base + x as usize);
                         count[i] += 1;
                     }
                 }
             }
             for i in 0..tx {
                 let n = count[i];
-                let (x0, x1) = (t.xb[i] as usize, t.xb[i + 1] as usize);
-                let cols = (x1 - x0).min(scols);
+                let cols = ncols[i].max(1);
                 // The samples' positions from the tile's centre, in the order gathered.
-                let (xc, yc) = centre(x0, x1, y0, y1);
                 for (k, p) in at[..n].iter_mut().enumerate() {
-                    let (r, c) = (k / cols.max(1), k % cols.max(1));
-                    let x = x0 + ((2 * c + 1) * (x1 - x0)) / (2 * cols);
-                    let y = y0 + ((2 * r + 1) * (y1 - y0)) / (2 * rows);
-                    *p = ((x as f64 - xc) as f32, (y as f64 - yc) as f32);
+                    *p = (col_dx[i][k % cols], row_dy[k / cols]);
                 }
                 let tile = &mut samples[i * per_tile..i * per_tile + n];
                 let c = clipped_plane(tile, &at[..n], &mut scratch[..n]);
@@ -228,7 +239,8 @@ impl Tiling {
         let k = j * self.tx + i;
         let yc = 0.5 * (self.yb[j] + self.yb[j + 1]) as f32 - 0.5;
         let t = self.thr[k] + self.thr_gy[k] * (y as f32 - yc);
-        libm::floorf(t).clamp(0.0, u16::MAX as f32) as u16
+        // Truncation is the floor for the non-negative values kept (NaN gives 0).
+        t.clamp(0.0, u16::MAX as f32) as u16
     }
 
     /// The background at pixel `(x, y)` (DN), from its tile's plane.
@@ -306,7 +318,7 @@ pub(crate) struct ClippedPlane {
 
 /// A clipped least-squares plane through integer samples at positions `at` (from the tile's
 /// centre), started from the median and MAD (see the module documentation). `scratch` is the
-/// same length as `samples`.
+/// same length as `samples`, at most [`MAX_SAMPLES`].
 pub(crate) fn clipped_plane(
     samples: &mut [u16],
     at: &[(f32, f32)],
@@ -336,34 +348,41 @@ pub(crate) fn clipped_plane(
     // The first round's clip is as wide as the ramp makes the MAD; two more settle it.
     for _ in 0..3 {
         let half = (3.0 * sigma).max(2.0);
-        // Normal equations of (level, gx, gy) over the samples kept, about the current plane.
-        let mut a = [[0.0f64; 3]; 3];
+        // Normal equations of (level, gx, gy) over the samples kept, about the current plane:
+        // the six distinct sums of the symmetric matrix (the sums of 1 and of r exactly as
+        // `1 * 1` and `1 * r` would add up), and which samples were kept.
+        let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
         let mut b = [0.0f64; 3];
         let mut cnt = 0usize;
-        for (&s, &(x, y)) in samples.iter().zip(at) {
+        let mut kept = [0u64; MAX_SAMPLES.div_ceil(64)];
+        for (k, (&s, &(x, y))) in samples.iter().zip(at).enumerate() {
             let (x, y) = (x as f64, y as f64);
             let r = s as f64 - (out.level + out.gx * x + out.gy * y);
             if abs(r) <= half {
-                let v = [1.0, x, y];
-                for p in 0..3 {
-                    b[p] += v[p] * r;
-                    for q in 0..3 {
-                        a[p][q] += v[p] * v[q];
-                    }
-                }
+                sx += x;
+                sy += y;
+                sxx += x * x;
+                sxy += x * y;
+                syy += y * y;
+                b[0] += r;
+                b[1] += x * r;
+                b[2] += y * r;
                 cnt += 1;
+                if let Some(w) = kept.get_mut(k / 64) {
+                    *w |= 1 << (k % 64);
+                }
             }
         }
+        let a = [[cnt as f64, sx, sy], [sx, sxx, sxy], [sy, sxy, syy]];
         let Some((d, params)) = solve_plane(a, b, cnt) else {
             break;
         };
         let (level, gx, gy) = (out.level + d[0], out.gx + d[1], out.gy + d[2]);
         // Residuals of the samples kept, about the new plane (the set as clipped above).
         let mut ss = 0.0;
-        for (&s, &(x, y)) in samples.iter().zip(at) {
-            let (x, y) = (x as f64, y as f64);
-            let r_old = s as f64 - (out.level + out.gx * x + out.gy * y);
-            if abs(r_old) <= half {
+        for (k, (&s, &(x, y))) in samples.iter().zip(at).enumerate() {
+            if kept.get(k / 64).is_some_and(|w| w & (1 << (k % 64)) != 0) {
+                let (x, y) = (x as f64, y as f64);
                 let r = s as f64 - (level + gx * x + gy * y);
                 ss += r * r;
             }

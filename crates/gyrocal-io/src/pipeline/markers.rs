@@ -6,7 +6,7 @@ use crate::files::camera_file::SurveyRecord;
 use crate::files::rig::Rig;
 use gyrocal_core::spot::{DetectOptions, RejectedCandidate, Run, Spot, detect_spots};
 use gyrocal_mcap::schemas::LitMarker;
-use gyrocal_mcap::{DecodeLimits, MessageFilter, Recording, RecordingError, decode_grey};
+use gyrocal_mcap::{DecodeLimits, MessageFilter, Recording, RecordingError, decode};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -125,12 +125,16 @@ pub fn marker_observations(rig: &Rig, recording: &Path) -> Result<Vec<CameraMark
             let Some(&id) = lit.get(&msg.log_time) else {
                 continue;
             };
-            let grey = decode_grey(&msg, &limits).map_err(Box::new)?;
-            let view = grey.view().map_err(|e| MarkerError::Detection {
-                topic: cam.topic.clone(),
-                log_time: msg.log_time,
-                message: e.to_string(),
-            })?;
+            let image = decode(&msg).map_err(Box::new)?;
+            let mut converted = None;
+            let view =
+                image
+                    .spot_view(&limits, &mut converted)
+                    .map_err(|e| MarkerError::Detection {
+                        topic: cam.topic.clone(),
+                        log_time: msg.log_time,
+                        message: e.to_string(),
+                    })?;
             let det = detect_spots(&view, &options, &mut runs, &mut spots, &mut rejected).map_err(
                 |e| MarkerError::Detection {
                     topic: cam.topic.clone(),

@@ -27,7 +27,7 @@ use gyrocal_core::association::{
 use gyrocal_core::camera::Camera;
 use gyrocal_core::spot::{DetectOptions, RejectedCandidate, Run, Spot, detect_spots};
 use gyrocal_mcap::{
-    DecodeLimits, Decoded, MessageFilter, RawMessage, Recording, RecordingError, decode,
+    DecodeLimits, Decoded, ImageError, MessageFilter, RawMessage, Recording, RecordingError, decode,
 };
 use nalgebra::Matrix3;
 use rayon::prelude::*;
@@ -277,32 +277,34 @@ fn detect(
     buffers: &mut Buffers,
 ) -> Result<Vec<PixelSpot>, FrameError> {
     let id = &setup.rig.cameras[cam].id;
-    let grey = match &arrived.image {
-        Decoded::Image(img) => img.to_grey().map_err(|e| e.to_string()),
-        Decoded::CompressedImage(img) => img.to_grey(&setup.limits).map_err(|e| e.to_string()),
-        _ => Err("not an image message".to_owned()),
-    }
-    .map_err(|e| {
+    let undecodable = |e: String| {
         FrameError::Decode(format!(
             "camera {id}: topic {}, message {} (log time {} ns): {e}",
             setup.rig.cameras[cam].topic, arrived.index, arrived.log_time
         ))
-    })?;
+    };
+    let unmeasurable = |e: String| FrameError::Detection {
+        camera: id.clone(),
+        message: e,
+    };
+    // Grey raw images are measured in place, in the chunk's buffer; the others converted.
+    let mut converted = None;
+    let view = match arrived.image.spot_view(&setup.limits, &mut converted) {
+        Ok(view) => view,
+        Err(e @ ImageError::Unmeasurable(_)) => return Err(unmeasurable(e.to_string())),
+        Err(e) => return Err(undecodable(e.to_string())),
+    };
     let sensor = &setup.cameras[cam].sensor;
-    if grey.width() != sensor.width || grey.height() != sensor.height {
+    if view.width() != sensor.width as usize || view.height() != sensor.height as usize {
         return Err(FrameError::Decode(format!(
             "camera {id} ({}): image is {} x {} px, its calibration is for {} x {} px",
             setup.rig.cameras[cam].topic,
-            grey.width(),
-            grey.height(),
+            view.width(),
+            view.height(),
             sensor.width,
             sensor.height
         )));
     }
-    let view = grey.view().map_err(|e| FrameError::Detection {
-        camera: id.clone(),
-        message: e.to_string(),
-    })?;
     let options = DetectOptions {
         gain_e_per_dn: setup.gains[cam],
         ..setup.options.detect

@@ -26,7 +26,7 @@ use gyrocal_core::spot::{
     CentroidMethod, DetectOptions, NoiseModel, NoiseSums, RejectedCandidate, Run, Spot,
     detect_spots,
 };
-use gyrocal_mcap::{DecodeLimits, Decoded, MessageFilter, Recording, decode};
+use gyrocal_mcap::{DecodeLimits, MessageFilter, Recording, decode};
 use std::collections::{BTreeSet, HashMap};
 
 /// Marker images per camera whose spots are pooled: about 3 000 pixels per 40 at the binned
@@ -249,12 +249,9 @@ impl Scratch {
     /// The fitted spots' sums of an image message; `None` when it is not an image the
     /// detector reads.
     fn fit(&mut self, msg: &gyrocal_mcap::RawMessage) -> Option<Found> {
-        let grey = match decode(msg) {
-            Ok(Decoded::Image(i)) => i.to_grey().ok(),
-            Ok(Decoded::CompressedImage(i)) => i.to_grey(&self.limits).ok(),
-            _ => None,
-        }?;
-        let view = grey.view().ok()?;
+        let image = decode(msg).ok()?;
+        let mut converted = None;
+        let view = image.spot_view(&self.limits, &mut converted).ok()?;
         let det = detect_spots(
             &view,
             &self.options,

@@ -13,6 +13,11 @@
 //! chunks overlap in time, as they must then be merged). Dropping the iterator drops the
 //! receiving ends, which makes each worker's next hand-over fail; the workers then return and
 //! the drop joins them.
+//!
+//! Messages borrow their bytes from the decompressed chunk (a shared [`Bytes`], no copy): a
+//! chunk's buffer goes back to the workers, to be decompressed into again, once its last
+//! message has been yielded and the caller has dropped every message of it. Memory is then
+//! also bounded by what the caller keeps: the chunks its messages hold.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
@@ -23,10 +28,12 @@ use std::sync::Arc;
 use std::sync::mpsc::{self, Receiver, Sender, SyncSender};
 use std::thread::JoinHandle;
 
+use bytes::{Bytes, BytesMut};
 use mcap::McapError;
 use mcap::records::{ChunkIndex, MessageHeader, Record, op};
 
 use super::{ChannelInfo, MessageFilter, RecordingError, Scanned};
+use crate::codec::ChunkDecompressor;
 
 /// What the read keeps of a chunk: channels (all when `None`) and the filter's time range.
 #[derive(Debug, Clone)]
@@ -59,7 +66,7 @@ struct Entry {
 struct Chunk {
     /// Offset of the chunk record: equal log times across chunks go in file order.
     offset: u64,
-    records: Vec<u8>,
+    records: Bytes,
     entries: Vec<Entry>,
     /// The next entry to yield.
     next: usize,
@@ -74,8 +81,7 @@ struct Loader {
     /// Largest compressed or decompressed chunk, and largest record inside one (bytes).
     limit: usize,
     selection: Selection,
-    /// Created at the first zstd chunk, then reused.
-    zstd: Option<zstd::bulk::Decompressor<'static>>,
+    codec: ChunkDecompressor,
     /// The chunk record's fields before its records.
     head: Vec<u8>,
     /// Compressed records, reused from chunk to chunk.
@@ -153,7 +159,7 @@ impl Loader {
 
     /// Reads the chunk `c` into `records` (a buffer of an earlier chunk, reused), checks it and
     /// lists the messages the selection keeps.
-    fn load(&mut self, c: &ChunkIndex, mut records: Vec<u8>) -> Result<Chunk, RecordingError> {
+    fn load(&mut self, c: &ChunkIndex, mut records: BytesMut) -> Result<Chunk, RecordingError> {
         let offset = c.chunk_start_offset;
         let data_offset = c
             .compressed_data_offset()
@@ -215,6 +221,9 @@ impl Loader {
             }
             (h.uncompressed_crc, c.compression.as_str())
         };
+        // The records are written over the earlier chunk's: `resize` zero-fills only past the
+        // length the buffer had.
+        records.resize(size, 0);
         match compression {
             "" => {
                 if stored != size {
@@ -225,9 +234,6 @@ impl Loader {
                         )),
                     ));
                 }
-                // Read straight into the records buffer. `resize` zero-fills only past the
-                // length the buffer had (an earlier chunk's), whose bytes are just overwritten.
-                records.resize(size, 0);
                 self.file.read_exact(&mut records).map_err(|e| self.io(e))?;
             }
             "zstd" | "lz4" => {
@@ -235,12 +241,10 @@ impl Loader {
                 self.file
                     .read_exact(&mut self.compressed)
                     .map_err(|e| self.io(e))?;
-                let done = if compression == "zstd" {
-                    self.unzstd(&mut records, size)
-                } else {
-                    unlz4(&self.compressed, &mut records, size)
-                };
-                done.map_err(|e| self.mcap(offset, e))?;
+                // The chunk's CRC, when it has one, covers what lz4 frames' checksums do.
+                self.codec
+                    .decompress(compression, &self.compressed, &mut records, crc == 0)
+                    .map_err(|e| self.mcap(offset, e))?;
             }
             other => {
                 return Err(self.mcap(offset, McapError::UnsupportedCompression(other.into())));
@@ -262,34 +266,10 @@ impl Loader {
             .map_err(|e| self.mcap(offset, e))?;
         Ok(Chunk {
             offset,
-            records,
+            records: records.freeze(),
             entries,
             next: 0,
         })
-    }
-
-    /// Decompresses `self.compressed` into the spare capacity of `out` (no zero fill): `size`
-    /// bytes exactly.
-    fn unzstd(&mut self, out: &mut Vec<u8>, size: usize) -> Result<(), McapError> {
-        let d = match &mut self.zstd {
-            Some(d) => d,
-            None => self.zstd.insert(
-                zstd::bulk::Decompressor::new()
-                    .map_err(|e| McapError::DecompressionError(e.to_string()))?,
-            ),
-        };
-        out.clear();
-        out.reserve_exact(size);
-        // At most `size` bytes are written: a chunk whose frames hold more fails here.
-        let n = d
-            .decompress_to_buffer(&self.compressed, out)
-            .map_err(|e| McapError::DecompressionError(e.to_string()))?;
-        if n != size {
-            return Err(McapError::DecompressionError(format!(
-                "the chunk decompresses to {n} bytes, its index says {size}"
-            )));
-        }
-        Ok(())
     }
 }
 
@@ -312,50 +292,20 @@ pub(super) fn time_chunks(
             channels: Some(BTreeSet::new()),
             filter: MessageFilter::all(),
         },
-        zstd: None,
+        codec: ChunkDecompressor::default(),
         head: Vec::new(),
         compressed: Vec::new(),
     };
     let (mut stored, mut records) = (0u64, 0u64);
-    let mut buf = Vec::new();
+    let mut buf = BytesMut::new();
     let start = std::time::Instant::now();
     for c in chunks {
         let chunk = loader.load(c, buf)?;
         stored += c.compressed_size;
         records += chunk.records.len() as u64;
-        buf = chunk.records;
+        buf = reclaim(chunk.records).unwrap_or_default();
     }
     Ok((stored, records, start.elapsed()))
-}
-
-/// Decompresses the LZ4 frames of `src` into `out`: `size` bytes exactly. Input after them is
-/// ignored, as the mcap crate's readers do.
-fn unlz4(src: &[u8], out: &mut Vec<u8>, size: usize) -> Result<(), McapError> {
-    let err = |e: std::io::Error| McapError::DecompressionError(e.to_string());
-    // lz4's reader API writes into initialised memory: as for uncompressed chunks, only the
-    // part past the buffer's length (an earlier chunk's) is zero-filled.
-    out.resize(size, 0);
-    let mut rest = src;
-    let mut filled = 0;
-    while filled < size {
-        let before = (filled, rest.len());
-        // One decoder per frame: the `lz4` crate's reader stops at the end of a frame.
-        let mut frame = lz4::Decoder::new(rest).map_err(err)?;
-        while filled < size {
-            let n = frame.read(&mut out[filled..]).map_err(err)?;
-            if n == 0 {
-                break;
-            }
-            filled += n;
-        }
-        rest = frame.finish().0;
-        if (filled, rest.len()) == before || (rest.is_empty() && filled < size) {
-            return Err(McapError::DecompressionError(format!(
-                "the chunk decompresses to {filled} bytes, its index says {size}"
-            )));
-        }
-    }
-    Ok(())
 }
 
 /// Channel id (u16), sequence (u32), log time and publish time (u64 each).
@@ -431,11 +381,17 @@ fn index_messages(
     Ok(entries)
 }
 
+/// The buffer of `b` back, its bytes as they are (to be written over), if nothing else
+/// holds it.
+fn reclaim(b: Bytes) -> Result<BytesMut, Bytes> {
+    b.try_into_mut()
+}
+
 // Own threads, not the rayon pool: ordered chunk delivery, bounded memory; measured faster.
 /// The worker thread and its two channels: chunks to the caller, spent buffers back.
 struct Worker {
     chunks: Option<Receiver<Result<Chunk, RecordingError>>>,
-    spent: Sender<Vec<u8>>,
+    spent: Sender<BytesMut>,
     handle: Option<JoinHandle<()>>,
 }
 
@@ -443,7 +399,7 @@ impl Worker {
     fn start(mut loader: Loader, plan: Vec<ChunkIndex>) -> std::io::Result<Self> {
         // Rendezvous: a finished chunk waits in the worker until the caller takes it.
         let (send, chunks) = mpsc::sync_channel::<Result<Chunk, RecordingError>>(0);
-        let (spent, reuse) = mpsc::channel::<Vec<u8>>();
+        let (spent, reuse) = mpsc::channel::<BytesMut>();
         let handle = std::thread::Builder::new()
             .name("gyrocal-chunks".into())
             .spawn(move || work(&mut loader, &plan, &send, &reuse))?;
@@ -489,12 +445,12 @@ fn work(
     loader: &mut Loader,
     plan: &[ChunkIndex],
     send: &SyncSender<Result<Chunk, RecordingError>>,
-    reuse: &Receiver<Vec<u8>>,
+    reuse: &Receiver<BytesMut>,
 ) {
     for c in plan {
         // Keep the largest spent buffer; more than one comes back only after overlapping
         // chunks, and holding the others would only hold memory.
-        let mut buf = Vec::new();
+        let mut buf = BytesMut::new();
         while let Ok(b) = reuse.try_recv() {
             if b.capacity() > buf.capacity() {
                 buf = b;
@@ -517,7 +473,7 @@ enum Source {
     Inline {
         loader: Box<Loader>,
         plan: Vec<ChunkIndex>,
-        spare: Vec<u8>,
+        spare: BytesMut,
     },
     /// Worker `k` reads chunks `k, k + n, ...` of the reading order; `recycled` counts the
     /// buffers given back, which go to the workers in turn.
@@ -537,6 +493,8 @@ pub(super) struct IndexedIter {
     taken: usize,
     /// Taken chunks with messages left (more than one only while chunks overlap in time).
     loaded: Vec<Chunk>,
+    /// Chunks whose messages have all been yielded, while the caller still holds some of them.
+    lent: Vec<Bytes>,
     source: Source,
 }
 
@@ -564,7 +522,7 @@ impl IndexedIter {
             file_len,
             limit,
             selection: selection.clone(),
-            zstd: None,
+            codec: ChunkDecompressor::default(),
             head: Vec::new(),
             compressed: Vec::new(),
         };
@@ -576,7 +534,7 @@ impl IndexedIter {
             Source::Inline {
                 loader: Box::new(loader(file)),
                 plan,
-                spare: Vec::new(),
+                spare: BytesMut::new(),
             }
         } else {
             let cores = std::thread::available_parallelism().map_or(1, usize::from);
@@ -604,6 +562,7 @@ impl IndexedIter {
             starts,
             taken: 0,
             loaded: Vec::new(),
+            lent: Vec::new(),
             source,
         })
     }
@@ -627,7 +586,31 @@ impl IndexedIter {
         }
     }
 
-    fn recycle(&mut self, buf: Vec<u8>) {
+    /// Gives `records` back to the workers once no message holds it any more: now, or at a
+    /// later [`Self::sweep`].
+    fn release(&mut self, records: Bytes) {
+        match reclaim(records) {
+            Ok(buf) => self.recycle(buf),
+            Err(held) => self.lent.push(held),
+        }
+    }
+
+    /// Gives back the lent chunks the caller has let go of.
+    fn sweep(&mut self) {
+        let mut i = 0;
+        while i < self.lent.len() {
+            if self.lent[i].is_unique() {
+                let b = self.lent.swap_remove(i);
+                if let Ok(buf) = reclaim(b) {
+                    self.recycle(buf);
+                }
+            } else {
+                i += 1;
+            }
+        }
+    }
+
+    fn recycle(&mut self, buf: BytesMut) {
         match &mut self.source {
             Source::Inline { spare, .. } => *spare = buf,
             // A worker is gone once it has sent its last chunk: nothing to recycle then.
@@ -657,11 +640,13 @@ impl IndexedIter {
             // time, further on in the file.)
             let more = self.starts.get(self.taken);
             if more.is_some_and(|&next| best.is_none_or(|(_, here)| next < here)) {
+                // Before the next chunk: the buffers the caller has let go of since the last.
+                self.sweep();
                 match self.take_chunk() {
                     Ok(chunk) => {
                         self.taken += 1;
                         if chunk.entries.is_empty() {
-                            self.recycle(chunk.records);
+                            self.release(chunk.records);
                         } else {
                             self.loaded.push(chunk);
                         }
@@ -679,10 +664,10 @@ impl IndexedIter {
             let e = &c.entries[c.next];
             c.next += 1;
             let header = e.header;
-            let data = c.records[e.data.clone()].to_vec();
+            let data = c.records.slice(e.data.clone());
             if c.next == c.entries.len() {
                 let done = self.loaded.swap_remove(i);
-                self.recycle(done.records);
+                self.release(done.records);
             }
             let Some(channel) = self.channels.get(&header.channel_id) else {
                 self.taken = self.starts.len();
