@@ -68,7 +68,11 @@ def run(seconds=3600.0, att_hz=200.0, gyro_hz=1000.0):
     gyro = body_rate(t_cam) @ K.T + bias + f @ G.T + noise
 
     cpu0, t0 = time.process_time(), time.perf_counter()
-    cal = gyrocal.calibrate_gyro(t_att, euler, t_gyro, gyro, euler_cov=euler_cov)
+    # The motion repeats itself over the hour, so the clock search is bounded as a lab bounds it
+    # (its clocks agree to well within a second); unbounded, the fit refuses the ambiguity.
+    cal = gyrocal.calibrate_gyro(
+        t_att, euler, t_gyro, gyro, euler_cov=euler_cov, max_time_offset=1.0
+    )
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
 
     truth = np.concatenate([K.ravel(), bias, G.ravel(), [offset]])
