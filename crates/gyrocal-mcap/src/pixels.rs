@@ -258,12 +258,8 @@ impl Image {
         Ok(())
     }
 
-    /// The image as the core's borrowed view, for spot detection in place (no copy of its
-    /// pixels), when the detector reads its encoding as it is: `mono8`/`8UC1`, and
-    /// `mono16`/`16UC1` in either byte order with rows a whole number of pixels apart. `None`
-    /// for the others, which [`Image::to_grey`] converts.
-    pub fn view(&self) -> Result<Option<gyrocal_core::spot::ImageView<'_>>, ImageError> {
-        use gyrocal_core::spot::{ImageView, PixelFormat};
+    /// Width, height and step after [`Image::validate`], refusing an image without pixels.
+    fn dimensions(&self) -> Result<(usize, usize, usize), ImageError> {
         self.validate()?;
         if self.width == 0 || self.height == 0 {
             return Err(ImageError::Empty {
@@ -276,6 +272,16 @@ impl Image {
             self.height as usize,
             self.step as usize,
         );
+        Ok((w, h, step))
+    }
+
+    /// The image as the core's borrowed view, for spot detection in place (no copy of its
+    /// pixels), when the detector reads its encoding as it is: `mono8`/`8UC1`, and
+    /// `mono16`/`16UC1` in either byte order with rows a whole number of pixels apart. `None`
+    /// for the others, which [`Image::to_grey`] converts.
+    pub fn view(&self) -> Result<Option<gyrocal_core::spot::ImageView<'_>>, ImageError> {
+        use gyrocal_core::spot::{ImageView, PixelFormat};
+        let (w, h, step) = self.dimensions()?;
         let view = match self.encoding.as_str() {
             "mono8" | "8UC1" => ImageView::new_u8(&self.data, w, h, step),
             "mono16" | "16UC1" if step % 2 == 0 => {
@@ -294,18 +300,7 @@ impl Image {
 
     /// Converts to a grey image (see the module documentation for the encodings).
     pub fn to_grey(&self) -> Result<GreyImage, ImageError> {
-        self.validate()?;
-        if self.width == 0 || self.height == 0 {
-            return Err(ImageError::Empty {
-                width: self.width,
-                height: self.height,
-            });
-        }
-        let (w, h, step) = (
-            self.width as usize,
-            self.height as usize,
-            self.step as usize,
-        );
+        let (w, h, step) = self.dimensions()?;
         // validate() guarantees step * height <= data.len() and step >= width * bpp, so every
         // row slice below is in bounds and the output is no larger than the input.
         let rows = || (0..h).map(move |y| &self.data[y * step..y * step + step]);

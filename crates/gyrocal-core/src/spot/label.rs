@@ -10,7 +10,7 @@
 //! in raster order from its root.
 
 use super::SpotError;
-use super::background::Tiling;
+use super::background::{MAX_TILES_PER_AXIS, Tiling};
 use super::image::{BLOCK, Pixels};
 
 /// End of a chain, and "no parent yet".
@@ -111,9 +111,21 @@ pub(crate) fn label<P: Pixels>(
         let row_start = n;
         let mut in_run = false;
         let mut start = 0usize;
-        for tc in 0..tiles.tx {
-            let thr = tiles.threshold_at(tile_row, tc, y);
-            let (s, e) = (tiles.xb[tc] as usize, tiles.xb[tc + 1] as usize);
+        // This row's threshold in each tile; neighbouring tiles with the same one are scanned
+        // as one stretch (tiles are whole blocks wide, so the blocks are the same).
+        let mut thr_row = [0u16; MAX_TILES_PER_AXIS];
+        for (tc, t) in thr_row.iter_mut().enumerate().take(tiles.tx) {
+            *t = tiles.threshold_at(tile_row, tc, y);
+        }
+        let mut tc = 0;
+        while tc < tiles.tx {
+            let thr = thr_row[tc];
+            let mut next = tc + 1;
+            while next < tiles.tx && thr_row[next] == thr {
+                next += 1;
+            }
+            let (s, e) = (tiles.xb[tc] as usize, tiles.xb[next] as usize);
+            tc = next;
             let mut x = s;
             while x < e {
                 // The fast path: skip the blocks with no pixel above the threshold.
