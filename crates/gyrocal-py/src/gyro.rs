@@ -1481,14 +1481,20 @@ pub(crate) fn calibrate_gyro(
     progress: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyGyroCalibration> {
     let defaults = GyroFitOptions::default();
+    // Reading and checking millions of samples takes a while on this thread: a Ctrl-C during
+    // it is raised between the steps, before any work has started.
     let t_att = times(t_att, "t_att")?;
     check_time_unit(&t_att, "t_att", defaults.max_interval_s)?;
+    py.check_signals()?;
     let angles = rows(euler, "euler", t_att.len(), "t_att")?;
     check_euler_unit(&angles, "euler")?;
+    py.check_signals()?;
     let t_gyro = times(t_gyro, "t_gyro")?;
     check_time_unit(&t_gyro, "t_gyro", defaults.max_gyro_gap_s)?;
+    py.check_signals()?;
     let raw = rows(gyro, "gyro", t_gyro.len(), "t_gyro")?;
     check_fit_args(rate_noise_psd, time_offset, max_time_offset)?;
+    py.check_signals()?;
     let reporter = crate::longcall::Reporter::from_arg(progress, "calibrate_gyro", "pass")?;
     let covs = euler_cov
         .filter(|c| !c.is_none())
@@ -1521,6 +1527,7 @@ pub(crate) fn calibrate_gyro(
             }
         })
         .collect();
+    py.check_signals()?;
     let samples: Vec<GyroSample> = t_gyro
         .iter()
         .zip(&raw)
