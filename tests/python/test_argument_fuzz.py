@@ -1270,7 +1270,7 @@ def test_calibrate_gyro_on_absurd_data(gyro_data, scale, which, cut):
 def test_gyro_calibration_from_dict(gyro_cal, data):
     d, path, kind = mutate_dict(data.draw, gyro_cal.to_dict())
     # Absent from dicts written before they existed.
-    further = ("asymmetry", "nonlinearity_quadratic", "nonlinearity_cubic", "G2", "separation", "motion_range", "budget_std")
+    further = ("asymmetry", "nonlinearity_quadratic", "nonlinearity_cubic", "G2", "separation", "autocorrelation", "motion_range", "budget_std")
     optional = (
         path[-1] in ("bias_rate", "bias_quadratic", "bias_epoch", "iterations", "coarse_time_offset", "attitude_variance", "rate_noise", "linearity", *further)
         and kind == "delete"
@@ -1283,7 +1283,7 @@ def test_gyro_calibration_from_dict(gyro_cal, data):
     )
     nullable = (
         kind == "replace"
-        and path[-1] in ("coarse_time_offset", "attitude_variance", "bias_epoch", "separation", "motion_range")
+        and path[-1] in ("coarse_time_offset", "attitude_variance", "bias_epoch", "separation", "autocorrelation", "motion_range")
         and d_get(d, path) is None
     )
     bad = set() if optional or derived or nullable or kind == "huge" else {path[-1]}

@@ -100,10 +100,18 @@ def test_the_static_model_is_biased_by_the_terms_it_leaves_out(data):
     static = gyrocal.calibrate_gyro(
         t_att, euler, t_gyro, gyro, euler_cov=euler_cov, rate_noise_psd=GYRO_SIGMA**2 / GYRO_RATE
     )
+    # In units of the fit's covariance model, before its check of the residuals' correlation
+    # from frame to frame grew it: the left-out terms' misfit is correlated in time, and the
+    # check takes it for correlated attitude errors (the grown uncertainty covers the bias).
+    grown = static.autocorrelation
     z = np.concatenate(
-        [((static.K - K_TRUE) / static.std["K"]).ravel(), (static.bias - BIAS_TRUE) / static.std["bias"]]
+        [
+            ((static.K - K_TRUE) / (static.std["K"] / grown[:9].reshape(3, 3))).ravel(),
+            (static.bias - BIAS_TRUE) / (static.std["bias"] / grown[9:12]),
+        ]
     )
     assert np.max(np.abs(z)) > 5.0, z
+    assert np.max(grown) > 1.0
     assert static.chi2 / static.dof > 1.02
 
 

@@ -57,6 +57,10 @@ pub struct Args {
     /// Speckle grain (px).
     #[arg(long, default_value_t = 1.0)]
     pub speckle_grain_px: f64,
+    /// A new speckle pattern every frame (a moving diffuser) instead of one fixed to each
+    /// camera's view of its screen.
+    #[arg(long)]
+    pub speckle_per_frame: bool,
     /// Uneven lighting: a background rising this much (DN) across each image.
     #[arg(long, default_value_t = 0.0)]
     pub background_ramp_dn: f64,
@@ -114,6 +118,7 @@ pub fn run(args: &Args) -> Result<()> {
         noise: !args.no_noise,
         speckle_contrast: args.speckle_contrast,
         speckle_grain_px: args.speckle_grain_px,
+        speckle_per_frame: args.speckle_per_frame,
         background_ramp_dn: args.background_ramp_dn,
         beam_footprint: args.beam_footprint,
         compression: match args.compression.as_str() {

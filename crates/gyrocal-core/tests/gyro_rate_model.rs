@@ -50,8 +50,25 @@ fn options(terms: Terms, arw: f64) -> GyroFitOptions {
 
 /// The largest error of the free parameters in units of their standard deviation.
 fn worst_z(fit: &GyroFit, truth: &GyroModel) -> (f64, &'static str) {
+    worst_z_over(fit, truth, &fit.std().to_vector())
+}
+
+/// [`worst_z`] in units of the fit's covariance model alone, before its check of the
+/// residuals' frame-to-frame correlation grew it (`GyroFit::autocorrelation`): a left-out
+/// term's misfit is correlated in time, and the check takes part of it for correlated attitude
+/// errors.
+fn worst_z_of_the_model(fit: &GyroFit, truth: &GyroModel) -> (f64, &'static str) {
+    let grown = fit.autocorrelation.expect("the check's factors");
+    let sd = fit.std().to_vector().component_div(&grown);
+    worst_z_over(fit, truth, &sd)
+}
+
+fn worst_z_over(
+    fit: &GyroFit,
+    truth: &GyroModel,
+    sd: &nalgebra::SVector<f64, N_PARAMS>,
+) -> (f64, &'static str) {
     let e = fit.model.to_vector() - truth.with_bias_epoch(fit.model.bias_epoch_s).to_vector();
-    let sd = fit.std().to_vector();
     (0..N_PARAMS)
         .filter(|&p| fit.terms.free(p))
         .map(|p| ((e[p] / sd[p]).abs(), PARAMETER_NAMES[p]))
@@ -180,7 +197,7 @@ fn each_term_left_out_biases_the_others() {
         let (z, name) = worst_z(&good, &truth);
         assert!(z < 4.5, "{term} estimated: {name} at {z:.2} sigma");
         let left_out = calibrate_gyro(&s.att, &s.gyro, &options(Terms::STATIC, arw)).unwrap();
-        let (z, name) = worst_z(&left_out, &truth);
+        let (z, name) = worst_z_of_the_model(&left_out, &truth);
         assert!(
             z > 5.0,
             "{term} left out: the worst, {name}, only {z:.2} sigma off"

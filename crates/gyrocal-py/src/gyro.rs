@@ -410,6 +410,7 @@ impl PyGyroCalibration {
             nonlinearity_cubic: m.nonlinearity_cubic.into(),
             g2: rows3x5(&m.g_squared),
             separation: f.separation.map(|s| s.iter().copied().collect()),
+            autocorrelation: f.autocorrelation.map(|s| s.iter().copied().collect()),
             motion_range: f.range,
             std_reference,
             std_total,
@@ -535,6 +536,7 @@ struct GyroDict<'a> {
     #[serde(rename = "G2")]
     g2: [[f64; G2_PRODUCTS]; 3],
     separation: Option<Vec<f64>>,
+    autocorrelation: Option<Vec<f64>>,
     motion_range: Option<MotionRange>,
     // The budget (None without one): std_reference and std_total in std's shapes, derived
     // from budget_std, which holds every parameter's standard deviation by source (the
@@ -616,6 +618,17 @@ impl PyGyroCalibration {
     fn separation<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyAny>> {
         self.fit
             .separation
+            .map(|s| vector_to_array(py, s.as_slice()))
+    }
+
+    /// Each parameter's standard-deviation factor for the attitude errors' correlation from
+    /// frame to frame, a new (len(parameter_names),) float64 array, at least 1 (1 for the terms
+    /// not estimated): the covariance includes it. None for a result rebuilt from a dict or
+    /// gyro.json without it.
+    #[getter]
+    fn autocorrelation<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyAny>> {
+        self.fit
+            .autocorrelation
             .map(|s| vector_to_array(py, s.as_slice()))
     }
 
@@ -869,7 +882,7 @@ impl PyGyroCalibration {
     /// coarse_time_offset (s, the clock-offset search's result, or None), iterations, the
     /// bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
     /// bias_epoch (s, gyro clock), the further terms asymmetry, nonlinearity_quadratic,
-    /// nonlinearity_cubic and G2, separation (one per parameter, or None) and motion_range
+    /// nonlinearity_cubic and G2, separation and autocorrelation (one per parameter, or None) and motion_range
     /// (rate and force, or None); the budget: std_reference and std_total (like std, or
     /// None) and budget_std (None, or every parameter's standard deviation by source in
     /// parameter_names order: parameter_names, sources (name, std), std_reference, std_total,
@@ -1132,7 +1145,7 @@ fn covariance_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<SMatrix<f64, N_
 }
 
 /// The keys of `GyroCalibration.to_dict()`.
-const DICT_KEYS: [&str; 32] = [
+const DICT_KEYS: [&str; 33] = [
     "K",
     "bias",
     "G",
@@ -1161,6 +1174,7 @@ const DICT_KEYS: [&str; 32] = [
     "nonlinearity_cubic",
     "G2",
     "separation",
+    "autocorrelation",
     "motion_range",
     "std_reference",
     "std_total",
@@ -1348,6 +1362,20 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
             Some(SMatrix::<f64, N_PARAMS, 1>::from(s))
         }
     };
+    let autocorrelation = match d.get_item("autocorrelation")? {
+        None => None,
+        Some(v) if v.is_none() => None,
+        Some(v) => {
+            let s: [f64; N_PARAMS] = vector(&v, &name("autocorrelation"), Finite::Required)?;
+            if let Some(bad) = s.iter().find(|&&x| x < 1.0) {
+                return Err(value_error(format!(
+                    "{}: each factor must be at least 1, not {bad}",
+                    name("autocorrelation")
+                )));
+            }
+            Some(SMatrix::<f64, N_PARAMS, 1>::from(s))
+        }
+    };
     let range = match d.get_item("motion_range")? {
         None => None,
         Some(v) if v.is_none() => None,
@@ -1357,6 +1385,7 @@ fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
         model,
         covariance: cov,
         separation,
+        autocorrelation,
         range,
         terms,
         rate_noise_psd: float("rate_noise_psd")?,

@@ -12,18 +12,28 @@ use gyrocal_test_support::rendered::{SpotEffects, rendered_attitude};
 use gyrocal_test_support::study::StudyArgs;
 
 const USAGE: &str = "usage: spot_effects [--frames N (500)] [--bin B (2)] [--seed S (18)] \
-                     [--grain PX (1)] [--contrasts C,C,... (0,0.3,0.6)] [--ramp DN (40)]";
+                     [--grain PX (1)] [--contrasts C,C,... (0,0.3,0.6)] [--ramp DN (40)] \
+                     [--per-frame true|false (false: the speckle fixed to the screens)]";
 
 fn main() {
     let args = StudyArgs::from_env(
         USAGE,
-        &["frames", "bin", "seed", "grain", "contrasts", "ramp"],
+        &[
+            "frames",
+            "bin",
+            "seed",
+            "grain",
+            "contrasts",
+            "ramp",
+            "per-frame",
+        ],
     );
     let base = SpotEffects {
         frames: args.get("frames", 500),
         bin: args.get("bin", 2),
         seed: args.get("seed", 18),
         speckle_grain_px: args.get("grain", 1.0),
+        speckle_per_frame: args.get("per-frame", false),
         ..SpotEffects::default()
     };
     let contrasts: Vec<f64> = args

@@ -724,6 +724,34 @@ impl GyroStream<'_> {
     pub fn drift(&self) -> [f64; 3] {
         self.noise.drift()
     }
+
+    /// The mean drift (raw units) of the stream's samples that measure the motion within
+    /// `span_s` (camera-clock seconds from `epoch_ns`: a sample's stamp from the epoch plus the
+    /// clock offset): what a constant-bias estimate over that span recovers on top of the
+    /// constant bias. Zero when no sample is in the span.
+    pub fn mean_drift(mut self, epoch_ns: u64, span_s: (f64, f64)) -> [f64; 3] {
+        let (mut sum, mut count) = ([0.0; 3], 0.0);
+        loop {
+            // The drift of each sample, read from the stream before it draws the sample.
+            let drift = self.drift();
+            let Some(s) = self.next() else {
+                break;
+            };
+            let t_s = (s.stamp_ns as i128 - epoch_ns as i128) as f64 * 1e-9;
+            let camera_t = t_s + self.gyro.clock_offset_s;
+            if camera_t >= span_s.0 && camera_t <= span_s.1 {
+                for i in 0..3 {
+                    sum[i] += drift[i];
+                }
+                count += 1.0;
+            }
+        }
+        if count > 0.0 {
+            sum.map(|x| x / count)
+        } else {
+            [0.0; 3]
+        }
+    }
 }
 
 impl Iterator for GyroStream<'_> {

@@ -55,7 +55,7 @@ pub use gyro::{
 pub use motion::{Motion, MotionState, Term};
 pub use options::{Compression, MotionOptions, SimError, SimOptions};
 pub use record::{Progress, checked_true_cameras, simulate};
-pub use render::{Pixels, frame_seed, render_camera_image};
+pub use render::{Pixels, frame_seed, render_camera_image, view_seed};
 pub use truth::{
     GyroTruth, MarkerFrameTruth, SpotFrameTruth, TRUTH_FORMAT, Truth, TruthCamera, gyro_truth_rate,
     read_truth,

@@ -111,6 +111,11 @@ pub struct SimOptions {
     /// Grain size of the speckle (px): the standard deviation of the Gaussian autocorrelation
     /// of the pattern's intensity in the image. Default 1.
     pub speckle_grain_px: f64,
+    /// A new speckle pattern in every frame, as a diffuser that changes it faster than the
+    /// frame rate gives. Default false: the pattern is fixed to each camera's view of its
+    /// screen (a still screen), so a spot that moves less than its own size between frames
+    /// keeps much of its speckle, and the centroids' speckle errors are correlated in time.
+    pub speckle_per_frame: bool,
     /// Uneven illumination of the screens: a background rising linearly across each image by
     /// this much (DN, >= 0; light, so with its shot noise) from the image's darkest corner to its
     /// brightest. Default 0.
@@ -157,6 +162,7 @@ impl Default for SimOptions {
             beam_footprint: false,
             speckle_contrast: 0.0,
             speckle_grain_px: 1.0,
+            speckle_per_frame: false,
             background_ramp_dn: 0.0,
             background_ramp_angle_rad: 0.0,
             marker_sigma_mm: 10.0,

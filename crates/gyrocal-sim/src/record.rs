@@ -8,7 +8,7 @@ use crate::gyro::{
 };
 use crate::motion::{Motion, arr};
 use crate::options::{Compression, SimError, SimOptions};
-use crate::render::{Pixels, frame_seed, render_camera_image};
+use crate::render::{Pixels, frame_seed, render_camera_image, view_seed};
 use crate::truth::{GyroTruth, MarkerFrameTruth, SpotFrameTruth, TRUTH_FORMAT, Truth, TruthCamera};
 use gyrocal_core::camera::Camera;
 use gyrocal_io::files::camera_file::{CAMERA_FORMAT, CameraFile};
@@ -233,6 +233,7 @@ pub fn simulate(
                     cam,
                     blobs,
                     &frame_options,
+                    view_seed(options.seed, i),
                     &mut StdRng::seed_from_u64(frame_seed(options.seed, k, i)),
                 )
             })

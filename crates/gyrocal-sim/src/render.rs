@@ -34,18 +34,23 @@ pub enum Pixels {
 /// each group of overlapping spots; every other pixel has the same distribution, drawn from an
 /// inverse-CDF table of its DN values (`docs/simulator.md`, "Rendering"). Without noise the
 /// image equals `render_spots` over the whole image, byte for byte.
+///
+/// The laser spots' speckle (`options.speckle_contrast`) is fixed to the camera's view of its
+/// screen, seeded by `view_seed` (the same for every frame of a camera: [`view_seed`]), unless
+/// `options.speckle_per_frame` draws it from `rng` with the noise.
 pub fn render_camera_image(
     camera: &Camera,
     blobs: &[Blob],
     options: &SimOptions,
+    view_seed: u64,
     rng: &mut StdRng,
 ) -> Pixels {
     let spots: Vec<SimSpot> = blobs.iter().filter_map(|b| image_spot(camera, b)).collect();
     let (w, h) = (camera.sensor.width as usize, camera.sensor.height as usize);
     if options.bit_depth == 16 {
-        Pixels::U16(render_pixels(w, h, &spots, options, rng))
+        Pixels::U16(render_pixels(w, h, &spots, options, view_seed, rng))
     } else {
-        Pixels::U8(render_pixels(w, h, &spots, options, rng))
+        Pixels::U8(render_pixels(w, h, &spots, options, view_seed, rng))
     }
 }
 
@@ -59,6 +64,7 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
     h: usize,
     spots: &[SimSpot],
     options: &SimOptions,
+    view_seed: u64,
     rng: &mut StdRng,
 ) -> Vec<T> {
     let model = options.sensor_model();
@@ -101,17 +107,23 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
         return buf;
     }
     let windows = merged_windows(placed.iter().map(|(_, win)| *win));
-    // The speckle of each window, drawn after the background and before any spot's noise.
+    // The speckle of each window: the view's own, or drawn after the background and before any
+    // spot's noise.
     let speckle: Vec<Vec<f64>> = if options.speckle_contrast > 0.0 {
         windows
             .iter()
             .map(|win| {
+                let white = if options.speckle_per_frame {
+                    White::Drawn(&mut *rng)
+                } else {
+                    White::Fixed(view_seed)
+                };
                 speckle_pattern(
-                    win.x1 - win.x0 + 1,
-                    win.y1 - win.y0 + 1,
+                    (win.x0, win.y0),
+                    (win.x1 - win.x0 + 1, win.y1 - win.y0 + 1),
                     options.speckle_contrast,
                     options.speckle_grain_px,
-                    rng,
+                    white,
                 )
             })
             .collect()
@@ -241,9 +253,18 @@ impl Ramp {
     }
 }
 
-/// The intensity of a speckle pattern over `nx x ny` pixels, mean 1 and contrast `contrast`
-/// (standard deviation over mean) in expectation, its autocorrelation Gaussian of standard
-/// deviation `grain_px`.
+/// Where a speckle pattern's complex white noise comes from.
+enum White<'a> {
+    /// Drawn from the image's generator: a new pattern every frame.
+    Drawn(&'a mut StdRng),
+    /// A function of the seed and the pixel: the same pattern wherever and whenever a window
+    /// covers the pixel, as a still screen seen by a still camera gives.
+    Fixed(u64),
+}
+
+/// The intensity of a speckle pattern over the `nx x ny` pixels from `origin` (the image's
+/// pixel of the first), mean 1 and contrast `contrast` (standard deviation over mean) in
+/// expectation, its autocorrelation Gaussian of standard deviation `grain_px`.
 ///
 /// Each fully developed pattern is the squared modulus of a circular complex Gaussian field
 /// (white noise smoothed by a Gaussian kernel of standard deviation `grain_px`, so the field's
@@ -251,12 +272,15 @@ impl Ramp {
 /// exponentially distributed with contrast 1. `n = ceil(1 / contrast^2)` independent ones are
 /// averaged with weights `w_k` (`n - 1` equal, one smaller) such that `sum w_k = 1` and
 /// `sum w_k^2 = contrast^2`: the contrast is the one asked, not only the nearest `1 / sqrt(n)`.
+///
+/// With [`White::Fixed`] the white noise of each image pixel is a function of the seed and the
+/// pixel alone, so the overlap of two windows has the same pattern in both.
 fn speckle_pattern(
-    nx: usize,
-    ny: usize,
+    origin: (usize, usize),
+    (nx, ny): (usize, usize),
     contrast: f64,
     grain_px: f64,
-    rng: &mut StdRng,
+    mut white_noise: White,
 ) -> Vec<f64> {
     let c2 = contrast * contrast;
     let n = ((1.0 / c2 - 1e-9).ceil() as usize).max(1);
@@ -282,19 +306,36 @@ fn speckle_pattern(
     let norm = taps.iter().map(|t| t * t).sum::<f64>().sqrt();
     taps.iter_mut().for_each(|t| *t /= norm);
     let (px, py) = (nx + 2 * r, ny + 2 * r);
-    let mut white = vec![0.0; px * py];
+    let mut white = [vec![0.0; px * py], vec![0.0; px * py]];
     let mut rows = vec![0.0; nx * py];
     let mut field = [vec![0.0; nx * ny], vec![0.0; nx * ny]];
     let mut intensity = vec![0.0; nx * ny];
-    for &wk in &weights {
-        for part in &mut field {
-            // Real and imaginary parts of variance 1/2 each: |E|^2 has mean 1.
-            for v in &mut white {
-                let z: f64 = StandardNormal.sample(rng);
-                *v = std::f64::consts::FRAC_1_SQRT_2 * z;
+    for (k, &wk) in weights.iter().enumerate() {
+        // Real and imaginary parts of variance 1/2 each: |E|^2 has mean 1.
+        let [re, im] = &mut white;
+        match &mut white_noise {
+            White::Drawn(rng) => {
+                for v in re.iter_mut().chain(im.iter_mut()) {
+                    let z: f64 = StandardNormal.sample(*rng);
+                    *v = std::f64::consts::FRAC_1_SQRT_2 * z;
+                }
             }
+            White::Fixed(seed) => {
+                for y in 0..py {
+                    for x in 0..px {
+                        // The padded grid's pixel in the image (may lie outside it).
+                        let gx = (origin.0 + x) as i64 - r as i64;
+                        let gy = (origin.1 + y) as i64 - r as i64;
+                        let (a, b) = pixel_normal_pair(*seed, k as u64, gx, gy);
+                        re[y * px + x] = std::f64::consts::FRAC_1_SQRT_2 * a;
+                        im[y * px + x] = std::f64::consts::FRAC_1_SQRT_2 * b;
+                    }
+                }
+            }
+        }
+        for (part, src_part) in field.iter_mut().zip(&white) {
             for y in 0..py {
-                let src = &white[y * px..(y + 1) * px];
+                let src = &src_part[y * px..(y + 1) * px];
                 for x in 0..nx {
                     rows[y * nx + x] = taps.iter().zip(&src[x..]).map(|(t, v)| t * v).sum();
                 }
@@ -314,6 +355,23 @@ fn speckle_pattern(
         }
     }
     intensity
+}
+
+/// Two independent standard normal variates that depend only on `seed`, the pattern `k` and the
+/// pixel (Box-Muller on two SplitMix64 hashes): the white noise of a speckle fixed to a view.
+fn pixel_normal_pair(seed: u64, k: u64, x: i64, y: i64) -> (f64, f64) {
+    let h1 = frame_seed(
+        seed ^ k.wrapping_mul(0xA24B_AED4_963E_E407),
+        ((x as u64) << 32) ^ (y as u64 & 0xFFFF_FFFF),
+        0,
+    );
+    let h2 = frame_seed(h1, 0x2545_F491_4F6C_DD1D, 1);
+    // Uniforms in (0, 1) from the top 53 bits.
+    let u1 = ((h1 >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+    let u2 = ((h2 >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+    let radius = (-2.0 * u1.ln()).sqrt();
+    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+    (radius * c, radius * s)
 }
 
 /// The pixels `x0..=x1` by `y0..=y1` of an image.
@@ -584,6 +642,12 @@ fn normal_mass(a: f64, b: f64) -> f64 {
     gyrocal_core::math::normal_interval(a, b)
 }
 
+/// The seed of what stays the same in camera `camera`'s view of its screen from frame to frame:
+/// the laser spots' speckle, fixed to the screen.
+pub fn view_seed(seed: u64, camera: usize) -> u64 {
+    frame_seed(seed ^ 0x5DEE_CE66_D1CE_5EED, u64::MAX - 1, camera)
+}
+
 /// The noise seed of camera `camera` in frame `frame` (SplitMix64 of the three), so every image
 /// is reproducible on its own, whatever the order or threading.
 pub fn frame_seed(seed: u64, frame: u64, camera: usize) -> u64 {
@@ -673,13 +737,13 @@ mod tests {
             for (i, spots) in layouts().iter().enumerate() {
                 let mut rng = StdRng::seed_from_u64(1);
                 if bits == 8 {
-                    let fast: Vec<u8> = render_pixels(w, h, spots, &opts, &mut rng);
+                    let fast: Vec<u8> = render_pixels(w, h, spots, &opts, 0, &mut rng);
                     assert!(
                         fast == full_image::<u8>(w, h, spots, &opts),
                         "layout {i}, 8 bit"
                     );
                 } else {
-                    let fast: Vec<u16> = render_pixels(w, h, spots, &opts, &mut rng);
+                    let fast: Vec<u16> = render_pixels(w, h, spots, &opts, 0, &mut rng);
                     assert!(
                         fast == full_image::<u16>(w, h, spots, &opts),
                         "layout {i}, 16 bit"
@@ -712,7 +776,13 @@ mod tests {
     fn speckle_has_the_contrast_and_grain_asked() {
         for (contrast, grain) in [(1.0, 1.0), (0.6, 1.5), (0.3, 1.0), (0.3, 0.1), (0.15, 2.0)] {
             let (nx, ny) = (240, 200);
-            let field = speckle_pattern(nx, ny, contrast, grain, &mut StdRng::seed_from_u64(7));
+            let field = speckle_pattern(
+                (0, 0),
+                (nx, ny),
+                contrast,
+                grain,
+                White::Drawn(&mut StdRng::seed_from_u64(7)),
+            );
             let (mean, c, r1, r3) = pattern_stats(&field, nx);
             // About nx ny / (4 pi grain^2) independent grains (at least one per pixel): the
             // mean and the contrast within a few of their standard errors.
@@ -733,15 +803,43 @@ mod tests {
             assert!((r3 - expect(3.0)).abs() < 0.05, "{grain}: lag 3 {r3}");
         }
         // Reproducible from the generator's state, different for another.
-        let a = speckle_pattern(20, 10, 0.3, 1.0, &mut StdRng::seed_from_u64(1));
-        assert_eq!(
-            a,
-            speckle_pattern(20, 10, 0.3, 1.0, &mut StdRng::seed_from_u64(1))
-        );
-        assert_ne!(
-            a,
-            speckle_pattern(20, 10, 0.3, 1.0, &mut StdRng::seed_from_u64(2))
-        );
+        let drawn = |seed| {
+            speckle_pattern(
+                (0, 0),
+                (20, 10),
+                0.3,
+                1.0,
+                White::Drawn(&mut StdRng::seed_from_u64(seed)),
+            )
+        };
+        assert_eq!(drawn(1), drawn(1));
+        assert_ne!(drawn(1), drawn(2));
+    }
+
+    #[test]
+    fn a_view_s_speckle_is_the_same_wherever_a_window_covers_it() {
+        // Two windows of one view overlapping by 12 x 7 pixels, and the same statistics as a
+        // drawn pattern's.
+        let (contrast, grain) = (0.3, 1.0);
+        let a = speckle_pattern((100, 50), (20, 10), contrast, grain, White::Fixed(9));
+        let b = speckle_pattern((108, 53), (20, 10), contrast, grain, White::Fixed(9));
+        for y in 53..60 {
+            for x in 108..120 {
+                let (va, vb) = (a[(y - 50) * 20 + (x - 100)], b[(y - 53) * 20 + (x - 108)]);
+                assert!((va - vb).abs() < 1e-12, "({x}, {y}): {va} vs {vb}");
+            }
+        }
+        // Another view (seed) sees another pattern.
+        let other = speckle_pattern((100, 50), (20, 10), contrast, grain, White::Fixed(10));
+        assert!(a.iter().zip(&other).all(|(p, q)| (p - q).abs() > 0.0));
+        let (nx, ny) = (240, 200);
+        let field = speckle_pattern((7, 3), (nx, ny), contrast, grain, White::Fixed(11));
+        let (mean, c, r1, r3) = pattern_stats(&field, nx);
+        let se = contrast / ((nx * ny) as f64 / (4.0 * std::f64::consts::PI)).sqrt();
+        assert!((mean - 1.0).abs() < 5.0 * se, "mean {mean}");
+        assert!((c / contrast - 1.0).abs() < 0.05 + 5.0 * se, "contrast {c}");
+        assert!((r1 - (-0.5f64).exp()).abs() < 0.05, "lag 1 {r1}");
+        assert!((r3 - (-4.5f64).exp()).abs() < 0.05, "lag 3 {r3}");
     }
 
     #[test]
@@ -761,7 +859,8 @@ mod tests {
         let images = 400;
         let (mut sum, mut sum2) = (vec![0.0; w * h], vec![0.0; w * h]);
         for seed in 0..images {
-            let px: Vec<u16> = render_pixels(w, h, &spots, &opts, &mut StdRng::seed_from_u64(seed));
+            let px: Vec<u16> =
+                render_pixels(w, h, &spots, &opts, seed, &mut StdRng::seed_from_u64(seed));
             for ((s, s2), &v) in sum.iter_mut().zip(&mut sum2).zip(&px) {
                 *s += f64::from(v);
                 *s2 += f64::from(v) * f64::from(v);
@@ -803,7 +902,7 @@ mod tests {
         );
         // The background far from the spot is untouched.
         let clean = full_image::<u16>(w, h, &[], &opts);
-        let px: Vec<u16> = render_pixels(w, h, &spots, &opts, &mut StdRng::seed_from_u64(1));
+        let px: Vec<u16> = render_pixels(w, h, &spots, &opts, 1, &mut StdRng::seed_from_u64(1));
         assert_eq!(px[0], clean[0]);
     }
 
@@ -822,7 +921,7 @@ mod tests {
             let m = opts.sensor_model();
             let flat = m.black_level_dn + m.background_e / m.gain_e_per_dn;
             let mut rng = StdRng::seed_from_u64(3);
-            let px: Vec<u16> = render_pixels(w, h, &spots, &opts, &mut rng);
+            let px: Vec<u16> = render_pixels(w, h, &spots, &opts, 0, &mut rng);
             let (s, c) = f64::sin_cos(angle);
             let along = |x: f64, y: f64| x * c + y * s;
             let corners = [(0.0, 0.0), (63.0, 0.0), (0.0, 47.0), (63.0, 47.0)];
@@ -909,7 +1008,8 @@ mod tests {
         let images = 300;
         let (mut sum, mut sum2) = (vec![0.0; w * h], vec![0.0; w * h]);
         for seed in 0..images {
-            let px: Vec<u16> = render_pixels(w, h, &spots, &opts, &mut StdRng::seed_from_u64(seed));
+            let px: Vec<u16> =
+                render_pixels(w, h, &spots, &opts, seed, &mut StdRng::seed_from_u64(seed));
             for ((s, s2), &v) in sum.iter_mut().zip(&mut sum2).zip(&px) {
                 *s += f64::from(v);
                 *s2 += f64::from(v) * f64::from(v);

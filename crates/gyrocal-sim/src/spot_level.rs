@@ -229,28 +229,14 @@ pub fn simulate_spot_level_measured(
             (Some(a), Some(b)) => (a.t_s, b.t_s),
             _ => (0.0, 0.0),
         };
-        let (mut sum, mut count) = (Vector3::zeros(), 0.0);
-        let mut stream = gyro_samples(&motion, options.start_time_ns, g, options.seed, end_ns);
-        // The drift of each sample, read from the stream before it draws the sample.
-        loop {
-            let drift = stream.drift();
-            let Some(s) = stream.next() else {
-                break;
-            };
-            let t_s = (s.stamp_ns as i128 - epoch_ns as i128) as f64 * 1e-9;
-            let camera_t = t_s + g.clock_offset_s;
-            if camera_t >= span.0 && camera_t <= span.1 {
-                sum += Vector3::from(drift);
-                count += 1.0;
-            }
+        let stream = gyro_samples(&motion, options.start_time_ns, g, options.seed, end_ns);
+        run.gyro_drift_mean = Vector3::from(stream.clone().mean_drift(epoch_ns, span));
+        for s in stream {
             run.gyro.push(GyroSample {
-                t_s,
+                t_s: (s.stamp_ns as i128 - epoch_ns as i128) as f64 * 1e-9,
                 raw: Vector3::from(s.raw),
                 invalid: s.saturated.iter().any(|&b| b),
             });
-        }
-        if count > 0.0 {
-            run.gyro_drift_mean = sum / count;
         }
     }
     Ok(run)

@@ -301,7 +301,13 @@ fn rendering_8_and_16_bit_with_saturation() {
             covariance_mm2: Matrix3::identity() * 900.0,
             electrons: 2000.0,
         };
-        let px = render_camera_image(&cam, &[bright, faint], &opts, &mut StdRng::seed_from_u64(1));
+        let px = render_camera_image(
+            &cam,
+            &[bright, faint],
+            &opts,
+            0,
+            &mut StdRng::seed_from_u64(1),
+        );
         let values: Vec<u32> = match px {
             Pixels::U8(p) if bits == 8 => p.into_iter().map(u32::from).collect(),
             Pixels::U16(p) if bits == 16 => p.into_iter().map(u32::from).collect(),
@@ -323,7 +329,7 @@ fn rendering_8_and_16_bit_with_saturation() {
             noise: true,
             ..opts
         };
-        let px = render_camera_image(&cam, &[], &noisy, &mut StdRng::seed_from_u64(2));
+        let px = render_camera_image(&cam, &[], &noisy, 0, &mut StdRng::seed_from_u64(2));
         let vals: Vec<f64> = match px {
             Pixels::U8(p) => p.into_iter().map(f64::from).collect(),
             Pixels::U16(p) => p.into_iter().map(f64::from).collect(),
@@ -403,7 +409,7 @@ fn background_pmf(opts: &SimOptions) -> Vec<f64> {
 fn check_background(opts: &SimOptions, seed: u64) {
     let cam = Rig::paper().cameras[0].model.unwrap();
     let values: Vec<usize> =
-        match render_camera_image(&cam, &[], opts, &mut StdRng::seed_from_u64(seed)) {
+        match render_camera_image(&cam, &[], opts, 0, &mut StdRng::seed_from_u64(seed)) {
             Pixels::U8(p) => p.into_iter().map(usize::from).collect(),
             Pixels::U16(p) => p.into_iter().map(usize::from).collect(),
         };
@@ -524,7 +530,7 @@ fn noiseless_image_equals_the_whole_image_render() {
             ..SimOptions::default()
         };
         let model = opts.sensor_model();
-        let fast = render_camera_image(&cam, &blobs, &opts, &mut StdRng::seed_from_u64(1));
+        let fast = render_camera_image(&cam, &blobs, &opts, 0, &mut StdRng::seed_from_u64(1));
         let same = match fast {
             Pixels::U8(p) => {
                 let mut full = vec![0u8; w * h];

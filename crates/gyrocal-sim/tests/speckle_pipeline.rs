@@ -117,3 +117,33 @@ fn undersampled_spots_are_fitted_over_their_pixels() {
         r.noise
     );
 }
+
+#[test]
+fn monte_carlo_on_speckled_images() {
+    // The small version of docs/gyro-monte-carlo.md's "Speckled images": the gyro calibration
+    // with the attitude measured from images whose spots speckle (contrast 0.3, a new pattern
+    // every frame, as behind a rotating diffuser), the tactical gyro's datasheet rate noise
+    // given (the speckled attitude's noise hides it): the attitude honest per frame and the
+    // gyro's errors within their reported uncertainty. (With the pattern fixed to the screens
+    // the gyro's NSE is about 26 % high: the doc's study shows it.)
+    use gyrocal_sim::GyroGrade;
+    use gyrocal_test_support::pipeline::{Source, monte_carlo};
+    let speckled = SpotEffects {
+        speckle_contrast: 0.3,
+        speckle_per_frame: true,
+        ..SpotEffects::default()
+    };
+    // 20 s: on 10 s the uncertainties of a speckled attitude are too large for the fit's
+    // linear regime (two runs gave NSEs of 32 and 45).
+    let study = monte_carlo(
+        Source::Rendered(speckled),
+        2,
+        20.0,
+        GyroGrade::Tactical,
+        true,
+    );
+    study.check();
+    let s = &study.stats;
+    let att_nse = s.att_nse / s.runs as f64;
+    assert!((att_nse / 3.0 - 1.0).abs() < 0.15, "attitude NSE {att_nse}");
+}

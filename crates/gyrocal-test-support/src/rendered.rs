@@ -3,14 +3,19 @@
 //! images with the true cameras, and how it compares with the truth. Shared by the speckle
 //! tests and the `spot_effects` study (`docs/pipeline.md`, "Speckle").
 
+use crate::pipeline::GyroRun;
 use gyrocal_core::attitude::euler_to_matrix;
 use gyrocal_core::camera::Camera;
 use gyrocal_core::rotation::log_so3;
 use gyrocal_io::files::rig::Rig;
+use gyrocal_io::gyro::{attitude_sample, read_gyro};
 use gyrocal_io::pipeline::noise_survey::CameraNoise;
-use gyrocal_io::pipeline::{FrameError, PipelineOptions, process_recording};
-use gyrocal_sim::{SimOptions, simulate};
+use gyrocal_io::pipeline::{FrameError, FrameRecord, PipelineOptions, process_recording};
+use gyrocal_sim::spot_level::gyro_truth;
+use gyrocal_sim::{Compression, GyroOptions, SimOptions, SpotFrameTruth, Truth, simulate};
+use nalgebra::Vector3;
 use std::collections::BTreeMap;
+use std::path::Path;
 
 /// What to render, beyond the simulator's defaults.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -25,6 +30,8 @@ pub struct SpotEffects {
     pub speckle_contrast: f64,
     /// Speckle grain (px).
     pub speckle_grain_px: f64,
+    /// A new speckle pattern every frame instead of one fixed to the screen.
+    pub speckle_per_frame: bool,
     /// Background ramp across each image (DN).
     pub background_ramp_dn: f64,
     /// Spots as the beams' oblique footprints.
@@ -45,6 +52,7 @@ impl Default for SpotEffects {
             seed: 18,
             speckle_contrast: 0.0,
             speckle_grain_px: 1.0,
+            speckle_per_frame: false,
             background_ramp_dn: 0.0,
             beam_footprint: false,
             gain_given: true,
@@ -95,6 +103,7 @@ pub fn sim_options(e: &SpotEffects) -> SimOptions {
         frames_per_marker: u32::from(e.markers),
         speckle_contrast: e.speckle_contrast,
         speckle_grain_px: e.speckle_grain_px,
+        speckle_per_frame: e.speckle_per_frame,
         background_ramp_dn: e.background_ramp_dn,
         beam_footprint: e.beam_footprint,
         spot_electrons: e.spot_electrons.unwrap_or(d.spot_electrons),
@@ -118,17 +127,24 @@ fn failure_group(e: &FrameError) -> String {
     out.chars().take(90).collect()
 }
 
-/// Renders `e` into a temporary directory and measures the attitude from its images.
-pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
-    let dir = tempfile::tempdir().expect("a temporary directory");
-    let options = sim_options(e);
+/// A rendered recording of `options` on the paper rig binned `e.bin` times, measured by the
+/// image pipeline with the true cameras (and, with `e.gain_given`, the true gain): the rig, the
+/// truth and one record per frame, and the pipeline's noise survey.
+struct Measured {
+    rig: Rig,
+    truth: Truth,
+    records: Vec<FrameRecord>,
+    noise: Vec<CameraNoise>,
+}
+
+fn render_and_measure(e: &SpotEffects, options: &SimOptions, dir: &Path) -> Measured {
     let mut rig = Rig::paper_binned(e.bin);
-    let rec = dir.path().join("effects.mcap");
+    let rec = dir.join("effects.mcap");
     let truth = simulate(
         &rig,
-        &options,
+        options,
         &rec,
-        &dir.path().join("effects.truth.json"),
+        &dir.join("effects.truth.json"),
         false,
         &mut |_| {},
     )
@@ -157,6 +173,28 @@ pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
     )
     .expect("the pipeline");
     assert_eq!(records.len(), truth.frames.len(), "one record per frame");
+    Measured {
+        rig,
+        truth,
+        records,
+        noise: summary.noise,
+    }
+}
+
+/// Whether every spot of a frame is on its screen and seen by a camera.
+fn all_seen(t: &SpotFrameTruth) -> bool {
+    (0..4).all(|s| t.on_screen[s] && t.pixels.values().any(|px| px[s].is_some()))
+}
+
+/// Renders `e` into a temporary directory and measures the attitude from its images.
+pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let Measured {
+        truth,
+        records,
+        noise,
+        ..
+    } = render_and_measure(e, &sim_options(e), dir.path());
     let mut out = RenderedAttitude {
         frames: records.len(),
         seen: 0,
@@ -166,13 +204,12 @@ pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
         rms_std_arcsec: [0.0; 3],
         failures: BTreeMap::new(),
         first_failure: None,
-        noise: summary.noise,
+        noise,
     };
     let arcsec = 180.0 / std::f64::consts::PI * 3600.0;
     let mut n = 0usize;
     for (r, t) in records.iter().zip(&truth.frames) {
-        let all_seen =
-            (0..4).all(|s| t.on_screen[s] && t.pixels.values().any(|px| px[s].is_some()));
+        let all_seen = all_seen(t);
         out.seen += usize::from(all_seen);
         let a = match &r.result {
             Ok(a) => a,
@@ -207,4 +244,74 @@ pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
         out.rms_std_arcsec[k] = (out.rms_std_arcsec[k] / n).sqrt();
     }
     out
+}
+
+/// A gyro calibration run on rendered images: `seconds` of `e`'s spots at 50 Hz (its `frames`
+/// and `seed` replaced) with `gyro` in the model, uncompressed, measured by the image pipeline;
+/// the gyro read back from the recording as `gyrocal run` reads it. The truth is the gyro's
+/// error model with its bias the constant one plus the drift's mean over the posed frames.
+pub fn rendered_gyro_run(e: &SpotEffects, seed: u64, seconds: f64, gyro: GyroOptions) -> GyroRun {
+    let e = SpotEffects {
+        frames: (seconds * 50.0).round() as usize,
+        seed,
+        ..*e
+    };
+    let options = SimOptions {
+        gyro: Some(gyro),
+        compression: Compression::None,
+        ..sim_options(&e)
+    };
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let Measured {
+        rig,
+        truth,
+        records,
+        ..
+    } = render_and_measure(&e, &options, dir.path());
+    let t0 = records
+        .iter()
+        .find(|r| r.result.is_ok())
+        .expect("a posed frame")
+        .stamp_ns;
+    let mut run = GyroRun {
+        attitude: Vec::new(),
+        true_attitude: Vec::new(),
+        gyro: Vec::new(),
+        truth: gyro_truth(&gyro),
+        frames: records.len(),
+        without_pose: 0,
+        lost: 0,
+    };
+    for (r, t) in records.iter().zip(&truth.frames) {
+        match attitude_sample(r, t0) {
+            Some(a) => {
+                run.attitude.push(a);
+                let [y, p, q] = t.angles_rad;
+                run.true_attitude.push(euler_to_matrix(y, p, q));
+            }
+            None => {
+                run.without_pose += 1;
+                run.lost += usize::from(all_seen(t));
+            }
+        }
+    }
+    let (samples, _) = read_gyro(
+        &dir.path().join("effects.mcap"),
+        &rig.topics.gyro,
+        t0,
+        Some(gyro.range),
+    )
+    .expect("the gyro's samples");
+    run.gyro = samples;
+    let span = match (run.attitude.first(), run.attitude.last()) {
+        (Some(a), Some(b)) => (a.t_s, b.t_s),
+        _ => (0.0, 0.0),
+    };
+    let epoch = u64::try_from(t0).expect("a stamp after 1970");
+    let drift = truth
+        .gyro_samples()
+        .expect("the simulated gyro")
+        .mean_drift(epoch, span);
+    run.truth.bias += Vector3::from(drift);
+    run
 }

@@ -780,7 +780,23 @@ pub struct GyroFit {
     /// (`None` only for a fit rebuilt from a record written before it existed).
     #[serde(default)]
     pub range: Option<MotionRange>,
+    /// For each parameter, the factor (at least 1) by which its standard deviation was grown
+    /// for the attitude errors' correlation from frame to frame, which the fit's covariance
+    /// model leaves out (a speckle fixed to the screens moves the centroids of a slowly moving
+    /// spot alike in neighbouring frames): the ratio of the residuals' own (Newey-West)
+    /// covariance of the estimate to the model's, over [`AUTOCORRELATION_WINDOW_S`]; 1 for the
+    /// terms not estimated (`None` only for a fit rebuilt from a record written before it
+    /// existed). The covariance includes it.
+    #[serde(default)]
+    pub autocorrelation: Option<SVector<f64, N_PARAMS>>,
 }
+
+/// The span of lags (s) over which [`GyroFit::autocorrelation`] sums the products of the
+/// fit's scores (Bartlett weights): a slowly moving spot keeps its speckle for up to about a
+/// tenth of a second near the swing's turning points.
+pub const AUTOCORRELATION_WINDOW_S: f64 = 0.5;
+/// Most lags [`GyroFit::autocorrelation`] sums (the window at 256 Hz).
+const MAX_AUTOCORRELATION_LAGS: usize = 128;
 
 /// The ranges of body rate and specific force a fit's gyro samples covered (over the
 /// attitude's span), per body axis: a rate model's nonlinearity and a g-squared term are known
@@ -1435,6 +1451,31 @@ fn pass_chunk<const JAC: bool>(
     a1: usize,
     visit: &mut dyn FnMut(f64, &Vector3<f64>, f64),
 ) -> Pass {
+    chained::<JAC>(e, q_psd, max_interval, a0, a1, visit, None)
+}
+
+/// [`pass_chunk`] with the normal equations, each interval's score also added to `scores`.
+fn pass_chunk_scored(
+    e: &Eval<'_>,
+    q_psd: f64,
+    max_interval: f64,
+    a0: usize,
+    a1: usize,
+    scores: Option<&mut ScoreLags>,
+) -> Pass {
+    chained::<true>(e, q_psd, max_interval, a0, a1, &mut |_, _, _| {}, scores)
+}
+
+/// The chain of [`pass_chunk`], with the scores of [`pass_chunk_scored`].
+fn chained<const JAC: bool>(
+    e: &Eval<'_>,
+    q_psd: f64,
+    max_interval: f64,
+    a0: usize,
+    a1: usize,
+    visit: &mut dyn FnMut(f64, &Vector3<f64>, f64),
+    mut scores: Option<&mut ScoreLags>,
+) -> Pass {
     let mut out = Pass::new();
     let mut cache = RateCache::new();
     let (ta, dt) = (e.att[a0].t_s, e.model.time_offset_s);
@@ -1526,6 +1567,13 @@ fn pass_chunk<const JAC: bool>(
                 for (((v, x0), x1), x2) in col.iter_mut().zip(r0).zip(r1).zip(r2) {
                     *v += x0 * a0 + x1 * a1 + x2 * a2;
                 }
+            }
+            if let Some(sc) = scores.as_deref_mut() {
+                let mut g = [0.0; N_PARAMS];
+                for (c, v) in g[..np].iter_mut().enumerate() {
+                    *v = r0[c] * z[0] + r1[c] * z[1] + r2[c] * z[2];
+                }
+                sc.add(&g, np);
             }
         }
         out.chi2 += z.norm_squared();
@@ -2125,8 +2173,11 @@ fn fit<J: Jobs>(
             iterations += it;
         }
         let mut fit = finish(m, &last, (q, search.kind), iterations, coarse, options)?;
+        // The linear regime is the model's: checked along its own covariance, before the
+        // residuals' autocorrelation grows it.
         fit.linearity = Some(linearity(att, gyro, &fit, options, jobs));
         fit.range = Some(motion_range(att, gyro, &fit.model, options));
+        let fit = with_autocorrelation(att, gyro, fit, options, jobs);
         return stopped_or(fit, jobs);
     };
     let (m, last, iterations) = solve(att, gyro, model, q_given, options, jobs)?;
@@ -2140,6 +2191,7 @@ fn fit<J: Jobs>(
     )?;
     fit.linearity = Some(linearity(att, gyro, &fit, options, jobs));
     fit.range = Some(motion_range(att, gyro, &fit.model, options));
+    let fit = with_autocorrelation(att, gyro, fit, options, jobs);
     stopped_or(fit, jobs)
 }
 
@@ -2206,7 +2258,124 @@ fn finish(
         linearity: None,
         separation: Some(separation),
         range: None,
+        autocorrelation: None,
     })
+}
+
+/// The running sums of the scores' autocorrelation (Newey-West): each interval's score
+/// `g_i = Z_i^T z_i` (its whitened Jacobian and residual) with the last `lags` ones, Bartlett
+/// weighted, `sum_i g_i g_i^T + sum_l w_l (g_i g_i-l^T + g_i-l g_i^T)`.
+struct ScoreLags {
+    lags: usize,
+    ring: [[f64; N_PARAMS]; MAX_AUTOCORRELATION_LAGS],
+    next: usize,
+    filled: usize,
+    sum: SMatrix<f64, N_PARAMS, N_PARAMS>,
+}
+
+impl ScoreLags {
+    fn new(lags: usize) -> Self {
+        ScoreLags {
+            lags: lags.clamp(1, MAX_AUTOCORRELATION_LAGS),
+            ring: [[0.0; N_PARAMS]; MAX_AUTOCORRELATION_LAGS],
+            next: 0,
+            filled: 0,
+            sum: SMatrix::zeros(),
+        }
+    }
+
+    /// Adds the score `g` (its first `np` entries; the rest are fixed parameters').
+    fn add(&mut self, g: &[f64; N_PARAMS], np: usize) {
+        let mut lagged = [0.0; N_PARAMS];
+        for l in 1..=self.filled.min(self.lags) {
+            let w = 1.0 - l as f64 / (self.lags + 1) as f64;
+            let past = &self.ring[(self.next + self.lags - l) % self.lags];
+            for (v, x) in lagged[..np].iter_mut().zip(&past[..np]) {
+                *v += w * x;
+            }
+        }
+        let h = self.sum.as_mut_slice();
+        for b in 0..np {
+            let col = &mut h[b * N_PARAMS..b * N_PARAMS + np];
+            let (gb, lb) = (g[b], lagged[b]);
+            for ((v, ga), la) in col.iter_mut().zip(&g[..np]).zip(&lagged[..np]) {
+                *v += ga * (gb + lb) + la * gb;
+            }
+        }
+        self.ring[self.next] = *g;
+        self.next = (self.next + 1) % self.lags;
+        self.filled += 1;
+    }
+}
+
+/// `fit` with its covariance grown for the attitude errors' autocorrelation
+/// ([`GyroFit::autocorrelation`]): one pass at the solution summing the scores' products over
+/// [`AUTOCORRELATION_WINDOW_S`]; each free parameter's variance becomes the larger of the
+/// model's and the sandwich `C M C`'s (`C` the model's covariance, `M` those sums), the
+/// correlations kept. Under the fit's model `M` estimates `C^-1` and the factors scatter about
+/// 1 by about `sqrt(4 L / 3 n)` (`L` lags, `n` intervals): taking the larger makes a short
+/// record's uncertainty a little conservative.
+#[cfg(feature = "alloc")]
+fn with_autocorrelation<J: Jobs>(
+    att: &[AttitudeSample],
+    gyro: &[GyroSample],
+    mut fit: GyroFit,
+    options: &GyroFitOptions,
+    jobs: &J,
+) -> GyroFit {
+    let n = att.len().saturating_sub(1);
+    let mean_interval = (att[n].t_s - att[0].t_s) / n.max(1) as f64;
+    let lags = if mean_interval > 0.0 {
+        libm::round(AUTOCORRELATION_WINDOW_S / mean_interval) as usize
+    } else {
+        1
+    };
+    let e = Eval::new(att, gyro, fit.model, options).covered_at(fit.model.time_offset_s);
+    let np = e.normal_params;
+    let chunks = n.div_ceil(CHAIN_CHUNK).max(1);
+    let mut sum = SMatrix::<f64, N_PARAMS, N_PARAMS>::zeros();
+    jobs.run(
+        chunks,
+        |c| {
+            if jobs.stop_requested() {
+                return SMatrix::zeros();
+            }
+            let a0 = c * CHAIN_CHUNK;
+            let mut scores = alloc::boxed::Box::new(ScoreLags::new(lags));
+            pass_chunk_scored(
+                &e,
+                fit.rate_noise_psd,
+                options.max_interval_s,
+                a0,
+                (a0 + CHAIN_CHUNK).min(n),
+                Some(&mut scores),
+            );
+            scores.sum
+        },
+        |m| sum += m,
+    );
+    // Only the first `np` parameters' sums are kept: the rest are fixed.
+    let free = |p: usize| p < np && options.terms.free(p);
+    let c = &fit.covariance;
+    let mut factor = SVector::<f64, N_PARAMS>::from_element(1.0);
+    for p in (0..N_PARAMS).filter(|&p| free(p) && c[(p, p)] > 0.0) {
+        // (C M C)_pp = c_p^T M c_p, c_p the covariance's column p.
+        let mut v = 0.0;
+        for a in (0..np).filter(|&a| free(a)) {
+            let mut row = 0.0;
+            for b in (0..np).filter(|&b| free(b)) {
+                row += sum[(a, b)] * c[(b, p)];
+            }
+            v += c[(a, p)] * row;
+        }
+        let ratio = v / c[(p, p)];
+        if ratio.is_finite() && ratio > 1.0 {
+            factor[p] = sqrt(ratio);
+        }
+    }
+    fit.covariance = SMatrix::from_fn(|i, j| c[(i, j)] * factor[i] * factor[j]);
+    fit.autocorrelation = Some(factor);
+    fit
 }
 
 /// The chi-square's rises at one standard deviation either side of `fit` (see [`Linearity`]):

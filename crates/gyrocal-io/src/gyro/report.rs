@@ -145,6 +145,11 @@ pub struct GyroReport {
     /// information below 0.01, `gyrocal_core::gyro::GyroFit::POOR_SEPARATION`): their values
     /// rest on what the motion barely shows, and their uncertainties are large for it.
     pub poorly_separated: Vec<Separation>,
+    /// How much the attitude errors' correlation from frame to frame grew the standard
+    /// deviations (`gyrocal_core::gyro::GyroFit::autocorrelation`; absent for a fit rebuilt
+    /// from a record written before it existed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub autocorrelation: Option<AutocorrelationReport>,
     /// The rates and specific forces the motion covered, over which the calibration holds.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub motion_range: Option<MotionRangeReport>,
@@ -164,6 +169,21 @@ pub struct ScaleFactorNonlinearity {
     pub quadratic_ppm_per_deg_s: [Value; 3],
     /// ppm per (deg/s)^2.
     pub cubic_ppm_per_deg_s2: [Value; 3],
+}
+
+/// The standard deviations' growth for the attitude errors' correlation from frame to frame.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct AutocorrelationReport {
+    /// The largest factor (at least 1).
+    pub largest: f64,
+    /// Its parameter.
+    pub parameter: &'static str,
+    /// Estimated parameters whose standard deviation grew by more than 5 %.
+    pub grown: usize,
+    /// Estimated parameters.
+    pub estimated: usize,
+    /// The span of lags summed (s).
+    pub window_s: f64,
 }
 
 /// A parameter the motion separates poorly.
@@ -439,6 +459,21 @@ impl GyroReport {
                 }
             })
             .collect();
+        let autocorrelation = fit.autocorrelation.map(|f| {
+            let free: Vec<usize> = (0..N_PARAMS).filter(|&p| fit.terms.free(p)).collect();
+            let top = free
+                .iter()
+                .copied()
+                .max_by(|&a, &b| f[a].total_cmp(&f[b]))
+                .unwrap_or(0);
+            AutocorrelationReport {
+                largest: f[top],
+                parameter: PARAMETER_NAMES[top],
+                grown: free.iter().filter(|&&p| f[p] > 1.05).count(),
+                estimated: free.len(),
+                window_s: gyrocal_core::gyro::AUTOCORRELATION_WINDOW_S,
+            }
+        });
         let motion_range = fit.range.map(|r| MotionRangeReport {
             rate_deg_s: r.rate_rad_s.map(|a| a.map(f64::to_degrees)),
             force_g: r.force_m_s2.map(|a| a.map(|f| f / STANDARD_GRAVITY)),
@@ -475,6 +510,7 @@ impl GyroReport {
             scale_factor_nonlinearity,
             g_squared_deg_h_g2,
             poorly_separated,
+            autocorrelation,
             motion_range,
             linearity: fit.linearity.map(|l| LinearityReport {
                 least_determined: l.least_determined,
@@ -651,6 +687,24 @@ impl GyroReport {
                      record longer or with more motion"
                 );
             }
+        }
+        if let Some(a) = &self.autocorrelation {
+            let _ = if a.grown == 0 {
+                writeln!(
+                    s,
+                    "  frame-to-frame correlation of the attitude errors: none that the \
+                     uncertainties miss (largest factor {:.3}, {}; lags over {} s)",
+                    a.largest, a.parameter, a.window_s
+                )
+            } else {
+                writeln!(
+                    s,
+                    "  frame-to-frame correlation of the attitude errors (such as a speckle fixed to the \
+                     screens, a slow spot): {} of {} standard deviations grown for it, by up to \
+                     {:.3} ({}; the residuals' covariance over lags of {} s); included above",
+                    a.grown, a.estimated, a.largest, a.parameter, a.window_s
+                )
+            };
         }
         if !self.correlations.is_empty() {
             let list: Vec<String> = self

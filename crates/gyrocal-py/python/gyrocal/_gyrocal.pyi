@@ -589,6 +589,13 @@ class GyroCalibration:
         gyro.json without it.
         """
     @property
+    def autocorrelation(self) -> Optional[_Float64Array]:
+        """Each parameter's standard-deviation factor for the attitude errors' correlation from
+        frame to frame, a new (len(parameter_names),) float64 array, at least 1 (1 for the terms
+        not estimated): the covariance includes it. None for a result rebuilt from a dict or
+        gyro.json without it.
+        """
+    @property
     def poorly_separated(self) -> Tuple[Tuple[str, float, Optional[str], float], ...]:
         """The estimated parameters the motion separates poorly (separation below 0.01), a tuple
         of (name, separation, most correlated parameter, correlation).
@@ -729,7 +736,7 @@ class GyroCalibration:
         coarse_time_offset (s, the clock-offset search's result, or None), iterations, the
         bias drift bias_rate (raw units/s), bias_quadratic (raw units/s^2) with its epoch
         bias_epoch (s, gyro clock), the further terms asymmetry, nonlinearity_quadratic,
-        nonlinearity_cubic and G2, separation (one per parameter, or None) and motion_range
+        nonlinearity_cubic and G2, separation and autocorrelation (one per parameter, or None) and motion_range
         (rate and force, or None); the budget: std_reference and std_total (like std, or
         None) and budget_std (None, or every parameter's standard deviation by source in
         parameter_names order: parameter_names, sources (name, std), std_reference, std_total,
