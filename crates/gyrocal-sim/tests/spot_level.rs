@@ -104,7 +104,15 @@ fn the_spot_level_run_measures_what_the_rendered_images_give() {
     let arw = o.gyro.unwrap().arw_rad_sqrt_s;
     let fr = fit_at(&rendered, &gyro, Some(arw * arw));
     let fs = fit_at(&spot.attitude, &spot.gyro, Some(arw * arw));
-    let (sr, ss) = (fr.std().to_vector(), fs.std().to_vector());
+    // The model's uncertainties, before the check of the residuals' frame-to-frame correlation
+    // grows them (`GyroFit::autocorrelation`, by factors that scatter from run to run about 1 on
+    // independent frames, as these are): the attitude's covariances alone set them.
+    let model_std = |f: &GyroFit| {
+        f.std()
+            .to_vector()
+            .component_div(&f.autocorrelation.expect("the check's factors"))
+    };
+    let (sr, ss) = (model_std(&fr), model_std(&fs));
     for p in (0..N_PARAMS).filter(|&p| fr.terms.free(p)) {
         let ratio = sr[p] / ss[p];
         assert!(

@@ -1454,19 +1454,8 @@ fn pass_chunk<const JAC: bool>(
     chained::<JAC>(e, q_psd, max_interval, a0, a1, visit, None)
 }
 
-/// [`pass_chunk`] with the normal equations, each interval's score also added to `scores`.
-fn pass_chunk_scored(
-    e: &Eval<'_>,
-    q_psd: f64,
-    max_interval: f64,
-    a0: usize,
-    a1: usize,
-    scores: Option<&mut ScoreLags>,
-) -> Pass {
-    chained::<true>(e, q_psd, max_interval, a0, a1, &mut |_, _, _| {}, scores)
-}
-
-/// The chain of [`pass_chunk`], with the scores of [`pass_chunk_scored`].
+/// The chain of [`pass_chunk`]; with `scores` (and `JAC`), each interval's score is also added
+/// to them.
 fn chained<const JAC: bool>(
     e: &Eval<'_>,
     q_psd: f64,
@@ -2342,12 +2331,13 @@ fn with_autocorrelation<J: Jobs>(
             }
             let a0 = c * CHAIN_CHUNK;
             let mut scores = alloc::boxed::Box::new(ScoreLags::new(lags));
-            pass_chunk_scored(
+            chained::<true>(
                 &e,
                 fit.rate_noise_psd,
                 options.max_interval_s,
                 a0,
                 (a0 + CHAIN_CHUNK).min(n),
+                &mut |_, _, _| {},
                 Some(&mut scores),
             );
             scores.sum
