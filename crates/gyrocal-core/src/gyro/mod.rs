@@ -1433,6 +1433,7 @@ fn pass<const JAC: bool, J: Jobs>(e: &Eval<'_>, q_psd: f64, max_interval: f64, j
             a0,
             (a0 + CHAIN_CHUNK).min(n),
             &mut |_, _, _| {},
+            None,
         )
     };
     let mut out = Pass::new();
@@ -1442,21 +1443,9 @@ fn pass<const JAC: bool, J: Jobs>(e: &Eval<'_>, q_psd: f64, max_interval: f64, j
 
 /// Streams the intervals `a0..a1` as one chain: whitens each residual against the
 /// block-tridiagonal covariance and accumulates the normal equations (if `JAC`; otherwise only
-/// the cost); `visit` sees every interval's raw residual.
+/// the cost); `visit` sees every interval's raw residual; with `scores` (and `JAC`), each
+/// interval's score is also added to them.
 fn pass_chunk<const JAC: bool>(
-    e: &Eval<'_>,
-    q_psd: f64,
-    max_interval: f64,
-    a0: usize,
-    a1: usize,
-    visit: &mut dyn FnMut(f64, &Vector3<f64>, f64),
-) -> Pass {
-    chained::<JAC>(e, q_psd, max_interval, a0, a1, visit, None)
-}
-
-/// The chain of [`pass_chunk`]; with `scores` (and `JAC`), each interval's score is also added
-/// to them.
-fn chained<const JAC: bool>(
     e: &Eval<'_>,
     q_psd: f64,
     max_interval: f64,
@@ -2331,7 +2320,7 @@ fn with_autocorrelation<J: Jobs>(
             }
             let a0 = c * CHAIN_CHUNK;
             let mut scores = alloc::boxed::Box::new(ScoreLags::new(lags));
-            chained::<true>(
+            pass_chunk::<true>(
                 &e,
                 fit.rate_noise_psd,
                 options.max_interval_s,
@@ -2434,7 +2423,7 @@ pub fn residuals(
 ) -> Result<usize, GyroError> {
     let e = checked_eval(att, gyro, model, options)?;
     let n = att.len().saturating_sub(1);
-    Ok(pass_chunk::<false>(&e, 0.0, options.max_interval_s, 0, n, visit).intervals)
+    Ok(pass_chunk::<false>(&e, 0.0, options.max_interval_s, 0, n, visit, None).intervals)
 }
 
 /// The gradient `J^T W r` of the whitened chi-square of `model` on `att` at rate-noise PSD
