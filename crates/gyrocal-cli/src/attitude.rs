@@ -238,4 +238,13 @@ pub fn print_summary(s: &PipelineSummary) {
     for n in &s.noise {
         println!("{}", n.summary());
     }
+    // The cameras whose spots speckle: the speckle their fits carry (and the cameras where
+    // more than a few spots show excess noise without a speckle pooled).
+    for sp in s
+        .speckle
+        .iter()
+        .filter(|sp| sp.speckle.is_some() || sp.spots[1] * 20 > sp.spots[0])
+    {
+        println!("{}", sp.summary());
+    }
 }

@@ -7,8 +7,9 @@
 //! must stay what it was. Run with `--nocapture` for the table.
 
 use gyrocal_core::spot::{
-    DetectOptions, ImageView, NoiseDraw, NoiseSums, Run, SensorModel, SimSpot, Spot, detect_spots,
-    render_spots_lit,
+    DetectOptions, ImageView, NoiseDraw, NoiseSums, Run, SensorModel, SimSpot, Speckle,
+    SpecklePool, Spot, centroid_cramer_rao, detect_spots, render_spots_lit,
+    speckled_centroid_cramer_rao,
 };
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -89,16 +90,49 @@ struct Stats {
     grain: f64,
     /// The spots' residual sums, pooled as a camera's are.
     sums: NoiseSums,
+    /// Their speckle, pooled as a camera's is.
+    pool: SpecklePool,
+    /// The moments centroids' squared errors and reported variances (px^2).
+    moments_err2: f64,
+    moments_var: f64,
+    /// Groups of [`GROUP`] spots averaged with inverse-variance weights, as a fit weighs frames:
+    /// their count and the sum of the averages' squared errors over their reported variances
+    /// (1 expected per coordinate), with the running group's sums `[sum w, sum w e]` per
+    /// coordinate.
+    groups: usize,
+    group_nse: f64,
+    group: [[f64; 2]; 2],
+    in_group: usize,
 }
+
+/// Spots per inverse-variance weighted average.
+const GROUP: usize = 10;
 
 impl Stats {
     /// Actual RMS error per coordinate over the RMS reported standard deviation.
     fn ratio(&self) -> f64 {
         (self.err2 / self.var).sqrt()
     }
+    /// The weighted averages' RMS error over their reported standard deviation: what a
+    /// weighted fit over many spots gets, 1 when the weights are honest.
+    fn weighted_ratio(&self) -> f64 {
+        (self.group_nse / (2 * self.groups.max(1)) as f64).sqrt()
+    }
 }
 
 fn run(trials: usize, seed: u64, sigma: f64, contrast: f64, give_gain: bool) -> Stats {
+    run_with(trials, seed, sigma, contrast, give_gain, None)
+}
+
+/// [`run`] with the speckle known to the detector (`DetectOptions::speckle`).
+fn run_with(
+    trials: usize,
+    seed: u64,
+    sigma: f64,
+    contrast: f64,
+    give_gain: bool,
+    known: Option<Speckle>,
+) -> Stats {
     let sensor = sensor();
     // Peak about 150 DN above the background.
     let electrons = 150.0 * sensor.gain_e_per_dn * 2.0 * std::f64::consts::PI * sigma * sigma;
@@ -108,6 +142,7 @@ fn run(trials: usize, seed: u64, sigma: f64, contrast: f64, give_gain: bool) -> 
     let mut spots = [Spot::EMPTY; 4];
     let options = DetectOptions {
         gain_e_per_dn: give_gain.then_some(sensor.gain_e_per_dn),
+        speckle: known,
         ..Default::default()
     };
     let mut st = Stats::default();
@@ -166,12 +201,28 @@ fn run(trials: usize, seed: u64, sigma: f64, contrast: f64, give_gain: bool) -> 
         let z = (e.transpose() * s.covariance.try_inverse().unwrap() * e)[(0, 0)];
         st.nse += z;
         st.moments += usize::from(s.fit.is_none());
+        let em = s.moments - nalgebra::Vector2::new(spot.u, spot.v);
+        st.moments_err2 += em.norm_squared();
+        st.moments_var += s.moments_covariance.trace();
+        for c in 0..2 {
+            let w = 1.0 / s.covariance[(c, c)];
+            st.group[c][0] += w;
+            st.group[c][1] += w * e[c];
+        }
+        st.in_group += 1;
+        if st.in_group == GROUP {
+            st.groups += 1;
+            st.group_nse += st.group.iter().map(|g| g[1] * g[1] / g[0]).sum::<f64>();
+            st.group = [[0.0; 2]; 2];
+            st.in_group = 0;
+        }
         st.scaled += usize::from(s.fit.is_some_and(|f| f.excess_noise > 1.0));
         if let Some(f) = s.fit {
             st.excess.push(f.excess_noise);
             st.contrast += f.speckle_contrast;
             st.grain += f.speckle_grain_px;
             st.sums.add(&f.noise_sums);
+            st.pool.add(&f);
         }
     }
     st
@@ -270,5 +321,128 @@ fn a_cameras_pooled_spots_give_its_gain_and_show_its_speckle() {
         } else {
             assert!(m.inv_gain > 10.0 * truth, "{m:?}");
         }
+    }
+}
+
+#[test]
+fn a_cameras_pooled_speckle_gives_its_spots_an_honest_weight() {
+    // A camera's speckle pooled over 300 spots (as the pipeline pools it, its contrast
+    // measured twice), then given to the detector: every spot is fitted with weights that include it and its covariance is that
+    // speckle's. Against each spot's own measurement, the fit is more than twice as precise
+    // (near the Cramér-Rao bound of a speckled spot), the reported std still matches the
+    // scatter, and the inverse-variance weighted averages of ten spots (what a fit over frames
+    // computes) keep their reported uncertainty, where each spot's own estimate, which
+    // scatters with its error, makes them overconfident. The moments' covariance, the
+    // fallback of a failed fit, grows with the known speckle too.
+    println!(
+        "sigma px  contrast  pooled contrast, grain  error/std own, pooled  weighted average \
+         own, pooled  moments error/std own, pooled  CRB px clean, speckled  RMS/CRB fit, \
+         moments"
+    );
+    let mut failures = Vec::new();
+    for (k, &(sigma, contrast)) in [(2.0, 0.3), (1.5, 0.3), (2.0, 0.6), (1.0, 0.3), (1.0, 0.6)]
+        .iter()
+        .enumerate()
+    {
+        let own = run(300, 900 + k as u64, sigma, contrast, true);
+        // Pooled from each spot's own measurement, then measured again by the same spots
+        // fitted with it, as the pipeline's survey does.
+        let first = own.pool.speckle(0.5).expect("a pooled speckle");
+        let again = run_with(300, 900 + k as u64, sigma, contrast, true, Some(first));
+        let sp = again.pool.refine(first);
+        let pooled = run_with(300, 950 + k as u64, sigma, contrast, true, Some(sp));
+        let moments = |st: &Stats| (st.moments_err2 / st.moments_var).sqrt();
+        // The bound of a spot like the trials' (their mean peak, a sub-pixel position), with the
+        // speckle rendered: the mean of 1 / c^2 (rounded) patterns of grain 1 px.
+        let sensor = sensor();
+        let spot = SimSpot {
+            u: 19.3,
+            v: 19.6,
+            sigma_major: sigma,
+            sigma_minor: sigma,
+            angle: 0.0,
+            electrons: 150.0 * sensor.gain_e_per_dn * 2.0 * std::f64::consts::PI * sigma * sigma,
+        };
+        let rendered = Speckle {
+            contrast: 1.0 / (1.0 / (contrast * contrast)).round().sqrt(),
+            grain_px: 1.0,
+        };
+        let per_axis = |c: nalgebra::Matrix2<f64>| (c.trace() / 2.0).sqrt();
+        let clean = per_axis(centroid_cramer_rao(&spot, &sensor).unwrap());
+        let crb = per_axis(speckled_centroid_cramer_rao(&spot, &sensor, rendered).unwrap());
+        let rms = |e2: f64| (e2 / (2 * pooled.n) as f64).sqrt();
+        let (fit_crb, moments_crb) = (rms(pooled.err2) / crb, rms(pooled.moments_err2) / crb);
+        println!(
+            "{sigma:8.1}  {contrast:8.1}  {:.3}, {:.2}  {:.3}, {:.3}  {:.3}, {:.3}  {:.3}, {:.3}  \
+             {clean:.4}, {crb:.4}  {fit_crb:.3}, {moments_crb:.3}",
+            sp.contrast,
+            sp.grain_px,
+            own.ratio(),
+            pooled.ratio(),
+            own.weighted_ratio(),
+            pooled.weighted_ratio(),
+            moments(&own),
+            moments(&pooled),
+        );
+        if (sp.contrast / contrast - 1.0).abs() > 0.15 {
+            failures.push(format!("sigma {sigma}, contrast {contrast}: pooled {sp:?}"));
+        }
+        // Both within 30 %: 30 groups of ten leave the weighted ratio 13 % of statistical
+        // scatter, and on these spots of 1.5 to 2 px the pooled contrast is 6 to 9 % low, the
+        // reported std up to 23 % small at contrast 0.6 (the spot module's documentation).
+        for (what, r) in [
+            ("error/std", pooled.ratio()),
+            ("weighted average", pooled.weighted_ratio()),
+        ] {
+            if (r - 1.0).abs() > 0.3 {
+                failures.push(format!("sigma {sigma}, contrast {contrast}: {what} {r:.3}"));
+            }
+        }
+        // No estimator beats the bound (beyond the 300 spots' 4 % of scatter), and the fit
+        // that weighs the pooled speckle comes near it (2.3 to 2.9 times it with the shot
+        // noise's weights alone).
+        if fit_crb < 0.92 || moments_crb < 0.92 {
+            failures.push(format!(
+                "sigma {sigma}, contrast {contrast}: below the bound ({fit_crb:.3}, \
+                 {moments_crb:.3})"
+            ));
+        }
+        if fit_crb > 1.3 {
+            failures.push(format!(
+                "sigma {sigma}, contrast {contrast}: the fit at {fit_crb:.3} times the bound"
+            ));
+        }
+        // The moments' std grows from far too small to at least the scatter's 80 %.
+        if moments(&pooled) > 1.25 {
+            failures.push(format!(
+                "sigma {sigma}, contrast {contrast}: moments error/std {:.3}",
+                moments(&pooled)
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+fn the_speckled_bound_is_the_clean_one_without_speckle_and_grows_with_it() {
+    let sensor = sensor();
+    let spot = SimSpot::round(19.3, 19.6, 1.5, 150.0 * sensor.gain_e_per_dn * 14.1);
+    let clean = centroid_cramer_rao(&spot, &sensor).unwrap().trace();
+    let mut last = 0.0;
+    for contrast in [0.0, 0.1, 0.3, 0.6] {
+        let sp = Speckle {
+            contrast,
+            grain_px: 1.0,
+        };
+        let b = speckled_centroid_cramer_rao(&spot, &sensor, sp)
+            .unwrap()
+            .trace();
+        if contrast == 0.0 {
+            // The same bound (over fewer pixels of wing: within 1 %).
+            assert!((b / clean - 1.0).abs() < 0.01, "{b} against {clean}");
+        } else {
+            assert!(b > 1.5 * last, "contrast {contrast}: {b} after {last}");
+        }
+        last = b;
     }
 }

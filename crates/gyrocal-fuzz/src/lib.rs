@@ -604,6 +604,11 @@ fn detect(d: &mut Draw<'_>) {
         min_area_px: d.below(10) as u32,
         max_area_px: d.below(5000) as u32,
         border_margin_px: d.below(4) as u32,
+        // A known speckle, out of its range too (then an option error, never a panic).
+        speckle: d.bool().then(|| spot::Speckle {
+            contrast: d.f64_near(0.5, 1.0),
+            grain_px: d.f64_near(1.0, 1.5),
+        }),
         ..DetectOptions::default()
     };
     let mut runs = vec![Run::default(); d.below(4096)];

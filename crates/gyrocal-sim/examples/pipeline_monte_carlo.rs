@@ -25,6 +25,7 @@ const USAGE: &str = "usage: pipeline_monte_carlo [--runs N (2)] [--seconds S (30
                      [--rate-noise estimated|known (estimated)] \
                      [--source spot-level|rendered (spot-level)] rendered only: [--bin B (2)] \
                      [--speckle CONTRAST (0)] [--grain PX (1)] [--per-frame true|false (false)] \
+                     [--pool-speckle true|false (true)] \
                      [--ramp DN (0)] [--footprints true|false (false)] \
                      [--gain given|estimated (given)]";
 
@@ -46,6 +47,7 @@ fn main() {
             "speckle",
             "grain",
             "per-frame",
+            "pool-speckle",
             "ramp",
             "footprints",
             "gain",
@@ -66,6 +68,7 @@ fn main() {
             speckle_contrast: args.get("speckle", 0.0),
             speckle_grain_px: args.get("grain", 1.0),
             speckle_per_frame: args.get("per-frame", false),
+            pool_speckle: args.get("pool-speckle", true),
             background_ramp_dn: args.get("ramp", 0.0),
             beam_footprint: args.get("footprints", false),
             gain_given: match args.get("gain", "given".to_string()).as_str() {

@@ -13,7 +13,8 @@ use gyrocal_test_support::study::StudyArgs;
 
 const USAGE: &str = "usage: spot_effects [--frames N (500)] [--bin B (2)] [--seed S (18)] \
                      [--grain PX (1)] [--contrasts C,C,... (0,0.3,0.6)] [--ramp DN (40)] \
-                     [--per-frame true|false (false: the speckle fixed to the screens)]";
+                     [--per-frame true|false (false: the speckle fixed to the screens)] \
+                     [--pool-speckle true|false (true: each camera's speckle pooled)]";
 
 fn main() {
     let args = StudyArgs::from_env(
@@ -26,6 +27,7 @@ fn main() {
             "contrasts",
             "ramp",
             "per-frame",
+            "pool-speckle",
         ],
     );
     let base = SpotEffects {
@@ -34,6 +36,7 @@ fn main() {
         seed: args.get("seed", 18),
         speckle_grain_px: args.get("grain", 1.0),
         speckle_per_frame: args.get("per-frame", false),
+        pool_speckle: args.get("pool-speckle", true),
         ..SpotEffects::default()
     };
     let contrasts: Vec<f64> = args
@@ -87,6 +90,9 @@ fn main() {
                 );
                 for n in &r.noise {
                     eprintln!("  {}", n.summary());
+                }
+                for sp in r.speckle.iter().filter(|sp| sp.spots[1] > 0) {
+                    eprintln!("  {}", sp.summary());
                 }
                 if let Some(first) = &r.first_failure {
                     eprintln!("  first lost: {first}");

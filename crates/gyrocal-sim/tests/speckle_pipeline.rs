@@ -20,6 +20,9 @@ fn check(name: &str, r: &RenderedAttitude) {
     for n in &r.noise {
         println!("  {}", n.summary());
     }
+    for sp in &r.speckle {
+        println!("  {}", sp.summary());
+    }
     assert!(
         r.seen >= 60,
         "{name}: {} frames with every spot seen",
@@ -67,6 +70,20 @@ fn speckled_spots_cost_precision_not_frames() {
         "{:?}",
         given.rms_error_arcsec
     );
+    // Each camera's speckle pooled over its spots, near the rendered contrast (0.3 asked).
+    // The 80 frames' spots, a fixed pattern that they cross in 1.6 s, see few independent
+    // grains: the cameras' pooled contrasts scatter by about 15 %.
+    for r in [&given, &estimated] {
+        assert_eq!(r.speckle.len(), 4, "{:?}", r.speckle);
+        for sp in &r.speckle {
+            let c = sp.speckle.map(|s| s.contrast);
+            assert!(
+                c.is_some_and(|c| (c / 0.3 - 1.0).abs() < 0.35),
+                "{}",
+                sp.summary()
+            );
+        }
+    }
 }
 
 #[test]
@@ -101,7 +118,14 @@ fn undersampled_spots_are_fitted_over_their_pixels() {
         seed: 21,
         ..SpotEffects::default()
     };
-    check("bin 4, gain given", &rendered_attitude(&clean));
+    let given = rendered_attitude(&clean);
+    check("bin 4, gain given", &given);
+    // Clean spots: no camera is given a speckle.
+    assert!(
+        given.speckle.iter().all(|sp| sp.speckle.is_none()),
+        "{:?}",
+        given.speckle
+    );
     let r = rendered_attitude(&SpotEffects {
         gain_given: false,
         markers: false,
@@ -124,8 +148,8 @@ fn monte_carlo_on_speckled_images() {
     // with the attitude measured from images whose spots speckle (contrast 0.3, a new pattern
     // every frame, as behind a rotating diffuser), the tactical gyro's datasheet rate noise
     // given (the speckled attitude's noise hides it): the attitude honest per frame and the
-    // gyro's errors within their reported uncertainty. (With the pattern fixed to the screens
-    // the gyro's NSE is about 26 % high: the doc's study shows it.)
+    // gyro's errors within their reported uncertainty (the doc's study has the fixed pattern
+    // and contrast 0.6 too, honest once each camera's speckle is pooled).
     use gyrocal_sim::GyroGrade;
     use gyrocal_test_support::pipeline::{Source, monte_carlo};
     let speckled = SpotEffects {

@@ -327,7 +327,7 @@ pub fn monte_carlo(
     if let Source::Rendered(e) = &source {
         println!(
             "rendered: {} x {} binned, 50 Hz, speckle contrast {} grain {} px ({}), background \
-             ramp {} DN, footprints {}, gain {}",
+             ramp {} DN, footprints {}, gain {}, speckle {}",
             e.bin,
             e.bin,
             e.speckle_contrast,
@@ -339,7 +339,12 @@ pub fn monte_carlo(
             },
             e.background_ramp_dn,
             if e.beam_footprint { "yes" } else { "no" },
-            if e.gain_given { "given" } else { "estimated" }
+            if e.gain_given { "given" } else { "estimated" },
+            if e.pool_speckle {
+                "pooled per camera"
+            } else {
+                "measured per spot"
+            }
         );
     }
     println!(

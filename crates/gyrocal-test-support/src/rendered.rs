@@ -9,7 +9,7 @@ use gyrocal_core::camera::Camera;
 use gyrocal_core::rotation::log_so3;
 use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::{attitude_sample, read_gyro};
-use gyrocal_io::pipeline::noise_survey::CameraNoise;
+use gyrocal_io::pipeline::noise_survey::{CameraNoise, CameraSpeckle};
 use gyrocal_io::pipeline::{FrameError, FrameRecord, PipelineOptions, process_recording};
 use gyrocal_sim::spot_level::gyro_truth;
 use gyrocal_sim::{Compression, GyroOptions, SimOptions, SpotFrameTruth, Truth, simulate};
@@ -42,6 +42,9 @@ pub struct SpotEffects {
     pub spot_electrons: Option<f64>,
     /// The recording has the calibration sequence (one frame per marker) before the spots.
     pub markers: bool,
+    /// The pipeline pools each camera's speckle (`PipelineOptions::pool_speckle`); `false`:
+    /// each spot measures its own.
+    pub pool_speckle: bool,
 }
 
 impl Default for SpotEffects {
@@ -58,6 +61,7 @@ impl Default for SpotEffects {
             gain_given: true,
             spot_electrons: None,
             markers: true,
+            pool_speckle: true,
         }
     }
 }
@@ -84,6 +88,8 @@ pub struct RenderedAttitude {
     pub first_failure: Option<String>,
     /// The noise survey of the cameras without a gain (empty with the gain given).
     pub noise: Vec<CameraNoise>,
+    /// The speckle survey (empty when not pooled).
+    pub speckle: Vec<CameraSpeckle>,
 }
 
 impl RenderedAttitude {
@@ -135,6 +141,7 @@ struct Measured {
     truth: Truth,
     records: Vec<FrameRecord>,
     noise: Vec<CameraNoise>,
+    speckle: Vec<CameraSpeckle>,
 }
 
 fn render_and_measure(e: &SpotEffects, options: &SimOptions, dir: &Path) -> Measured {
@@ -164,7 +171,10 @@ fn render_and_measure(e: &SpotEffects, options: &SimOptions, dir: &Path) -> Meas
         &rig,
         &cams,
         &rec,
-        &PipelineOptions::for_rig(&rig),
+        &PipelineOptions {
+            pool_speckle: e.pool_speckle,
+            ..PipelineOptions::for_rig(&rig)
+        },
         &mut |r| {
             records.push(r.clone());
             Ok(())
@@ -178,6 +188,7 @@ fn render_and_measure(e: &SpotEffects, options: &SimOptions, dir: &Path) -> Meas
         truth,
         records,
         noise: summary.noise,
+        speckle: summary.speckle,
     }
 }
 
@@ -193,6 +204,7 @@ pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
         truth,
         records,
         noise,
+        speckle,
         ..
     } = render_and_measure(e, &sim_options(e), dir.path());
     let mut out = RenderedAttitude {
@@ -205,6 +217,7 @@ pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
         failures: BTreeMap::new(),
         first_failure: None,
         noise,
+        speckle,
     };
     let arcsec = 180.0 / std::f64::consts::PI * 3600.0;
     let mut n = 0usize;

@@ -9,8 +9,9 @@
 //!
 //! The fit is Levenberg-Marquardt (Marquardt's diagonal scaling) on the weighted squared
 //! residuals, the weights recomputed from the model at each iteration,
-//! `w = 1 / (sigma_bg^2 + max(A e, 0) / g)` (background noise plus the spot's shot noise, in
-//! DN^2; `1/g = 0` when the gain is unknown). These iteratively reweighted least squares
+//! `w = 1 / (sigma_bg^2 + max(A e, 0) / g + c^2 max(A e, 0)^2)` (background noise plus the
+//! spot's shot noise, in DN^2; `1/g = 0` when the gain is unknown; the last term only when the
+//! camera's speckle of contrast `c` is known, its correlation left to the covariance). These iteratively reweighted least squares
 //! solve `sum (d - m) / v dm/dp = 0`, the score equation of the Poisson (plus Gaussian read
 //! noise) likelihood, so the estimate is the maximum-likelihood one. Excluded pixels (saturated,
 //! outside the image, or belonging to another component that is not a fragment of this one)
@@ -18,7 +19,7 @@
 //! unbiased (censored pixels simply drop out).
 
 // math's SPD solves kept: a per-spot hot path, and nalgebra's round and refuse differently.
-use super::NoiseSums;
+use super::{GRAIN_GRID, NoiseSums, SpeckleMoments};
 use crate::math::{abs, atan2, invert_spd, solve_spd, sqrt};
 
 /// Largest half-width of the fit window (pixels): windows are at most 41 x 41.
@@ -199,13 +200,22 @@ fn jacobian(s: f64, e: f64, dx: f64, dy: f64, a: f64, b: f64, c: f64) -> [f64; N
     ]
 }
 
+/// A pixel's noise variance (DN^2) for the fit's weights at the model's signal `s`: the
+/// background's, the shot noise's and, when the camera's speckle is known, the speckle's
+/// (`speckle2` its contrast squared; its correlation between pixels is left to the
+/// covariance's sandwich).
+#[inline(always)]
+fn variance(s: f64, noise2: f64, inv_gain: f64, speckle2: f64) -> f64 {
+    let s = s.max(0.0);
+    noise2 + s * inv_gain + speckle2 * s * s
+}
+
 /// Normal equations `H = J^T W J`, gradient `J^T W r`, cost `r^T W r`, with the weights from
 /// the model at `p` stored into `w`.
 fn normal_equations(
     win: &Window,
     p: &[f64; NP],
-    noise2: f64,
-    inv_gain: f64,
+    (noise2, inv_gain, speckle2): (f64, f64, f64),
     w: &mut [f32; MAX_PIX],
 ) -> ([[f64; NP]; NP], [f64; NP], f64, usize) {
     let mut h = [[0.0; NP]; NP];
@@ -225,7 +235,7 @@ fn normal_equations(
                 continue;
             }
             let s = srow[i];
-            let wk = 1.0 / (noise2 + s.max(0.0) * inv_gain);
+            let wk = 1.0 / variance(s, noise2, inv_gain, speckle2);
             w[k] = wk as f32;
             let r = d as f64 - (bg + s);
             let jac = jrow[i];
@@ -264,20 +274,21 @@ fn cost_with(win: &Window, p: &[f64; NP], w: &[f32; MAX_PIX]) -> f64 {
     cost
 }
 
-/// Fits the model to the window from `p` (see the module documentation). `None` when the fit
-/// does not converge within `max_iterations` or its information matrix is singular.
+/// Fits the model to the window from `p` (see the module documentation), each pixel weighed
+/// by the inverse of its [`variance`] under `noise = (noise2, inv_gain, speckle2)`. `None`
+/// when the fit does not converge within `max_iterations` or its information matrix is
+/// singular.
 pub(crate) fn gauss_fit(
     win: &Window,
     mut p: [f64; NP],
-    noise2: f64,
-    inv_gain: f64,
+    noise: (f64, f64, f64),
     max_iterations: u32,
 ) -> Option<FitResult> {
     if !valid(&p, win) {
         return None;
     }
     let mut w = [0f32; MAX_PIX];
-    let (mut h, mut g, mut cost, n) = normal_equations(win, &p, noise2, inv_gain, &mut w);
+    let (mut h, mut g, mut cost, n) = normal_equations(win, &p, noise, &mut w);
     if n <= NP {
         return None;
     }
@@ -311,7 +322,7 @@ pub(crate) fn gauss_fit(
         };
         lambda = (lambda * 0.1).max(1e-9);
         p = pn;
-        (h, g, cost, _) = normal_equations(win, &p, noise2, inv_gain, &mut w);
+        (h, g, cost, _) = normal_equations(win, &p, noise, &mut w);
         let small = abs(d[0]) < 1e-5
             && abs(d[1]) < 1e-5
             && abs(d[2]) <= 1e-5 * p[2]
@@ -368,7 +379,7 @@ pub(crate) fn shot_noise_estimate(
     clip_dn: f64,
 ) -> (f64, NoiseSums) {
     let mut w = [0f32; MAX_PIX];
-    let (h, _, _, _) = normal_equations(win, p, noise2, 0.0, &mut w);
+    let (h, _, _, _) = normal_equations(win, p, (noise2, 0.0, 0.0), &mut w);
     let Some(hinv) = invert_spd(&h) else {
         return (0.0, NoiseSums::default());
     };
@@ -538,6 +549,15 @@ pub(crate) struct Excess {
     pub(crate) contrast: f64,
     /// Its correlation length (px).
     pub(crate) grain_px: f64,
+    /// The residuals' statistics it was measured from (zero for a known speckle).
+    pub(crate) moments: SpeckleMoments,
+}
+
+/// Grains (px) at which a spot's speckle statistics are evaluated: [`GRAIN_GRID`] points
+/// spaced evenly in `log g` over [`GRAIN_RANGE`].
+pub(crate) fn grain_at(j: usize) -> f64 {
+    let (lo, hi) = (libm::log(GRAIN_RANGE.0), libm::log(GRAIN_RANGE.1));
+    libm::exp(lo + (hi - lo) * j as f64 / (GRAIN_GRID - 1) as f64)
 }
 
 /// The chi-square's excess over its degrees of freedom, in its standard deviations, beyond
@@ -548,7 +568,7 @@ const EXCESS_SIGMAS: f64 = 6.0;
 /// Largest reach of the excess noise's correlation (px).
 const MAX_GRAIN_REACH: usize = 6;
 /// Range of the correlation length searched (px).
-const GRAIN_RANGE: (f64, f64) = (0.25, 3.0);
+pub(crate) const GRAIN_RANGE: (f64, f64) = (0.25, 3.0);
 
 /// The fixed parts of a fit for [`excess_noise`]: the window, the solution, its weights.
 struct Sandwich<'a> {
@@ -630,7 +650,7 @@ impl Sandwich<'_> {
     /// The matrices of a speckle of grain `g` (per unit contrast squared):
     /// `B = J^T W S W J` and `D = sum_k w_k J_k (S A J)_k^T`, `S_ij = s_i s_j rho(d_ij)`,
     /// `A` the four-neighbour adjacency.
-    fn speckle_matrices(&self, g: f64) -> ([[f64; NP]; NP], [[f64; NP]; NP]) {
+    fn speckle_matrices(&self, g: f64, with_d: bool) -> ([[f64; NP]; NP], [[f64; NP]; NP]) {
         let mut bm = [[0.0; NP]; NP];
         let mut dm = [[0.0; NP]; NP];
         let mut ju = [0f32; MAX_PIX];
@@ -651,6 +671,9 @@ impl Sandwich<'_> {
                     row[u] += z * jv;
                 }
             });
+            if !with_d {
+                continue;
+            }
             // D's column u: s * (rho * (s (A J_u))).
             self.neighbours(&ju, &mut y);
             let mut sig = [0f32; MAX_PIX];
@@ -704,9 +727,10 @@ fn product(a: &[[f64; NP]; NP], b: &[[f64; NP]; NP]) -> [[f64; NP]; NP] {
 /// `T1 = sum_i w_i s_i^2 - tr(H^-1 B)`, `B = J^T W S W J`, `S_ij = s_i s_j rho(d_ij)`; and the
 /// products of neighbouring residuals `L = r^T A r / 2` (`A` the four-neighbour adjacency),
 /// `E L = -tr(H^-1 E) / 2 + c^2 (rho(1) sum_(i~j) s_i s_j - tr(H^-1 D) + tr(H^-1 B H^-1 E) / 2)`,
-/// `E = J^T A J`, `D = J^T W S A J`. The grain is the one whose `c^2` from the chi-square
-/// predicts the observed `L` (bisection on `log g` within [`GRAIN_RANGE`]). The centroid
-/// covariance is then the sandwich `H^-1 + c^2 H^-1 B H^-1` (its centre block).
+/// `E = J^T A J`, `D = J^T W S A J`. Both growths are evaluated on a grid of grains
+/// ([`grain_at`]), and the grain is the one whose `c^2` from the chi-square predicts the
+/// observed `L` ([`SpeckleMoments::solve`], which a camera's pooled spots solve the same way).
+/// The centroid covariance is then the sandwich `H^-1 + c^2 H^-1 B H^-1` (its centre block).
 pub(crate) fn excess_noise(
     win: &Window,
     p: &[f64; NP],
@@ -714,7 +738,7 @@ pub(crate) fn excess_noise(
     inv_gain: f64,
 ) -> Option<Excess> {
     let mut w = [0f32; MAX_PIX];
-    let (h, _, chi2, n) = normal_equations(win, p, noise2, inv_gain, &mut w);
+    let (h, _, chi2, n) = normal_equations(win, p, (noise2, inv_gain, 0.0), &mut w);
     if n <= NP + 2 {
         return None;
     }
@@ -766,45 +790,115 @@ pub(crate) fn excess_noise(
         }
     }
     let lag_white = -0.5 * trace_product(&hinv, &em);
-    // For a grain g: c^2 from the chi-square, the lag statistic it predicts, and B.
-    let predict = |g: f64| {
-        let (bm, dm) = fit.speckle_matrices(g);
-        let t1 = sum_ws2 - trace_product(&hinv, &bm);
-        let c2 = (chi2 - dof) / t1;
-        let hb = product(&hinv, &bm);
-        let l1 = libm::exp(-0.5 / (g * g)) * lag_ss - trace_product(&hinv, &dm)
-            + 0.5 * trace_product(&product(&hb, &hinv), &em);
-        (lag_white + c2 * l1, c2, bm)
+    // The chi-square's and the lag statistic's growth per unit contrast squared at each grain
+    // of the grid: what a camera's spots pool, and what this spot's estimate solves.
+    let mut moments = SpeckleMoments {
+        excess: chi2 - dof,
+        lag: lag_rr - lag_white,
+        ..SpeckleMoments::default()
     };
-    let (mut lo, mut hi) = (libm::log(GRAIN_RANGE.0), libm::log(GRAIN_RANGE.1));
-    for _ in 0..7 {
-        let mid = 0.5 * (lo + hi);
-        if predict(libm::exp(mid)).0 < lag_rr {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
+    for j in 0..GRAIN_GRID {
+        let g = grain_at(j);
+        let (bm, dm) = fit.speckle_matrices(g, true);
+        let hb = product(&hinv, &bm);
+        moments.t1[j] = sum_ws2 - trace_product(&hinv, &bm);
+        moments.l1[j] = libm::exp(-0.5 / (g * g)) * lag_ss - trace_product(&hinv, &dm)
+            + 0.5 * trace_product(&product(&hb, &hinv), &em);
     }
-    let grain = libm::exp(0.5 * (lo + hi));
-    let (_, c2, bm) = predict(grain);
-    if !(c2 > 0.0 && c2.is_finite()) {
+    let sp = moments.solve()?;
+    let (bm, _) = fit.speckle_matrices(sp.grain_px, false);
+    Some(Excess {
+        cov: sandwich_covariance(&hinv, &bm, sp.contrast * sp.contrast)?,
+        contrast: sp.contrast,
+        grain_px: sp.grain_px,
+        moments,
+    })
+}
+
+/// The centroid covariance of a fit at `p` made with the weights of a known speckle
+/// ([`variance`] with `speckle2 = c^2`), under the noise it has: shot and background noise
+/// `v_i = noise2 + s_i inv_gain` and the speckle, of the caller's contrast and grain, whatever
+/// this spot's residuals say (one spot's measurement scatters, and with its own error). The
+/// sandwich `H^-1 (A + c^2 B) H^-1`, `H = J^T W J`, `A = J^T W V W J` (`V` the shot and
+/// background variances), `B = J^T W S W J` as in [`excess_noise`]. Also returns the trace of
+/// the shot and background noise's share, `H^-1 A H^-1`, and the chi-square's expectation
+/// `a + c^2 b` as `[a, b]`. `None` when the fit's information is singular.
+pub(crate) fn speckle_covariance(
+    win: &Window,
+    p: &[f64; NP],
+    noise2: f64,
+    inv_gain: f64,
+    speckle: super::Speckle,
+) -> Option<(Excess, f64, [f64; 2])> {
+    let c2 = speckle.contrast * speckle.contrast;
+    let mut w = [0f32; MAX_PIX];
+    let (h, _, _, n) = normal_equations(win, p, (noise2, inv_gain, c2), &mut w);
+    if n <= NP {
         return None;
     }
-    let extra = product(&product(&hinv, &bm), &hinv);
+    let hinv = invert_spd(&h)?;
+    let fit = Sandwich { win, p, w: &w };
+    let (bm, _) = fit.speckle_matrices(speckle.grain_px, false);
+    let mut am = [[0.0; NP]; NP];
+    fit.each(|k, s, jac| {
+        let wk = w[k] as f64;
+        let z = wk * wk * variance(s, noise2, inv_gain, 0.0);
+        for (row, ju) in am.iter_mut().zip(jac) {
+            for (a, jv) in row.iter_mut().zip(jac) {
+                *a += z * ju * jv;
+            }
+        }
+    });
+    let shot = product(&product(&hinv, &am), &hinv);
+    // The chi-square's expectation under this noise, `a + c^2 b` (the residuals' projection
+    // `I - Q` applied to `V` and to `S`): what a camera's spots pool to measure the contrast
+    // again as this fit sees it.
+    let (mut sum_wv, mut sum_ws2) = (0.0, 0.0);
+    fit.each(|k, s, _| {
+        let wk = w[k] as f64;
+        sum_wv += wk * variance(s, noise2, inv_gain, 0.0);
+        sum_ws2 += wk * s * s;
+    });
+    let expected = [
+        sum_wv - trace_product(&hinv, &am),
+        sum_ws2 - trace_product(&hinv, &bm),
+    ];
+    let mut total = [[0.0; NP]; NP];
+    for u in 0..NP {
+        for v in 0..NP {
+            total[u][v] = am[u][v] + c2 * bm[u][v];
+        }
+    }
+    let cov = product(&product(&hinv, &total), &hinv);
+    // Symmetric to the last bit (B is summed in single precision).
+    let off = 0.5 * (cov[0][1] + cov[1][0]);
+    let cov = [[cov[0][0], off], [off, cov[1][1]]];
+    if !(cov[0][0] > 0.0 && cov[1][1] > 0.0 && cov[0][0] * cov[1][1] > off * off) {
+        return None;
+    }
+    let excess = Excess {
+        cov,
+        contrast: speckle.contrast,
+        grain_px: speckle.grain_px,
+        moments: SpeckleMoments::default(),
+    };
+    Some((excess, shot[0][0] + shot[1][1], expected))
+}
+
+/// The centre block of `H^-1 + c2 H^-1 B H^-1`; `None` unless positive definite.
+fn sandwich_covariance(
+    hinv: &[[f64; NP]; NP],
+    bm: &[[f64; NP]; NP],
+    c2: f64,
+) -> Option<[[f64; 2]; 2]> {
+    let extra = product(&product(hinv, bm), hinv);
     // Symmetric to the last bit (B is summed in single precision).
     let off = 0.5 * (hinv[0][1] + hinv[1][0] + c2 * (extra[0][1] + extra[1][0]));
     let cov = [
         [hinv[0][0] + c2 * extra[0][0], off],
         [off, hinv[1][1] + c2 * extra[1][1]],
     ];
-    if !(cov[0][0] > 0.0 && cov[1][1] > 0.0 && cov[0][0] * cov[1][1] > off * off) {
-        return None;
-    }
-    Some(Excess {
-        cov,
-        contrast: sqrt(c2),
-        grain_px: grain,
-    })
+    (cov[0][0] > 0.0 && cov[1][1] > 0.0 && cov[0][0] * cov[1][1] > off * off).then_some(cov)
 }
 
 #[cfg(test)]
@@ -841,7 +935,8 @@ mod tests {
                         win.vals[j * n + i] = (bg + s + z * (noise2 + inv_gain * s).sqrt()) as f32;
                     }
                 }
-                let f = gauss_fit(&win, [u, v, amp, bg, a, 0.0, a], noise2, 0.0, 30).unwrap();
+                let f =
+                    gauss_fit(&win, [u, v, amp, bg, a, 0.0, a], (noise2, 0.0, 0.0), 30).unwrap();
                 let (_, sums) = shot_noise_estimate(&win, &f.p, noise2, f64::INFINITY);
                 pooled.add(&sums);
             }

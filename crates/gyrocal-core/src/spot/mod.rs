@@ -47,8 +47,10 @@
 //! refit). [`Background::Fixed`] and [`CentroidMethod::Moments`] are the fastest path. A
 //! speckled spot's excess noise (below) costs more: in `tests/spot_speckle.rs` (its last
 //! column; a loaded machine) the detection of a 40 x 40 image with one speckled spot took 5 to
-//! 8 times as long as with a clean one (the grain's search: eight sandwiches of seven convolved
-//! channels).
+//! 8 times as long as with a clean one when the grain was found by bisection (eight
+//! sandwiches of seven convolved channels); its grid of twelve now costs about 1.5 times
+//! that. With the speckle known ([`DetectOptions::speckle`]) a spot costs one sandwich,
+//! without the lag statistic's.
 //!
 //! # Centroids and their covariance
 //!
@@ -66,7 +68,8 @@
 //! over a window of about `±(3.5 sigma + 1)` px around the spot (at most [`MAX_FIT_WINDOW`]
 //! px square), by Levenberg–Marquardt with weights `1 / v_i` from the model at each iteration
 //! (iteratively reweighted least squares, whose fixed point is the maximum-likelihood estimate
-//! under the Poisson + read noise model). Saturated pixels, pixels outside the image and the
+//! under the Poisson + read noise model; with a known speckle `v_i` takes in its variance
+//! too, below). Saturated pixels, pixels outside the image and the
 //! pixels of other components (other than this one's fragments) get no weight, so a saturated
 //! spot is fitted on its wings without bias. The window is recentred and enlarged (at most
 //! twice) when the fit shows it too small. A spot whose fitted minor axis is below 0.8 px is
@@ -106,22 +109,76 @@
 //!
 //! ```text
 //! sigma px  contrast  gain given  error/std  NSE (2)  grown  measured contrast, grain px
-//!   2          0        yes        0.985      1.95       1
-//!   2          0        no         0.986      2.05       0
-//!   1.5        0        yes        1.001      2.01       0
-//!   2          0.3      yes        0.859      2.39     300    0.312, 1.00
-//!   2          0.3      no         0.917      2.40     292    0.310, 1.01
-//!   1.5        0.3      yes        0.954      2.74     300    0.296, 0.98
-//!   2          0.6      yes        1.085      3.38     300    0.533, 0.92
-//!   1.5        0.3      no         0.786      6.51     140    (not yet honest)
-//!   2          0.6      no         0.679    203        271    (10 fits failed: moments)
+//!   2          0        yes        0.983      1.95       1
+//!   2          0        no         0.984      2.04       0
+//!   1.5        0        yes        1.002      2.02       0
+//!   2          0.3      yes        0.849      2.36     300    0.314, 1.01
+//!   2          0.3      no         0.915      2.41     291    0.311, 1.01
+//!   1.5        0.3      yes        0.945      2.71     300    0.297, 0.98
+//!   2          0.6      yes        1.077      3.35     300    0.534, 0.92
+//!   1.5        0.3      no         0.852      6.28     137    (not yet honest)
+//!   2          0.6      no         0.866    109        273    (8 fits failed: moments)
 //! ```
 //!
 //! Before (the fit's covariance alone), the reported standard deviation was 35 times too small
 //! at contrast 0.3 with the gain given (31 at sigma 1.5 px, 62 at contrast 0.6) and 1.9 to 2.2
 //! times without it; on clean spots the rows were 0.990, 0.983 and 1.001. Without the gain, small spots span few grains and often hide their speckle from both
-//! tests (their shot-noise estimate absorbs it), and a fit that fails falls back to the
-//! moments, whose covariance does not see the excess: those two are not solved yet.
+//! tests (their shot-noise estimate absorbs it): not solved yet (the pipeline takes the gain
+//! from the calibration sequence's markers). A fit that fails falls back to the moments,
+//! whose covariance sees the speckle only when it is known (below).
+//!
+//! **A known speckle** ([`DetectOptions::speckle`]). One spot's measurement of its speckle
+//! scatters by tens of per cent, and with its own error: grains that move the centroid are
+//! partly absorbed by the fit, whose residuals then report less noise, and a spot whose
+//! excess falls below the test keeps the shot-noise covariance. Each spot's reported std is
+//! right on average, yet a weighted average of spots (what a fit over frames computes)
+//! trusts most the spots that err most. The speckle belongs to the camera and the screen, so
+//! pooled over a camera's spots ([`SpecklePool`], the sums of [`SpeckleMoments`] solved as
+//! one spot's are) it is known to a few per cent, and measured again by the same spots
+//! fitted with it ([`SpecklePool::refine`]: the chi-square of the fit that will use it).
+//! Given to the detector, it changes two things. The fit's weights take in the speckle's variance,
+//! `1 / (sigma_bg^2 + s_i / g + c^2 s_i^2)`: a pixel's speckle grows as its signal, its shot
+//! noise as the square root, so the shot noise's weights trust the peak, where speckle is
+//! strongest. And every spot's covariance is that speckle's sandwich,
+//! `H^-1 (A + c^2 B) H^-1` (`A = J^T W V W J` with `V` the shot and background variances,
+//! `B = J^T W S W J`, the speckle's correlation between pixels kept), and the moments'
+//! (pixel variances `+ c^2 A_g s_i^2`, `A_g` the grain's lattice sum), so a failed fit's
+//! fallback sees it too. Measured by `tests/spot_speckle.rs`
+//! (`a_cameras_pooled_speckle_gives_its_spots_an_honest_weight`: the gain given, 300 spots
+//! pooled, then 300 others detected with the pooled speckle; "weighted" the RMS error of
+//! inverse-variance weighted averages of ten spots over their reported std; the bound is
+//! [`speckled_centroid_cramer_rao`]'s, the speckle as Gaussian noise of its covariance beside
+//! the shot noise, for estimators of the spot's mean profile):
+//!
+//! ```text
+//!                     pooled           error/std      weighted      RMS / bound      bound px
+//! sigma px contrast contrast, grain   own   pooled   own   pooled   own    pooled   (clean)
+//!   2        0.3    0.285, 0.95      0.900  1.102   1.256  1.234    2.51   1.10     0.0733 (0.0052)
+//!   1.5      0.3    0.284, 0.99      0.853  1.027   1.035  0.961    2.34   1.06     0.0700 (0.0053)
+//!   2        0.6    0.528, 0.92      1.045  1.230   11.39  1.263    2.89   1.16     0.1252 (0.0052)
+//!   1        0.3    0.273, 1.05      0.753  1.079   1.271  1.092    ...    1.13     0.0632 (0.0055)
+//!   1        0.6    0.537, 1.12      0.692  0.983   3.641  1.020    ...    1.09     0.1085 (0.0055)
+//! ```
+//!
+//! **Which estimator.** Speckle, not shot noise, sets the bound (14 to 24 times the clean
+//! spot's). The Gaussian fit with the shot noise's weights ("own", measured on the first
+//! three rows) is 2.3 to 2.9 times it, the thresholded moments (which weigh each pixel by its
+//! signal) 1.7 to 2.2, the fit with the pooled speckle's weights 1.06 to 1.16: it is the one
+//! used whenever the speckle is known.
+//! With each spot's own measurement, the weighted averages at contrast 0.6 are 11 times
+//! overconfident (a few spots whose excess escaped the test keep a shot-noise std); pooled,
+//! every statistic is within 27 % of honest. Given the rendered speckle itself (contrast
+//! 0.3015 and 0.577, grain 1 px) the shot-weighted fit's sandwich was honest (error/std 0.97
+//! to 1.04 on spots of 1 to 2 px): what remains comes from the pooled contrast. Measured by
+//! the shot-weighted fits alone it was 2 to 13 % high on spots of 1 px (0.652 for 0.577: the
+//! speckle-weighted fit's std then 18 % too large) and 4 to 7 % low on spots of 2 px (the
+//! fit, nonlinear in the spot's shape, absorbs the grains differently from its
+//! linearisation). Measured again by the speckle-weighted fit, it gives an honest std on
+//! spots of 1 px (error/std 0.98 and 1.08 at contrasts 0.6 and 0.3), as the pipeline's
+//! binned spots are, but is still 6 to 9 % low on spots of 1.5 to 2 px: there the reported
+//! std is up to 23 % small at contrast 0.6. The moments' covariance, with the known speckle,
+//! is honest to conservative (error/std 0.60 to 0.99: its white-noise approximation of the
+//! grain overcounts it on small spots).
 //!
 //! **Measured precision** (`tests/spot_precision.rs`, 400 simulated spots per case at random
 //! sub-pixel positions; 16-bit: gain 2 e-/DN, read noise 5 e-, background 100 e-; 8-bit: gain
@@ -173,6 +230,8 @@ mod sim;
 pub use background::MAX_TILES_PER_AXIS;
 pub use image::{ImageView, MAX_DIMENSION, PixelFormat};
 pub use label::Run;
+#[cfg(feature = "alloc")]
+pub use sim::speckled_centroid_cramer_rao;
 pub use sim::{
     NoiseDraw, SensorModel, SimPixel, SimSpot, centroid_cramer_rao, noiseless, pixel_fraction,
     render_spots, render_spots_lit,
@@ -180,7 +239,8 @@ pub use sim::{
 
 use background::{QUANTISATION_DN, Tiling};
 use fit::{
-    MAX_HALF, Window, axes, excess_noise, from_axes, gauss_fit, inverse_sym, shot_noise_estimate,
+    GRAIN_RANGE, MAX_HALF, Window, axes, excess_noise, from_axes, gauss_fit, inverse_sym,
+    shot_noise_estimate, speckle_covariance,
 };
 use image::{Data, P8, P16, P16Be, P16Le, Pixels};
 use label::{Chain, NONE, first_run_at_row, gap, geometry, label};
@@ -278,6 +338,156 @@ pub struct DetectOptions {
     pub border_margin_px: u32,
     /// Iteration limit of the Gaussian fit. Default 30.
     pub max_fit_iterations: u32,
+    /// The speckle of the camera's view of its screen, when known: every fitted spot's
+    /// centroid covariance is then that noise's ([`Speckle`]), instead of the one its own
+    /// residuals measure. Default `None`: each spot whose residuals show excess noise measures
+    /// its own (see the module documentation). The speckle belongs to the screen and the optics,
+    /// not to the spot: pooled over a camera's spots it is known to a few per cent, where one
+    /// spot's estimate scatters by tens of per cent, and that scatter follows the spot's own
+    /// error (a speckle that moves the centroid is partly absorbed by the fit, which then
+    /// reports less noise), so a weighted average of frames trusts most the frames it should
+    /// trust least. The pipeline pools it (`gyrocal_io::pipeline::noise_survey`).
+    #[serde(default)]
+    pub speckle: Option<Speckle>,
+}
+
+/// Grains of the grid on which a spot's speckle statistics are evaluated.
+pub const GRAIN_GRID: usize = 12;
+
+/// What a speckled spot's residuals say of its speckle, as sums that pool over a camera's
+/// spots: under speckle of contrast `c` and grain `g`, `E excess = c^2 t1(g)` and
+/// `E lag = c^2 l1(g)`, with `t1` and `l1` evaluated at the grains of a grid (12 values evenly
+/// spaced in `log g` over `[0.25, 3]` px). One spot's solution scatters (and, since the
+/// statistics are ratios of noisy sums, is biased low: grain 0.90 and contrast 0.287 where
+/// 1.0 and 0.30 were rendered); the sums of many spots give both without that bias
+/// ([`SpecklePool`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct SpeckleMoments {
+    /// The chi-square's excess over its degrees of freedom.
+    pub excess: f64,
+    /// The products of neighbouring residuals beyond what the fit's projection of white noise
+    /// gives them.
+    pub lag: f64,
+    /// The chi-square's expected growth per unit contrast squared at each grain of the grid.
+    pub t1: [f64; GRAIN_GRID],
+    /// The lag statistic's expected growth per unit contrast squared at each grain.
+    pub l1: [f64; GRAIN_GRID],
+}
+
+impl SpeckleMoments {
+    /// Adds another spot's statistics.
+    pub fn add(&mut self, o: &SpeckleMoments) {
+        self.excess += o.excess;
+        self.lag += o.lag;
+        for j in 0..GRAIN_GRID {
+            self.t1[j] += o.t1[j];
+            self.l1[j] += o.l1[j];
+        }
+    }
+
+    /// The speckle these statistics describe: the grain at which the contrast the chi-square
+    /// gives (`c^2 = excess / t1(g)`) predicts the observed lag statistic (linear in `log g`
+    /// between the grid's grains; the range's end when none does), and that contrast. `None`
+    /// without excess.
+    pub fn solve(&self) -> Option<Speckle> {
+        if !(self.excess > 0.0 && self.excess.is_finite()) {
+            return None;
+        }
+        // Predicted minus observed lag at grain j, where the chi-square's contrast is defined.
+        let miss =
+            |j: usize| (self.t1[j] > 0.0).then(|| self.excess / self.t1[j] * self.l1[j] - self.lag);
+        let log_g = |j: usize| libm::log(fit::grain_at(j));
+        let mut at = (log_g(GRAIN_GRID - 1), GRAIN_GRID - 1, GRAIN_GRID - 1, 0.0);
+        let mut previous: Option<(usize, f64)> = None;
+        for j in 0..GRAIN_GRID {
+            let Some(m) = miss(j) else { continue };
+            if m >= 0.0 {
+                at = match previous {
+                    Some((i, mi)) => {
+                        let t = mi / (mi - m);
+                        (log_g(i) + t * (log_g(j) - log_g(i)), i, j, t)
+                    }
+                    None => (log_g(j), j, j, 0.0),
+                };
+                break;
+            }
+            previous = Some((j, m));
+        }
+        let (lg, i, j, t) = at;
+        let t1 = self.t1[i] + t * (self.t1[j] - self.t1[i]);
+        let c2 = self.excess / t1;
+        (c2 > 0.0 && c2.is_finite()).then(|| Speckle {
+            contrast: sqrt(c2).min(2.0),
+            grain_px: libm::exp(lg),
+        })
+    }
+}
+
+/// The speckle of a camera's spots, pooled over their fits ([`FitInfo::speckle_moments`],
+/// summed and solved as one spot's are: [`SpeckleMoments::solve`]). A few hundred spots give
+/// the contrast to a few per cent.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct SpecklePool {
+    /// Spots added.
+    pub spots: usize,
+    /// Of those, the spots whose residuals showed excess noise.
+    pub speckled: usize,
+    /// Their statistics, summed.
+    pub moments: SpeckleMoments,
+    /// The sums of [`FitInfo::speckle_chi2`] of spots fitted with a speckle given.
+    pub refit: [f64; 2],
+}
+
+impl SpecklePool {
+    /// Adds a fitted spot.
+    pub fn add(&mut self, fit: &FitInfo) {
+        self.spots += 1;
+        if fit.speckle_moments.excess > 0.0 {
+            self.speckled += 1;
+            self.moments.add(&fit.speckle_moments);
+        }
+        self.refit[0] += fit.speckle_chi2[0];
+        self.refit[1] += fit.speckle_chi2[1];
+    }
+
+    /// `speckle` with its contrast measured again by spots fitted with it given (their
+    /// [`FitInfo::speckle_chi2`] pooled here): by the chi-square of the fit that weighs the
+    /// speckle, the one whose covariance the contrast sets, instead of the shot-weighted fit's
+    /// that measured it first (on spots of about a pixel that one overestimates it: 0.65 for
+    /// 0.58 rendered, where this gives 0.54 and an honest covariance). `speckle` itself when
+    /// they do not resolve it.
+    pub fn refine(&self, speckle: Speckle) -> Speckle {
+        let c2 = self.refit[0] / self.refit[1];
+        if c2 > 0.0 && c2.is_finite() {
+            Speckle {
+                contrast: sqrt(c2).min(2.0),
+                ..speckle
+            }
+        } else {
+            speckle
+        }
+    }
+
+    /// The pooled speckle, when at least `min_share` of the spots showed excess noise (below
+    /// it the screen does not visibly speckle, and the few that show it misfit for another
+    /// reason).
+    pub fn speckle(&self, min_share: f64) -> Option<Speckle> {
+        if self.speckled == 0 || (self.speckled as f64) < min_share * self.spots as f64 {
+            return None;
+        }
+        self.moments.solve()
+    }
+}
+
+/// A speckle's statistics on the sensor: the spot's light is multiplied by `1 + n`, `n` of
+/// standard deviation `contrast` and correlation `exp(-d^2 / (2 grain_px^2))` between pixels
+/// `d` apart (after the pixels' own averaging).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Speckle {
+    /// Standard deviation of the multiplying noise relative to the signal, in `[0, 2]`.
+    pub contrast: f64,
+    /// Its correlation length (px), in `[0.25, 3]` (what one spot's residuals can measure).
+    pub grain_px: f64,
 }
 
 impl Default for DetectOptions {
@@ -295,6 +505,7 @@ impl Default for DetectOptions {
             min_peak_snr: 0.0,
             border_margin_px: 1,
             max_fit_iterations: 30,
+            speckle: None,
         }
     }
 }
@@ -361,6 +572,14 @@ impl DetectOptions {
         }
         if self.max_fit_iterations == 0 {
             return bad("max_fit_iterations", "must be at least 1");
+        }
+        if let Some(sp) = self.speckle {
+            if !(0.0..=2.0).contains(&sp.contrast) {
+                return bad("speckle.contrast", "must be in [0, 2]");
+            }
+            if !(GRAIN_RANGE.0..=GRAIN_RANGE.1).contains(&sp.grain_px) {
+                return bad("speckle.grain_px", "must be in [0.25, 3] px");
+            }
         }
         Ok(())
     }
@@ -441,6 +660,17 @@ pub struct FitInfo {
     /// The excess noise's correlation length (px), from the residuals of neighbouring pixels;
     /// 0 without excess.
     pub speckle_grain_px: f64,
+    /// The residuals' statistics the contrast and grain were measured from, for pooling over
+    /// a camera's spots ([`SpecklePool`]); zero without excess, or with the speckle given.
+    #[serde(default)]
+    pub speckle_moments: SpeckleMoments,
+    /// With the speckle given: the chi-square's excess over what the shot and background noise
+    /// give it, and its expected growth per unit contrast squared at the given grain (both
+    /// under this fit's weights, which take in the speckle). Pooled over a camera's spots,
+    /// their ratio is the contrast squared as this fit sees it ([`SpecklePool::refine`]);
+    /// zero without a given speckle.
+    #[serde(default)]
+    pub speckle_chi2: [f64; 2],
     /// Without the gain given: the sums of the regression of this spot's squared residuals on
     /// its signal and the signal's square, for pooling over a camera's spots
     /// ([`NoiseSums::add`], [`NoiseSums::noise_model`]); zero with the gain given.
@@ -1056,6 +1286,19 @@ fn detect_impl<P: Pixels>(
     Ok(det)
 }
 
+/// The variance per `max(s, 0)^2` that a known speckle adds to a moments centroid's pixels:
+/// `c^2` times the lattice sum of its correlation, `(sum_d exp(-d^2 / (2 g^2)))^2`, the
+/// correlated neighbours counted as if their signal and lever arm were the pixel's (a
+/// conservative approximation where the grain is not much smaller than the spot; the moments
+/// are the fallback of a failed fit).
+fn speckle_share(sp: Speckle) -> f64 {
+    let g2 = sp.grain_px * sp.grain_px;
+    let line: f64 = (-6i32..=6)
+        .map(|d| libm::exp(-0.5 * f64::from(d * d) / g2))
+        .sum();
+    sp.contrast * sp.contrast * line * line
+}
+
 /// Moment sums of a component, coordinates relative to its bounding box's corner.
 #[derive(Debug, Default, Clone, Copy)]
 struct Sums {
@@ -1069,13 +1312,25 @@ struct Sums {
     n: [f64; 6],
     /// The same weighted by `max(s, 0)` (the shot noise's share, per 1/gain).
     q: [f64; 6],
+    /// The same weighted by `max(s, 0)^2` (a speckle's share, per contrast squared).
+    r: [f64; 6],
 }
 
 impl Sums {
     /// Covariance of the moments centroid `(mx, my)` (relative to the box's corner) for pixel
-    /// variances `noise2 + max(s, 0) inv_gain`: `sum v (x - m)(x - m)^T / S^2`.
-    fn covariance(&self, mx: f64, my: f64, noise2: f64, inv_gain: f64) -> Matrix2<f64> {
-        let v: [f64; 6] = core::array::from_fn(|k| noise2 * self.n[k] + inv_gain * self.q[k]);
+    /// variances `noise2 + max(s, 0) inv_gain + speckle max(s, 0)^2`:
+    /// `sum v (x - m)(x - m)^T / S^2` (`speckle` from [`speckle_share`]).
+    fn covariance(
+        &self,
+        mx: f64,
+        my: f64,
+        noise2: f64,
+        inv_gain: f64,
+        speckle: f64,
+    ) -> Matrix2<f64> {
+        let v: [f64; 6] = core::array::from_fn(|k| {
+            noise2 * self.n[k] + inv_gain * self.q[k] + speckle * self.r[k]
+        });
         let s2 = self.s * self.s;
         let cxx = (v[3] - 2.0 * mx * v[1] + mx * mx * v[0]) / s2;
         let cyy = (v[5] - 2.0 * my * v[2] + my * my * v[0]) / s2;
@@ -1163,6 +1418,7 @@ fn measure<P: Pixels>(
             for k in 0..6 {
                 m.n[k] += t[k];
                 m.q[k] += sp * t[k];
+                m.r[k] += sp * sp * t[k];
             }
         }
     }
@@ -1255,7 +1511,8 @@ fn measure<P: Pixels>(
     }
 
     // Moments: centroid covariance and shape.
-    let moments_covariance = m.covariance(mx, my, noise2, inv_gain);
+    let speckle = o.speckle.map_or(0.0, speckle_share);
+    let moments_covariance = m.covariance(mx, my, noise2, inv_gain, speckle);
     let mxx = (m.sxx / m.s - mx * mx).max(0.0) + 1.0 / 12.0;
     let myy = (m.syy / m.s - my * my).max(0.0) + 1.0 / 12.0;
     let mxy = m.sxy / m.s - mx * my;
@@ -1319,6 +1576,7 @@ fn measure<P: Pixels>(
             inv_gain,
             tilt: (tiles.gx[tile] as f64, tiles.gy[tile] as f64),
             max_iterations: o.max_fit_iterations,
+            speckle: o.speckle,
         };
         // A fit whose centre left the candidate's pixels diverged: keep the moments.
         if let Some(f) = job
@@ -1333,7 +1591,8 @@ fn measure<P: Pixels>(
             spot.shape = f.shape;
             // Without a given gain, the moments' covariance takes the fit's estimate.
             if inv_gain == 0.0 && f.info.gain_e_per_dn.is_finite() {
-                spot.moments_covariance = m.covariance(mx, my, noise2, 1.0 / f.info.gain_e_per_dn);
+                spot.moments_covariance =
+                    m.covariance(mx, my, noise2, 1.0 / f.info.gain_e_per_dn, speckle);
             }
             spot.fit = Some(f.info);
         }
@@ -1427,6 +1686,19 @@ struct FitJob<'a, P> {
     /// window's pixels.
     tilt: (f64, f64),
     max_iterations: u32,
+    /// The camera's speckle, when the caller knows it.
+    speckle: Option<Speckle>,
+}
+
+impl<P> FitJob<'_, P> {
+    /// The fit's noise model with the spot's shot noise `inv_gain` (DN per electron): the
+    /// background's and, when the camera's speckle is known, the speckle's, which the weights
+    /// then take in (a pixel's speckle grows as its signal, its shot noise as the square root:
+    /// weighing by the shot noise alone trusts the peak, where speckle is strongest).
+    fn noise(&self, inv_gain: f64) -> (f64, f64, f64) {
+        let speckle2 = self.speckle.map_or(0.0, |sp| sp.contrast * sp.contrast);
+        (self.noise2, inv_gain, speckle2)
+    }
 }
 
 struct FitOutput {
@@ -1537,7 +1809,7 @@ impl<P: Pixels> FitJob<'_, P> {
             }
             let (a, bb, c) = inverse_sym(sxx, sxy, syy)?;
             let p0 = [u - rx as f64, v - ry as f64, amp, b, a, bb, c];
-            let f = gauss_fit(win, p0, self.noise2, self.inv_gain, self.max_iterations)?;
+            let f = gauss_fit(win, p0, self.noise(self.inv_gain), self.max_iterations)?;
             let (fsxx, fsxy, fsyy) = inverse_sym(f.p[4], f.p[5], f.p[6])?;
             u = rx as f64 + f.p[0];
             v = ry as f64 + f.p[1];
@@ -1571,7 +1843,7 @@ impl<P: Pixels> FitJob<'_, P> {
         {
             win.integrate = true;
             let p0 = [f.p[0], f.p[1], f.p[2], f.p[3], a, bb, c];
-            match gauss_fit(win, p0, self.noise2, self.inv_gain, self.max_iterations) {
+            match gauss_fit(win, p0, self.noise(self.inv_gain), self.max_iterations) {
                 Some(g) => f = g,
                 None => win.integrate = false,
             }
@@ -1586,7 +1858,7 @@ impl<P: Pixels> FitJob<'_, P> {
             inv_gain = shot;
             noise_sums = sums;
             if inv_gain > 0.0
-                && let Some(g) = gauss_fit(win, f.p, self.noise2, inv_gain, self.max_iterations)
+                && let Some(g) = gauss_fit(win, f.p, self.noise(inv_gain), self.max_iterations)
             {
                 f = g;
             }
@@ -1605,9 +1877,23 @@ impl<P: Pixels> FitJob<'_, P> {
         {
             return None;
         }
-        // Noise beyond the model (speckle, structure) grows the covariance.
-        let excess = excess_noise(win, &f.p, self.noise2, inv_gain);
+        // Noise beyond the model (speckle, structure) grows the covariance: the camera's
+        // speckle when the caller knows it, else what this spot's residuals measure.
         let model_cov = Matrix2::new(f.cov[0][0], f.cov[0][1], f.cov[1][0], f.cov[1][1]);
+        // With the speckle known, the fit weighed it (its marginal variance), and the
+        // covariance's sandwich adds its correlation; `shot` is the shot and background
+        // noise's share of the centroid's variance, which `excess_noise` compares with.
+        let (excess, shot, expected) = match self.speckle {
+            Some(sp) => speckle_covariance(win, &f.p, self.noise2, inv_gain, sp)
+                .map_or((None, model_cov.trace(), [0.0; 2]), |(e, t, x)| {
+                    (Some(e), t, x)
+                }),
+            None => (
+                excess_noise(win, &f.p, self.noise2, inv_gain),
+                model_cov.trace(),
+                [0.0; 2],
+            ),
+        };
         let covariance = excess.map_or(model_cov, |e| {
             Matrix2::new(e.cov[0][0], e.cov[0][1], e.cov[1][0], e.cov[1][1])
         });
@@ -1638,9 +1924,15 @@ impl<P: Pixels> FitJob<'_, P> {
                 amplitude: amp,
                 gain_e_per_dn: 1.0 / inv_gain,
                 pixels: (f.dof + 7) as u32,
-                excess_noise: excess.map_or(1.0, |_| covariance.trace() / model_cov.trace()),
+                excess_noise: excess.map_or(1.0, |_| covariance.trace() / shot),
                 speckle_contrast: excess.map_or(0.0, |e| e.contrast),
                 speckle_grain_px: excess.map_or(0.0, |e| e.grain_px),
+                speckle_moments: excess.map_or(SpeckleMoments::default(), |e| e.moments),
+                speckle_chi2: if expected[1] > 0.0 {
+                    [f.chi2 - expected[0], expected[1]]
+                } else {
+                    [0.0; 2]
+                },
                 noise_sums,
             },
         })

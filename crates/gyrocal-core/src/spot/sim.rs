@@ -407,3 +407,89 @@ pub fn centroid_cramer_rao(spot: &SimSpot, sensor: &SensorModel) -> Option<Matri
     let inv = crate::math::invert_spd(&f)?;
     Some(Matrix2::new(inv[0][0], inv[0][1], inv[1][0], inv[1][1]))
 }
+
+/// Cramér–Rao bound (px^2) of the centroid of a speckled `spot`: [`centroid_cramer_rao`] with
+/// the speckle's noise added to the pixels' covariance.
+///
+/// The spot's charge in pixel `i`, `m_i = N f_i`, is multiplied by `1 + n_i`, `n` of contrast
+/// `c` and correlation `rho(d) = exp(-d^2 / (2 g^2))` between pixels `d` apart; taken as
+/// Gaussian noise of that covariance, the pixels' covariance is
+/// `Sigma = diag(var_i) + c^2 S`, `S_ij = m_i m_j rho(d_ij)`, and the information of
+/// `theta = (u, v, N, B)` carried by the pixels' means is
+///
+/// ```text
+/// F = G^T Sigma^-1 G,   G_ij = d mu_i / d theta_j
+/// ```
+///
+/// over the pixels within `4 sigma_major + 3` of the spot (the speckle's correlation makes
+/// `Sigma` dense: the wings beyond carry no information worth its cost). It bounds every
+/// estimator that uses the spot's mean profile, a fit of any shape model included. It leaves
+/// out what the noise's own shape says (its variance follows the spot's, `m_i^2`), about
+/// `2 c^2` of the mean's information for a pixel dominated by speckle and not what a real
+/// speckle, whose intensity is not Gaussian, would give an estimator.
+///
+/// `None` for invalid parameters or a singular information matrix.
+#[cfg(feature = "alloc")]
+pub fn speckled_centroid_cramer_rao(
+    spot: &SimSpot,
+    sensor: &SensorModel,
+    speckle: super::Speckle,
+) -> Option<Matrix2<f64>> {
+    use nalgebra::{DMatrix, DVector};
+    spot.check().ok()?;
+    sensor.check().ok()?;
+    if !(speckle.contrast >= 0.0 && speckle.grain_px > 0.0) {
+        return None;
+    }
+    let cov = spot.covariance();
+    let var_fixed = sensor.read_noise_e * sensor.read_noise_e
+        + sensor.gain_e_per_dn * sensor.gain_e_per_dn / 12.0;
+    let reach = libm::ceil(4.0 * spot.sigma_major.max(spot.sigma_minor) + 3.0) as i64;
+    let (cu, cv) = (libm::round(spot.u) as i64, libm::round(spot.v) as i64);
+    let side = (2 * reach + 1) as usize;
+    let n_px = side * side;
+    let h = 1e-4;
+    let n = spot.electrons;
+    let mut g = DMatrix::<f64>::zeros(n_px, 4);
+    let mut m = DVector::<f64>::zeros(n_px);
+    let mut sigma = DMatrix::<f64>::zeros(n_px, n_px);
+    let mut at = alloc::vec::Vec::with_capacity(n_px);
+    for y in (cv - reach)..=(cv + reach) {
+        for x in (cu - reach)..=(cu + reach) {
+            let k = at.len();
+            let (fx, fy) = (x as f64, y as f64);
+            let p = fraction(spot.u, spot.v, cov, fx, fy);
+            let du = (fraction(spot.u + h, spot.v, cov, fx, fy)
+                - fraction(spot.u - h, spot.v, cov, fx, fy))
+                / (2.0 * h);
+            let dv = (fraction(spot.u, spot.v + h, cov, fx, fy)
+                - fraction(spot.u, spot.v - h, cov, fx, fy))
+                / (2.0 * h);
+            sigma[(k, k)] = sensor.background_e + n * p + var_fixed;
+            m[k] = n * p;
+            for (j, d) in [n * du, n * dv, p, 1.0].into_iter().enumerate() {
+                g[(k, j)] = d;
+            }
+            at.push((fx, fy));
+        }
+    }
+    let (c2, g2) = (
+        speckle.contrast * speckle.contrast,
+        speckle.grain_px * speckle.grain_px,
+    );
+    for i in 0..n_px {
+        for j in 0..n_px {
+            let (dx, dy) = (at[i].0 - at[j].0, at[i].1 - at[j].1);
+            sigma[(i, j)] += c2 * m[i] * m[j] * libm::exp(-0.5 * (dx * dx + dy * dy) / g2);
+        }
+    }
+    let chol = sigma.cholesky()?;
+    let info = g.transpose() * chol.solve(&g);
+    let inv = info.try_inverse()?;
+    Some(Matrix2::new(
+        inv[(0, 0)],
+        inv[(0, 1)],
+        inv[(1, 0)],
+        inv[(1, 1)],
+    ))
+}

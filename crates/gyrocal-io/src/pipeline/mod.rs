@@ -25,7 +25,7 @@ use gyrocal_core::association::{
     AssociatedFrame, AssociationError, AssociationOptions, MAX_VIEW_SPOTS, PixelSpot,
 };
 use gyrocal_core::camera::Camera;
-use gyrocal_core::spot::{DetectOptions, RejectedCandidate, Run, Spot, detect_spots};
+use gyrocal_core::spot::{DetectOptions, RejectedCandidate, Run, Speckle, Spot, detect_spots};
 use gyrocal_mcap::{
     DecodeLimits, Decoded, ImageError, MessageFilter, RawMessage, Recording, RecordingError, decode,
 };
@@ -68,6 +68,10 @@ pub struct PipelineOptions {
     pub frames_per_worker: usize,
     /// Undecodable images: skip the frame or stop.
     pub on_error: OnError,
+    /// Pool each camera's speckle over its first spot images and give every spot its
+    /// covariance ([`noise_survey::speckle_survey`]); `false` leaves each spot to measure its
+    /// own. Not done for a camera whose `detect.speckle` is given. Default `true`.
+    pub pool_speckle: bool,
 }
 
 impl Default for PipelineOptions {
@@ -82,6 +86,7 @@ impl Default for PipelineOptions {
             threads: 0,
             frames_per_worker: 8,
             on_error: OnError::Skip,
+            pool_speckle: true,
         }
     }
 }
@@ -221,6 +226,9 @@ pub struct PipelineSummary {
     /// The cameras whose gain the rig does not give: what their first images' spots say of
     /// their noise, and the gain their spots were fitted with ([`noise_survey`]).
     pub noise: Vec<noise_survey::CameraNoise>,
+    /// Each camera's speckle as pooled over its first spot images
+    /// ([`noise_survey::speckle_survey`]; empty when not pooled).
+    pub speckle: Vec<noise_survey::CameraSpeckle>,
 }
 
 /// One frame's images, gathered.
@@ -268,6 +276,8 @@ struct Setup<'a> {
     views: RigViews,
     /// Each camera's gain for its spots' fits: the rig's, the options', or the noise survey's.
     gains: Vec<Option<f64>>,
+    /// Each camera's speckle for its spots' covariances: the options' or the survey's.
+    speckle: Vec<Option<Speckle>>,
 }
 
 fn detect(
@@ -307,6 +317,7 @@ fn detect(
     }
     let options = DetectOptions {
         gain_e_per_dn: setup.gains[cam],
+        speckle: setup.speckle[cam],
         ..setup.options.detect
     };
     let det = detect_spots(
@@ -509,6 +520,7 @@ pub fn process_recording(
             .iter()
             .map(|c| c.gain_e_per_dn.or(options.detect.gain_e_per_dn))
             .collect(),
+        speckle: vec![options.detect.speckle; rig.cameras.len()],
     };
     let rec = Recording::open(recording).map_err(Box::new)?;
     let mut filter = MessageFilter::all().topics(rig.cameras.iter().map(|c| c.topic.clone()));
@@ -537,11 +549,22 @@ pub fn process_recording(
             };
         }
     }
-    let noise = noise_survey::survey(rig, options, &rec, &filter, &calibration, &setup.gains)?;
+    // The surveys read the recording's first images, not the window's: a window's spots are
+    // fitted as the whole run's are.
+    let unwindowed = MessageFilter::all().topics(rig.cameras.iter().map(|c| c.topic.clone()));
+    let noise = noise_survey::survey(rig, options, &rec, &unwindowed, &calibration, &setup.gains)?;
     for n in &noise {
         if let Some(c) = rig.cameras.iter().position(|rc| rc.id == n.camera) {
             setup.gains[c] = n.gain_e_per_dn;
         }
+    }
+    let speckle = if options.pool_speckle && options.detect.speckle.is_none() {
+        noise_survey::speckle_survey(rig, options, &rec, &unwindowed, &calibration, &setup.gains)?
+    } else {
+        Vec::new()
+    };
+    for (c, sp) in speckle.iter().enumerate() {
+        setup.speckle[c] = sp.speckle;
     }
     let setup = setup;
     let chunks = rec.chunks_for(&filter);
@@ -574,6 +597,7 @@ pub fn process_recording(
     let batch_len = threads * options.frames_per_worker.max(1);
     let mut summary = PipelineSummary {
         noise,
+        speckle,
         ..PipelineSummary::default()
     };
     let mut pending: Vec<Pending> = Vec::new();

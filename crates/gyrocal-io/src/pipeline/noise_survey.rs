@@ -19,12 +19,25 @@
 //!
 //! The camera's spots are then fitted with that gain, as if the rig gave it, and each spot's
 //! speckle shows as excess noise in its fit.
+//!
+//! The speckle is the camera's too (its aperture and pixels, the screen's finish), so it is
+//! pooled the same way ([`speckle_survey`]): laser-spot images spread over the recording are
+//! fitted with the camera's gain, the statistics of their residuals that measure the contrast
+//! and grain are summed, and every spot of the run is given the speckle they give. One spot's measurement scatters by tens
+//! of per cent, and with its own error: a speckle that moves a centroid is partly absorbed by
+//! the fit, whose residuals then report less noise, so the spots that err most would be
+//! trusted most, and a gyro fit weighing frames by their covariance would be overconfident
+//! (docs/pipeline.md, "Speckle", has the numbers).
+//!
+//! Both surveys read the recording's first images whatever window the run is asked for, so a
+//! window's spots are fitted as the whole run's are (a recording split by time gives the same
+//! poses).
 
 use super::PipelineOptions;
 use crate::files::rig::Rig;
 use gyrocal_core::spot::{
-    CentroidMethod, DetectOptions, NoiseModel, NoiseSums, RejectedCandidate, Run, Spot,
-    detect_spots,
+    CentroidMethod, DetectOptions, NoiseModel, NoiseSums, RejectedCandidate, Run, Speckle,
+    SpecklePool, Spot, detect_spots,
 };
 use gyrocal_mcap::{DecodeLimits, MessageFilter, Recording, decode};
 use std::collections::{BTreeSet, HashMap};
@@ -41,6 +54,18 @@ pub const SURVEY_MAX_IMAGES: usize = 400;
 /// Spot-frame messages read at most while looking for them (a camera whose images never come,
 /// or carry no spot, ends the survey there).
 const MAX_MESSAGES: usize = 8000;
+
+/// Stretches of the recording, evenly spread over its span, whose images the speckle survey
+/// fits: a spot that barely moves between frames sees the same grains in each (a still
+/// screen's speckle), so consecutive images would pool few independent patterns.
+pub const SPECKLE_SEGMENTS: usize = 16;
+/// Spot images per camera fitted in each stretch: 160 images (320 spots) per camera give the
+/// pooled contrast to about 3 % (80 consecutive spots scattered by 7 %).
+pub const SPECKLE_IMAGES_PER_SEGMENT: usize = 10;
+/// The share of a camera's surveyed laser spots whose residuals must show excess noise for its
+/// speckle to be pooled (below it, the screen does not speckle visibly, and the few spots that
+/// show excess keep their own measurement).
+pub const MIN_SPECKLED_SHARE: f64 = 0.5;
 
 /// The laser spots' pooled neighbouring-residual correlation (in its standard deviations) above
 /// which they do not give the gain ([`NoiseModel::neighbour_z`]).
@@ -216,6 +241,138 @@ pub(crate) fn survey(
     Ok(out)
 }
 
+/// What the speckle survey found for one camera.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CameraSpeckle {
+    /// Camera id.
+    pub camera: String,
+    /// Laser-spot images fitted.
+    pub images: usize,
+    /// Laser spots fitted, and those whose residuals showed excess noise.
+    pub spots: [usize; 2],
+    /// The pooled speckle every spot of the camera is given (`None`: too few spots showed
+    /// excess noise, and each keeps its own measurement).
+    pub speckle: Option<Speckle>,
+}
+
+impl CameraSpeckle {
+    /// One line for a run's printout.
+    pub fn summary(&self) -> String {
+        match self.speckle {
+            Some(sp) => format!(
+                "camera {}: speckle contrast {:.3}, grain {:.2} px, pooled over {} of {} laser \
+                 spots (every spot's covariance from it)",
+                self.camera, sp.contrast, sp.grain_px, self.spots[1], self.spots[0]
+            ),
+            None => format!(
+                "camera {}: no speckle pooled ({} of {} laser spots showed excess noise; each \
+                 keeps its own)",
+                self.camera, self.spots[1], self.spots[0]
+            ),
+        }
+    }
+}
+
+/// Pools each camera's speckle over the laser spots of [`SPECKLE_IMAGES_PER_SEGMENT`] spot
+/// images at the start of each of [`SPECKLE_SEGMENTS`] stretches spread over the recording
+/// (of `filter`, outside the calibration sequence), fitted with `gains`: their residuals'
+/// speckle statistics summed and solved as one spot's are ([`SpecklePool`]), then its
+/// contrast measured again by the same spots fitted with it ([`SpecklePool::refine`]).
+pub(crate) fn speckle_survey(
+    rig: &Rig,
+    pipeline: &PipelineOptions,
+    rec: &Recording,
+    filter: &MessageFilter,
+    calibration: &BTreeSet<u64>,
+    gains: &[Option<f64>],
+) -> Result<Vec<CameraSpeckle>, Box<gyrocal_mcap::RecordingError>> {
+    let n = rig.cameras.len();
+    let topics: HashMap<&str, usize> = rig
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(c, rc)| (rc.topic.as_str(), c))
+        .collect();
+    let mut scratch = Scratch::new(pipeline);
+    // The stretches' first log times (one stretch, the whole file, without a chunk index).
+    let chunks = rec.chunks_for(filter);
+    let first = chunks
+        .iter()
+        .map(|c| c.message_start_time)
+        .min()
+        .unwrap_or(0);
+    let last = chunks.iter().map(|c| c.message_end_time).max().unwrap_or(0);
+    let segments = if last > first { SPECKLE_SEGMENTS } else { 1 };
+    // One pass over the survey's images, each camera's spots fitted with `speckle[c]` given.
+    let mut pass = |speckle: &[Option<Speckle>]| -> Result<_, Box<gyrocal_mcap::RecordingError>> {
+        let mut images = vec![0usize; n];
+        let mut pooled = vec![SpecklePool::default(); n];
+        // After the last message read: a short recording's stretches would overlap.
+        let mut after = 0u64;
+        for k in 0..segments {
+            let stretch = first + ((last - first) as u128 * k as u128 / segments as u128) as u64;
+            let start = stretch.max(after);
+            let quota = SPECKLE_IMAGES_PER_SEGMENT * (k + 1);
+            for (read, msg) in rec
+                .messages(&filter.clone().start(start))
+                .map_err(Box::new)?
+                .enumerate()
+            {
+                if read >= MAX_MESSAGES / segments || images.iter().all(|&i| i >= quota) {
+                    break;
+                }
+                let Ok(msg) = msg else { continue };
+                after = after.max(msg.log_time.saturating_add(1));
+                if calibration.contains(&msg.log_time) {
+                    continue;
+                }
+                let Some(&c) = topics.get(msg.topic()) else {
+                    continue;
+                };
+                if images[c] >= quota {
+                    continue;
+                }
+                scratch.options.gain_e_per_dn = gains[c];
+                scratch.options.speckle = speckle[c];
+                let Some(found) = scratch.detect(&msg) else {
+                    continue;
+                };
+                images[c] += usize::from(found > 0);
+                for f in scratch.found[..found].iter().filter_map(|s| s.fit.as_ref()) {
+                    pooled[c].add(f);
+                }
+            }
+        }
+        Ok((images, pooled))
+    };
+    // First each spot measures its speckle with the shot noise's weights; then the spots are
+    // fitted again with the pooled speckle given, whose chi-square measures the contrast as
+    // the run's fit (which weighs the speckle) sees it.
+    let (images, pooled) = pass(&vec![None; n])?;
+    let first_guess: Vec<Option<Speckle>> = pooled
+        .iter()
+        .map(|p| p.speckle(MIN_SPECKLED_SHARE))
+        .collect();
+    let refined = if first_guess.iter().any(Option::is_some) {
+        let (_, again) = pass(&first_guess)?;
+        first_guess
+            .iter()
+            .zip(&again)
+            .map(|(g, p)| g.map(|sp| p.refine(sp)))
+            .collect()
+    } else {
+        first_guess
+    };
+    Ok((0..n)
+        .map(|c| CameraSpeckle {
+            camera: rig.cameras[c].id.clone(),
+            images: images[c],
+            spots: [pooled[c].spots, pooled[c].speckled],
+            speckle: refined[c],
+        })
+        .collect())
+}
+
 /// One image's pooled sums.
 struct Found {
     sums: NoiseSums,
@@ -240,15 +397,16 @@ impl Scratch {
             options: DetectOptions {
                 gain_e_per_dn: None,
                 centroid: CentroidMethod::GaussianFit,
+                speckle: None,
                 ..pipeline.detect
             },
             limits: DecodeLimits::default(),
         }
     }
 
-    /// The fitted spots' sums of an image message; `None` when it is not an image the
-    /// detector reads.
-    fn fit(&mut self, msg: &gyrocal_mcap::RawMessage) -> Option<Found> {
+    /// Detects an image message's spots into `found`, returning how many; `None` when it is
+    /// not an image the detector reads.
+    fn detect(&mut self, msg: &gyrocal_mcap::RawMessage) -> Option<usize> {
         let image = decode(msg).ok()?;
         let mut converted = None;
         let view = image.spot_view(&self.limits, &mut converted).ok()?;
@@ -260,11 +418,18 @@ impl Scratch {
             &mut self.rejected,
         )
         .ok()?;
+        Some(det.spots_found.min(self.found.len()))
+    }
+
+    /// The fitted spots' sums of an image message; `None` when it is not an image the
+    /// detector reads.
+    fn fit(&mut self, msg: &gyrocal_mcap::RawMessage) -> Option<Found> {
+        let found = self.detect(msg)?;
         let mut out = Found {
             sums: NoiseSums::default(),
             spots: 0,
         };
-        for s in &self.found[..det.spots_found.min(self.found.len())] {
+        for s in &self.found[..found] {
             if let Some(f) = &s.fit
                 && f.noise_sums.pixels > 0
             {
