@@ -347,6 +347,18 @@ fn render_impl<T: SimPixel>(
     Ok(())
 }
 
+/// The fraction of `spot`'s light (covariance `cov`) in the pixel centred at `(x, y)` and its
+/// derivatives with respect to the spot's centre, by central differences (step 1e-4 px).
+fn fraction_and_slopes(spot: &SimSpot, cov: (f64, f64, f64), x: f64, y: f64) -> (f64, f64, f64) {
+    let h = 1e-4;
+    let at = |u: f64, v: f64| fraction(u, v, cov, x, y);
+    (
+        at(spot.u, spot.v),
+        (at(spot.u + h, spot.v) - at(spot.u - h, spot.v)) / (2.0 * h),
+        (at(spot.u, spot.v + h) - at(spot.u, spot.v - h)) / (2.0 * h),
+    )
+}
+
 /// Cramér–Rao bound (px^2) of the centroid of `spot` seen by `sensor`: the smallest
 /// covariance any unbiased centroid estimator can have, for a Gaussian spot of *known shape*
 /// with its centre `(u, v)`, total signal `N` and background `B` (electrons per pixel)
@@ -378,19 +390,12 @@ pub fn centroid_cramer_rao(spot: &SimSpot, sensor: &SensorModel) -> Option<Matri
         + sensor.gain_e_per_dn * sensor.gain_e_per_dn / 12.0;
     let reach = libm::ceil(8.0 * spot.sigma_major.max(spot.sigma_minor) + 3.0) as i64;
     let (cu, cv) = (libm::round(spot.u) as i64, libm::round(spot.v) as i64);
-    let h = 1e-4;
     let n = spot.electrons;
     let mut f = [[0.0; 4]; 4];
     for y in (cv - reach)..=(cv + reach) {
         for x in (cu - reach)..=(cu + reach) {
             let (fx, fy) = (x as f64, y as f64);
-            let p = fraction(spot.u, spot.v, cov, fx, fy);
-            let du = (fraction(spot.u + h, spot.v, cov, fx, fy)
-                - fraction(spot.u - h, spot.v, cov, fx, fy))
-                / (2.0 * h);
-            let dv = (fraction(spot.u, spot.v + h, cov, fx, fy)
-                - fraction(spot.u, spot.v - h, cov, fx, fy))
-                / (2.0 * h);
+            let (p, du, dv) = fraction_and_slopes(spot, cov, fx, fy);
             let mu = sensor.background_e + n * p;
             let var = mu + var_fixed;
             if !(var > 0.0) {
@@ -448,7 +453,6 @@ pub fn speckled_centroid_cramer_rao(
     let (cu, cv) = (libm::round(spot.u) as i64, libm::round(spot.v) as i64);
     let side = (2 * reach + 1) as usize;
     let n_px = side * side;
-    let h = 1e-4;
     let n = spot.electrons;
     let mut g = DMatrix::<f64>::zeros(n_px, 4);
     let mut m = DVector::<f64>::zeros(n_px);
@@ -458,13 +462,7 @@ pub fn speckled_centroid_cramer_rao(
         for x in (cu - reach)..=(cu + reach) {
             let k = at.len();
             let (fx, fy) = (x as f64, y as f64);
-            let p = fraction(spot.u, spot.v, cov, fx, fy);
-            let du = (fraction(spot.u + h, spot.v, cov, fx, fy)
-                - fraction(spot.u - h, spot.v, cov, fx, fy))
-                / (2.0 * h);
-            let dv = (fraction(spot.u, spot.v + h, cov, fx, fy)
-                - fraction(spot.u, spot.v - h, cov, fx, fy))
-                / (2.0 * h);
+            let (p, du, dv) = fraction_and_slopes(spot, cov, fx, fy);
             sigma[(k, k)] = sensor.background_e + n * p + var_fixed;
             m[k] = n * p;
             for (j, d) in [n * du, n * dv, p, 1.0].into_iter().enumerate() {
