@@ -552,14 +552,21 @@ pub fn process_recording(
     // The surveys read the recording's first images, not the window's: a window's spots are
     // fitted as the whole run's are.
     let unwindowed = MessageFilter::all().topics(rig.cameras.iter().map(|c| c.topic.clone()));
-    let noise = noise_survey::survey(rig, options, &rec, &unwindowed, &calibration, &setup.gains)?;
+    let input = noise_survey::SurveyInput {
+        rig,
+        pipeline: options,
+        rec: &rec,
+        filter: &unwindowed,
+        calibration: &calibration,
+    };
+    let noise = noise_survey::survey(&input, &setup.gains)?;
     for n in &noise {
         if let Some(c) = rig.cameras.iter().position(|rc| rc.id == n.camera) {
             setup.gains[c] = n.gain_e_per_dn;
         }
     }
     let speckle = if options.pool_speckle && options.detect.speckle.is_none() {
-        noise_survey::speckle_survey(rig, options, &rec, &unwindowed, &calibration, &setup.gains)?
+        noise_survey::speckle_survey(&input, &setup.gains)?
     } else {
         Vec::new()
     };

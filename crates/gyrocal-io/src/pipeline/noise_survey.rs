@@ -130,16 +130,31 @@ impl CameraNoise {
     }
 }
 
+/// What both surveys read: the rig, the run's options, the recording, the filter of its
+/// camera topics (the whole file, not a window), and the log times of the calibration
+/// sequence's marker images.
+#[derive(Clone, Copy)]
+pub(crate) struct SurveyInput<'a> {
+    pub(crate) rig: &'a Rig,
+    pub(crate) pipeline: &'a PipelineOptions,
+    pub(crate) rec: &'a Recording,
+    pub(crate) filter: &'a MessageFilter,
+    pub(crate) calibration: &'a BTreeSet<u64>,
+}
+
 /// Surveys the cameras without a gain (`gains[c]` is `None`) over the recording's marker
 /// images (log times in `calibration`) and its first spot images (those of `filter`).
 pub(crate) fn survey(
-    rig: &Rig,
-    pipeline: &PipelineOptions,
-    rec: &Recording,
-    filter: &MessageFilter,
-    calibration: &BTreeSet<u64>,
+    input: &SurveyInput<'_>,
     gains: &[Option<f64>],
 ) -> Result<Vec<CameraNoise>, Box<gyrocal_mcap::RecordingError>> {
+    let SurveyInput {
+        rig,
+        pipeline,
+        rec,
+        filter,
+        calibration,
+    } = *input;
     let wanted: HashMap<&str, usize> = rig
         .cameras
         .iter()
@@ -279,13 +294,16 @@ impl CameraSpeckle {
 /// speckle statistics summed and solved as one spot's are ([`SpecklePool`]), then its
 /// contrast measured again by the same spots fitted with it ([`SpecklePool::refine`]).
 pub(crate) fn speckle_survey(
-    rig: &Rig,
-    pipeline: &PipelineOptions,
-    rec: &Recording,
-    filter: &MessageFilter,
-    calibration: &BTreeSet<u64>,
+    input: &SurveyInput<'_>,
     gains: &[Option<f64>],
 ) -> Result<Vec<CameraSpeckle>, Box<gyrocal_mcap::RecordingError>> {
+    let SurveyInput {
+        rig,
+        pipeline,
+        rec,
+        filter,
+        calibration,
+    } = *input;
     let n = rig.cameras.len();
     let topics: HashMap<&str, usize> = rig
         .cameras
