@@ -234,13 +234,14 @@ def test_from_dict_and_pickle_are_exact(fit, data):
 @pytest.mark.parametrize(
     "edit, message",
     [
-        (lambda d: d.pop("K"), "gyro calibration dict has no key 'K'"),
-        (lambda d: d.update(extra=1), "gyro calibration dict has an unknown key 'extra'"),
-        (lambda d: d.update(K=[[1, 0], [0, 1]]), r"gyro calibration dict\['K'\] must have shape \(3, 3\)"),
-        (lambda d: d.update(terms=["K", "drift"]), "unknown term \"drift\""),
-        (lambda d: d.update(dof=-3), r"\['dof'\] must be a non-negative integer"),
-        (lambda d: d["allan"].update(taus=[1.0]), r"1 taus but \d+ rows of adev"),
-        (lambda d: d.update(time_offset="0"), r"\['time_offset'\] must be a number"),
+        (lambda d: d.pop("K"), "gyro calibration dict: missing field `K`"),
+        (lambda d: d.update(extra=1), "gyro calibration dict: unknown field `extra`"),
+        (lambda d: d.update(K=[[1, 0], [0, 1]]), r"gyro calibration dict: K\[0\]: invalid length 2, expected an array of length 3"),
+        (lambda d: d.update(terms=["K", "drift"]), r"dict\['terms'\]: names an unknown term \"drift\""),
+        (lambda d: d.update(dof=-3), "dof: invalid value: integer `-3`"),
+        (lambda d: d["allan"].update(taus=[1.0]), r"dict\['allan'\]: 1 taus but \d+ rows of adev"),
+        (lambda d: d.update(time_offset="0"), "time_offset: invalid type: string"),
+        (lambda d: d.update(bias=[0.0, float("nan"), 0.0]), r"dict\['bias'\]: holds NaN; it must be finite"),
     ],
 )
 def test_from_dict_errors_name_the_key(fit, edit, message):
@@ -345,12 +346,12 @@ def test_a_record_too_short_for_its_uncertainties_warns(data):
 @pytest.mark.parametrize(
     "edit, message",
     [
-        (lambda d: d.update(linearity=3), r"\['linearity'\] must be a dict or None"),
-        (lambda d: d["linearity"].pop("holds"), r"\['linearity'\] has no key 'holds'"),
-        (lambda d: d["linearity"].update(least_determined=[1.0]), r"\['least_determined'\] must be a pair"),
-        (lambda d: d["linearity"].update(time_offset="x"), r"\['time_offset'\] must be a pair"),
-        (lambda d: d["linearity"].update(holds=1), r"\['holds'\] must be True or False"),
-        (lambda d: d["linearity"].update(extra=1), r"\['linearity'\] has an unknown key 'extra'"),
+        (lambda d: d.update(linearity=3), "linearity: invalid type: integer `3`, expected a dict of least_determined"),
+        (lambda d: d["linearity"].pop("holds"), "linearity: missing field `holds`"),
+        (lambda d: d["linearity"].update(least_determined=[1.0]), "linearity.least_determined: invalid length 1"),
+        (lambda d: d["linearity"].update(time_offset="x"), "linearity.time_offset: invalid type: string"),
+        (lambda d: d["linearity"].update(holds=1), "linearity.holds: invalid type: integer `1`, expected a boolean"),
+        (lambda d: d["linearity"].update(extra=1), "linearity: unknown field `extra`"),
     ],
 )
 def test_linearity_from_dict_errors_name_the_key(fit, edit, message):

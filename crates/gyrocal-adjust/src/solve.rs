@@ -9,6 +9,7 @@ use faer::linalg::solvers::{DenseSolveCore, Solve};
 use gyrocal_core::attitude::BeamGeometry;
 use gyrocal_core::calibration::{perturbed_camera, point_jacobian};
 use gyrocal_core::camera::Camera;
+use gyrocal_core::damping::Damping;
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 use rayon::prelude::*;
 
@@ -830,15 +831,21 @@ fn minimise(
     active: &[Vec<bool>],
     options: &AdjustOptions,
 ) -> Result<(State, usize), AdjustError> {
-    let mut lambda = 1e-4;
+    // Gentler than the small solvers' tenfold steps: each trial here costs a factorisation of
+    // the reduced system.
+    let mut damping = Damping {
+        raise: 4.0,
+        ease: 1.0 / 3.0,
+        ceiling: 1e12,
+        ..Damping::new(1e-4, 1e-12)
+    };
     let mut cost = total_cost(p, lay, &st, priors, white, active)?;
     let mut iterations = 0;
     while iterations < options.max_iterations {
         iterations += 1;
         let rig = rig_system(p, lay, &st, priors)?;
         let frames = systems(p, lay, &st, white, active)?;
-        let mut improved = false;
-        while lambda < 1e12 {
+        let accepted = damping.step(|lambda| {
             let red = reduce(lay, &rig, &frames, lambda)?;
             let llt = cholesky(&red.s)?;
             let db = llt.solve(to_faer(&red.rhs));
@@ -858,20 +865,19 @@ fn minimise(
                 })
                 .collect();
             let trial = st.moved(lay, &db, &dp);
-            match total_cost(p, lay, &trial, priors, white, active) {
-                Ok(c) if c.is_finite() && c <= cost => {
-                    let drop = (cost - c) / cost.max(1e-300);
-                    st = trial;
-                    cost = c;
-                    lambda = (lambda / 3.0).max(1e-12);
-                    improved = drop > options.tolerance;
-                    break;
-                }
-                // A step that sends a point behind a camera is too long: damp it.
-                _ => lambda *= 4.0,
-            }
-        }
-        if !improved {
+            // A step that sends a point behind a camera is too long: damp it.
+            Ok(match total_cost(p, lay, &trial, priors, white, active) {
+                Ok(c) if c.is_finite() && c <= cost => Some((trial, c)),
+                _ => None,
+            })
+        })?;
+        let Some((trial, c)) = accepted else {
+            break;
+        };
+        let drop = (cost - c) / cost.max(1e-300);
+        st = trial;
+        cost = c;
+        if drop <= options.tolerance {
             break;
         }
     }

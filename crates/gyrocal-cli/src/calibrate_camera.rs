@@ -90,7 +90,7 @@ pub fn run(args: &Args) -> Result<()> {
     let (sensor, file_centre) = match (&args.sensor, args.ncx) {
         (Some(path), _) => {
             let f = read_sensor_file(path)?;
-            (f.sensor(), (f.cx, f.cy))
+            (f.sensor, (f.cx, f.cy))
         }
         (None, Some(ncx)) => {
             // clap's `requires_all` guarantees the rest are present.

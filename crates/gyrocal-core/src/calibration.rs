@@ -12,6 +12,7 @@
 //! maps the rotation part to Willson's Euler angles.
 
 use crate::camera::{Camera, CameraError, Sensor};
+use crate::damping::Damping;
 use crate::math::{abs, invert_spd, solve_spd, sq, sqrt};
 use crate::rotation::{exp_so3, nearest_rotation, skew, tsai_euler_jacobian};
 use nalgebra::{Matrix3, SMatrix, SVector, SymmetricEigen, Vector2, Vector3};
@@ -1503,7 +1504,12 @@ fn refine(
     keep: &dyn Fn(&[f64; 3], &[f64; 2]) -> bool,
 ) -> Result<(Camera, u32), CalibrationError> {
     let mut cam = start;
-    let mut lambda = 1e-4;
+    // Marquardt's multiplicative damping, eased fivefold after an accepted step.
+    let mut damping = Damping {
+        ease: 0.2,
+        max_trials: 30,
+        ..Damping::new(1e-4, 1e-12)
+    };
     let mut small_steps = 0;
     let n_used = world
         .iter()
@@ -1526,35 +1532,26 @@ fn refine(
                 0.0
             };
         }
-        let mut accepted = None;
-        for _ in 0..30 {
+        let accepted = damping.try_steps(|lambda| {
             let mut a = h;
             for i in 0..N_PARAMS {
                 if free.contains_index(i) {
                     a[i][i] *= 1.0 + lambda;
                 }
             }
-            let Some(step) = solve_spd(&a, &g) else {
-                lambda *= 10.0;
-                continue;
-            };
+            let step = solve_spd(&a, &g)?;
             let cand = perturbed_camera(&cam, &step);
             // The trial's normal equations along with its cost: one pass over the points, and
             // an accepted step (most of them) needs no second one.
-            match accumulate(&cand, world, image, robust, keep) {
-                Some(next) if next.cost <= normal.cost => {
-                    accepted = Some((cand, next, step));
-                    break;
-                }
-                _ => lambda *= 10.0,
-            }
-        }
+            accumulate(&cand, world, image, robust, keep)
+                .filter(|next| next.cost <= normal.cost)
+                .map(|next| (cand, next, step))
+        });
         let Some((cand, next, step)) = accepted else {
             // No step decreases the cost even when tiny: we are at the minimum to within
             // rounding.
             return Ok((cam, it));
         };
-        lambda = (lambda * 0.2).max(1e-12);
         let new_cost = next.cost;
         let decrease = normal.cost - new_cost;
         // Relative step in each parameter's natural scale (diagonal of the information).

@@ -27,6 +27,7 @@ pub mod association;
 pub mod attitude;
 pub mod calibration;
 pub mod camera;
+pub mod damping;
 pub mod gyro;
 pub mod math;
 pub mod parallel;

@@ -2,8 +2,8 @@
 //! produced it.
 
 use crate::convert::{
-    Finite, any_vector, from_value, int_usize, matrix, matrix_to_array, points, points_to_array,
-    py_to_value, real, to_py, to_py_dict, value_error, vector_to_array,
+    Finite, Floats, any_vector, from_py, int_usize, matrix, matrix_to_array, points,
+    points_to_array, real, to_py, to_py_dict, value_error, vector_to_array,
 };
 use crate::sensor::PySensor;
 use gyrocal_core::calibration::{N_PARAMS, ParameterStd, ResidualStats};
@@ -79,8 +79,7 @@ pub(crate) fn camera_to_py<'py>(py: Python<'py>, c: &Camera) -> PyResult<Bound<'
 
 /// A camera from the camera JSON as Python built-ins; `what` names it in errors.
 pub(crate) fn camera_from_py(d: &Bound<'_, PyAny>, what: &str) -> PyResult<Camera> {
-    let value = py_to_value(d, what)?;
-    from_value::<Camera>(value, what)
+    from_py::<Camera>(d, what, Floats::Finite)
 }
 
 fn variant_from_name(name: &str) -> PyResult<Variant> {

@@ -1,6 +1,6 @@
 //! Conversions between Python objects and the plain Rust values the core works on: numeric
 //! array-likes to fixed-width point lists (with errors naming the argument), point lists to
-//! NumPy arrays, and `serde_json::Value` to and from Python's built-in containers.
+//! NumPy arrays, and serde values to and from Python's built-in containers.
 
 use numpy::ndarray::{Array1, Array2, ArrayD, IxDyn};
 use numpy::prelude::*;
@@ -8,7 +8,6 @@ use numpy::{PyArray, PyArrayDyn, PyUntypedArray};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
-use serde_json::{Map, Number, Value};
 
 /// A `ValueError` with the given message.
 pub(crate) fn value_error(msg: impl Into<String>) -> PyErr {
@@ -435,13 +434,37 @@ pub(crate) fn vector_to_array<'py>(py: Python<'py>, v: &[f64]) -> Bound<'py, PyA
 /// a million deep is cheap to build in Python).
 const MAX_DEPTH: usize = 64;
 
-/// Python object (dict, list, str, int, float, bool, None; NumPy arrays and scalars via
-/// `tolist()`) to a JSON value. `path` names the position for error messages.
-pub(crate) fn py_to_value(obj: &Bound<'_, PyAny>, path: &str) -> PyResult<Value> {
-    to_value(obj, path, 0)
+/// A Python value read into Rust: what every `from_dict` deserializes. Unlike JSON it holds
+/// NaN and the infinities, which results may carry (an undefined Allan deviation).
+#[derive(Debug, Clone)]
+pub(crate) enum Value {
+    Null,
+    Bool(bool),
+    UInt(u64),
+    Int(i64),
+    Float(f64),
+    Str(String),
+    List(Vec<Value>),
+    Map(Vec<(String, Value)>),
 }
 
-fn to_value(obj: &Bound<'_, PyAny>, path: &str, depth: usize) -> PyResult<Value> {
+/// Whether `py_to_value` accepts NaN and the infinities.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Floats {
+    /// Every float must be finite (a camera, a sensor): the error names the position.
+    Finite,
+    /// Any float: the reader checks the values that must be finite.
+    Any,
+}
+
+/// Python object (dict, list, tuple, str, int, float, bool, None; NumPy arrays and scalars
+/// via `tolist()`) to a `Value`. `path` names the position for error messages. Bools stay
+/// bools, so a number field refuses `True`.
+pub(crate) fn py_to_value(obj: &Bound<'_, PyAny>, path: &str, floats: Floats) -> PyResult<Value> {
+    to_value(obj, path, floats, 0)
+}
+
+fn to_value(obj: &Bound<'_, PyAny>, path: &str, floats: Floats, depth: usize) -> PyResult<Value> {
     if depth > MAX_DEPTH {
         return Err(value_error(format!(
             "{path} is nested more than {MAX_DEPTH} levels deep"
@@ -455,10 +478,10 @@ fn to_value(obj: &Bound<'_, PyAny>, path: &str, depth: usize) -> PyResult<Value>
     }
     if obj.cast::<PyInt>().is_ok() {
         if let Ok(u) = obj.extract::<u64>() {
-            return Ok(Value::Number(u.into()));
+            return Ok(Value::UInt(u));
         }
         if let Ok(i) = obj.extract::<i64>() {
-            return Ok(Value::Number(i.into()));
+            return Ok(Value::Int(i));
         }
         return Err(value_error(format!(
             "{path}: integer {obj} is out of range"
@@ -466,15 +489,16 @@ fn to_value(obj: &Bound<'_, PyAny>, path: &str, depth: usize) -> PyResult<Value>
     }
     if let Ok(f) = obj.cast::<PyFloat>() {
         let v = f.value();
-        return Number::from_f64(v)
-            .map(Value::Number)
-            .ok_or_else(|| value_error(format!("{path} is {v}; it must be finite")));
+        if floats == Floats::Finite && !v.is_finite() {
+            return Err(value_error(format!("{path} is {v}; it must be finite")));
+        }
+        return Ok(Value::Float(v));
     }
     if let Ok(s) = obj.cast::<PyString>() {
-        return Ok(Value::String(s.to_cow()?.into_owned()));
+        return Ok(Value::Str(s.to_cow()?.into_owned()));
     }
     if let Ok(d) = obj.cast::<PyDict>() {
-        let mut map = Map::new();
+        let mut map = Vec::with_capacity(d.len());
         for (k, v) in d.iter() {
             let key: String = k.extract().map_err(|_| {
                 value_error(format!(
@@ -482,21 +506,26 @@ fn to_value(obj: &Bound<'_, PyAny>, path: &str, depth: usize) -> PyResult<Value>
                     k.repr().map(|r| r.to_string()).unwrap_or_default()
                 ))
             })?;
-            let value = to_value(&v, &format!("{path}['{key}']"), depth + 1)?;
-            map.insert(key, value);
+            let value = to_value(&v, &format!("{path}['{key}']"), floats, depth + 1)?;
+            map.push((key, value));
         }
-        return Ok(Value::Object(map));
+        return Ok(Value::Map(map));
     }
     if obj.cast::<PyList>().is_ok() || obj.cast::<PyTuple>().is_ok() {
         let mut items = Vec::new();
         for (i, item) in obj.try_iter()?.enumerate() {
-            items.push(to_value(&item?, &format!("{path}[{i}]"), depth + 1)?);
+            items.push(to_value(
+                &item?,
+                &format!("{path}[{i}]"),
+                floats,
+                depth + 1,
+            )?);
         }
-        return Ok(Value::Array(items));
+        return Ok(Value::List(items));
     }
     let np = obj.py().import("numpy")?;
     if obj.is_instance(&np.getattr("ndarray")?)? || obj.is_instance(&np.getattr("generic")?)? {
-        return to_value(&obj.call_method0("tolist")?, path, depth);
+        return to_value(&obj.call_method0("tolist")?, path, floats, depth);
     }
     Err(value_error(format!(
         "{path}: cannot read a value of type {}",
@@ -504,8 +533,90 @@ fn to_value(obj: &Bound<'_, PyAny>, path: &str, depth: usize) -> PyResult<Value>
     )))
 }
 
-/// `T` from a JSON value, with errors naming the offending field's path (`sensor.width:
-/// invalid value ...`) after `what`.
+impl<'de> serde::de::IntoDeserializer<'de, serde::de::value::Error> for Value {
+    type Deserializer = Value;
+    fn into_deserializer(self) -> Value {
+        self
+    }
+}
+
+impl<'de> serde::Deserializer<'de> for Value {
+    type Error = serde::de::value::Error;
+
+    fn deserialize_any<V: serde::de::Visitor<'de>>(
+        self,
+        visitor: V,
+    ) -> Result<V::Value, Self::Error> {
+        use serde::de::value::{MapDeserializer, SeqDeserializer};
+        match self {
+            Value::Null => visitor.visit_unit(),
+            Value::Bool(b) => visitor.visit_bool(b),
+            Value::UInt(u) => visitor.visit_u64(u),
+            Value::Int(i) => visitor.visit_i64(i),
+            Value::Float(f) => visitor.visit_f64(f),
+            Value::Str(s) => visitor.visit_string(s),
+            Value::List(items) => {
+                let mut seq = SeqDeserializer::new(items.into_iter());
+                let out = visitor.visit_seq(&mut seq)?;
+                seq.end()?;
+                Ok(out)
+            }
+            Value::Map(entries) => {
+                let mut map = MapDeserializer::new(entries.into_iter());
+                let out = visitor.visit_map(&mut map)?;
+                map.end()?;
+                Ok(out)
+            }
+        }
+    }
+
+    fn deserialize_option<V: serde::de::Visitor<'de>>(
+        self,
+        visitor: V,
+    ) -> Result<V::Value, Self::Error> {
+        match self {
+            Value::Null => visitor.visit_none(),
+            other => visitor.visit_some(other),
+        }
+    }
+
+    /// A unit variant is its name; a variant with data a dict of one entry.
+    fn deserialize_enum<V: serde::de::Visitor<'de>>(
+        self,
+        _name: &'static str,
+        _variants: &'static [&'static str],
+        visitor: V,
+    ) -> Result<V::Value, Self::Error> {
+        use serde::de::IntoDeserializer;
+        match self {
+            Value::Str(s) => visitor.visit_enum(s.into_deserializer()),
+            Value::Map(entries) if entries.len() == 1 => {
+                visitor.visit_enum(serde::de::value::MapAccessDeserializer::new(
+                    serde::de::value::MapDeserializer::new(entries.into_iter()),
+                ))
+            }
+            other => other.deserialize_any(visitor),
+        }
+    }
+
+    serde::forward_to_deserialize_any! {
+        bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 f64 char str string bytes byte_buf
+        unit unit_struct newtype_struct seq tuple tuple_struct map struct identifier
+        ignored_any
+    }
+}
+
+/// `T` from a Python object read by `py_to_value`, with errors naming the offending entry's
+/// path (`sensor.width: invalid value ...`) after `what`.
+pub(crate) fn from_py<T: serde::de::DeserializeOwned>(
+    obj: &Bound<'_, PyAny>,
+    what: &str,
+    floats: Floats,
+) -> PyResult<T> {
+    from_value(py_to_value(obj, what, floats)?, what)
+}
+
+/// `T` from a `Value`, with errors naming the offending entry's path after `what`.
 pub(crate) fn from_value<T: serde::de::DeserializeOwned>(value: Value, what: &str) -> PyResult<T> {
     serde_path_to_error::deserialize(value).map_err(|e| {
         let mut path = e.path().to_string();

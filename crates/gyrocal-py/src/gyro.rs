@@ -3,8 +3,8 @@
 //! (`gyrocal_io::gyro::residual_allan`, the command line's).
 
 use crate::convert::{
-    Finite, describe, float_array, matrix, matrix_to_array, points, real, shape_text, to_py_dict,
-    value_error, vector, vector_to_array,
+    Floats, describe, float_array, from_py, matrix_to_array, real, shape_text, to_py_dict,
+    value_error, vector_to_array,
 };
 use gyrocal_core::attitude::{euler_to_matrix, rotation_vector_jacobian};
 use gyrocal_core::gyro::{
@@ -16,7 +16,9 @@ use gyrocal_io::gyro::{GyroResult, ResidualAllanError};
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use pyo3::exceptions::PyRuntimeWarning;
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyDict, PyString, PyTuple, PyType};
+use pyo3::types::{PyDict, PyString, PyTuple, PyType};
+use serde::Deserialize;
+use std::borrow::Cow;
 
 /// The Python names of the terms, in the parameter vector's order.
 pub(crate) const TERM_NAMES: [&str; 9] = Terms::NAMES;
@@ -188,20 +190,13 @@ pub(crate) fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
     let Some(obj) = terms.filter(|t| !t.is_none()) else {
         return Ok(Terms::STATIC);
     };
-    let known = || {
-        TERM_NAMES
-            .iter()
-            .map(|n| format!("\"{n}\""))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
     let names: Vec<String> = if let Ok(s) = obj.cast::<PyString>() {
         vec![s.to_cow()?.into_owned()]
     } else {
         let iter = obj.try_iter().map_err(|_| {
             value_error(format!(
                 "terms must be None or a list of term names among {}",
-                known()
+                known_terms()
             ))
         })?;
         let mut v = Vec::new();
@@ -216,22 +211,37 @@ pub(crate) fn parse_terms(terms: Option<&Bound<'_, PyAny>>) -> PyResult<Terms> {
         }
         v
     };
+    let names: Vec<&str> = names.iter().map(String::as_str).collect();
+    terms_from_names(&names).map_err(|e| value_error(format!("terms {e}")))
+}
+
+/// The terms named; the error (after the argument's name) for an unknown name or none.
+fn terms_from_names(names: &[&str]) -> Result<Terms, String> {
     let mut t = Terms::NONE;
-    for name in &names {
+    for name in names {
         if !t.set(name) {
-            return Err(value_error(format!(
-                "unknown term {name:?} in terms; the terms are {}",
-                known()
-            )));
+            return Err(format!(
+                "names an unknown term {name:?}; the terms are {}",
+                known_terms()
+            ));
         }
     }
     if t.count() == 0 {
-        return Err(value_error(format!(
-            "terms is empty; estimate at least one of {}",
-            known()
-        )));
+        return Err(format!(
+            "is empty; estimate at least one of {}",
+            known_terms()
+        ));
     }
     Ok(t)
+}
+
+/// The term names, quoted, for messages.
+fn known_terms() -> String {
+    TERM_NAMES
+        .iter()
+        .map(|n| format!("\"{n}\""))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Names of the estimated terms.
@@ -386,10 +396,13 @@ impl PyGyroCalibration {
             std: self.std_dict(),
             covariance: covariance_rows(&f.covariance),
             parameter_names: &PARAMETER_NAMES,
-            terms: term_names(&f.terms),
+            terms: term_names(&f.terms)
+                .into_iter()
+                .map(Cow::Borrowed)
+                .collect(),
             residual_rms: f.residual_rms_rad,
             rate_noise_psd: f.rate_noise_psd,
-            rate_noise: f.rate_noise.name(),
+            rate_noise: Cow::Borrowed(f.rate_noise.name()),
             linearity: f.linearity.as_ref().map(LinearityDict::from),
             chi2: f.chi2,
             dof: f.dof,
@@ -397,14 +410,14 @@ impl PyGyroCalibration {
             intervals_skipped: f.intervals_skipped,
             attitude_variance: self.attitude_variance,
             allan: AllanDict {
-                taus: &self.allan_taus,
-                adev: &self.allan_adev,
+                taus: Cow::Borrowed(&self.allan_taus),
+                adev: Cow::Borrowed(&self.allan_adev),
             },
             coarse_time_offset: f.coarse_time_offset_s,
             iterations: f.iterations,
             bias_rate: m.bias_rate.into(),
             bias_quadratic: m.bias_quadratic.into(),
-            bias_epoch: m.bias_epoch_s,
+            bias_epoch: Some(m.bias_epoch_s),
             asymmetry: m.asymmetry.into(),
             nonlinearity_quadratic: m.nonlinearity_quadratic.into(),
             nonlinearity_cubic: m.nonlinearity_cubic.into(),
@@ -414,13 +427,13 @@ impl PyGyroCalibration {
             motion_range: f.range,
             std_reference,
             std_total,
-            budget_std: self.budget.as_ref(),
+            budget_std: self.budget.as_ref().map(Cow::Borrowed),
         }
     }
 }
 
 /// `GyroCalibration.std` (as lists in `to_dict`).
-#[derive(serde::Serialize)]
+#[derive(Default, serde::Serialize)]
 struct StdDict {
     #[serde(rename = "K")]
     k: [[f64; 3]; 3],
@@ -473,8 +486,12 @@ impl StdDict {
     }
 }
 
-/// `GyroCalibration.linearity`.
-#[derive(serde::Serialize)]
+/// `GyroCalibration.linearity` (`holds` is derived: read, then recomputed).
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(
+    deny_unknown_fields,
+    expecting = "a dict of least_determined, time_offset and holds, or None"
+)]
 struct LinearityDict {
     least_determined: [f64; 2],
     time_offset: Option<[f64; 2]>,
@@ -492,14 +509,19 @@ impl From<&Linearity> for LinearityDict {
 }
 
 /// The `allan` entry of `to_dict`.
-#[derive(serde::Serialize)]
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a dict of taus and adev")]
 struct AllanDict<'a> {
-    taus: &'a [f64],
-    adev: &'a [[f64; 3]],
+    taus: Cow<'a, [f64]>,
+    adev: Cow<'a, [[f64; 3]]>,
 }
 
-/// `GyroCalibration.to_dict()`, in its keys' order.
-#[derive(serde::Serialize)]
+/// `GyroCalibration.to_dict()`, in its keys' order, and what `from_dict` reads: written from
+/// a result's fields, read back owned. The keys absent from dicts written before their term
+/// or check existed default to what those dicts meant; the derived ones (std, parameter_names,
+/// std_reference, std_total) are only checked for presence.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 struct GyroDict<'a> {
     #[serde(rename = "K")]
     k: [[f64; 3]; 3],
@@ -507,43 +529,201 @@ struct GyroDict<'a> {
     #[serde(rename = "G")]
     g: [[f64; 3]; 3],
     time_offset: f64,
+    #[serde(deserialize_with = "derived")]
     std: StdDict,
     covariance: Vec<Vec<f64>>,
+    #[serde(deserialize_with = "derived")]
     parameter_names: &'static [&'static str],
-    terms: Vec<&'static str>,
+    terms: Vec<Cow<'static, str>>,
     residual_rms: f64,
     rate_noise_psd: f64,
-    rate_noise: &'static str,
+    #[serde(default = "estimated")]
+    rate_noise: Cow<'static, str>,
+    #[serde(default)]
     linearity: Option<LinearityDict>,
     chi2: f64,
     dof: usize,
     intervals: usize,
     intervals_skipped: usize,
+    #[serde(default)]
     attitude_variance: Option<f64>,
     allan: AllanDict<'a>,
+    #[serde(default)]
     coarse_time_offset: Option<f64>,
+    #[serde(default)]
     iterations: u32,
     // The bias drift (zero unless its terms were estimated) and its epoch: with them the dict
     // holds the whole model, so that from_dict is exact.
+    #[serde(default)]
     bias_rate: [f64; 3],
+    #[serde(default)]
     bias_quadratic: [f64; 3],
-    bias_epoch: f64,
+    #[serde(default)]
+    bias_epoch: Option<f64>,
     // The rate model's further terms (zero unless estimated), each parameter's separation
     // and the motion's range.
+    #[serde(default)]
     asymmetry: [f64; 3],
+    #[serde(default)]
     nonlinearity_quadratic: [f64; 3],
+    #[serde(default)]
     nonlinearity_cubic: [f64; 3],
-    #[serde(rename = "G2")]
+    #[serde(default, rename = "G2")]
     g2: [[f64; G2_PRODUCTS]; 3],
+    #[serde(default)]
     separation: Option<Vec<f64>>,
+    #[serde(default)]
     autocorrelation: Option<Vec<f64>>,
+    #[serde(default)]
     motion_range: Option<MotionRange>,
     // The budget (None without one): std_reference and std_total in std's shapes, derived
     // from budget_std, which holds every parameter's standard deviation by source (the
     // budget_std of gyro.json).
+    #[serde(default, deserialize_with = "derived")]
     std_reference: Option<StdDict>,
+    #[serde(default, deserialize_with = "derived")]
     std_total: Option<StdDict>,
-    budget_std: Option<&'a BudgetStd>,
+    #[serde(default)]
+    budget_std: Option<Cow<'a, BudgetStd>>,
+}
+
+/// A derived entry of the dict: any value is read and dropped (the result recomputes it).
+fn derived<'de, D: serde::Deserializer<'de>, T: Default>(d: D) -> Result<T, D::Error> {
+    serde::de::IgnoredAny::deserialize(d)?;
+    Ok(T::default())
+}
+
+/// A dict from before `rate_noise` existed: its rate noise was estimated.
+fn estimated() -> Cow<'static, str> {
+    Cow::Borrowed(RateNoise::Estimated.name())
+}
+
+impl GyroDict<'_> {
+    /// The result this dict holds; `Err((key, problem))` for a value outside its domain.
+    fn calibration(self) -> Result<PyGyroCalibration, (&'static str, String)> {
+        // The model's own numbers must be finite: a NaN clock offset would make every
+        // corrected sample NaN.
+        let finite = |key: &'static str, v: &[f64]| match v.iter().find(|x| !x.is_finite()) {
+            Some(x) => Err((key, format!("holds {x}; it must be finite"))),
+            None => Ok(()),
+        };
+        let per_parameter = |key: &'static str, v: Option<Vec<f64>>| match v {
+            None => Ok(None),
+            Some(v) if v.len() != N_PARAMS => Err((
+                key,
+                format!(
+                    "must have {N_PARAMS} values, one per parameter; got {}",
+                    v.len()
+                ),
+            )),
+            Some(v) => {
+                finite(key, &v)?;
+                Ok(Some(SMatrix::<f64, N_PARAMS, 1>::from_column_slice(&v)))
+            }
+        };
+        finite("K", self.k.as_flattened())?;
+        finite("bias", &self.bias)?;
+        finite("G", self.g.as_flattened())?;
+        finite("time_offset", &[self.time_offset])?;
+        finite("bias_rate", &self.bias_rate)?;
+        finite("bias_quadratic", &self.bias_quadratic)?;
+        finite("bias_epoch", &[self.bias_epoch.unwrap_or(0.0)])?;
+        finite("asymmetry", &self.asymmetry)?;
+        finite("nonlinearity_quadratic", &self.nonlinearity_quadratic)?;
+        finite("nonlinearity_cubic", &self.nonlinearity_cubic)?;
+        finite("G2", self.g2.as_flattened())?;
+        let m3 = |m: &[[f64; 3]; 3]| Matrix3::from_fn(|i, j| m[i][j]);
+        let model = GyroModel {
+            k: m3(&self.k),
+            bias: Vector3::from(self.bias),
+            g_sensitivity: m3(&self.g),
+            time_offset_s: self.time_offset,
+            bias_rate: Vector3::from(self.bias_rate),
+            bias_quadratic: Vector3::from(self.bias_quadratic),
+            bias_epoch_s: self.bias_epoch.unwrap_or(0.0),
+            asymmetry: Vector3::from(self.asymmetry),
+            nonlinearity_quadratic: Vector3::from(self.nonlinearity_quadratic),
+            nonlinearity_cubic: Vector3::from(self.nonlinearity_cubic),
+            g_squared: SMatrix::<f64, 3, G2_PRODUCTS>::from_fn(|i, j| self.g2[i][j]),
+        };
+        // N_PARAMS rows, or the 28 of a dict written before the rate model's further terms
+        // existed (those terms then fixed, with zero rows).
+        const BEFORE_RATE_TERMS: usize = 28;
+        let c = &self.covariance;
+        let n = c.len();
+        if !matches!(n, BEFORE_RATE_TERMS | N_PARAMS) || c.iter().any(|row| row.len() != n) {
+            return Err((
+                "covariance",
+                format!(
+                    "must be {N_PARAMS} rows of {N_PARAMS} (or {BEFORE_RATE_TERMS} of \
+                     {BEFORE_RATE_TERMS}, from before the rate model's further terms); got {n} \
+                     rows"
+                ),
+            ));
+        }
+        let covariance = SMatrix::from_fn(|i, j| if i < n && j < n { c[i][j] } else { 0.0 });
+        let names: Vec<&str> = self.terms.iter().map(|t| t.as_ref()).collect();
+        let terms = terms_from_names(&names).map_err(|e| ("terms", e))?;
+        let rate_noise = RateNoise::from_name(&self.rate_noise).ok_or_else(|| {
+            (
+                "rate_noise",
+                format!(
+                    "must be 'estimated', 'upper_bound' or 'given', not {:?}",
+                    self.rate_noise
+                ),
+            )
+        })?;
+        let autocorrelation = per_parameter("autocorrelation", self.autocorrelation)?;
+        if let Some(bad) = autocorrelation.iter().flatten().find(|&&x| x < 1.0) {
+            return Err((
+                "autocorrelation",
+                format!("each factor must be at least 1, not {bad}"),
+            ));
+        }
+        if let Some(r) = &self.motion_range {
+            finite("motion_range", r.rate_rad_s.as_flattened())?;
+            finite("motion_range", r.force_m_s2.as_flattened())?;
+        }
+        let AllanDict { taus, adev } = self.allan;
+        if taus.len() != adev.len() {
+            return Err((
+                "allan",
+                format!("{} taus but {} rows of adev", taus.len(), adev.len()),
+            ));
+        }
+        let budget = self.budget_std.map(Cow::into_owned);
+        if let Some(b) = &budget {
+            b.check().map_err(|e| ("budget_std", e))?;
+        }
+        let fit = GyroFit {
+            model,
+            covariance,
+            separation: per_parameter("separation", self.separation)?,
+            autocorrelation,
+            range: self.motion_range,
+            terms,
+            rate_noise_psd: self.rate_noise_psd,
+            rate_noise,
+            chi2: self.chi2,
+            dof: self.dof,
+            intervals: self.intervals,
+            intervals_skipped: self.intervals_skipped,
+            residual_rms_rad: self.residual_rms,
+            coarse_time_offset_s: self.coarse_time_offset,
+            iterations: self.iterations,
+            linearity: self.linearity.map(|l| Linearity {
+                least_determined: l.least_determined,
+                time_offset: l.time_offset,
+            }),
+        };
+        Ok(PyGyroCalibration {
+            fit,
+            attitude_variance: self.attitude_variance,
+            allan_taus: taus.into_owned(),
+            allan_adev: adev.into_owned(),
+            budget,
+        })
+    }
 }
 
 #[pymethods]
@@ -1050,381 +1230,12 @@ fn sci(v: f64, digits: usize, signed: bool) -> String {
     }
 }
 
-/// `linearity` from its dict (every key present; `holds` is derived and only checked for
-/// type); errors name the key under `name`.
-fn linearity_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Linearity> {
-    let d = v
-        .cast::<PyDict>()
-        .map_err(|_| value_error(format!("{name} must be a dict or None")))?;
-    for (k, _) in d.iter() {
-        let k: String = k
-            .extract()
-            .map_err(|_| value_error(format!("{name}: keys must be strings")))?;
-        if !["least_determined", "time_offset", "holds"].contains(&k.as_str()) {
-            return Err(value_error(format!("{name} has an unknown key '{k}'")));
-        }
-    }
-    let pair = |key: &str, v: &Bound<'_, PyAny>| -> PyResult<[f64; 2]> {
-        let bad = || value_error(format!("{name}['{key}'] must be a pair of numbers"));
-        let items: Vec<Bound<'_, PyAny>> = v
-            .try_iter()
-            .map_err(|_| bad())?
-            .collect::<PyResult<_>>()
-            .map_err(|_| bad())?;
-        match items.as_slice() {
-            [a, b] => Ok([real(a).map_err(|_| bad())?, real(b).map_err(|_| bad())?]),
-            _ => Err(bad()),
-        }
-    };
-    let item = |key: &str| -> PyResult<Bound<'_, PyAny>> {
-        d.get_item(key)?
-            .ok_or_else(|| value_error(format!("{name} has no key '{key}'")))
-    };
-    let least = item("least_determined")?;
-    let time_offset = item("time_offset")?;
-    let time_offset = if time_offset.is_none() {
-        None
-    } else {
-        Some(pair("time_offset", &time_offset)?)
-    };
-    if !item("holds")?.is_instance_of::<PyBool>() {
-        return Err(value_error(format!(
-            "{name}['holds'] must be True or False"
-        )));
-    }
-    Ok(Linearity {
-        least_determined: pair("least_determined", &least)?,
-        time_offset,
-    })
-}
-
-/// `motion_range` from its dict (both keys, each 3 rows of [lowest, highest]); errors name the
-/// key under `name`.
-fn motion_range_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<MotionRange> {
-    let d = v
-        .cast::<PyDict>()
-        .map_err(|_| value_error(format!("{name} must be a dict or None")))?;
-    const KEYS: [&str; 2] = ["rate_rad_s", "force_m_s2"];
-    for (k, _) in d.iter() {
-        let k: String = k
-            .extract()
-            .map_err(|_| value_error(format!("{name}: keys must be strings")))?;
-        if !KEYS.contains(&k.as_str()) {
-            return Err(value_error(format!("{name} has an unknown key '{k}'")));
-        }
-    }
-    let rows = |key: &str| -> PyResult<[[f64; 2]; 3]> {
-        let item = d
-            .get_item(key)?
-            .ok_or_else(|| value_error(format!("{name} has no key '{key}'")))?;
-        matrix(&item, &format!("{name}['{key}']"), Finite::Required)
-    };
-    Ok(MotionRange {
-        rate_rad_s: rows(KEYS[0])?,
-        force_m_s2: rows(KEYS[1])?,
-    })
-}
-
-/// The covariance of a dict: `N_PARAMS` rows, or the 28 of a dict written before the rate
-/// model's further terms existed (those terms then fixed, with zero rows).
-fn covariance_from(v: &Bound<'_, PyAny>, name: &str) -> PyResult<SMatrix<f64, N_PARAMS, N_PARAMS>> {
-    const BEFORE_RATE_TERMS: usize = 28;
-    let (shape, _) = float_array(v, name)?;
-    if shape.as_slice() == [BEFORE_RATE_TERMS, BEFORE_RATE_TERMS] {
-        let c: [[f64; BEFORE_RATE_TERMS]; BEFORE_RATE_TERMS] = matrix(v, name, Finite::Optional)?;
-        return Ok(SMatrix::from_fn(|i, j| {
-            if i < BEFORE_RATE_TERMS && j < BEFORE_RATE_TERMS {
-                c[i][j]
-            } else {
-                0.0
-            }
-        }));
-    }
-    let c: [[f64; N_PARAMS]; N_PARAMS] = matrix(v, name, Finite::Optional)?;
-    Ok(SMatrix::from_fn(|i, j| c[i][j]))
-}
-
-/// The keys of `GyroCalibration.to_dict()`.
-const DICT_KEYS: [&str; 33] = [
-    "K",
-    "bias",
-    "G",
-    "time_offset",
-    "std",
-    "covariance",
-    "parameter_names",
-    "terms",
-    "residual_rms",
-    "rate_noise_psd",
-    "rate_noise",
-    "linearity",
-    "chi2",
-    "dof",
-    "intervals",
-    "intervals_skipped",
-    "attitude_variance",
-    "allan",
-    "coarse_time_offset",
-    "iterations",
-    "bias_rate",
-    "bias_quadratic",
-    "bias_epoch",
-    "asymmetry",
-    "nonlinearity_quadratic",
-    "nonlinearity_cubic",
-    "G2",
-    "separation",
-    "autocorrelation",
-    "motion_range",
-    "std_reference",
-    "std_total",
-    "budget_std",
-];
-
 /// `GyroCalibration.from_dict`.
 fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<PyGyroCalibration> {
     let what = "gyro calibration dict";
-    for (k, _) in d.iter() {
-        let k: String = k
-            .extract()
-            .map_err(|_| value_error(format!("{what}: keys must be strings")))?;
-        if !DICT_KEYS.contains(&k.as_str()) {
-            return Err(value_error(format!("{what} has an unknown key '{k}'")));
-        }
-    }
-    let item = |key: &str| -> PyResult<Bound<'_, PyAny>> {
-        d.get_item(key)?
-            .ok_or_else(|| value_error(format!("{what} has no key '{key}'")))
-    };
-    let name = |key: &str| format!("{what}['{key}']");
-    let float = |key: &str| -> PyResult<f64> {
-        real(&item(key)?).map_err(|_| value_error(format!("{} must be a number", name(key))))
-    };
-    // The model's own numbers must be finite: a NaN clock offset would make every corrected
-    // sample NaN.
-    let finite_float = |key: &str| -> PyResult<f64> {
-        float(key).and_then(|v| {
-            if v.is_finite() {
-                Ok(v)
-            } else {
-                Err(value_error(format!(
-                    "{} is {v}; it must be finite",
-                    name(key)
-                )))
-            }
-        })
-    };
-    let count = |key: &str| -> PyResult<usize> {
-        item(key)?
-            .extract::<usize>()
-            .map_err(|_| value_error(format!("{} must be a non-negative integer", name(key))))
-    };
-    let optional_float = |key: &str| -> PyResult<Option<f64>> {
-        match d.get_item(key)? {
-            None => Ok(None),
-            Some(v) if v.is_none() => Ok(None),
-            Some(v) => real(&v)
-                .map(Some)
-                .map_err(|_| value_error(format!("{} must be a number or None", name(key)))),
-        }
-    };
-    // Absent from dicts written before the drift terms existed: no drift.
-    let optional_vector = |key: &str| -> PyResult<Vector3<f64>> {
-        match d.get_item(key)? {
-            None => Ok(Vector3::zeros()),
-            Some(v) => {
-                let v: [f64; 3] = vector(&v, &name(key), Finite::Required)?;
-                Ok(Vector3::from(v))
-            }
-        }
-    };
-    let m3 = |key: &str| -> PyResult<Matrix3<f64>> {
-        let m: [[f64; 3]; 3] = matrix(&item(key)?, &name(key), Finite::Required)?;
-        Ok(Matrix3::from_fn(|i, j| m[i][j]))
-    };
-    // Checked for presence: they are derived from the rest.
-    item("std")?;
-    item("parameter_names")?;
-    let model = GyroModel {
-        k: m3("K")?,
-        bias: Vector3::from(vector::<3>(
-            &item("bias")?,
-            &name("bias"),
-            Finite::Required,
-        )?),
-        g_sensitivity: m3("G")?,
-        time_offset_s: finite_float("time_offset")?,
-        bias_rate: optional_vector("bias_rate")?,
-        bias_quadratic: optional_vector("bias_quadratic")?,
-        bias_epoch_s: match optional_float("bias_epoch")? {
-            Some(v) if !v.is_finite() => {
-                return Err(value_error(format!(
-                    "{} must be finite",
-                    name("bias_epoch")
-                )));
-            }
-            v => v.unwrap_or(0.0),
-        },
-        asymmetry: optional_vector("asymmetry")?,
-        nonlinearity_quadratic: optional_vector("nonlinearity_quadratic")?,
-        nonlinearity_cubic: optional_vector("nonlinearity_cubic")?,
-        g_squared: match d.get_item("G2")? {
-            None => SMatrix::zeros(),
-            Some(v) => {
-                let m: [[f64; G2_PRODUCTS]; 3] = matrix(&v, &name("G2"), Finite::Required)?;
-                SMatrix::<f64, 3, G2_PRODUCTS>::from_fn(|i, j| m[i][j])
-            }
-        },
-    };
-    let cov = covariance_from(&item("covariance")?, &name("covariance"))?;
-    let terms_obj = item("terms")?;
-    let terms = parse_terms(Some(&terms_obj))
-        .map_err(|e| value_error(format!("{}: {e}", name("terms"))))?;
-    let allan = item("allan")?;
-    let allan = allan.cast::<PyDict>().map_err(|_| {
-        value_error(format!(
-            "{} must be a dict with taus and adev",
-            name("allan")
-        ))
-    })?;
-    for (k, _) in allan.iter() {
-        let k: String = k.extract().unwrap_or_else(|_| k.to_string());
-        if k != "taus" && k != "adev" {
-            return Err(value_error(format!(
-                "{what}['allan'] has an unknown key '{k}'"
-            )));
-        }
-    }
-    let allan_item = |key: &str| -> PyResult<Bound<'_, PyAny>> {
-        allan
-            .get_item(key)?
-            .ok_or_else(|| value_error(format!("{what}['allan'] has no key '{key}'")))
-    };
-    let (shape, allan_taus) = float_array(
-        &allan_item("taus")?,
-        "gyro calibration dict['allan']['taus']",
-    )?;
-    if shape.len() != 1 {
-        return Err(value_error(format!(
-            "{what}['allan']['taus'] must be a list of numbers; got shape {}",
-            shape_text(&shape)
-        )));
-    }
-    let adev_obj = allan_item("adev")?;
-    let allan_adev = if adev_obj.len().is_ok_and(|n| n == 0) {
-        Vec::new()
-    } else {
-        points::<3>(
-            &adev_obj,
-            "gyro calibration dict['allan']['adev']",
-            false,
-            Finite::Optional,
-        )?
-        .0
-    };
-    if allan_adev.len() != allan_taus.len() {
-        return Err(value_error(format!(
-            "{what}['allan']: {} taus but {} rows of adev",
-            allan_taus.len(),
-            allan_adev.len()
-        )));
-    }
-    let iterations = match d.get_item("iterations")? {
-        None => 0,
-        Some(v) => v.extract::<u32>().map_err(|_| {
-            value_error(format!(
-                "{} must be a non-negative integer",
-                name("iterations")
-            ))
-        })?,
-    };
-    // Older dicts have no "rate_noise": their rate noise was estimated.
-    let rate_noise = match d.get_item("rate_noise")? {
-        None => RateNoise::Estimated,
-        Some(v) => {
-            let text: String = v
-                .extract()
-                .map_err(|_| value_error(format!("{} must be a string", name("rate_noise"))))?;
-            RateNoise::from_name(&text).ok_or_else(|| {
-                value_error(format!(
-                    "{} must be 'estimated', 'upper_bound' or 'given', not {text:?}",
-                    name("rate_noise")
-                ))
-            })?
-        }
-    };
-    // Absent from dicts written before they existed.
-    let separation = match d.get_item("separation")? {
-        None => None,
-        Some(v) if v.is_none() => None,
-        Some(v) => {
-            let s: [f64; N_PARAMS] = vector(&v, &name("separation"), Finite::Required)?;
-            Some(SMatrix::<f64, N_PARAMS, 1>::from(s))
-        }
-    };
-    let autocorrelation = match d.get_item("autocorrelation")? {
-        None => None,
-        Some(v) if v.is_none() => None,
-        Some(v) => {
-            let s: [f64; N_PARAMS] = vector(&v, &name("autocorrelation"), Finite::Required)?;
-            if let Some(bad) = s.iter().find(|&&x| x < 1.0) {
-                return Err(value_error(format!(
-                    "{}: each factor must be at least 1, not {bad}",
-                    name("autocorrelation")
-                )));
-            }
-            Some(SMatrix::<f64, N_PARAMS, 1>::from(s))
-        }
-    };
-    let range = match d.get_item("motion_range")? {
-        None => None,
-        Some(v) if v.is_none() => None,
-        Some(v) => Some(motion_range_from(&v, &name("motion_range"))?),
-    };
-    let fit = GyroFit {
-        model,
-        covariance: cov,
-        separation,
-        autocorrelation,
-        range,
-        terms,
-        rate_noise_psd: float("rate_noise_psd")?,
-        rate_noise,
-        chi2: float("chi2")?,
-        dof: count("dof")?,
-        intervals: count("intervals")?,
-        intervals_skipped: count("intervals_skipped")?,
-        residual_rms_rad: float("residual_rms")?,
-        coarse_time_offset_s: optional_float("coarse_time_offset")?,
-        iterations,
-        // Absent from dicts written before the check existed.
-        linearity: match d.get_item("linearity")? {
-            None => None,
-            Some(v) if v.is_none() => None,
-            Some(v) => Some(linearity_from(&v, &name("linearity"))?),
-        },
-    };
-    // Absent from dicts written before the budget existed, None without one; std_reference
-    // and std_total are derived from it.
-    let budget = match d.get_item("budget_std")? {
-        None => None,
-        Some(v) if v.is_none() => None,
-        Some(v) => {
-            let what_b = format!("{what}['budget_std']");
-            let b: BudgetStd =
-                crate::convert::from_value(crate::convert::py_to_value(&v, &what_b)?, &what_b)?;
-            b.check()
-                .map_err(|e| value_error(format!("{what_b}: {e}")))?;
-            Some(b)
-        }
-    };
-    Ok(PyGyroCalibration {
-        fit,
-        attitude_variance: optional_float("attitude_variance")?,
-        allan_taus,
-        allan_adev,
-        budget,
-    })
+    let dict: GyroDict<'static> = from_py(d, what, Floats::Any)?;
+    dict.calibration()
+        .map_err(|(key, problem)| value_error(format!("{what}['{key}']: {problem}")))
 }
 
 /// Calibrates a gyro against the optical attitude: estimates K, bias, G and time_offset of

@@ -1,6 +1,6 @@
 //! `gyrocal.Sensor`: the data-sheet constants of a camera and its frame grabber.
 
-use crate::convert::{from_value, int_i64, py_to_value, real, to_py, value_error};
+use crate::convert::{Floats, from_py, int_i64, real, to_py, value_error};
 use gyrocal_core::Sensor;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple, PyType};
@@ -40,8 +40,7 @@ fn pixel_count(name: &str, v: i64) -> PyResult<u32> {
 
 /// The sensor from the JSON-shaped dict `{ncx, nfx, dx, dy, width, height}`.
 pub(crate) fn sensor_from_dict(d: &Bound<'_, PyAny>, what: &str) -> PyResult<Sensor> {
-    let value = py_to_value(d, what)?;
-    let sensor: Sensor = from_value(value, what)?;
+    let sensor: Sensor = from_py(d, what, Floats::Finite)?;
     sensor
         .validate()
         .map_err(|e| value_error(format!("invalid {what}: {e}")))?;

@@ -46,6 +46,6 @@ mod tests {
     #[test]
     fn star_i_is_the_sensor_file() {
         let f = gyrocal_io::read_sensor_file(&super::data("star-i.toml")).unwrap();
-        assert_eq!(f.sensor(), super::star_i());
+        assert_eq!(f.sensor, super::star_i());
     }
 }

@@ -90,6 +90,7 @@ pub mod allan;
 #[cfg(feature = "alloc")]
 mod start;
 
+use crate::damping::Damping;
 use crate::math::{abs, sqrt};
 #[cfg(feature = "alloc")]
 use crate::parallel::{Executor, Mapped};
@@ -802,6 +803,7 @@ const MAX_AUTOCORRELATION_LAGS: usize = 128;
 /// attitude's span), per body axis: a rate model's nonlinearity and a g-squared term are known
 /// over these ranges only.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, expecting = "a map of rate_rad_s and force_m_s2")]
 pub struct MotionRange {
     /// Lowest and highest body rate per axis (rad/s, the model's corrected rate).
     pub rate_rad_s: [[f64; 2]; 3],
@@ -1735,7 +1737,11 @@ fn solve<J: Jobs>(
     let mut cover = model.time_offset_s;
     let eval = |m: GyroModel, cover: f64| Eval::new(att, gyro, m, o).covered_at(cover);
     let need = o.terms.count().div_ceil(3) + 2;
-    let mut lambda = 1e-6;
+    // An added multiple of the (Jacobi-scaled) identity.
+    let mut damping = Damping {
+        max_trials: 10,
+        ..Damping::new(1e-6, 1e-12)
+    };
     let mut last_step = f64::INFINITY;
     let mut cur = pass::<true, J>(&eval(model, cover), q_psd, o.max_interval_s, jobs);
     for it in 1..=o.max_iterations {
@@ -1757,20 +1763,13 @@ fn solve<J: Jobs>(
         check_observable(&h, &o.terms)?;
         let (s, hs) = jacobi_scaled(&h);
         let gs = SVector::<f64, N_PARAMS>::from_fn(|i, _| g[i] * s[i]);
-        let mut accepted = None;
-        for _ in 0..10 {
+        let accepted = damping.try_steps(|lambda| {
             let damped = hs + SMatrix::<f64, N_PARAMS, N_PARAMS>::identity() * lambda;
-            let Some(ch) = damped.cholesky() else {
-                lambda *= 10.0;
-                continue;
-            };
+            let ch = damped.cholesky()?;
             let dxs = -ch.solve(&gs);
             let dx = SVector::<f64, N_PARAMS>::from_fn(|i, _| dxs[i] * s[i]);
             let trial = GyroModel::from_vector(&(model.to_vector() + dx), model.bias_epoch_s);
-            if trial.k.try_inverse().is_none() {
-                lambda *= 10.0;
-                continue;
-            }
+            trial.k.try_inverse()?;
             // The decrease of the chi-square the linearised model predicts for the step
             // (`|z + J dx|^2`). Below the convergence threshold the step should be the last:
             // its pass then needs only the cost, and the normal matrix just computed is the
@@ -1782,20 +1781,21 @@ fn solve<J: Jobs>(
             } else {
                 pass::<true, J>(&eval(trial, cover), q_psd, o.max_interval_s, jobs)
             };
-            if tp.intervals >= cur.intervals && tp.chi2 <= cur.chi2 * (1.0 + 1e-12) {
-                model = trial;
-                lambda = (lambda * 0.1).max(1e-12);
-                last_step = dxs.norm();
-                if cur.chi2 - tp.chi2 < CONVERGED_CHI2 {
-                    last_step = 0.0;
-                }
-                accepted = Some((tp, last));
-                break;
-            }
-            lambda *= 10.0;
-        }
-        let Some((tp, cost_only)) = accepted else {
+            (tp.intervals >= cur.intervals && tp.chi2 <= cur.chi2 * (1.0 + 1e-12)).then_some((
+                trial,
+                tp,
+                last,
+                dxs.norm(),
+            ))
+        });
+        let Some((trial, tp, cost_only, step)) = accepted else {
             return Ok((model, cur, it));
+        };
+        model = trial;
+        last_step = if cur.chi2 - tp.chi2 < CONVERGED_CHI2 {
+            0.0
+        } else {
+            step
         };
         let converged = last_step < 1e-6;
         cur = match (cost_only, converged) {

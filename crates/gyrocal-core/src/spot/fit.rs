@@ -20,6 +20,7 @@
 
 // math's SPD solves kept: a per-spot hot path, and nalgebra's round and refuse differently.
 use super::{GRAIN_GRID, NoiseSums, SpeckleMoments};
+use crate::damping::Damping;
 use crate::math::{abs, atan2, invert_spd, solve_spd, sqrt};
 
 /// Largest half-width of the fit window (pixels): windows are at most 41 x 41.
@@ -292,35 +293,31 @@ pub(crate) fn gauss_fit(
     if n <= NP {
         return None;
     }
-    let mut lambda = 1e-3;
+    let mut damping = Damping {
+        ceiling: 1e10,
+        ..Damping::new(1e-3, 1e-9)
+    };
     let mut converged = false;
     let mut iterations = 0;
     while iterations < max_iterations {
         iterations += 1;
-        let mut step = None;
-        while lambda < 1e10 {
+        let step = damping.try_steps(|lambda| {
             let mut ha = h;
             for k in 0..NP {
                 ha[k][k] *= 1.0 + lambda;
             }
-            if let Some(d) = solve_spd(&ha, &g) {
-                let mut pn = p;
-                for k in 0..NP {
-                    pn[k] += d[k];
-                }
-                if valid(&pn, win) && cost_with(win, &pn, &w) <= cost {
-                    step = Some((pn, d));
-                    break;
-                }
+            let d = solve_spd(&ha, &g)?;
+            let mut pn = p;
+            for k in 0..NP {
+                pn[k] += d[k];
             }
-            lambda *= 10.0;
-        }
+            (valid(&pn, win) && cost_with(win, &pn, &w) <= cost).then_some((pn, d))
+        });
         let Some((pn, d)) = step else {
             // No step lowers the cost: at the minimum to working precision.
             converged = true;
             break;
         };
-        lambda = (lambda * 0.1).max(1e-9);
         p = pn;
         (h, g, cost, _) = normal_equations(win, &p, noise, &mut w);
         let small = abs(d[0]) < 1e-5

@@ -15,41 +15,18 @@
 use gyrocal_core::Sensor;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
+use toml::Spanned;
+use toml::de::{DeTable, DeValue, ValueDeserializer};
 
-/// A sensor file's contents.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// A sensor file's contents: the sensor's constants and the optional starting centre.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorFile {
-    /// Sensor elements per line.
-    pub ncx: f64,
-    /// Pixels per line as sampled.
-    pub nfx: f64,
-    /// Element pitch x (mm).
-    pub dx: f64,
-    /// Element pitch y (mm).
-    pub dy: f64,
-    /// Image width (pixels).
-    pub width: u32,
-    /// Image height (pixels).
-    pub height: u32,
+    /// The data-sheet constants (the file's keys other than `cx` and `cy`).
+    pub sensor: Sensor,
     /// Starting image centre x (pixels).
     pub cx: Option<f64>,
     /// Starting image centre y (pixels).
     pub cy: Option<f64>,
-}
-
-impl SensorFile {
-    /// The sensor constants.
-    pub fn sensor(&self) -> Sensor {
-        Sensor {
-            ncx: self.ncx,
-            nfx: self.nfx,
-            dx: self.dx,
-            dy: self.dy,
-            width: self.width,
-            height: self.height,
-        }
-    }
 }
 
 /// Errors reading a sensor file.
@@ -91,12 +68,48 @@ pub fn read_sensor_file(path: &Path) -> Result<SensorFile, SensorFileError> {
 }
 
 /// Parses sensor TOML; `path` is used in messages only.
+///
+/// The file is `Sensor`'s fields beside `cx` and `cy`. The document is parsed once with its
+/// spans; the centre's keys are taken out and the rest read as a `Sensor`, so that an unknown
+/// key or a bad value is reported at its line, as `toml::from_str` would.
 pub fn parse_sensor(text: &str, path: &Path) -> Result<SensorFile, SensorFileError> {
-    let file: SensorFile = toml::from_str(text).map_err(|e| SensorFileError::Parse {
-        path: path.to_owned(),
-        message: e.to_string(),
-    })?;
-    file.sensor()
+    let parse_error = |mut e: toml::de::Error, key: Option<&str>| {
+        e.set_input(Some(text));
+        SensorFileError::Parse {
+            path: path.to_owned(),
+            message: match key {
+                Some(key) => format!("`{key}`: {e}"),
+                None => e.to_string(),
+            },
+        }
+    };
+    let document = DeTable::parse(text).map_err(|e| parse_error(e, None))?;
+    let span = document.span();
+    let mut rest = DeTable::new();
+    let (mut cx, mut cy) = (None, None);
+    for (key, value) in document.into_inner() {
+        match key.get_ref().as_ref() {
+            "cx" => cx = Some(value),
+            "cy" => cy = Some(value),
+            _ => {
+                rest.insert(key, value);
+            }
+        }
+    }
+    let sensor = Sensor::deserialize(toml::de::Deserializer::from(Spanned::new(span, rest)))
+        .map_err(|e| parse_error(e, None))?;
+    let coordinate = |value: Option<Spanned<DeValue<'_>>>, key: &str| {
+        value
+            .map(|v| f64::deserialize(ValueDeserializer::from(v)))
+            .transpose()
+            .map_err(|e| parse_error(e, Some(key)))
+    };
+    let file = SensorFile {
+        sensor,
+        cx: coordinate(cx, "cx")?,
+        cy: coordinate(cy, "cy")?,
+    };
+    file.sensor
         .validate()
         .map_err(|source| SensorFileError::Invalid {
             path: path.to_owned(),
@@ -117,7 +130,7 @@ mod tests {
             p,
         )
         .unwrap();
-        assert_eq!(ok.sensor().dpx(), 0.023);
+        assert_eq!(ok.sensor.dpx(), 0.023);
         assert_eq!(ok.cx, Some(258.0));
         let e = parse_sensor(
             "ncx = 576\nnfx = 576\ndx = 0.023\ndy = 0.023\nwidth = 576\n",
@@ -132,7 +145,22 @@ mod tests {
         )
         .unwrap_err()
         .to_string();
-        assert!(e.contains("pitch"), "{e}");
+        assert!(e.contains("pitch") && e.contains("line 7"), "{e}");
+        // The centre's keys are read apart from the sensor's, still at their line.
+        let e = parse_sensor(
+            "ncx = 576\nnfx = 576\ndx = 0.023\ndy = 0.023\nwidth = 576\nheight = 384\ncy = 'x'\n",
+            p,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("`cy`") && e.contains("line 7"), "{e}");
+        let e = parse_sensor(
+            "ncx = 576\nnfx = 576\ndx = 0.023\ndy = 'wide'\nwidth = 576\nheight = 384\n",
+            p,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("dy") && e.contains("line 4"), "{e}");
         let e = parse_sensor(
             "ncx = 576\nnfx = 576\ndx = -0.023\ndy = 0.023\nwidth = 576\nheight = 384\n",
             p,
