@@ -10,7 +10,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-step() { printf '\n==> %s\n' "$*"; }
+# Each step's line carries the time since the start (minutes:seconds), so a slow step shows.
+step() { printf '\n==> [%d:%02d] %s\n' $((SECONDS / 60)) $((SECONDS % 60)) "$*"; }
 
 # need WHAT PKG...: installs the Debian packages PKG... with apt-get when run as root (as CI
 # does), else says what WHAT needs and stops.
@@ -92,3 +93,5 @@ fresh_install() { "$fresh/venv/bin/python" -m pip install --quiet --disable-pip-
 fresh_install target/wheels/gyrocal-*.whl || fresh_install --no-cache-dir target/wheels/gyrocal-*.whl
 (cd "$fresh" && "$fresh/venv/bin/python" -I "$repo/tests/python/walkthrough.py" "$repo/docs/python.md")
 rm -rf "$fresh"
+
+step "All tests passed"
