@@ -323,10 +323,62 @@ def test_the_fit_checks_its_linear_regime(fit):
     # A minute of motion: the chi-square rises by 1 (to a few percent) at one standard
     # deviation either side, as a linear model's does.
     lin = fit.linearity
-    assert lin["holds"] is True and set(lin) == {"least_determined", "time_offset", "holds"}
+    assert lin["holds"] is True and lin["failure"] is None
+    assert set(lin) == {"least_determined", "time_offset", "least_determined_by", "holds", "failure"}
+    assert set(lin["least_determined_by"]) <= set(fit.parameter_names)
     for rise in [*lin["least_determined"], *lin["time_offset"]]:
         assert 0.9 < rise < 1.1, lin
     assert fit.to_dict()["linearity"] == lin
+
+
+def hand_swing(seed, seconds=1.0, att_rate=120.0, gyro_rate=3000.0, att_sigma=0.5 * DEG):
+    """A short record as a hand swing against motion capture gives: a second of a few-Hz swing
+    at 120 Hz with 0.5 deg of attitude noise, and a 3 kHz gyro whose samples span the same
+    second (no margin beyond the attitude's ends)."""
+    rng = np.random.default_rng(seed)
+    parts = {n: [(rng.uniform(10, 40), rng.uniform(0.4, 2.0), rng.uniform(0, 6.28)) for _ in range(3)]
+             for n in ("yaw", "pitch", "roll")}
+
+    def angles(t):
+        return np.stack([DEG * sum(a * np.sin(2 * np.pi * f * t + p) for a, f, p in parts[n])
+                         for n in ("yaw", "pitch", "roll")], -1)
+
+    def mats(t):
+        e = angles(t)
+        return gyrocal.euler_to_matrix(e[:, 0], e[:, 1], e[:, 2])
+
+    def rate(t, h=1e-5):
+        b = mats(t)
+        w = -(mats(t + h) - mats(t - h)) / (2 * h) @ np.swapaxes(b, 1, 2)
+        return np.stack([w[:, 2, 1], w[:, 0, 2], w[:, 1, 0]], -1)
+
+    k = np.eye(3) + 0.01 * rng.standard_normal((3, 3))
+    bias = 0.5 * DEG * rng.standard_normal(3)
+    g_sens = 1e-3 * rng.standard_normal((3, 3))
+    dt = 0.004
+    t_att = np.arange(int(seconds * att_rate)) / att_rate
+    euler = angles(t_att) + att_sigma * rng.standard_normal((t_att.size, 3))
+    t_gyro = np.arange(int(seconds * gyro_rate)) / gyro_rate
+    t_cam = t_gyro + dt
+    gyro = rate(t_cam) @ k.T + bias + GRAVITY * mats(t_cam)[:, :, 2] @ g_sens.T
+    return t_att, euler, t_gyro, gyro + 0.05 * rng.standard_normal(gyro.shape)
+
+
+def test_the_linear_regime_check_survives_a_gyro_that_ends_with_the_attitude():
+    # The clock offset's standard deviation (7 ms) exceeds the four gyro periods by which the
+    # samples must reach past an interval. Decided at the solution's offset alone, the check's
+    # excursion along the offset lost the intervals at one end and its chi-square "rose" by
+    # 0.009 (107 times off 1, which a rise at or below zero turned into "inf"). On one set of
+    # intervals the rises are the chi-square's; the warning names the direction.
+    t_att, euler, t_gyro, gyro = hand_swing(11)
+    with pytest.warns(RuntimeWarning, match=r"along the (clock offset|least determined combination \(mostly \w+ and \w+\)) the chi-square rises"):
+        cal = gyrocal.calibrate_gyro(t_att, euler, t_gyro, gyro, max_time_offset=0.1)
+    lin = cal.linearity
+    assert cal.std["time_offset"] > 0.004, cal.std["time_offset"]
+    rises = [*lin["least_determined"], *lin["time_offset"]]
+    assert all(0.5 < r < 2.0 for r in rises), lin
+    assert lin["holds"] is False and lin["failure"] and set(lin["least_determined_by"]) <= set(cal.parameter_names)
+    assert gyrocal.GyroCalibration.from_dict(cal.to_dict()) == cal
 
 
 def test_a_record_too_short_for_its_uncertainties_warns(data):

@@ -258,6 +258,18 @@ fn demo_runs_the_whole_pipeline_and_agrees_with_the_truth() {
             "{lin}"
         );
     }
+    // It names the least determined combination by its two heaviest parameters, and says what
+    // fails exactly when it does not hold.
+    let by = lin["least_determined_by"].as_array().unwrap();
+    assert!(
+        by.len() == 2
+            && by
+                .iter()
+                .all(|p| gyrocal_core::gyro::PARAMETER_NAMES.contains(&p.as_str().unwrap()))
+            && by[0] != by[1],
+        "{lin}"
+    );
+    assert_eq!(lin["failure"].is_null(), holds, "{lin}");
     // Its plots next to the report decode at their sizes.
     let decoded = |p: PathBuf| {
         let img = image::open(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
@@ -297,6 +309,9 @@ fn demo_runs_the_whole_pipeline_and_agrees_with_the_truth() {
         "outside its linear regime"
     };
     assert!(text.contains(regime), "{text}");
+    if let Some(failure) = lin["failure"].as_str() {
+        assert!(text.contains(failure), "{text}");
+    }
     assert_eq!(decoded(plots.join("allan.png")), (1000, 700));
     assert_eq!(decoded(plots.join("residuals.png")), (1200, 900));
     let second = calibrate();

@@ -12,6 +12,7 @@ use gyrocal_core::gyro::{
     GyroSample, Linearity, MotionRange, N_PARAMS, PARAMETER_NAMES, RateNoise, Terms,
 };
 use gyrocal_io::gyro::file::BudgetStd;
+use gyrocal_io::gyro::report::linearity_failure;
 use gyrocal_io::gyro::{GyroResult, ResidualAllanError};
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use pyo3::exceptions::PyRuntimeWarning;
@@ -349,10 +350,10 @@ impl PyGyroCalibration {
         }
     }
 
-    /// The fit's worst chi-square rise when it is outside its linear regime (its standard
-    /// deviations then do not describe its errors), `None` when it is inside.
-    pub(crate) fn outside_linear_regime(&self) -> Option<f64> {
-        self.fit.linearity.filter(|l| !l.holds()).map(|l| l.worst())
+    /// What the fit's check of its linear regime says when it fails (its standard deviations
+    /// then do not describe its errors), `None` when it holds.
+    pub(crate) fn outside_linear_regime(&self) -> Option<String> {
+        self.fit.linearity.as_ref().and_then(linearity_failure)
     }
 
     /// How many reference sources the budget has (0 without one).
@@ -495,7 +496,12 @@ impl StdDict {
 struct LinearityDict {
     least_determined: [f64; 2],
     time_offset: Option<[f64; 2]>,
+    /// Absent from dicts written before it was kept.
+    #[serde(default)]
+    least_determined_by: Option<[Cow<'static, str>; 2]>,
     holds: bool,
+    #[serde(default, deserialize_with = "derived")]
+    failure: Option<String>,
 }
 
 impl From<&Linearity> for LinearityDict {
@@ -503,7 +509,11 @@ impl From<&Linearity> for LinearityDict {
         LinearityDict {
             least_determined: l.least_determined,
             time_offset: l.time_offset,
+            least_determined_by: l
+                .least_determined_by
+                .map(|by| by.map(|p| Cow::Borrowed(PARAMETER_NAMES[p]))),
             holds: l.holds(),
+            failure: linearity_failure(l),
         }
     }
 }
@@ -591,6 +601,30 @@ struct GyroDict<'a> {
 fn derived<'de, D: serde::Deserializer<'de>, T: Default>(d: D) -> Result<T, D::Error> {
     serde::de::IgnoredAny::deserialize(d)?;
     Ok(T::default())
+}
+
+/// The check a `linearity` dict holds (`holds` and `failure` are derived from it).
+fn linearity_of(l: LinearityDict) -> Result<Linearity, (&'static str, String)> {
+    let index = |name: &str| {
+        PARAMETER_NAMES
+            .iter()
+            .position(|p| *p == name)
+            .ok_or_else(|| {
+                (
+                    "linearity",
+                    format!("least_determined_by names an unknown parameter {name:?}"),
+                )
+            })
+    };
+    let least_determined_by = match &l.least_determined_by {
+        Some([a, b]) => Some([index(a)?, index(b)?]),
+        None => None,
+    };
+    Ok(Linearity {
+        least_determined: l.least_determined,
+        time_offset: l.time_offset,
+        least_determined_by,
+    })
 }
 
 /// A dict from before `rate_noise` existed: its rate noise was estimated.
@@ -711,10 +745,7 @@ impl GyroDict<'_> {
             residual_rms_rad: self.residual_rms,
             coarse_time_offset_s: self.coarse_time_offset,
             iterations: self.iterations,
-            linearity: self.linearity.map(|l| Linearity {
-                least_determined: l.least_determined,
-                time_offset: l.time_offset,
-            }),
+            linearity: self.linearity.map(linearity_of).transpose()?,
         };
         Ok(PyGyroCalibration {
             fit,
@@ -1009,10 +1040,14 @@ impl PyGyroCalibration {
     /// least_determined and time_offset (the chi-square's rises at minus and plus one standard
     /// deviation along the least determined combination of the parameters and along the clock
     /// offset, None when it is not estimated; each is 1 when the residuals are linear in the
-    /// parameters over that range) and holds (every rise within a ratio of 1.25 of 1). When it
-    /// does not hold (records of a second or two) the standard deviations do not describe the
-    /// errors, and calibrate_gyro warns (RuntimeWarning). None for a result rebuilt from a dict
-    /// written before the check existed.
+    /// parameters over that range), least_determined_by (the two parameters weighing most in
+    /// that combination, as in parameter_names; None in a dict written before it was kept),
+    /// holds (every rise within a ratio of 1.25 of 1) and failure (None when it holds, else the
+    /// direction that fails, its rises and what they mean: a rise that is not positive or not
+    /// finite says the fit is not at a minimum there, or the model is not defined one standard
+    /// deviation away). When it does not hold (records of a second or two) the standard
+    /// deviations do not describe the errors, and calibrate_gyro warns (RuntimeWarning) with
+    /// failure. None for a result rebuilt from a dict written before the check existed.
     #[getter]
     fn linearity<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         self.fit
@@ -1438,11 +1473,10 @@ pub(crate) fn calibrate_gyro(
             py,
             &warning,
             &std::ffi::CString::new(format!(
-                "calibrate_gyro: the fit is outside its linear regime (the chi-square's rise at \
-                 one standard deviation is up to {:.3} times off the 1 expected; see \
+                "calibrate_gyro: the fit is outside its linear regime ({}; see \
                  GyroCalibration.linearity): its standard deviations do not describe its \
                  errors; record longer or with more motion",
-                l.worst()
+                linearity_failure(&l).unwrap_or_default()
             ))
             .unwrap_or_default(),
             1,

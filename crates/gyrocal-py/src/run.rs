@@ -303,15 +303,14 @@ pub(crate) fn run(
         Failure::Run(e) => run_error(*e),
         Failure::Message(m) => value_error(m),
     })?;
-    if let Some(worst) = o.gyro.outside_linear_regime() {
+    if let Some(failure) = o.gyro.outside_linear_regime() {
         // As calibrate_gyro: the result stands, but its uncertainties, the budget's included,
         // do not describe its errors.
         PyErr::warn(
             py,
             &py.get_type::<pyo3::exceptions::PyRuntimeWarning>(),
             &std::ffi::CString::new(format!(
-                "run: the gyro fit is outside its linear regime (the chi-square's rise at one \
-                 standard deviation is up to {worst:.3} times off the 1 expected; see \
+                "run: the gyro fit is outside its linear regime ({failure}; see \
                  GyroCalibration.linearity): its standard deviations do not describe its \
                  errors; record longer or with more motion"
             ))

@@ -189,10 +189,11 @@ pub fn residual_plot(
     let r = &fit.result.report;
     // The fit's own check of its linear regime, as the summary text gives it.
     let regime = match &r.linearity {
-        Some(l) if !l.holds => {
-            "; outside its linear regime: the uncertainties do not describe the errors"
-        }
-        _ => "",
+        Some(l) if !l.holds => format!(
+            "; outside its linear regime ({}): the uncertainties do not describe the errors",
+            l.failure.as_deref().unwrap_or("a rise far from 1")
+        ),
+        _ => String::new(),
     };
     ui.label(format!(
         "residual RMS {:.3}\" over {} intervals, chi2/dof {:.3}{regime}",

@@ -852,12 +852,35 @@ fn motion_range(
 /// path its profile likelihood takes), both ways. On records too short for their uncertainties
 /// (a second or two of motion) the clock offset's standard deviation reaches milliseconds,
 /// the residuals bend over it and the rises reach tens or thousands.
+///
+/// The three evaluations of a direction (the solution and its two excursions) use one set of
+/// intervals: those the gyro covers at every clock offset they visit. An excursion's chi-square
+/// over fewer intervals than the solution's would fall for that alone, and its rise would then
+/// measure the record's ends instead of the fit. A rise that is not positive or not finite
+/// still says that the fit's uncertainty is not a one-sigma range of a minimum there
+/// ([`Linearity::failure`] names the direction).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Linearity {
     /// Rises at minus and plus one standard deviation along the least determined combination.
     pub least_determined: [f64; 2],
     /// Rises along the clock offset (`None` when it is not estimated).
     pub time_offset: Option<[f64; 2]>,
+    /// The two parameters with the largest weights in the least determined combination
+    /// (indices into [`PARAMETER_NAMES`], the larger first), which name it in messages; `None`
+    /// for a check read back from a file written before they were kept.
+    #[serde(default)]
+    pub least_determined_by: Option<[usize; 2]>,
+}
+
+/// A direction along which [`Linearity`] fails, the worse of the two when both do.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinearityFailure {
+    /// Along the clock offset (`true`) or the least determined combination.
+    pub time_offset: bool,
+    /// The rises at minus and plus one standard deviation.
+    pub rises: [f64; 2],
+    /// The worse rise as a ratio of at least 1 (infinite for a rise that is not positive).
+    pub ratio: f64,
 }
 
 impl Linearity {
@@ -865,26 +888,44 @@ impl Linearity {
     pub const TOLERANCE: f64 = 1.25;
 
     /// The rise furthest from 1, as a ratio of at least 1 (`r` or `1 / r`); infinite for a
-    /// rise that is not positive.
+    /// rise that is not positive or not finite.
     pub fn worst(&self) -> f64 {
-        let ratio = |r: f64| {
-            if r > 0.0 {
-                r.max(1.0 / r)
-            } else {
-                f64::INFINITY
-            }
-        };
         self.least_determined
             .iter()
             .chain(self.time_offset.iter().flatten())
-            .map(|&r| ratio(r))
+            .map(|&r| rise_ratio(r))
             .fold(1.0, f64::max)
+    }
+
+    /// The direction along which the check fails (the worse one), `None` when it holds.
+    pub fn failure(&self) -> Option<LinearityFailure> {
+        let of = |rises: [f64; 2], time_offset| LinearityFailure {
+            time_offset,
+            rises,
+            ratio: rise_ratio(rises[0]).max(rise_ratio(rises[1])),
+        };
+        let least = of(self.least_determined, false);
+        let worse = match self.time_offset.map(|t| of(t, true)) {
+            Some(t) if t.ratio > least.ratio => t,
+            _ => least,
+        };
+        (worse.ratio > Self::TOLERANCE).then_some(worse)
     }
 
     /// Whether every rise is within [`Linearity::TOLERANCE`] of 1: the reported standard
     /// deviations describe the errors.
     pub fn holds(&self) -> bool {
         self.worst() <= Self::TOLERANCE
+    }
+}
+
+/// A chi-square rise as a ratio of at least 1 to the 1 expected (`r` or `1 / r`); infinite
+/// for a rise that is not positive or not finite.
+fn rise_ratio(r: f64) -> f64 {
+    if r > 0.0 && r.is_finite() {
+        r.max(1.0 / r)
+    } else {
+        f64::INFINITY
     }
 }
 
@@ -1045,6 +1086,10 @@ struct Eval<'a> {
     /// for it, and the fit would stall short of the answer.
     cover_dt: f64,
     cover_margin: f64,
+    /// The gyro's mean sample period (s), and how many samples the coverage's window may hold
+    /// beyond an interval's own (its two margins).
+    period: f64,
+    cover_slack: usize,
     /// The model has a g-squared term, and an asymmetry or nonlinearity (its rate is then
     /// iterated): decided once per evaluation, not per sample.
     g_squared: bool,
@@ -1070,6 +1115,8 @@ impl<'a> Eval<'a> {
             normal_params: o.terms.normal_params(),
             cover_dt: model.time_offset_s,
             cover_margin: COVER_MARGIN_PERIODS * period,
+            period,
+            cover_slack: 2 * COVER_MARGIN_PERIODS as usize + 2,
             g_squared: model.g_squared.iter().any(|v| *v != 0.0),
             nonlinear: model.nonlinear(),
         }
@@ -1078,6 +1125,17 @@ impl<'a> Eval<'a> {
     /// The same, its coverage decided at `cover_dt`.
     fn covered_at(mut self, cover_dt: f64) -> Self {
         self.cover_dt = cover_dt;
+        self
+    }
+
+    /// The same, its coverage's margin widened by `extra` (s): the intervals it keeps are
+    /// covered for any clock offset within `extra` of the coverage's.
+    fn widened(mut self, extra: f64) -> Self {
+        if extra.is_finite() && extra > 0.0 {
+            self.cover_margin += extra;
+            let periods = self.cover_margin / self.period.max(f64::MIN_POSITIVE);
+            self.cover_slack = 2 * (periods.min(1e9) as usize + 1) + 2;
+        }
         self
     }
 
@@ -1208,7 +1266,7 @@ fn interval<const JAC: bool>(
     while vlast < g.len() && g[vlast].t_s + e.cover_dt < vb {
         vlast += 1;
     }
-    if vlast >= g.len() || vlast - vfirst > MAX_SEGMENTS + 2 * COVER_MARGIN_PERIODS as usize + 2 {
+    if vlast >= g.len() || vlast - vfirst > MAX_SEGMENTS + e.cover_slack {
         return None;
     }
     for k in vfirst..=vlast {
@@ -2358,7 +2416,7 @@ fn with_autocorrelation<J: Jobs>(
 }
 
 /// The chi-square's rises at one standard deviation either side of `fit` (see [`Linearity`]):
-/// four passes over the recording, the cost only.
+/// five passes over the recording (the solution and four excursions), the cost only.
 fn linearity<J: Jobs>(
     att: &[AttitudeSample],
     gyro: &[GyroSample],
@@ -2370,15 +2428,6 @@ fn linearity<J: Jobs>(
     let free = |i: usize| options.terms.free(i) && cov[(i, i)] > 0.0;
     let sd =
         SVector::<f64, N_PARAMS>::from_fn(|i, _| if free(i) { sqrt(cov[(i, i)]) } else { 0.0 });
-    let rise = |d: &SVector<f64, N_PARAMS>| -> [f64; 2] {
-        [-1.0, 1.0].map(|sign| {
-            let m =
-                GyroModel::from_vector(&(fit.model.to_vector() + d * sign), fit.model.bias_epoch_s);
-            // The intervals of the fit: its coverage, not the excursion's.
-            let e = Eval::new(att, gyro, m, options).covered_at(fit.model.time_offset_s);
-            pass::<false, J>(&e, fit.rate_noise_psd, options.max_interval_s, jobs).chi2 - fit.chi2
-        })
-    };
     // Correlation matrix of the free parameters (zero rows for the fixed ones, whose
     // eigenvalues are then 0); its leading eigenvector `v` with eigenvalue `l` gives the
     // excursion `sqrt(l) v_i sd_i`, on the one-sigma ellipsoid.
@@ -2396,17 +2445,43 @@ fn linearity<J: Jobs>(
     let l = eig.eigenvalues[lead].max(0.0);
     let v = eig.eigenvectors.column(lead);
     let least = SVector::<f64, N_PARAMS>::from_fn(|i, _| sqrt(l) * v[i] * sd[i]);
+    let heaviest = |skip: Option<usize>| {
+        (0..N_PARAMS)
+            .filter(|&i| Some(i) != skip)
+            .max_by(|&a, &b| abs(v[a]).total_cmp(&abs(v[b])))
+            .unwrap_or(0)
+    };
+    let first = heaviest(None);
+    let by = [first, heaviest(Some(first))];
     // The clock offset's column of the covariance over its standard deviation: one sigma in
     // the offset, the others moved by their regression on it.
-    let time_offset = free(TIME_OFFSET_INDEX).then(|| {
-        let d = SVector::<f64, N_PARAMS>::from_fn(|i, _| {
+    let along_offset = free(TIME_OFFSET_INDEX).then(|| {
+        SVector::<f64, N_PARAMS>::from_fn(|i, _| {
             cov[(i, TIME_OFFSET_INDEX)] / sd[TIME_OFFSET_INDEX]
-        });
-        rise(&d)
+        })
     });
+    // One set of intervals for every evaluation: those covered at the fit's offset with a
+    // margin widened by the furthest excursion of the offset.
+    let shift =
+        abs(least[TIME_OFFSET_INDEX]).max(along_offset.map_or(0.0, |d| abs(d[TIME_OFFSET_INDEX])));
+    let chi2 = |m: GyroModel| {
+        let e = Eval::new(att, gyro, m, options)
+            .covered_at(fit.model.time_offset_s)
+            .widened(shift);
+        pass::<false, J>(&e, fit.rate_noise_psd, options.max_interval_s, jobs).chi2
+    };
+    let at_solution = chi2(fit.model);
+    let rise = |d: &SVector<f64, N_PARAMS>| -> [f64; 2] {
+        [-1.0, 1.0].map(|sign| {
+            let m =
+                GyroModel::from_vector(&(fit.model.to_vector() + d * sign), fit.model.bias_epoch_s);
+            chi2(m) - at_solution
+        })
+    };
     Linearity {
         least_determined: rise(&least),
-        time_offset,
+        time_offset: along_offset.map(|d| rise(&d)),
+        least_determined_by: Some(by),
     }
 }
 

@@ -4,8 +4,8 @@
 
 use crate::budget::GyroBudget;
 use gyrocal_core::gyro::{
-    G2_PRODUCTS, GyroFit, N_PARAMS, PARAMETER_NAMES, STANDARD_GRAVITY, asymmetry_index, g2_index,
-    nonlinearity_cubic_index, nonlinearity_quadratic_index,
+    G2_PRODUCTS, GyroFit, Linearity, N_PARAMS, PARAMETER_NAMES, STANDARD_GRAVITY, asymmetry_index,
+    g2_index, nonlinearity_cubic_index, nonlinearity_quadratic_index,
 };
 use nalgebra::{Matrix3, SMatrix};
 
@@ -218,8 +218,39 @@ pub struct LinearityReport {
     pub least_determined: [f64; 2],
     /// The same along the clock offset (absent when it is not estimated).
     pub time_offset: Option<[f64; 2]>,
+    /// The two parameters with the largest weights in the least determined combination.
+    pub least_determined_by: Option<[&'static str; 2]>,
     /// Every rise within a ratio of 1.25 of 1: the standard deviations describe the errors.
     pub holds: bool,
+    /// When it does not hold: the direction that fails, its rises and what they mean.
+    pub failure: Option<String>,
+}
+
+/// What a failing check of the fit's linear regime says (the report, the Python warnings):
+/// the direction, its rises and what a rise that is not positive or not finite means; `None`
+/// when the check holds.
+pub fn linearity_failure(l: &Linearity) -> Option<String> {
+    let f = l.failure()?;
+    let along = match (f.time_offset, l.least_determined_by) {
+        (true, _) => "the clock offset".to_owned(),
+        (false, Some([a, b])) => format!(
+            "the least determined combination (mostly {} and {})",
+            PARAMETER_NAMES[a], PARAMETER_NAMES[b]
+        ),
+        (false, None) => "the least determined combination".to_owned(),
+    };
+    let meaning = if f.rises.iter().any(|r| !r.is_finite()) {
+        "the model is not defined one standard deviation away: the data do not determine that \
+         direction"
+    } else if f.rises.iter().any(|&r| r <= 0.0) {
+        "the chi-square falls one standard deviation away: the fit is not at a minimum along it"
+    } else {
+        "the residuals are not linear in the parameters over one standard deviation"
+    };
+    Some(format!(
+        "along {along} the chi-square rises {:.3} / {:.3} at -/+1 sigma (1 expected): {meaning}",
+        f.rises[0], f.rises[1]
+    ))
 }
 
 /// The bias drift over the recording, as a rate: `b(t) = b + r (t - t0) + q (t - t0)^2` with
@@ -515,7 +546,11 @@ impl GyroReport {
             linearity: fit.linearity.map(|l| LinearityReport {
                 least_determined: l.least_determined,
                 time_offset: l.time_offset,
+                least_determined_by: l
+                    .least_determined_by
+                    .map(|by| by.map(|p| PARAMETER_NAMES[p])),
                 holds: l.holds(),
+                failure: linearity_failure(&l),
             }),
             budget: None,
         }
@@ -686,6 +721,9 @@ impl GyroReport {
                      sigma (1 expected), so the uncertainties above do not describe the errors; \
                      record longer or with more motion"
                 );
+                if let Some(f) = &l.failure {
+                    let _ = writeln!(s, "    {f}");
+                }
             }
         }
         if let Some(a) = &self.autocorrelation {

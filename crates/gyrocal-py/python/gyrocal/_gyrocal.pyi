@@ -668,10 +668,14 @@ class GyroCalibration:
         least_determined and time_offset (the chi-square's rises at minus and plus one standard
         deviation along the least determined combination of the parameters and along the clock
         offset, None when it is not estimated; each is 1 when the residuals are linear in the
-        parameters over that range) and holds (every rise within a ratio of 1.25 of 1). When it
-        does not hold (records of a second or two) the standard deviations do not describe the
-        errors, and calibrate_gyro warns (RuntimeWarning). None for a result rebuilt from a dict
-        written before the check existed.
+        parameters over that range), least_determined_by (the two parameters weighing most in
+        that combination, as in parameter_names; None in a dict written before it was kept),
+        holds (every rise within a ratio of 1.25 of 1) and failure (None when it holds, else the
+        direction that fails, its rises and what they mean: a rise that is not positive or not
+        finite says the fit is not at a minimum there, or the model is not defined one standard
+        deviation away). When it does not hold (records of a second or two) the standard
+        deviations do not describe the errors, and calibrate_gyro warns (RuntimeWarning) with
+        failure. None for a result rebuilt from a dict written before the check existed.
         """
     @property
     def chi2(self) -> float:
