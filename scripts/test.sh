@@ -44,7 +44,9 @@ command -v xvfb-run >/dev/null || viewer_pkgs+=(xvfb)
     || viewer_pkgs+=(mesa-vulkan-drivers)
 ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1' || viewer_pkgs+=(libvulkan1)
 need "the viewer's screenshot test" "${viewer_pkgs[@]}"
-cargo build --locked -p gyrocal-viewer --bin gyrocal-viewer --example long_run
+# The viewer and its example as the Rust tests built them: building them apart would resolve
+# their dependencies' features apart too, and compile a hundred crates again.
+cargo test --workspace --locked --no-run --quiet
 viewer_bin="${CARGO_TARGET_DIR:-target}/debug"
 viewer_dir="$(mktemp -d)"
 "$viewer_bin/examples/long_run" "$viewer_dir" --duration-s 20 --rate-hz 100 --gyro-hz 400
@@ -75,7 +77,8 @@ rm -rf target/wheels
 "$venv/bin/python" -m pip install --quiet --force-reinstall --no-deps target/wheels/gyrocal-*.whl
 
 step "CLI for the Python tests of its outputs"
-cargo build --locked -p gyrocal-cli
+# The binary the Rust tests built (as for the viewer above: the same features, nothing compiled).
+cargo test --workspace --locked --no-run --quiet
 GYROCAL_BIN="$(pwd)/${CARGO_TARGET_DIR:-target}/debug/gyrocal"
 case "${CARGO_TARGET_DIR:-}" in /*) GYROCAL_BIN="$CARGO_TARGET_DIR/debug/gyrocal" ;; esac
 export GYROCAL_BIN

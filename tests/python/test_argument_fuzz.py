@@ -46,8 +46,9 @@ from test_gyro import simulate as simulate_gyro
 # Sized so that the whole file runs in well under a minute on two cores; `database=None` keeps
 # hypothesis from writing a .hypothesis directory into the checkout, and `derandomize` makes
 # every run draw the same examples, so that a failure reproduces and a pass stays a pass.
+# GYROCAL_FUZZ_EXAMPLES=N draws N examples per test instead of 60, for a longer search.
 FUZZ = settings(
-    max_examples=60,
+    max_examples=int(os.environ.get("GYROCAL_FUZZ_EXAMPLES", "60")),
     deadline=None,
     database=None,
     derandomize=True,
@@ -1271,15 +1272,17 @@ def test_gyro_calibration_from_dict(gyro_cal, data):
     d, path, kind = mutate_dict(data.draw, gyro_cal.to_dict())
     # Absent from dicts written before they existed.
     further = ("asymmetry", "nonlinearity_quadratic", "nonlinearity_cubic", "G2", "separation", "autocorrelation", "motion_range", "budget_std")
-    optional = (
-        path[-1] in ("bias_rate", "bias_quadratic", "bias_epoch", "iterations", "coarse_time_offset", "attitude_variance", "rate_noise", "linearity", *further)
-        and kind == "delete"
-        and len(path) == 1
+    optional = kind == "delete" and (
+        (path[-1] in ("bias_rate", "bias_quadratic", "bias_epoch", "iterations", "coarse_time_offset", "attitude_variance", "rate_noise", "linearity", *further) and len(path) == 1)
+        # The linearity check's parameters were not kept before; its failure is derived.
+        or path in (("linearity", "least_determined_by"), ("linearity", "failure"))
     )
     # std and parameter_names are derived: only checked for presence (documented);
     # std_reference and std_total are derived from budget_std, absent without a budget.
-    derived = (path[0] in ("std", "parameter_names") and (len(path) > 1 or kind == "replace")) or (
-        path[0] in ("std_reference", "std_total") and kind != "unknown"
+    derived = (
+        (path[0] in ("std", "parameter_names") and (len(path) > 1 or kind == "replace"))
+        or (path[0] in ("std_reference", "std_total") and kind != "unknown")
+        or (path == ("linearity", "failure") and kind != "unknown")
     )
     nullable = (
         kind == "replace"

@@ -320,8 +320,11 @@ def run_interrupted(tmp_path, call):
     the call has started, and returns what the child printed."""
     script = textwrap.dedent(
         f"""
-        import os, sys, time
+        import os, signal, sys, time
         import gyrocal
+        # Python leaves SIGINT ignored when it started ignored (a test run launched in the
+        # background by a non-interactive shell): Ctrl-C must reach it here whatever launched it.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         out = sys.argv[1]
         started = time.monotonic()
         print("start", flush=True)

@@ -495,6 +495,8 @@ impl StdDict {
 )]
 struct LinearityDict {
     least_determined: [f64; 2],
+    /// Present, None when the clock offset was not estimated.
+    #[serde(deserialize_with = "required")]
     time_offset: Option<[f64; 2]>,
     /// Absent from dicts written before it was kept.
     #[serde(default)]
@@ -595,6 +597,12 @@ struct GyroDict<'a> {
     std_total: Option<StdDict>,
     #[serde(default)]
     budget_std: Option<Cow<'a, BudgetStd>>,
+}
+
+/// An entry that must be present even when it may be None (serde takes a missing `Option`
+/// for None otherwise).
+fn required<'de, D: serde::Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<T, D::Error> {
+    T::deserialize(d)
 }
 
 /// A derived entry of the dict: any value is read and dropped (the result recomputes it).
