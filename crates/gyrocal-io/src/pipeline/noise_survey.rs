@@ -142,6 +142,19 @@ pub(crate) struct SurveyInput<'a> {
     pub(crate) calibration: &'a BTreeSet<u64>,
 }
 
+impl<'a> SurveyInput<'a> {
+    /// Each kept camera's index by its image topic.
+    fn camera_topics(&self, keep: impl Fn(usize) -> bool) -> HashMap<&'a str, usize> {
+        self.rig
+            .cameras
+            .iter()
+            .enumerate()
+            .filter(|(c, _)| keep(*c))
+            .map(|(c, rc)| (rc.topic.as_str(), c))
+            .collect()
+    }
+}
+
 /// Surveys the cameras without a gain (`gains[c]` is `None`) over the recording's marker
 /// images (log times in `calibration`) and its first spot images (those of `filter`).
 pub(crate) fn survey(
@@ -155,13 +168,7 @@ pub(crate) fn survey(
         filter,
         calibration,
     } = *input;
-    let wanted: HashMap<&str, usize> = rig
-        .cameras
-        .iter()
-        .enumerate()
-        .filter(|(c, _)| gains[*c].is_none())
-        .map(|(c, rc)| (rc.topic.as_str(), c))
-        .collect();
+    let wanted = input.camera_topics(|c| gains[c].is_none());
     if wanted.is_empty() {
         return Ok(Vec::new());
     }
@@ -305,12 +312,7 @@ pub(crate) fn speckle_survey(
         calibration,
     } = *input;
     let n = rig.cameras.len();
-    let topics: HashMap<&str, usize> = rig
-        .cameras
-        .iter()
-        .enumerate()
-        .map(|(c, rc)| (rc.topic.as_str(), c))
-        .collect();
+    let topics = input.camera_topics(|_| true);
     let mut scratch = Scratch::new(pipeline);
     // The stretches' first log times (one stretch, the whole file, without a chunk index).
     let chunks = rec.chunks_for(filter);
