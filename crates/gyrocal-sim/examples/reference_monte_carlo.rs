@@ -3,15 +3,24 @@
 //! attitude's noise, calibrate the cameras afresh, fit the gyro and make its budget; printed
 //! as a Markdown table. `scripts/reference_monte_carlo.sh` runs it.
 //!
+//! The attitude is measured at the spot level by default. With `--source rendered` every run
+//! renders a recording (its calibration sequence and its spot frames, on the paper's rig binned
+//! `--bin` times) and the production run (`gyrocal run`'s chain) calibrates the cameras from the
+//! rendered markers, poses the frames from the rendered spots and fits the gyro: the check that
+//! the spot-level study's coverage holds for the images themselves.
+//!
 //! ```text
 //! cargo run --release -p gyrocal-sim --example reference_monte_carlo -- \
 //!     --runs 50 --seconds 60 --rate-hz 50 --survey-mm 0,0.1,0.3
+//! cargo run --release -p gyrocal-sim --example reference_monte_carlo -- \
+//!     --source rendered --bin 2 --runs 8 --seconds 20 --survey-mm 0.3
 //! ```
 
 use gyrocal_core::gyro::GyroFitOptions;
 use gyrocal_io::files::rig::Rig;
 use gyrocal_sim::reference_run::{
     Calibration, Coverage, ReferenceErrors, ReferenceRun, coverage, reference_run,
+    rendered_reference_run,
 };
 use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions};
 use rayon::prelude::*;
@@ -27,6 +36,8 @@ struct Args {
     grade: GyroGrade,
     first_seed: u64,
     calibrations: Vec<Calibration>,
+    /// Render the images (on the rig binned this many times) instead of the spot level.
+    rendered_bin: Option<u32>,
 }
 
 fn parse() -> Result<Args, String> {
@@ -40,7 +51,10 @@ fn parse() -> Result<Args, String> {
         grade: GyroGrade::Tactical,
         first_seed: 1,
         calibrations: vec![Calibration::PerCamera, Calibration::SelfCalibrated],
+        rendered_bin: None,
     };
+    let mut rendered = false;
+    let mut bin = 2;
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut value = || it.next().ok_or_else(|| format!("{flag} needs a value"));
@@ -58,6 +72,14 @@ fn parse() -> Result<Args, String> {
             "--marker-pixel-px" => a.pixel_px = num(value()?)?,
             "--beam-sigma-rad" => a.beam_rad = num(value()?)?,
             "--first-seed" => a.first_seed = num(value()?)? as u64,
+            "--source" => {
+                rendered = match value()?.as_str() {
+                    "spot-level" => false,
+                    "rendered" => true,
+                    s => return Err(format!("--source {s}: spot-level or rendered")),
+                }
+            }
+            "--bin" => bin = num(value()?)? as u32,
             "--calibration" => {
                 a.calibrations = value()?
                     .split(',')
@@ -80,12 +102,18 @@ fn parse() -> Result<Args, String> {
                 return Err(
                     "options: --runs N --seconds S --rate-hz F --survey-mm A,B,.. \
                             --marker-pixel-px P --beam-sigma-rad R --grade G --first-seed K \
-                            --calibration per-camera,self"
+                            --calibration per-camera,self --source spot-level|rendered --bin B"
                         .into(),
                 );
             }
             f => return Err(format!("unknown option {f} (--help lists them)")),
         }
+    }
+    if rendered {
+        if !(1..=8).contains(&bin) {
+            return Err(format!("--bin {bin}: 1 to 8"));
+        }
+        a.rendered_bin = Some(bin);
     }
     Ok(a)
 }
@@ -201,14 +229,19 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let rig = Rig::paper();
+    let rig = a.rendered_bin.map_or_else(Rig::paper, Rig::paper_binned);
+    let pixels = match a.rendered_bin {
+        Some(bin) => format!(
+            "rendered images binned {bin} x {bin} (marker pixels as the detector finds them)"
+        ),
+        None => format!("spot level, marker pixels {} px", a.pixel_px),
+    };
     println!(
-        "{} runs per row, {} s at {} Hz, {} gyro, marker pixels {} px, beam angles {} rad",
+        "{} runs per row, {} s at {} Hz, {} gyro, {pixels}, beam angles {} rad",
         a.runs,
         a.seconds,
         a.rate_hz,
         a.grade.name(),
-        a.pixel_px,
         a.beam_rad
     );
     println!();
@@ -234,20 +267,34 @@ fn main() -> ExitCode {
                         seed,
                         duration_s: a.seconds,
                         rate_hz: a.rate_hz,
-                        frames_per_marker: 0,
-                        compression: Compression::None,
+                        frames_per_marker: u32::from(a.rendered_bin.is_some()),
+                        compression: Compression::Lz4,
                         gyro: Some(GyroOptions::preset_drawn(a.grade, seed).without_rate_terms()),
                         ..SimOptions::default()
                     };
-                    reference_run(
-                        &rig,
-                        &options,
-                        &errors,
-                        cal,
-                        &GyroFitOptions::default(),
-                        seed,
-                    )
-                    .map_err(|e| format!("seed {seed}: {e}"))
+                    let fit = GyroFitOptions::default();
+                    let run = if a.rendered_bin.is_some() {
+                        tempfile::tempdir()
+                            .map_err(|e| e.to_string())
+                            .and_then(|dir| {
+                                rendered_reference_run(&rig, &options, &errors, cal, &fit, dir.path())
+                                    .map_err(|e| e.to_string())
+                            })
+                    } else {
+                        reference_run(&rig, &options, &errors, cal, &fit, seed)
+                            .map_err(|e| e.to_string())
+                    };
+                    if let Ok(r) = &run {
+                        eprintln!(
+                            "survey {survey} mm, {}, seed {seed}: NSE {:.2} total, {:.2} statistical, reference {:.1}, {} frames",
+                            name(cal),
+                            r.nse_total,
+                            r.nse_statistical,
+                            r.nse_reference,
+                            r.frames_posed
+                        );
+                    }
+                    run.map_err(|e| format!("seed {seed}: {e}"))
                 })
                 .collect();
             let mut runs = Vec::new();

@@ -19,6 +19,7 @@ use gyrocal_io::files::rig::{Marker, Rig};
 use gyrocal_io::parallel::calibrate_gyro;
 use gyrocal_io::pipeline::markers::CameraMarkers;
 use gyrocal_io::pipeline::{PipelineOptions, RigViews};
+use gyrocal_io::run::RunOptions;
 use gyrocal_io::self_calibration::{self, PosedFrame};
 use nalgebra::{DMatrix, DVector, Vector3};
 use rand::SeedableRng;
@@ -90,30 +91,14 @@ pub fn reference_run(
     let truths = checked_true_cameras(rig, options)?;
     let mut rng = StdRng::seed_from_u64(seed ^ 0x5245_4645_5245_4e43);
     let mut normal = |s: f64| s * Distribution::<f64>::sample(&StandardNormal, &mut rng);
-    // The surveyed rig: every marker moved by the survey error, the uncertainties stated.
     let markers: Vec<Marker> = rig.all_markers();
-    let surveyed: Vec<Marker> = markers
-        .iter()
-        .map(|m| Marker {
-            world_mm: m.world_mm.map(|v| v + normal(errors.survey_sigma_mm)),
-            ..*m
-        })
-        .collect();
-    let mut measured = rig.clone();
-    measured.markers = surveyed.clone();
-    measured.markers_file = None;
-    measured.file_markers = Vec::new();
-    measured.marker_sigma_mm = Some(errors.survey_sigma_mm);
-    measured.beams.alpha_rad += normal(errors.beam_sigma_rad);
-    measured.beams.beta_rad += normal(errors.beam_sigma_rad);
-    measured.beams.alpha_sigma_rad = Some(errors.beam_sigma_rad);
-    measured.beams.beta_sigma_rad = Some(errors.beam_sigma_rad);
+    let measured = surveyed_rig(rig, errors, &mut normal);
     // Each camera calibrated from the markers it sees, with pixel noise.
     let mut files = Vec::with_capacity(truths.len());
     let mut observed = Vec::with_capacity(truths.len());
     for (c, truth) in truths.iter().enumerate() {
         let (mut ids, mut world, mut image) = (Vec::new(), Vec::new(), Vec::new());
-        for (m, s) in markers.iter().zip(&surveyed) {
+        for (m, s) in markers.iter().zip(&measured.markers) {
             let Some(p) = ideal_pixel(truth, &Vector3::from(m.world_mm)) else {
                 continue;
             };
@@ -221,6 +206,143 @@ pub fn reference_run(
         fit_options,
     )
     .map_err(|e| SimError::Rig(e.to_string()))?;
+    Ok(score(
+        rig,
+        &truths,
+        &reference,
+        fit,
+        budget,
+        truth,
+        run.attitude.len(),
+    ))
+}
+
+/// `rig` as a survey with `errors` gives it: every marker moved by a drawn survey error (one
+/// survey, shared by every camera that sees the marker), the beams' angles by a drawn
+/// measurement error, both uncertainties stated. `normal(s)` draws from N(0, s^2).
+fn surveyed_rig(rig: &Rig, errors: &ReferenceErrors, normal: &mut impl FnMut(f64) -> f64) -> Rig {
+    let mut measured = rig.clone();
+    measured.markers = rig
+        .all_markers()
+        .iter()
+        .map(|m| Marker {
+            world_mm: m.world_mm.map(|v| v + normal(errors.survey_sigma_mm)),
+            ..*m
+        })
+        .collect();
+    measured.markers_file = None;
+    measured.file_markers = Vec::new();
+    measured.marker_sigma_mm = Some(errors.survey_sigma_mm);
+    measured.beams.alpha_rad += normal(errors.beam_sigma_rad);
+    measured.beams.beta_rad += normal(errors.beam_sigma_rad);
+    measured.beams.alpha_sigma_rad = Some(errors.beam_sigma_rad);
+    measured.beams.beta_sigma_rad = Some(errors.beam_sigma_rad);
+    measured
+}
+
+/// The same check through the whole chain on rendered images: `options` (which must render a
+/// calibration sequence, `frames_per_marker > 0`, and simulate a gyro) is rendered on `rig` into
+/// a recording in `dir`; the rig file a lab would hold is `rig` surveyed with `errors` (its
+/// cameras' true models removed, `errors.marker_pixel_sigma_px` unused: the marker pixels are
+/// what the detector finds in the rendered sequence); and the production run
+/// ([`gyrocal_io::run::run`]) calibrates the cameras from those images, self-calibrates the rig
+/// or not, poses every frame, fits the gyro and makes its budget. Its results are then scored
+/// against the truth as [`reference_run`]'s are.
+pub fn rendered_reference_run(
+    rig: &Rig,
+    options: &SimOptions,
+    errors: &ReferenceErrors,
+    calibration: Calibration,
+    fit_options: &GyroFitOptions,
+    dir: &std::path::Path,
+) -> Result<ReferenceRun, SimError> {
+    if options.frames_per_marker == 0 {
+        return Err(SimError::Rig(
+            "a rendered reference run calibrates its cameras from the recording's marker \
+             sequence: frames_per_marker must be at least 1"
+                .into(),
+        ));
+    }
+    let gyro = options
+        .gyro
+        .ok_or_else(|| SimError::Rig("the scenario has no gyro".into()))?;
+    let truths = checked_true_cameras(rig, options)?;
+    let recording = dir.join("reference.mcap");
+    let truth = crate::simulate(
+        rig,
+        options,
+        &recording,
+        &dir.join("reference.truth.json"),
+        true,
+        &mut |_| {},
+    )?;
+    let mut rng = StdRng::seed_from_u64(options.seed ^ 0x5245_4e44_4552_4544);
+    let mut normal = |s: f64| s * Distribution::<f64>::sample(&StandardNormal, &mut rng);
+    let mut measured = surveyed_rig(rig, errors, &mut normal);
+    for c in &mut measured.cameras {
+        c.model = None;
+        c.calibration = None;
+    }
+    let run_options = RunOptions {
+        output_dir: dir.join("run"),
+        self_calibration: calibration == Calibration::SelfCalibrated,
+        fit: fit_options.clone(),
+        gyro_range: Some(gyro.range),
+        force: true,
+        live: None,
+    };
+    let result = gyrocal_io::run::run(&measured, &recording, &run_options, &mut ())
+        .map_err(|e| SimError::Rig(format!("the run: {}", error_chain(&e))))?;
+    let span = match (result.attitude.first(), result.attitude.last()) {
+        (Some(a), Some(b)) => (a.t_s, b.t_s),
+        _ => (0.0, 0.0),
+    };
+    let epoch = u64::try_from(result.t0_ns)
+        .map_err(|_| SimError::Rig("a first frame before 1970".into()))?;
+    let drift = truth
+        .gyro_samples()
+        .ok_or_else(|| SimError::Rig("the truth has no gyro".into()))?
+        .mean_drift(epoch, span);
+    let mut model = crate::spot_level::gyro_truth(&gyro);
+    model.bias += Vector3::from(drift);
+    let budget = result
+        .result
+        .budget
+        .ok_or_else(|| SimError::Rig("the run made no budget".into()))?;
+    Ok(score(
+        rig,
+        &truths,
+        &result.reference,
+        result.result.fit,
+        budget,
+        model,
+        result.attitude.len(),
+    ))
+}
+
+/// An error with its sources, as the command line prints it.
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        out.push_str(": ");
+        out.push_str(&s.to_string());
+        source = s.source();
+    }
+    out
+}
+
+/// Scores a run's fit and budget against the truth: `truths` are the true cameras, `truth` the
+/// gyro's true model as a constant-bias fit sees it.
+fn score(
+    rig: &Rig,
+    truths: &[gyrocal_core::camera::Camera],
+    reference: &Reference,
+    fit: GyroFit,
+    budget: GyroBudget,
+    truth: GyroModel,
+    frames_posed: usize,
+) -> ReferenceRun {
     // The truth's bias about the fit's epoch, so that the biases compare.
     let truth = truth.with_bias_epoch(fit.model.bias_epoch_s);
     let free: Vec<usize> = (0..N_PARAMS).filter(|&p| fit.terms.free(p)).collect();
@@ -235,7 +357,7 @@ pub fn reference_run(
     // measured reference moved by `d_true`.
     let n_ref = reference.dim();
     let mut d_true = DVector::<f64>::zeros(n_ref);
-    for (c, (cal, tru)) in reference.cameras.iter().zip(&truths).enumerate() {
+    for (c, (cal, tru)) in reference.cameras.iter().zip(truths).enumerate() {
         let b = gyrocal_core::calibration::N_PARAMS * c;
         let v = gyrocal_core::calibration::camera_offset(cal, tru);
         for (k, x) in v.into_iter().enumerate() {
@@ -266,19 +388,19 @@ pub fn reference_run(
         let e = DVector::from_column_slice(&after);
         c.cholesky().map_or(f64::NAN, |ch| e.dot(&ch.solve(&e)))
     };
-    Ok(ReferenceRun {
+    ReferenceRun {
         nse_reference,
         reference_parameters: used.len(),
         nse_after_reference,
         nse_total: nse(&budget.covariance_total),
         nse_statistical: nse(&fit.covariance),
-        frames_posed: run.attitude.len(),
+        frames_posed,
         fit,
         budget,
         truth,
         free,
         errors,
-    })
+    }
 }
 
 /// What a set of runs says of the budget.

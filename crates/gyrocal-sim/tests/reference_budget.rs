@@ -7,7 +7,9 @@
 
 use gyrocal_core::gyro::GyroFitOptions;
 use gyrocal_io::files::rig::Rig;
-use gyrocal_sim::reference_run::{Calibration, ReferenceErrors, coverage, reference_run};
+use gyrocal_sim::reference_run::{
+    Calibration, ReferenceErrors, coverage, reference_run, rendered_reference_run,
+};
 use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions};
 use rayon::prelude::*;
 
@@ -130,4 +132,69 @@ fn the_self_calibrated_reference_is_honest_and_better_than_its_markers() {
         "scale factors' reference std: per camera {before:.2} ppm, self-calibrated {after:.2} ppm"
     );
     assert!(after < 0.8 * before, "{before} -> {after} ppm");
+}
+
+/// The same check through the whole chain on rendered images, as a lab runs it: each run
+/// renders its recording (the marker sequence and the spot frames, the paper's rig binned
+/// 2 x 2), the rig file states markers surveyed with a drawn 0.3 mm error, and the production
+/// run calibrates the cameras from the rendered markers, self-calibrates the rig, poses every
+/// frame from the rendered spots, fits the gyro and makes its budget. The reference's
+/// covariance describes its own errors, and the total standard deviations cover the gyro's.
+/// (`scripts/reference_monte_carlo.sh` with `--source rendered` runs the full study.)
+#[test]
+fn a_rendered_run_through_the_whole_chain_is_covered_by_its_budget() {
+    let rig = Rig::paper_binned(2);
+    let errors = ReferenceErrors {
+        survey_sigma_mm: 0.3,
+        marker_pixel_sigma_px: 0.0,
+        beam_sigma_rad: 2e-5,
+    };
+    let runs: Vec<_> = (1..=3u64)
+        .into_par_iter()
+        .map(|seed| {
+            let dir = tempfile::tempdir().unwrap();
+            let options = SimOptions {
+                frames_per_marker: 1,
+                compression: Compression::Lz4,
+                ..options(seed)
+            };
+            rendered_reference_run(
+                &rig,
+                &options,
+                &errors,
+                Calibration::SelfCalibrated,
+                &GyroFitOptions::default(),
+                dir.path(),
+            )
+            .unwrap()
+        })
+        .collect();
+    for r in &runs {
+        println!(
+            "NSE {:.2} total, {:.2} statistical; reference {:.1}; {} frames posed",
+            r.nse_total, r.nse_statistical, r.nse_reference, r.frames_posed
+        );
+        // Every frame of 10 s at 50 Hz but those whose spots leave the screens.
+        assert!(r.frames_posed > 450, "{} frames posed", r.frames_posed);
+    }
+    let reference_nse = runs.iter().map(|r| r.nse_reference).sum::<f64>() / runs.len() as f64;
+    let n = runs[0].reference_parameters as f64;
+    assert!(
+        reference_nse > 0.5 * n && reference_nse < 1.6 * n,
+        "the rendered run's reference NSE {reference_nse} for {n} parameters"
+    );
+    let c = coverage(&runs);
+    println!("{c:#?}");
+    let p = c.parameters as f64;
+    assert!(
+        c.mean_nse_total > 0.35 * p && c.mean_nse_total < 1.6 * p,
+        "mean NSE with the rendered run's budget {} for {p} parameters",
+        c.mean_nse_total
+    );
+    assert!(c.within_3_total >= 0.95, "{c:?}");
+    // The survey still matters after the adjustment: the reference's share is reported.
+    assert!(
+        c.scale_factor_std_total_ppm > 1.1 * c.scale_factor_std_statistical_ppm,
+        "{c:?}"
+    );
 }
