@@ -234,6 +234,13 @@ pub fn print_summary(s: &PipelineSummary) {
         s.pose_errors,
         s.calibration_images
     );
+    if s.stray_frames > 0 {
+        println!(
+            "{} blobs in {} posed frames set aside as stray light (ghosts, reflections, lamps): \
+             left over once both spots of their screen were paired by its two cameras",
+            s.stray_blobs, s.stray_frames
+        );
+    }
     // The cameras whose gain the rig does not give: what the spots were fitted with.
     for n in &s.noise {
         println!("{}", n.summary());

@@ -57,6 +57,13 @@ pub struct Args {
     /// Speckle grain (px).
     #[arg(long, default_value_t = 1.0)]
     pub speckle_grain_px: f64,
+    /// Speckle from the lens instead: its working f-number gives each camera's contrast and
+    /// grain on its pixels at the lasers' wavelength (binned pixels average more grains).
+    #[arg(long, conflicts_with_all = ["speckle_contrast", "speckle_grain_px"])]
+    pub speckle_f_number: Option<f64>,
+    /// The lasers' wavelength (nm), for --speckle-f-number.
+    #[arg(long, default_value_t = 650.0, requires = "speckle_f_number")]
+    pub laser_wavelength_nm: f64,
     /// A new speckle pattern every frame (a moving diffuser) instead of one fixed to each
     /// camera's view of its screen.
     #[arg(long)]
@@ -64,6 +71,17 @@ pub struct Args {
     /// Uneven lighting: a background rising this much (DN) across each image.
     #[arg(long, default_value_t = 0.0)]
     pub background_ramp_dn: f64,
+    /// A lit room: an ambient level of a quarter of this (DN) and three lamps' broad glows
+    /// peaking at up to it, per camera.
+    #[arg(long, default_value_t = 0.0)]
+    pub room_light_dn: f64,
+    /// Stray reflections: each laser spot's lens ghost, mirrored through the principal point,
+    /// with this fraction of its light (0.001 to 0.05 for coated lenses).
+    #[arg(long, default_value_t = 0.0)]
+    pub ghost_fraction: f64,
+    /// A ghost's size over its spot's.
+    #[arg(long, default_value_t = 1.5)]
+    pub ghost_blur: f64,
     /// Spots as the beams' footprints (stretched by the beams' incidence on the screens).
     #[arg(long)]
     pub beam_footprint: bool,
@@ -118,8 +136,13 @@ pub fn run(args: &Args) -> Result<()> {
         noise: !args.no_noise,
         speckle_contrast: args.speckle_contrast,
         speckle_grain_px: args.speckle_grain_px,
+        speckle_f_number: args.speckle_f_number,
+        laser_wavelength_nm: args.laser_wavelength_nm,
         speckle_per_frame: args.speckle_per_frame,
         background_ramp_dn: args.background_ramp_dn,
+        room_light_dn: args.room_light_dn,
+        ghost_fraction: args.ghost_fraction,
+        ghost_blur: args.ghost_blur,
         beam_footprint: args.beam_footprint,
         compression: match args.compression.as_str() {
             "lz4" => Compression::Lz4,
@@ -210,6 +233,23 @@ pub fn run(args: &Args) -> Result<()> {
     used.markers_file = None;
     used.name = format!("{} (simulated, seed {})", rig.name, args.seed);
     write_atomic(&rig_out, used.to_toml().as_bytes(), args.replace.force)?;
+    if let Some(n) = options.speckle_f_number {
+        for c in &rig.cameras {
+            let Some(sp) = options.speckle_for(&c.sensor) else {
+                continue;
+            };
+            eprintln!(
+                "simulate: camera {}: speckle contrast {:.3}, grain {:.2} px (f/{n} at {} nm: \
+                 {:.2} um grains on {:.0} um pixels)",
+                c.id,
+                sp.contrast,
+                sp.grain_px,
+                options.laser_wavelength_nm,
+                sp.grain_um,
+                (c.sensor.dx * c.sensor.dy).sqrt() * 1e3
+            );
+        }
+    }
     eprintln!(
         "simulate: wrote {} ({} calibration + {} spot frames x {} cameras), {}, {} in {:.1} s",
         args.output.display(),

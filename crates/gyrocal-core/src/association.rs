@@ -29,8 +29,11 @@
 //!    the previous frame's attitude is taken (continuity), and without a previous frame the
 //!    frame is ambiguous.
 //!
-//! A frame with a spot missing, an extra blob, or more than one reading is an error that says
-//! which and where; nothing is guessed. Everything works on borrowed slices and fixed-size
+//! A frame with a spot missing, more than one reading, or an extra blob that might be a spot is
+//! an error that says which and where; nothing is guessed. Blobs left over once both spots of a
+//! screen are paired by its two cameras cannot be spots (a screen has two): they are stray light
+//! (a lens ghost, a reflection, a lamp), set aside and counted
+//! ([`AssociatedFrame::stray_blobs`]). Everything works on borrowed slices and fixed-size
 //! matrices: no heap allocation.
 
 use crate::attitude::{AttitudeError, AttitudeOptions, Pose, SpotFrame, estimate_pose};
@@ -424,6 +427,9 @@ pub struct AssociatedFrame {
     pub rejected_join_chi2: f64,
     /// How the labels were decided.
     pub labelling: Labelling,
+    /// Blobs set aside per screen: left over once both of its spots were paired by its two
+    /// cameras, so not spots (stray light: a lens ghost, a reflection, a lamp).
+    pub stray_blobs: [u8; 2],
 }
 
 /// A spot placed on one screen.
@@ -482,7 +488,7 @@ fn place_screen(
     screen_no: u8,
     sv: &ScreenViews<'_>,
     options: &AssociationOptions,
-) -> Result<[Placed; 2], AssociationError> {
+) -> Result<([Placed; 2], u8), AssociationError> {
     let views = sv.views;
     if views.is_empty() || views.len() > MAX_SCREEN_VIEWS {
         return Err(AssociationError::ViewCount {
@@ -667,9 +673,14 @@ fn place_screen(
     if found < 2 {
         return Err(missing(found, &used, &pairs));
     }
+    // Both spots seen by both cameras and paired uniquely: a screen has two spots, so any blob
+    // left is stray light (a ghost, a reflection, a lamp), set aside and counted. With a spot
+    // from one camera only, a blob left over might be the spot's own view: refused.
+    let stereo = out.iter().all(|p| !p.source.mono);
+    let mut stray = 0u8;
     for (v, view) in views.iter().enumerate() {
         let extra = (0..view.spots.len()).filter(|&k| !used[v][k]).count();
-        if extra > 0 {
+        if extra > 0 && !stereo {
             return Err(AssociationError::ExtraBlobs {
                 screen: screen_no,
                 view: v,
@@ -677,8 +688,9 @@ fn place_screen(
                 extra,
             });
         }
+        stray += extra as u8;
     }
-    Ok(out)
+    Ok((out, stray))
 }
 
 fn frame_of(a: [&Placed; 4]) -> (SpotFrame, [SpotSource; 4]) {
@@ -706,8 +718,8 @@ pub fn associate_frame(
     previous: Option<&Matrix3<f64>>,
 ) -> Result<AssociatedFrame, AssociationError> {
     options.validate()?;
-    let s1 = place_screen(1, &screens[0], options)?;
-    let s2 = place_screen(2, &screens[1], options)?;
+    let (s1, stray1) = place_screen(1, &screens[0], options)?;
+    let (s2, stray2) = place_screen(2, &screens[1], options)?;
     // The two ways of joining the screens: (A1, A2, B1, B2).
     let joins = [
         [&s1[0], &s2[0], &s1[1], &s2[1]],
@@ -768,6 +780,7 @@ pub fn associate_frame(
         pose,
         rejected_join_chi2: chi2[1 - k],
         labelling,
+        stray_blobs: [stray1, stray2],
     })
 }
 

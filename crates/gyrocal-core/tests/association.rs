@@ -533,8 +533,9 @@ impl Scene {
 // ---------------------------------------------------------------------------------------------
 
 #[test]
-fn a_blob_seen_by_one_camera_only_is_extra() {
+fn a_blob_seen_by_one_camera_only_is_set_aside() {
     let options = AssociationOptions::default();
+    let clean = nominal().associate(&options, None).unwrap();
     // Far from the spots (which are near y = -200 +- 900, z = 3000 +- 1500).
     let stray = [
         Vector3::new(-rig::SCREEN_X, 2500.0, 5200.0),
@@ -544,19 +545,36 @@ fn a_blob_seen_by_one_camera_only_is_extra() {
         for view in 0..2 {
             let mut scene = nominal();
             scene.add_blob(screen, view, &stray[screen]);
+            // Both of the screen's spots pair up in its two cameras: the blob left over is
+            // not a spot (a screen has two), so it is set aside and counted, and the frame is
+            // the same as without it.
+            let frame = scene.associate(&options, None).unwrap();
+            let mut expected = [0u8; 2];
+            expected[screen] = 1;
             assert_eq!(
-                scene.associate(&options, None).unwrap_err(),
-                AssociationError::ExtraBlobs {
-                    screen: screen as u8 + 1,
-                    view,
-                    blobs: 3,
-                    extra: 1,
-                },
+                frame.stray_blobs,
+                expected,
                 "screen {}, camera {view}",
                 screen + 1
             );
+            for k in 0..4 {
+                assert!((frame.spots.spots[k] - clean.spots.spots[k]).norm() < 1e-9);
+            }
+            assert!((frame.pose.attitude.matrix - clean.pose.attitude.matrix).norm() < 1e-12);
         }
     }
+    // A spot seen by one camera only leaves the stray blob indistinguishable from it.
+    let mut scene = nominal();
+    scene.add_blob(1, 0, &stray[1]);
+    assert_eq!(
+        scene.associate_views([2, 1], &options, None).unwrap_err(),
+        AssociationError::ExtraBlobs {
+            screen: 2,
+            view: 0,
+            blobs: 3,
+            extra: 1
+        }
+    );
 }
 
 #[test]
@@ -619,19 +637,17 @@ fn too_many_blobs_in_one_view() {
     let options = AssociationOptions::default();
     for screen in 0..2 {
         for view in 0..2 {
-            // Two spots and six strays: the limit, still considered (and then extra).
+            // Two spots and six strays: the limit, still considered (and then set aside).
             let mut scene = nominal();
             for p in strays(screen, MAX_VIEW_SPOTS - 2) {
                 scene.add_blob(screen, view, &p);
             }
+            let frame = scene.associate(&options, None).unwrap();
             assert_eq!(
-                scene.associate(&options, None).unwrap_err(),
-                AssociationError::ExtraBlobs {
-                    screen: screen as u8 + 1,
-                    view,
-                    blobs: MAX_VIEW_SPOTS,
-                    extra: MAX_VIEW_SPOTS - 2
-                }
+                usize::from(frame.stray_blobs[screen]),
+                MAX_VIEW_SPOTS - 2,
+                "screen {}, camera {view}",
+                screen + 1
             );
             // One more is refused before any triangulation.
             let mut scene = nominal();

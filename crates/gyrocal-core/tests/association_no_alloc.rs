@@ -134,15 +134,10 @@ fn association_makes_no_heap_allocation() {
     let mono = mono.unwrap();
     assert!(mono.sources[3].mono && !mono.sources[1].mono);
     assert!((mono.pose.attitude.matrix - b).amax() < 1e-8);
-    assert!(matches!(
-        extra,
-        Err(AssociationError::ExtraBlobs {
-            screen: 1,
-            view: 0,
-            blobs: 3,
-            extra: 1
-        })
-    ));
+    // Both of screen 1's spots paired: the stray blob is set aside, the pose unchanged.
+    let extra = extra.unwrap();
+    assert_eq!(extra.stray_blobs, [1, 0]);
+    assert!((extra.pose.attitude.matrix - b).amax() < 1e-8);
     let cont = cont.unwrap();
     assert_eq!(cont.labelling, Labelling::Continuity);
     assert!((cont.pose.attitude.matrix - b).amax() < 1e-8);

@@ -82,7 +82,7 @@ struct Outcome {
 /// - cameras: dict from camera id to Camera (self-calibrated, or each calibrated on its own
 ///   with self_calibration=False), the rig's order.
 /// - summary: dict of the pipeline's counts (frames, posed, incomplete, decode_errors,
-///   unassociated, pose_errors, calibration_images).
+///   unassociated, pose_errors, calibration_images, stray_frames, stray_blobs).
 /// - self_calibrated: whether the rig was self-calibrated.
 /// - files: dict from role ("cameras", a list; "adjustment", None without self-calibration;
 ///   "attitude_mcap", "attitude_csv", "gyro") to the paths written, or None when run had no
@@ -101,7 +101,7 @@ pub struct PyRunResult {
     #[pyo3(get)]
     cameras: Py<PyDict>,
     /// The pipeline's counts (dict): frames, posed, incomplete, decode_errors, unassociated,
-    /// pose_errors, calibration_images.
+    /// pose_errors, calibration_images, stray_frames, stray_blobs.
     #[pyo3(get)]
     summary: Py<PyDict>,
     /// Whether the rig was self-calibrated.

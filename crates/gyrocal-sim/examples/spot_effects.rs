@@ -14,7 +14,9 @@ use gyrocal_test_support::study::StudyArgs;
 const USAGE: &str = "usage: spot_effects [--frames N (500)] [--bin B (2)] [--seed S (18)] \
                      [--grain PX (1)] [--contrasts C,C,... (0,0.3,0.6)] [--ramp DN (40)] \
                      [--per-frame true|false (false: the speckle fixed to the screens)] \
-                     [--pool-speckle true|false (true: each camera's speckle pooled)]";
+                     [--pool-speckle true|false (true: each camera's speckle pooled)] \
+                     [--f-numbers N,N,... (none: the speckle from the lens instead of \
+                     --contrasts)] [--room DN (0: a dark room)] [--ghost FRACTION (0)]";
 
 fn main() {
     let args = StudyArgs::from_env(
@@ -28,6 +30,9 @@ fn main() {
             "ramp",
             "per-frame",
             "pool-speckle",
+            "f-numbers",
+            "room",
+            "ghost",
         ],
     );
     let base = SpotEffects {
@@ -37,33 +42,61 @@ fn main() {
         speckle_grain_px: args.get("grain", 1.0),
         speckle_per_frame: args.get("per-frame", false),
         pool_speckle: args.get("pool-speckle", true),
+        room_light_dn: args.get("room", 0.0),
+        ghost_fraction: args.get("ghost", 0.0),
         ..SpotEffects::default()
     };
-    let contrasts: Vec<f64> = args
-        .get("contrasts", "0,0.3,0.6".to_string())
-        .split(',')
-        .map(|c| {
-            c.trim().parse().unwrap_or_else(|_| {
-                eprintln!("error: --contrasts: {c} is not a number\n{USAGE}");
-                std::process::exit(2)
+    let numbers = |flag: &str, default: &str| -> Vec<f64> {
+        let list: String = args.get(flag, default.to_string());
+        list.split(',')
+            .filter(|c| !c.trim().is_empty())
+            .map(|c| {
+                c.trim().parse().unwrap_or_else(|_| {
+                    eprintln!("error: --{flag}: {c} is not a number\n{USAGE}");
+                    std::process::exit(2)
+                })
             })
-        })
-        .collect();
+            .collect()
+    };
+    // Each row's speckle: a contrast and grain as given, or a lens' f-number.
+    let f_numbers = numbers("f-numbers", "");
+    let speckles: Vec<(String, f64, Option<f64>)> = if f_numbers.is_empty() {
+        numbers("contrasts", "0,0.3,0.6")
+            .into_iter()
+            .map(|c| (c.to_string(), c, None))
+            .collect()
+    } else {
+        f_numbers
+            .into_iter()
+            .map(|n| (format!("f/{n}"), 0.0, Some(n)))
+            .collect()
+    };
     let ramp: f64 = args.get("ramp", 40.0);
     println!(
-        "bin {}, {} frames at 50 Hz, grain {} px, seed {}",
-        base.bin, base.frames, base.speckle_grain_px, base.seed
+        "bin {}, {} frames at 50 Hz, grain {} px, seed {}, room light {} DN, ghosts {}",
+        base.bin,
+        base.frames,
+        base.speckle_grain_px,
+        base.seed,
+        base.room_light_dn,
+        base.ghost_fraction
     );
     println!(
         "| speckle | footprints | ramp DN | gain | posed / seen | NSE (3) | RMS error y/p/r \" | \
-         RMS std y/p/r \" | lost frames |"
+         RMS std y/p/r \" | stray blobs set aside (frames) | lost frames |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
-    for &c in &contrasts {
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for (label, c, f_number) in &speckles {
         for (footprint, ramp_dn) in [(false, 0.0), (true, ramp)] {
             for gain in [true, false] {
                 let e = SpotEffects {
-                    speckle_contrast: c,
+                    speckle_contrast: *c,
+                    speckle_f_number: *f_number,
+                    speckle_grain_px: if f_number.is_some() {
+                        1.0
+                    } else {
+                        base.speckle_grain_px
+                    },
                     beam_footprint: footprint,
                     background_ramp_dn: ramp_dn,
                     gain_given: gain,
@@ -78,7 +111,7 @@ fn main() {
                     .collect::<Vec<_>>()
                     .join("; ");
                 println!(
-                    "| {c} | {} | {ramp_dn} | {} | {} / {} | {:.2} | {} | {} | {} |",
+                    "| {label} | {} | {ramp_dn} | {} | {} / {} | {:.2} | {} | {} | {} ({}) | {} |",
                     if footprint { "yes" } else { "no" },
                     if gain { "given" } else { "estimated" },
                     r.posed,
@@ -86,12 +119,18 @@ fn main() {
                     r.nse,
                     f(r.rms_error_arcsec),
                     f(r.rms_std_arcsec),
+                    r.stray_blobs,
+                    r.stray_frames,
                     if lost.is_empty() { "-".into() } else { lost }
                 );
                 for n in &r.noise {
                     eprintln!("  {}", n.summary());
                 }
-                for sp in r.speckle.iter().filter(|sp| sp.spots[1] > 0) {
+                for sp in r
+                    .speckle
+                    .iter()
+                    .filter(|sp| sp.spots[1] > 0 || sp.speckle.is_some())
+                {
                     eprintln!("  {}", sp.summary());
                 }
                 if let Some(first) = &r.first_failure {

@@ -24,6 +24,8 @@
 //!     samples in log-time order) and the truth JSON.
 //! - [`files`]: a simulation written as the files the rest of the chain reads (recording,
 //!   truth, rig with its true cameras).
+//! - [`speckle`]: the speckle a camera sees of a laser spot, from its lens, the laser's
+//!   wavelength and its pixels.
 //! - [`spot_level`]: the same scenario at the level of the spots, for Monte Carlo studies that
 //!   need tens of thousands of frames per run.
 //! - [`evaluate`]: results against the truth, as normalised squared errors.
@@ -42,6 +44,7 @@ mod options;
 mod record;
 pub mod reference_run;
 mod render;
+pub mod speckle;
 pub mod spot_level;
 mod truth;
 

@@ -4,6 +4,8 @@
 //! every part of the simulator.
 
 use crate::gyro::GyroOptions;
+use crate::speckle::{ImageSpeckle, image_speckle};
+use gyrocal_core::camera::Sensor;
 use gyrocal_core::spot::SensorModel;
 use gyrocal_mcap::{ImageError, RecordingError};
 use gyrocal_output::write::WriteError;
@@ -60,9 +62,8 @@ impl Default for MotionOptions {
     }
 }
 
-/// Smallest non-zero speckle contrast: the pattern is the mean of `1 / contrast^2`
-/// independent fully developed patterns, so fainter speckle would cost hundreds of them.
-pub const MIN_SPECKLE_CONTRAST: f64 = 0.1;
+/// Smallest non-zero speckle contrast: fainter, a spot's speckle is below its shot noise.
+pub const MIN_SPECKLE_CONTRAST: f64 = 0.01;
 /// Smallest speckle grain (px); finer grains are independent from pixel to pixel all the same.
 pub const MIN_SPECKLE_GRAIN_PX: f64 = 0.1;
 /// Largest speckle grain (px).
@@ -111,6 +112,15 @@ pub struct SimOptions {
     /// Grain size of the speckle (px): the standard deviation of the Gaussian autocorrelation
     /// of the pattern's intensity in the image. Default 1.
     pub speckle_grain_px: f64,
+    /// The cameras' lens, as its working f-number: when given, each camera's speckle contrast
+    /// and grain are those a matte screen's laser spot makes through this aperture at
+    /// `laser_wavelength_nm` on that camera's pixels (binned pixels average more grains:
+    /// [`crate::speckle::image_speckle`]), instead of `speckle_contrast` and
+    /// `speckle_grain_px`, which must then be left at their defaults. Default none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub speckle_f_number: Option<f64>,
+    /// The lasers' wavelength (nm), for the speckle from `speckle_f_number`. Default 650.
+    pub laser_wavelength_nm: f64,
     /// A new speckle pattern in every frame, as a diffuser that changes it faster than the
     /// frame rate gives. Default false: the pattern is fixed to each camera's view of its
     /// screen (a still screen), so a spot that moves less than its own size between frames
@@ -122,6 +132,18 @@ pub struct SimOptions {
     pub background_ramp_dn: f64,
     /// Direction in which the background ramp rises (rad, from +u towards +v). Default 0.
     pub background_ramp_angle_rad: f64,
+    /// A lit room: lamps light the screens unevenly. Each camera's background gains an ambient
+    /// level of a quarter of this (DN, >= 0) and three broad glows (Gaussians of about a sixth
+    /// of the image's width) peaking at a half to the whole of it, placed per camera and the
+    /// same in every frame; light, so with its shot noise. Default 0 (a dark room).
+    pub room_light_dn: f64,
+    /// Stray reflections: each laser spot's ghost, the lens' internal reflection, at the spot's
+    /// image point mirrored through the image's centre, `ghost_blur` times the spot's size,
+    /// with this fraction of its light (in `[0, 1]`; coated lenses give 0.001 to 0.05, a
+    /// window or a filter in front of the lens more). Default 0.
+    pub ghost_fraction: f64,
+    /// A ghost's size over its spot's (>= 1). Default 1.5.
+    pub ghost_blur: f64,
     /// Standard deviation of a lit marker, isotropic in 3D (mm).
     pub marker_sigma_mm: f64,
     /// Total signal of a lit marker in an image (electrons).
@@ -162,9 +184,14 @@ impl Default for SimOptions {
             beam_footprint: false,
             speckle_contrast: 0.0,
             speckle_grain_px: 1.0,
+            speckle_f_number: None,
+            laser_wavelength_nm: 650.0,
             speckle_per_frame: false,
             background_ramp_dn: 0.0,
             background_ramp_angle_rad: 0.0,
+            room_light_dn: 0.0,
+            ghost_fraction: 0.0,
+            ghost_blur: 1.5,
             marker_sigma_mm: 10.0,
             marker_electrons: 150_000.0,
             separation_mm: None,
@@ -187,6 +214,29 @@ impl SimOptions {
             black_level_dn: self.black_level_e / gain,
             full_scale_dn: full,
         }
+    }
+
+    /// The speckle of the laser spots in the images of a camera with `sensor`: from the lens
+    /// (`speckle_f_number`) or as given; `None` for smooth spots.
+    pub fn speckle_for(&self, sensor: &Sensor) -> Option<ImageSpeckle> {
+        match self.speckle_f_number {
+            Some(n) => {
+                let mut s = image_speckle(n, self.laser_wavelength_nm, sensor);
+                s.grain_px = s.grain_px.clamp(MIN_SPECKLE_GRAIN_PX, MAX_SPECKLE_GRAIN_PX);
+                Some(s)
+            }
+            None => self.given_speckle(),
+        }
+    }
+
+    /// The speckle `speckle_contrast` and `speckle_grain_px` give, the same in every camera;
+    /// `None` for smooth spots.
+    pub fn given_speckle(&self) -> Option<ImageSpeckle> {
+        (self.speckle_contrast > 0.0).then_some(ImageSpeckle {
+            contrast: self.speckle_contrast,
+            grain_px: self.speckle_grain_px,
+            grain_um: f64::NAN,
+        })
     }
 
     /// Checks every option; errors name the option.
@@ -254,10 +304,53 @@ impl SimOptions {
                 ),
             );
         }
+        if let Some(n) = self.speckle_f_number {
+            if !(n.is_finite() && (0.5..=64.0).contains(&n)) {
+                return bad(
+                    "speckle_f_number",
+                    format!("{n} must be a lens' f-number, in [0.5, 64]"),
+                );
+            }
+            if self.speckle_contrast != 0.0 || self.speckle_grain_px != 1.0 {
+                return bad(
+                    "speckle_f_number",
+                    "gives the speckle's contrast and grain from the lens: leave \
+                     speckle_contrast and speckle_grain_px at their defaults (0 and 1), or give \
+                     them instead of the f-number"
+                        .into(),
+                );
+            }
+        }
+        if !(self.laser_wavelength_nm.is_finite()
+            && (200.0..=2000.0).contains(&self.laser_wavelength_nm))
+        {
+            return bad(
+                "laser_wavelength_nm",
+                format!("{} must be in [200, 2000] nm", self.laser_wavelength_nm),
+            );
+        }
         if !(self.background_ramp_dn.is_finite() && self.background_ramp_dn >= 0.0) {
             return bad(
                 "background_ramp_dn",
                 format!("{} must be finite and >= 0", self.background_ramp_dn),
+            );
+        }
+        if !(self.room_light_dn.is_finite() && self.room_light_dn >= 0.0) {
+            return bad(
+                "room_light_dn",
+                format!("{} must be finite and >= 0", self.room_light_dn),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.ghost_fraction) {
+            return bad(
+                "ghost_fraction",
+                format!("{} must be in [0, 1]", self.ghost_fraction),
+            );
+        }
+        if !(self.ghost_blur.is_finite() && self.ghost_blur >= 1.0) {
+            return bad(
+                "ghost_blur",
+                format!("{} must be finite and >= 1", self.ghost_blur),
             );
         }
         if !self.background_ramp_angle_rad.is_finite() {

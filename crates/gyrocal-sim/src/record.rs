@@ -215,10 +215,13 @@ pub fn simulate(
         }
         // Render the cameras in parallel; each image has its own noise stream, and the images
         // are collected in camera order, so the recording does not depend on the threads.
-        // The markers are lamps: incoherent light, no speckle.
+        // The markers are lamps: incoherent light, no speckle. Their lens ghosts are not
+        // rendered (the calibration sequence is left as it was measured).
         let frame_options = if k < n_cal {
             SimOptions {
                 speckle_contrast: 0.0,
+                speckle_f_number: None,
+                ghost_fraction: 0.0,
                 ..*options
             }
         } else {

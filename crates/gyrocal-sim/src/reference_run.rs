@@ -286,7 +286,7 @@ pub fn rendered_reference_run(
     let run_options = RunOptions {
         output_dir: dir.join("run"),
         self_calibration: calibration == Calibration::SelfCalibrated,
-        fit: fit_options.clone(),
+        fit: *fit_options,
         gyro_range: Some(gyro.range),
         force: true,
         live: None,

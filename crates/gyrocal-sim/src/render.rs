@@ -6,6 +6,7 @@
 
 use crate::geometry::{Blob, image_spot};
 use crate::options::SimOptions;
+use crate::speckle::ImageSpeckle;
 use gyrocal_core::camera::Camera;
 use gyrocal_core::spot::{
     NoiseDraw, SensorModel, SimPixel, SimSpot, render_spots, render_spots_lit,
@@ -35,8 +36,9 @@ pub enum Pixels {
 /// inverse-CDF table of its DN values (`docs/simulator.md`, "Rendering"). Without noise the
 /// image equals `render_spots` over the whole image, byte for byte.
 ///
-/// The laser spots' speckle (`options.speckle_contrast`) is fixed to the camera's view of its
-/// screen, seeded by `view_seed` (the same for every frame of a camera: [`view_seed`]), unless
+/// With `options.ghost_fraction`, each spot has its lens ghost (see [`SimOptions`]). The laser
+/// spots' speckle (`options.speckle_for` the camera's sensor) is fixed to the camera's view of
+/// its screen, seeded by `view_seed` (the same for every frame of a camera: [`view_seed`]), unless
 /// `options.speckle_per_frame` draws it from `rng` with the noise.
 pub fn render_camera_image(
     camera: &Camera,
@@ -45,13 +47,45 @@ pub fn render_camera_image(
     view_seed: u64,
     rng: &mut StdRng,
 ) -> Pixels {
-    let spots: Vec<SimSpot> = blobs.iter().filter_map(|b| image_spot(camera, b)).collect();
+    let mut spots: Vec<SimSpot> = blobs.iter().filter_map(|b| image_spot(camera, b)).collect();
     let (w, h) = (camera.sensor.width as usize, camera.sensor.height as usize);
-    if options.bit_depth == 16 {
-        Pixels::U16(render_pixels(w, h, &spots, options, view_seed, rng))
-    } else {
-        Pixels::U8(render_pixels(w, h, &spots, options, view_seed, rng))
+    if options.ghost_fraction > 0.0 {
+        let ghosts = ghost_spots(camera, &spots, options, w, h);
+        spots.extend(ghosts);
     }
+    let speckle = options.speckle_for(&camera.sensor);
+    if options.bit_depth == 16 {
+        Pixels::U16(render_pixels(
+            w, h, &spots, options, speckle, view_seed, rng,
+        ))
+    } else {
+        Pixels::U8(render_pixels(
+            w, h, &spots, options, speckle, view_seed, rng,
+        ))
+    }
+}
+
+/// Each spot's lens ghost (`options.ghost_fraction`), mirrored through the principal point (the
+/// optical axis), those whose centre is in the `w x h` image.
+fn ghost_spots(
+    camera: &Camera,
+    spots: &[SimSpot],
+    options: &SimOptions,
+    w: usize,
+    h: usize,
+) -> Vec<SimSpot> {
+    spots
+        .iter()
+        .map(|s| SimSpot {
+            u: 2.0 * camera.cx - s.u,
+            v: 2.0 * camera.cy - s.v,
+            sigma_major: s.sigma_major * options.ghost_blur,
+            sigma_minor: s.sigma_minor * options.ghost_blur,
+            angle: s.angle,
+            electrons: s.electrons * options.ghost_fraction,
+        })
+        .filter(|g| g.u > -0.5 && g.u < w as f64 - 0.5 && g.v > -0.5 && g.v < h as f64 - 0.5)
+        .collect()
 }
 
 /// Mean charge (electrons) below which shot noise is drawn from the Poisson distribution itself;
@@ -64,12 +98,13 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
     h: usize,
     spots: &[SimSpot],
     options: &SimOptions,
+    speckle: Option<ImageSpeckle>,
     view_seed: u64,
     rng: &mut StdRng,
 ) -> Vec<T> {
     let model = options.sensor_model();
     let full = model.full_scale_dn.min(T::MAX);
-    let ramp = Ramp::new(options, &model, w, h);
+    let ramp = Uneven::new(options, &model, w, h, view_seed);
     let mut buf = if ramp.is_some() {
         // Every pixel is rendered below, the background being uneven.
         vec![T::from_dn(0); w * h]
@@ -109,7 +144,7 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
     let windows = merged_windows(placed.iter().map(|(_, win)| *win));
     // The speckle of each window: the view's own, or drawn after the background and before any
     // spot's noise.
-    let speckle: Vec<Vec<f64>> = if options.speckle_contrast > 0.0 {
+    let speckle: Vec<Vec<f64>> = if let Some(sp) = speckle {
         windows
             .iter()
             .map(|win| {
@@ -121,8 +156,8 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
                 speckle_pattern(
                     (win.x0, win.y0),
                     (win.x1 - win.x0 + 1, win.y1 - win.y0 + 1),
-                    options.speckle_contrast,
-                    options.speckle_grain_px,
+                    sp.contrast,
+                    sp.grain_px,
                     white,
                 )
             })
@@ -153,7 +188,7 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
         }
     };
     if let Some(ramp) = ramp {
-        // One pass over the whole image: the ramp's light everywhere, the spots' (speckled)
+        // One pass over the whole image: the uneven light everywhere, the spots' (speckled)
         // where they reach.
         let all: Vec<SimSpot> = placed.iter().map(|(s, _)| *s).collect();
         let speckle_at = |x: usize, y: usize| -> f64 {
@@ -211,45 +246,92 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
     buf
 }
 
-/// The background ramp of an image: its light (electrons) rises linearly along the ramp's
-/// direction from 0 at the image's first corner that way to `background_ramp_dn` DN at the last.
-#[derive(Debug, Clone, Copy)]
-struct Ramp {
-    /// Electrons per pixel of distance along the direction.
+/// The uneven part of an image's background light (electrons per pixel, beyond the sensor
+/// model's even `background_e`): the ramp, rising linearly along its direction from 0 at the
+/// image's first corner that way to `background_ramp_dn` DN at the last, and the lit room's
+/// lamps (`room_light_dn`: an ambient level of a quarter of it and [`ROOM_LAMPS`] broad glows
+/// peaking at up to it, placed per camera by its view's seed, so the same in every frame).
+#[derive(Debug, Clone)]
+struct Uneven {
+    /// Electrons per pixel of distance along the ramp's direction.
     slope_x: f64,
     slope_y: f64,
-    /// Electrons at pixel (0, 0).
+    /// Electrons at pixel (0, 0), the room's ambient level included.
     offset: f64,
+    /// The lamps' glows: centre (px), standard deviation (px), peak (electrons).
+    glows: Vec<([f64; 2], f64, f64)>,
 }
 
-impl Ramp {
-    fn new(options: &SimOptions, model: &SensorModel, w: usize, h: usize) -> Option<Ramp> {
-        if !(options.background_ramp_dn > 0.0) {
+/// Lamps of a lit room in each camera's view.
+pub const ROOM_LAMPS: usize = 3;
+
+impl Uneven {
+    fn new(
+        options: &SimOptions,
+        model: &SensorModel,
+        w: usize,
+        h: usize,
+        view_seed: u64,
+    ) -> Option<Uneven> {
+        let ramp = options.background_ramp_dn > 0.0;
+        let room = options.room_light_dn > 0.0;
+        if !(ramp || room) {
             return None;
         }
-        let (s, c) = options.background_ramp_angle_rad.sin_cos();
-        let along = |x: f64, y: f64| x * c + y * s;
-        let (xm, ym) = ((w - 1) as f64, (h - 1) as f64);
-        let corners = [
-            along(0.0, 0.0),
-            along(xm, 0.0),
-            along(0.0, ym),
-            along(xm, ym),
-        ];
-        let lo = corners.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = corners.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let span = hi - lo;
-        let total = options.background_ramp_dn * model.gain_e_per_dn;
-        let per = if span > 0.0 { total / span } else { 0.0 };
-        Some(Ramp {
-            slope_x: per * c,
-            slope_y: per * s,
-            offset: -per * lo,
+        let (mut slope_x, mut slope_y, mut offset) = (0.0, 0.0, 0.0);
+        if ramp {
+            let (s, c) = options.background_ramp_angle_rad.sin_cos();
+            let along = |x: f64, y: f64| x * c + y * s;
+            let (xm, ym) = ((w - 1) as f64, (h - 1) as f64);
+            let corners = [
+                along(0.0, 0.0),
+                along(xm, 0.0),
+                along(0.0, ym),
+                along(xm, ym),
+            ];
+            let lo = corners.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = corners.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let span = hi - lo;
+            let total = options.background_ramp_dn * model.gain_e_per_dn;
+            let per = if span > 0.0 { total / span } else { 0.0 };
+            (slope_x, slope_y, offset) = (per * c, per * s, -per * lo);
+        }
+        let mut glows = Vec::new();
+        if room {
+            let peak = options.room_light_dn * model.gain_e_per_dn;
+            offset += 0.25 * peak;
+            // Places, sizes and strengths from the view's seed: a hash per lamp and quantity.
+            let unit = |lamp: usize, what: u64| {
+                let h = frame_seed(
+                    view_seed ^ 0x524F_4F4D_4C41_4D50,
+                    lamp as u64,
+                    what as usize,
+                );
+                ((h >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            for lamp in 0..ROOM_LAMPS {
+                let centre = [unit(lamp, 0) * w as f64, unit(lamp, 1) * h as f64];
+                // A sixth of the image's width, give or take a third.
+                let sigma = w as f64 / 6.0 * (0.67 + 0.67 * unit(lamp, 2));
+                glows.push((centre, sigma, peak * (0.5 + 0.5 * unit(lamp, 3))));
+            }
+        }
+        Some(Uneven {
+            slope_x,
+            slope_y,
+            offset,
+            glows,
         })
     }
 
     fn electrons(&self, x: usize, y: usize) -> f64 {
-        self.offset + self.slope_x * x as f64 + self.slope_y * y as f64
+        let (fx, fy) = (x as f64, y as f64);
+        let mut e = self.offset + self.slope_x * fx + self.slope_y * fy;
+        for &([cx, cy], sigma, peak) in &self.glows {
+            let d2 = (fx - cx).powi(2) + (fy - cy).powi(2);
+            e += peak * (-0.5 * d2 / (sigma * sigma)).exp();
+        }
+        e
     }
 }
 
@@ -272,6 +354,9 @@ enum White<'a> {
 /// exponentially distributed with contrast 1. `n = ceil(1 / contrast^2)` independent ones are
 /// averaged with weights `w_k` (`n - 1` equal, one smaller) such that `sum w_k = 1` and
 /// `sum w_k^2 = contrast^2`: the contrast is the one asked, not only the nearest `1 / sqrt(n)`.
+/// Below a contrast of [`GAUSSIAN_SPECKLE_BELOW`] (over 100 patterns, whose mean is Gaussian
+/// to a skewness of 0.2) the pattern is `1 + contrast g`, `g` a real Gaussian field of unit
+/// variance with the same autocorrelation (white noise smoothed by `grain_px / sqrt 2`).
 ///
 /// With [`White::Fixed`] the white noise of each image pixel is a function of the seed and the
 /// pixel alone, so the overlap of two windows has the same pattern in both.
@@ -283,7 +368,12 @@ fn speckle_pattern(
     mut white_noise: White,
 ) -> Vec<f64> {
     let c2 = contrast * contrast;
-    let n = ((1.0 / c2 - 1e-9).ceil() as usize).max(1);
+    let gaussian = contrast < GAUSSIAN_SPECKLE_BELOW;
+    let n = if gaussian {
+        1
+    } else {
+        ((1.0 / c2 - 1e-9).ceil() as usize).max(1)
+    };
     let weights: Vec<f64> = if n == 1 {
         vec![1.0]
     } else {
@@ -295,29 +385,30 @@ fn speckle_pattern(
         w.push(b);
         w
     };
-    // The kernel, normalised so that smoothed unit white noise has unit variance.
-    let r = (3.0 * grain_px).ceil() as usize;
-    let mut taps: Vec<f64> = (0..=2 * r)
-        .map(|i| {
-            let d = i as f64 - r as f64;
-            (-0.5 * d * d / (grain_px * grain_px)).exp()
-        })
-        .collect();
-    let norm = taps.iter().map(|t| t * t).sum::<f64>().sqrt();
-    taps.iter_mut().for_each(|t| *t /= norm);
+    let taps = speckle_kernel(grain_px, gaussian);
+    let r = taps.len() / 2;
     let (px, py) = (nx + 2 * r, ny + 2 * r);
+    // A circular field's parts have variance 1/2 each (|E|^2 of mean 1); a real one, 1.
+    let scale = if gaussian {
+        1.0
+    } else {
+        std::f64::consts::FRAC_1_SQRT_2
+    };
+    let parts = if gaussian { 1 } else { 2 };
     let mut white = [vec![0.0; px * py], vec![0.0; px * py]];
     let mut rows = vec![0.0; nx * py];
     let mut field = [vec![0.0; nx * ny], vec![0.0; nx * ny]];
-    let mut intensity = vec![0.0; nx * ny];
+    let mut intensity = vec![if gaussian { 1.0 } else { 0.0 }; nx * ny];
     for (k, &wk) in weights.iter().enumerate() {
-        // Real and imaginary parts of variance 1/2 each: |E|^2 has mean 1.
         let [re, im] = &mut white;
         match &mut white_noise {
             White::Drawn(rng) => {
-                for v in re.iter_mut().chain(im.iter_mut()) {
+                for v in re
+                    .iter_mut()
+                    .chain(im.iter_mut().take(if gaussian { 0 } else { px * py }))
+                {
                     let z: f64 = StandardNormal.sample(*rng);
-                    *v = std::f64::consts::FRAC_1_SQRT_2 * z;
+                    *v = scale * z;
                 }
             }
             White::Fixed(seed) => {
@@ -327,13 +418,13 @@ fn speckle_pattern(
                         let gx = (origin.0 + x) as i64 - r as i64;
                         let gy = (origin.1 + y) as i64 - r as i64;
                         let (a, b) = pixel_normal_pair(*seed, k as u64, gx, gy);
-                        re[y * px + x] = std::f64::consts::FRAC_1_SQRT_2 * a;
-                        im[y * px + x] = std::f64::consts::FRAC_1_SQRT_2 * b;
+                        re[y * px + x] = scale * a;
+                        im[y * px + x] = scale * b;
                     }
                 }
             }
         }
-        for (part, src_part) in field.iter_mut().zip(&white) {
+        for (part, src_part) in field.iter_mut().zip(&white).take(parts) {
             for y in 0..py {
                 let src = &src_part[y * px..(y + 1) * px];
                 for x in 0..nx {
@@ -350,12 +441,72 @@ fn speckle_pattern(
                 }
             }
         }
-        for ((i, re), im) in intensity.iter_mut().zip(&field[0]).zip(&field[1]) {
-            *i += wk * (re * re + im * im);
+        if gaussian {
+            for (i, g) in intensity.iter_mut().zip(&field[0]) {
+                *i = (*i + contrast * g).max(0.0);
+            }
+        } else {
+            for ((i, re), im) in intensity.iter_mut().zip(&field[0]).zip(&field[1]) {
+                *i += wk * (re * re + im * im);
+            }
         }
     }
     intensity
 }
+
+/// The smoothing kernel of a speckle pattern of grain `grain_px` (see [`speckle_pattern`]),
+/// normalised so that smoothed unit white noise has unit variance: a Gaussian of `grain_px`
+/// for the complex fields, of `grain_px / sqrt 2` for the real one (`real`). A kernel of under a
+/// pixel is not a Gaussian at the pixels (its taps are few and its correlation between
+/// neighbours falls short of the continuous one's), so below 0.8 px its width is chosen such
+/// that the intensity's correlation between neighbours is the asked `exp(-1 / (2 grain^2))`.
+fn speckle_kernel(grain_px: f64, real: bool) -> Vec<f64> {
+    let taps = |s: f64| -> Vec<f64> {
+        let r = (3.0 * s).ceil().max(1.0) as usize;
+        let mut t: Vec<f64> = (0..=2 * r)
+            .map(|i| {
+                let d = i as f64 - r as f64;
+                (-0.5 * d * d / (s * s)).exp()
+            })
+            .collect();
+        let norm = t.iter().map(|v| v * v).sum::<f64>().sqrt();
+        t.iter_mut().for_each(|v| *v /= norm);
+        t
+    };
+    let nominal = if real {
+        grain_px * std::f64::consts::FRAC_1_SQRT_2
+    } else {
+        grain_px
+    };
+    if nominal >= 0.8 {
+        return taps(nominal);
+    }
+    // The intensity's neighbour correlation: the field's for a real field, its square for a
+    // circular one (|E|^2).
+    let intensity_r1 = |s: f64| {
+        let t = taps(s);
+        let r: f64 = t.windows(2).map(|w| w[0] * w[1]).sum();
+        if real { r } else { r * r }
+    };
+    let target = (-0.5 / (grain_px * grain_px)).exp();
+    let (mut lo, mut hi) = (0.05, 1.2);
+    if intensity_r1(lo) >= target {
+        return taps(lo);
+    }
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if intensity_r1(mid) < target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    taps(0.5 * (lo + hi))
+}
+
+/// Contrast below which a speckle pattern is drawn as a Gaussian field (see
+/// [`speckle_pattern`]).
+pub const GAUSSIAN_SPECKLE_BELOW: f64 = 0.1;
 
 /// Two independent standard normal variates that depend only on `seed`, the pattern `k` and the
 /// pixel (Box-Muller on two SplitMix64 hashes): the white noise of a speckle fixed to a view.
@@ -737,13 +888,15 @@ mod tests {
             for (i, spots) in layouts().iter().enumerate() {
                 let mut rng = StdRng::seed_from_u64(1);
                 if bits == 8 {
-                    let fast: Vec<u8> = render_pixels(w, h, spots, &opts, 0, &mut rng);
+                    let fast: Vec<u8> =
+                        render_pixels(w, h, spots, &opts, opts.given_speckle(), 0, &mut rng);
                     assert!(
                         fast == full_image::<u8>(w, h, spots, &opts),
                         "layout {i}, 8 bit"
                     );
                 } else {
-                    let fast: Vec<u16> = render_pixels(w, h, spots, &opts, 0, &mut rng);
+                    let fast: Vec<u16> =
+                        render_pixels(w, h, spots, &opts, opts.given_speckle(), 0, &mut rng);
                     assert!(
                         fast == full_image::<u16>(w, h, spots, &opts),
                         "layout {i}, 16 bit"
@@ -774,7 +927,17 @@ mod tests {
 
     #[test]
     fn speckle_has_the_contrast_and_grain_asked() {
-        for (contrast, grain) in [(1.0, 1.0), (0.6, 1.5), (0.3, 1.0), (0.3, 0.1), (0.15, 2.0)] {
+        for (contrast, grain) in [
+            (1.0, 1.0),
+            (0.6, 1.5),
+            (0.3, 1.0),
+            (0.3, 0.1),
+            (0.15, 2.0),
+            (0.3, 0.5),
+            // Drawn as a Gaussian field.
+            (0.05, 1.0),
+            (0.03, 0.4),
+        ] {
             let (nx, ny) = (240, 200);
             let field = speckle_pattern(
                 (0, 0),
@@ -859,8 +1022,15 @@ mod tests {
         let images = 400;
         let (mut sum, mut sum2) = (vec![0.0; w * h], vec![0.0; w * h]);
         for seed in 0..images {
-            let px: Vec<u16> =
-                render_pixels(w, h, &spots, &opts, seed, &mut StdRng::seed_from_u64(seed));
+            let px: Vec<u16> = render_pixels(
+                w,
+                h,
+                &spots,
+                &opts,
+                opts.given_speckle(),
+                seed,
+                &mut StdRng::seed_from_u64(seed),
+            );
             for ((s, s2), &v) in sum.iter_mut().zip(&mut sum2).zip(&px) {
                 *s += f64::from(v);
                 *s2 += f64::from(v) * f64::from(v);
@@ -902,7 +1072,15 @@ mod tests {
         );
         // The background far from the spot is untouched.
         let clean = full_image::<u16>(w, h, &[], &opts);
-        let px: Vec<u16> = render_pixels(w, h, &spots, &opts, 1, &mut StdRng::seed_from_u64(1));
+        let px: Vec<u16> = render_pixels(
+            w,
+            h,
+            &spots,
+            &opts,
+            opts.given_speckle(),
+            1,
+            &mut StdRng::seed_from_u64(1),
+        );
         assert_eq!(px[0], clean[0]);
     }
 
@@ -921,7 +1099,8 @@ mod tests {
             let m = opts.sensor_model();
             let flat = m.black_level_dn + m.background_e / m.gain_e_per_dn;
             let mut rng = StdRng::seed_from_u64(3);
-            let px: Vec<u16> = render_pixels(w, h, &spots, &opts, 0, &mut rng);
+            let px: Vec<u16> =
+                render_pixels(w, h, &spots, &opts, opts.given_speckle(), 0, &mut rng);
             let (s, c) = f64::sin_cos(angle);
             let along = |x: f64, y: f64| x * c + y * s;
             let corners = [(0.0, 0.0), (63.0, 0.0), (0.0, 47.0), (63.0, 47.0)];
@@ -1008,8 +1187,15 @@ mod tests {
         let images = 300;
         let (mut sum, mut sum2) = (vec![0.0; w * h], vec![0.0; w * h]);
         for seed in 0..images {
-            let px: Vec<u16> =
-                render_pixels(w, h, &spots, &opts, seed, &mut StdRng::seed_from_u64(seed));
+            let px: Vec<u16> = render_pixels(
+                w,
+                h,
+                &spots,
+                &opts,
+                opts.given_speckle(),
+                seed,
+                &mut StdRng::seed_from_u64(seed),
+            );
             for ((s, s2), &v) in sum.iter_mut().zip(&mut sum2).zip(&px) {
                 *s += f64::from(v);
                 *s2 += f64::from(v) * f64::from(v);
@@ -1165,5 +1351,93 @@ mod tests {
             1e-10
         ));
         assert_eq!(normal_mass(2.0, 1.0), 0.0);
+    }
+
+    /// A lit room: every pixel gains the ambient quarter, the lamps' glows rise to at least half
+    /// their peak somewhere in the view (their centres are in it) and never above three peaks;
+    /// the same in every frame of a camera, other in another camera's view.
+    #[test]
+    fn a_lit_room_adds_its_ambient_and_lamps_per_view() {
+        let (w, h) = (320, 256);
+        let opts = SimOptions {
+            noise: false,
+            room_light_dn: 40.0,
+            ..SimOptions::default()
+        };
+        let flat = SimOptions {
+            noise: false,
+            ..SimOptions::default()
+        };
+        let render = |o: &SimOptions, view: u64| -> Vec<u16> {
+            render_pixels(w, h, &[], o, None, view, &mut StdRng::seed_from_u64(9))
+        };
+        let base = render(&flat, 3);
+        let lit = render(&opts, 3);
+        let rise: Vec<f64> = lit
+            .iter()
+            .zip(&base)
+            .map(|(&a, &b)| f64::from(a) - f64::from(b))
+            .collect();
+        let lo = rise.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = rise.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert!((lo - 10.0).abs() <= 1.0, "ambient {lo} DN for 10");
+        assert!((29.0..=131.0).contains(&hi), "crest {hi} DN");
+        assert_eq!(render(&opts, 3), lit, "fixed to the view");
+        assert_ne!(render(&opts, 4), lit, "another view's lamps");
+    }
+
+    /// A spot's lens ghost: at its image point mirrored through the principal point, with the
+    /// fraction of its light asked, blurred.
+    #[test]
+    fn a_spots_ghost_lies_mirrored_through_the_principal_point() {
+        let rig = gyrocal_io::files::rig::Rig::paper_binned(4);
+        let camera = rig.cameras[0].model.expect("a true camera");
+        let (w, h) = (camera.sensor.width as usize, camera.sensor.height as usize);
+        let spot = SimSpot {
+            u: 60.3,
+            v: 50.7,
+            sigma_major: 1.5,
+            sigma_minor: 1.5,
+            angle: 0.0,
+            electrons: 400_000.0,
+        };
+        // 16 bits, so that the ghost's faint wings are not rounded away.
+        let opts = SimOptions {
+            noise: false,
+            bit_depth: 16,
+            ghost_fraction: 0.2,
+            ghost_blur: 2.0,
+            ..SimOptions::default()
+        };
+        let model = opts.sensor_model();
+        let mut spots = vec![spot];
+        let ghost = SimSpot {
+            u: 2.0 * camera.cx - spot.u,
+            v: 2.0 * camera.cy - spot.v,
+            sigma_major: 3.0,
+            sigma_minor: 3.0,
+            electrons: 80_000.0,
+            ..spot
+        };
+        spots.push(ghost);
+        let expect: Vec<u16> = full_image(w, h, &spots, &opts);
+        // What render_camera_image adds to the blob's own spot, through the same renderer.
+        let with: Vec<u16> = {
+            let mut all = vec![spot];
+            all.extend(ghost_spots(&camera, &[spot], &opts, w, h));
+            full_image(w, h, &all, &opts)
+        };
+        assert_eq!(with, expect);
+        // The ghost's light sums to its fraction of the spot's, over the image without it.
+        let without: Vec<u16> = full_image(w, h, &[spot], &opts);
+        let (gx, gy) = (ghost.u.round() as usize, ghost.v.round() as usize);
+        let mut sum = 0.0;
+        for y in gy - 12..=gy + 12 {
+            for x in gx - 12..=gx + 12 {
+                sum += f64::from(with[y * w + x]) - f64::from(without[y * w + x]);
+            }
+        }
+        let electrons = sum * model.gain_e_per_dn;
+        assert!((electrons / 80_000.0 - 1.0).abs() < 0.02, "{electrons} e-");
     }
 }

@@ -105,6 +105,26 @@ fn speckled_footprints_of_oblique_beams_over_a_background_ramp_stay_posed() {
     );
 }
 
+/// A lit room (an ambient 15 DN and lamps' glows of up to 60 DN, which the tiles' planes
+/// cannot follow), the spots' lens ghosts (5 % of their light, mirrored through each camera's
+/// principal point: extra blobs) and the speckle an f/8 lens gives the binned pixels, the gain
+/// from the markers: every frame posed, the ghosts set aside as stray light, the covariance
+/// honest. Before, the glows' bowls were taken for noise (the attitude's std about twice its
+/// error) and their crests for blobs, and every frame with a ghost was skipped.
+#[test]
+fn a_lit_room_lens_ghosts_and_the_lenss_speckle_cost_no_frames() {
+    let e = SpotEffects {
+        speckle_f_number: Some(8.0),
+        room_light_dn: 60.0,
+        ghost_fraction: 0.05,
+        gain_given: false,
+        ..SpotEffects::default()
+    };
+    let r = rendered_attitude(&e);
+    check("lit room, ghosts, f/8 speckle, gain from the markers", &r);
+    assert!(r.stray_frames > 0, "no ghost was set aside");
+}
+
 #[test]
 fn undersampled_spots_are_fitted_over_their_pixels() {
     // 4 x 4 binning: spots of about 0.5 px, which a Gaussian sampled at the pixels' centres

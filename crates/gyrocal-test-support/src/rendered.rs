@@ -30,10 +30,16 @@ pub struct SpotEffects {
     pub speckle_contrast: f64,
     /// Speckle grain (px).
     pub speckle_grain_px: f64,
+    /// The speckle from the lens' f-number instead (`SimOptions::speckle_f_number`).
+    pub speckle_f_number: Option<f64>,
     /// A new speckle pattern every frame instead of one fixed to the screen.
     pub speckle_per_frame: bool,
     /// Background ramp across each image (DN).
     pub background_ramp_dn: f64,
+    /// A lit room's light (DN; `SimOptions::room_light_dn`).
+    pub room_light_dn: f64,
+    /// Each spot's lens ghost, this fraction of its light (`SimOptions::ghost_fraction`).
+    pub ghost_fraction: f64,
     /// Spots as the beams' oblique footprints.
     pub beam_footprint: bool,
     /// The rig file gives the cameras' gain.
@@ -55,8 +61,11 @@ impl Default for SpotEffects {
             seed: 18,
             speckle_contrast: 0.0,
             speckle_grain_px: 1.0,
+            speckle_f_number: None,
             speckle_per_frame: false,
             background_ramp_dn: 0.0,
+            room_light_dn: 0.0,
+            ghost_fraction: 0.0,
             beam_footprint: false,
             gain_given: true,
             spot_electrons: None,
@@ -90,6 +99,10 @@ pub struct RenderedAttitude {
     pub noise: Vec<CameraNoise>,
     /// The speckle survey (empty when not pooled).
     pub speckle: Vec<CameraSpeckle>,
+    /// Posed frames with blobs set aside as stray light, and those blobs.
+    pub stray_frames: u64,
+    /// The blobs set aside.
+    pub stray_blobs: u64,
 }
 
 impl RenderedAttitude {
@@ -109,8 +122,11 @@ pub fn sim_options(e: &SpotEffects) -> SimOptions {
         frames_per_marker: u32::from(e.markers),
         speckle_contrast: e.speckle_contrast,
         speckle_grain_px: e.speckle_grain_px,
+        speckle_f_number: e.speckle_f_number,
         speckle_per_frame: e.speckle_per_frame,
         background_ramp_dn: e.background_ramp_dn,
+        room_light_dn: e.room_light_dn,
+        ghost_fraction: e.ghost_fraction,
         beam_footprint: e.beam_footprint,
         spot_electrons: e.spot_electrons.unwrap_or(d.spot_electrons),
         ..d
@@ -142,6 +158,7 @@ struct Measured {
     records: Vec<FrameRecord>,
     noise: Vec<CameraNoise>,
     speckle: Vec<CameraSpeckle>,
+    stray: (u64, u64),
 }
 
 fn render_and_measure(e: &SpotEffects, options: &SimOptions, dir: &Path) -> Measured {
@@ -189,6 +206,7 @@ fn render_and_measure(e: &SpotEffects, options: &SimOptions, dir: &Path) -> Meas
         records,
         noise: summary.noise,
         speckle: summary.speckle,
+        stray: (summary.stray_frames, summary.stray_blobs),
     }
 }
 
@@ -205,6 +223,7 @@ pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
         records,
         noise,
         speckle,
+        stray,
         ..
     } = render_and_measure(e, &sim_options(e), dir.path());
     let mut out = RenderedAttitude {
@@ -218,6 +237,8 @@ pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
         first_failure: None,
         noise,
         speckle,
+        stray_frames: stray.0,
+        stray_blobs: stray.1,
     };
     let arcsec = 180.0 / std::f64::consts::PI * 3600.0;
     let mut n = 0usize;

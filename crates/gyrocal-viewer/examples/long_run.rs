@@ -191,6 +191,7 @@ fn run(a: &Args) -> Result<(), String> {
             pose,
             rejected_join_chi2: f64::INFINITY,
             labelling: Labelling::Upright,
+            stray_blobs: [0; 2],
         });
         let Ok(result) = result else { continue };
         posed += 1;

@@ -18,7 +18,20 @@
 //! A spot covering less than half a tile's samples does not move the median; the clip then
 //! removes it from the plane.
 //!
-//! The threshold of a pixel is the tile's plane at its row, plus `k noise`, plus the plane's
+//! A plane does not follow every background: a lit room's lamps make glows a few hundred
+//! pixels wide, a bowl of up to 12 DN within a tile of 128 px, whose residuals were taken for
+//! noise (2.5 DN where the pixels have 0.58, `tests/spot_background.rs`) and whose crests passed
+//! the threshold. Each sample is therefore read with its right-hand neighbour, and the
+//! differences (clipped about their median, pooled like the residuals) give the pixels' noise,
+//! which no smooth background reaches (pixel noise uncorrelated between neighbours, as a raw
+//! sensor's is). A tile whose plane residuals exceed that by 30 % (and 0.2 DN) misses its
+//! background's shape; an image with such a tile is estimated again on tiles a quarter the size
+//! (32 px at least, `spot::detect_spots`), whose noise is then the differences' everywhere. The
+//! threshold is set in units of the spread about the plane (the noise, and the plane's misfit
+//! where there is one), so a glow's crest stays below it; the fits use the pixels' noise, since
+//! each fits its own background level. An image without such a tile is estimated as before.
+//!
+//! The threshold of a pixel is the tile's plane at its row, plus `k spread`, plus the plane's
 //! rise over half the tile's width (the labelling compares a whole block of a row with one
 //! value): exact along the columns, conservative along the rows by at most that rise.
 //!
@@ -63,6 +76,14 @@ pub(crate) struct Tiling {
     /// value is `> floor(thr + thr_gy (y - yc))` ([`Tiling::threshold_at`]).
     pub(crate) thr: [f32; MAX_TILES],
     pub(crate) thr_gy: [f32; MAX_TILES],
+    /// The spread of the background about its plane (DN): the noise, and where the plane
+    /// misses the background's shape, that misfit too. The threshold is set in units of it, so
+    /// a glow's crest does not pass for a spot; the fits use `noise`, the pixels' own.
+    pub(crate) spread: [f32; MAX_TILES],
+    /// Tiles whose plane does not describe their background (its residuals well above the
+    /// neighbouring pixels' differences: a lit room's glow, a shadow's edge); their noise is
+    /// the differences'.
+    pub(crate) structured: usize,
 }
 
 fn bounds(n: usize, tiles: usize) -> [u32; MAX_TILES_PER_AXIS + 1] {
@@ -87,19 +108,26 @@ impl Tiling {
             noise: [0.0; MAX_TILES],
             thr: [0.0; MAX_TILES],
             thr_gy: [0.0; MAX_TILES],
+            spread: [0.0; MAX_TILES],
+            structured: 0,
         };
         t.level[0] = level as f32;
         t.noise[0] = noise as f32;
+        t.spread[0] = noise as f32;
         t
     }
 
     /// Estimates level and noise per tile (see the module documentation).
+    /// `pairs_noise`: take every tile's noise from its pixels' differences (an image whose background
+    /// was found to have a shape, estimated again on finer tiles); otherwise only the tiles
+    /// whose planes miss their background's shape do.
     pub(crate) fn estimate<P: Pixels>(
         px: P,
         width: usize,
         height: usize,
         stride: usize,
         tile_size: usize,
+        pairs_noise: bool,
     ) -> Self {
         // Tile columns are whole blocks wide (except the last), so the scan's blocks never
         // straddle two thresholds.
@@ -122,6 +150,8 @@ impl Tiling {
             noise: [0.0; MAX_TILES],
             thr: [0.0; MAX_TILES],
             thr_gy: [0.0; MAX_TILES],
+            spread: [0.0; MAX_TILES],
+            structured: 0,
         };
         // The samples of a whole row of tiles, gathered row by row so that memory is read
         // sequentially (sampled rows are read across the image, not tile by tile).
@@ -149,12 +179,18 @@ impl Tiling {
             ncols[i] = cols;
         }
         let mut samples = [0u16; ROW_SAMPLES];
+        // Each sample's difference with its right-hand neighbour (0 at the image's last
+        // column, which has none): free of the background's slope and curve.
+        let mut diffs = [0u16; ROW_SAMPLES];
         let mut scratch = [0u16; MAX_SAMPLES];
         let mut at = [(0f32, 0f32); MAX_SAMPLES];
         let mut count = [0usize; MAX_TILES_PER_AXIS];
         // Clipped sum of squared deviations and its degrees of freedom, per tile.
         let mut ss = [0f32; MAX_TILES];
         let mut dof = [0u16; MAX_TILES];
+        // The same of the neighbours' differences.
+        let mut dss = [0f32; MAX_TILES];
+        let mut dcnt = [0u16; MAX_TILES];
         for j in 0..ty {
             let (y0, y1) = (t.yb[j] as usize, t.yb[j + 1] as usize);
             let rows = (y1 - y0).min(srows);
@@ -170,8 +206,20 @@ impl Tiling {
                     let Some(tile) = samples.get_mut(i * per_tile..(i + 1) * per_tile) else {
                         continue;
                     };
+                    let Some(dtile) = diffs.get_mut(i * per_tile..(i + 1) * per_tile) else {
+                        continue;
+                    };
                     for &x in &col_x[i][..ncols[i]] {
-                        tile[count[i]] = px.at(base + x as usize);
+                        let v = px.at(base + x as usize);
+                        tile[count[i]] = v;
+                        // Offset by 2^15 so that a difference is a u16 (pixels of up to 15
+                        // bits differ by less; wider ones saturate, which the clip drops).
+                        dtile[count[i]] = if (x as usize) + 1 < width {
+                            let r = px.at(base + x as usize + 1);
+                            (32768 + i32::from(r) - i32::from(v)).clamp(0, 65535) as u16
+                        } else {
+                            32768
+                        };
                         count[i] += 1;
                     }
                 }
@@ -186,6 +234,9 @@ impl Tiling {
                 let tile = &mut samples[i * per_tile..i * per_tile + n];
                 let c = clipped_plane(tile, &at[..n], &mut scratch[..n]);
                 let k = j * tx + i;
+                let d = clipped_spread(&diffs[i * per_tile..i * per_tile + n], &mut scratch[..n]);
+                dss[k] = d.0 as f32;
+                dcnt[k] = d.1 as u16;
                 t.level[k] = c.level as f32;
                 t.gx[k] = c.gx as f32;
                 t.gy[k] = c.gy as f32;
@@ -195,11 +246,13 @@ impl Tiling {
         }
         for j in 0..ty {
             for i in 0..tx {
-                let (mut s, mut d) = (0.0f64, 0usize);
+                let (mut s, mut d, mut ds, mut dn) = (0.0f64, 0usize, 0.0f64, 0usize);
                 for jj in j.saturating_sub(1)..(j + 2).min(ty) {
                     for ii in i.saturating_sub(1)..(i + 2).min(tx) {
                         s += ss[jj * tx + ii] as f64;
                         d += dof[jj * tx + ii] as usize;
+                        ds += dss[jj * tx + ii] as f64;
+                        dn += dcnt[jj * tx + ii] as usize;
                     }
                 }
                 let sigma = if d > 0 {
@@ -207,7 +260,23 @@ impl Tiling {
                 } else {
                     0.0
                 };
-                t.noise[j * tx + i] = sigma.max(QUANTISATION_DN) as f32;
+                // A difference of two pixels has twice a pixel's variance.
+                let pairs = if dn > 0 {
+                    sqrt(ds / (2 * dn) as f64) / 0.986_58
+                } else {
+                    sigma
+                };
+                // A plane whose residuals exceed the pixels' own noise by far misses the
+                // background's shape: those residuals are not noise.
+                let structured = sigma > STRUCTURE_RATIO * pairs && sigma - pairs > 0.2;
+                t.structured += usize::from(structured);
+                let noise = if structured || pairs_noise {
+                    pairs
+                } else {
+                    sigma
+                };
+                t.noise[j * tx + i] = noise.max(QUANTISATION_DN) as f32;
+                t.spread[j * tx + i] = sigma.max(noise).max(QUANTISATION_DN) as f32;
             }
         }
         t
@@ -222,7 +291,7 @@ impl Tiling {
                 (self.thr[k], self.thr_gy[k]) = match threshold {
                     Threshold::Sigma(k_sigma) => (
                         (self.level[k] as f64
-                            + k_sigma * self.noise[k] as f64
+                            + k_sigma * self.spread[k] as f64
                             + abs(self.gx[k] as f64) * half_width) as f32,
                         self.gy[k],
                     ),
@@ -300,6 +369,36 @@ fn median_f32(a: &mut [f32]) -> f64 {
 /// The centre of the tile `[x0, x1) x [y0, y1)` in pixel coordinates.
 fn centre(x0: usize, x1: usize, y0: usize, y1: usize) -> (f64, f64) {
     (0.5 * (x0 + x1) as f64 - 0.5, 0.5 * (y0 + y1) as f64 - 0.5)
+}
+
+/// A tile's plane residuals over its pixels' differences beyond which its background has a
+/// shape the plane misses (the ratio's scatter over a tile and its neighbours is about 5 %).
+const STRUCTURE_RATIO: f64 = 1.3;
+
+/// The sum of squares and count of the differences `d - 32768` within three standard
+/// deviations (from their MAD) of their median: a spot's edge or a hot pixel drops out.
+fn clipped_spread(diffs: &[u16], scratch: &mut [u16]) -> (f64, usize) {
+    let n = diffs.len();
+    if n == 0 {
+        return (0.0, 0);
+    }
+    let mid = n / 2;
+    scratch.copy_from_slice(diffs);
+    let med = *scratch.select_nth_unstable(mid).1;
+    for (d, &s) in scratch.iter_mut().zip(diffs) {
+        *d = s.abs_diff(med);
+    }
+    let mad = *scratch.select_nth_unstable(mid).1;
+    let half = (3.0 * 1.4826 * mad as f64).max(2.0);
+    let (mut ss, mut cnt) = (0.0, 0usize);
+    for &v in diffs {
+        let r = f64::from(v) - 32768.0;
+        if abs(f64::from(v) - f64::from(med)) <= half {
+            ss += r * r;
+            cnt += 1;
+        }
+    }
+    (ss, cnt)
 }
 
 /// Result of [`clipped_plane`].

@@ -733,17 +733,23 @@ pub(crate) fn excess_noise(
     p: &[f64; NP],
     noise2: f64,
     inv_gain: f64,
-) -> Option<Excess> {
+    pool: bool,
+) -> (Option<Excess>, Option<SpeckleMoments>) {
     let mut w = [0f32; MAX_PIX];
     let (h, _, chi2, n) = normal_equations(win, p, (noise2, inv_gain, 0.0), &mut w);
     if n <= NP + 2 {
-        return None;
+        return (None, None);
     }
     let dof = (n - NP) as f64;
-    if !(chi2 > dof + EXCESS_SIGMAS * sqrt(2.0 * dof)) {
-        return None;
+    let significant = chi2 > dof + EXCESS_SIGMAS * sqrt(2.0 * dof);
+    // With `pool`, the statistics of every spot, whose excess a camera's spots pool even
+    // when none shows it alone (spots of a pixel or less, a faint speckle).
+    if !(significant || pool) {
+        return (None, None);
     }
-    let hinv = invert_spd(&h)?;
+    let Some(hinv) = invert_spd(&h) else {
+        return (None, None);
+    };
     let fit = Sandwich { win, p, w: &w };
     let bg = p[3];
     let (nx, ny) = (win.nx, win.ny);
@@ -792,6 +798,7 @@ pub(crate) fn excess_noise(
     let mut moments = SpeckleMoments {
         excess: chi2 - dof,
         lag: lag_rr - lag_white,
+        dof,
         ..SpeckleMoments::default()
     };
     for j in 0..GRAIN_GRID {
@@ -802,14 +809,19 @@ pub(crate) fn excess_noise(
         moments.l1[j] = libm::exp(-0.5 / (g * g)) * lag_ss - trace_product(&hinv, &dm)
             + 0.5 * trace_product(&product(&hb, &hinv), &em);
     }
-    let sp = moments.solve()?;
-    let (bm, _) = fit.speckle_matrices(sp.grain_px, false);
-    Some(Excess {
-        cov: sandwich_covariance(&hinv, &bm, sp.contrast * sp.contrast)?,
-        contrast: sp.contrast,
-        grain_px: sp.grain_px,
-        moments,
-    })
+    if !significant {
+        return (None, Some(moments));
+    }
+    let excess = moments.solve().and_then(|sp| {
+        let (bm, _) = fit.speckle_matrices(sp.grain_px, false);
+        Some(Excess {
+            cov: sandwich_covariance(&hinv, &bm, sp.contrast * sp.contrast)?,
+            contrast: sp.contrast,
+            grain_px: sp.grain_px,
+            moments,
+        })
+    });
+    (excess, Some(moments))
 }
 
 /// The centroid covariance of a fit at `p` made with the weights of a known speckle

@@ -349,6 +349,10 @@ pub struct DetectOptions {
     /// trust least. The pipeline pools it (`gyrocal_io::pipeline::noise_survey`).
     #[serde(default)]
     pub speckle: Option<Speckle>,
+    /// Every fitted spot's speckle statistics in [`FitInfo::speckle_moments`], excess shown or
+    /// not, for [`SpecklePool`] (the pipeline's speckle survey). Default false.
+    #[serde(default)]
+    pub pool_statistics: bool,
 }
 
 /// Grains of the grid on which a spot's speckle statistics are evaluated.
@@ -372,6 +376,9 @@ pub struct SpeckleMoments {
     pub t1: [f64; GRAIN_GRID],
     /// The lag statistic's expected growth per unit contrast squared at each grain.
     pub l1: [f64; GRAIN_GRID],
+    /// The chi-square's degrees of freedom (its variance is twice them without excess).
+    #[serde(default)]
+    pub dof: f64,
 }
 
 impl SpeckleMoments {
@@ -379,6 +386,7 @@ impl SpeckleMoments {
     pub fn add(&mut self, o: &SpeckleMoments) {
         self.excess += o.excess;
         self.lag += o.lag;
+        self.dof += o.dof;
         for j in 0..GRAIN_GRID {
             self.t1[j] += o.t1[j];
             self.l1[j] += o.l1[j];
@@ -423,6 +431,16 @@ impl SpeckleMoments {
     }
 }
 
+/// Standard deviations of the pooled chi-square's excess beyond which a camera's spots, few of
+/// them showing it alone, are taken to speckle ([`SpecklePool::speckle`]): hundreds of spots'
+/// chi-square is known to a fraction of a per cent, so a model's slight misfit passes this
+/// too, and [`MIN_POOLED_CONTRAST`] keeps it out.
+pub const POOLED_EXCESS_SIGMAS: f64 = 10.0;
+
+/// The smallest pooled contrast taken for a speckle where few spots show it alone: a
+/// Gaussian's misfit of a clean spot measures below it (see the module documentation).
+pub const MIN_POOLED_CONTRAST: f64 = 0.03;
+
 /// The speckle of a camera's spots, pooled over their fits ([`FitInfo::speckle_moments`],
 /// summed and solved as one spot's are: [`SpeckleMoments::solve`]). A few hundred spots give
 /// the contrast to a few per cent.
@@ -434,6 +452,10 @@ pub struct SpecklePool {
     pub speckled: usize,
     /// Their statistics, summed.
     pub moments: SpeckleMoments,
+    /// Every spot's statistics, summed, excess shown or not (spots fitted with
+    /// [`DetectOptions::pool_statistics`]).
+    #[serde(default)]
+    pub all: SpeckleMoments,
     /// The sums of [`FitInfo::speckle_chi2`] of spots fitted with a speckle given.
     pub refit: [f64; 2],
 }
@@ -442,10 +464,11 @@ impl SpecklePool {
     /// Adds a fitted spot.
     pub fn add(&mut self, fit: &FitInfo) {
         self.spots += 1;
-        if fit.speckle_moments.excess > 0.0 {
+        if fit.speckle_contrast > 0.0 {
             self.speckled += 1;
             self.moments.add(&fit.speckle_moments);
         }
+        self.all.add(&fit.speckle_moments);
         self.refit[0] += fit.speckle_chi2[0];
         self.refit[1] += fit.speckle_chi2[1];
     }
@@ -472,10 +495,17 @@ impl SpecklePool {
     /// it the screen does not visibly speckle, and the few that show it misfit for another
     /// reason).
     pub fn speckle(&self, min_share: f64) -> Option<Speckle> {
-        if self.speckled == 0 || (self.speckled as f64) < min_share * self.spots as f64 {
-            return None;
+        if self.speckled > 0 && (self.speckled as f64) >= min_share * self.spots as f64 {
+            return self.moments.solve();
         }
-        self.moments.solve()
+        // Spots of about a pixel or less show a faint speckle one by one too weakly, but their
+        // pooled chi-square's excess, beyond [`POOLED_EXCESS_SIGMAS`] of its standard
+        // deviation, measures it.
+        let a = &self.all;
+        if a.dof > 0.0 && a.excess > POOLED_EXCESS_SIGMAS * sqrt(2.0 * a.dof) {
+            return a.solve().filter(|sp| sp.contrast >= MIN_POOLED_CONTRAST);
+        }
+        None
     }
 }
 
@@ -506,6 +536,7 @@ impl Default for DetectOptions {
             border_margin_px: 1,
             max_fit_iterations: 30,
             speckle: None,
+            pool_statistics: false,
         }
     }
 }
@@ -1232,6 +1263,10 @@ struct Geometry {
     saturation: u16,
 }
 
+/// The smallest tiles the background estimate goes down to where its planes miss the
+/// background's shape: a spot of a few pixels still covers well under half of a tile.
+const MIN_ADAPTIVE_TILE: usize = 32;
+
 fn detect_impl<P: Pixels>(
     px: P,
     geo: Geometry,
@@ -1242,7 +1277,18 @@ fn detect_impl<P: Pixels>(
 ) -> Result<Detection, SpotError> {
     let (w, h, stride) = (geo.width, geo.height, geo.stride);
     let mut tiles = match options.background {
-        Background::Estimate { tile_size } => Tiling::estimate(px, w, h, stride, tile_size),
+        Background::Estimate { tile_size } => {
+            let t = Tiling::estimate(px, w, h, stride, tile_size, false);
+            // A background with a shape the tiles' planes miss (a lit room's lamps): tiles a
+            // quarter the size follow it, and the noise is the pixels' differences', which no
+            // shape of the background reaches.
+            let finer = (tile_size / 4).max(MIN_ADAPTIVE_TILE);
+            if t.structured > 0 && finer < tile_size {
+                Tiling::estimate(px, w, h, stride, finer, true)
+            } else {
+                t
+            }
+        }
         Background::Fixed { level_dn, noise_dn } => Tiling::uniform(w, h, level_dn, noise_dn),
     };
     tiles.set_thresholds(options.threshold);
@@ -1577,6 +1623,7 @@ fn measure<P: Pixels>(
             tilt: (tiles.gx[tile] as f64, tiles.gy[tile] as f64),
             max_iterations: o.max_fit_iterations,
             speckle: o.speckle,
+            pool: o.pool_statistics,
         };
         // A fit whose centre left the candidate's pixels diverged: keep the moments.
         if let Some(f) = job
@@ -1688,6 +1735,8 @@ struct FitJob<'a, P> {
     max_iterations: u32,
     /// The camera's speckle, when the caller knows it.
     speckle: Option<Speckle>,
+    /// Every spot's speckle statistics, for pooling.
+    pool: bool,
 }
 
 impl<P> FitJob<'_, P> {
@@ -1883,16 +1932,15 @@ impl<P: Pixels> FitJob<'_, P> {
         // With the speckle known, the fit weighed it (its marginal variance), and the
         // covariance's sandwich adds its correlation; `shot` is the shot and background
         // noise's share of the centroid's variance, which `excess_noise` compares with.
-        let (excess, shot, expected) = match self.speckle {
+        let (excess, shot, expected, pooled) = match self.speckle {
             Some(sp) => speckle_covariance(win, &f.p, self.noise2, inv_gain, sp)
-                .map_or((None, model_cov.trace(), [0.0; 2]), |(e, t, x)| {
-                    (Some(e), t, x)
+                .map_or((None, model_cov.trace(), [0.0; 2], None), |(e, t, x)| {
+                    (Some(e), t, x, None)
                 }),
-            None => (
-                excess_noise(win, &f.p, self.noise2, inv_gain),
-                model_cov.trace(),
-                [0.0; 2],
-            ),
+            None => {
+                let (e, m) = excess_noise(win, &f.p, self.noise2, inv_gain, self.pool);
+                (e, model_cov.trace(), [0.0; 2], m)
+            }
         };
         let covariance = excess.map_or(model_cov, |e| {
             Matrix2::new(e.cov[0][0], e.cov[0][1], e.cov[1][0], e.cov[1][1])
@@ -1927,7 +1975,7 @@ impl<P: Pixels> FitJob<'_, P> {
                 excess_noise: excess.map_or(1.0, |_| covariance.trace() / shot),
                 speckle_contrast: excess.map_or(0.0, |e| e.contrast),
                 speckle_grain_px: excess.map_or(0.0, |e| e.grain_px),
-                speckle_moments: excess.map_or(SpeckleMoments::default(), |e| e.moments),
+                speckle_moments: excess.map(|e| e.moments).or(pooled).unwrap_or_default(),
                 speckle_chi2: if expected[1] > 0.0 {
                     [f.chi2 - expected[0], expected[1]]
                 } else {

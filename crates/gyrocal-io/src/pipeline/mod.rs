@@ -220,6 +220,12 @@ pub struct PipelineSummary {
     pub pose_errors: u64,
     /// Images left out as part of the camera calibration sequence.
     pub calibration_images: u64,
+    /// Posed frames in which blobs were set aside as stray light (left over once every spot of
+    /// their screen was paired by its two cameras: `AssociatedFrame::stray_blobs`), and those
+    /// blobs.
+    pub stray_frames: u64,
+    /// The blobs set aside in them.
+    pub stray_blobs: u64,
     /// For a cut recording, the offset where reading stopped (the frames before it were
     /// read; see [`gyrocal_mcap::Messages::truncated_at`]).
     pub truncated_at: Option<u64>,
@@ -643,6 +649,9 @@ pub fn process_recording(
             match &r.result {
                 Ok(a) => {
                     summary.posed += 1;
+                    let stray = u64::from(a.stray_blobs[0]) + u64::from(a.stray_blobs[1]);
+                    summary.stray_frames += u64::from(stray > 0);
+                    summary.stray_blobs += stray;
                     *previous = Some(a.pose.attitude.matrix);
                 }
                 Err(

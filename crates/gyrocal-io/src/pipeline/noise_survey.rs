@@ -314,6 +314,8 @@ pub(crate) fn speckle_survey(
     let n = rig.cameras.len();
     let topics = input.camera_topics(|_| true);
     let mut scratch = Scratch::new(pipeline);
+    // Every spot's statistics, so that a speckle few spots show alone is pooled too.
+    scratch.options.pool_statistics = true;
     // The stretches' first log times (one stretch, the whole file, without a chunk index).
     let chunks = rec.chunks_for(filter);
     let first = chunks
