@@ -5,7 +5,9 @@
 //! ramp's value beneath it. A lit room's lamps, broad glows the tiles' planes cannot follow,
 //! are found from the pixels' differences and tiled finer: the same holds under them.
 
-use gyrocal_core::spot::{DetectOptions, ImageView, RejectedCandidate, Run, Spot, detect_spots};
+use gyrocal_core::spot::{
+    DetectOptions, Detection, ImageView, RejectedCandidate, Run, Spot, detect_spots,
+};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
@@ -18,17 +20,21 @@ fn ramp(x: f64, y: f64) -> f64 {
     10.0 + 40.0 * (x + y) / (W + H - 2) as f64
 }
 
-#[test]
-fn a_ramp_is_background_not_noise() {
-    let mut rng = StdRng::seed_from_u64(5);
+/// A 640 x 512 8-bit image of `light` (DN) with a round spot `(u, v, sigma, peak)` and 0.5 DN
+/// of noise drawn with `seed`, detected with the default options: the detection and its spots.
+fn detect(
+    light: impl Fn(f64, f64) -> f64,
+    spot: (f64, f64, f64, f64),
+    seed: u64,
+) -> (Detection, [Spot; 8]) {
+    let mut rng = StdRng::seed_from_u64(seed);
     let noise = Normal::new(0.0, 0.5).unwrap();
-    let spot = (401.3, 170.7, 1.2, 120.0);
     let mut buf = vec![0u8; W * H];
     for y in 0..H {
         for x in 0..W {
             let (dx, dy) = (x as f64 - spot.0, y as f64 - spot.1);
             let s = spot.3 * (-(dx * dx + dy * dy) / (2.0 * spot.2 * spot.2)).exp();
-            let v = ramp(x as f64, y as f64) + s + noise.sample(&mut rng);
+            let v = light(x as f64, y as f64) + s + noise.sample(&mut rng);
             buf[y * W + x] = v.round().clamp(0.0, 255.0) as u8;
         }
     }
@@ -44,6 +50,13 @@ fn a_ramp_is_background_not_noise() {
         &mut rejected,
     )
     .unwrap();
+    (det, spots)
+}
+
+#[test]
+fn a_ramp_is_background_not_noise() {
+    let spot = (401.3, 170.7, 1.2, 120.0);
+    let (det, spots) = detect(ramp, spot, 5);
     // The pixels' noise: 0.5 DN, and the rounding's 1/12 DN^2.
     let truth = (0.25f64 + 1.0 / 12.0).sqrt();
     println!(
@@ -77,8 +90,6 @@ fn a_ramp_is_background_not_noise() {
 /// and tiles of 32 px follow them.
 #[test]
 fn a_lit_rooms_glows_are_background_not_noise() {
-    let mut rng = StdRng::seed_from_u64(6);
-    let noise = Normal::new(0.0, 0.5).unwrap();
     let glows = [
         (150.0, 120.0, 90.0, 60.0),
         (480.0, 300.0, 110.0, 45.0),
@@ -93,27 +104,7 @@ fn a_lit_rooms_glows_are_background_not_noise() {
             .sum::<f64>()
     };
     let spot = (221.4, 160.6, 1.2, 120.0);
-    let mut buf = vec![0u8; W * H];
-    for y in 0..H {
-        for x in 0..W {
-            let (dx, dy) = (x as f64 - spot.0, y as f64 - spot.1);
-            let s = spot.3 * (-(dx * dx + dy * dy) / (2.0 * spot.2 * spot.2)).exp();
-            let v = light(x as f64, y as f64) + s + noise.sample(&mut rng);
-            buf[y * W + x] = v.round().clamp(0.0, 255.0) as u8;
-        }
-    }
-    let image = ImageView::new_u8(&buf, W, H, W).unwrap();
-    let mut runs = vec![Run::EMPTY; 1 << 14];
-    let mut spots = [Spot::EMPTY; 8];
-    let mut rejected = [RejectedCandidate::EMPTY; 8];
-    let det = detect_spots(
-        &image,
-        &DetectOptions::default(),
-        &mut runs,
-        &mut spots,
-        &mut rejected,
-    )
-    .unwrap();
+    let (det, spots) = detect(light, spot, 6);
     let truth = (0.25f64 + 1.0 / 12.0).sqrt();
     println!(
         "noise {:.3} DN (pixels {truth:.3}), {} components, {} spots",

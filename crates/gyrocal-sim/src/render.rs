@@ -861,6 +861,33 @@ mod tests {
         ]
     }
 
+    /// Each pixel's sum and sum of squares over `images` 16-bit renders of `spots`, seeds 0 on.
+    fn pixel_sums(
+        w: usize,
+        h: usize,
+        spots: &[SimSpot],
+        opts: &SimOptions,
+        images: u64,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let (mut sum, mut sum2) = (vec![0.0; w * h], vec![0.0; w * h]);
+        for seed in 0..images {
+            let px: Vec<u16> = render_pixels(
+                w,
+                h,
+                spots,
+                opts,
+                opts.given_speckle(),
+                seed,
+                &mut StdRng::seed_from_u64(seed),
+            );
+            for ((s, s2), &v) in sum.iter_mut().zip(&mut sum2).zip(&px) {
+                *s += f64::from(v);
+                *s2 += f64::from(v) * f64::from(v);
+            }
+        }
+        (sum, sum2)
+    }
+
     fn full_image<T: SimPixel>(w: usize, h: usize, spots: &[SimSpot], opts: &SimOptions) -> Vec<T> {
         let mut buf = vec![T::from_dn(0); w * h];
         render_spots(
@@ -1020,22 +1047,7 @@ mod tests {
         };
         let m = opts.sensor_model();
         let images = 400;
-        let (mut sum, mut sum2) = (vec![0.0; w * h], vec![0.0; w * h]);
-        for seed in 0..images {
-            let px: Vec<u16> = render_pixels(
-                w,
-                h,
-                &spots,
-                &opts,
-                opts.given_speckle(),
-                seed,
-                &mut StdRng::seed_from_u64(seed),
-            );
-            for ((s, s2), &v) in sum.iter_mut().zip(&mut sum2).zip(&px) {
-                *s += f64::from(v);
-                *s2 += f64::from(v) * f64::from(v);
-            }
-        }
+        let (sum, sum2) = pixel_sums(w, h, &spots, &opts, images);
         let n = images as f64;
         let (mut checked, mut ratio) = (0, 0.0);
         for y in 0..h {
@@ -1185,22 +1197,7 @@ mod tests {
         };
         let m = opts.sensor_model();
         let images = 300;
-        let (mut sum, mut sum2) = (vec![0.0; w * h], vec![0.0; w * h]);
-        for seed in 0..images {
-            let px: Vec<u16> = render_pixels(
-                w,
-                h,
-                &spots,
-                &opts,
-                opts.given_speckle(),
-                seed,
-                &mut StdRng::seed_from_u64(seed),
-            );
-            for ((s, s2), &v) in sum.iter_mut().zip(&mut sum2).zip(&px) {
-                *s += f64::from(v);
-                *s2 += f64::from(v) * f64::from(v);
-            }
-        }
+        let (sum, sum2) = pixel_sums(w, h, &spots, &opts, images);
         let n = images as f64;
         let (mut chi2, mut var_ratio, mut lit) = (0.0, 0.0, 0);
         for y in 0..h {

@@ -8,7 +8,8 @@
 use gyrocal_core::gyro::GyroFitOptions;
 use gyrocal_io::files::rig::Rig;
 use gyrocal_sim::reference_run::{
-    Calibration, ReferenceErrors, coverage, reference_run, rendered_reference_run,
+    Calibration, Coverage, ReferenceErrors, ReferenceRun, coverage, reference_run,
+    rendered_reference_run,
 };
 use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions};
 use rayon::prelude::*;
@@ -72,6 +73,34 @@ fn the_total_uncertainty_covers_the_references_errors() {
     assert!(c.scale_factor_std_total_ppm > 1.5 * c.scale_factor_std_statistical_ppm);
 }
 
+/// The checks of an honest reference: its own NSE (mean over `runs`) within `reference` times
+/// its parameter count, the gyro's mean NSE with the total covariance within `gyro` times its
+/// parameter count, and 95 % of the errors within three total standard deviations. Returns the
+/// coverage.
+fn check_honest(
+    what: &str,
+    runs: &[ReferenceRun],
+    reference: (f64, f64),
+    gyro: (f64, f64),
+) -> Coverage {
+    let reference_nse = runs.iter().map(|r| r.nse_reference).sum::<f64>() / runs.len() as f64;
+    let n = runs[0].reference_parameters as f64;
+    assert!(
+        reference_nse > reference.0 * n && reference_nse < reference.1 * n,
+        "{what}: the reference's NSE {reference_nse} for {n} parameters"
+    );
+    let c = coverage(runs);
+    println!("{what}: {c:#?}");
+    let p = c.parameters as f64;
+    assert!(
+        c.mean_nse_total > gyro.0 * p && c.mean_nse_total < gyro.1 * p,
+        "{what}: mean NSE with the budget {} for {p} parameters",
+        c.mean_nse_total
+    );
+    assert!(c.within_3_total >= 0.95, "{what}: {c:?}");
+    c
+}
+
 /// The self-calibrated reference on the same runs: its covariance describes its own errors (the
 /// cameras' and beams' 46 parameters against the truth), the gyro's total covers the gyro's
 /// errors, and the reference's share of the scale factors is smaller than the per-camera
@@ -102,25 +131,10 @@ fn the_self_calibrated_reference_is_honest_and_better_than_its_markers() {
     };
     let own = run(Calibration::PerCamera);
     let adjusted = run(Calibration::SelfCalibrated);
-    let reference_nse =
-        adjusted.iter().map(|r| r.nse_reference).sum::<f64>() / adjusted.len() as f64;
-    let n = adjusted[0].reference_parameters as f64;
     // Three runs of a chi-square with 46 degrees of freedom scatter their mean by 12 %.
-    assert!(
-        reference_nse > 0.6 * n && reference_nse < 1.5 * n,
-        "the adjusted reference's NSE {reference_nse} for {n} parameters"
-    );
-    let c = coverage(&adjusted);
-    println!("{c:#?}");
-    let p = c.parameters as f64;
-    assert!(
-        c.mean_nse_total > 0.4 * p && c.mean_nse_total < 1.4 * p,
-        "mean NSE with the self-calibrated budget {} for {p} parameters",
-        c.mean_nse_total
-    );
-    assert!(c.within_3_total >= 0.95, "{c:?}");
+    check_honest("self-calibrated", &adjusted, (0.6, 1.5), (0.4, 1.4));
     // The reference's share of the scale factors, RMS over runs and axes.
-    let share = |runs: &[gyrocal_sim::reference_run::ReferenceRun]| {
+    let share = |runs: &[ReferenceRun]| {
         let s: f64 = runs
             .iter()
             .flat_map(|r| [0, 4, 8].map(|k| r.budget.std_reference[k].powi(2)))
@@ -177,21 +191,7 @@ fn a_rendered_run_through_the_whole_chain_is_covered_by_its_budget() {
         // Every frame of 10 s at 50 Hz but those whose spots leave the screens.
         assert!(r.frames_posed > 450, "{} frames posed", r.frames_posed);
     }
-    let reference_nse = runs.iter().map(|r| r.nse_reference).sum::<f64>() / runs.len() as f64;
-    let n = runs[0].reference_parameters as f64;
-    assert!(
-        reference_nse > 0.5 * n && reference_nse < 1.6 * n,
-        "the rendered run's reference NSE {reference_nse} for {n} parameters"
-    );
-    let c = coverage(&runs);
-    println!("{c:#?}");
-    let p = c.parameters as f64;
-    assert!(
-        c.mean_nse_total > 0.35 * p && c.mean_nse_total < 1.6 * p,
-        "mean NSE with the rendered run's budget {} for {p} parameters",
-        c.mean_nse_total
-    );
-    assert!(c.within_3_total >= 0.95, "{c:?}");
+    let c = check_honest("rendered", &runs, (0.5, 1.6), (0.35, 1.6));
     // The survey still matters after the adjustment: the reference's share is reported.
     assert!(
         c.scale_factor_std_total_ppm > 1.1 * c.scale_factor_std_statistical_ppm,

@@ -125,6 +125,43 @@ fn a_lit_room_lens_ghosts_and_the_lenss_speckle_cost_no_frames() {
     assert!(r.stray_frames > 0, "no ghost was set aside");
 }
 
+/// At 4 x 4 binning an f/8 lens's speckle is faint on the binned pixels (contrast 0.078) and
+/// the spots are half a pixel: a tenth of them show it alone, too few to pool as on larger
+/// spots, but their chi-square, pooled, shows it, and every camera's spots are given it
+/// (before, none was and, with the gain given, three frames in five were lost). The contrast
+/// measured on these saturating, undersampled spots is low (docs/pipeline.md, "The speckle a
+/// lens gives"), so the attitude's NSE is not checked here.
+#[test]
+fn a_faint_speckle_on_undersampled_spots_is_pooled_from_all_of_them() {
+    let r = rendered_attitude(&SpotEffects {
+        bin: 4,
+        speckle_f_number: Some(8.0),
+        ..SpotEffects::default()
+    });
+    println!("{} of {} posed, NSE {:.2}", r.posed, r.seen, r.nse);
+    assert_eq!(r.speckle.len(), 4, "{:?}", r.speckle);
+    for sp in &r.speckle {
+        println!("  {}", sp.summary());
+        assert!(
+            sp.spots[1] * 2 < sp.spots[0],
+            "most spots show it alone: {}",
+            sp.summary()
+        );
+        let c = sp.speckle.map(|s| s.contrast);
+        assert!(
+            c.is_some_and(|c| (0.03..0.1).contains(&c)),
+            "{}",
+            sp.summary()
+        );
+    }
+    assert!(
+        r.posed * 10 >= r.seen * 9,
+        "{} of {} posed",
+        r.posed,
+        r.seen
+    );
+}
+
 #[test]
 fn undersampled_spots_are_fitted_over_their_pixels() {
     // 4 x 4 binning: spots of about 0.5 px, which a Gaussian sampled at the pixels' centres

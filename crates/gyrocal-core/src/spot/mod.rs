@@ -432,7 +432,7 @@ impl SpeckleMoments {
 }
 
 /// Standard deviations of the pooled chi-square's excess beyond which a camera's spots, few of
-/// them showing it alone, are taken to speckle ([`SpecklePool::speckle`]): hundreds of spots'
+/// them showing it alone, are taken to speckle ([`SpecklePool::shows_speckle_pooled`]): hundreds of spots'
 /// chi-square is known to a fraction of a per cent, so a model's slight misfit passes this
 /// too, and [`MIN_POOLED_CONTRAST`] keeps it out.
 pub const POOLED_EXCESS_SIGMAS: f64 = 10.0;
@@ -456,6 +456,10 @@ pub struct SpecklePool {
     /// [`DetectOptions::pool_statistics`]).
     #[serde(default)]
     pub all: SpeckleMoments,
+    /// Every spot's chi-square less its degrees of freedom, and those degrees of freedom,
+    /// summed (what [`SpecklePool::shows_speckle_pooled`] tests; no statistics needed).
+    #[serde(default)]
+    pub chi2_excess: [f64; 2],
     /// The sums of [`FitInfo::speckle_chi2`] of spots fitted with a speckle given.
     pub refit: [f64; 2],
 }
@@ -469,6 +473,11 @@ impl SpecklePool {
             self.moments.add(&fit.speckle_moments);
         }
         self.all.add(&fit.speckle_moments);
+        let dof = f64::from(fit.pixels.saturating_sub(7));
+        if dof > 0.0 && fit.chi2_per_dof.is_finite() {
+            self.chi2_excess[0] += fit.chi2_per_dof * dof - dof;
+            self.chi2_excess[1] += dof;
+        }
         self.refit[0] += fit.speckle_chi2[0];
         self.refit[1] += fit.speckle_chi2[1];
     }
@@ -495,17 +504,27 @@ impl SpecklePool {
     /// it the screen does not visibly speckle, and the few that show it misfit for another
     /// reason).
     pub fn speckle(&self, min_share: f64) -> Option<Speckle> {
-        if self.speckled > 0 && (self.speckled as f64) >= min_share * self.spots as f64 {
-            return self.moments.solve();
+        if self.speckled == 0 || (self.speckled as f64) < min_share * self.spots as f64 {
+            return None;
         }
-        // Spots of about a pixel or less show a faint speckle one by one too weakly, but their
-        // pooled chi-square's excess, beyond [`POOLED_EXCESS_SIGMAS`] of its standard
-        // deviation, measures it.
-        let a = &self.all;
-        if a.dof > 0.0 && a.excess > POOLED_EXCESS_SIGMAS * sqrt(2.0 * a.dof) {
-            return a.solve().filter(|sp| sp.contrast >= MIN_POOLED_CONTRAST);
-        }
-        None
+        self.moments.solve()
+    }
+
+    /// Whether the spots' chi-square, pooled, exceeds its degrees of freedom by more than
+    /// [`POOLED_EXCESS_SIGMAS`] of its standard deviation: spots of about a pixel or less show
+    /// a faint speckle one by one too weakly, but together they show it.
+    pub fn shows_speckle_pooled(&self) -> bool {
+        let [excess, dof] = self.chi2_excess;
+        dof > 0.0 && excess > POOLED_EXCESS_SIGMAS * sqrt(2.0 * dof)
+    }
+
+    /// The speckle every spot's statistics describe ([`SpecklePool::all`], from spots fitted
+    /// with [`DetectOptions::pool_statistics`]), when its contrast is at least
+    /// [`MIN_POOLED_CONTRAST`].
+    pub fn pooled_speckle(&self) -> Option<Speckle> {
+        self.all
+            .solve()
+            .filter(|sp| sp.contrast >= MIN_POOLED_CONTRAST)
     }
 }
 

@@ -314,8 +314,6 @@ pub(crate) fn speckle_survey(
     let n = rig.cameras.len();
     let topics = input.camera_topics(|_| true);
     let mut scratch = Scratch::new(pipeline);
-    // Every spot's statistics, so that a speckle few spots show alone is pooled too.
-    scratch.options.pool_statistics = true;
     // The stretches' first log times (one stretch, the whole file, without a chunk index).
     let chunks = rec.chunks_for(filter);
     let first = chunks
@@ -326,7 +324,11 @@ pub(crate) fn speckle_survey(
     let last = chunks.iter().map(|c| c.message_end_time).max().unwrap_or(0);
     let segments = if last > first { SPECKLE_SEGMENTS } else { 1 };
     // One pass over the survey's images, each camera's spots fitted with `speckle[c]` given.
-    let mut pass = |speckle: &[Option<Speckle>]| -> Result<_, Box<gyrocal_mcap::RecordingError>> {
+    // With `pool`, every spot's speckle statistics, not only those of spots showing excess.
+    let mut pass = |speckle: &[Option<Speckle>],
+                    pool: bool|
+     -> Result<_, Box<gyrocal_mcap::RecordingError>> {
+        scratch.options.pool_statistics = pool;
         let mut images = vec![0usize; n];
         let mut pooled = vec![SpecklePool::default(); n];
         // After the last message read: a short recording's stretches would overlap.
@@ -370,13 +372,26 @@ pub(crate) fn speckle_survey(
     // First each spot measures its speckle with the shot noise's weights; then the spots are
     // fitted again with the pooled speckle given, whose chi-square measures the contrast as
     // the run's fit (which weighs the speckle) sees it.
-    let (images, pooled) = pass(&vec![None; n])?;
-    let first_guess: Vec<Option<Speckle>> = pooled
+    let (images, pooled) = pass(&vec![None; n], false)?;
+    let mut first_guess: Vec<Option<Speckle>> = pooled
         .iter()
         .map(|p| p.speckle(MIN_SPECKLED_SHARE))
         .collect();
+    // A camera whose spots show a speckle together but too few of them alone (spots of about
+    // a pixel or less, a faint speckle): every spot's statistics, in one more pass.
+    let faint: Vec<bool> = pooled
+        .iter()
+        .zip(&first_guess)
+        .map(|(p, g)| g.is_none() && p.shows_speckle_pooled())
+        .collect();
+    if faint.iter().any(|&f| f) {
+        let (_, all) = pass(&vec![None; n], true)?;
+        for c in (0..n).filter(|&c| faint[c]) {
+            first_guess[c] = all[c].pooled_speckle();
+        }
+    }
     let refined = if first_guess.iter().any(Option::is_some) {
-        let (_, again) = pass(&first_guess)?;
+        let (_, again) = pass(&first_guess, false)?;
         first_guess
             .iter()
             .zip(&again)
