@@ -82,6 +82,9 @@ pub struct Args {
     /// A ghost's size over its spot's.
     #[arg(long, default_value_t = 1.5)]
     pub ghost_blur: f64,
+    /// A CCD's blooming: charge beyond a pixel's full well spills along its column.
+    #[arg(long)]
+    pub blooming: bool,
     /// Spots as the beams' footprints (stretched by the beams' incidence on the screens).
     #[arg(long)]
     pub beam_footprint: bool,
@@ -143,6 +146,7 @@ pub fn run(args: &Args) -> Result<()> {
         room_light_dn: args.room_light_dn,
         ghost_fraction: args.ghost_fraction,
         ghost_blur: args.ghost_blur,
+        blooming: args.blooming,
         beam_footprint: args.beam_footprint,
         compression: match args.compression.as_str() {
             "lz4" => Compression::Lz4,

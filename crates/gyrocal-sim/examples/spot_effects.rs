@@ -16,7 +16,9 @@ const USAGE: &str = "usage: spot_effects [--frames N (500)] [--bin B (2)] [--see
                      [--per-frame true|false (false: the speckle fixed to the screens)] \
                      [--pool-speckle true|false (true: each camera's speckle pooled)] \
                      [--f-numbers N,N,... (none: the speckle from the lens instead of \
-                     --contrasts)] [--room DN (0: a dark room)] [--ghost FRACTION (0)]";
+                     --contrasts)] [--room DN (0: a dark room)] [--ghost FRACTION (0)] \
+                     [--blooming true|false (false)] [--spot-electrons E (the simulator's)] \
+                     [--spot-sigma-mm S (the simulator's)]";
 
 fn main() {
     let args = StudyArgs::from_env(
@@ -33,6 +35,9 @@ fn main() {
             "f-numbers",
             "room",
             "ghost",
+            "blooming",
+            "spot-electrons",
+            "spot-sigma-mm",
         ],
     );
     let base = SpotEffects {
@@ -44,6 +49,9 @@ fn main() {
         pool_speckle: args.get("pool-speckle", true),
         room_light_dn: args.get("room", 0.0),
         ghost_fraction: args.get("ghost", 0.0),
+        blooming: args.get("blooming", false),
+        spot_electrons: args.get_opt("spot-electrons"),
+        spot_sigma_mm: args.get_opt("spot-sigma-mm"),
         ..SpotEffects::default()
     };
     let numbers = |flag: &str, default: &str| -> Vec<f64> {
@@ -73,13 +81,17 @@ fn main() {
     };
     let ramp: f64 = args.get("ramp", 40.0);
     println!(
-        "bin {}, {} frames at 50 Hz, grain {} px, seed {}, room light {} DN, ghosts {}",
+        "bin {}, {} frames at 50 Hz, grain {} px, seed {}, room light {} DN, ghosts {}, \
+         blooming {}, spot {:?} e- and {:?} mm (default if None)",
         base.bin,
         base.frames,
         base.speckle_grain_px,
         base.seed,
         base.room_light_dn,
-        base.ghost_fraction
+        base.ghost_fraction,
+        base.blooming,
+        base.spot_electrons,
+        base.spot_sigma_mm
     );
     println!(
         "| speckle | footprints | ramp DN | gain | posed / seen | NSE (3) | RMS error y/p/r \" | \

@@ -144,6 +144,11 @@ pub struct SimOptions {
     pub ghost_fraction: f64,
     /// A ghost's size over its spot's (>= 1). Default 1.5.
     pub ghost_blur: f64,
+    /// A CCD's blooming: the charge beyond a pixel's full well (`full_well_e`) spills into its
+    /// column's neighbours, half each way, until none holds more, so a spot brighter than the
+    /// full well draws a saturated trail along its column. Default false (a CMOS sensor's
+    /// anti-blooming drains the excess: its spots saturate without a trail).
+    pub blooming: bool,
     /// Standard deviation of a lit marker, isotropic in 3D (mm).
     pub marker_sigma_mm: f64,
     /// Total signal of a lit marker in an image (electrons).
@@ -192,6 +197,7 @@ impl Default for SimOptions {
             room_light_dn: 0.0,
             ghost_fraction: 0.0,
             ghost_blur: 1.5,
+            blooming: false,
             marker_sigma_mm: 10.0,
             marker_electrons: 150_000.0,
             separation_mm: None,

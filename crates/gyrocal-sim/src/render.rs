@@ -9,7 +9,7 @@ use crate::options::SimOptions;
 use crate::speckle::ImageSpeckle;
 use gyrocal_core::camera::Camera;
 use gyrocal_core::spot::{
-    NoiseDraw, SensorModel, SimPixel, SimSpot, render_spots, render_spots_lit,
+    NoiseDraw, SensorModel, SimPixel, SimSpot, noiseless, render_spots, render_spots_lit,
 };
 use rand::RngCore;
 use rand::rngs::StdRng;
@@ -105,7 +105,10 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
     let model = options.sensor_model();
     let full = model.full_scale_dn.min(T::MAX);
     let ramp = Uneven::new(options, &model, w, h, view_seed);
-    let mut buf = if ramp.is_some() {
+    // Every pixel rendered in one pass: the background is uneven, or the spots' charge may
+    // bloom anywhere along their columns.
+    let whole = ramp.is_some() || options.blooming;
+    let mut buf = if whole {
         // Every pixel is rendered below, the background being uneven.
         vec![T::from_dn(0); w * h]
     } else if options.noise {
@@ -138,7 +141,7 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
         .iter()
         .filter_map(|s| Window::around(s, w, h).map(|win| (*s, win)))
         .collect();
-    if placed.is_empty() && ramp.is_none() {
+    if placed.is_empty() && !whole {
         return buf;
     }
     let windows = merged_windows(placed.iter().map(|(_, win)| *win));
@@ -187,7 +190,7 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
             NoiseDraw::StandardNormal => 0.0,
         }
     };
-    if let Some(ramp) = ramp {
+    if whole {
         // One pass over the whole image: the uneven light everywhere, the spots' (speckled)
         // where they reach.
         let all: Vec<SimSpot> = placed.iter().map(|(s, _)| *s).collect();
@@ -200,17 +203,46 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
                     field[(y - win.y0) * (win.x1 - win.x0 + 1) + (x - win.x0)]
                 })
         };
-        render_spots_lit(
-            &mut buf,
-            w,
-            h,
-            w,
-            &all,
-            &quiet,
-            &mut |x, y, e| ramp.electrons(x, y) + e * speckle_at(x, y),
-            &mut draw,
-        )
-        .expect("validated spots and sensor");
+        let uneven = |x: usize, y: usize| ramp.as_ref().map_or(0.0, |r| r.electrons(x, y));
+        let mut light = |x: usize, y: usize, e: f64| uneven(x, y) + e * speckle_at(x, y);
+        if options.blooming {
+            // The expected charge of every pixel, spilled along its column beyond the full
+            // well, is the light the pixels are rendered with (their shot noise on it).
+            let mut charge: Vec<f64> = (0..w * h)
+                .map(|k| model.background_e + uneven(k % w, k / w).max(0.0))
+                .collect();
+            let mut scratch = vec![T::from_dn(0); w * h];
+            render_spots_lit(
+                &mut scratch,
+                w,
+                h,
+                w,
+                &all,
+                &quiet,
+                &mut |x, y, e| {
+                    let l = light(x, y, e);
+                    charge[y * w + x] = model.background_e + l.max(0.0);
+                    l
+                },
+                &mut noiseless,
+            )
+            .expect("validated spots and sensor");
+            bloom(&mut charge, w, h, options.full_well_e);
+            render_spots_lit(
+                &mut buf,
+                w,
+                h,
+                w,
+                &all,
+                &quiet,
+                &mut |x, y, _| charge[y * w + x] - model.background_e,
+                &mut draw,
+            )
+            .expect("validated spots and sensor");
+        } else {
+            render_spots_lit(&mut buf, w, h, w, &all, &quiet, &mut light, &mut draw)
+                .expect("validated spots and sensor");
+        }
         return buf;
     }
     for (k, win) in windows.iter().enumerate() {
@@ -244,6 +276,38 @@ fn render_pixels<T: SimPixel + Send + Sync + 'static>(
         .expect("validated spots and sensor");
     }
     buf
+}
+
+/// A CCD's blooming of the `w x h` charge map `charge` (electrons): the charge beyond
+/// `full_well` of a pixel spills into its column's neighbours, half up and half down, until no
+/// pixel holds more (what reaches the image's edge is lost, as into the sensor's drain).
+fn bloom(charge: &mut [f64], w: usize, h: usize, full_well: f64) {
+    for x in 0..w {
+        if !(0..h).any(|y| charge[y * w + x] > full_well) {
+            continue;
+        }
+        // Each sweep moves every excess a pixel outwards; a trail of n pixels takes n sweeps.
+        loop {
+            let mut spilled = false;
+            for y in 0..h {
+                let k = y * w + x;
+                let excess = charge[k] - full_well;
+                if excess > 1e-9 * full_well {
+                    charge[k] = full_well;
+                    if y > 0 {
+                        charge[k - w] += 0.5 * excess;
+                    }
+                    if y + 1 < h {
+                        charge[k + w] += 0.5 * excess;
+                    }
+                    spilled = true;
+                }
+            }
+            if !spilled {
+                break;
+            }
+        }
+    }
 }
 
 /// The uneven part of an image's background light (electrons per pixel, beyond the sensor
@@ -1436,5 +1500,65 @@ mod tests {
         }
         let electrons = sum * model.gain_e_per_dn;
         assert!((electrons / 80_000.0 - 1.0).abs() < 0.02, "{electrons} e-");
+    }
+
+    /// Blooming: a spot ten times brighter than the full well saturates a trail along its
+    /// column, not its row, and keeps its charge (noiseless, 16 bits: the full scale is the
+    /// full well).
+    #[test]
+    fn a_blooming_spot_spills_along_its_column_and_keeps_its_charge() {
+        let (w, h) = (64, 96);
+        let spot = SimSpot::round(30.4, 47.6, 1.0, 600_000.0);
+        let opts = |blooming| SimOptions {
+            noise: false,
+            bit_depth: 16,
+            blooming,
+            ..SimOptions::default()
+        };
+        let render = |o: &SimOptions| -> Vec<u16> {
+            render_pixels(w, h, &[spot], o, None, 0, &mut StdRng::seed_from_u64(1))
+        };
+        let (clipped, bloomed) = (render(&opts(false)), render(&opts(true)));
+        let m = opts(true).sensor_model();
+        let full = m.full_scale_dn;
+        let saturated = |img: &[u16], along_column: bool| -> usize {
+            // The longest run of saturated pixels through the spot's centre.
+            let (cx, cy) = (spot.u.round() as usize, spot.v.round() as usize);
+            if along_column {
+                (0..h).filter(|&y| img[y * w + cx] >= full).count()
+            } else {
+                (0..w).filter(|&x| img[cy * w + x] >= full).count()
+            }
+        };
+        // The central column holds about 38 % of the 600 000 e-: eleven 20 000 e- wells.
+        let (before, after) = (saturated(&clipped, true), saturated(&bloomed, true));
+        assert!(
+            before <= 5 && (10..=12).contains(&after),
+            "{before} -> {after}"
+        );
+        assert_eq!(saturated(&bloomed, false), saturated(&clipped, false));
+        let charge = |img: &[u16]| -> f64 {
+            let bg = m.black_level_dn + m.background_e / m.gain_e_per_dn;
+            img.iter().map(|&v| f64::from(v) - bg).sum::<f64>() * m.gain_e_per_dn
+        };
+        // Each full well reads its black level short of the converter's full scale (400 e- of
+        // the 20 000, 2 %).
+        let read = charge(&bloomed);
+        assert!(read < 600_000.0 && read > 0.97 * 600_000.0, "{read}");
+        assert!(charge(&clipped) < 0.7 * 600_000.0);
+        // Below the full well, nothing changes.
+        let faint = SimSpot::round(30.4, 47.6, 1.0, 20_000.0);
+        let r = |b| -> Vec<u16> {
+            render_pixels(
+                w,
+                h,
+                &[faint],
+                &opts(b),
+                None,
+                0,
+                &mut StdRng::seed_from_u64(1),
+            )
+        };
+        assert_eq!(r(true), r(false));
     }
 }

@@ -40,6 +40,10 @@ pub struct SpotEffects {
     pub room_light_dn: f64,
     /// Each spot's lens ghost, this fraction of its light (`SimOptions::ghost_fraction`).
     pub ghost_fraction: f64,
+    /// A CCD's blooming (`SimOptions::blooming`).
+    pub blooming: bool,
+    /// A spot's size on the screen (mm; `None`: the simulator's default).
+    pub spot_sigma_mm: Option<f64>,
     /// Spots as the beams' oblique footprints.
     pub beam_footprint: bool,
     /// The rig file gives the cameras' gain.
@@ -66,6 +70,8 @@ impl Default for SpotEffects {
             background_ramp_dn: 0.0,
             room_light_dn: 0.0,
             ghost_fraction: 0.0,
+            blooming: false,
+            spot_sigma_mm: None,
             beam_footprint: false,
             gain_given: true,
             spot_electrons: None,
@@ -127,6 +133,8 @@ pub fn sim_options(e: &SpotEffects) -> SimOptions {
         background_ramp_dn: e.background_ramp_dn,
         room_light_dn: e.room_light_dn,
         ghost_fraction: e.ghost_fraction,
+        blooming: e.blooming,
+        spot_sigma_mm: e.spot_sigma_mm.unwrap_or(d.spot_sigma_mm),
         beam_footprint: e.beam_footprint,
         spot_electrons: e.spot_electrons.unwrap_or(d.spot_electrons),
         ..d

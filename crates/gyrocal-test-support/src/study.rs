@@ -52,13 +52,17 @@ impl StudyArgs {
     /// The value of `--name` (the last one given), or `default`. Exits with the usage when it
     /// does not parse.
     pub fn get<T: FromStr>(&self, name: &str, default: T) -> T {
-        match self.values.iter().rev().find(|(n, _)| n == name) {
-            None => default,
-            Some((_, v)) => v.parse().unwrap_or_else(|_| {
-                eprintln!("error: --{name}: cannot read {v:?}\n{}", self.usage);
-                std::process::exit(2);
-            }),
-        }
+        self.get_opt(name).unwrap_or(default)
+    }
+
+    /// The value of `--name` (the last one given), if given. Exits with the usage when it
+    /// does not parse.
+    pub fn get_opt<T: FromStr>(&self, name: &str) -> Option<T> {
+        let (_, v) = self.values.iter().rev().find(|(n, _)| n == name)?;
+        Some(v.parse().unwrap_or_else(|_| {
+            eprintln!("error: --{name}: cannot read {v:?}\n{}", self.usage);
+            std::process::exit(2);
+        }))
     }
 }
 
