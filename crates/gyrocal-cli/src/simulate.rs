@@ -231,6 +231,7 @@ pub fn run(args: &Args) -> Result<()> {
         write_atomic(file, cf.to_json().as_bytes(), args.replace.force)?;
         c.calibration = Some(PathBuf::from(file.file_name().expect("a file name")));
         c.gain_e_per_dn = Some(options.sensor_model().gain_e_per_dn);
+        c.blooming = options.blooming;
     }
     used.markers = used.all_markers();
     used.file_markers.clear();

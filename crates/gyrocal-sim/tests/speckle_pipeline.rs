@@ -162,6 +162,21 @@ fn a_faint_speckle_on_undersampled_spots_is_pooled_from_all_of_them() {
     );
 }
 
+/// A CCD that blooms: spots eight times the default signal draw saturated trails along their
+/// columns. With `blooming = true` on the rig's cameras (as `gyrocal simulate --blooming`
+/// writes it) each fit leaves out the columns that bloomed, whose other pixels hold spilled
+/// charge: every frame posed, honest. Before, 47 of 200 frames were posed, their std far too
+/// large.
+#[test]
+fn blooming_spots_are_fitted_on_the_columns_that_did_not_bloom() {
+    let r = rendered_attitude(&SpotEffects {
+        spot_electrons: Some(600_000.0),
+        blooming: true,
+        ..SpotEffects::default()
+    });
+    check("blooming, 600 000 e- spots", &r);
+}
+
 #[test]
 fn undersampled_spots_are_fitted_over_their_pixels() {
     // 4 x 4 binning: spots of about 0.5 px, which a Gaussian sampled at the pixels' centres

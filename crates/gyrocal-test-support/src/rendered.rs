@@ -186,6 +186,9 @@ fn render_and_measure(e: &SpotEffects, options: &SimOptions, dir: &Path) -> Meas
             c.gain_e_per_dn = Some(options.sensor_model().gain_e_per_dn);
         }
     }
+    for c in &mut rig.cameras {
+        c.blooming = options.blooming;
+    }
     let cams: Vec<Camera> = rig
         .cameras
         .iter()

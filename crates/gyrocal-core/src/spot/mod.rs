@@ -353,6 +353,13 @@ pub struct DetectOptions {
     /// not, for [`SpecklePool`] (the pipeline's speckle survey). Default false.
     #[serde(default)]
     pub pool_statistics: bool,
+    /// The sensor blooms (a CCD without anti-blooming: a saturated pixel's excess charge
+    /// spills along its column): every column of a fit's window with a saturated pixel is left
+    /// out, since its other pixels hold spilled charge, and a spot is not rejected for its
+    /// saturated share or its elongation (the trail's). The columns left are the spot's own.
+    /// Default false.
+    #[serde(default)]
+    pub bloom_guard: bool,
 }
 
 /// Grains of the grid on which a spot's speckle statistics are evaluated.
@@ -556,6 +563,7 @@ impl Default for DetectOptions {
             max_fit_iterations: 30,
             speckle: None,
             pool_statistics: false,
+            bloom_guard: false,
         }
     }
 }
@@ -1552,7 +1560,7 @@ fn measure<P: Pixels>(
             moments,
         ));
     }
-    if saturated as f64 > o.max_saturated_fraction * area as f64 {
+    if !o.bloom_guard && saturated as f64 > o.max_saturated_fraction * area as f64 {
         return Err(reject(
             Rejection::Saturated {
                 saturated,
@@ -1626,11 +1634,16 @@ fn measure<P: Pixels>(
     };
 
     if o.centroid == CentroidMethod::GaussianFit {
-        let init = from_axes(
-            moment_shape.sigma_major,
-            moment_shape.sigma_minor,
-            moment_shape.orientation,
-        );
+        // A bloomed spot's moments are its trail's: start the fit round, as wide as the trail.
+        let init = if o.bloom_guard && saturated > 0 {
+            from_axes(moment_shape.sigma_minor, moment_shape.sigma_minor, 0.0)
+        } else {
+            from_axes(
+                moment_shape.sigma_major,
+                moment_shape.sigma_minor,
+                moment_shape.orientation,
+            )
+        };
         let job = FitJob {
             px,
             geo,
@@ -1643,6 +1656,7 @@ fn measure<P: Pixels>(
             max_iterations: o.max_fit_iterations,
             speckle: o.speckle,
             pool: o.pool_statistics,
+            bloom_guard: o.bloom_guard,
         };
         // A fit whose centre left the candidate's pixels diverged: keep the moments.
         if let Some(f) = job
@@ -1665,7 +1679,7 @@ fn measure<P: Pixels>(
     }
 
     let ratio = spot.shape.axis_ratio();
-    if ratio > o.max_axis_ratio {
+    if ratio > o.max_axis_ratio && !(o.bloom_guard && saturated > 0) {
         return Err(reject(
             Rejection::Elongated {
                 ratio,
@@ -1756,6 +1770,8 @@ struct FitJob<'a, P> {
     speckle: Option<Speckle>,
     /// Every spot's speckle statistics, for pooling.
     pool: bool,
+    /// Leave out the window's columns with a saturated pixel (a blooming sensor).
+    bloom_guard: bool,
 }
 
 impl<P> FitJob<'_, P> {
@@ -1805,6 +1821,8 @@ impl<P: Pixels> FitJob<'_, P> {
         let mut cache = [(NONE, false); 8];
         let mut slot = 0;
         let mut k = first_run_at_row(runs, ya as u32);
+        // Window columns with a saturated pixel of this spot (or of no component).
+        let mut bloomed = 0u64;
         for (j, y) in (ya..=yb).enumerate() {
             let mut excluded = 0u64;
             while k < runs.len() && runs[k].y as usize == y {
@@ -1839,12 +1857,23 @@ impl<P: Pixels> FitJob<'_, P> {
             let row_tilt = gy * (y as f64 - ry as f64);
             for (i, x) in (xa..=xb).enumerate() {
                 let p = self.px.at(base + x);
-                win.vals[j * win.nx + i] =
-                    if p >= self.geo.saturation || excluded & (1u64 << i) != 0 {
-                        f32::NAN
-                    } else {
-                        (p as f64 - row_tilt - gx * (x as f64 - rx as f64)) as f32
-                    };
+                let saturated = p >= self.geo.saturation;
+                if saturated && excluded & (1u64 << i) == 0 {
+                    bloomed |= 1u64 << i;
+                }
+                win.vals[j * win.nx + i] = if saturated || excluded & (1u64 << i) != 0 {
+                    f32::NAN
+                } else {
+                    (p as f64 - row_tilt - gx * (x as f64 - rx as f64)) as f32
+                };
+            }
+        }
+        if self.bloom_guard && bloomed != 0 {
+            // Spilled charge fills these columns beyond the saturated pixels.
+            for j in 0..win.ny {
+                for i in (0..win.nx).filter(|&i| bloomed & (1u64 << i) != 0) {
+                    win.vals[j * win.nx + i] = f32::NAN;
+                }
             }
         }
         true

@@ -205,6 +205,11 @@ pub struct RigCamera {
     /// estimating it from each spot (which is good to tens of per cent only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gain_e_per_dn: Option<f64>,
+    /// The sensor blooms (a CCD without anti-blooming): a saturated spot's columns hold
+    /// spilled charge, and its fit leaves them out (`DetectOptions::bloom_guard`). Default
+    /// false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub blooming: bool,
     /// The camera model: loaded from `calibration` by [`Rig::read`], or set by [`Rig::paper`].
     #[serde(skip)]
     pub model: Option<Camera>,
@@ -842,6 +847,7 @@ impl Rig {
                     sensor,
                     calibration: None,
                     gain_e_per_dn: None,
+                    blooming: false,
                     model: Some(model),
                 }
             })

@@ -324,6 +324,7 @@ fn detect(
     let options = DetectOptions {
         gain_e_per_dn: setup.gains[cam],
         speckle: setup.speckle[cam],
+        bloom_guard: setup.rig.cameras[cam].blooming,
         ..setup.options.detect
     };
     let det = detect_spots(

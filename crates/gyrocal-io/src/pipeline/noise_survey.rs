@@ -191,7 +191,7 @@ pub(crate) fn survey(
             }
             if let Some(&c) = wanted.get(msg.topic())
                 && images[c][0] < SURVEY_MARKER_IMAGES
-                && let Some(found) = scratch.fit(&msg)
+                && let Some(found) = scratch.fit(&msg, rig.cameras[c].blooming)
             {
                 images[c][0] += usize::from(found.spots > 0);
                 sums[c][0].add(&found.sums);
@@ -226,7 +226,7 @@ pub(crate) fn survey(
         }
         if let Some(&c) = wanted.get(msg.topic())
             && !settled(c, &images, &sums)
-            && let Some(found) = scratch.fit(&msg)
+            && let Some(found) = scratch.fit(&msg, rig.cameras[c].blooming)
         {
             images[c][1] += 1;
             sums[c][1].add(&found.sums);
@@ -358,6 +358,7 @@ pub(crate) fn speckle_survey(
                 }
                 scratch.options.gain_e_per_dn = gains[c];
                 scratch.options.speckle = speckle[c];
+                scratch.options.bloom_guard = rig.cameras[c].blooming;
                 let Some(found) = scratch.detect(&msg) else {
                     continue;
                 };
@@ -458,9 +459,10 @@ impl Scratch {
         Some(det.spots_found.min(self.found.len()))
     }
 
-    /// The fitted spots' sums of an image message; `None` when it is not an image the
-    /// detector reads.
-    fn fit(&mut self, msg: &gyrocal_mcap::RawMessage) -> Option<Found> {
+    /// The fitted spots' sums of an image message from a camera that blooms or not; `None`
+    /// when it is not an image the detector reads.
+    fn fit(&mut self, msg: &gyrocal_mcap::RawMessage, blooming: bool) -> Option<Found> {
+        self.options.bloom_guard = blooming;
         let found = self.detect(msg)?;
         let mut out = Found {
             sums: NoiseSums::default(),
