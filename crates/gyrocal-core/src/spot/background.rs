@@ -382,13 +382,7 @@ fn clipped_spread(diffs: &[u16], scratch: &mut [u16]) -> (f64, usize) {
     if n == 0 {
         return (0.0, 0);
     }
-    let mid = n / 2;
-    scratch.copy_from_slice(diffs);
-    let med = *scratch.select_nth_unstable(mid).1;
-    for (d, &s) in scratch.iter_mut().zip(diffs) {
-        *d = s.abs_diff(med);
-    }
-    let mad = *scratch.select_nth_unstable(mid).1;
+    let (med, mad) = median_and_mad(diffs, scratch);
     let half = (3.0 * 1.4826 * mad as f64).max(2.0);
     let (mut ss, mut cnt) = (0.0, 0usize);
     for &v in diffs {
@@ -399,6 +393,18 @@ fn clipped_spread(diffs: &[u16], scratch: &mut [u16]) -> (f64, usize) {
         }
     }
     (ss, cnt)
+}
+
+/// The median of non-empty `values` and their median absolute deviation from it (the upper
+/// median of an even count), with `scratch` of the same length.
+fn median_and_mad(values: &[u16], scratch: &mut [u16]) -> (u16, u16) {
+    let mid = values.len() / 2;
+    scratch.copy_from_slice(values);
+    let med = *scratch.select_nth_unstable(mid).1;
+    for (d, &s) in scratch.iter_mut().zip(values) {
+        *d = s.abs_diff(med);
+    }
+    (med, *scratch.select_nth_unstable(mid).1)
 }
 
 /// Result of [`clipped_plane`].
@@ -434,13 +440,7 @@ pub(crate) fn clipped_plane(
     if n == 0 {
         return out;
     }
-    let mid = n / 2;
-    scratch.copy_from_slice(samples);
-    let med = *scratch.select_nth_unstable(mid).1;
-    for (d, &s) in scratch.iter_mut().zip(samples.iter()) {
-        *d = s.abs_diff(med);
-    }
-    let mad = *scratch.select_nth_unstable(mid).1;
+    let (med, mad) = median_and_mad(samples, scratch);
     out.level = med as f64;
     out.dof = n.saturating_sub(1);
     let mut sigma = 1.4826 * mad as f64;
