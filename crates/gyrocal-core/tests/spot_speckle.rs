@@ -133,18 +133,44 @@ fn run_with(
     give_gain: bool,
     known: Option<Speckle>,
 ) -> Stats {
+    // Peak about 150 DN above the background, grain 1 px.
+    let electrons = 150.0 * sensor().gain_e_per_dn * 2.0 * std::f64::consts::PI * sigma * sigma;
+    let case = Case {
+        sigma,
+        contrast,
+        grain: 1.0,
+        electrons,
+    };
+    let options = DetectOptions {
+        gain_e_per_dn: give_gain.then_some(sensor().gain_e_per_dn),
+        speckle: known,
+        ..Default::default()
+    };
+    run_case(trials, seed, case, &options)
+}
+
+/// The spots of a run: their size (px), speckle and signal (electrons).
+#[derive(Debug, Clone, Copy)]
+struct Case {
+    sigma: f64,
+    contrast: f64,
+    grain: f64,
+    electrons: f64,
+}
+
+/// `trials` spots of `case` detected with `options`.
+fn run_case(trials: usize, seed: u64, case: Case, options: &DetectOptions) -> Stats {
+    let Case {
+        sigma,
+        contrast,
+        grain,
+        electrons,
+    } = case;
     let sensor = sensor();
-    // Peak about 150 DN above the background.
-    let electrons = 150.0 * sensor.gain_e_per_dn * 2.0 * std::f64::consts::PI * sigma * sigma;
     let mut rng = StdRng::seed_from_u64(seed);
     let mut buf = vec![0u8; SIZE * SIZE];
     let mut runs = vec![Run::EMPTY; 1024];
     let mut spots = [Spot::EMPTY; 4];
-    let options = DetectOptions {
-        gain_e_per_dn: give_gain.then_some(sensor.gain_e_per_dn),
-        speckle: known,
-        ..Default::default()
-    };
     let mut st = Stats::default();
     let origin = (SIZE - PATCH) / 2;
     for _ in 0..trials {
@@ -157,7 +183,7 @@ fn run_with(
             electrons,
         };
         let pattern = if contrast > 0.0 {
-            speckle(PATCH, contrast, 1.0, &mut rng)
+            speckle(PATCH, contrast, grain, &mut rng)
         } else {
             Vec::new()
         };
@@ -188,7 +214,7 @@ fn run_with(
         .unwrap();
         let image = ImageView::new_u8(&buf, SIZE, SIZE, SIZE).unwrap();
         let started = std::time::Instant::now();
-        let det = detect_spots(&image, &options, &mut runs, &mut spots, &mut []).unwrap();
+        let det = detect_spots(&image, options, &mut runs, &mut spots, &mut []).unwrap();
         st.seconds += started.elapsed().as_secs_f64();
         if det.spots_found != 1 {
             continue;
@@ -348,7 +374,20 @@ fn a_cameras_pooled_speckle_gives_its_spots_an_honest_weight() {
         // Pooled from each spot's own measurement, then measured again by the same spots
         // fitted with it, as the pipeline's survey does.
         let first = own.pool.speckle(0.5).expect("a pooled speckle");
-        let again = run_with(300, 900 + k as u64, sigma, contrast, true, Some(first));
+        let case = Case {
+            sigma,
+            contrast,
+            grain: 1.0,
+            electrons: 150.0 * sensor().gain_e_per_dn * 2.0 * std::f64::consts::PI * sigma * sigma,
+        };
+        let surveyed = DetectOptions {
+            gain_e_per_dn: Some(sensor().gain_e_per_dn),
+            speckle: Some(first),
+            pool_statistics: true,
+            chi2_split: true,
+            ..Default::default()
+        };
+        let again = run_case(300, 900 + k as u64, case, &surveyed);
         let sp = again.pool.refine(first);
         let pooled = run_with(300, 950 + k as u64, sigma, contrast, true, Some(sp));
         let moments = |st: &Stats| (st.moments_err2 / st.moments_var).sqrt();
@@ -444,5 +483,73 @@ fn the_speckled_bound_is_the_clean_one_without_speckle_and_grows_with_it() {
             assert!(b > 1.5 * last, "contrast {contrast}: {b} after {last}");
         }
         last = b;
+    }
+}
+
+#[test]
+fn a_faint_speckle_on_spots_of_half_a_pixel_is_measured_beside_the_backgrounds_error() {
+    // A 4 x 4 binned camera's spots: sigma 0.5 px, their brightest pixel saturated, the lens'
+    // faint speckle (contrast 0.078, grain 0.35 px). The speckle adds about two units to a
+    // spot's chi-square of some 70 pixels, as much as the background estimate's error of a
+    // few per cent does: taking that estimate for exact measured the contrast at half its
+    // value, and the spots' std was then half their scatter. Pooled as the pipeline's survey
+    // pools it (shot-weighted fits first, then fitted again with it), the spot's pixels and
+    // the window's others are solved together for the contrast and that error.
+    let case = Case {
+        sigma: 0.5,
+        contrast: 0.078,
+        grain: 0.35,
+        electrons: 75_000.0,
+    };
+    let gain = Some(sensor().gain_e_per_dn);
+    let surveyed = DetectOptions {
+        gain_e_per_dn: gain,
+        pool_statistics: true,
+        chi2_split: true,
+        ..Default::default()
+    };
+    let own = run_case(300, 31, case, &surveyed);
+    assert!(own.pool.shows_speckle_pooled(), "{:?}", own.pool.chi2_split);
+    let first = own.pool.pooled_speckle().expect("a first guess");
+    let again = run_case(
+        300,
+        31,
+        case,
+        &DetectOptions {
+            speckle: Some(first),
+            ..surveyed
+        },
+    );
+    let sp = again.pool.refine(first);
+    // The whole window's chi-square with the background's variance taken for exact.
+    let [[rf, bf, sf, _], [rn, bn, sn, _]] = again.pool.chi2_split;
+    let whole = ((rf + rn - bf - bn) / (sf + sn)).max(0.0).sqrt();
+    let pooled = run_case(
+        300,
+        32,
+        case,
+        &DetectOptions {
+            gain_e_per_dn: gain,
+            speckle: Some(sp),
+            ..Default::default()
+        },
+    );
+    println!(
+        "first guess {first:?}; refined {sp:?}; the whole window's chi-square {whole:.4}; \
+         error/std {:.3}, weighted average {:.3}, NSE {:.2} (2)",
+        pooled.ratio(),
+        pooled.weighted_ratio(),
+        pooled.nse / pooled.n as f64
+    );
+    assert!(
+        (sp.contrast / case.contrast - 1.0).abs() < 0.15,
+        "refined {sp:?}"
+    );
+    assert!(whole < 0.8 * case.contrast, "the whole window gave {whole}");
+    for (what, r) in [
+        ("error/std", pooled.ratio()),
+        ("weighted average", pooled.weighted_ratio()),
+    ] {
+        assert!((r - 1.0).abs() < 0.25, "{what} {r:.3}");
     }
 }

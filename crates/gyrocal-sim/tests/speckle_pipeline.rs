@@ -131,35 +131,61 @@ fn a_lit_room_lens_ghosts_and_the_lenss_speckle_cost_no_frames() {
 /// (before, none was and, with the gain given, three frames in five were lost). The contrast
 /// measured on these saturating, undersampled spots is low (docs/pipeline.md, "The speckle a
 /// lens gives"), so the attitude's NSE is not checked here.
+/// 4 x 4 binning and a lens at f/8: spots of half a pixel, their brightest pixel saturated,
+/// and the lens' faint speckle (contrast 0.078 after the pixels' averaging). A tenth of the
+/// spots show it alone; pooled, all of them do, and its contrast is measured beside the
+/// background estimate's error of a few per cent, which on these spots adds as much to the
+/// chi-square (half the contrast was measured before, and the NSE was 11). Without the gain
+/// in the rig, the markers, as small, bound it without resolving it, and the laser spots, whose
+/// speckle passes for shot noise on spots this small, give 20 times their shot noise: the
+/// markers' estimate is taken, and the speckle measured the same.
 #[test]
 fn a_faint_speckle_on_undersampled_spots_is_pooled_from_all_of_them() {
-    let r = rendered_attitude(&SpotEffects {
+    let lens = SpotEffects {
         bin: 4,
         speckle_f_number: Some(8.0),
         ..SpotEffects::default()
-    });
-    println!("{} of {} posed, NSE {:.2}", r.posed, r.seen, r.nse);
-    assert_eq!(r.speckle.len(), 4, "{:?}", r.speckle);
-    for sp in &r.speckle {
-        println!("  {}", sp.summary());
+    };
+    for (name, e) in [
+        ("bin 4, f/8, gain given", lens),
+        (
+            "bin 4, f/8, gain from the markers",
+            SpotEffects {
+                gain_given: false,
+                ..lens
+            },
+        ),
+    ] {
+        let r = rendered_attitude(&e);
+        check(name, &r);
+        assert_eq!(r.speckle.len(), 4, "{:?}", r.speckle);
+        for sp in &r.speckle {
+            assert!(
+                sp.spots[1] * 2 < sp.spots[0],
+                "most spots show it alone: {}",
+                sp.summary()
+            );
+        }
+        // Pooled over the cameras (a camera's 80 frames give its contrast to about 10 %).
+        let c: Vec<f64> = r
+            .speckle
+            .iter()
+            .filter_map(|sp| sp.speckle.map(|s| s.contrast))
+            .collect();
+        let mean = c.iter().sum::<f64>() / c.len().max(1) as f64;
         assert!(
-            sp.spots[1] * 2 < sp.spots[0],
-            "most spots show it alone: {}",
-            sp.summary()
+            c.len() == 4 && (mean / 0.078 - 1.0).abs() < 0.15,
+            "{name}: contrasts {c:?} for 0.078"
         );
-        let c = sp.speckle.map(|s| s.contrast);
-        assert!(
-            c.is_some_and(|c| (0.03..0.1).contains(&c)),
-            "{}",
-            sp.summary()
-        );
+        if !e.gain_given {
+            assert!(
+                r.noise.iter().all(|n| n.source
+                    == gyrocal_io::pipeline::noise_survey::NoiseSource::MarkersImprecise),
+                "{:?}",
+                r.noise
+            );
+        }
     }
-    assert!(
-        r.posed * 10 >= r.seen * 9,
-        "{} of {} posed",
-        r.posed,
-        r.seen
-    );
 }
 
 /// A CCD that blooms: spots eight times the default signal draw saturated trails along their

@@ -19,7 +19,7 @@
 //! unbiased (censored pixels simply drop out).
 
 // math's SPD solves kept: a per-spot hot path, and nalgebra's round and refuse differently.
-use super::{GRAIN_GRID, NoiseSums, SpeckleMoments};
+use super::{Chi2Split, GRAIN_GRID, NoiseSums, SPOT_PIXEL_SIGMAS, SpeckleMoments};
 use crate::damping::Damping;
 use crate::math::{abs, atan2, invert_spd, solve_spd, sqrt};
 
@@ -40,6 +40,13 @@ pub(crate) struct Window {
     /// The model is integrated over each pixel's area ([`row_model`]), not sampled at its
     /// centre: for undersampled spots, whose pixels a sampled Gaussian does not describe.
     pub(crate) integrate: bool,
+    /// The full scale in the window's values at its reference point, and the background's
+    /// tilt taken out of them (DN per px along x and y): the ceiling of pixel `(i, j)` is
+    /// `full_scale - gx (x0 + i) - gy (y0 + j)`.
+    pub(crate) full_scale: f64,
+    pub(crate) tilt: (f64, f64),
+    /// Some pixel of the spot saturated (and was left out).
+    pub(crate) saturated: bool,
 }
 
 impl Window {
@@ -51,8 +58,49 @@ impl Window {
             ny: 0,
             vals: [f32::NAN; MAX_PIX],
             integrate: false,
+            full_scale: f64::INFINITY,
+            tilt: (0.0, 0.0),
+            saturated: false,
         }
     }
+}
+
+/// Standard deviations of a pixel's noise within which its model's value may come to full
+/// scale before the pixel is left out of a saturated spot's fit ([`censor_near_full_scale`]).
+pub(crate) const NEAR_FULL_SCALE_SIGMAS: f64 = 2.5;
+
+/// Leaves out of the fit at `p` the pixels whose model comes within
+/// [`NEAR_FULL_SCALE_SIGMAS`] of their noise's standard deviation of full scale: true if any.
+/// The pixels that saturated are out already; a pixel whose mean nears full scale stays in only
+/// when its noise happened low, which biases the fit and narrows its scatter (the spot's
+/// brightest unsaturated pixels, where speckle is strongest). The model's value does not
+/// select on the noise.
+pub(crate) fn censor_near_full_scale(
+    win: &mut Window,
+    p: &[f64; NP],
+    (noise2, inv_gain, speckle2): (f64, f64, f64),
+) -> bool {
+    let hf = libm::exp(-p[4]);
+    let mut srow = [0.0; MAX_W];
+    let (gx, gy) = win.tilt;
+    let mut changed = false;
+    for j in 0..win.ny {
+        row_model(win, j, p, hf, &mut srow, None);
+        for i in 0..win.nx {
+            let k = j * win.nx + i;
+            if win.vals[k].is_nan() {
+                continue;
+            }
+            let s = srow[i];
+            let ceiling = win.full_scale - gx * (win.x0 + i as f64) - gy * (win.y0 + j as f64);
+            let sd = sqrt(variance(s, noise2, inv_gain, speckle2));
+            if p[3] + s + NEAR_FULL_SCALE_SIGMAS * sd >= ceiling {
+                win.vals[k] = f32::NAN;
+                changed = true;
+            }
+        }
+    }
+    changed
 }
 
 /// Gauss-Legendre nodes and weights of 3 points on `[-1/2, 1/2]`: a pixel's integral of the
@@ -567,11 +615,14 @@ const MAX_GRAIN_REACH: usize = 6;
 /// Range of the correlation length searched (px).
 pub(crate) const GRAIN_RANGE: (f64, f64) = (0.25, 3.0);
 
-/// The fixed parts of a fit for [`excess_noise`]: the window, the solution, its weights.
+/// The fixed parts of a fit for [`excess_noise`]: the window, the solution, its weights, and
+/// the pixels whose neighbouring pairs the lag statistic sums (all when `None`).
+#[derive(Clone, Copy)]
 struct Sandwich<'a> {
     win: &'a Window,
     p: &'a [f64; NP],
     w: &'a [f32; MAX_PIX],
+    pairs: Option<&'a [bool; MAX_PIX]>,
 }
 
 impl Sandwich<'_> {
@@ -592,24 +643,29 @@ impl Sandwich<'_> {
         }
     }
 
-    /// The sum over the four neighbours of each pixel of `field` into `out`.
+    /// The sum over the four neighbours of each pixel of `field` into `out` (with `pairs`,
+    /// over those of the pixels it marks, and 0 at the others: the adjacency restricted to
+    /// them, still symmetric).
     fn neighbours(&self, field: &[f32; MAX_PIX], out: &mut [f32; MAX_PIX]) {
         let (nx, ny) = (self.win.nx, self.win.ny);
+        let keep = |k: usize| self.pairs.is_none_or(|m| m[k]);
         for j in 0..ny {
             for i in 0..nx {
                 let k = j * nx + i;
                 let mut acc = 0.0;
-                if i > 0 {
-                    acc += field[k - 1];
-                }
-                if i + 1 < nx {
-                    acc += field[k + 1];
-                }
-                if j > 0 {
-                    acc += field[k - nx];
-                }
-                if j + 1 < ny {
-                    acc += field[k + nx];
+                if keep(k) {
+                    if i > 0 && keep(k - 1) {
+                        acc += field[k - 1];
+                    }
+                    if i + 1 < nx && keep(k + 1) {
+                        acc += field[k + 1];
+                    }
+                    if j > 0 && keep(k - nx) {
+                        acc += field[k - nx];
+                    }
+                    if j + 1 < ny && keep(k + nx) {
+                        acc += field[k + nx];
+                    }
                 }
                 out[k] = acc;
             }
@@ -646,8 +702,14 @@ impl Sandwich<'_> {
 
     /// The matrices of a speckle of grain `g` (per unit contrast squared):
     /// `B = J^T W S W J` and `D = sum_k w_k J_k (S A J)_k^T`, `S_ij = s_i s_j rho(d_ij)`,
-    /// `A` the four-neighbour adjacency.
-    fn speckle_matrices(&self, g: f64, with_d: bool) -> ([[f64; NP]; NP], [[f64; NP]; NP]) {
+    /// `A` the four-neighbour adjacency; into `cols`, when given, `rho * (w s J_u)` for each
+    /// parameter `u` (the columns of `S W J`, less their pixel's own signal).
+    fn speckle_matrices(
+        &self,
+        g: f64,
+        with_d: bool,
+        mut cols: Option<&mut [[f32; MAX_PIX]; NP]>,
+    ) -> ([[f64; NP]; NP], [[f64; NP]; NP]) {
         let mut bm = [[0.0; NP]; NP];
         let mut dm = [[0.0; NP]; NP];
         let mut ju = [0f32; MAX_PIX];
@@ -668,6 +730,9 @@ impl Sandwich<'_> {
                     row[u] += z * jv;
                 }
             });
+            if let Some(c) = cols.as_deref_mut() {
+                c[u] = y;
+            }
             if !with_d {
                 continue;
             }
@@ -722,7 +787,8 @@ fn product(a: &[[f64; NP]; NP], b: &[[f64; NP]; NP]) -> [[f64; NP]; NP] {
 /// noise: a spot spans few grains) measure `c` and `g` by their exact expectations under
 /// that model: the chi-square, `E chi2 = (n - 7) + c^2 T1(g)`,
 /// `T1 = sum_i w_i s_i^2 - tr(H^-1 B)`, `B = J^T W S W J`, `S_ij = s_i s_j rho(d_ij)`; and the
-/// products of neighbouring residuals `L = r^T A r / 2` (`A` the four-neighbour adjacency),
+/// products of neighbouring residuals `L = r^T A r / 2` (`A` the four-neighbour adjacency of
+/// the spot's pixels, those of [`SPOT_PIXEL_SIGMAS`] or more of signal),
 /// `E L = -tr(H^-1 E) / 2 + c^2 (rho(1) sum_(i~j) s_i s_j - tr(H^-1 D) + tr(H^-1 B H^-1 E) / 2)`,
 /// `E = J^T A J`, `D = J^T W S A J`. Both growths are evaluated on a grid of grains
 /// ([`grain_at`]), and the grain is the one whose `c^2` from the chi-square predicts the
@@ -734,86 +800,42 @@ pub(crate) fn excess_noise(
     noise2: f64,
     inv_gain: f64,
     pool: bool,
-) -> (Option<Excess>, Option<SpeckleMoments>) {
+    split: bool,
+) -> (Option<Excess>, Option<SpeckleMoments>, Chi2Split) {
+    let none = [[0.0; 4]; 2];
     let mut w = [0f32; MAX_PIX];
     let (h, _, chi2, n) = normal_equations(win, p, (noise2, inv_gain, 0.0), &mut w);
     if n <= NP + 2 {
-        return (None, None);
+        return (None, None, none);
     }
     let dof = (n - NP) as f64;
     let significant = chi2 > dof + EXCESS_SIGMAS * sqrt(2.0 * dof);
     // With `pool`, the statistics of every spot, whose excess a camera's spots pool even
     // when none shows it alone (spots of a pixel or less, a faint speckle).
-    if !(significant || pool) {
-        return (None, None);
+    if !(significant || pool || split) {
+        return (None, None, none);
     }
     let Some(hinv) = invert_spd(&h) else {
-        return (None, None);
+        return (None, None, none);
     };
-    let fit = Sandwich { win, p, w: &w };
-    let bg = p[3];
-    let (nx, ny) = (win.nx, win.ny);
-    // Residuals and signals (0 for excluded pixels); E = J^T A J.
-    let mut res = [0f32; MAX_PIX];
-    let mut sig = [0f32; MAX_PIX];
-    let mut sum_ws2 = 0.0;
-    fit.each(|k, s, _| {
-        res[k] = (win.vals[k] as f64 - (bg + s)) as f32;
-        sig[k] = s as f32;
-        sum_ws2 += w[k] as f64 * s * s;
-    });
-    let mut em = [[0.0; NP]; NP];
-    {
-        let mut ju = [0f32; MAX_PIX];
-        let mut aj = [0f32; MAX_PIX];
-        for u in 0..NP {
-            ju.fill(0.0);
-            fit.each(|k, _, jac| ju[k] = jac[u] as f32);
-            fit.neighbours(&ju, &mut aj);
-            fit.each(|k, _, jac| {
-                for (row, jv) in em.iter_mut().zip(jac) {
-                    row[u] += jv * aj[k] as f64;
-                }
-            });
-        }
-    }
-    let (mut lag_rr, mut lag_ss) = (0.0, 0.0);
-    for j in 0..ny {
-        for i in 0..nx {
-            let k = j * nx + i;
-            let (r0, s0) = (res[k] as f64, sig[k] as f64);
-            if i + 1 < nx {
-                lag_rr += r0 * res[k + 1] as f64;
-                lag_ss += s0 * sig[k + 1] as f64;
-            }
-            if j + 1 < ny {
-                lag_rr += r0 * res[k + nx] as f64;
-                lag_ss += s0 * sig[k + nx] as f64;
-            }
-        }
-    }
-    let lag_white = -0.5 * trace_product(&hinv, &em);
-    // The chi-square's and the lag statistic's growth per unit contrast squared at each grain
-    // of the grid: what a camera's spots pool, and what this spot's estimate solves.
-    let mut moments = SpeckleMoments {
-        excess: chi2 - dof,
-        lag: lag_rr - lag_white,
-        dof,
-        ..SpeckleMoments::default()
+    let fit = Sandwich {
+        win,
+        p,
+        w: &w,
+        pairs: None,
     };
-    for j in 0..GRAIN_GRID {
-        let g = grain_at(j);
-        let (bm, dm) = fit.speckle_matrices(g, true);
-        let hb = product(&hinv, &bm);
-        moments.t1[j] = sum_ws2 - trace_product(&hinv, &bm);
-        moments.l1[j] = libm::exp(-0.5 / (g * g)) * lag_ss - trace_product(&hinv, &dm)
-            + 0.5 * trace_product(&product(&hb, &hinv), &em);
+    let [a_bg, a_shot] = noise_matrices(&fit, noise2, inv_gain);
+    let base = chi2_split(&fit, &hinv, [&a_bg, &a_shot], None, noise2, inv_gain);
+    let split = if split { base } else { none };
+    if !(significant || pool) {
+        return (None, None, split);
     }
+    let moments = speckle_moments(&fit, &hinv, noise2, inv_gain, chi2 - dof, dof, &base);
     if !significant {
-        return (None, Some(moments));
+        return (None, Some(moments), split);
     }
     let excess = moments.solve().and_then(|sp| {
-        let (bm, _) = fit.speckle_matrices(sp.grain_px, false);
+        let (bm, _) = fit.speckle_matrices(sp.grain_px, false, None);
         Some(Excess {
             cov: sandwich_covariance(&hinv, &bm, sp.contrast * sp.contrast)?,
             contrast: sp.contrast,
@@ -821,7 +843,123 @@ pub(crate) fn excess_noise(
             moments,
         })
     });
-    (excess, Some(moments))
+    (excess, Some(moments), split)
+}
+
+/// The residuals' speckle statistics of a fit under its weights (the shot noise's, or a
+/// known speckle's): the chi-square's `excess` over what the shot and background noise give
+/// it, with `base` its split ([`chi2_split`]), the products of neighbouring residuals beyond
+/// what that noise gives them through the fit's projection, and both statistics' growths per
+/// unit contrast squared at each grain of the grid ([`excess_noise`] has the formulas).
+fn speckle_moments(
+    fit: &Sandwich,
+    hinv: &[[f64; NP]; NP],
+    noise2: f64,
+    inv_gain: f64,
+    excess: f64,
+    dof: f64,
+    base: &Chi2Split,
+) -> SpeckleMoments {
+    let (win, w) = (fit.win, fit.w);
+    let bg = fit.p[3];
+    let (nx, ny) = (win.nx, win.ny);
+    // Residuals and signals (0 for excluded pixels), and the spot's pixels, whose neighbouring
+    // pairs alone the lag statistic sums: speckle multiplies the spot's light, and the
+    // window's other pixels' products carry only the background plane's misfit, which a
+    // speckle's grain would otherwise be measured from (twice the grain on a 4 x 4 binned
+    // camera's footprints over a ramp).
+    let mut res = [0f32; MAX_PIX];
+    let mut sig = [0f32; MAX_PIX];
+    let mut near = [false; MAX_PIX];
+    let spot_from = SPOT_PIXEL_SIGMAS * sqrt(noise2);
+    let mut sum_ws2 = 0.0;
+    fit.each(|k, s, _| {
+        res[k] = (win.vals[k] as f64 - (bg + s)) as f32;
+        sig[k] = s as f32;
+        near[k] = s >= spot_from;
+        sum_ws2 += w[k] as f64 * s * s;
+    });
+    let fit = &Sandwich {
+        pairs: Some(&near),
+        ..*fit
+    };
+    // E = J^T A J, and E_v the same with each neighbour's row scaled by `w v` (1 under the
+    // shot noise's weights, where E_v = E).
+    let mut em = [[0.0; NP]; NP];
+    let mut em_v = [[0.0; NP]; NP];
+    {
+        let mut ju = [0f32; MAX_PIX];
+        let mut aj = [0f32; MAX_PIX];
+        for u in 0..NP {
+            for (scaled, m) in [(false, &mut em), (true, &mut em_v)] {
+                ju.fill(0.0);
+                fit.each(|k, s, jac| {
+                    let wv = if scaled {
+                        w[k] as f64 * variance(s, noise2, inv_gain, 0.0)
+                    } else {
+                        1.0
+                    };
+                    ju[k] = (wv * jac[u]) as f32;
+                });
+                fit.neighbours(&ju, &mut aj);
+                fit.each(|k, _, jac| {
+                    for (row, jv) in m.iter_mut().zip(jac) {
+                        row[u] += jv * aj[k] as f64;
+                    }
+                });
+            }
+        }
+    }
+    let (mut lag_rr, mut lag_ss) = (0.0, 0.0);
+    for j in 0..ny {
+        for i in 0..nx {
+            let k = j * nx + i;
+            if !near[k] {
+                continue;
+            }
+            let (r0, s0) = (res[k] as f64, sig[k] as f64);
+            if i + 1 < nx && near[k + 1] {
+                lag_rr += r0 * res[k + 1] as f64;
+                lag_ss += s0 * sig[k + 1] as f64;
+            }
+            if j + 1 < ny && near[k + nx] {
+                lag_rr += r0 * res[k + nx] as f64;
+                lag_ss += s0 * sig[k + nx] as f64;
+            }
+        }
+    }
+    // Under white noise `V`: `E L = -tr(H^-1 E_v) + tr(H^-1 A H^-1 E) / 2`, `A = J^T W V W J`
+    // (`-tr(H^-1 E) / 2` under the shot noise's weights, where `A = H`).
+    let [a_bg, a_shot] = noise_matrices(fit, noise2, inv_gain);
+    let mut am = a_bg;
+    for u in 0..NP {
+        for v in 0..NP {
+            am[u][v] += a_shot[u][v];
+        }
+    }
+    let ha = product(hinv, &am);
+    let lag_white = -trace_product(hinv, &em_v) + 0.5 * trace_product(&product(&ha, hinv), &em);
+    // The chi-square's and the lag statistic's growth per unit contrast squared at each grain
+    // of the grid: what a camera's spots pool, and what this spot's estimate solves.
+    let mut moments = SpeckleMoments {
+        excess,
+        lag: lag_rr - lag_white,
+        dof,
+        residual: [base[0][0], base[1][0]],
+        background: [base[0][1], base[1][1]],
+        ..SpeckleMoments::default()
+    };
+    let mut cols = [[0f32; MAX_PIX]; NP];
+    for j in 0..GRAIN_GRID {
+        let g = grain_at(j);
+        let (bm, dm) = fit.speckle_matrices(g, true, Some(&mut cols));
+        let hb = product(hinv, &bm);
+        moments.t1[j] = sum_ws2 - trace_product(hinv, &bm);
+        moments.t1_spot[j] = spot_speckle_share(fit, hinv, &bm, &cols, noise2);
+        moments.l1[j] = libm::exp(-0.5 / (g * g)) * lag_ss - trace_product(hinv, &dm)
+            + 0.5 * trace_product(&product(&hb, hinv), &em);
+    }
+    moments
 }
 
 /// The centroid covariance of a fit at `p` made with the weights of a known speckle
@@ -838,7 +976,8 @@ pub(crate) fn speckle_covariance(
     noise2: f64,
     inv_gain: f64,
     speckle: super::Speckle,
-) -> Option<(Excess, f64, [f64; 2])> {
+    pool: bool,
+) -> Option<(Excess, f64, Chi2Split, Option<SpeckleMoments>)> {
     let c2 = speckle.contrast * speckle.contrast;
     let mut w = [0f32; MAX_PIX];
     let (h, _, _, n) = normal_equations(win, p, (noise2, inv_gain, c2), &mut w);
@@ -846,32 +985,44 @@ pub(crate) fn speckle_covariance(
         return None;
     }
     let hinv = invert_spd(&h)?;
-    let fit = Sandwich { win, p, w: &w };
-    let (bm, _) = fit.speckle_matrices(speckle.grain_px, false);
-    let mut am = [[0.0; NP]; NP];
-    fit.each(|k, s, jac| {
-        let wk = w[k] as f64;
-        let z = wk * wk * variance(s, noise2, inv_gain, 0.0);
-        for (row, ju) in am.iter_mut().zip(jac) {
-            for (a, jv) in row.iter_mut().zip(jac) {
-                *a += z * ju * jv;
-            }
+    let fit = Sandwich {
+        win,
+        p,
+        w: &w,
+        pairs: None,
+    };
+    let mut cols = [[0f32; MAX_PIX]; NP];
+    let (bm, _) = fit.speckle_matrices(speckle.grain_px, false, Some(&mut cols));
+    let [a_bg, a_shot] = noise_matrices(&fit, noise2, inv_gain);
+    let mut am = a_bg;
+    for u in 0..NP {
+        for v in 0..NP {
+            am[u][v] += a_shot[u][v];
         }
-    });
+    }
     let shot = product(&product(&hinv, &am), &hinv);
-    // The chi-square's expectation under this noise, `a + c^2 b` (the residuals' projection
-    // `I - Q` applied to `V` and to `S`): what a camera's spots pool to measure the contrast
-    // again as this fit sees it.
-    let (mut sum_wv, mut sum_ws2) = (0.0, 0.0);
-    fit.each(|k, s, _| {
-        let wk = w[k] as f64;
-        sum_wv += wk * variance(s, noise2, inv_gain, 0.0);
-        sum_ws2 += wk * s * s;
+    let split = chi2_split(
+        &fit,
+        &hinv,
+        [&a_bg, &a_shot],
+        Some((&bm, &cols)),
+        noise2,
+        inv_gain,
+    );
+    // With `pool`, the residuals' statistics under these weights: pooled, they measure the
+    // speckle again, its grain too, as this fit sees it.
+    let moments = pool.then(|| {
+        let excess = split[0][0] + split[1][0] - split[0][1] - split[1][1];
+        speckle_moments(
+            &fit,
+            &hinv,
+            noise2,
+            inv_gain,
+            excess,
+            (n - NP) as f64,
+            &split,
+        )
     });
-    let expected = [
-        sum_wv - trace_product(&hinv, &am),
-        sum_ws2 - trace_product(&hinv, &bm),
-    ];
     let mut total = [[0.0; NP]; NP];
     for u in 0..NP {
         for v in 0..NP {
@@ -891,7 +1042,105 @@ pub(crate) fn speckle_covariance(
         grain_px: speckle.grain_px,
         moments: SpeckleMoments::default(),
     };
-    Some((excess, shot[0][0] + shot[1][1], expected))
+    Some((excess, shot[0][0] + shot[1][1], split, moments))
+}
+
+/// `J^T W V W J` of the background's variance and of the shot noise's, apart (their sum is
+/// `H` under the shot noise's weights): [`chi2_split`] scales the first.
+fn noise_matrices(fit: &Sandwich, noise2: f64, inv_gain: f64) -> [[[f64; NP]; NP]; 2] {
+    let (mut a_bg, mut a_shot) = ([[0.0; NP]; NP], [[0.0; NP]; NP]);
+    fit.each(|k, s, jac| {
+        let wk = fit.w[k] as f64;
+        let (zb, zs) = (wk * wk * noise2, wk * wk * s.max(0.0) * inv_gain);
+        for u in 0..NP {
+            for v in 0..NP {
+                a_bg[u][v] += zb * jac[u] * jac[v];
+                a_shot[u][v] += zs * jac[u] * jac[v];
+            }
+        }
+    });
+    [a_bg, a_shot]
+}
+
+/// A speckle's `B` and the columns of `S W J` less their pixel's signal, for [`chi2_split`].
+type SpeckleShare<'a> = (&'a [[f64; NP]; NP], &'a [[f32; MAX_PIX]; NP]);
+
+/// [`Chi2Split`] of a fit: `a` the background's and the shot noise's [`noise_matrices`],
+/// `speckle` the speckle's `B` and the columns of `S W J` less their pixel's signal (the
+/// speckle's share is 0 without). Per pixel, the projected variance's diagonal is
+/// `V_k (1 - 2 Q_kk) + q_k A q_k^T` and `s_k^2 - 2 s_k q_k . cols_k + q_k B q_k^T`,
+/// `q_k = J_k H^-1`.
+fn chi2_split(
+    fit: &Sandwich,
+    hinv: &[[f64; NP]; NP],
+    a: [&[[f64; NP]; NP]; 2],
+    speckle: Option<SpeckleShare>,
+    noise2: f64,
+    inv_gain: f64,
+) -> Chi2Split {
+    let mut out = [[0.0; 4]; 2];
+    let spot_from = SPOT_PIXEL_SIGMAS * sqrt(noise2);
+    let quad = |m: &[[f64; NP]; NP], q: &[f64; NP]| -> f64 {
+        let mut t = 0.0;
+        for u in 0..NP {
+            for v in 0..NP {
+                t += q[u] * m[u][v] * q[v];
+            }
+        }
+        t
+    };
+    fit.each(|k, s, jac| {
+        let wk = fit.w[k] as f64;
+        let mut q = [0.0; NP];
+        for (v, qv) in q.iter_mut().enumerate() {
+            *qv = (0..NP).map(|u| jac[u] * hinv[u][v]).sum();
+        }
+        let keep = 1.0 - 2.0 * wk * (0..NP).map(|u| q[u] * jac[u]).sum::<f64>();
+        let bg = noise2 * keep + quad(a[0], &q);
+        let shot = s.max(0.0) * inv_gain * keep + quad(a[1], &q);
+        let sp = speckle.map_or(0.0, |(bm, cols)| {
+            let qs = (0..NP).map(|u| q[u] * cols[u][k] as f64).sum::<f64>();
+            s * s - 2.0 * s * qs + quad(bm, &q)
+        });
+        let r = fit.win.vals[k] as f64 - (fit.p[3] + s);
+        let g = &mut out[usize::from(s >= spot_from)];
+        g[0] += wk * (r * r - shot);
+        g[1] += wk * bg;
+        g[2] += wk * sp;
+        g[3] += wk * shot;
+    });
+    out
+}
+
+/// The speckle's share per unit contrast squared of the chi-square of the spot's pixels
+/// ([`chi2_split`]'s, for one grain's `B` and `cols`).
+fn spot_speckle_share(
+    fit: &Sandwich,
+    hinv: &[[f64; NP]; NP],
+    bm: &[[f64; NP]; NP],
+    cols: &[[f32; MAX_PIX]; NP],
+    noise2: f64,
+) -> f64 {
+    let spot_from = SPOT_PIXEL_SIGMAS * sqrt(noise2);
+    let mut share = 0.0;
+    fit.each(|k, s, jac| {
+        if s < spot_from {
+            return;
+        }
+        let mut q = [0.0; NP];
+        for (v, qv) in q.iter_mut().enumerate() {
+            *qv = (0..NP).map(|u| jac[u] * hinv[u][v]).sum();
+        }
+        let qs = (0..NP).map(|u| q[u] * cols[u][k] as f64).sum::<f64>();
+        let mut qbq = 0.0;
+        for u in 0..NP {
+            for v in 0..NP {
+                qbq += q[u] * bm[u][v] * q[v];
+            }
+        }
+        share += fit.w[k] as f64 * (s * s - 2.0 * s * qs + qbq);
+    });
+    share
 }
 
 /// The centre block of `H^-1 + c2 H^-1 B H^-1`; `None` unless positive definite.

@@ -153,32 +153,47 @@
 //! ```text
 //!                     pooled           error/std      weighted      RMS / bound      bound px
 //! sigma px contrast contrast, grain   own   pooled   own   pooled   own    pooled   (clean)
-//!   2        0.3    0.285, 0.95      0.900  1.102   1.256  1.234    2.51   1.10     0.0733 (0.0052)
-//!   1.5      0.3    0.284, 0.99      0.853  1.027   1.035  0.961    2.34   1.06     0.0700 (0.0053)
-//!   2        0.6    0.528, 0.92      1.045  1.230   11.39  1.263    2.89   1.16     0.1252 (0.0052)
-//!   1        0.3    0.273, 1.05      0.753  1.079   1.271  1.092    ...    1.13     0.0632 (0.0055)
-//!   1        0.6    0.537, 1.12      0.692  0.983   3.641  1.020    ...    1.09     0.1085 (0.0055)
+//!   2        0.3    0.297, 0.95      0.895  1.063   1.254  1.192    2.51   1.10     0.0733 (0.0052)
+//!   1.5      0.3    0.292, 0.97      0.839  1.014   1.030  0.949    2.34   1.06     0.0700 (0.0053)
+//!   2        0.6    0.548, 0.88      1.040  1.223   11.39  1.259    2.89   1.15     0.1252 (0.0052)
+//!   1        0.3    0.307, 1.00      0.712  0.997   1.258  1.017    ...    1.12     0.0632 (0.0055)
+//!   1        0.6    0.595, 1.04      0.668  0.929   3.639  0.963    ...    1.08     0.1085 (0.0055)
 //! ```
 //!
 //! **Which estimator.** Speckle, not shot noise, sets the bound (14 to 24 times the clean
 //! spot's). The Gaussian fit with the shot noise's weights ("own", measured on the first
 //! three rows) is 2.3 to 2.9 times it, the thresholded moments (which weigh each pixel by its
-//! signal) 1.7 to 2.2, the fit with the pooled speckle's weights 1.06 to 1.16: it is the one
-//! used whenever the speckle is known.
+//! signal) 1.7 to 2.2, the fit with the pooled speckle's weights 1.06 to 1.15: it is the one
+//! used whenever the speckle is known. (A profile fitted to each spot's mean shape over
+//! frames, the fourth candidate, is not measured: the pipeline's spots change shape with the
+//! model's attitude, footprints stretched by their incidence.)
 //! With each spot's own measurement, the weighted averages at contrast 0.6 are 11 times
 //! overconfident (a few spots whose excess escaped the test keep a shot-noise std); pooled,
-//! every statistic is within 27 % of honest. Given the rendered speckle itself (contrast
-//! 0.3015 and 0.577, grain 1 px) the shot-weighted fit's sandwich was honest (error/std 0.97
-//! to 1.04 on spots of 1 to 2 px): what remains comes from the pooled contrast. Measured by
-//! the shot-weighted fits alone it was 2 to 13 % high on spots of 1 px (0.652 for 0.577: the
-//! speckle-weighted fit's std then 18 % too large) and 4 to 7 % low on spots of 2 px (the
-//! fit, nonlinear in the spot's shape, absorbs the grains differently from its
-//! linearisation). Measured again by the speckle-weighted fit, it gives an honest std on
-//! spots of 1 px (error/std 0.98 and 1.08 at contrasts 0.6 and 0.3), as the pipeline's
-//! binned spots are, but is still 6 to 9 % low on spots of 1.5 to 2 px: there the reported
-//! std is up to 23 % small at contrast 0.6. The moments' covariance, with the known speckle,
-//! is honest to conservative (error/std 0.60 to 0.99: its white-noise approximation of the
-//! grain overcounts it on small spots).
+//! every statistic is within 26 % of honest. Given the rendered speckle itself (contrast
+//! 0.3015 and 0.577, grain 1 px) the sandwich is honest (error/std 0.97 to 1.04 on spots of
+//! 1 to 2 px, 1.01 to 1.03 on saturated spots of half a pixel): what remains comes from the
+//! pooled speckle. How it is measured ([`SpecklePool::refine`]):
+//! - **The contrast, beside the background's error.** The chi-square of a spot's window
+//!   holds the background's variance over some 70 pixels, which the tile's estimate (64
+//!   samples) gives to a few per cent; a faint speckle on a small spot adds about as much. So
+//!   the chi-square is split between the spot's pixels and the window's others, each with its
+//!   exact expectation under the fit's projection ([`Chi2Split`]), and a camera's pooled
+//!   spots are solved for the contrast and that error together. On saturated spots of half a
+//!   pixel with the lens' faint speckle (contrast 0.078, grain 0.35 px; the 4 x 4 binned
+//!   rig's) the whole window gave 0.044 and the split gives 0.077
+//!   (`a_faint_speckle_on_spots_of_half_a_pixel_is_measured_beside_the_backgrounds_error`).
+//! - **The grain, from two fits.** The products of neighbouring residuals measure it, and
+//!   biased: 4 to 16 % large from the shot-weighted fits (1.04 to 1.16 px on the rendered
+//!   pipeline's spots of about a pixel for 1.0), 3 to 13 % small from the speckle-weighted
+//!   ones (0.87 to 0.97 px): the fit, nonlinear in the spot's shape, absorbs the grains
+//!   differently from its linearisation, and each weighting differently. Their geometric mean
+//!   was within 3 % (0.97 to 1.03 px), and with the contrast the split chi-square gives at
+//!   that grain the rendered pipeline's attitude NSE is 3.20 to 3.33 at contrasts 0.3 and
+//!   0.6, where the first grain alone gave 2.39 to 2.90 and the second alone 3.57 to 4.37
+//!   (docs/pipeline.md): chosen by measurement.
+//!
+//! The moments' covariance, with the known speckle, is honest to conservative (error/std
+//! 0.59 to 0.99: its white-noise approximation of the grain overcounts it on small spots).
 //!
 //! **Measured precision** (`tests/spot_precision.rs`, 400 simulated spots per case at random
 //! sub-pixel positions; 16-bit: gain 2 e-/DN, read noise 5 e-, background 100 e-; 8-bit: gain
@@ -239,8 +254,8 @@ pub use sim::{
 
 use background::{QUANTISATION_DN, Tiling};
 use fit::{
-    GRAIN_RANGE, MAX_HALF, Window, axes, excess_noise, from_axes, gauss_fit, inverse_sym,
-    shot_noise_estimate, speckle_covariance,
+    GRAIN_RANGE, MAX_HALF, Window, axes, censor_near_full_scale, excess_noise, from_axes,
+    gauss_fit, inverse_sym, shot_noise_estimate, speckle_covariance,
 };
 use image::{Data, P8, P16, P16Be, P16Le, Pixels};
 use label::{Chain, NONE, first_run_at_row, gap, geometry, label};
@@ -353,6 +368,11 @@ pub struct DetectOptions {
     /// not, for [`SpecklePool`] (the pipeline's speckle survey). Default false.
     #[serde(default)]
     pub pool_statistics: bool,
+    /// Every fitted spot's chi-square split between its pixels and its window's others, in
+    /// [`FitInfo::chi2_split`], for [`SpecklePool::shows_speckle_pooled`] (the pipeline's
+    /// speckle survey). Default false.
+    #[serde(default)]
+    pub chi2_split: bool,
     /// The sensor blooms (a CCD without anti-blooming: a saturated pixel's excess charge
     /// spills along its column): every column of a fit's window with a saturated pixel is left
     /// out, since its other pixels hold spilled charge, and a spot is not rejected for its
@@ -386,6 +406,16 @@ pub struct SpeckleMoments {
     /// The chi-square's degrees of freedom (its variance is twice them without excess).
     #[serde(default)]
     pub dof: f64,
+    /// The chi-square of the window's other pixels and of the spot's, each less the shot
+    /// noise's share ([`Chi2Split`]).
+    #[serde(default)]
+    pub residual: [f64; 2],
+    /// The background's share of each.
+    #[serde(default)]
+    pub background: [f64; 2],
+    /// The spot's pixels' part of `t1` at each grain (the rest is the window's others').
+    #[serde(default)]
+    pub t1_spot: [f64; GRAIN_GRID],
 }
 
 impl SpeckleMoments {
@@ -394,9 +424,14 @@ impl SpeckleMoments {
         self.excess += o.excess;
         self.lag += o.lag;
         self.dof += o.dof;
+        for g in 0..2 {
+            self.residual[g] += o.residual[g];
+            self.background[g] += o.background[g];
+        }
         for j in 0..GRAIN_GRID {
             self.t1[j] += o.t1[j];
             self.l1[j] += o.l1[j];
+            self.t1_spot[j] += o.t1_spot[j];
         }
     }
 
@@ -408,9 +443,57 @@ impl SpeckleMoments {
         if !(self.excess > 0.0 && self.excess.is_finite()) {
             return None;
         }
+        self.solve_with(|j| (self.t1[j] > 0.0).then(|| self.excess / self.t1[j]))
+    }
+
+    /// [`SpeckleMoments::solve`] for a camera's pooled spots: at each grain the contrast from
+    /// the chi-square of the spot's pixels and of the window's others together, with the
+    /// background's variance scaled to what they show ([`Chi2Split`]), so that the background
+    /// estimate's error of a few per cent is neither taken for speckle nor hides it (on spots
+    /// of a pixel, taking it for exact measured the grain 12 % large and the contrast 10 %
+    /// high with it). [`SpeckleMoments::solve`] for sums without the split.
+    pub fn solve_pooled(&self) -> Option<Speckle> {
+        let [rf, rn] = self.residual;
+        let [bf, bn] = self.background;
+        if !(bf > 0.0 && bn > 0.0) {
+            return self.solve();
+        }
+        self.solve_with(|j| {
+            let (sn, sf) = (self.t1_spot[j], self.t1[j] - self.t1_spot[j]);
+            let c2 = split_contrast2(&[[rf, bf, sf, 0.0], [rn, bn, sn, 0.0]]);
+            (c2 > 0.0 && c2.is_finite()).then_some(c2)
+        })
+    }
+
+    /// The speckle of grain `grain_px` whose contrast the pooled chi-square split gives at
+    /// that grain (its growths interpolated linearly in `log g` between the grid's grains).
+    /// `None` without the split, or when it gives no positive contrast.
+    pub fn at_grain(&self, grain_px: f64) -> Option<Speckle> {
+        let [rf, rn] = self.residual;
+        let [bf, bn] = self.background;
+        if !(bf > 0.0 && bn > 0.0 && grain_px.is_finite()) {
+            return None;
+        }
+        let g = grain_px.clamp(GRAIN_RANGE.0, GRAIN_RANGE.1);
+        let (lo, hi) = (libm::log(GRAIN_RANGE.0), libm::log(GRAIN_RANGE.1));
+        let x = (libm::log(g) - lo) / (hi - lo) * (GRAIN_GRID - 1) as f64;
+        let i = (x as usize).min(GRAIN_GRID - 2);
+        let t = x - i as f64;
+        let lerp = |a: &[f64; GRAIN_GRID]| a[i] + t * (a[i + 1] - a[i]);
+        let (t1, sn) = (lerp(&self.t1), lerp(&self.t1_spot));
+        let c2 = split_contrast2(&[[rf, bf, t1 - sn, 0.0], [rn, bn, sn, 0.0]]);
+        (c2 > 0.0 && c2.is_finite()).then(|| Speckle {
+            contrast: sqrt(c2).min(2.0),
+            grain_px: g,
+        })
+    }
+
+    /// The grain at which the contrast `c2_at(j)` gives at the grid's grain `j` predicts the
+    /// observed lag statistic (linear in `log g` between the grid's grains; the range's end
+    /// when none does), and that contrast.
+    fn solve_with(&self, c2_at: impl Fn(usize) -> Option<f64>) -> Option<Speckle> {
         // Predicted minus observed lag at grain j, where the chi-square's contrast is defined.
-        let miss =
-            |j: usize| (self.t1[j] > 0.0).then(|| self.excess / self.t1[j] * self.l1[j] - self.lag);
+        let miss = |j: usize| c2_at(j).map(|c2| c2 * self.l1[j] - self.lag);
         let log_g = |j: usize| libm::log(fit::grain_at(j));
         let mut at = (log_g(GRAIN_GRID - 1), GRAIN_GRID - 1, GRAIN_GRID - 1, 0.0);
         let mut previous: Option<(usize, f64)> = None;
@@ -429,14 +512,32 @@ impl SpeckleMoments {
             previous = Some((j, m));
         }
         let (lg, i, j, t) = at;
-        let t1 = self.t1[i] + t * (self.t1[j] - self.t1[i]);
-        let c2 = self.excess / t1;
+        let c2 = match (c2_at(i), c2_at(j)) {
+            (Some(a), Some(b)) => a + t * (b - a),
+            (a, b) => a.or(b)?,
+        };
         (c2 > 0.0 && c2.is_finite()).then(|| Speckle {
             contrast: sqrt(c2).min(2.0),
             grain_px: libm::exp(lg),
         })
     }
 }
+
+/// A fit's chi-square split between the spot's pixels (`[1]`: signal at least
+/// [`SPOT_PIXEL_SIGMAS`] background standard deviations) and the window's others (`[0]`),
+/// each with its expectation under the fit's projection `I - Q` (`Q = J H^-1 J^T W`): the
+/// observed `sum w r^2` less the shot noise's share, the background's share, the speckle's
+/// share per unit contrast squared (0 without a speckle given), and the shot noise's share.
+/// Pooled over a camera's spots they measure the speckle with the background's variance
+/// scaled to what the window's other pixels show ([`SpecklePool::refine`],
+/// [`SpecklePool::shows_speckle_pooled`]): a faint speckle on a small spot adds about as
+/// much to the chi-square as the background estimate's error of a few per cent does over
+/// the window (64 samples per tile give it to about 9 %).
+pub type Chi2Split = [[f64; 4]; 2];
+
+/// Background standard deviations of signal from which a pixel counts as the spot's in
+/// [`Chi2Split`].
+pub const SPOT_PIXEL_SIGMAS: f64 = 3.0;
 
 /// Standard deviations of the pooled chi-square's excess beyond which a camera's spots, few of
 /// them showing it alone, are taken to speckle ([`SpecklePool::shows_speckle_pooled`]): hundreds of spots'
@@ -463,12 +564,11 @@ pub struct SpecklePool {
     /// [`DetectOptions::pool_statistics`]).
     #[serde(default)]
     pub all: SpeckleMoments,
-    /// Every spot's chi-square less its degrees of freedom, and those degrees of freedom,
-    /// summed (what [`SpecklePool::shows_speckle_pooled`] tests; no statistics needed).
+    /// The sums of [`FitInfo::chi2_split`]: of spots fitted with a speckle given, what
+    /// [`SpecklePool::refine`] solves; without, what [`SpecklePool::shows_speckle_pooled`]
+    /// tests.
     #[serde(default)]
-    pub chi2_excess: [f64; 2],
-    /// The sums of [`FitInfo::speckle_chi2`] of spots fitted with a speckle given.
-    pub refit: [f64; 2],
+    pub chi2_split: Chi2Split,
 }
 
 impl SpecklePool {
@@ -480,23 +580,31 @@ impl SpecklePool {
             self.moments.add(&fit.speckle_moments);
         }
         self.all.add(&fit.speckle_moments);
-        let dof = f64::from(fit.pixels.saturating_sub(7));
-        if dof > 0.0 && fit.chi2_per_dof.is_finite() {
-            self.chi2_excess[0] += fit.chi2_per_dof * dof - dof;
-            self.chi2_excess[1] += dof;
+        for (pool, spot) in self.chi2_split.iter_mut().zip(&fit.chi2_split) {
+            for (a, b) in pool.iter_mut().zip(spot) {
+                *a += b;
+            }
         }
-        self.refit[0] += fit.speckle_chi2[0];
-        self.refit[1] += fit.speckle_chi2[1];
     }
 
-    /// `speckle` with its contrast measured again by spots fitted with it given (their
-    /// [`FitInfo::speckle_chi2`] pooled here): by the chi-square of the fit that weighs the
-    /// speckle, the one whose covariance the contrast sets, instead of the shot-weighted fit's
-    /// that measured it first (on spots of about a pixel that one overestimates it: 0.65 for
-    /// 0.58 rendered, where this gives 0.54 and an honest covariance). `speckle` itself when
-    /// they do not resolve it.
+    /// `speckle` measured again by spots fitted with it given, as the fit that weighs it (the
+    /// one whose covariance it sets) sees it. The contrast comes from their chi-square
+    /// ([`FitInfo::chi2_split`]), the spot's pixels and the window's others solved together
+    /// for the contrast and the background estimate's error ([`Chi2Split`]): on spots of half
+    /// a pixel with a faint speckle (contrast 0.078) the chi-square of the whole window,
+    /// taking the background's variance for exact, measured 0.035 to 0.047, this 0.079 to
+    /// 0.082. The grain, when the spots were fitted with [`DetectOptions::pool_statistics`], is
+    /// the geometric mean of `speckle`'s (the shot noise's weights, which measure it 4 to 16 %
+    /// large) and theirs (the speckle's weights, 3 to 13 % small), and the contrast is then
+    /// the chi-square's at that grain: chosen by measurement, see the module documentation.
+    /// `speckle` itself when they do not resolve it.
     pub fn refine(&self, speckle: Speckle) -> Speckle {
-        let c2 = self.refit[0] / self.refit[1];
+        if let Some(again) = self.all.solve_pooled()
+            && let Some(sp) = self.all.at_grain(sqrt(speckle.grain_px * again.grain_px))
+        {
+            return sp;
+        }
+        let c2 = split_contrast2(&self.chi2_split);
         if c2 > 0.0 && c2.is_finite() {
             Speckle {
                 contrast: sqrt(c2).min(2.0),
@@ -514,25 +622,53 @@ impl SpecklePool {
         if self.speckled == 0 || (self.speckled as f64) < min_share * self.spots as f64 {
             return None;
         }
-        self.moments.solve()
+        self.moments.solve_pooled()
     }
 
-    /// Whether the spots' chi-square, pooled, exceeds its degrees of freedom by more than
-    /// [`POOLED_EXCESS_SIGMAS`] of its standard deviation: spots of about a pixel or less show
-    /// a faint speckle one by one too weakly, but together they show it.
+    /// Whether the chi-square of the spots' pixels, pooled, exceeds what the shot noise and
+    /// the background give it by more than [`POOLED_EXCESS_SIGMAS`] of its standard deviation,
+    /// the background's variance scaled to what the windows' other pixels show (spots fitted
+    /// with [`DetectOptions::chi2_split`]): spots of about a pixel or less show a faint speckle
+    /// one by one too weakly, but together they show it.
     pub fn shows_speckle_pooled(&self) -> bool {
-        let [excess, dof] = self.chi2_excess;
-        dof > 0.0 && excess > POOLED_EXCESS_SIGMAS * sqrt(2.0 * dof)
+        let [[rf, bf, _, sf], [rn, bn, _, sn]] = self.chi2_split;
+        if !(bf > 0.0 && bn > 0.0) {
+            return false;
+        }
+        let alpha = rf / bf;
+        let ratio = bn / bf;
+        // The near pixels' chi-square and the background's scale, each with the variance of
+        // a chi-square of its expectation.
+        let var = 2.0 * (alpha * bn + sn) + 2.0 * ratio * ratio * (alpha * bf + sf);
+        var > 0.0 && rn - alpha * bn > POOLED_EXCESS_SIGMAS * sqrt(var)
     }
 
     /// The speckle every spot's statistics describe ([`SpecklePool::all`], from spots fitted
-    /// with [`DetectOptions::pool_statistics`]), when its contrast is at least
+    /// with [`DetectOptions::pool_statistics`]): a first guess, whose contrast the background
+    /// estimate's error biases (low by a third on spots of half a pixel with a contrast of
+    /// 0.078), for [`SpecklePool::refine`], whose contrast is to be at least
     /// [`MIN_POOLED_CONTRAST`].
     pub fn pooled_speckle(&self) -> Option<Speckle> {
-        self.all
-            .solve()
-            .filter(|sp| sp.contrast >= MIN_POOLED_CONTRAST)
+        self.all.solve_pooled()
     }
+}
+
+/// The contrast squared of pooled [`Chi2Split`] sums: the spot's pixels and the window's
+/// others each give `observed = alpha background + c^2 speckle`, solved for both, so that the
+/// background estimate's error (`alpha` off 1 by a few per cent) is neither taken for speckle
+/// nor hides it. With the groups too alike to tell the two apart (or `alpha` beyond a factor
+/// 2), `alpha = 1`.
+fn split_contrast2(sums: &Chi2Split) -> f64 {
+    let [[rf, bf, sf, _], [rn, bn, sn, _]] = *sums;
+    let det = bn * sf - sn * bf;
+    if det.abs() > 1e-6 * (bn * sf).abs().max((sn * bf).abs()) {
+        let alpha = (rn * sf - sn * rf) / det;
+        let c2 = (bn * rf - rn * bf) / det;
+        if (0.5..=2.0).contains(&alpha) && c2.is_finite() {
+            return c2;
+        }
+    }
+    (rf + rn - bf - bn) / (sf + sn)
 }
 
 /// A speckle's statistics on the sensor: the spot's light is multiplied by `1 + n`, `n` of
@@ -563,6 +699,7 @@ impl Default for DetectOptions {
             max_fit_iterations: 30,
             speckle: None,
             pool_statistics: false,
+            chi2_split: false,
             bloom_guard: false,
         }
     }
@@ -722,13 +859,13 @@ pub struct FitInfo {
     /// a camera's spots ([`SpecklePool`]); zero without excess, or with the speckle given.
     #[serde(default)]
     pub speckle_moments: SpeckleMoments,
-    /// With the speckle given: the chi-square's excess over what the shot and background noise
-    /// give it, and its expected growth per unit contrast squared at the given grain (both
-    /// under this fit's weights, which take in the speckle). Pooled over a camera's spots,
-    /// their ratio is the contrast squared as this fit sees it ([`SpecklePool::refine`]);
-    /// zero without a given speckle.
+    /// The chi-square of the spot's pixels and of the window's others, each with its shares
+    /// ([`Chi2Split`]; the speckle's at the given grain): with the speckle given, under this
+    /// fit's weights, which take it in ([`SpecklePool::refine`]); without, under the shot
+    /// noise's, with [`DetectOptions::chi2_split`] ([`SpecklePool::shows_speckle_pooled`]).
+    /// Zero otherwise.
     #[serde(default)]
-    pub speckle_chi2: [f64; 2],
+    pub chi2_split: Chi2Split,
     /// Without the gain given: the sums of the regression of this spot's squared residuals on
     /// its signal and the signal's square, for pooling over a camera's spots
     /// ([`NoiseSums::add`], [`NoiseSums::noise_model`]); zero with the gain given.
@@ -1656,6 +1793,7 @@ fn measure<P: Pixels>(
             max_iterations: o.max_fit_iterations,
             speckle: o.speckle,
             pool: o.pool_statistics,
+            split: o.chi2_split,
             bloom_guard: o.bloom_guard,
         };
         // A fit whose centre left the candidate's pixels diverged: keep the moments.
@@ -1770,6 +1908,8 @@ struct FitJob<'a, P> {
     speckle: Option<Speckle>,
     /// Every spot's speckle statistics, for pooling.
     pool: bool,
+    /// Every spot's chi-square split, for pooling.
+    split: bool,
     /// Leave out the window's columns with a saturated pixel (a blooming sensor).
     bloom_guard: bool,
 }
@@ -1823,6 +1963,9 @@ impl<P: Pixels> FitJob<'_, P> {
         let mut k = first_run_at_row(runs, ya as u32);
         // Window columns with a saturated pixel of this spot (or of no component).
         let mut bloomed = 0u64;
+        win.full_scale = f64::from(self.geo.saturation);
+        win.tilt = self.tilt;
+        win.saturated = false;
         for (j, y) in (ya..=yb).enumerate() {
             let mut excluded = 0u64;
             while k < runs.len() && runs[k].y as usize == y {
@@ -1868,6 +2011,7 @@ impl<P: Pixels> FitJob<'_, P> {
                 };
             }
         }
+        win.saturated = bloomed != 0;
         if self.bloom_guard && bloomed != 0 {
             // Spilled charge fills these columns beyond the saturated pixels.
             for j in 0..win.ny {
@@ -1945,6 +2089,13 @@ impl<P: Pixels> FitJob<'_, P> {
                 None => win.integrate = false,
             }
         }
+        // A saturated spot: its pixels near full scale left out too, by the model's value.
+        if win.saturated
+            && censor_near_full_scale(win, &f.p, self.noise(self.inv_gain))
+            && let Some(g) = gauss_fit(win, f.p, self.noise(self.inv_gain), self.max_iterations)
+        {
+            f = g;
+        }
         // Without the gain, estimate the spot's shot noise from the residuals and refit once
         // with the weights it gives (from the converged solution: one or two iterations).
         let mut inv_gain = self.inv_gain;
@@ -1980,14 +2131,15 @@ impl<P: Pixels> FitJob<'_, P> {
         // With the speckle known, the fit weighed it (its marginal variance), and the
         // covariance's sandwich adds its correlation; `shot` is the shot and background
         // noise's share of the centroid's variance, which `excess_noise` compares with.
-        let (excess, shot, expected, pooled) = match self.speckle {
-            Some(sp) => speckle_covariance(win, &f.p, self.noise2, inv_gain, sp)
-                .map_or((None, model_cov.trace(), [0.0; 2], None), |(e, t, x)| {
-                    (Some(e), t, x, None)
-                }),
+        let (excess, shot, split, pooled) = match self.speckle {
+            Some(sp) => speckle_covariance(win, &f.p, self.noise2, inv_gain, sp, self.pool).map_or(
+                (None, model_cov.trace(), [[0.0; 4]; 2], None),
+                |(e, t, x, m)| (Some(e), t, x, m),
+            ),
             None => {
-                let (e, m) = excess_noise(win, &f.p, self.noise2, inv_gain, self.pool);
-                (e, model_cov.trace(), [0.0; 2], m)
+                let (e, m, x) =
+                    excess_noise(win, &f.p, self.noise2, inv_gain, self.pool, self.split);
+                (e, model_cov.trace(), x, m)
             }
         };
         let covariance = excess.map_or(model_cov, |e| {
@@ -2023,12 +2175,8 @@ impl<P: Pixels> FitJob<'_, P> {
                 excess_noise: excess.map_or(1.0, |_| covariance.trace() / shot),
                 speckle_contrast: excess.map_or(0.0, |e| e.contrast),
                 speckle_grain_px: excess.map_or(0.0, |e| e.grain_px),
-                speckle_moments: excess.map(|e| e.moments).or(pooled).unwrap_or_default(),
-                speckle_chi2: if expected[1] > 0.0 {
-                    [f.chi2 - expected[0], expected[1]]
-                } else {
-                    [0.0; 2]
-                },
+                speckle_moments: pooled.or(excess.map(|e| e.moments)).unwrap_or_default(),
+                chi2_split: split,
                 noise_sums,
             },
         })

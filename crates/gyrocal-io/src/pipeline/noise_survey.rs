@@ -36,8 +36,8 @@
 use super::PipelineOptions;
 use crate::files::rig::Rig;
 use gyrocal_core::spot::{
-    CentroidMethod, DetectOptions, NoiseModel, NoiseSums, RejectedCandidate, Run, Speckle,
-    SpecklePool, Spot, detect_spots,
+    CentroidMethod, DetectOptions, MIN_POOLED_CONTRAST, NoiseModel, NoiseSums, RejectedCandidate,
+    Run, Speckle, SpecklePool, Spot, detect_spots,
 };
 use gyrocal_mcap::{DecodeLimits, MessageFilter, Recording, decode};
 use std::collections::{BTreeSet, HashMap};
@@ -71,6 +71,10 @@ pub const MIN_SPECKLED_SHARE: f64 = 0.5;
 /// which they do not give the gain ([`NoiseModel::neighbour_z`]).
 pub const MAX_NEIGHBOUR_Z: f64 = 5.0;
 
+/// Standard deviations by which the laser spots' shot noise may exceed the markers' estimate
+/// before it is taken for speckle ([`NoiseSource::MarkersImprecise`]).
+pub const MARKERS_CONTRADICT_SIGMAS: f64 = 5.0;
+
 /// Where a camera's gain came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -80,6 +84,12 @@ pub enum NoiseSource {
     /// The laser spots themselves: right when they do not speckle; speckle on spots of about a
     /// pixel can pass for shot noise, so give the gain in the rig file when the screens speckle.
     Spots,
+    /// The calibration sequence's markers, which do not resolve the gain to 20 % (spots of
+    /// about a pixel, a few pixels each), where the laser spots' noise exceeds it by more than
+    /// [`MARKERS_CONTRADICT_SIGMAS`] (speckle that their small spots pass for shot noise): the
+    /// markers' estimate (at least its standard deviation), and the speckle survey measures
+    /// the excess.
+    MarkersImprecise,
     /// Neither resolved the shot noise (or the laser spots' residuals are correlated, as
     /// speckle makes them on spots of 2 px and more): each spot estimates its own.
     Unresolved,
@@ -110,6 +120,15 @@ impl CameraNoise {
             .map_or("none".to_string(), |g| format!("{g:.3} e-/DN"));
         let what = match self.source {
             NoiseSource::Markers => format!("from {} marker spots", self.spots[0]),
+            NoiseSource::MarkersImprecise => {
+                let [m, l] = self.models.map(|m| m.map_or(f64::NAN, |m| m.inv_gain));
+                let std = self.models[0].map_or(f64::NAN, |m| m.inv_gain_std);
+                format!(
+                    "from {} marker spots, imprecise (shot noise {m:.4} +- {std:.4} DN per DN), \
+                     where {} laser spots give {l:.4}: their excess is taken for speckle",
+                    self.spots[0], self.spots[1]
+                )
+            }
             NoiseSource::Spots => format!(
                 "from {} laser spots (speckle on spots this small can pass for shot noise: give \
                  gain_e_per_dn in the rig file if the screens speckle)",
@@ -243,12 +262,31 @@ pub(crate) fn survey(
             let from_spots = models[1]
                 .filter(|m| m.neighbour_z <= MAX_NEIGHBOUR_Z)
                 .and_then(|m| m.gain_e_per_dn());
-            let (gain_e_per_dn, source) =
-                match (models[0].and_then(|m| m.gain_e_per_dn()), from_spots) {
-                    (Some(g), _) => (Some(g), NoiseSource::Markers),
-                    (None, Some(g)) => (Some(g), NoiseSource::Spots),
-                    (None, None) => (None, NoiseSource::Unresolved),
-                };
+            // Markers too small or too few to resolve the gain still bound it: laser spots
+            // whose noise exceeds theirs by far (speckle on spots too small to show it
+            // otherwise) do not give it, and the markers' estimate is taken (the speckle
+            // survey then measures the excess it leaves).
+            let contradicted = match (models[0], models[1]) {
+                (Some(m), Some(l)) => {
+                    l.inv_gain - m.inv_gain
+                        > MARKERS_CONTRADICT_SIGMAS * l.inv_gain_std.hypot(m.inv_gain_std)
+                }
+                _ => false,
+            };
+            let from_markers_bound = models[0]
+                .filter(|_| contradicted)
+                .map(|m| 1.0 / m.inv_gain.max(m.inv_gain_std))
+                .filter(|g| g.is_finite() && *g > 0.0);
+            let (gain_e_per_dn, source) = match (
+                models[0].and_then(|m| m.gain_e_per_dn()),
+                from_spots,
+                from_markers_bound,
+            ) {
+                (Some(g), _, _) => (Some(g), NoiseSource::Markers),
+                (None, _, Some(g)) => (Some(g), NoiseSource::MarkersImprecise),
+                (None, Some(g), None) => (Some(g), NoiseSource::Spots),
+                (None, None, None) => (None, NoiseSource::Unresolved),
+            };
             CameraNoise {
                 camera: rig.cameras[c].id.clone(),
                 images: images[c],
@@ -329,6 +367,7 @@ pub(crate) fn speckle_survey(
                     pool: bool|
      -> Result<_, Box<gyrocal_mcap::RecordingError>> {
         scratch.options.pool_statistics = pool;
+        scratch.options.chi2_split = true;
         let mut images = vec![0usize; n];
         let mut pooled = vec![SpecklePool::default(); n];
         // After the last message read: a short recording's stretches would overlap.
@@ -392,11 +431,17 @@ pub(crate) fn speckle_survey(
         }
     }
     let refined = if first_guess.iter().any(Option::is_some) {
-        let (_, again) = pass(&first_guess, false)?;
+        let (_, again) = pass(&first_guess, true)?;
+        // A faint camera's speckle is kept when its contrast, measured again, is one: a
+        // Gaussian's misfit of clean spots measures below it.
         first_guess
             .iter()
             .zip(&again)
-            .map(|(g, p)| g.map(|sp| p.refine(sp)))
+            .zip(&faint)
+            .map(|((g, p), &faint)| {
+                g.map(|sp| p.refine(sp))
+                    .filter(|sp| !faint || sp.contrast >= MIN_POOLED_CONTRAST)
+            })
             .collect()
     } else {
         first_guess
