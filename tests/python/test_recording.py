@@ -245,12 +245,38 @@ def test_simulate_refuses_to_overwrite(tmp_path):
         (dict(gyro="tactical", gyro_clock_offset=float("inf")), "gyro_clock_offset is inf"),
         (dict(bin=0), "bin is 0"),
         (dict(bin=2, rig="x.toml"), "bin applies to the paper's rig only"),
+        (dict(speckle_contrast=1.5), "speckle_contrast"),
+        (dict(speckle_f_number=8.0, speckle_contrast=0.3), "speckle_f_number gives the speckle"),
+        (dict(laser_wavelength_nm=532.0), "laser_wavelength_nm is for speckle_f_number"),
+        (dict(ghost_fraction=float("nan")), "ghost_fraction"),
+        (dict(room_light_dn=-1.0), "room_light_dn"),
+        (dict(spot_electrons=-5.0), "spot_electrons"),
     ],
 )
 def test_simulate_errors(tmp_path, kwargs, message):
     with pytest.raises(ValueError, match=message):
         gyrocal.simulate(tmp_path / "s.mcap", **kwargs)
     assert not (tmp_path / "s.mcap").exists()
+
+
+def test_simulate_renders_what_real_spots_do(tmp_path):
+    # The spot effects of `gyrocal simulate`'s flags: a speckled recording's spots carry the
+    # speckle's covariance through the pipeline, a clean one's the shot noise's; a blooming
+    # sensor is written into the rig.
+    args = dict(duration=0.4, rate=100.0, bin=4, seed=5)
+    clean = gyrocal.simulate(tmp_path / "clean.mcap", **args)
+    speckled = gyrocal.simulate(
+        tmp_path / "speckled.mcap", speckle_contrast=0.3, background_ramp_dn=20.0, **args
+    )
+    std = {}
+    for name, sim in [("clean", clean), ("speckled", speckled)]:
+        rec = gyrocal.read_recording(sim["recording"], rig=sim["rig"])
+        cov = rec["spot_cov"][rec["posed"]] if "posed" in rec else rec["spot_cov"]
+        std[name] = np.nanmedian(np.sqrt(np.trace(cov, axis1=-2, axis2=-1)))
+    assert std["speckled"] > 3 * std["clean"], std
+    bloomed = gyrocal.simulate(tmp_path / "bloom.mcap", blooming=True, spot_electrons=6e5, **args)
+    assert "blooming = true" in Path(bloomed["rig"]).read_text()
+    assert "blooming = true" not in Path(clean["rig"]).read_text()
 
 
 def test_read_recording_errors(sim, tmp_path):

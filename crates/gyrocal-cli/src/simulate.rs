@@ -1,13 +1,13 @@
 //! `gyrocal simulate`: a simulated recording of the rig (calibration markers, then laser spots)
 //! with its truth file and the rig it used. See `docs/simulator.md`.
 
-use anyhow::{Context, Result, bail};
-use gyrocal_io::files::camera_file::{CAMERA_FORMAT, CameraFile};
+use anyhow::{Result, anyhow, bail};
 use gyrocal_io::files::rig::Rig;
-use gyrocal_output::write_atomic;
-use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimOptions, simulate};
+use gyrocal_output::WriteError;
+use gyrocal_sim::files::{SimulationFiles, simulate_to_files};
+use gyrocal_sim::{Compression, GyroGrade, GyroOptions, SimError, SimOptions};
 use indicatif::{ProgressBar, ProgressStyle};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 /// Arguments of `gyrocal simulate`.
@@ -106,14 +106,6 @@ pub struct Args {
     pub progress: crate::flags::Quiet,
 }
 
-fn sibling(output: &Path, suffix: &str) -> PathBuf {
-    let stem = output
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "simulation".into());
-    output.with_file_name(format!("{stem}{suffix}"))
-}
-
 /// Runs `gyrocal simulate`.
 pub fn run(args: &Args) -> Result<()> {
     let rig = match &args.rig {
@@ -125,11 +117,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
         None => Rig::paper_binned(args.bin),
     };
-    let truth = args
-        .truth
-        .clone()
-        .unwrap_or_else(|| sibling(&args.output, ".truth.json"));
-    let rig_out = sibling(&args.output, ".rig.toml");
+    let files = SimulationFiles::new(&rig, &args.output, args.truth.as_deref());
     let options = SimOptions {
         seed: args.seed,
         duration_s: args.duration_s,
@@ -178,22 +166,6 @@ pub fn run(args: &Args) -> Result<()> {
         gyro,
         ..options
     };
-    // Refuse before simulating, not after.
-    let cam_files: Vec<PathBuf> = rig
-        .cameras
-        .iter()
-        .map(|c| sibling(&args.output, &format!(".{}.json", c.id)))
-        .collect();
-    if !args.replace.force {
-        for p in [&args.output, &truth, &rig_out]
-            .into_iter()
-            .chain(&cam_files)
-        {
-            if p.exists() {
-                bail!("{} already exists; pass --force to replace it", p.display());
-            }
-        }
-    }
     let started = Instant::now();
     let bar = if args.progress.quiet {
         ProgressBar::hidden()
@@ -206,38 +178,23 @@ pub fn run(args: &Args) -> Result<()> {
         )
         .expect("a valid template"),
     );
-    let result = simulate(
-        &rig,
-        &options,
-        &args.output,
-        &truth,
-        args.replace.force,
-        &mut |p| {
-            bar.set_length(p.frames_total);
-            bar.set_position(p.frames_done);
-            bar.set_message(format!("{:.2} s of camera time", p.sim_time_s));
-        },
-    )
-    .with_context(|| format!("simulating into {}", args.output.display()))?;
+    let result = simulate_to_files(&rig, &options, &files, args.replace.force, &mut |p| {
+        bar.set_length(p.frames_total);
+        bar.set_position(p.frames_done);
+        bar.set_message(format!("{:.2} s of camera time", p.sim_time_s));
+    })
+    .map_err(|e| match e {
+        SimError::Write(WriteError::Exists { path }) => {
+            anyhow!(
+                "{} already exists; pass --force to replace it",
+                path.display()
+            )
+        }
+        other => {
+            anyhow::Error::new(other).context(format!("simulating into {}", args.output.display()))
+        }
+    })?;
     bar.finish_and_clear();
-    // The rig it used, with its true cameras beside it, so the run can be repeated.
-    let mut used = rig.clone();
-    for (c, file) in used.cameras.iter_mut().zip(&cam_files) {
-        let cf = CameraFile {
-            format: CAMERA_FORMAT.into(),
-            camera: c.model.expect("simulated cameras have models"),
-            calibration: None,
-        };
-        write_atomic(file, cf.to_json().as_bytes(), args.replace.force)?;
-        c.calibration = Some(PathBuf::from(file.file_name().expect("a file name")));
-        c.gain_e_per_dn = Some(options.sensor_model().gain_e_per_dn);
-        c.blooming = options.blooming;
-    }
-    used.markers = used.all_markers();
-    used.file_markers.clear();
-    used.markers_file = None;
-    used.name = format!("{} (simulated, seed {})", rig.name, args.seed);
-    write_atomic(&rig_out, used.to_toml().as_bytes(), args.replace.force)?;
     if let Some(n) = options.speckle_f_number {
         for c in &rig.cameras {
             let Some(sp) = options.speckle_for(&c.sensor) else {
@@ -261,8 +218,8 @@ pub fn run(args: &Args) -> Result<()> {
         result.calibration_frames.len(),
         result.frames.len(),
         rig.cameras.len(),
-        truth.display(),
-        rig_out.display(),
+        files.truth.display(),
+        files.rig.display(),
         started.elapsed().as_secs_f64()
     );
     Ok(())

@@ -183,6 +183,19 @@ fn truth_to_dict<'py>(
 /// - noise: render shot and read noise (default True).
 /// - frames_per_marker: frames each calibration marker stays lit (default 1; 0: no
 ///   calibration sequence).
+/// - spot_sigma_mm, spot_electrons: a laser spot's size on its screen (mm) and its signal in
+///   an image (electrons); default the simulator's (15 mm, 75 000 e-).
+/// - What real spots do (docs/simulator.md; the defaults render clean spots in a dark room):
+///   speckle_contrast (0: smooth; 0.2 to 0.6 on a matte screen) and speckle_grain_px (px,
+///   default 1), or speckle_f_number (the lens' working f-number, which gives each camera's
+///   contrast and grain on its pixels) with laser_wavelength_nm (default 650);
+///   speckle_per_frame (a new pattern every frame, as a rotating diffuser gives; default one
+///   fixed to each camera's view of its screen); background_ramp_dn (a background rising this
+///   much across each image, DN); room_light_dn (a lit room: an ambient quarter of it and
+///   three lamps' glows peaking at up to it, DN); ghost_fraction (each spot's lens ghost, this
+///   fraction of its light) and ghost_blur (its size over the spot's, default 1.5); blooming
+///   (a CCD's: charge beyond a pixel's full well spills along its column; the rig written
+///   says blooming = true); beam_footprint (spots as the beams' oblique footprints).
 /// - overwrite: replace existing files (default False).
 /// - progress: None, a callable called as progress(done, total) with the frames written and
 ///   the frames in all (on the calling thread, about every 50 ms while it runs, and once at
@@ -225,6 +238,19 @@ fn truth_to_dict<'py>(
     rig = None,
     noise = true,
     frames_per_marker = 1,
+    spot_sigma_mm = None,
+    spot_electrons = None,
+    speckle_contrast = 0.0,
+    speckle_grain_px = 1.0,
+    speckle_f_number = None,
+    laser_wavelength_nm = None,
+    speckle_per_frame = false,
+    background_ramp_dn = 0.0,
+    room_light_dn = 0.0,
+    ghost_fraction = 0.0,
+    ghost_blur = 1.5,
+    blooming = false,
+    beam_footprint = false,
     overwrite = false,
     progress = None
 ))]
@@ -242,6 +268,19 @@ pub(crate) fn simulate<'py>(
     rig: Option<&Bound<'py, PyAny>>,
     noise: bool,
     #[pyo3(from_py_with = int_u32)] frames_per_marker: u32,
+    #[pyo3(from_py_with = optional_real)] spot_sigma_mm: Option<f64>,
+    #[pyo3(from_py_with = optional_real)] spot_electrons: Option<f64>,
+    #[pyo3(from_py_with = real)] speckle_contrast: f64,
+    #[pyo3(from_py_with = real)] speckle_grain_px: f64,
+    #[pyo3(from_py_with = optional_real)] speckle_f_number: Option<f64>,
+    #[pyo3(from_py_with = optional_real)] laser_wavelength_nm: Option<f64>,
+    speckle_per_frame: bool,
+    #[pyo3(from_py_with = real)] background_ramp_dn: f64,
+    #[pyo3(from_py_with = real)] room_light_dn: f64,
+    #[pyo3(from_py_with = real)] ghost_fraction: f64,
+    #[pyo3(from_py_with = real)] ghost_blur: f64,
+    blooming: bool,
+    beam_footprint: bool,
     overwrite: bool,
     progress: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
@@ -295,6 +334,20 @@ pub(crate) fn simulate<'py>(
             })
         }
     };
+    // As `gyrocal simulate`'s flags: a lens' f-number gives the speckle instead of a contrast
+    // and grain, and the wavelength is its.
+    if speckle_f_number.is_some() && (speckle_contrast != 0.0 || speckle_grain_px != 1.0) {
+        return Err(value_error(
+            "speckle_f_number gives the speckle from the lens: leave speckle_contrast and \
+             speckle_grain_px at their defaults",
+        ));
+    }
+    if laser_wavelength_nm.is_some() && speckle_f_number.is_none() {
+        return Err(value_error(
+            "laser_wavelength_nm is for speckle_f_number: give the lens' f-number too",
+        ));
+    }
+    let d = SimOptions::default();
     let options = SimOptions {
         seed,
         duration_s: duration,
@@ -302,7 +355,20 @@ pub(crate) fn simulate<'py>(
         frames_per_marker,
         noise,
         gyro,
-        ..SimOptions::default()
+        spot_sigma_mm: spot_sigma_mm.unwrap_or(d.spot_sigma_mm),
+        spot_electrons: spot_electrons.unwrap_or(d.spot_electrons),
+        speckle_contrast,
+        speckle_grain_px,
+        speckle_f_number,
+        laser_wavelength_nm: laser_wavelength_nm.unwrap_or(d.laser_wavelength_nm),
+        speckle_per_frame,
+        background_ramp_dn,
+        room_light_dn,
+        ghost_fraction,
+        ghost_blur,
+        blooming,
+        beam_footprint,
+        ..d
     };
     let files = SimulationFiles::new(&rig, &path, None);
     let reporter = Reporter::from_arg(progress, "simulate", "frame")?;

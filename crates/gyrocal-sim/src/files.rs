@@ -89,6 +89,7 @@ pub fn simulate_to_files(
         // Relative to the rig file, which sits in the same directory.
         c.calibration = file.file_name().map(PathBuf::from);
         c.gain_e_per_dn = Some(options.sensor_model().gain_e_per_dn);
+        c.blooming = options.blooming;
     }
     used.markers = used.all_markers();
     used.file_markers.clear();

@@ -1143,6 +1143,19 @@ def simulate(
     rig: Optional[_PathLike] = None,
     noise: bool = True,
     frames_per_marker: int = 1,
+    spot_sigma_mm: Optional[float] = None,
+    spot_electrons: Optional[float] = None,
+    speckle_contrast: float = 0.0,
+    speckle_grain_px: float = 1.0,
+    speckle_f_number: Optional[float] = None,
+    laser_wavelength_nm: Optional[float] = None,
+    speckle_per_frame: bool = False,
+    background_ramp_dn: float = 0.0,
+    room_light_dn: float = 0.0,
+    ghost_fraction: float = 0.0,
+    ghost_blur: float = 1.5,
+    blooming: bool = False,
+    beam_footprint: bool = False,
     overwrite: bool = False,
     progress: _Progress = None,
 ) -> dict[str, Any]:
@@ -1174,6 +1187,19 @@ def simulate(
     - noise: render shot and read noise (default True).
     - frames_per_marker: frames each calibration marker stays lit (default 1; 0: no
       calibration sequence).
+    - spot_sigma_mm, spot_electrons: a laser spot's size on its screen (mm) and its signal in
+      an image (electrons); default the simulator's (15 mm, 75 000 e-).
+    - What real spots do (docs/simulator.md; the defaults render clean spots in a dark room):
+      speckle_contrast (0: smooth; 0.2 to 0.6 on a matte screen) and speckle_grain_px (px,
+      default 1), or speckle_f_number (the lens' working f-number, which gives each camera's
+      contrast and grain on its pixels) with laser_wavelength_nm (default 650);
+      speckle_per_frame (a new pattern every frame, as a rotating diffuser gives; default one
+      fixed to each camera's view of its screen); background_ramp_dn (a background rising this
+      much across each image, DN); room_light_dn (a lit room: an ambient quarter of it and
+      three lamps' glows peaking at up to it, DN); ghost_fraction (each spot's lens ghost, this
+      fraction of its light) and ghost_blur (its size over the spot's, default 1.5); blooming
+      (a CCD's: charge beyond a pixel's full well spills along its column; the rig written
+      says blooming = true); beam_footprint (spots as the beams' oblique footprints).
     - overwrite: replace existing files (default False).
     - progress: None, a callable called as progress(done, total) with the frames written and
       the frames in all (on the calling thread, about every 50 ms while it runs, and once at
