@@ -615,31 +615,59 @@ const MAX_GRAIN_REACH: usize = 6;
 /// Range of the correlation length searched (px).
 pub(crate) const GRAIN_RANGE: (f64, f64) = (0.25, 3.0);
 
-/// The fixed parts of a fit for [`excess_noise`]: the window, the solution, its weights, and
-/// the pixels whose neighbouring pairs the lag statistic sums (all when `None`).
+/// The fixed parts of a fit for [`excess_noise`]: the window, the solution, its weights, the
+/// model's signal and Jacobian at each pixel, and the pixels whose neighbouring pairs the lag
+/// statistic sums (all when `None`).
 #[derive(Clone, Copy)]
 struct Sandwich<'a> {
     win: &'a Window,
     p: &'a [f64; NP],
     w: &'a [f32; MAX_PIX],
+    model: &'a Model,
     pairs: Option<&'a [bool; MAX_PIX]>,
+}
+
+/// The model's signal and Jacobian at each pixel of a window, evaluated once: the sandwich's
+/// matrices pass over the window some twenty times (a few hundred for a pooled spot's grain
+/// grid), and the model's exponentials cost most of each pass.
+pub(crate) struct Model {
+    s: [f64; MAX_PIX],
+    jac: [[f32; NP]; MAX_PIX],
+}
+
+impl Model {
+    fn of(win: &Window, p: &[f64; NP]) -> Self {
+        let mut m = Model {
+            s: [0.0; MAX_PIX],
+            jac: [[0.0; NP]; MAX_PIX],
+        };
+        let hf = libm::exp(-p[4]);
+        let mut srow = [0.0; MAX_W];
+        let mut jrow = [[0.0; NP]; MAX_W];
+        for j in 0..win.ny {
+            row_model(win, j, p, hf, &mut srow, Some(&mut jrow));
+            for i in 0..win.nx {
+                let k = j * win.nx + i;
+                m.s[k] = srow[i];
+                for (a, b) in m.jac[k].iter_mut().zip(&jrow[i]) {
+                    *a = *b as f32;
+                }
+            }
+        }
+        m
+    }
 }
 
 impl Sandwich<'_> {
     /// Calls `f(k, s, jac)` for every fitted pixel `k` with its signal and Jacobian.
     fn each(&self, mut f: impl FnMut(usize, f64, &[f64; NP])) {
-        let hf = libm::exp(-self.p[4]);
-        let mut srow = [0.0; MAX_W];
-        let mut jrow = [[0.0; NP]; MAX_W];
-        for j in 0..self.win.ny {
-            row_model(self.win, j, self.p, hf, &mut srow, Some(&mut jrow));
-            for i in 0..self.win.nx {
-                let k = j * self.win.nx + i;
-                if self.win.vals[k].is_nan() {
-                    continue;
-                }
-                f(k, srow[i], &jrow[i]);
+        let n = self.win.nx * self.win.ny;
+        for k in 0..n {
+            if self.win.vals[k].is_nan() {
+                continue;
             }
+            let jac = self.model.jac[k].map(f64::from);
+            f(k, self.model.s[k], &jac);
         }
     }
 
@@ -818,10 +846,12 @@ pub(crate) fn excess_noise(
     let Some(hinv) = invert_spd(&h) else {
         return (None, None, none);
     };
+    let model = Model::of(win, p);
     let fit = Sandwich {
         win,
         p,
         w: &w,
+        model: &model,
         pairs: None,
     };
     let [a_bg, a_shot] = noise_matrices(&fit, noise2, inv_gain);
@@ -985,10 +1015,12 @@ pub(crate) fn speckle_covariance(
         return None;
     }
     let hinv = invert_spd(&h)?;
+    let model = Model::of(win, p);
     let fit = Sandwich {
         win,
         p,
         w: &w,
+        model: &model,
         pairs: None,
     };
     let mut cols = [[0f32; MAX_PIX]; NP];

@@ -153,11 +153,11 @@
 //! ```text
 //!                     pooled           error/std      weighted      RMS / bound      bound px
 //! sigma px contrast contrast, grain   own   pooled   own   pooled   own    pooled   (clean)
-//!   2        0.3    0.297, 0.95      0.895  1.063   1.254  1.192    2.51   1.10     0.0733 (0.0052)
-//!   1.5      0.3    0.292, 0.97      0.839  1.014   1.030  0.949    2.34   1.06     0.0700 (0.0053)
-//!   2        0.6    0.548, 0.88      1.040  1.223   11.39  1.259    2.89   1.15     0.1252 (0.0052)
-//!   1        0.3    0.307, 1.00      0.712  0.997   1.258  1.017    ...    1.12     0.0632 (0.0055)
-//!   1        0.6    0.595, 1.04      0.668  0.929   3.639  0.963    ...    1.08     0.1085 (0.0055)
+//!   2        0.3    0.297, 0.95      0.862  1.060   1.258  1.189    2.51   1.10     0.0733 (0.0052)
+//!   1.5      0.3    0.292, 0.96      0.823  1.019   1.044  0.953    2.34   1.06     0.0700 (0.0053)
+//!   2        0.6    0.552, 0.90      1.034  1.194   11.40  1.235    2.89   1.15     0.1252 (0.0052)
+//!   1        0.3    0.306, 1.00      0.710  0.999   1.298  1.020    ...    1.12     0.0632 (0.0055)
+//!   1        0.6    0.591, 1.02      0.682  0.940   3.664  0.973    ...    1.07     0.1085 (0.0055)
 //! ```
 //!
 //! **Which estimator.** Speckle, not shot noise, sets the bound (14 to 24 times the clean
@@ -169,7 +169,7 @@
 //! model's attitude, footprints stretched by their incidence.)
 //! With each spot's own measurement, the weighted averages at contrast 0.6 are 11 times
 //! overconfident (a few spots whose excess escaped the test keep a shot-noise std); pooled,
-//! every statistic is within 26 % of honest. Given the rendered speckle itself (contrast
+//! every statistic is within 24 % of honest. Given the rendered speckle itself (contrast
 //! 0.3015 and 0.577, grain 1 px) the sandwich is honest (error/std 0.97 to 1.04 on spots of
 //! 1 to 2 px, 1.01 to 1.03 on saturated spots of half a pixel): what remains comes from the
 //! pooled speckle. How it is measured ([`SpecklePool::refine`]):
@@ -180,7 +180,7 @@
 //!   exact expectation under the fit's projection ([`Chi2Split`]), and a camera's pooled
 //!   spots are solved for the contrast and that error together. On saturated spots of half a
 //!   pixel with the lens' faint speckle (contrast 0.078, grain 0.35 px; the 4 x 4 binned
-//!   rig's) the whole window gave 0.044 and the split gives 0.077
+//!   rig's) the whole window gave 0.037 and the split gives 0.076
 //!   (`a_faint_speckle_on_spots_of_half_a_pixel_is_measured_beside_the_backgrounds_error`).
 //! - **The grain, from two fits.** The products of neighbouring residuals measure it, and
 //!   biased: 4 to 16 % large from the shot-weighted fits (1.04 to 1.16 px on the rendered
@@ -193,7 +193,7 @@
 //!   (docs/pipeline.md): chosen by measurement.
 //!
 //! The moments' covariance, with the known speckle, is honest to conservative (error/std
-//! 0.59 to 0.99: its white-noise approximation of the grain overcounts it on small spots).
+//! 0.60 to 0.96: its white-noise approximation of the grain overcounts it on small spots).
 //!
 //! **Measured precision** (`tests/spot_precision.rs`, 400 simulated spots per case at random
 //! sub-pixel positions; 16-bit: gain 2 e-/DN, read noise 5 e-, background 100 e-; 8-bit: gain
@@ -592,8 +592,8 @@ impl SpecklePool {
     /// ([`FitInfo::chi2_split`]), the spot's pixels and the window's others solved together
     /// for the contrast and the background estimate's error ([`Chi2Split`]): on spots of half
     /// a pixel with a faint speckle (contrast 0.078) the chi-square of the whole window,
-    /// taking the background's variance for exact, measured 0.035 to 0.047, this 0.079 to
-    /// 0.082. The grain, when the spots were fitted with [`DetectOptions::pool_statistics`], is
+    /// taking the background's variance for exact, measured 0.037, this 0.076
+    /// (`tests/spot_speckle.rs`). The grain, when the spots were fitted with [`DetectOptions::pool_statistics`], is
     /// the geometric mean of `speckle`'s (the shot noise's weights, which measure it 4 to 16 %
     /// large) and theirs (the speckle's weights, 3 to 13 % small), and the contrast is then
     /// the chi-square's at that grain: chosen by measurement, see the module documentation.
