@@ -658,7 +658,19 @@ impl Model {
     }
 }
 
-impl Sandwich<'_> {
+impl<'a> Sandwich<'a> {
+    /// The fit at `p` of `win` with weights `w` and `model` its [`Model::of`], every pair of
+    /// neighbours summed.
+    fn new(win: &'a Window, p: &'a [f64; NP], w: &'a [f32; MAX_PIX], model: &'a Model) -> Self {
+        Sandwich {
+            win,
+            p,
+            w,
+            model,
+            pairs: None,
+        }
+    }
+
     /// Calls `f(k, s, jac)` for every fitted pixel `k` with its signal and Jacobian.
     fn each(&self, mut f: impl FnMut(usize, f64, &[f64; NP])) {
         let n = self.win.nx * self.win.ny;
@@ -793,6 +805,16 @@ fn trace_product(a: &[[f64; NP]; NP], b: &[[f64; NP]; NP]) -> f64 {
     t
 }
 
+fn sum(a: &[[f64; NP]; NP], b: &[[f64; NP]; NP]) -> [[f64; NP]; NP] {
+    let mut m = *a;
+    for (row, brow) in m.iter_mut().zip(b) {
+        for (x, y) in row.iter_mut().zip(brow) {
+            *x += y;
+        }
+    }
+    m
+}
+
 fn product(a: &[[f64; NP]; NP], b: &[[f64; NP]; NP]) -> [[f64; NP]; NP] {
     let mut m = [[0.0; NP]; NP];
     for u in 0..NP {
@@ -847,13 +869,7 @@ pub(crate) fn excess_noise(
         return (None, None, none);
     };
     let model = Model::of(win, p);
-    let fit = Sandwich {
-        win,
-        p,
-        w: &w,
-        model: &model,
-        pairs: None,
-    };
+    let fit = Sandwich::new(win, p, &w, &model);
     let [a_bg, a_shot] = noise_matrices(&fit, noise2, inv_gain);
     let base = chi2_split(&fit, &hinv, [&a_bg, &a_shot], None, noise2, inv_gain);
     let split = if split { base } else { none };
@@ -961,12 +977,7 @@ fn speckle_moments(
     // Under white noise `V`: `E L = -tr(H^-1 E_v) + tr(H^-1 A H^-1 E) / 2`, `A = J^T W V W J`
     // (`-tr(H^-1 E) / 2` under the shot noise's weights, where `A = H`).
     let [a_bg, a_shot] = noise_matrices(fit, noise2, inv_gain);
-    let mut am = a_bg;
-    for u in 0..NP {
-        for v in 0..NP {
-            am[u][v] += a_shot[u][v];
-        }
-    }
+    let am = sum(&a_bg, &a_shot);
     let ha = product(hinv, &am);
     let lag_white = -trace_product(hinv, &em_v) + 0.5 * trace_product(&product(&ha, hinv), &em);
     // The chi-square's and the lag statistic's growth per unit contrast squared at each grain
@@ -1016,22 +1027,11 @@ pub(crate) fn speckle_covariance(
     }
     let hinv = invert_spd(&h)?;
     let model = Model::of(win, p);
-    let fit = Sandwich {
-        win,
-        p,
-        w: &w,
-        model: &model,
-        pairs: None,
-    };
+    let fit = Sandwich::new(win, p, &w, &model);
     let mut cols = [[0f32; MAX_PIX]; NP];
     let (bm, _) = fit.speckle_matrices(speckle.grain_px, false, Some(&mut cols));
     let [a_bg, a_shot] = noise_matrices(&fit, noise2, inv_gain);
-    let mut am = a_bg;
-    for u in 0..NP {
-        for v in 0..NP {
-            am[u][v] += a_shot[u][v];
-        }
-    }
+    let am = sum(&a_bg, &a_shot);
     let shot = product(&product(&hinv, &am), &hinv);
     let split = chi2_split(
         &fit,
