@@ -876,7 +876,15 @@ pub(crate) fn excess_noise(
     if !(significant || pool) {
         return (None, None, split);
     }
-    let moments = speckle_moments(&fit, &hinv, noise2, inv_gain, chi2 - dof, dof, &base);
+    let am = sum(&a_bg, &a_shot);
+    let moments = speckle_moments(
+        &fit,
+        &hinv,
+        (noise2, inv_gain),
+        &am,
+        (chi2 - dof, dof),
+        &base,
+    );
     if !significant {
         return (None, Some(moments), split);
     }
@@ -893,17 +901,17 @@ pub(crate) fn excess_noise(
 }
 
 /// The residuals' speckle statistics of a fit under its weights (the shot noise's, or a
-/// known speckle's): the chi-square's `excess` over what the shot and background noise give
-/// it, with `base` its split ([`chi2_split`]), the products of neighbouring residuals beyond
+/// known speckle's), `am` the shot and background noise's `J^T W V W J`: the chi-square's
+/// `excess` over what that noise gives it (of `dof` degrees of freedom), with `base` its split
+/// ([`chi2_split`]), the products of neighbouring residuals beyond
 /// what that noise gives them through the fit's projection, and both statistics' growths per
 /// unit contrast squared at each grain of the grid ([`excess_noise`] has the formulas).
 fn speckle_moments(
     fit: &Sandwich,
     hinv: &[[f64; NP]; NP],
-    noise2: f64,
-    inv_gain: f64,
-    excess: f64,
-    dof: f64,
+    (noise2, inv_gain): (f64, f64),
+    am: &[[f64; NP]; NP],
+    (excess, dof): (f64, f64),
     base: &Chi2Split,
 ) -> SpeckleMoments {
     let (win, w) = (fit.win, fit.w);
@@ -931,13 +939,24 @@ fn speckle_moments(
     };
     // E = J^T A J, and E_v the same with each neighbour's row scaled by `w v` (1 under the
     // shot noise's weights, where E_v = E).
+    // Under the shot noise's weights `w v` is 1 but for rounding, and E_v is E.
+    let mut noise_weighted = true;
+    fit.each(|k, s, _| {
+        noise_weighted &= abs(w[k] as f64 * variance(s, noise2, inv_gain, 0.0) - 1.0) < 1e-4;
+    });
     let mut em = [[0.0; NP]; NP];
     let mut em_v = [[0.0; NP]; NP];
     {
         let mut ju = [0f32; MAX_PIX];
         let mut aj = [0f32; MAX_PIX];
+        let passes: &[bool] = if noise_weighted {
+            &[false]
+        } else {
+            &[false, true]
+        };
         for u in 0..NP {
-            for (scaled, m) in [(false, &mut em), (true, &mut em_v)] {
+            for &scaled in passes {
+                let m = if scaled { &mut em_v } else { &mut em };
                 ju.fill(0.0);
                 fit.each(|k, s, jac| {
                     let wv = if scaled {
@@ -976,10 +995,9 @@ fn speckle_moments(
     }
     // Under white noise `V`: `E L = -tr(H^-1 E_v) + tr(H^-1 A H^-1 E) / 2`, `A = J^T W V W J`
     // (`-tr(H^-1 E) / 2` under the shot noise's weights, where `A = H`).
-    let [a_bg, a_shot] = noise_matrices(fit, noise2, inv_gain);
-    let am = sum(&a_bg, &a_shot);
-    let ha = product(hinv, &am);
-    let lag_white = -trace_product(hinv, &em_v) + 0.5 * trace_product(&product(&ha, hinv), &em);
+    let ha = product(hinv, am);
+    let em_v = if noise_weighted { &em } else { &em_v };
+    let lag_white = -trace_product(hinv, em_v) + 0.5 * trace_product(&product(&ha, hinv), &em);
     // The chi-square's and the lag statistic's growth per unit contrast squared at each grain
     // of the grid: what a camera's spots pool, and what this spot's estimate solves.
     let mut moments = SpeckleMoments {
@@ -1048,10 +1066,9 @@ pub(crate) fn speckle_covariance(
         speckle_moments(
             &fit,
             &hinv,
-            noise2,
-            inv_gain,
-            excess,
-            (n - NP) as f64,
+            (noise2, inv_gain),
+            &am,
+            (excess, (n - NP) as f64),
             &split,
         )
     });
@@ -1112,28 +1129,13 @@ fn chi2_split(
 ) -> Chi2Split {
     let mut out = [[0.0; 4]; 2];
     let spot_from = SPOT_PIXEL_SIGMAS * sqrt(noise2);
-    let quad = |m: &[[f64; NP]; NP], q: &[f64; NP]| -> f64 {
-        let mut t = 0.0;
-        for u in 0..NP {
-            for v in 0..NP {
-                t += q[u] * m[u][v] * q[v];
-            }
-        }
-        t
-    };
     fit.each(|k, s, jac| {
         let wk = fit.w[k] as f64;
-        let mut q = [0.0; NP];
-        for (v, qv) in q.iter_mut().enumerate() {
-            *qv = (0..NP).map(|u| jac[u] * hinv[u][v]).sum();
-        }
+        let q = row_projection(jac, hinv);
         let keep = 1.0 - 2.0 * wk * (0..NP).map(|u| q[u] * jac[u]).sum::<f64>();
         let bg = noise2 * keep + quad(a[0], &q);
         let shot = s.max(0.0) * inv_gain * keep + quad(a[1], &q);
-        let sp = speckle.map_or(0.0, |(bm, cols)| {
-            let qs = (0..NP).map(|u| q[u] * cols[u][k] as f64).sum::<f64>();
-            s * s - 2.0 * s * qs + quad(bm, &q)
-        });
+        let sp = speckle.map_or(0.0, |(bm, cols)| speckle_diagonal(k, s, &q, bm, cols));
         let r = fit.win.vals[k] as f64 - (fit.p[3] + s);
         let g = &mut out[usize::from(s >= spot_from)];
         g[0] += wk * (r * r - shot);
@@ -1156,23 +1158,45 @@ fn spot_speckle_share(
     let spot_from = SPOT_PIXEL_SIGMAS * sqrt(noise2);
     let mut share = 0.0;
     fit.each(|k, s, jac| {
-        if s < spot_from {
-            return;
+        if s >= spot_from {
+            let q = row_projection(jac, hinv);
+            share += fit.w[k] as f64 * speckle_diagonal(k, s, &q, bm, cols);
         }
-        let mut q = [0.0; NP];
-        for (v, qv) in q.iter_mut().enumerate() {
-            *qv = (0..NP).map(|u| jac[u] * hinv[u][v]).sum();
-        }
-        let qs = (0..NP).map(|u| q[u] * cols[u][k] as f64).sum::<f64>();
-        let mut qbq = 0.0;
-        for u in 0..NP {
-            for v in 0..NP {
-                qbq += q[u] * bm[u][v] * q[v];
-            }
-        }
-        share += fit.w[k] as f64 * (s * s - 2.0 * s * qs + qbq);
     });
     share
+}
+
+/// `q_k = J_k H^-1`, a pixel's row of the fit's projection before its weight.
+fn row_projection(jac: &[f64; NP], hinv: &[[f64; NP]; NP]) -> [f64; NP] {
+    let mut q = [0.0; NP];
+    for (v, qv) in q.iter_mut().enumerate() {
+        *qv = (0..NP).map(|u| jac[u] * hinv[u][v]).sum();
+    }
+    q
+}
+
+/// `q^T M q`.
+fn quad(m: &[[f64; NP]; NP], q: &[f64; NP]) -> f64 {
+    let mut t = 0.0;
+    for u in 0..NP {
+        for v in 0..NP {
+            t += q[u] * m[u][v] * q[v];
+        }
+    }
+    t
+}
+
+/// Pixel `k`'s diagonal entry of the speckle's projected covariance per unit contrast
+/// squared, `s_k^2 - 2 s_k q_k . cols_k + q_k B q_k^T`.
+fn speckle_diagonal(
+    k: usize,
+    s: f64,
+    q: &[f64; NP],
+    bm: &[[f64; NP]; NP],
+    cols: &[[f32; MAX_PIX]; NP],
+) -> f64 {
+    let qs = (0..NP).map(|u| q[u] * cols[u][k] as f64).sum::<f64>();
+    s * s - 2.0 * s * qs + quad(bm, q)
 }
 
 /// The centre block of `H^-1 + c2 H^-1 B H^-1`; `None` unless positive definite.

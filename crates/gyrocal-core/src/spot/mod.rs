@@ -453,25 +453,31 @@ impl SpeckleMoments {
     /// of a pixel, taking it for exact measured the grain 12 % large and the contrast 10 %
     /// high with it). [`SpeckleMoments::solve`] for sums without the split.
     pub fn solve_pooled(&self) -> Option<Speckle> {
-        let [rf, rn] = self.residual;
-        let [bf, bn] = self.background;
-        if !(bf > 0.0 && bn > 0.0) {
+        if !self.has_split() {
             return self.solve();
         }
-        self.solve_with(|j| {
-            let (sn, sf) = (self.t1_spot[j], self.t1[j] - self.t1_spot[j]);
-            let c2 = split_contrast2(&[[rf, bf, sf, 0.0], [rn, bn, sn, 0.0]]);
-            (c2 > 0.0 && c2.is_finite()).then_some(c2)
-        })
+        self.solve_with(|j| self.split_contrast2(self.t1[j], self.t1_spot[j]))
+    }
+
+    /// The sums hold the chi-square's split ([`Chi2Split`]).
+    fn has_split(&self) -> bool {
+        self.background[0] > 0.0 && self.background[1] > 0.0
+    }
+
+    /// The contrast squared the split gives with the speckle's growths `t1` (the spot's pixels'
+    /// part `t1_spot`), when positive.
+    fn split_contrast2(&self, t1: f64, t1_spot: f64) -> Option<f64> {
+        let [rf, rn] = self.residual;
+        let [bf, bn] = self.background;
+        let c2 = split_contrast2(&[[rf, bf, t1 - t1_spot, 0.0], [rn, bn, t1_spot, 0.0]]);
+        (c2 > 0.0 && c2.is_finite()).then_some(c2)
     }
 
     /// The speckle of grain `grain_px` whose contrast the pooled chi-square split gives at
     /// that grain (its growths interpolated linearly in `log g` between the grid's grains).
     /// `None` without the split, or when it gives no positive contrast.
     pub fn at_grain(&self, grain_px: f64) -> Option<Speckle> {
-        let [rf, rn] = self.residual;
-        let [bf, bn] = self.background;
-        if !(bf > 0.0 && bn > 0.0 && grain_px.is_finite()) {
+        if !(self.has_split() && grain_px.is_finite()) {
             return None;
         }
         let g = grain_px.clamp(GRAIN_RANGE.0, GRAIN_RANGE.1);
@@ -480,9 +486,8 @@ impl SpeckleMoments {
         let i = (x as usize).min(GRAIN_GRID - 2);
         let t = x - i as f64;
         let lerp = |a: &[f64; GRAIN_GRID]| a[i] + t * (a[i + 1] - a[i]);
-        let (t1, sn) = (lerp(&self.t1), lerp(&self.t1_spot));
-        let c2 = split_contrast2(&[[rf, bf, t1 - sn, 0.0], [rn, bn, sn, 0.0]]);
-        (c2 > 0.0 && c2.is_finite()).then(|| Speckle {
+        let c2 = self.split_contrast2(lerp(&self.t1), lerp(&self.t1_spot))?;
+        Some(Speckle {
             contrast: sqrt(c2).min(2.0),
             grain_px: g,
         })
@@ -1965,7 +1970,6 @@ impl<P: Pixels> FitJob<'_, P> {
         let mut bloomed = 0u64;
         win.full_scale = f64::from(self.geo.saturation);
         win.tilt = self.tilt;
-        win.saturated = false;
         for (j, y) in (ya..=yb).enumerate() {
             let mut excluded = 0u64;
             while k < runs.len() && runs[k].y as usize == y {
