@@ -8,9 +8,11 @@
 //! touched). The background of a tile is a plane, not a constant: screens are lit unevenly,
 //! and a ramp of a few DN across a tile, taken for noise, would hide a speckled spot's excess
 //! noise (the fit's chi-square is judged against it) and, taken for level, put the threshold
-//! below the tile's brighter corner. The sample's median and MAD start three rounds of clipping:
-//! a least-squares plane through the samples within `max(3 sigma, 2 DN)` of the current plane,
-//! `sigma` the residuals' standard deviation. The tile's level is the plane at its centre, its
+//! below the tile's brighter corner. The sample's median and MAD (counted, not sorted: a
+//! tile's samples span a few tens of DN) start up to three rounds of clipping: a
+//! least-squares plane through the samples within `max(3 sigma, 2 DN)` of the current plane,
+//! `sigma` the residuals' standard deviation; a round that keeps the samples of the round
+//! before would give its plane again, and ends them. The tile's level is the plane at its centre, its
 //! slopes the plane's; the noise, which varies slowly over an image, is the residuals' standard
 //! deviation pooled over the tile and its 8 neighbours (up to 576 samples, so about 3 %
 //! precision), corrected for the 3-sigma truncation (x 1/0.98658) and floored at `1/sqrt(12)`
@@ -227,9 +229,12 @@ impl Tiling {
             for i in 0..tx {
                 let n = count[i];
                 let cols = ncols[i].max(1);
-                // The samples' positions from the tile's centre, in the order gathered.
-                for (k, p) in at[..n].iter_mut().enumerate() {
-                    *p = (col_dx[i][k % cols], row_dy[k / cols]);
+                // The samples' positions from the tile's centre, in the order gathered (row by
+                // row of `cols` samples).
+                for (row, dy) in at[..n].chunks_mut(cols).zip(row_dy) {
+                    for (p, &dx) in row.iter_mut().zip(&col_dx[i]) {
+                        *p = (dx, dy);
+                    }
                 }
                 let tile = &mut samples[i * per_tile..i * per_tile + n];
                 let c = clipped_plane(tile, &at[..n], &mut scratch[..n]);
@@ -399,12 +404,46 @@ fn clipped_spread(diffs: &[u16], scratch: &mut [u16]) -> (f64, usize) {
 /// median of an even count), with `scratch` of the same length.
 fn median_and_mad(values: &[u16], scratch: &mut [u16]) -> (u16, u16) {
     let mid = values.len() / 2;
+    let (lo, hi) = values
+        .iter()
+        .fold((u16::MAX, 0u16), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    // A background's samples span a few tens of DN: counted, both order statistics are found
+    // in two short passes (the same values a selection gives, at a fraction of its cost).
+    if usize::from(hi - lo) < COUNTED_SPAN {
+        let mut counts = [0u16; COUNTED_SPAN];
+        for &v in values {
+            counts[usize::from(v - lo)] += 1;
+        }
+        let med = lo + kth_counted(&counts, mid);
+        let mut dev = [0u16; COUNTED_SPAN];
+        for (k, &c) in counts.iter().enumerate() {
+            if c > 0 {
+                dev[usize::from((lo + k as u16).abs_diff(med))] += c;
+            }
+        }
+        return (med, kth_counted(&dev, mid));
+    }
     scratch.copy_from_slice(values);
     let med = *scratch.select_nth_unstable(mid).1;
     for (d, &s) in scratch.iter_mut().zip(values) {
         *d = s.abs_diff(med);
     }
     (med, *scratch.select_nth_unstable(mid).1)
+}
+
+/// Widest range of sample values (DN) whose order statistics are found by counting.
+const COUNTED_SPAN: usize = 128;
+
+/// The value (offset) of the `k`-th smallest (from 0) of counted values.
+fn kth_counted(counts: &[u16; COUNTED_SPAN], k: usize) -> u16 {
+    let mut seen = 0usize;
+    for (v, &c) in counts.iter().enumerate() {
+        seen += usize::from(c);
+        if seen > k {
+            return v as u16;
+        }
+    }
+    (COUNTED_SPAN - 1) as u16
 }
 
 /// Result of [`clipped_plane`].
@@ -444,14 +483,17 @@ pub(crate) fn clipped_plane(
     out.level = med as f64;
     out.dof = n.saturating_sub(1);
     let mut sigma = 1.4826 * mad as f64;
+    let mut kept_before = [u64::MAX; MAX_SAMPLES.div_ceil(64)];
     // The first round's clip is as wide as the ramp makes the MAD; two more settle it.
-    for _ in 0..3 {
+    for round in 0..3 {
         let half = (3.0 * sigma).max(2.0);
         // Normal equations of (level, gx, gy) over the samples kept, about the current plane:
         // the six distinct sums of the symmetric matrix (the sums of 1 and of r exactly as
-        // `1 * 1` and `1 * r` would add up), and which samples were kept.
+        // `1 * 1` and `1 * r` would add up), the residuals' sum of squares, and which samples
+        // were kept.
         let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
         let mut b = [0.0f64; 3];
+        let mut rr = 0.0f64;
         let mut cnt = 0usize;
         let mut kept = [0u64; MAX_SAMPLES.div_ceil(64)];
         for (k, (&s, &(x, y))) in samples.iter().zip(at).enumerate() {
@@ -466,37 +508,42 @@ pub(crate) fn clipped_plane(
                 b[0] += r;
                 b[1] += x * r;
                 b[2] += y * r;
+                rr += r * r;
                 cnt += 1;
                 if let Some(w) = kept.get_mut(k / 64) {
                     *w |= 1 << (k % 64);
                 }
             }
         }
+        // The same samples as the round before give the same plane again.
+        if round > 0 && kept == kept_before {
+            break;
+        }
+        kept_before = kept;
         let a = [[cnt as f64, sx, sy], [sx, sxx, sxy], [sy, sxy, syy]];
         let Some((d, params)) = solve_plane(a, b, cnt) else {
             break;
         };
-        let (level, gx, gy) = (out.level + d[0], out.gx + d[1], out.gy + d[2]);
-        // Residuals of the samples kept, about the new plane (the set as clipped above).
-        let mut ss = 0.0;
-        for (k, (&s, &(x, y))) in samples.iter().zip(at).enumerate() {
-            if kept.get(k / 64).is_some_and(|w| w & (1 << (k % 64)) != 0) {
-                let (x, y) = (x as f64, y as f64);
-                let r = s as f64 - (level + gx * x + gy * y);
-                ss += r * r;
+        // The residuals' sum of squares about the new plane, `sum (r - phi . d)^2`, from the
+        // sums above (no second pass over the samples).
+        let mut ss = rr;
+        for u in 0..3 {
+            ss -= 2.0 * d[u] * b[u];
+            for v in 0..3 {
+                ss += d[u] * a[u][v] * d[v];
             }
         }
         out = ClippedPlane {
-            level,
-            gx,
-            gy,
-            sum_sq: ss,
+            level: out.level + d[0],
+            gx: out.gx + d[1],
+            gy: out.gy + d[2],
+            sum_sq: ss.max(0.0),
             dof: cnt.saturating_sub(params),
         };
         if out.dof == 0 {
             break;
         }
-        sigma = sqrt(ss / out.dof as f64);
+        sigma = sqrt(out.sum_sq / out.dof as f64);
     }
     out
 }
@@ -523,5 +570,47 @@ fn solve_plane(a: [[f64; 3]; 3], b: [f64; 3], cnt: usize) -> Option<([f64; 3], u
         Some(([level, gx, gy], 3))
     } else {
         Some(([b[0] / n, 0.0, 0.0], 1))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The counted order statistics are the selection's, on either side of the counted span.
+    #[test]
+    fn counted_median_and_mad_are_the_selections() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for trial in 0..2000 {
+            let n = 1 + (next() % 256) as usize;
+            let span = [3u64, 60, 127, 128, 129, 4000][trial % 6];
+            let base = (next() % 300) as u16;
+            let mut values = [0u16; 256];
+            for v in &mut values[..n] {
+                *v = base + (next() % span) as u16;
+            }
+            let values = &values[..n];
+            let mut sorted = [0u16; 256];
+            sorted[..n].copy_from_slice(values);
+            sorted[..n].sort_unstable();
+            let med = sorted[n / 2];
+            let mut dev = [0u16; 256];
+            for (d, v) in dev.iter_mut().zip(values) {
+                *d = v.abs_diff(med);
+            }
+            dev[..n].sort_unstable();
+            let mut scratch = [0u16; 256];
+            assert_eq!(
+                median_and_mad(values, &mut scratch[..n]),
+                (med, dev[n / 2]),
+                "{values:?}"
+            );
+        }
     }
 }
