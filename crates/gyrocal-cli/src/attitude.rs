@@ -254,4 +254,8 @@ pub fn print_summary(s: &PipelineSummary) {
     {
         println!("{}", sp.summary());
     }
+    // The screens' stereo scatter against their centroids' covariances.
+    for st in &s.stereo {
+        println!("{}", st.summary());
+    }
 }

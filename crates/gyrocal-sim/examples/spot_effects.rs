@@ -18,7 +18,9 @@ const USAGE: &str = "usage: spot_effects [--frames N (500)] [--bin B (2)] [--see
                      [--f-numbers N,N,... (none: the speckle from the lens instead of \
                      --contrasts)] [--room DN (0: a dark room)] [--ghost FRACTION (0)] \
                      [--blooming true|false (false)] [--spot-electrons E (the simulator's)] \
-                     [--spot-sigma-mm S (the simulator's)]";
+                     [--spot-sigma-mm S (the simulator's)] \
+                     [--stereo-scale true|false (true: the screens' covariances scaled to their \
+                     stereo scatter)]";
 
 fn main() {
     let args = StudyArgs::from_env(
@@ -38,6 +40,7 @@ fn main() {
             "blooming",
             "spot-electrons",
             "spot-sigma-mm",
+            "stereo-scale",
         ],
     );
     let base = SpotEffects {
@@ -47,6 +50,7 @@ fn main() {
         speckle_grain_px: args.get("grain", 1.0),
         speckle_per_frame: args.get("per-frame", false),
         pool_speckle: args.get("pool-speckle", true),
+        stereo_scale: args.get("stereo-scale", true),
         room_light_dn: args.get("room", 0.0),
         ghost_fraction: args.get("ghost", 0.0),
         blooming: args.get("blooming", false),
@@ -145,6 +149,17 @@ fn main() {
                 {
                     eprintln!("  {}", sp.summary());
                 }
+                for s in &r.stereo {
+                    eprintln!("  {}", s.summary());
+                }
+                eprintln!(
+                    "  centroid NSE per camera (2 expected): {}",
+                    r.centroid_nse
+                        .iter()
+                        .map(|(id, v, n)| format!("{id} {v:.2} ({n})"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
                 if let Some(first) = &r.first_failure {
                     eprintln!("  first lost: {first}");
                 }

@@ -23,6 +23,9 @@ fn check(name: &str, r: &RenderedAttitude) {
     for sp in &r.speckle {
         println!("  {}", sp.summary());
     }
+    for st in &r.stereo {
+        println!("  {}", st.summary());
+    }
     assert!(
         r.seen >= 60,
         "{name}: {} frames with every spot seen",
@@ -218,11 +221,17 @@ fn undersampled_spots_are_fitted_over_their_pixels() {
     };
     let given = rendered_attitude(&clean);
     check("bin 4, gain given", &given);
-    // Clean spots: no camera is given a speckle.
+    // Clean spots: no camera is given a speckle, and the stereo pairs agree with the
+    // centroids' covariances (no scale).
     assert!(
         given.speckle.iter().all(|sp| sp.speckle.is_none()),
         "{:?}",
         given.speckle
+    );
+    assert!(
+        given.stereo.len() == 2 && given.stereo.iter().all(|s| s.scales == [1.0; 2]),
+        "{:?}",
+        given.stereo
     );
     let r = rendered_attitude(&SpotEffects {
         gain_given: false,
@@ -237,6 +246,31 @@ fn undersampled_spots_are_fitted_over_their_pixels() {
         ),
         "{:?}",
         r.noise
+    );
+}
+
+/// Speckle grains twice the size of spots of half a pixel (4 x 4 binning, grain 1 px): over so
+/// small a spot the pattern is a smooth ramp, which moves the centroid as a whole while the fit
+/// absorbs it, so the residuals hardly show it and the covariances were 2 to 3 times too small
+/// (mean NSE 7.0 to 9.3 over 200 frames). The two cameras of a screen see different patterns,
+/// and the stereo survey scales their covariances to the scatter their triangulations show.
+#[test]
+fn a_coarse_speckle_on_undersampled_spots_is_measured_by_the_stereo_pairs() {
+    let e = SpotEffects {
+        bin: 4,
+        frames: 200,
+        speckle_contrast: 0.3,
+        ..SpotEffects::default()
+    };
+    let r = rendered_attitude(&e);
+    check("bin 4, contrast 0.3, grain 1 px", &r);
+    assert!(
+        r.stereo.len() == 2
+            && r.stereo
+                .iter()
+                .all(|s| s.mean_chi2 > 1.3 && s.scales[0].max(s.scales[1]) > 1.5),
+        "{:?}",
+        r.stereo
     );
 }
 

@@ -9,7 +9,7 @@ use gyrocal_core::camera::Camera;
 use gyrocal_core::rotation::log_so3;
 use gyrocal_io::files::rig::Rig;
 use gyrocal_io::gyro::{attitude_sample, read_gyro};
-use gyrocal_io::pipeline::noise_survey::{CameraNoise, CameraSpeckle};
+use gyrocal_io::pipeline::noise_survey::{CameraNoise, CameraSpeckle, ScreenStereo};
 use gyrocal_io::pipeline::{FrameError, FrameRecord, PipelineOptions, process_recording};
 use gyrocal_sim::spot_level::gyro_truth;
 use gyrocal_sim::{Compression, GyroOptions, SimOptions, SpotFrameTruth, Truth, simulate};
@@ -55,6 +55,9 @@ pub struct SpotEffects {
     /// The pipeline pools each camera's speckle (`PipelineOptions::pool_speckle`); `false`:
     /// each spot measures its own.
     pub pool_speckle: bool,
+    /// The pipeline scales each screen's centroid covariances to its stereo scatter
+    /// (`PipelineOptions::stereo_scale`).
+    pub stereo_scale: bool,
 }
 
 impl Default for SpotEffects {
@@ -77,6 +80,7 @@ impl Default for SpotEffects {
             spot_electrons: None,
             markers: true,
             pool_speckle: true,
+            stereo_scale: true,
         }
     }
 }
@@ -105,6 +109,12 @@ pub struct RenderedAttitude {
     pub noise: Vec<CameraNoise>,
     /// The speckle survey (empty when not pooled).
     pub speckle: Vec<CameraSpeckle>,
+    /// The stereo survey (empty when not asked).
+    pub stereo: Vec<ScreenStereo>,
+    /// Per camera (rig order): its id, the mean of `e^T C^-1 e` over its blobs matched to a
+    /// true spot within 3 px (`e` the centroid's error, `C` its reported covariance; 2 when
+    /// honest), and how many.
+    pub centroid_nse: Vec<(String, f64, usize)>,
     /// Posed frames with blobs set aside as stray light, and those blobs.
     pub stray_frames: u64,
     /// The blobs set aside.
@@ -166,6 +176,7 @@ struct Measured {
     records: Vec<FrameRecord>,
     noise: Vec<CameraNoise>,
     speckle: Vec<CameraSpeckle>,
+    stereo: Vec<ScreenStereo>,
     stray: (u64, u64),
 }
 
@@ -201,6 +212,7 @@ fn render_and_measure(e: &SpotEffects, options: &SimOptions, dir: &Path) -> Meas
         &rec,
         &PipelineOptions {
             pool_speckle: e.pool_speckle,
+            stereo_scale: e.stereo_scale,
             ..PipelineOptions::for_rig(&rig)
         },
         &mut |r| {
@@ -217,8 +229,44 @@ fn render_and_measure(e: &SpotEffects, options: &SimOptions, dir: &Path) -> Meas
         records,
         noise: summary.noise,
         speckle: summary.speckle,
+        stereo: summary.stereo,
         stray: (summary.stray_frames, summary.stray_blobs),
     }
+}
+
+/// Per camera: the mean normalised squared error of its blobs against the true spots' pixels
+/// (see [`RenderedAttitude::centroid_nse`]).
+fn centroid_nse(rig: &Rig, records: &[FrameRecord], truth: &Truth) -> Vec<(String, f64, usize)> {
+    rig.cameras
+        .iter()
+        .enumerate()
+        .map(|(c, cam)| {
+            let (mut sum, mut n) = (0.0, 0usize);
+            for (r, t) in records.iter().zip(&truth.frames) {
+                let (Some(blobs), Some(px)) = (r.blobs.get(c), t.pixels.get(&cam.id)) else {
+                    continue;
+                };
+                for p in px.iter().flatten() {
+                    let nearest = blobs.iter().min_by(|a, b| {
+                        let d = |s: &gyrocal_core::association::PixelSpot| {
+                            (s.pixel.x - p[0]).powi(2) + (s.pixel.y - p[1]).powi(2)
+                        };
+                        d(a).total_cmp(&d(b))
+                    });
+                    let Some(b) = nearest else { continue };
+                    let e = nalgebra::Vector2::new(b.pixel.x - p[0], b.pixel.y - p[1]);
+                    if e.norm() > 3.0 {
+                        continue;
+                    }
+                    if let Some(inv) = b.covariance.try_inverse() {
+                        sum += e.dot(&(inv * e));
+                        n += 1;
+                    }
+                }
+            }
+            (cam.id.clone(), sum / n.max(1) as f64, n)
+        })
+        .collect()
 }
 
 /// Whether every spot of a frame is on its screen and seen by a camera.
@@ -230,12 +278,13 @@ fn all_seen(t: &SpotFrameTruth) -> bool {
 pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
     let dir = tempfile::tempdir().expect("a temporary directory");
     let Measured {
+        rig,
         truth,
         records,
         noise,
         speckle,
+        stereo,
         stray,
-        ..
     } = render_and_measure(e, &sim_options(e), dir.path());
     let mut out = RenderedAttitude {
         frames: records.len(),
@@ -248,9 +297,12 @@ pub fn rendered_attitude(e: &SpotEffects) -> RenderedAttitude {
         first_failure: None,
         noise,
         speckle,
+        stereo,
+        centroid_nse: Vec::new(),
         stray_frames: stray.0,
         stray_blobs: stray.1,
     };
+    out.centroid_nse = centroid_nse(&rig, &records, &truth);
     let arcsec = 180.0 / std::f64::consts::PI * 3600.0;
     let mut n = 0usize;
     for (r, t) in records.iter().zip(&truth.frames) {

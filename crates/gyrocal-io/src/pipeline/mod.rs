@@ -72,6 +72,9 @@ pub struct PipelineOptions {
     /// covariance ([`noise_survey::speckle_survey`]); `false` leaves each spot to measure its
     /// own. Not done for a camera whose `detect.speckle` is given. Default `true`.
     pub pool_speckle: bool,
+    /// Scale each screen's centroid covariances to the scatter its two cameras' triangulations
+    /// show ([`noise_survey::stereo_survey`]). Default `true`.
+    pub stereo_scale: bool,
 }
 
 impl Default for PipelineOptions {
@@ -87,6 +90,7 @@ impl Default for PipelineOptions {
             frames_per_worker: 8,
             on_error: OnError::Skip,
             pool_speckle: true,
+            stereo_scale: true,
         }
     }
 }
@@ -235,6 +239,9 @@ pub struct PipelineSummary {
     /// Each camera's speckle as pooled over its first spot images
     /// ([`noise_survey::speckle_survey`]; empty when not pooled).
     pub speckle: Vec<noise_survey::CameraSpeckle>,
+    /// Each two-camera screen's stereo chi-square and the scale of its centroid covariances
+    /// ([`noise_survey::stereo_survey`]; empty when not asked).
+    pub stereo: Vec<noise_survey::ScreenStereo>,
 }
 
 /// One frame's images, gathered.
@@ -284,6 +291,8 @@ struct Setup<'a> {
     gains: Vec<Option<f64>>,
     /// Each camera's speckle for its spots' covariances: the options' or the survey's.
     speckle: Vec<Option<Speckle>>,
+    /// Each camera's centroid covariance scale: 1, or the stereo survey's.
+    centroid_scale: Vec<f64>,
 }
 
 fn detect(
@@ -348,9 +357,16 @@ fn detect(
             ),
         });
     }
+    let scale = setup.centroid_scale[cam];
     Ok(buffers.spots[..det.spots_found]
         .iter()
-        .map(PixelSpot::from)
+        .map(|s| {
+            let p = PixelSpot::from(s);
+            PixelSpot {
+                covariance: p.covariance * scale,
+                ..p
+            }
+        })
         .collect())
 }
 
@@ -528,6 +544,7 @@ pub fn process_recording(
             .map(|c| c.gain_e_per_dn.or(options.detect.gain_e_per_dn))
             .collect(),
         speckle: vec![options.detect.speckle; rig.cameras.len()],
+        centroid_scale: vec![1.0; rig.cameras.len()],
     };
     let rec = Recording::open(recording).map_err(Box::new)?;
     let mut filter = MessageFilter::all().topics(rig.cameras.iter().map(|c| c.topic.clone()));
@@ -580,6 +597,19 @@ pub fn process_recording(
     for (c, sp) in speckle.iter().enumerate() {
         setup.speckle[c] = sp.speckle;
     }
+    let stereo = if options.stereo_scale {
+        noise_survey::stereo_survey(&input, &setup)?
+    } else {
+        Vec::new()
+    };
+    for s in &stereo {
+        for (&c, &k) in setup.views.screen_cameras[usize::from(s.screen - 1)]
+            .iter()
+            .zip(&s.scales)
+        {
+            setup.centroid_scale[c] = k;
+        }
+    }
     let setup = setup;
     let chunks = rec.chunks_for(&filter);
     let span = (
@@ -612,6 +642,7 @@ pub fn process_recording(
     let mut summary = PipelineSummary {
         noise,
         speckle,
+        stereo,
         ..PipelineSummary::default()
     };
     let mut pending: Vec<Pending> = Vec::new();

@@ -29,7 +29,15 @@
 //! trusted most, and a gyro fit weighing frames by their covariance would be overconfident
 //! (docs/pipeline.md, "Speckle", has the numbers).
 //!
-//! Both surveys read the recording's first images whatever window the run is asked for, so a
+//! What a camera's residuals cannot see, two cameras can: a speckle whose grains exceed a spot
+//! of half a pixel multiplies it by a smooth ramp, which moves the centroid as a whole while
+//! the fit absorbs it, and the two cameras of a screen see different patterns. So the last
+//! survey ([`stereo_survey`]) detects and associates frames spread over the recording as the run
+//! does, averages each screen's two-camera triangulations' chi-square (one degree of freedom
+//! each, so 1 when the centroids' covariances describe their errors), and scales the screen's
+//! cameras' covariances by it where it is clearly above 1.
+//!
+//! The surveys read the recording's first images whatever window the run is asked for, so a
 //! window's spots are fitted as the whole run's are (a recording split by time gives the same
 //! poses).
 
@@ -39,7 +47,7 @@ use gyrocal_core::spot::{
     CentroidMethod, DetectOptions, MIN_POOLED_CONTRAST, NoiseModel, NoiseSums, RejectedCandidate,
     Run, Speckle, SpecklePool, Spot, detect_spots,
 };
-use gyrocal_mcap::{DecodeLimits, MessageFilter, Recording, decode};
+use gyrocal_mcap::{DecodeLimits, Decoded, MessageFilter, Recording, decode};
 use std::collections::{BTreeSet, HashMap};
 
 /// Marker images per camera whose spots are pooled: about 3 000 pixels per 40 at the binned
@@ -171,6 +179,58 @@ impl<'a> SurveyInput<'a> {
             .filter(|(c, _)| keep(*c))
             .map(|(c, rc)| (rc.topic.as_str(), c))
             .collect()
+    }
+
+    /// The first log times of [`SPECKLE_SEGMENTS`] equal stretches of the recording (of
+    /// `filter`), so that a survey spreads over it; one stretch, the whole file, without a chunk
+    /// index.
+    fn stretches(&self) -> Vec<u64> {
+        let chunks = self.rec.chunks_for(self.filter);
+        let first = chunks
+            .iter()
+            .map(|c| c.message_start_time)
+            .min()
+            .unwrap_or(0);
+        let last = chunks.iter().map(|c| c.message_end_time).max().unwrap_or(0);
+        let segments = if last > first { SPECKLE_SEGMENTS } else { 1 };
+        (0..segments)
+            .map(|k| first + ((last - first) as u128 * k as u128 / segments as u128) as u64)
+            .collect()
+    }
+
+    /// Calls `each(stretch, camera, message)` on the camera images of each of
+    /// [`SurveyInput::stretches`] in turn, in reading order, outside the calibration sequence:
+    /// from the stretch's start, past what the stretch before read (a short recording's
+    /// stretches would overlap), at most [`MAX_MESSAGES`] messages over all stretches. A
+    /// stretch ends when `each` returns `false`.
+    fn for_each_image(
+        &self,
+        topics: &HashMap<&str, usize>,
+        mut each: impl FnMut(usize, usize, &gyrocal_mcap::RawMessage) -> bool,
+    ) -> Result<(), Box<gyrocal_mcap::RecordingError>> {
+        let stretches = self.stretches();
+        let per_stretch = MAX_MESSAGES / stretches.len();
+        let mut after = 0u64;
+        for (k, &stretch) in stretches.iter().enumerate() {
+            let messages = self
+                .rec
+                .messages(&self.filter.clone().start(stretch.max(after)))
+                .map_err(Box::new)?;
+            for msg in messages.take(per_stretch) {
+                let Ok(msg) = msg else { continue };
+                after = after.max(msg.log_time.saturating_add(1));
+                if self.calibration.contains(&msg.log_time) {
+                    continue;
+                }
+                let Some(&c) = topics.get(msg.topic()) else {
+                    continue;
+                };
+                if !each(k, c, &msg) {
+                    break;
+                }
+            }
+        }
+        Ok(())
     }
 }
 
@@ -342,73 +402,35 @@ pub(crate) fn speckle_survey(
     input: &SurveyInput<'_>,
     gains: &[Option<f64>],
 ) -> Result<Vec<CameraSpeckle>, Box<gyrocal_mcap::RecordingError>> {
-    let SurveyInput {
-        rig,
-        pipeline,
-        rec,
-        filter,
-        calibration,
-    } = *input;
+    let rig = input.rig;
     let n = rig.cameras.len();
     let topics = input.camera_topics(|_| true);
-    let mut scratch = Scratch::new(pipeline);
-    // The stretches' first log times (one stretch, the whole file, without a chunk index).
-    let chunks = rec.chunks_for(filter);
-    let first = chunks
-        .iter()
-        .map(|c| c.message_start_time)
-        .min()
-        .unwrap_or(0);
-    let last = chunks.iter().map(|c| c.message_end_time).max().unwrap_or(0);
-    let segments = if last > first { SPECKLE_SEGMENTS } else { 1 };
+    let mut scratch = Scratch::new(input.pipeline);
     // One pass over the survey's images, each camera's spots fitted with `speckle[c]` given.
     // With `pool`, every spot's speckle statistics, not only those of spots showing excess.
-    let mut pass = |speckle: &[Option<Speckle>],
-                    pool: bool|
-     -> Result<_, Box<gyrocal_mcap::RecordingError>> {
-        scratch.options.pool_statistics = pool;
-        scratch.options.chi2_split = true;
-        let mut images = vec![0usize; n];
-        let mut pooled = vec![SpecklePool::default(); n];
-        // After the last message read: a short recording's stretches would overlap.
-        let mut after = 0u64;
-        for k in 0..segments {
-            let stretch = first + ((last - first) as u128 * k as u128 / segments as u128) as u64;
-            let start = stretch.max(after);
-            let quota = SPECKLE_IMAGES_PER_SEGMENT * (k + 1);
-            for (read, msg) in rec
-                .messages(&filter.clone().start(start))
-                .map_err(Box::new)?
-                .enumerate()
-            {
-                if read >= MAX_MESSAGES / segments || images.iter().all(|&i| i >= quota) {
-                    break;
+    let mut pass =
+        |speckle: &[Option<Speckle>], pool: bool| -> Result<_, Box<gyrocal_mcap::RecordingError>> {
+            scratch.options.pool_statistics = pool;
+            scratch.options.chi2_split = true;
+            let mut images = vec![0usize; n];
+            let mut pooled = vec![SpecklePool::default(); n];
+            input.for_each_image(&topics, |k, c, msg| {
+                let quota = SPECKLE_IMAGES_PER_SEGMENT * (k + 1);
+                if images[c] < quota {
+                    scratch.options.gain_e_per_dn = gains[c];
+                    scratch.options.speckle = speckle[c];
+                    scratch.options.bloom_guard = rig.cameras[c].blooming;
+                    if let Some(found) = scratch.detect(msg) {
+                        images[c] += usize::from(found > 0);
+                        for f in scratch.found[..found].iter().filter_map(|s| s.fit.as_ref()) {
+                            pooled[c].add(f);
+                        }
+                    }
                 }
-                let Ok(msg) = msg else { continue };
-                after = after.max(msg.log_time.saturating_add(1));
-                if calibration.contains(&msg.log_time) {
-                    continue;
-                }
-                let Some(&c) = topics.get(msg.topic()) else {
-                    continue;
-                };
-                if images[c] >= quota {
-                    continue;
-                }
-                scratch.options.gain_e_per_dn = gains[c];
-                scratch.options.speckle = speckle[c];
-                scratch.options.bloom_guard = rig.cameras[c].blooming;
-                let Some(found) = scratch.detect(&msg) else {
-                    continue;
-                };
-                images[c] += usize::from(found > 0);
-                for f in scratch.found[..found].iter().filter_map(|s| s.fit.as_ref()) {
-                    pooled[c].add(f);
-                }
-            }
-        }
-        Ok((images, pooled))
-    };
+                images.iter().any(|&i| i < quota)
+            })?;
+            Ok((images, pooled))
+        };
     // First each spot measures its speckle with the shot noise's weights; then the spots are
     // fitted again with the pooled speckle given, whose chi-square measures the contrast as
     // the run's fit (which weighs the speckle) sees it.
@@ -522,5 +544,264 @@ impl Scratch {
             }
         }
         Some(out)
+    }
+}
+
+/// Complete frames the stereo survey triangulates in each of [`SPECKLE_SEGMENTS`] stretches:
+/// some 190 frames, 380 spots per screen, give the chi-square's mean to 7 %.
+pub const STEREO_FRAMES_PER_SEGMENT: usize = 12;
+
+/// Standard deviations of its mean by which a screen's stereo chi-square must exceed its
+/// degrees of freedom for the screen's centroid covariances to be scaled to it.
+pub const STEREO_EXCESS_SIGMAS: f64 = 4.0;
+
+/// The least mean chi-square acted on: below it, the excess is within what the cameras'
+/// calibration and the spots' model may leave, and scaling would gain nothing worth a change.
+pub const MIN_STEREO_SCALE: f64 = 1.1;
+
+/// What the stereo survey found for one screen: the chi-square of its spots' two-camera
+/// triangulations (one degree of freedom each) over the surveyed frames.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ScreenStereo {
+    /// The screen, 1 or 2.
+    pub screen: u8,
+    /// Its cameras' ids.
+    pub cameras: Vec<String>,
+    /// Spots triangulated from both cameras.
+    pub spots: usize,
+    /// Their mean chi-square (1 when the centroids' covariances describe their errors).
+    pub mean_chi2: f64,
+    /// The factors the two cameras' centroid covariances are scaled by (1: none).
+    pub scales: [f64; 2],
+}
+
+impl ScreenStereo {
+    /// One line for a run's printout.
+    pub fn summary(&self) -> String {
+        let what = if self.scales.iter().any(|&k| k > 1.0) {
+            let each: Vec<String> = self
+                .cameras
+                .iter()
+                .zip(&self.scales)
+                .map(|(c, k)| format!("{c} by {k:.2}"))
+                .collect();
+            format!(
+                "the centroids scatter more than their covariances say: scaled, {}",
+                each.join(", ")
+            )
+        } else {
+            "consistent with the centroids' covariances".to_string()
+        };
+        format!(
+            "screen {}: stereo chi-square {:.2} per degree of freedom over {} spots, {what}",
+            self.screen, self.mean_chi2, self.spots
+        )
+    }
+}
+
+/// The centroids' scatter as the screens' two cameras see it: frames spread over the recording
+/// (of `input.filter`, outside the calibration sequence; [`STEREO_FRAMES_PER_SEGMENT`] complete
+/// frames in each of [`SPECKLE_SEGMENTS`] stretches) are detected and associated as the run's
+/// are, and each screen's two-camera triangulations' chi-square is averaged. Each camera's
+/// residuals measure the noise its fit can see; a speckle whose grains exceed a spot of half
+/// a pixel moves the centroid as a whole, unseen by them, and two cameras see it differently.
+/// A screen whose mean exceeds 1 by [`STEREO_EXCESS_SIGMAS`] of its standard deviation (and
+/// reaches [`MIN_STEREO_SCALE`]) has a camera's centroid covariances scaled
+/// ([`camera_scales`]). Screens seen by one camera have no stereo and are left out.
+pub(super) fn stereo_survey(
+    input: &SurveyInput<'_>,
+    setup: &super::Setup<'_>,
+) -> Result<Vec<ScreenStereo>, Box<gyrocal_mcap::RecordingError>> {
+    let n = input.rig.cameras.len();
+    let topics = input.camera_topics(|_| true);
+    let tol = i128::from(input.pipeline.sync_tolerance_ns);
+    let mut buffers = super::Buffers::new();
+    // Per screen, each two-camera spot's chi-square and its first camera's share of its
+    // expectation.
+    let mut spots: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
+    // The stretch being read, its frames being gathered, and its frames triangulated.
+    let mut stretch = usize::MAX;
+    let mut open: Vec<(i128, Vec<Option<super::Arrived>>)> = Vec::new();
+    let mut done = 0usize;
+    input.for_each_image(&topics, |k, c, msg| {
+        if k != stretch {
+            (stretch, done) = (k, 0);
+            open.clear();
+        }
+        let (stamp, image) = match decode(msg) {
+            Ok(Decoded::Image(i)) => (i.header.stamp.as_nanos(), Decoded::Image(i)),
+            Ok(Decoded::CompressedImage(i)) => {
+                (i.header.stamp.as_nanos(), Decoded::CompressedImage(i))
+            }
+            _ => return true,
+        };
+        let at = match open.iter().position(|(s, _)| (s - stamp).abs() <= tol) {
+            Some(at) => at,
+            None => {
+                // A frame left incomplete long ago will not be completed.
+                if open.len() >= input.pipeline.max_pending.max(1) {
+                    open.remove(0);
+                }
+                open.push((stamp, (0..n).map(|_| None).collect()));
+                open.len() - 1
+            }
+        };
+        open[at].1[c] = Some(super::Arrived {
+            image,
+            index: msg.index,
+            log_time: msg.log_time,
+        });
+        if open[at].1.iter().all(Option::is_some) {
+            let (_, images) = open.remove(at);
+            done += usize::from(stereo_frame(setup, &images, &mut buffers, &mut spots));
+        }
+        done < STEREO_FRAMES_PER_SEGMENT
+    })?;
+    Ok((0..2)
+        .filter(|&s| setup.views.screen_cameras[s].len() == 2 && !spots[s].is_empty())
+        .map(|s| {
+            let found = &spots[s];
+            let mean_chi2 = found.iter().map(|f| f.0).sum::<f64>() / found.len() as f64;
+            ScreenStereo {
+                screen: s as u8 + 1,
+                cameras: setup.views.screen_cameras[s]
+                    .iter()
+                    .map(|&c| input.rig.cameras[c].id.clone())
+                    .collect(),
+                spots: found.len(),
+                mean_chi2,
+                scales: camera_scales(found),
+            }
+        })
+        .collect())
+}
+
+/// Detects and associates one frame's `images` (every camera's) as the run does, and adds
+/// each two-camera spot's `(chi2, first camera's share)` to its screen's `spots`; whether
+/// every image was detected.
+fn stereo_frame(
+    setup: &super::Setup<'_>,
+    images: &[Option<super::Arrived>],
+    buffers: &mut super::Buffers,
+    spots: &mut [Vec<(f64, f64)>; 2],
+) -> bool {
+    let mut blobs = vec![Vec::new(); images.len()];
+    for (c, (a, b)) in images.iter().zip(&mut blobs).enumerate() {
+        match a.as_ref().map(|a| super::detect(setup, c, a, buffers)) {
+            Some(Ok(found)) => *b = found,
+            _ => return false,
+        }
+    }
+    let Ok(frame) = super::associate(setup, &blobs, None) else {
+        return true;
+    };
+    for (k, src) in frame.sources.iter().enumerate() {
+        let (Some(i), Some(j)) = (src.blobs[0], src.blobs[1]) else {
+            continue;
+        };
+        if src.mono || !(1..=2).contains(&src.screen) {
+            continue;
+        }
+        let s = usize::from(src.screen - 1);
+        let cams = &setup.views.screen_cameras[s];
+        if cams.len() != 2 {
+            continue;
+        }
+        let seen = [(cams[0], i), (cams[1], j)].map(|(c, b)| {
+            blobs[c]
+                .get(usize::from(b))
+                .map(|spot| (&setup.cameras[c], spot.covariance))
+        });
+        if let [Some(first), Some(second)] = seen
+            && let Some(a) = first_share(first, second, &frame.spots.spots[k])
+            && src.chi2.is_finite()
+        {
+            spots[s].push((src.chi2, a));
+        }
+    }
+    true
+}
+
+/// The first camera's share `a` of a two-camera triangulation's expected chi-square at the
+/// point `p` (the second's is `1 - a`): with `H_c = J_c^T C_c^-1 J_c` each camera's information
+/// and `H` their sum, the chi-square is `e^T (W - W J H^-1 J^T W) e`, whose expectation under
+/// errors of covariance `k_c C_c` is `k_1 (2 - tr(H^-1 H_1)) + k_2 (2 - tr(H^-1 H_2))`.
+fn first_share(
+    (cam1, c1): (&gyrocal_core::camera::Camera, nalgebra::Matrix2<f64>),
+    (cam2, c2): (&gyrocal_core::camera::Camera, nalgebra::Matrix2<f64>),
+    p: &nalgebra::Vector3<f64>,
+) -> Option<f64> {
+    let info = |cam: &gyrocal_core::camera::Camera, c: nalgebra::Matrix2<f64>| {
+        let pj = cam.project_with_jacobian(&cam.world_to_camera(p)).ok()?;
+        let j = pj.d_camera_point * cam.rotation;
+        Some(j.transpose() * c.try_inverse()? * j)
+    };
+    let (h1, h2) = (info(cam1, c1)?, info(cam2, c2)?);
+    let h = (h1 + h2).try_inverse()?;
+    let a = 2.0 - (h * h1).trace();
+    (a.is_finite() && (0.0..=1.0).contains(&a)).then_some(a)
+}
+
+/// Each camera's centroid covariance scale from its screen's spots `(chi2, a)`. Their mean
+/// chi-square `m` is `k_1 a + k_2 (1 - a)` on average, which does not tell the two cameras'
+/// scales apart (the shares scatter by 0.06 to 0.1 from spot to spot: too little to regress
+/// on). The triangulated point's covariance grows by `((2 - a) k_1 + (1 + a) k_2) / 3` (each
+/// camera's share of the point's information, `tr(H^-1 H_c)`, is 2 less its share of the
+/// chi-square): the camera with the smaller share of the chi-square weighs the most in the
+/// point and is the least seen by the stereo test. So the excess is put on it,
+/// `k = 1 + (m - 1) / share`, the other kept at 1: the scale that covers the point whichever
+/// camera scatters (conservative when it is the other). Nothing is scaled unless `m` exceeds 1 by
+/// [`STEREO_EXCESS_SIGMAS`] of its standard deviation and reaches [`MIN_STEREO_SCALE`].
+fn camera_scales(spots: &[(f64, f64)]) -> [f64; 2] {
+    let n = spots.len() as f64;
+    let mean = spots.iter().map(|s| s.0).sum::<f64>() / n;
+    // A chi-square of one degree of freedom has variance 2.
+    if !(mean > 1.0 + STEREO_EXCESS_SIGMAS * (2.0 / n).sqrt() && mean >= MIN_STEREO_SCALE) {
+        return [1.0; 2];
+    }
+    let first = spots.iter().map(|s| s.1).sum::<f64>() / n;
+    let (c, share) = if first <= 0.5 {
+        (0, first)
+    } else {
+        (1, 1.0 - first)
+    };
+    let mut out = [1.0; 2];
+    out[c] = 1.0 + (mean - 1.0) / share.max(MIN_SHARE);
+    out
+}
+
+/// The least share of the stereo chi-square a camera is taken to have: a camera whose spots
+/// the other's far outweigh in it would otherwise take an unbounded scale.
+const MIN_SHARE: f64 = 0.1;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The excess goes to the camera with the smaller share of the chi-square, so that the
+    /// triangulated point's covariance grows by at least what the scatter asks; a chi-square
+    /// within its spread scales nothing.
+    #[test]
+    fn the_stereo_excess_goes_to_the_camera_the_test_sees_least() {
+        // 400 spots whose chi-squares average 2, the first camera's share 0.25 or 0.8.
+        let spots = |a: f64| -> Vec<(f64, f64)> {
+            (0..400)
+                .map(|i| (if i % 2 == 0 { 0.5 } else { 3.5 }, a))
+                .collect()
+        };
+        let k = camera_scales(&spots(0.25));
+        assert!((k[0] - 5.0).abs() < 1e-12 && k[1] == 1.0, "{k:?}");
+        let k = camera_scales(&spots(0.8));
+        assert!(k[0] == 1.0 && (k[1] - 6.0).abs() < 1e-12, "{k:?}");
+        // The point's covariance grows by ((2 - a) k1 + (1 + a) k2) / 3, at least the mean.
+        let a = 0.25;
+        let k = camera_scales(&spots(a));
+        assert!(((2.0 - a) * k[0] + (1.0 + a) * k[1]) / 3.0 >= 2.0);
+        // Chi-squares averaging 1.2 over 400 spots: within 4 standard deviations (0.28).
+        let calm: Vec<(f64, f64)> = (0..400).map(|_| (1.2, 0.5)).collect();
+        assert_eq!(camera_scales(&calm), [1.0; 2]);
+        // A share near 0 is bounded.
+        let k = camera_scales(&spots(0.99));
+        assert!((k[1] - (1.0 + 1.0 / MIN_SHARE)).abs() < 1e-12, "{k:?}");
     }
 }
