@@ -436,8 +436,11 @@ fn a_chunk_with_a_wrong_crc_is_an_error_naming_the_chunk() {
     let mut bytes = std::fs::read(&path).unwrap();
     let (chunks, _) = chunk_records(&bytes);
     // Chunk body: start time, end time, uncompressed size (u64 each), uncompressed CRC (u32).
-    let second = chunks[1].clone();
-    let crc = second.start + 24;
+    // The third: the first holds the schema and channel, the second messages, which come
+    // before the damaged chunk (none of the damaged chunk's: its CRC is checked before any of
+    // its records is read).
+    let damaged = chunks[2].clone();
+    let crc = damaged.start + 24;
     bytes[crc] ^= 0x5a;
     strip_summary(&mut bytes);
     let bad = dir.path().join("crc.mcap");
@@ -452,7 +455,7 @@ fn a_chunk_with_a_wrong_crc_is_an_error_naming_the_chunk() {
         }
     }
     let err = err.expect("a wrong CRC is an error");
-    let chunk_offset = second.start - 9;
+    let chunk_offset = damaged.start - 9;
     match &err {
         RecordingError::Mcap { what, source, .. } => {
             assert_eq!(what, &format!("chunk at offset {chunk_offset}"));

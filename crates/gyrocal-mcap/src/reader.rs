@@ -28,6 +28,8 @@ use mcap::sans_io::{
 
 use indexed::{IndexedIter, Selection};
 
+use crate::codec::ChunkDecompressor;
+
 use crate::decode::{Decodable, classify};
 use crate::error::{RecordingError, SchemaError};
 use crate::stats::{CompressionSummary, RecordingSummary, TopicAccumulator, TopicSummary};
@@ -691,25 +693,21 @@ impl Recording {
             )));
         };
         let what = || format!("chunk at offset {}", c.chunk_start_offset);
-        let mut inner = chunk_reader(body, limit);
-        loop {
-            match inner.next_event() {
-                None => break,
-                Some(Err(e)) => return Err(self.err_mcap(what(), e)),
-                Some(Ok(LinearReadEvent::ReadRequest(_))) => inner.notify_read(0),
-                Some(Ok(LinearReadEvent::Record {
-                    opcode: op::MESSAGE,
-                    data,
-                })) => match mcap::parse_record(op::MESSAGE, data) {
-                    Ok(Record::Message { header, .. }) => {
-                        out.entry(header.channel_id)
-                            .or_default()
-                            .push(header.log_time);
-                    }
-                    Ok(_) => {}
-                    Err(e) => return Err(self.err_mcap(what(), e)),
-                },
-                Some(Ok(LinearReadEvent::Record { .. })) => {}
+        let records = chunk_records(body, limit, &mut ChunkDecompressor::default())
+            .map_err(|e| self.err_mcap(what(), e))?;
+        for record in records {
+            let (opcode, data) = record.map_err(|e| self.err_mcap(what(), e))?;
+            if opcode != op::MESSAGE {
+                continue;
+            }
+            match mcap::parse_record(op::MESSAGE, &data) {
+                Ok(Record::Message { header, .. }) => {
+                    out.entry(header.channel_id)
+                        .or_default()
+                        .push(header.log_time);
+                }
+                Ok(_) => {}
+                Err(e) => return Err(self.err_mcap(what(), e)),
             }
         }
         Ok(out)
@@ -805,23 +803,74 @@ fn split_record(buf: &[u8], pos: usize) -> Option<(u8, &[u8], usize)> {
     Some((head[0], buf.get(pos + 9..end)?, end))
 }
 
-/// A reader over the records inside one chunk, given the chunk record's body. `limit` bounds
-/// the decompressed records, which may be much larger than the file.
-fn chunk_reader(body: &[u8], limit: usize) -> LinearReader {
-    let mut r = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_skip_start_magic(true)
-            .with_skip_end_magic(true)
-            .with_emit_chunks(false)
-            .with_validate_chunk_crcs(true)
-            .with_record_length_limit(limit),
-    );
-    let buf = r.insert(9 + body.len());
-    buf[0] = op::CHUNK;
-    buf[1..9].copy_from_slice(&(body.len() as u64).to_le_bytes());
-    buf[9..].copy_from_slice(body);
-    r.notify_read(9 + body.len());
-    r
+/// The records of one chunk, given the chunk record's body: decompressed once (a stored
+/// chunk's copied once out of the caller's buffer), checked against the chunk's CRC when it
+/// has one, and then handed out as slices of that one buffer. `limit` bounds the decompressed
+/// records, which may be much larger than the file.
+fn chunk_records(
+    body: &[u8],
+    limit: usize,
+    codec: &mut ChunkDecompressor,
+) -> Result<ChunkRecords, McapError> {
+    let Record::Chunk { header, data } = mcap::parse_record(op::CHUNK, body)? else {
+        return Err(McapError::UnexpectedEoc);
+    };
+    let size = usize::try_from(header.uncompressed_size)
+        .ok()
+        .filter(|&n| n <= limit)
+        .ok_or(McapError::ChunkTooLarge(header.uncompressed_size))?;
+    let records = match header.compression.as_str() {
+        "" => {
+            if data.len() != size {
+                return Err(McapError::DecompressionError(format!(
+                    "uncompressed chunk size mismatch: expected {size}, got {}",
+                    data.len()
+                )));
+            }
+            Bytes::copy_from_slice(&data)
+        }
+        compression => {
+            let mut out = vec![0u8; size];
+            // The chunk's CRC, when it has one, covers what lz4 frames' checksums do.
+            codec.decompress(compression, &data, &mut out, header.uncompressed_crc == 0)?;
+            Bytes::from(out)
+        }
+    };
+    if header.uncompressed_crc != 0 {
+        let calculated = crc32fast::hash(&records);
+        if calculated != header.uncompressed_crc {
+            return Err(McapError::BadChunkCrc {
+                saved: header.uncompressed_crc,
+                calculated,
+            });
+        }
+    }
+    Ok(ChunkRecords { records, pos: 0 })
+}
+
+/// A chunk's decompressed records, read one after the other; each record's body is a slice
+/// of the chunk's buffer, so a message's bytes are borrowed from it, never copied.
+struct ChunkRecords {
+    records: Bytes,
+    pos: usize,
+}
+
+impl Iterator for ChunkRecords {
+    type Item = Result<(u8, Bytes), McapError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.pos >= self.records.len() {
+            return None;
+        }
+        let Some((opcode, body, next)) = split_record(&self.records, self.pos) else {
+            // A record that runs past the chunk's end: nothing after it can be read.
+            self.pos = self.records.len();
+            return Some(Err(McapError::UnexpectedEoc));
+        };
+        let body = self.records.slice_ref(body);
+        self.pos = next;
+        Some(Ok((opcode, body)))
+    }
 }
 
 fn read_header(
@@ -935,7 +984,9 @@ struct Scanner {
     path: Arc<Path>,
     source: BufReader<File>,
     outer: LinearReader,
-    inner: Option<(u64, LinearReader)>,
+    inner: Option<(u64, ChunkRecords)>,
+    /// Decompresses the chunks (one zstd context for the scan).
+    codec: ChunkDecompressor,
     accumulator: ChannelAccumulator<'static>,
     /// Ids of the channel records seen.
     channel_ids: BTreeSet<u16>,
@@ -994,6 +1045,7 @@ impl Scanner {
                     .with_record_length_limit(limit),
             ),
             inner: None,
+            codec: ChunkDecompressor::default(),
             accumulator: ChannelAccumulator::default(),
             channel_ids: BTreeSet::new(),
             infos: BTreeMap::new(),
@@ -1123,16 +1175,13 @@ impl Scanner {
         if let Some((chunk_offset, inner)) = &mut self.inner {
             let chunk_offset = *chunk_offset;
             let what = || format!("chunk at offset {chunk_offset}");
-            match inner.next_event() {
+            match inner.next() {
                 None => {
                     self.inner = None;
                 }
                 Some(Err(e)) => return Err(self.err(what(), e)),
-                Some(Ok(LinearReadEvent::ReadRequest(_))) => inner.notify_read(0),
-                Some(Ok(LinearReadEvent::Record { opcode, data })) => {
-                    // Copied out of the inner reader's buffer so that `self` is free (the
-                    // one copy of a linear scan; a message borrows from it).
-                    let data = Bytes::copy_from_slice(data);
+                // A slice of the chunk's decompressed records: a message borrows from them.
+                Some(Ok((opcode, data))) => {
                     return self.record(opcode, &data, filter, copy, &format!("in {}", what()));
                 }
             }
@@ -1189,7 +1238,8 @@ impl Scanner {
                             Ok(_) => {}
                             Err(e) => return Err(self.err(format!("chunk at offset {offset}"), e)),
                         }
-                        let inner = chunk_reader(data, self.inner_limit);
+                        let inner = chunk_records(data, self.inner_limit, &mut self.codec)
+                            .map_err(|e| self.err(format!("chunk at offset {offset}"), e))?;
                         self.inner = Some((offset, inner));
                         Ok(Step::Continue)
                     }
