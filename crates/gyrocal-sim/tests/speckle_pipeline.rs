@@ -221,16 +221,11 @@ fn undersampled_spots_are_fitted_over_their_pixels() {
     };
     let given = rendered_attitude(&clean);
     check("bin 4, gain given", &given);
-    // Clean spots: no camera is given a speckle, and the stereo pairs agree with the
-    // centroids' covariances (no scale).
+    // Clean spots: no camera is given a speckle, so no stereo survey.
     assert!(
-        given.speckle.iter().all(|sp| sp.speckle.is_none()),
-        "{:?}",
-        given.speckle
-    );
-    assert!(
-        given.stereo.len() == 2 && given.stereo.iter().all(|s| s.scales == [1.0; 2]),
-        "{:?}",
+        given.speckle.iter().all(|sp| sp.speckle.is_none()) && given.stereo.is_empty(),
+        "{:?} {:?}",
+        given.speckle,
         given.stereo
     );
     let r = rendered_attitude(&SpotEffects {

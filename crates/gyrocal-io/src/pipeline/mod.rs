@@ -73,7 +73,8 @@ pub struct PipelineOptions {
     /// own. Not done for a camera whose `detect.speckle` is given. Default `true`.
     pub pool_speckle: bool,
     /// Scale each screen's centroid covariances to the scatter its two cameras' triangulations
-    /// show ([`noise_survey::stereo_survey`]). Default `true`.
+    /// show, on screens with a camera whose spots speckle ([`noise_survey::stereo_survey`]).
+    /// Default `true`.
     pub stereo_scale: bool,
 }
 
@@ -240,7 +241,8 @@ pub struct PipelineSummary {
     /// ([`noise_survey::speckle_survey`]; empty when not pooled).
     pub speckle: Vec<noise_survey::CameraSpeckle>,
     /// Each two-camera screen's stereo chi-square and the scale of its centroid covariances
-    /// ([`noise_survey::stereo_survey`]; empty when not asked).
+    /// ([`noise_survey::stereo_survey`]; empty when not asked, and for screens whose spots do
+    /// not speckle).
     pub stereo: Vec<noise_survey::ScreenStereo>,
 }
 

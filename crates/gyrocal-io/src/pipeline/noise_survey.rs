@@ -607,11 +607,23 @@ impl ScreenStereo {
 /// a pixel moves the centroid as a whole, unseen by them, and two cameras see it differently.
 /// A screen whose mean exceeds 1 by [`STEREO_EXCESS_SIGMAS`] of its standard deviation (and
 /// reaches [`MIN_STEREO_SCALE`]) has a camera's centroid covariances scaled
-/// ([`camera_scales`]). Screens seen by one camera have no stereo and are left out.
+/// ([`camera_scales`]). Only screens with a camera whose spots speckle (a pooled speckle) are
+/// surveyed; screens seen by one camera have no stereo and are left out.
 pub(super) fn stereo_survey(
     input: &SurveyInput<'_>,
     setup: &super::Setup<'_>,
 ) -> Result<Vec<ScreenStereo>, Box<gyrocal_mcap::RecordingError>> {
+    // Only where a camera's spots speckle: it costs a second reading of some 190 frames, a
+    // large share of a short recording's work.
+    let speckled: Vec<usize> = (0..2)
+        .filter(|&s| {
+            let cams = &setup.views.screen_cameras[s];
+            cams.len() == 2 && cams.iter().any(|&c| setup.speckle[c].is_some())
+        })
+        .collect();
+    if speckled.is_empty() {
+        return Ok(Vec::new());
+    }
     let n = input.rig.cameras.len();
     let topics = input.camera_topics(|_| true);
     let tol = i128::from(input.pipeline.sync_tolerance_ns);
@@ -657,8 +669,9 @@ pub(super) fn stereo_survey(
         }
         done < STEREO_FRAMES_PER_SEGMENT
     })?;
-    Ok((0..2)
-        .filter(|&s| setup.views.screen_cameras[s].len() == 2 && !spots[s].is_empty())
+    Ok(speckled
+        .into_iter()
+        .filter(|&s| !spots[s].is_empty())
         .map(|s| {
             let found = &spots[s];
             let mean_chi2 = found.iter().map(|f| f.0).sum::<f64>() / found.len() as f64;
