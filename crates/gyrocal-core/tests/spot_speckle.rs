@@ -553,3 +553,54 @@ fn a_faint_speckle_on_spots_of_half_a_pixel_is_measured_beside_the_backgrounds_e
         assert!((r - 1.0).abs() < 0.25, "{what} {r:.3}");
     }
 }
+
+/// A camera's spots are clearly clean when few show excess alone and their pooled chi-square
+/// is within 2 standard deviations of what the shot noise and background give it: the speckle
+/// survey's first pass then ends after a quarter of its images.
+#[test]
+fn clean_spots_are_told_apart_before_the_survey_ends() {
+    let clean = SpecklePool {
+        spots: 80,
+        speckled: 2,
+        // The window's other pixels and the spot's: observed (less shot noise), background,
+        // speckle per contrast squared, shot noise. z = (500 - 500) / sqrt(2050) = 0.
+        chi2_split: [[1000.0, 1000.0, 0.0, 300.0], [500.0, 500.0, 0.0, 200.0]],
+        ..Default::default()
+    };
+    assert!(clean.clearly_clean());
+    assert!(
+        clean
+            .pooled_excess_sigmas()
+            .is_some_and(|z| z.abs() < 1e-12)
+    );
+    // An excess of 300 is 6.6 of its standard deviations.
+    let mut faint = clean;
+    faint.chi2_split[1][0] = 800.0;
+    let z = faint.pooled_excess_sigmas().unwrap();
+    assert!((z - 300.0 / 2050f64.sqrt()).abs() < 1e-9, "{z}");
+    assert!(!faint.clearly_clean());
+    // A fifth of the spots showing excess alone, or too few spots, is not clearly clean.
+    assert!(
+        !SpecklePool {
+            speckled: 16,
+            ..clean
+        }
+        .clearly_clean()
+    );
+    assert!(
+        !SpecklePool {
+            spots: 30,
+            speckled: 0,
+            ..clean
+        }
+        .clearly_clean()
+    );
+    // Without the split's sums nothing can be said.
+    assert!(
+        !SpecklePool {
+            chi2_split: Default::default(),
+            ..clean
+        }
+        .clearly_clean()
+    );
+}

@@ -550,6 +550,13 @@ pub const SPOT_PIXEL_SIGMAS: f64 = 3.0;
 /// too, and [`MIN_POOLED_CONTRAST`] keeps it out.
 pub const POOLED_EXCESS_SIGMAS: f64 = 10.0;
 
+/// Pooled excess (standard deviations) under which a camera's spots are clearly clean
+/// ([`SpecklePool::clearly_clean`]).
+pub const CLEAN_EXCESS_SIGMAS: f64 = 2.0;
+
+/// Spots a camera must have fitted before they can be called clearly clean.
+pub const CLEAN_MIN_SPOTS: usize = 40;
+
 /// The smallest pooled contrast taken for a speckle where few spots show it alone: a
 /// Gaussian's misfit of a clean spot measures below it (see the module documentation).
 pub const MIN_POOLED_CONTRAST: f64 = 0.03;
@@ -636,16 +643,36 @@ impl SpecklePool {
     /// with [`DetectOptions::chi2_split`]): spots of about a pixel or less show a faint speckle
     /// one by one too weakly, but together they show it.
     pub fn shows_speckle_pooled(&self) -> bool {
+        self.pooled_excess_sigmas()
+            .is_some_and(|z| z > POOLED_EXCESS_SIGMAS)
+    }
+
+    /// The pooled excess of [`SpecklePool::shows_speckle_pooled`] in its standard deviations;
+    /// `None` without the split's sums.
+    pub fn pooled_excess_sigmas(&self) -> Option<f64> {
         let [[rf, bf, _, sf], [rn, bn, _, sn]] = self.chi2_split;
         if !(bf > 0.0 && bn > 0.0) {
-            return false;
+            return None;
         }
         let alpha = rf / bf;
         let ratio = bn / bf;
         // The near pixels' chi-square and the background's scale, each with the variance of
         // a chi-square of its expectation.
         let var = 2.0 * (alpha * bn + sn) + 2.0 * ratio * ratio * (alpha * bf + sf);
-        var > 0.0 && rn - alpha * bn > POOLED_EXCESS_SIGMAS * sqrt(var)
+        (var > 0.0).then(|| (rn - alpha * bn) / sqrt(var))
+    }
+
+    /// Whether these spots show no speckle with a margin that more of the same spots would
+    /// not overturn: under a tenth of them show excess alone (a speckle is pooled when half
+    /// do), and the pooled excess is under [`CLEAN_EXCESS_SIGMAS`] (it grows as the root of
+    /// the spots' number: a quarter of a survey at 2 sigma would give about 4 at its end,
+    /// where [`POOLED_EXCESS_SIGMAS`] is asked). At least [`CLEAN_MIN_SPOTS`] spots.
+    pub fn clearly_clean(&self) -> bool {
+        self.spots >= CLEAN_MIN_SPOTS
+            && self.speckled * 10 < self.spots
+            && self
+                .pooled_excess_sigmas()
+                .is_some_and(|z| z < CLEAN_EXCESS_SIGMAS)
     }
 
     /// The speckle every spot's statistics describe ([`SpecklePool::all`], from spots fitted

@@ -70,6 +70,10 @@ pub const SPECKLE_SEGMENTS: usize = 16;
 /// Spot images per camera fitted in each stretch: 160 images (320 spots) per camera give the
 /// pooled contrast to about 3 % (80 consecutive spots scattered by 7 %).
 pub const SPECKLE_IMAGES_PER_SEGMENT: usize = 10;
+/// Stretches after which the speckle survey's first pass ends when every camera's spots are
+/// clearly clean ([`SpecklePool::clearly_clean`]): a quarter of the survey.
+pub const CLEAN_AFTER_STRETCHES: usize = SPECKLE_SEGMENTS / 4;
+
 /// The share of a camera's surveyed laser spots whose residuals must show excess noise for its
 /// speckle to be pooled (below it, the screen does not speckle visibly, and the few spots that
 /// show excess keep their own measurement).
@@ -201,12 +205,12 @@ impl<'a> SurveyInput<'a> {
     /// Calls `each(stretch, camera, message)` on the camera images of each of
     /// [`SurveyInput::stretches`] in turn, in reading order, outside the calibration sequence:
     /// from the stretch's start, past what the stretch before read (a short recording's
-    /// stretches would overlap), at most [`MAX_MESSAGES`] messages over all stretches. A
-    /// stretch ends when `each` returns `false`.
+    /// stretches would overlap), at most [`MAX_MESSAGES`] messages over all stretches, until
+    /// `each` says otherwise ([`Read`]).
     fn for_each_image(
         &self,
         topics: &HashMap<&str, usize>,
-        mut each: impl FnMut(usize, usize, &gyrocal_mcap::RawMessage) -> bool,
+        mut each: impl FnMut(usize, usize, &gyrocal_mcap::RawMessage) -> Read,
     ) -> Result<(), Box<gyrocal_mcap::RecordingError>> {
         let stretches = self.stretches();
         let per_stretch = MAX_MESSAGES / stretches.len();
@@ -225,13 +229,25 @@ impl<'a> SurveyInput<'a> {
                 let Some(&c) = topics.get(msg.topic()) else {
                     continue;
                 };
-                if !each(k, c, &msg) {
-                    break;
+                match each(k, c, &msg) {
+                    Read::On => {}
+                    Read::NextStretch => break,
+                    Read::Done => return Ok(()),
                 }
             }
         }
         Ok(())
     }
+}
+
+/// What [`SurveyInput::for_each_image`] reads after an image.
+enum Read {
+    /// The stretch's next image.
+    On,
+    /// The next stretch's first.
+    NextStretch,
+    /// Nothing more.
+    Done,
 }
 
 /// Surveys the cameras without a gain (`gains[c]` is `None`) over the recording's marker
@@ -415,6 +431,15 @@ pub(crate) fn speckle_survey(
             let mut images = vec![0usize; n];
             let mut pooled = vec![SpecklePool::default(); n];
             input.for_each_image(&topics, |k, c, msg| {
+                // Clean spots over the first stretches stay clean over the rest: the first
+                // pass ends there, and a clean recording is surveyed at a quarter of the cost.
+                if speckle.iter().all(Option::is_none)
+                    && !pool
+                    && k >= CLEAN_AFTER_STRETCHES
+                    && pooled.iter().all(SpecklePool::clearly_clean)
+                {
+                    return Read::Done;
+                }
                 let quota = SPECKLE_IMAGES_PER_SEGMENT * (k + 1);
                 if images[c] < quota {
                     scratch.options.gain_e_per_dn = gains[c];
@@ -427,7 +452,11 @@ pub(crate) fn speckle_survey(
                         }
                     }
                 }
-                images.iter().any(|&i| i < quota)
+                if images.iter().any(|&i| i < quota) {
+                    Read::On
+                } else {
+                    Read::NextStretch
+                }
             })?;
             Ok((images, pooled))
         };
@@ -645,7 +674,7 @@ pub(super) fn stereo_survey(
             Ok(Decoded::CompressedImage(i)) => {
                 (i.header.stamp.as_nanos(), Decoded::CompressedImage(i))
             }
-            _ => return true,
+            _ => return Read::On,
         };
         let at = match open.iter().position(|(s, _)| (s - stamp).abs() <= tol) {
             Some(at) => at,
@@ -667,7 +696,11 @@ pub(super) fn stereo_survey(
             let (_, images) = open.remove(at);
             done += usize::from(stereo_frame(setup, &images, &mut buffers, &mut spots));
         }
-        done < STEREO_FRAMES_PER_SEGMENT
+        if done < STEREO_FRAMES_PER_SEGMENT {
+            Read::On
+        } else {
+            Read::NextStretch
+        }
     })?;
     Ok(speckled
         .into_iter()
