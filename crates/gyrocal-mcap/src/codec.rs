@@ -4,6 +4,18 @@
 
 use mcap::McapError;
 
+/// Checks a chunk's decompressed records against its CRC (`saved`; 0: none stored).
+pub(crate) fn check_chunk_crc(records: &[u8], saved: u32) -> Result<(), McapError> {
+    if saved == 0 {
+        return Ok(());
+    }
+    let calculated = crc32fast::hash(records);
+    if calculated != saved {
+        return Err(McapError::BadChunkCrc { saved, calculated });
+    }
+    Ok(())
+}
+
 /// Decompresses chunks; keeps the zstd context from one chunk to the next.
 #[derive(Default)]
 pub struct ChunkDecompressor {

@@ -28,7 +28,7 @@ use mcap::sans_io::{
 
 use indexed::{IndexedIter, Selection};
 
-use crate::codec::ChunkDecompressor;
+use crate::codec::{ChunkDecompressor, check_chunk_crc};
 
 use crate::decode::{Decodable, classify};
 use crate::error::{RecordingError, SchemaError};
@@ -693,7 +693,7 @@ impl Recording {
             )));
         };
         let what = || format!("chunk at offset {}", c.chunk_start_offset);
-        let records = chunk_records(body, limit, &mut ChunkDecompressor::default())
+        let (_, records) = chunk_records(body, limit, &mut ChunkDecompressor::default())
             .map_err(|e| self.err_mcap(what(), e))?;
         for record in records {
             let (opcode, data) = record.map_err(|e| self.err_mcap(what(), e))?;
@@ -805,13 +805,13 @@ fn split_record(buf: &[u8], pos: usize) -> Option<(u8, &[u8], usize)> {
 
 /// The records of one chunk, given the chunk record's body: decompressed once (a stored
 /// chunk's copied once out of the caller's buffer), checked against the chunk's CRC when it
-/// has one, and then handed out as slices of that one buffer. `limit` bounds the decompressed
-/// records, which may be much larger than the file.
+/// has one, and then handed out as slices of that one buffer; with the chunk's header. `limit`
+/// bounds the decompressed records, which may be much larger than the file.
 fn chunk_records(
     body: &[u8],
     limit: usize,
     codec: &mut ChunkDecompressor,
-) -> Result<ChunkRecords, McapError> {
+) -> Result<(records::ChunkHeader, ChunkRecords), McapError> {
     let Record::Chunk { header, data } = mcap::parse_record(op::CHUNK, body)? else {
         return Err(McapError::UnexpectedEoc);
     };
@@ -836,16 +836,8 @@ fn chunk_records(
             Bytes::from(out)
         }
     };
-    if header.uncompressed_crc != 0 {
-        let calculated = crc32fast::hash(&records);
-        if calculated != header.uncompressed_crc {
-            return Err(McapError::BadChunkCrc {
-                saved: header.uncompressed_crc,
-                calculated,
-            });
-        }
-    }
-    Ok(ChunkRecords { records, pos: 0 })
+    check_chunk_crc(&records, header.uncompressed_crc)?;
+    Ok((header, ChunkRecords { records, pos: 0 }))
 }
 
 /// A chunk's decompressed records, read one after the other; each record's body is a slice
@@ -1228,18 +1220,13 @@ impl Scanner {
                 self.offset += 9 + data.len() as u64;
                 match opcode {
                     op::CHUNK => {
-                        match mcap::parse_record(op::CHUNK, data) {
-                            Ok(Record::Chunk { header, .. }) => {
-                                self.compression
-                                    .entry(header.compression.clone())
-                                    .or_default()
-                                    .add(header.compressed_size, header.uncompressed_size);
-                            }
-                            Ok(_) => {}
-                            Err(e) => return Err(self.err(format!("chunk at offset {offset}"), e)),
-                        }
-                        let inner = chunk_records(data, self.inner_limit, &mut self.codec)
-                            .map_err(|e| self.err(format!("chunk at offset {offset}"), e))?;
+                        let (header, inner) =
+                            chunk_records(data, self.inner_limit, &mut self.codec)
+                                .map_err(|e| self.err(format!("chunk at offset {offset}"), e))?;
+                        self.compression
+                            .entry(header.compression)
+                            .or_default()
+                            .add(header.compressed_size, header.uncompressed_size);
                         self.inner = Some((offset, inner));
                         Ok(Step::Continue)
                     }

@@ -265,6 +265,32 @@ struct Arrived {
     log_time: u64,
 }
 
+/// An image message decoded up to its pixels, with its header's stamp (ns); when it is not
+/// an image, or not decodable, why, with its log time for the stamp (it has no header).
+fn arrive(msg: &RawMessage) -> (i128, Result<Arrived, String>) {
+    let (stamp, image) = match decode(msg) {
+        Ok(Decoded::Image(i)) => (i.header.stamp.as_nanos(), Ok(Decoded::Image(i))),
+        Ok(Decoded::CompressedImage(i)) => {
+            (i.header.stamp.as_nanos(), Ok(Decoded::CompressedImage(i)))
+        }
+        Ok(_) => (
+            i128::from(msg.log_time),
+            Err(format!(
+                "{}: message {} is not an image",
+                msg.topic(),
+                msg.index
+            )),
+        ),
+        Err(e) => (i128::from(msg.log_time), Err(e.to_string())),
+    };
+    let image = image.map(|image| Arrived {
+        image,
+        index: msg.index,
+        log_time: msg.log_time,
+    });
+    (stamp, image)
+}
+
 /// The per-worker buffers of spot detection.
 struct Buffers {
     runs: Vec<Run>,
@@ -766,27 +792,7 @@ pub fn process_recording(
                 let Some(&cam) = topic_index.get(msg.topic()) else {
                     continue;
                 };
-                let (stamp, image) = match decode(&msg) {
-                    Ok(Decoded::Image(i)) => (i.header.stamp.as_nanos(), Ok(Decoded::Image(i))),
-                    Ok(Decoded::CompressedImage(i)) => {
-                        (i.header.stamp.as_nanos(), Ok(Decoded::CompressedImage(i)))
-                    }
-                    Ok(_) => (
-                        i128::from(msg.log_time),
-                        Err(format!(
-                            "{}: message {} is not an image",
-                            msg.topic(),
-                            msg.index
-                        )),
-                    ),
-                    // Without a header the log time stands in for the stamp.
-                    Err(e) => (i128::from(msg.log_time), Err(e.to_string())),
-                };
-                let image = image.map(|image| Arrived {
-                    image,
-                    index: msg.index,
-                    log_time: msg.log_time,
-                });
+                let (stamp, image) = arrive(&msg);
                 let tol = i128::from(options.sync_tolerance_ns);
                 match pending
                     .iter_mut()

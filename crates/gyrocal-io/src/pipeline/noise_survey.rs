@@ -34,8 +34,8 @@
 //! the fit absorbs it, and the two cameras of a screen see different patterns. So the last
 //! survey ([`stereo_survey`]) detects and associates frames spread over the recording as the run
 //! does, averages each screen's two-camera triangulations' chi-square (one degree of freedom
-//! each, so 1 when the centroids' covariances describe their errors), and scales the screen's
-//! cameras' covariances by it where it is clearly above 1.
+//! each, so 1 when the centroids' covariances describe their errors); where it is clearly above
+//! 1, the camera the test sees least is scaled to it ([`camera_scales`]).
 //!
 //! The surveys read the recording's first images whatever window the run is asked for, so a
 //! window's spots are fitted as the whole run's are (a recording split by time gives the same
@@ -47,7 +47,7 @@ use gyrocal_core::spot::{
     CentroidMethod, DetectOptions, MIN_POOLED_CONTRAST, NoiseModel, NoiseSums, RejectedCandidate,
     Run, Speckle, SpecklePool, Spot, detect_spots,
 };
-use gyrocal_mcap::{DecodeLimits, Decoded, MessageFilter, Recording, decode};
+use gyrocal_mcap::{DecodeLimits, MessageFilter, Recording, decode};
 use std::collections::{BTreeSet, HashMap};
 
 /// Marker images per camera whose spots are pooled: about 3 000 pixels per 40 at the binned
@@ -669,12 +669,8 @@ pub(super) fn stereo_survey(
             (stretch, done) = (k, 0);
             open.clear();
         }
-        let (stamp, image) = match decode(msg) {
-            Ok(Decoded::Image(i)) => (i.header.stamp.as_nanos(), Decoded::Image(i)),
-            Ok(Decoded::CompressedImage(i)) => {
-                (i.header.stamp.as_nanos(), Decoded::CompressedImage(i))
-            }
-            _ => return Read::On,
+        let (stamp, Ok(image)) = super::arrive(msg) else {
+            return Read::On;
         };
         let at = match open.iter().position(|(s, _)| (s - stamp).abs() <= tol) {
             Some(at) => at,
@@ -687,11 +683,7 @@ pub(super) fn stereo_survey(
                 open.len() - 1
             }
         };
-        open[at].1[c] = Some(super::Arrived {
-            image,
-            index: msg.index,
-            log_time: msg.log_time,
-        });
+        open[at].1[c] = Some(image);
         if open[at].1.iter().all(Option::is_some) {
             let (_, images) = open.remove(at);
             done += usize::from(stereo_frame(setup, &images, &mut buffers, &mut spots));

@@ -33,7 +33,7 @@ use mcap::McapError;
 use mcap::records::{ChunkIndex, MessageHeader, Record, op};
 
 use super::{ChannelInfo, MessageFilter, RecordingError, Scanned};
-use crate::codec::ChunkDecompressor;
+use crate::codec::{ChunkDecompressor, check_chunk_crc};
 
 /// What the read keeps of a chunk: channels (all when `None`) and the filter's time range.
 #[derive(Debug, Clone)]
@@ -250,18 +250,7 @@ impl Loader {
                 return Err(self.mcap(offset, McapError::UnsupportedCompression(other.into())));
             }
         }
-        if crc != 0 {
-            let calculated = crc32fast::hash(&records);
-            if calculated != crc {
-                return Err(self.mcap(
-                    offset,
-                    McapError::BadChunkCrc {
-                        saved: crc,
-                        calculated,
-                    },
-                ));
-            }
-        }
+        check_chunk_crc(&records, crc).map_err(|e| self.mcap(offset, e))?;
         let entries = index_messages(&records, &self.selection, self.limit)
             .map_err(|e| self.mcap(offset, e))?;
         Ok(Chunk {
